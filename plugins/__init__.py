@@ -1,0 +1,1 @@
+"""skinframe's built-in plugins (installed as the package ``skinframe_plugins``)."""

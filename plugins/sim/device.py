@@ -1,0 +1,196 @@
+"""The ``sim`` device: one simulated loop behind the same interfaces a board implements.
+
+It behaves like the reference board of PROTOCOL.md: a command out of range is ignored
+and flagged (0x10); no heartbeat for 500 ms puts it into its safe state (Peltier off,
+pump off, valves closed) with flag 0x01, which it leaves only when heartbeats arrive
+again and a command carries ``clear_fault``. Physics advance to the time of each read.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from skinframe.interfaces import Device, DeviceContext, LoopActuator, ScenarioTarget, SensorSource
+from skinframe.layout import FaultInjection, Layout, Scenario
+from skinframe.types import ActuatorStatus, BoardCommand, ChannelFrame
+
+from .network import LoopNetwork
+from .presets import params_for
+from .sensors import SensorSettings, SimulatedChannels
+
+CHANNELS = 2048  # a simulated loop may have more channels than one reference board
+VALVES = 64
+HEARTBEAT_TIMEOUT_S = 0.5
+FLAG_HEARTBEAT_LOST = 0x01
+FLAG_OUT_OF_RANGE = 0x10
+SETPOINT_RANGE_C = (-10.0, 60.0)
+
+
+class SimDevice(Device, SensorSource, LoopActuator, ScenarioTarget):
+    """A simulated loop: Peltier, tank, tubes, patches, valves, pump and their sensors."""
+
+    def __init__(self, context: DeviceContext) -> None:
+        super().__init__(context)
+        o = context.options
+        loop = context.layout.loop_of_actuator(context.name)
+        if loop is None:
+            raise ValueError(f"sim device '{context.name}' is not the actuator of any loop")
+        self.loop = loop
+        self.params = params_for(o["preset"], o)
+        branches = [[next(p.index for p in loop.patches if p.name == name) for name in b.patches]
+                    for b in loop.branches]
+        self.net = LoopNetwork(self.params, branches, loop.pump.flow_ml_min, o["initial_c"])
+        wired: dict[int, int] = {}
+        if loop.tank is not None and loop.tank.device == context.name:
+            wired[loop.tank.channel] = self.net.tank
+        for p in loop.patches:
+            nodes = {"pipe": self.net.pipe[p.index], "surface": self.net.cover[p.index], "inlet": self.net.inlet[p.index]}
+            for role, ref in p.sensor_refs():
+                if ref.device == context.name:
+                    wired[ref.channel] = int(nodes[role])
+        settings = SensorSettings(o["sample_hz"], o["noise_c"], o["quantum_c"], o["offset_c"], o["drift_c_h"])
+        self.sensors = SimulatedChannels(CHANNELS, wired, settings, o["seed"])
+        self.branch_valves = np.array([b.valve for b in loop.branches], dtype=int)
+        self.command = BoardCommand.safe()
+        self.applied = BoardCommand.safe()
+        self.fault_flags = 0
+        self.latched_safe = False
+        self.last_heartbeat: float | None = None
+        self.host_running = False
+        self._touch = np.zeros((0, 6))  # onset, end, ramp, conductance, skin_c, patch index
+        self._max_touch_g = 0.0
+        self._step_limit = o["internal_step_s"]
+        self._dt = self._step_size()
+        self._closed = False
+
+    # --- configuration -----------------------------------------------------------
+
+    def _step_size(self) -> float:
+        return min(self._step_limit, 0.5 * self.net.min_time_constant_s(self._max_touch_g))
+
+    def apply_scenario(self, scenario: Scenario) -> None:
+        index = {p.name: p.index for p in self.loop.patches}
+        rows = [(t.onset_s, t.onset_s + t.duration_s, t.ramp_s, 1.0 / t.resistance_k_w, t.skin_c, index[t.patch])
+                for t in scenario.touches if t.patch in index]
+        if rows:
+            self._touch = np.vstack([self._touch, np.array(rows)])
+            self._max_touch_g = float(self._touch[:, 3].max())
+            self._dt = self._step_size()
+        for fault in scenario.faults:
+            if fault.device == self.name:
+                self.inject_fault(fault)
+
+    def inject_fault(self, fault: FaultInjection) -> None:
+        """Play a sensor fault on one of this device's channels."""
+        self.sensors.inject(fault)
+
+    # --- the board's behaviour ---------------------------------------------------
+
+    def read(self, now: float) -> ChannelFrame:
+        self._advance(now)
+        return self.sensors.sample(now, self.net.T, self.params.ambient_c)
+
+    def write(self, command: BoardCommand, now: float) -> None:
+        self._advance(now)
+        setpoint_ok = SETPOINT_RANGE_C[0] <= command.peltier_setpoint_c <= SETPOINT_RANGE_C[1]
+        if not (setpoint_ok or not command.peltier_enable) or not 0.0 <= command.pump_duty_pct <= 100.0 \
+                or not 0 <= command.valve_mask < (1 << VALVES):
+            self.fault_flags |= FLAG_OUT_OF_RANGE  # ignored: the previous command stays
+            return
+        if command.clear_fault and self._heartbeat_alive(now):
+            self.latched_safe = False
+            self.fault_flags = 0
+        self.command = command
+        self._apply()
+
+    def heartbeat(self, now: float, running: bool) -> None:
+        self._advance(now)
+        self.last_heartbeat = now
+        self.host_running = running
+        self._apply()
+
+    def status(self) -> ActuatorStatus:
+        a = self.applied
+        flowing = a.pump_duty_pct > 0 and a.valve_mask != 0
+        flow = a.pump_duty_pct / 100.0 * self.loop.pump.flow_ml_min if flowing else 0.0
+        return ActuatorStatus(self.net.plate_c, a.pump_duty_pct, flow, self.fault_flags, self.net.t)
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        self.applied = BoardCommand.safe()
+
+    def _heartbeat_alive(self, now: float) -> bool:
+        return self.last_heartbeat is not None and now - self.last_heartbeat <= HEARTBEAT_TIMEOUT_S
+
+    def _apply(self) -> None:
+        safe = self.latched_safe or not self.host_running or self._closed
+        self.applied = BoardCommand.safe() if safe else self.command
+
+    def _advance(self, now: float) -> None:
+        """Integrate to ``now``; the heartbeat watchdog fires mid-interval if it is due."""
+        if self.last_heartbeat is not None and not self.latched_safe:
+            deadline = self.last_heartbeat + HEARTBEAT_TIMEOUT_S
+            if deadline < now:
+                self._integrate(deadline)
+                self.latched_safe = True
+                self.fault_flags |= FLAG_HEARTBEAT_LOST
+                self._apply()
+        self._integrate(now)
+
+    def _integrate(self, until: float) -> None:
+        net, a = self.net, self.applied
+        if until <= net.t + 1e-12:
+            return
+        open_mask = (a.valve_mask >> self.branch_valves) & 1
+        open_branches = tuple(int(i) for i in np.flatnonzero(open_mask))
+        setpoint = 0.0 if math.isnan(a.peltier_setpoint_c) else a.peltier_setpoint_c
+        steps = max(1, math.ceil((until - net.t) / self._dt - 1e-9))
+        dt = (until - net.t) / steps
+        touches = self._touch
+        live = touches[(touches[:, 0] < until) & (touches[:, 1] > net.t)] if len(touches) else touches
+        for _ in range(steps):
+            g = gt = None
+            if len(live):
+                g, gt = self._contact(live, net.t + 0.5 * dt)
+            net.step(dt, setpoint, a.peltier_enable, a.pump_duty_pct, open_branches, g, gt)
+
+    def _contact(self, live: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
+        onset, end, ramp, g_full, skin, idx = live.T
+        with np.errstate(divide="ignore", invalid="ignore"):
+            f = np.where(ramp > 0, np.minimum(t - onset, end - t) / ramp, np.where((t >= onset) & (t < end), 1.0, 0.0))
+        g = g_full * np.clip(f, 0.0, 1.0)
+        n = self.net.n_patches
+        patch = idx.astype(int)
+        return np.bincount(patch, g, n), np.bincount(patch, g * skin, n)
+
+    # --- for tests and benchmarks: the plant's truth ------------------------------
+
+    def true_temperatures(self) -> dict[str, np.ndarray]:
+        """The network's true node temperatures (not what the sensors report)."""
+        net = self.net
+        return {"tank": np.array([net.T[net.tank]]), "pipe": net.T[net.pipe].copy(),
+                "cover": net.T[net.cover].copy(), "plate": np.array([net.plate_c])}
+
+
+def check_layout(layout: Layout, name: str) -> list[tuple[str, str]]:
+    """A sim device simulates exactly the loop it actuates; no other loop may read it."""
+    loop = layout.loop_of_actuator(name)
+    if loop is None:
+        return [(f"devices.{name}", "a sim device simulates one loop, but no loop names it as its actuator "
+                                    "(got no loop with actuator: " + name + ")")]
+    problems = []
+    for other in layout.loops.values():
+        if other.name == loop.name:
+            continue
+        refs: list[tuple[str, Any]] = [("tank", other.tank)] if other.tank else []
+        refs += [(f"{role} of patch '{p.name}'", ref) for p in other.patches for role, ref in p.sensor_refs()]
+        for what, ref in refs:
+            if ref.device == name:
+                problems.append((f"devices.{name}", f"loop '{other.name}' reads {ref} ({what}), but sim device "
+                                                    f"'{name}' simulates loop '{loop.name}' only"))
+    return problems

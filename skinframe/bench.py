@@ -1,0 +1,111 @@
+"""Benchmarks behind ``skinframe bench``: figures for notes, never timed tests.
+
+- ``sim``: simulator speed (simulated seconds per wall second) on the shipped configs,
+  and the step-test identification of both simulator presets.
+- ``tick``: whole-tick wall time (every stage) against patches per loop.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+from pathlib import Path
+
+import numpy as np
+
+from .clocks import SimulatedClock
+from .config import load_layout, parse_layout
+from .identify import FOPDT, fit_fopdt
+from .session import Skin
+from .types import BoardCommand
+
+CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+
+
+def machine() -> str:
+    return f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
+
+
+def step_test(preset: str, step_c: float = 5.0, duration_s: float = 3000.0) -> tuple[FOPDT, FOPDT]:
+    """Peltier setpoint step (pump at 100 %, valve open) on one simulated patch; FOPDT fits of
+    the cover and of the pipe temperature (noise-free, true node temperatures)."""
+    layout = parse_layout(f"""
+skin: step
+devices: {{d: {{kind: sim, preset: {preset}, noise_c: 0}}}}
+loops:
+  l:
+    actuator: d
+    peltier: {{min_c: 0, max_c: 60}}
+    pump: {{flow_ml_min: 300}}
+    controller: {{kind: bangbang}}
+    patches: [{{name: p, valve: 0, sensors: {{pipe: d/ch1, surface: d/ch2}}, target_c: 30}}]
+""", "<step test>")
+    dev = Skin(layout).devices["d"]
+    ambient = dev.params.ambient_c  # type: ignore[attr-defined]
+    t_step, ts, cover, pipe = 10.0, [], [], []
+    for k in range(int(duration_s / 0.1) + 1):
+        t = k * 0.1
+        dev.read(t)  # type: ignore[attr-defined]
+        dev.write(BoardCommand(ambient + (step_c if t >= t_step else 0.0), True, 100.0, 1), t)  # type: ignore[attr-defined]
+        dev.heartbeat(t, True)  # type: ignore[attr-defined]
+        if k % 10 == 0:
+            true = dev.true_temperatures()  # type: ignore[attr-defined]
+            ts.append(t)
+            cover.append(true["cover"][0])
+            pipe.append(true["pipe"][0])
+    t_arr = np.array(ts)
+    return fit_fopdt(t_arr, np.array(cover), step_c, t_step), fit_fopdt(t_arr, np.array(pipe), step_c, t_step)
+
+
+def scaled_layout(patches: int) -> str:
+    """A one-loop layout of ``patches`` patches in up to 16 branches (pipe and surface each)."""
+    branches = min(16, patches)
+    per = [patches // branches + (1 if b < patches % branches else 0) for b in range(branches)]
+    lines = ["skin: scale", "devices: {d: {kind: sim, seed: 1}}", "loops:", "  l:", "    actuator: d",
+             "    peltier: {min_c: 10, max_c: 40}", "    pump: {flow_ml_min: 300}",
+             "    controller: {kind: bangbang}", "    sensors: {tank: d/ch0}", "    branches:"]
+    ch = 1
+    for b, n in enumerate(per):
+        lines.append(f"      - {{valve: {b}, patches: [")
+        for j in range(n):
+            lines.append(f"          {{name: p{b}.{j}, sensors: {{pipe: d/ch{ch}, surface: d/ch{ch + 1}}}, "
+                         f"target_c: {28 + (b % 4)}}},")
+            ch += 2
+        lines.append("        ]}")
+    return "\n".join(lines) + "\n"
+
+
+def _run_config(path: Path, duration_s: float) -> tuple[float, float]:
+    skin = Skin(load_layout(path))
+    summary = skin.run(duration_s, clock=SimulatedClock(skin.layout.tick_s))
+    return summary.speed, summary.wall_s
+
+
+def run_bench(what: str, quick: bool = False) -> int:
+    """Print the benchmark ``what`` (``sim`` or ``tick``); returns an exit code."""
+    print(f"machine: {machine()}")
+    if what == "sim":
+        duration = 600.0 if quick else 1800.0
+        for name in ("paper.yaml", "forearm.yaml"):
+            speed, wall = _run_config(CONFIGS / name, duration)
+            print(f"{name}: {duration:.0f} s simulated in {wall:.2f} s wall: {speed:.0f} simulated s per wall s")
+        for preset in ("default", "paper"):
+            cover, pipe = step_test(preset, duration_s=1500.0 if quick else 3000.0)
+            for node, fit in (("cover", cover), ("pipe", pipe)):
+                print(f"step test, preset {preset}, {node}: gain {fit.gain:.3f}, tau {fit.tau_s:.0f} s, "
+                      f"dead time {fit.dead_time_s:.1f} s (fit RMSE {fit.rmse:.3f} degC)")
+        return 0
+    duration = 120.0 if quick else 600.0
+    print(f"{'patches':>8} {'tick p50 ms':>12} {'tick p99 ms':>12} {'read p50':>9} {'estimate':>9} {'control':>9} "
+          f"{'guard':>9} {'write':>9} {'publish':>9} {'sim s/wall s':>13}")
+    for n in (1, 10, 100, 500):
+        skin = Skin(parse_layout(scaled_layout(n), f"<{n} patches>"))
+        totals: list[float] = []
+        summary = skin.run(duration, clock=SimulatedClock(skin.layout.tick_s),
+                           on_tick=lambda info: totals.append(sum(info.timings.values())))
+        arr = np.array(totals) * 1e3
+        stages = " ".join(f"{summary.stage_stats[s].percentile(50) * 1e3:>9.3f}"
+                          for s in ("read", "estimate", "control", "guard", "write", "publish"))
+        print(f"{n:>8} {np.percentile(arr, 50):>12.3f} {np.percentile(arr, 99):>12.3f} {stages} {summary.speed:>13.0f}")
+    print("stage columns: p50 wall time in ms; read includes the simulator's physics")
+    return 0

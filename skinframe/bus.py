@@ -1,0 +1,294 @@
+"""The event bus: contact and fault events, numbered, filtered, delivered through bounded queues.
+
+Publishing never blocks: each subscriber has its own bounded queue; when it is full the
+new event is dropped for that subscriber only and counted, and the subscriber receives
+an :class:`EventsLost` notice (how many, which sequence numbers) where the gap is. A
+callback subscriber runs in its own thread, so a slow or raising callback never stalls
+or breaks the tick. Other subscribers iterate (blocking, or ``async for``).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import fnmatch
+import logging
+import threading
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any, AsyncIterator, Callable, Iterator, Union
+
+log = logging.getLogger("skinframe.bus")
+
+PHASES = ("start", "end")
+
+
+@dataclass(frozen=True)
+class ContactEvent:
+    """A contact starting or ending on a patch.
+
+    ``t`` is when the event was decided (run clock, s); ``onset_s`` the estimated start
+    of the contact, ``end_s`` its end (``None`` on ``start``). Heat flows in W (positive
+    into the cover), ``energy_j`` so far. ``label`` is the observer's (``touch``,
+    ``grasp``, ...), ``confidence`` in 0..1. ``seq`` is set by the bus.
+    """
+
+    patch: str
+    phase: str
+    t: float
+    onset_s: float
+    end_s: float | None = None
+    peak_w: float = 0.0
+    mean_w: float = 0.0
+    energy_j: float = 0.0
+    label: str = "touch"
+    confidence: float = 1.0
+    seq: int = 0
+    kind: str = field(default="contact", init=False)
+
+
+@dataclass(frozen=True)
+class FaultEvent:
+    """Something went wrong: a trip, a sensor or plugin failure, a board fault.
+
+    ``loop`` and ``patches`` say what it affects (empty when it is skin-wide, e.g. a sink
+    failure); ``source`` who noticed (``safety``, ``plugin 'x' (...)``); ``latched``
+    whether the loop stays in its safe state until reset.
+    """
+
+    t: float
+    source: str
+    reason: str
+    loop: str | None = None
+    patches: tuple[str, ...] = ()
+    latched: bool = False
+    seq: int = 0
+    kind: str = field(default="fault", init=False)
+
+
+@dataclass(frozen=True)
+class EventsLost:
+    """Delivered to a subscriber in place of events its full queue could not take."""
+
+    count: int
+    first_seq: int
+    last_seq: int
+    kind: str = field(default="lost", init=False)
+
+
+Event = Union[ContactEvent, FaultEvent]
+Delivered = Union[ContactEvent, FaultEvent, EventsLost]
+
+
+def event_to_dict(event: Delivered) -> dict[str, Any]:
+    """A JSON-ready dict of an event, ``kind`` first."""
+    d = dataclasses.asdict(event)
+    if "patches" in d:
+        d["patches"] = list(d["patches"])
+    return {"kind": d.pop("kind"), **d}
+
+
+@dataclass(frozen=True)
+class EventFilter:
+    """Which events a subscriber wants: patch glob, phases, labels, kinds (``contact``, ``fault``)."""
+
+    patch: str = "*"
+    phases: frozenset[str] | None = None
+    labels: frozenset[str] | None = None
+    kinds: frozenset[str] | None = None
+
+    def matches(self, event: Event) -> bool:
+        if self.kinds is not None and event.kind not in self.kinds:
+            return False
+        if isinstance(event, ContactEvent):
+            if self.phases is not None and event.phase not in self.phases:
+                return False
+            if self.labels is not None and event.label not in self.labels:
+                return False
+            return self.patch == "*" or fnmatch.fnmatchcase(event.patch, self.patch)
+        if self.patch == "*":
+            return True
+        return any(fnmatch.fnmatchcase(p, self.patch) for p in event.patches)
+
+
+class Subscription:
+    """One subscriber's bounded queue. Iterate it (blocking or async), or give a callback."""
+
+    def __init__(self, bus: "EventBus", flt: EventFilter, maxsize: int, name: str) -> None:
+        self.bus = bus
+        self.filter = flt
+        self.maxsize = maxsize
+        self.name = name
+        self.lost = 0
+        self.delivered = 0
+        self.callback_errors = 0
+        self._queue: deque[Delivered] = deque()
+        self._gap: list[int] | None = None  # [count, first, last] not yet announced
+        self._cond = threading.Condition()
+        self._waiters: list[tuple[asyncio.AbstractEventLoop, asyncio.Event]] = []
+        self._closed = False
+        self._thread: threading.Thread | None = None
+
+    # --- producer side (the tick) ---------------------------------------------------
+
+    def _offer(self, event: Event) -> None:
+        with self._cond:
+            if self._closed:
+                return
+            if len(self._queue) >= self.maxsize:
+                self.lost += 1
+                if self._gap is None:
+                    self._gap = [1, event.seq, event.seq]
+                else:
+                    self._gap[0] += 1
+                    self._gap[2] = event.seq
+                return
+            if self._gap is not None:
+                self._queue.append(EventsLost(*self._gap))
+                self._gap = None
+            self._queue.append(event)
+            self._wake()
+
+    def _wake(self) -> None:
+        self._cond.notify_all()
+        for loop, ev in self._waiters:
+            loop.call_soon_threadsafe(ev.set)
+        self._waiters.clear()
+
+    # --- consumer side ----------------------------------------------------------------
+
+    def get(self, timeout: float | None = None) -> Delivered | None:
+        """The next event, waiting up to ``timeout`` s; ``None`` on timeout or when closed and empty."""
+        with self._cond:
+            if not self._queue and not self._closed:
+                self._cond.wait(timeout)
+            return self._pop_locked()
+
+    def _pop_locked(self) -> Delivered | None:
+        if self._queue:
+            self.delivered += 1
+            return self._queue.popleft()
+        if self._closed and self._gap is not None:
+            gap, self._gap = self._gap, None
+            return EventsLost(*gap)
+        return None
+
+    def __iter__(self) -> Iterator[Delivered]:
+        while True:
+            item = self.get(timeout=0.5)
+            if item is not None:
+                yield item
+            elif self._closed:
+                return
+
+    def __aiter__(self) -> AsyncIterator[Delivered]:
+        return self
+
+    async def __anext__(self) -> Delivered:
+        while True:
+            loop = asyncio.get_running_loop()
+            ready = asyncio.Event()
+            with self._cond:
+                item = self._pop_locked()
+                if item is not None:
+                    return item
+                if self._closed:
+                    raise StopAsyncIteration
+                self._waiters.append((loop, ready))
+            await ready.wait()
+
+    def pending(self) -> int:
+        with self._cond:
+            return len(self._queue)
+
+    def close(self, drain_timeout_s: float = 2.0) -> None:
+        """Stop receiving; a callback subscriber first delivers what is queued (up to the timeout)."""
+        with self._cond:
+            self._closed = True
+            self._wake()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(drain_timeout_s)
+        self.bus._remove(self)
+
+    # --- callback delivery --------------------------------------------------------------
+
+    def _run_callback(self, callback: Callable[[Delivered], Any]) -> None:
+        while True:
+            with self._cond:
+                while not self._queue and not self._closed:
+                    self._cond.wait()
+                item = self._pop_locked()
+                if item is None and self._closed:
+                    return
+            if item is None:
+                continue
+            try:
+                callback(item)
+            except Exception:
+                self.callback_errors += 1
+                log.exception("subscriber '%s' raised on event %s (delivery goes on)", self.name,
+                              getattr(item, "seq", "?"))
+
+
+class EventBus:
+    """Numbers events (monotonic, never reused) and offers them to every matching subscriber."""
+
+    def __init__(self, start_seq: int = 1) -> None:
+        self._next_seq = start_seq
+        self._lock = threading.Lock()
+        self._subs: list[Subscription] = []
+        self.published = 0
+
+    @property
+    def last_seq(self) -> int:
+        return self._next_seq - 1
+
+    def subscribe(self, callback: Callable[[Delivered], Any] | None = None, *, patch: str = "*",
+                  phase: str | tuple[str, ...] | None = None, label: str | tuple[str, ...] | None = None,
+                  kinds: tuple[str, ...] | None = None, maxsize: int = 1000, name: str = "") -> Subscription:
+        """Subscribe to events matching the patch glob, phase(s), label(s) and kinds.
+
+        With ``callback``, events are delivered to it from a thread of this subscription;
+        otherwise iterate the returned :class:`Subscription` (``for`` or ``async for``).
+        """
+        if maxsize < 1:
+            raise ValueError("maxsize must be at least 1")
+        as_set = lambda x: None if x is None else frozenset([x] if isinstance(x, str) else x)  # noqa: E731
+        phases = as_set(phase)
+        if phases and not phases <= set(PHASES):
+            raise ValueError(f"phase must be one of {PHASES} (got {sorted(phases)})")
+        sub = Subscription(self, EventFilter(patch, phases, as_set(label), as_set(kinds)), maxsize,
+                           name or (getattr(callback, "__qualname__", "") if callback else "") or f"sub{len(self._subs)}")
+        if callback is not None:
+            sub._thread = threading.Thread(target=sub._run_callback, args=(callback,),
+                                           name=f"skinframe-sub-{sub.name}", daemon=True)
+            sub._thread.start()
+        with self._lock:
+            self._subs.append(sub)
+        return sub
+
+    def publish(self, event: Event) -> Event:
+        """Number ``event`` and offer it to every matching subscriber; returns the numbered event."""
+        with self._lock:
+            numbered = dataclasses.replace(event, seq=self._next_seq)
+            self._next_seq += 1
+            self.published += 1
+            subs = list(self._subs)
+        for sub in subs:
+            if sub.filter.matches(numbered):
+                sub._offer(numbered)
+        return numbered
+
+    def _remove(self, sub: Subscription) -> None:
+        with self._lock:
+            if sub in self._subs:
+                self._subs.remove(sub)
+
+    def subscriptions(self) -> list[Subscription]:
+        with self._lock:
+            return list(self._subs)
+
+    def close(self, drain_timeout_s: float = 2.0) -> None:
+        """Close every subscription (callback subscribers drain first)."""
+        for sub in self.subscriptions():
+            sub.close(drain_timeout_s)

@@ -1,0 +1,260 @@
+"""The ``skinframe`` command: run, check, plugins, bench.
+
+Exit codes: 0 success, 1 a run-time failure (a plugin or device that failed to start),
+2 a wrong layout, scenario or command line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import logging
+import math
+import re
+import shutil
+import sys
+import time
+from typing import Any, Sequence
+
+from . import __version__
+from .bus import ContactEvent, EventsLost, FaultEvent
+from .clocks import Clock, RealTimeClock, SimulatedClock
+from .config import load_layout, summarize
+from .errors import ConfigError, PluginError, SkinframeError
+from .layout import Layout
+from .plugins import Plugins, load_plugins
+from .scenario import load_scenario
+from .schema import describe
+
+EXIT_OK, EXIT_FAILURE, EXIT_CONFIG = 0, 1, 2
+_DURATION = re.compile(r"^\s*(\d+(?:\.\d*)?)\s*(ms|s|m|min|h)?\s*$")
+_UNIT_S = {None: 1.0, "s": 1.0, "ms": 1e-3, "m": 60.0, "min": 60.0, "h": 3600.0}
+
+
+def parse_duration(text: str) -> float:
+    """``'30m'``, ``'90s'``, ``'1.5h'``, ``'120'`` (seconds) -> seconds."""
+    m = _DURATION.match(text)
+    if not m:
+        raise argparse.ArgumentTypeError(f"invalid duration {text!r} (expected e.g. 90s, 30m, 1.5h)")
+    return float(m.group(1)) * _UNIT_S[m.group(2)]
+
+
+def parse_speed(text: str) -> float:
+    """``'max'`` -> inf (simulated clock), else a positive factor of real time."""
+    if text == "max":
+        return math.inf
+    try:
+        speed = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid speed {text!r} (expected max, 1 or a factor like 10)") from None
+    if not speed > 0 or not math.isfinite(speed):
+        raise argparse.ArgumentTypeError(f"invalid speed {text!r} (expected a positive factor)")
+    return speed
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="skinframe", description="Run and check soft thermal robot skins.")
+    parser.add_argument("--version", action="version", version=f"skinframe {__version__}")
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    run = sub.add_parser("run", help="run a skin layout (simulated or real boards)")
+    run.add_argument("layout")
+    run.add_argument("--duration", type=parse_duration, default=None,
+                     help="run time, e.g. 90s, 30m, 2h (default: until interrupted)")
+    run.add_argument("--speed", type=parse_speed, default=1.0,
+                     help="max (simulated clock, as fast as possible), 1 (real time, default) or a factor")
+    run.add_argument("--record", metavar="FILE", help="write telemetry (CSV, one row per tick)")
+    run.add_argument("--scenario", metavar="FILE", help="touches, faults and target changes to play")
+    run.add_argument("--seed", type=int, default=None, help="seed of every simulated device")
+    run.add_argument("--quiet", action="store_true", help="no status line and no event lines")
+
+    check = sub.add_parser("check", help="validate a layout and print its summary")
+    check.add_argument("layout")
+
+    plugins = sub.add_parser("plugins", help="list every kind with its plugin and version")
+    plugins.add_argument("--options", action="store_true", help="also list each kind's options")
+
+    bench = sub.add_parser("bench", help="benchmarks (figures for notes, not tests)")
+    bench.add_argument("what", choices=("sim", "tick"), help="sim: simulator speed and step-test identification; "
+                                                             "tick: whole-tick time against patches")
+    bench.add_argument("--quick", action="store_true", help="shorter runs")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``skinframe`` command; returns the exit code."""
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=[logging.WARNING, logging.INFO, logging.DEBUG][min(args.verbose, 2)],
+                        format="%(levelname)s %(name)s: %(message)s")
+    try:
+        if args.command == "check":
+            return _check(args)
+        if args.command == "plugins":
+            return _plugins(args)
+        if args.command == "bench":
+            from .bench import run_bench
+            return run_bench(args.what, quick=args.quick)
+        return _run(args)
+    except ConfigError as exc:
+        print(exc, file=sys.stderr)
+        n = len(exc.issues)
+        print(f"{n} problem{'s' if n != 1 else ''} found", file=sys.stderr)
+        return EXIT_CONFIG
+    except PluginError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_FAILURE
+    except SkinframeError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_FAILURE
+
+
+def _check(args: argparse.Namespace) -> int:
+    layout = load_layout(args.layout)
+    print(summarize(layout))
+    print("layout OK")
+    return EXIT_OK
+
+
+def _plugins(args: argparse.Namespace) -> int:
+    plugins = load_plugins()
+    rows = [(k.name, k.label, k.plugin, k.version or "-", k.doc) for k in plugins.registry]
+    widths = [max(len(r[i]) for r in rows + [("kind", "category", "plugin", "version", "")]) for i in range(4)]
+    head = ("kind", "category", "plugin", "version")
+    print("  ".join(h.ljust(w) for h, w in zip(head, widths)) + "  description")
+    for r, kind in zip(rows, plugins.registry):
+        print("  ".join(c.ljust(w) for c, w in zip(r[:4], widths)) + "  " + r[4])
+        if args.options:
+            for name, field in kind.schema.items():
+                default = "required" if field.required else f"default {field.default!r}"
+                print(f"      {name}: {describe(field)}, {default}" + (f" -- {field.doc}" if field.doc else ""))
+    return EXIT_OK
+
+
+def with_seed(layout: Layout, seed: int, plugins: Plugins) -> Layout:
+    """The layout with ``seed`` given to every device kind that has a ``seed`` option."""
+    devices = {}
+    for name, spec in layout.devices.items():
+        if "seed" in plugins.registry.get("device", spec.kind).schema:
+            spec = dataclasses.replace(spec, options={**spec.options, "seed": seed})
+        devices[name] = spec
+    return dataclasses.replace(layout, devices=devices)
+
+
+def _clock_for(layout: Layout, speed: float, plugins: Plugins) -> Clock:
+    if speed != 1.0:
+        hardware = [n for n, d in layout.devices.items() if not plugins.registry.get("device", d.kind).simulated]
+        if hardware:
+            raise ConfigError([_cli_issue(f"--speed {speed:g}: device '{hardware[0]}' is hardware and runs in real "
+                                          "time only (use --speed 1)")])
+    return SimulatedClock(layout.tick_s) if math.isinf(speed) else RealTimeClock(layout.tick_s, speed)
+
+
+def _cli_issue(message: str) -> Any:
+    from .errors import ConfigIssue
+    return ConfigIssue("<command line>", 1, 1, "", message)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from .session import Skin
+    from .telemetry import TelemetryRecorder
+    layout = load_layout(args.layout)
+    plugins = load_plugins(layout.plugins)
+    if args.seed is not None:
+        layout = with_seed(layout, args.seed, plugins)
+    scenario = load_scenario(args.scenario, layout) if args.scenario else None
+    if args.duration is None and math.isinf(args.speed):
+        raise ConfigError([_cli_issue("--speed max needs --duration (a simulated run would never end)")])
+    clock = _clock_for(layout, args.speed, plugins)
+    skin = Skin(layout, plugins, scenario=scenario)
+    status = StatusLine(skin, enabled=not args.quiet and sys.stderr.isatty())
+    if not args.quiet:
+        skin.subscribe(status.event, name="cli")
+    recorder = TelemetryRecorder(args.record, skin.loops) if args.record else None
+    duration = args.duration if args.duration is not None else math.inf
+    summary = skin.run(duration, clock=clock, recorder=recorder, on_tick=status.tick)
+    status.clear()
+    print(format_summary(skin, summary, args.record))
+    return EXIT_OK
+
+
+class StatusLine:
+    """A live one-line status on a terminal: run time, temperatures vs targets, events."""
+
+    def __init__(self, skin: Any, enabled: bool) -> None:
+        self.skin = skin
+        self.enabled = enabled
+        self.events = 0
+        self._last = 0.0
+
+    def event(self, event: Any) -> None:
+        self.events += 1
+        if isinstance(event, ContactEvent):
+            line = (f"[{event.t:9.1f} s] #{event.seq} contact {event.phase} {event.patch} ({event.label}, "
+                    f"peak {event.peak_w:.2f} W, {event.energy_j:.1f} J)")
+        elif isinstance(event, FaultEvent):
+            where = f" loop {event.loop}" if event.loop else ""
+            line = f"[{event.t:9.1f} s] #{event.seq} fault{where}: {event.reason} ({event.source})"
+        elif isinstance(event, EventsLost):
+            line = f"{event.count} events lost (#{event.first_seq}..#{event.last_seq})"
+        else:
+            return
+        self.clear()
+        print(line, file=sys.stderr, flush=True)
+
+    def tick(self, info: Any) -> None:
+        if not self.enabled:
+            return
+        now = time.monotonic()
+        if now - self._last < 0.25:
+            return
+        self._last = now
+        parts = [f"t {info.t:8.1f} s"]
+        for lr in self.skin.loops:
+            s = lr.state
+            if s is None:
+                continue
+            parts.append(f"{lr.spec.name}: {'SAFE' if lr.tripped else 'ok'} P {s.peltier_c:5.1f}")
+            for p in lr.spec.patches:
+                parts.append(f"{p.name} {s.controlled_c[p.index]:5.2f}/{lr.target[p.index]:g}")
+        parts.append(f"events {self.events}")
+        width = shutil.get_terminal_size((120, 20)).columns - 1
+        text = "  ".join(parts)
+        sys.stderr.write("\r" + (text[: width - 3] + "..." if len(text) > width else text.ljust(width)))
+        sys.stderr.flush()
+
+    def clear(self) -> None:
+        if self.enabled:
+            width = shutil.get_terminal_size((120, 20)).columns - 1
+            sys.stderr.write("\r" + " " * width + "\r")
+            sys.stderr.flush()
+
+
+def format_summary(skin: Any, summary: Any, record: str | None) -> str:
+    """The end-of-run summary printed by ``skinframe run``."""
+    lines = [f"run ended ({summary.reason}): {summary.sim_s:.1f} s simulated in {summary.wall_s:.2f} s wall "
+             f"({summary.speed:.0f}x), {summary.ticks} ticks, {summary.events} events"]
+    if summary.overruns or summary.missed_ticks:
+        lines.append(f"  deadline overruns {summary.overruns} (by stage: "
+                     + ", ".join(f"{k} {v}" for k, v in summary.overruns_by_stage.items() if v)
+                     + f"), missed ticks {summary.missed_ticks}")
+    if summary.jitter.count:
+        lines.append(f"  tick start jitter: p50 {summary.jitter.percentile(50) * 1e3:.2f} ms, "
+                     f"p99 {summary.jitter.percentile(99) * 1e3:.2f} ms, max {summary.jitter.max_s * 1e3:.2f} ms")
+    stage = ", ".join(f"{k} {v.mean_s * 1e6:.0f}" for k, v in summary.stage_stats.items())
+    lines.append(f"  mean stage time (us): {stage}")
+    for lr in skin.loops:
+        trip = summary.trips.get(lr.spec.name)
+        lines.append(f"  loop {lr.spec.name}: " + (f"TRIPPED: {trip}" if trip else "ran without trips")
+                     + "; left in its safe state (Peltier off, pump off, valves closed)")
+        for p in lr.spec.patches:
+            f = summary.final.get(p.name)
+            if f:
+                lines.append(f"    {p.name}: {f['controlled_c']:.2f} degC (target {f['target_c']:g})")
+    if record:
+        lines.append(f"  telemetry: {record}")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

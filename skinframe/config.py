@@ -1,0 +1,534 @@
+"""YAML layouts -> typed, immutable :class:`~skinframe.layout.Layout` objects.
+
+Every option is read when the layout loads and anything nobody read is rejected.
+Every problem of a file is reported at once, each as
+``file:line:column: key.path: what is wrong (got X; expected Y)``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from .errors import ConfigError, ConfigIssue, PluginError
+from .layout import (BOARD_PELTIER_MAX_C, BOARD_PELTIER_MIN_C, HARD_TARGET_MAX_C, HARD_TARGET_MIN_C,
+                     HARD_TRIP_MAX_C, HARD_TRIP_MIN_C, NAME_PATTERN, BranchSpec, ChannelRef,
+                     ControllerSpec, DeviceSpec, KindSpec, Layout, LoopSpec, PatchSpec, PeltierSpec,
+                     PumpSpec, SafetySpec, Scenario, SinkSpec, frozen_map)
+from .models import MODEL_SETS, PARAM_NAMES, ThermalModel, build_model
+from .plugins import Plugins, load_plugins
+from .registry import Kind
+from .scenario import read_scenario
+from .schema import Field, Schema, Validator, suggest
+from .yamlsrc import LMap, LNode, LScalar, LSeq, load_located
+
+
+def _name(text: str) -> str:
+    if not NAME_PATTERN.match(text):
+        raise ValueError("a name of letters, digits, '_', '.' and '-'")
+    return text
+
+
+_CHANNEL = Field(str, None, nullable=True, parse=ChannelRef.parse, doc="a channel, device/chN")
+
+TOP: Schema = {
+    "skin": Field(str, parse=_name, doc="name of the skin"),
+    "tick_s": Field(float, 0.1, min=0.001, max=10.0, doc="tick period"),
+    "plugins": Field("list", (), item=Field(str), doc="extra plugin modules (dotted names)"),
+    "devices": Field("map", item=Field("any")),
+    "loops": Field("map", item=Field("any")),
+    "safety": Field("any", None),
+    "sinks": Field("map", {}, item=Field("any")),
+    "scenario": Field("any", None),
+}
+PELTIER: Schema = {
+    "min_c": Field(float, min=BOARD_PELTIER_MIN_C, max=BOARD_PELTIER_MAX_C),
+    "max_c": Field(float, min=BOARD_PELTIER_MIN_C, max=BOARD_PELTIER_MAX_C),
+    "rate_c_s": Field(float, 0.5, min=0, min_exclusive=True, max=10, doc="setpoint slew limit"),
+}
+PUMP: Schema = {
+    "flow_ml_min": Field(float, min=0, min_exclusive=True, max=10000, doc="flow at 100 % duty"),
+    "run_duty_pct": Field(float, 100.0, min=1, max=100, doc="duty when the pump runs"),
+}
+LOOP: Schema = {
+    "actuator": Field(str, doc="the device that drives this loop"),
+    "peltier": Field("section", schema=PELTIER),
+    "pump": Field("section", schema=PUMP),
+    "controller": Field("any", doc="{kind: ..., period_s: ..., options}"),
+    "sensors": Field("section", {"tank": None}, schema={"tank": _CHANNEL}),
+    "model": Field("any", "default", doc="default model of the loop's patches"),
+    "observer": Field("any", None, doc="default observer of the loop's patches"),
+    "branches": Field("any", None),
+    "patches": Field("any", None),
+}
+PATCH_SENSORS: Schema = {
+    "pipe": Field(str, parse=ChannelRef.parse, doc="pipe temperature channel (required)"),
+    "surface": _CHANNEL,
+    "inlet": _CHANNEL,
+}
+PATCH: Schema = {
+    "name": Field(str, parse=_name),
+    "valve": Field(int, None, min=0, max=63, nullable=True, doc="in a loop's patches list: its own valve"),
+    "sensors": Field("section", schema=PATCH_SENSORS),
+    "target_c": Field(float, min=-50, max=100),
+    "weight": Field(float, 1.0, min=0, min_exclusive=True, max=1e6, doc="weight of its tracking error"),
+    "model": Field("any", None),
+    "observer": Field("any", None),
+}
+BRANCH: Schema = {
+    "name": Field(str, None, nullable=True, parse=_name),
+    "valve": Field(int, min=0, max=63),
+    "patches": Field("any"),
+}
+SAFETY: Schema = {
+    "target_min_c": Field(float, HARD_TARGET_MIN_C, min=HARD_TARGET_MIN_C, max=HARD_TARGET_MAX_C),
+    "target_max_c": Field(float, HARD_TARGET_MAX_C, min=HARD_TARGET_MIN_C, max=HARD_TARGET_MAX_C),
+    "cover_min_c": Field(float, HARD_TARGET_MIN_C, min=HARD_TRIP_MIN_C, max=HARD_TRIP_MAX_C),
+    "cover_max_c": Field(float, HARD_TARGET_MAX_C, min=HARD_TRIP_MIN_C, max=HARD_TRIP_MAX_C),
+    "trip_min_c": Field(float, HARD_TRIP_MIN_C, min=HARD_TRIP_MIN_C, max=HARD_TRIP_MAX_C),
+    "trip_max_c": Field(float, HARD_TRIP_MAX_C, min=HARD_TRIP_MIN_C, max=HARD_TRIP_MAX_C),
+    "stale_ticks": Field(int, 3, min=1, max=100),
+    "overrun_ticks": Field(int, 10, min=1, max=10000),
+}
+MODEL: Schema = {
+    "base": Field(str, "default", choices=tuple(MODEL_SETS)),
+    "heat": Field("section", {}, schema={n: Field(float, None, min=0, nullable=True) for n in PARAM_NAMES}),
+    "cool": Field("section", {}, schema={n: Field(float, None, min=0, nullable=True) for n in PARAM_NAMES}),
+}
+CONTROLLER_COMMON: Schema = {"period_s": Field(float, 1.0, min=0.001, max=3600, doc="planning period")}
+
+
+def load_layout(path: str | Path, *, plugins: Plugins | None = None) -> Layout:
+    """Read and validate the layout at ``path``.
+
+    :param plugins: the loaded plugins whose kinds the layout may use; by default the
+        built-ins, entry points and the layout's own ``plugins:`` modules are loaded.
+    :raises ConfigError: with every problem found, each located.
+    """
+    file = str(path)
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(ConfigIssue(file, 1, 1, "", f"cannot read layout: {exc.strerror or exc}")) from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(ConfigIssue(file, 1, 1, "", f"not UTF-8 text: {exc.reason}")) from None
+    return parse_layout(text, file, plugins=plugins)
+
+
+def parse_layout(text: str, file: str = "<layout>", *, plugins: Plugins | None = None) -> Layout:
+    """Validate layout ``text`` (see :func:`load_layout`); ``file`` names it in messages."""
+    root = load_located(text, file)
+    v = Validator(file)
+    if not isinstance(root, LMap):
+        got = "an empty file" if root is None else "a list" if isinstance(root, LSeq) else "a single value"
+        raise ConfigError(ConfigIssue(file, 1, 1, "", f"a layout is a mapping of keys (got {got}; "
+                                                      "expected skin, devices, loops, ...)"))
+    top = v.section(root, TOP, "")
+    if top is None or v.issues and top.get("devices") is None:
+        raise ConfigError(v.issues)
+    if plugins is None:
+        plugins = _load_layout_plugins(top.get("plugins") or (), v)
+        if plugins is None:
+            raise ConfigError(v.issues)
+    return _LayoutReader(v, root, top, plugins).read()
+
+
+def _load_layout_plugins(modules: tuple[str, ...], v: Validator) -> Plugins | None:
+    try:
+        return load_plugins(tuple(m for m in modules if m))
+    except PluginError as exc:
+        where = "plugins"
+        for i, m in enumerate(modules):
+            if m and f"'{m}'" in str(exc):
+                where = f"plugins[{i}]"
+        v.error(v.mark_of(where), where, str(exc))
+        return None
+
+
+class _LayoutReader:
+    """Reads the sections of one layout, then checks references between them."""
+
+    def __init__(self, v: Validator, root: LMap, top: dict[str, Any], plugins: Plugins) -> None:
+        self.v = v
+        self.root = root
+        self.top = top
+        self.registry = plugins.registry
+        self.plugin_modules = tuple(m for m in (top.get("plugins") or ()) if m)
+
+    def node(self, *keys: str | int) -> LNode | None:
+        cur: LNode | None = self.root
+        for k in keys:
+            if isinstance(k, int):
+                cur = cur.items[k] if isinstance(cur, LSeq) and k < len(cur.items) else None
+            else:
+                cur = cur.items.get(k) if isinstance(cur, LMap) else None
+            if cur is None:
+                return None
+        return cur
+
+    def read(self) -> Layout:
+        v = self.v
+        safety_raw = v.section(self.node("safety"), SAFETY, "safety") or {}
+        safety = SafetySpec(**{k: val for k, val in safety_raw.items() if val is not None})
+        self._check_safety(safety)
+        devices = self._devices()
+        loops = self._loops(devices, safety)
+        sinks = self._sinks()
+        layout = Layout(self.top.get("skin") or "", self.top.get("tick_s") or 0.1, self.plugin_modules,
+                        frozen_map(devices), frozen_map(loops), safety, frozen_map(sinks), Scenario(),
+                        v.file)
+        if self.node("scenario") is not None:
+            scenario = read_scenario(self.node("scenario"), v, "scenario", {p.name: p for p in layout.patches()},
+                                     devices, (safety.target_min_c, safety.target_max_c), v.file)
+            layout = Layout(layout.skin, layout.tick_s, layout.plugins, layout.devices, layout.loops,
+                            layout.safety, layout.sinks, scenario, layout.source)
+        if not v.issues:
+            self._check_devices(layout)
+        if v.issues:
+            raise ConfigError(v.issues)
+        return layout
+
+    # --- sections -----------------------------------------------------------------
+
+    def _kind_section(self, node: LNode | None, category: str, path: str,
+                      common: Schema | None = None) -> tuple[Kind, dict[str, Any]] | None:
+        v = self.v
+        if not isinstance(node, LMap):
+            if node is not None:
+                v.error(node.mark, path, f"must be a mapping with a 'kind' (got {'a list' if isinstance(node, LSeq) else repr(getattr(node, 'raw', ''))}; "
+                                         f"expected {{kind: {'|'.join(self.registry.names(category)) or '...'}, ...}})")
+            return None
+        kind_node = node.items.get("kind")
+        known = self.registry.names(category)
+        if not isinstance(kind_node, LScalar) or not isinstance(kind_node.value, str):
+            v.error(node.mark if kind_node is None else kind_node.mark, f"{path}.kind",
+                    f"missing or not a name (expected one of: {', '.join(known) or 'none registered'})")
+            return None
+        name = kind_node.value
+        if name not in known:
+            hint = suggest(name, known)
+            v.error(kind_node.mark, f"{path}.kind",
+                    f"unknown {category} kind '{name}'{' (' + hint + ')' if hint else ''} "
+                    f"(expected one of: {', '.join(known) or 'none registered'}; a plugin kind needs its "
+                    "plugin installed or listed under 'plugins:')")
+            return None
+        kind = self.registry.get(category, name)
+        schema = dict(kind.schema)
+        for key in common or {}:
+            schema[key] = common[key]  # type: ignore[index]
+        schema["kind"] = Field(str)
+        options = v.section(node, schema, path)
+        if options is None:
+            return None
+        options.pop("kind", None)
+        return kind, options
+
+    def _devices(self) -> dict[str, DeviceSpec]:
+        out: dict[str, DeviceSpec] = {}
+        for name, node in self._named_items("devices", required=True):
+            got = self._kind_section(node, "device", f"devices.{name}")
+            if got is not None:
+                out[name] = DeviceSpec(name, got[0].name, frozen_map(got[1]))
+        return out
+
+    def _sinks(self) -> dict[str, SinkSpec]:
+        out: dict[str, SinkSpec] = {}
+        for name, node in self._named_items("sinks", required=False):
+            got = self._kind_section(node, "sink", f"sinks.{name}")
+            if got is not None:
+                out[name] = SinkSpec(name, got[0].name, frozen_map(got[1]))
+        return out
+
+    def _named_items(self, section: str, *, required: bool) -> list[tuple[str, LNode]]:
+        node = self.node(section)
+        if not isinstance(node, LMap):
+            if required and not any(i.path == section for i in self.v.issues):
+                self.v.error(node.mark if node else self.root.mark, section,
+                             f"missing or empty (expected a mapping of {section} by name)")
+            return []
+        items = []
+        for name, child in node.items.items():
+            if not NAME_PATTERN.match(name):
+                self.v.error(node.key_mark(name), f"{section}.{name}",
+                             "bad name (expected letters, digits, '_', '.' and '-')")
+                continue
+            items.append((name, child))
+        if required and not items and not self.v.issues:
+            self.v.error(node.mark, section, f"empty (expected at least one of {section})")
+        return items
+
+    def _loops(self, devices: dict[str, DeviceSpec], safety: SafetySpec) -> dict[str, LoopSpec]:
+        out: dict[str, LoopSpec] = {}
+        patch_seen: dict[str, str] = {}
+        channel_seen: dict[ChannelRef, str] = {}
+        for name, node in self._named_items("loops", required=True):
+            loop = self._loop(name, node, devices, safety, patch_seen, channel_seen)
+            if loop is not None:
+                out[name] = loop
+        return out
+
+    def _loop(self, name: str, node: LNode, devices: dict[str, DeviceSpec], safety: SafetySpec,
+              patch_seen: dict[str, str], channel_seen: dict[ChannelRef, str]) -> LoopSpec | None:
+        v, path = self.v, f"loops.{name}"
+        raw = v.section(node, LOOP, path)
+        if raw is None:
+            return None
+        controller = self._kind_section(self.node("loops", name, "controller"), "controller",
+                                        f"{path}.controller", CONTROLLER_COMMON)
+        actuator = raw.get("actuator")
+        if actuator is not None:
+            self._check_device_ref(f"{path}.actuator", actuator, devices, "actuator")
+        peltier = raw.get("peltier") or {}
+        if peltier.get("min_c") is not None and peltier.get("max_c") is not None and peltier["min_c"] >= peltier["max_c"]:
+            v.error(v.mark_of(f"{path}.peltier.max_c"), f"{path}.peltier.max_c",
+                    f"must exceed min_c (got min_c {peltier['min_c']:g}, max_c {peltier['max_c']:g})")
+        tank = (raw.get("sensors") or {}).get("tank")
+        if tank is not None:
+            self._check_channel(f"{path}.sensors.tank", tank, devices, f"tank of loop '{name}'", channel_seen)
+        default_model = self._model(self.node("loops", name, "model"), f"{path}.model", "default")
+        default_observer = self._observer(self.node("loops", name, "observer"), f"{path}.observer")
+        branches = self._branches(name, path, devices, safety, default_model, default_observer,
+                                  patch_seen, channel_seen)
+        pump = raw.get("pump") or {}
+        needed = (actuator, peltier.get("min_c"), peltier.get("max_c"), pump.get("flow_ml_min"))
+        if branches is None or controller is None or None in needed:
+            return None
+        specs, patches = branches
+        return LoopSpec(name, actuator, PeltierSpec(peltier["min_c"], peltier["max_c"], peltier["rate_c_s"]),
+                        PumpSpec(pump["flow_ml_min"], pump["run_duty_pct"]),
+                        ControllerSpec(controller[0].name, controller[1].pop("period_s"), frozen_map(controller[1])),
+                        tank, tuple(specs), tuple(patches))
+
+    def _branches(self, loop: str, path: str, devices: dict[str, DeviceSpec], safety: SafetySpec,
+                  default_model: ThermalModel | None, default_observer: KindSpec | None,
+                  patch_seen: dict[str, str], channel_seen: dict[ChannelRef, str]
+                  ) -> tuple[list[BranchSpec], list[PatchSpec]] | None:
+        v = self.v
+        branches_node = self.node("loops", loop, "branches")
+        patches_node = self.node("loops", loop, "patches")
+        if (branches_node is None) == (patches_node is None):
+            where = branches_node or patches_node
+            v.error(where.mark if where else self.node("loops", loop).mark, f"{path}.branches",
+                    "give either 'branches' (each a valve and patches in series) or 'patches' "
+                    "(each patch with its own valve), not both" if where else
+                    "missing (expected 'branches' or 'patches')")
+            return None
+        groups: list[tuple[str, int | None, str, list[LNode], bool]] = []
+        if branches_node is not None:
+            if not isinstance(branches_node, LSeq) or not branches_node.items:
+                v.error(branches_node.mark, f"{path}.branches", "must be a non-empty list of branches")
+                return None
+            for i, b_node in enumerate(branches_node.items):
+                b_path = f"{path}.branches[{i}]"
+                b = v.section(b_node, BRANCH, b_path)
+                if b is None:
+                    continue
+                p_node = b_node.items.get("patches") if isinstance(b_node, LMap) else None
+                if not isinstance(p_node, LSeq) or not p_node.items:
+                    if p_node is not None:
+                        v.error(p_node.mark, f"{b_path}.patches", "must be a non-empty list of patches")
+                    continue
+                groups.append((b.get("name") or f"b{i}", b.get("valve"), f"{b_path}.patches", p_node.items, False))
+        else:
+            if not isinstance(patches_node, LSeq) or not patches_node.items:
+                v.error(patches_node.mark, f"{path}.patches", "must be a non-empty list of patches")
+                return None
+            for i, p_node in enumerate(patches_node.items):
+                groups.append(("", None, f"{path}.patches", [p_node], True))
+        specs: list[BranchSpec] = []
+        patches: list[PatchSpec] = []
+        valve_seen: dict[int, str] = {}
+        for b_index, (b_name, b_valve, p_path, p_nodes, own_valve) in enumerate(groups):
+            names: list[str] = []
+            for position, p_node in enumerate(p_nodes):
+                i = b_index if own_valve else position
+                one = self._patch(p_node, f"{p_path}[{i}]", loop, len(patches), b_index, position,
+                                  b_valve, own_valve, devices, safety, default_model, default_observer,
+                                  patch_seen, channel_seen)
+                if one is not None:
+                    patches.append(one)
+                    names.append(one.name)
+                    b_valve = one.valve
+            if b_valve is None or not names:
+                continue
+            where = f"{p_path}[{b_index}].valve" if own_valve else f"{p_path[:-len('.patches')]}.valve"
+            if b_valve in valve_seen:
+                v.error(v.mark_of(where), where, f"valve {b_valve} is already used by {valve_seen[b_valve]}")
+            valve_seen[b_valve] = f"branch '{names[0] if own_valve else b_name}'"
+            specs.append(BranchSpec(names[0] if own_valve else b_name, b_valve, tuple(names)))
+        if len(specs) != len(groups):
+            return None
+        return specs, patches
+
+    def _patch(self, node: LNode, path: str, loop: str, index: int, branch: int, position: int,
+               branch_valve: int | None, own_valve: bool, devices: dict[str, DeviceSpec], safety: SafetySpec,
+               default_model: ThermalModel | None, default_observer: KindSpec | None,
+               patch_seen: dict[str, str], channel_seen: dict[ChannelRef, str]) -> PatchSpec | None:
+        v = self.v
+        raw = v.section(node, PATCH, path)
+        if raw is None:
+            return None
+        name = raw.get("name")
+        if name is not None:
+            if name in patch_seen:
+                v.error(v.mark_of(f"{path}.name"), f"{path}.name", f"patch '{name}' is already declared at {patch_seen[name]}")
+            patch_seen[name] = path
+        valve = raw.get("valve")
+        if own_valve and valve is None and "valve" not in getattr(node, "items", {}):
+            v.error(getattr(node, "mark", None), f"{path}.valve",
+                    "missing (expected the patch's valve index; or declare 'branches')")
+        if not own_valve and valve is not None:
+            v.error(v.mark_of(f"{path}.valve"), f"{path}.valve",
+                    "a patch in a branch uses its branch's valve (remove it here)")
+        target = raw.get("target_c")
+        if target is not None and not safety.target_min_c <= target <= safety.target_max_c:
+            v.error(v.mark_of(f"{path}.target_c"), f"{path}.target_c",
+                    f"outside the safety limits (got {target:g}; expected {safety.target_min_c:g}.."
+                    f"{safety.target_max_c:g} degC)")
+            target = None
+        sensors = raw.get("sensors") or {}
+        label = f"patch '{name}'"
+        for role in ("pipe", "surface", "inlet"):
+            ref = sensors.get(role)
+            if ref is not None:
+                self._check_channel(f"{path}.sensors.{role}", ref, devices, f"{role} of {label}", channel_seen)
+        model_node = node.items.get("model") if isinstance(node, LMap) else None
+        model = self._model(model_node, f"{path}.model", None) if model_node is not None else default_model
+        observer_node = node.items.get("observer") if isinstance(node, LMap) else None
+        observer = self._observer(observer_node, f"{path}.observer") if observer_node is not None else default_observer
+        if None in (name, target, sensors.get("pipe"), model) or (own_valve and valve is None):
+            return None
+        return PatchSpec(name, loop, index, branch, position, valve if own_valve else branch_valve,
+                         sensors["pipe"], sensors.get("surface"), sensors.get("inlet"), target,
+                         raw["weight"], model, observer)
+
+    def _model(self, node: LNode | None, path: str, default: str | None) -> ThermalModel | None:
+        v = self.v
+        if node is None:
+            return MODEL_SETS[default] if default else None
+        if isinstance(node, LScalar) and isinstance(node.value, str):
+            if node.value not in MODEL_SETS:
+                hint = suggest(node.value, list(MODEL_SETS))
+                v.error(node.mark, path, f"unknown model set '{node.value}'{' (' + hint + ')' if hint else ''} "
+                                         f"(expected one of: {', '.join(MODEL_SETS)}, or a mapping)")
+                return None
+            return MODEL_SETS[node.value]
+        raw = v.section(node, MODEL, path, what="model mapping (base, heat, cool)")
+        if raw is None or raw.get("base") is None:
+            return None
+        heat = {k: x for k, x in (raw.get("heat") or {}).items() if x is not None}
+        cool = {k: x for k, x in (raw.get("cool") or {}).items() if x is not None}
+        return build_model(raw["base"], heat, cool)
+
+    def _observer(self, node: LNode | None, path: str) -> KindSpec | None:
+        if node is None or (isinstance(node, LScalar) and node.value is None):
+            return None
+        got = self._kind_section(node, "observer", path)
+        return KindSpec(got[0].name, frozen_map(got[1])) if got else None
+
+    # --- references ---------------------------------------------------------------
+
+    def _check_device_ref(self, path: str, name: str, devices: dict[str, DeviceSpec], role: str) -> bool:
+        v = self.v
+        if name not in devices:
+            if self.node("devices", name) is None:  # not merely a device with its own errors
+                hint = suggest(name, list(devices))
+                v.error(v.mark_of(path), path, f"no device named '{name}'{' (' + hint + ')' if hint else ''} "
+                                               f"(expected one of: {', '.join(devices) or 'none'})")
+            return False
+        kind = self.registry.get("device", devices[name].kind)
+        need = "actuator" if role == "actuator" else "sensors"
+        if need not in kind.provides:
+            v.error(v.mark_of(path), path, f"device '{name}' (kind '{kind.name}') has no {need} "
+                                           f"(it provides: {', '.join(sorted(kind.provides))})")
+            return False
+        return True
+
+    def _check_channel(self, path: str, ref: ChannelRef, devices: dict[str, DeviceSpec], what: str,
+                       seen: dict[ChannelRef, str]) -> None:
+        if not self._check_device_ref(path, ref.device, devices, "sensor"):
+            return
+        kind = self.registry.get("device", devices[ref.device].kind)
+        if ref.channel >= kind.channels:
+            self.v.error(self.v.mark_of(path), path, f"device '{ref.device}' (kind '{kind.name}') has no channel "
+                                                     f"{ref.channel} (got ch{ref.channel}; expected ch0..ch{kind.channels - 1})")
+            return
+        if ref in seen:
+            self.v.error(self.v.mark_of(path), path, f"channel {ref} is already the {seen[ref]}")
+            return
+        seen[ref] = what
+
+    def _check_safety(self, s: SafetySpec) -> None:
+        pairs = [("target_min_c", "target_max_c"), ("cover_min_c", "cover_max_c"), ("trip_min_c", "trip_max_c"),
+                 ("trip_min_c", "cover_min_c"), ("cover_max_c", "trip_max_c")]
+        for low, high in pairs:
+            if getattr(s, low) >= getattr(s, high):
+                path = f"safety.{high}"
+                self.v.error(self.v.mark_of(path) or self.v.mark_of("safety"), path,
+                             f"must exceed {low} (got {low} {getattr(s, low):g}, {high} {getattr(s, high):g})")
+
+    def _check_devices(self, layout: Layout) -> None:
+        v = self.v
+        actuated: dict[str, str] = {}
+        for loop in layout.loops.values():
+            path = f"loops.{loop.name}.actuator"
+            if loop.actuator in actuated:
+                v.error(v.mark_of(path), path, f"device '{loop.actuator}' already drives loop "
+                                               f"'{actuated[loop.actuator]}' (a board drives one loop)")
+            actuated[loop.actuator] = loop.name
+            kind = self.registry.get("device", layout.devices[loop.actuator].kind)
+            for b_index, branch in enumerate(loop.branches):
+                if branch.valve >= kind.valves:
+                    first = loop.patches[[p.name for p in loop.patches].index(branch.patches[0])]
+                    where = self._valve_path(loop, b_index, first)
+                    v.error(v.mark_of(where), where, f"device '{loop.actuator}' (kind '{kind.name}') has no valve "
+                                                     f"{branch.valve} (expected 0..{kind.valves - 1})")
+        for name, spec in layout.devices.items():
+            kind = self.registry.get("device", spec.kind)
+            if kind.check is None:
+                continue
+            try:
+                problems = kind.check(layout, name)
+            except Exception as exc:  # a plugin's check must not crash `skinframe check`
+                v.error(v.mark_of(f"devices.{name}"), f"devices.{name}",
+                        f"plugin '{kind.plugin}' (kind '{kind.name}'): layout check failed: {exc}")
+                continue
+            for where, message in problems:
+                v.error(v.mark_of(where) or v.mark_of(f"devices.{name}"), where, message)
+
+    def _valve_path(self, loop: LoopSpec, branch: int, first: PatchSpec) -> str:
+        if self.node("loops", loop.name, "branches") is not None:
+            return f"loops.{loop.name}.branches[{branch}].valve"
+        return f"loops.{loop.name}.patches[{branch}].valve"
+
+
+def summarize(layout: Layout) -> str:
+    """A one-screen summary of a valid layout, as ``skinframe check`` prints it."""
+    lines = [f"skin '{layout.skin}' from {layout.source}: tick {layout.tick_s:g} s, "
+             f"{len(layout.devices)} device(s), {len(layout.loops)} loop(s), "
+             f"{sum(len(l.patches) for l in layout.loops.values())} patch(es)"]
+    for d in layout.devices.values():
+        opts = ", ".join(f"{k}={val}" for k, val in d.options.items() if val is not None)
+        lines.append(f"  device {d.name}: {d.kind}" + (f" ({opts})" if opts else ""))
+    for loop in layout.loops.values():
+        lines.append(f"  loop {loop.name}: actuator {loop.actuator}, controller {loop.controller.kind} "
+                     f"every {loop.controller.period_s:g} s, Peltier {loop.peltier.min_c:g}..{loop.peltier.max_c:g} degC, "
+                     f"pump {loop.pump.flow_ml_min:g} mL/min" + (f", tank {loop.tank}" if loop.tank else ""))
+        for b in loop.branches:
+            lines.append(f"    branch {b.name} (valve {b.valve}):")
+            for pname in b.patches:
+                p = next(x for x in loop.patches if x.name == pname)
+                sens = ", ".join(f"{role} {ref}" for role, ref in p.sensor_refs())
+                obs = f", observer {p.observer.kind}" if p.observer else ""
+                lines.append(f"      {p.name}: target {p.target_c:g} degC, model {p.model.name}, {sens}{obs}")
+    s = layout.safety
+    lines.append(f"  safety: targets {s.target_min_c:g}..{s.target_max_c:g}, covers {s.cover_min_c:g}.."
+                 f"{s.cover_max_c:g}, trip outside {s.trip_min_c:g}..{s.trip_max_c:g} degC, "
+                 f"stale after {s.stale_ticks} ticks")
+    if layout.sinks:
+        lines.append("  sinks: " + ", ".join(f"{k} ({x.kind})" for k, x in layout.sinks.items()))
+    sc = layout.scenario
+    if sc.touches or sc.faults or sc.targets:
+        lines.append(f"  scenario: {len(sc.touches)} touch(es), {len(sc.faults)} fault(s), "
+                     f"{len(sc.targets)} target change(s)")
+    return "\n".join(lines)

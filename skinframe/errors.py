@@ -1,0 +1,87 @@
+"""The one exception hierarchy of skinframe.
+
+Every error that skinframe raises on purpose derives from :class:`SkinframeError`, so a
+program embedding skinframe can catch everything of ours with one ``except`` clause and
+let genuine bugs (``TypeError`` and friends) surface.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+class SkinframeError(Exception):
+    """Base of every error skinframe raises deliberately."""
+
+
+@dataclass(frozen=True)
+class ConfigIssue:
+    """One problem found in a layout: where it is and what is wrong.
+
+    ``line`` and ``column`` are 1-based; ``path`` is the dotted key path
+    (``loops.arm.patches[0].target_c``) or empty for a file-level problem.
+    """
+
+    file: str
+    line: int
+    column: int
+    path: str
+    message: str
+
+    def __str__(self) -> str:
+        where = f"{self.file}:{self.line}:{self.column}"
+        return f"{where}: {self.path}: {self.message}" if self.path else f"{where}: {self.message}"
+
+
+class ConfigError(SkinframeError):
+    """A layout (or scenario) file is wrong.
+
+    Raised with *every* problem found in the file at once, e.g. an unknown key, a value
+    out of range, a duplicate key, a patch naming a device that does not exist. Each
+    issue carries ``file:line:column`` and the key path.
+    """
+
+    def __init__(self, issues: list[ConfigIssue] | ConfigIssue) -> None:
+        self.issues: list[ConfigIssue] = [issues] if isinstance(issues, ConfigIssue) else list(issues)
+        super().__init__("\n".join(str(i) for i in self.issues))
+
+
+class PluginError(SkinframeError):
+    """A plugin failed to load, register or run.
+
+    Examples: an entry point whose module does not import, a misspelled hook
+    (``skinframe_regster_kinds``), two plugins registering the same kind, a controller
+    that raises during a tick. The message names the plugin, and where it applies the
+    kind and device: ``plugin 'x' (kind 'can', device 'board1'): <what failed>``.
+    """
+
+
+class BoardError(SkinframeError):
+    """A device (board, simulator, DAQ) reported or suffered a failure.
+
+    Examples: a port that cannot be opened, a frame that cannot be decoded, a board
+    reporting a fault flag.
+    """
+
+
+class BoardTimeout(BoardError):
+    """A device did not answer or report within its deadline (e.g. no status for 3 ticks)."""
+
+
+class SafetyTrip(SkinframeError):
+    """A loop was put into its safe state by the safety guard.
+
+    Not raised into the tick (the guard handles it there); raised by API calls that the
+    guard refuses, e.g. a target outside the safety limits.
+    """
+
+
+def plugin_context(plugin: str, kind: str | None = None, device: str | None = None) -> str:
+    """Format the attribution prefix used in every plugin failure message."""
+    parts = []
+    if kind:
+        parts.append(f"kind '{kind}'")
+    if device:
+        parts.append(f"device '{device}'")
+    detail = f" ({', '.join(parts)})" if parts else ""
+    return f"plugin '{plugin}'{detail}"

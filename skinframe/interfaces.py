@@ -1,0 +1,168 @@
+"""The interfaces that plugin kinds implement.
+
+A *device* is one connection (a simulated loop, a board on CAN or serial, a DAQ). Its
+class derives from :class:`Device` and from :class:`SensorSource`, :class:`LoopActuator`
+or both; the registry reads which from the class. Controllers, observers and sinks derive
+from :class:`Controller`, :class:`Observer` and :class:`Sink`.
+
+Everything here is called from the tick thread; nothing may block past the tick.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from typing import Any, Callable, Mapping
+
+from .layout import Layout, LoopSpec, PatchSpec, Scenario
+from .types import ActuatorStatus, BoardCommand, ChannelFrame, LoopCommand, LoopState, ObserverOutput
+
+
+@dataclass
+class DeviceContext:
+    """What a device is built from: its name, kind, validated options and the layout.
+
+    ``now`` returns the current time in the run's clock (seconds); the session sets it
+    before :meth:`Device.open`. Readings must be stamped in that clock.
+    """
+
+    name: str
+    kind: str
+    options: Mapping[str, Any]
+    layout: Layout
+    now: Callable[[], float] = field(default=lambda: 0.0)
+
+
+class Device(ABC):
+    """A connection to hardware or a simulation. Closing is idempotent; use as a context manager."""
+
+    def __init__(self, context: DeviceContext) -> None:
+        self.context = context
+
+    @property
+    def name(self) -> str:
+        return self.context.name
+
+    def open(self) -> None:
+        """Connect. Called once, in layout order, before the first tick."""
+
+    def close(self) -> None:
+        """Disconnect and release everything. Safe to call more than once."""
+
+    def __enter__(self) -> "Device":
+        self.open()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class SensorSource(ABC):
+    """A device that delivers temperature channels."""
+
+    @abstractmethod
+    def read(self, now: float) -> ChannelFrame:
+        """The latest value, status and timestamp of every channel; must not block."""
+
+
+class LoopActuator(ABC):
+    """A device that drives one loop: Peltier, pump, valves, and the host heartbeat."""
+
+    @abstractmethod
+    def write(self, command: BoardCommand, now: float) -> None:
+        """Send ``command`` (called every tick; send on change and as the board requires)."""
+
+    @abstractmethod
+    def heartbeat(self, now: float, running: bool) -> None:
+        """Tell the board the host is alive (every tick); ``running`` false means host safe."""
+
+    @abstractmethod
+    def status(self) -> ActuatorStatus:
+        """The actuator's latest report of itself."""
+
+
+class ScenarioTarget(ABC):
+    """A device that can play touches and faults of a scenario (the simulator)."""
+
+    @abstractmethod
+    def apply_scenario(self, scenario: Scenario) -> None:
+        """Take the touches and faults that concern this device's loop and channels."""
+
+
+@dataclass
+class ControllerContext:
+    """What a controller is built from: its loop, options, period and the safety limits."""
+
+    loop: LoopSpec
+    options: Mapping[str, Any]
+    period_s: float
+    layout: Layout
+
+
+class Controller(ABC):
+    """Plans one loop's commands. One instance per loop."""
+
+    def __init__(self, context: ControllerContext) -> None:
+        self.context = context
+
+    @abstractmethod
+    def plan(self, state: LoopState) -> LoopCommand:
+        """The command for the coming period, from the loop's state (called every ``period_s``)."""
+
+    def reset(self) -> None:
+        """Forget internal state (integrators, plans); called when a tripped loop is reset."""
+
+
+@dataclass
+class ObserverContext:
+    """What an observer is built from: its loop, the patches it watches and its options.
+
+    ``patch_index`` gives the positions of ``patches`` in the loop's patch arrays.
+    """
+
+    loop: LoopSpec
+    patches: tuple[PatchSpec, ...]
+    patch_index: tuple[int, ...]
+    options: Mapping[str, Any]
+    tick_s: float
+
+
+class Observer(ABC):
+    """Estimates contact heat flow and decides contact for a group of patches of one loop.
+
+    Patches of a loop with the same observer kind and options share one instance, so an
+    implementation works on arrays over all of them.
+    """
+
+    def __init__(self, context: ObserverContext) -> None:
+        self.context = context
+
+    @abstractmethod
+    def update(self, state: LoopState) -> ObserverOutput:
+        """Estimates for ``context.patches`` (in that order) from the loop's state."""
+
+
+@dataclass
+class SinkContext:
+    """What a sink is built from: its name, options and the layout."""
+
+    name: str
+    options: Mapping[str, Any]
+    layout: Layout
+
+
+class Sink(ABC):
+    """Receives every event (in its own thread, from a bounded queue)."""
+
+    def __init__(self, context: SinkContext) -> None:
+        self.context = context
+
+    @abstractmethod
+    def handle(self, event: Any) -> None:
+        """Store or forward one event (a contact or fault event, or an EventsLost notice)."""
+
+    def flush(self) -> None:
+        """Make everything handled so far durable."""
+
+    def close(self) -> None:
+        """Flush and release; safe to call more than once."""

@@ -1,0 +1,262 @@
+"""Typed, immutable layout objects (what :func:`skinframe.config.load_layout` returns)."""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Any, Iterator, Mapping
+
+from .models import ThermalModel
+
+NAME_PATTERN = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.\-]*$")
+CHANNEL_PATTERN = re.compile(r"^([A-Za-z0-9_][A-Za-z0-9_.\-]*)/ch(\d{1,4})$")
+
+# Hard limits (DESIGN.md section 4). A layout may narrow them, never widen them.
+HARD_TARGET_MIN_C = 15.0
+HARD_TARGET_MAX_C = 41.0
+HARD_TRIP_MIN_C = 10.0
+HARD_TRIP_MAX_C = 43.0
+BOARD_PELTIER_MIN_C = -10.0
+BOARD_PELTIER_MAX_C = 60.0
+
+
+def frozen_map(d: Mapping[str, Any] | None = None) -> Mapping[str, Any]:
+    """A read-only view of a copy of ``d``."""
+    return MappingProxyType(dict(d or {}))
+
+
+@dataclass(frozen=True)
+class ChannelRef:
+    """A sensor channel of a device, written ``device/chN`` in a layout."""
+
+    device: str
+    channel: int
+
+    @classmethod
+    def parse(cls, text: str) -> "ChannelRef":
+        m = CHANNEL_PATTERN.match(text.strip())
+        if not m:
+            raise ValueError("a channel written device/chN, e.g. board1/ch3")
+        return cls(m.group(1), int(m.group(2)))
+
+    def __str__(self) -> str:
+        return f"{self.device}/ch{self.channel}"
+
+
+@dataclass(frozen=True)
+class KindSpec:
+    """A plugin section: which kind, and its validated options."""
+
+    kind: str
+    options: Mapping[str, Any] = field(default_factory=frozen_map)
+
+
+@dataclass(frozen=True)
+class DeviceSpec:
+    """A named connection (a simulated loop, a CAN or serial board, a DAQ)."""
+
+    name: str
+    kind: str
+    options: Mapping[str, Any]
+
+
+@dataclass(frozen=True)
+class ControllerSpec:
+    """A loop's controller kind, how often it plans, and its options."""
+
+    kind: str
+    period_s: float
+    options: Mapping[str, Any]
+
+
+@dataclass(frozen=True)
+class PeltierSpec:
+    """Limits of a loop's Peltier setpoint (degC) and its slew rate (degC/s)."""
+
+    min_c: float
+    max_c: float
+    rate_c_s: float
+
+
+@dataclass(frozen=True)
+class PumpSpec:
+    """The pump: nominal flow at 100 % duty, and the duty used when it runs."""
+
+    flow_ml_min: float
+    run_duty_pct: float
+
+
+@dataclass(frozen=True)
+class PatchSpec:
+    """One patch: where it sits in its loop, its sensors, its target and its model.
+
+    ``branch`` is the index of its branch in the loop, ``position`` its place along the
+    branch in flow order (0 first), ``index`` its place in the loop's patch arrays.
+    """
+
+    name: str
+    loop: str
+    index: int
+    branch: int
+    position: int
+    valve: int
+    pipe: ChannelRef
+    surface: ChannelRef | None
+    inlet: ChannelRef | None
+    target_c: float
+    weight: float
+    model: ThermalModel
+    observer: KindSpec | None
+
+    def sensor_refs(self) -> Iterator[tuple[str, ChannelRef]]:
+        """(role, channel) for every sensor the patch has."""
+        for role in ("pipe", "surface", "inlet"):
+            ref = getattr(self, role)
+            if ref is not None:
+                yield role, ref
+
+
+@dataclass(frozen=True)
+class BranchSpec:
+    """A parallel branch of a loop: one valve, patches in series in flow order."""
+
+    name: str
+    valve: int
+    patches: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class LoopSpec:
+    """One water loop: actuator device, limits, controller, tank sensor, branches, patches."""
+
+    name: str
+    actuator: str
+    peltier: PeltierSpec
+    pump: PumpSpec
+    controller: ControllerSpec
+    tank: ChannelRef | None
+    branches: tuple[BranchSpec, ...]
+    patches: tuple[PatchSpec, ...]
+
+    def patch_names(self) -> tuple[str, ...]:
+        return tuple(p.name for p in self.patches)
+
+    def devices_used(self) -> set[str]:
+        """Every device the loop reads from or writes to."""
+        used = {self.actuator}
+        if self.tank is not None:
+            used.add(self.tank.device)
+        for patch in self.patches:
+            used.update(ref.device for _, ref in patch.sensor_refs())
+        return used
+
+
+@dataclass(frozen=True)
+class SafetySpec:
+    """Safety limits (degC). Layouts may only narrow the hard limits of DESIGN.md section 4.
+
+    Targets must lie in ``target_min_c..target_max_c``. Above ``cover_max_c`` (below
+    ``cover_min_c``) the guard stops the Peltier from heating (cooling) the loop further.
+    A cover or pipe reading above ``trip_max_c`` or below ``trip_min_c`` trips the loop.
+    ``stale_ticks``: a reading older than this many ticks is a sensor fault.
+    ``overrun_ticks``: this many deadline overruns in a row trip every loop.
+    """
+
+    target_min_c: float = HARD_TARGET_MIN_C
+    target_max_c: float = HARD_TARGET_MAX_C
+    cover_min_c: float = HARD_TARGET_MIN_C
+    cover_max_c: float = HARD_TARGET_MAX_C
+    trip_min_c: float = HARD_TRIP_MIN_C
+    trip_max_c: float = HARD_TRIP_MAX_C
+    stale_ticks: int = 3
+    overrun_ticks: int = 10
+
+
+@dataclass(frozen=True)
+class SinkSpec:
+    """A named event sink of some kind, with its options."""
+
+    name: str
+    kind: str
+    options: Mapping[str, Any]
+
+
+@dataclass(frozen=True)
+class Touch:
+    """A simulated contact: which patch, when, how long, how warm and how firm.
+
+    ``resistance_k_w`` is the skin-to-cover contact resistance at full contact; the
+    contact ramps in and out over ``ramp_s``.
+    """
+
+    patch: str
+    onset_s: float
+    duration_s: float
+    skin_c: float
+    resistance_k_w: float
+    ramp_s: float
+    label: str
+
+
+@dataclass(frozen=True)
+class FaultInjection:
+    """A sensor fault to inject: ``open``, ``short``, ``out_of_range``, ``stuck`` or ``dropout``."""
+
+    device: str
+    channel: int
+    kind: str
+    at_s: float
+    duration_s: float | None
+
+
+@dataclass(frozen=True)
+class TargetChange:
+    """At ``at_s``, set the target of every patch matching the glob ``patch``."""
+
+    at_s: float
+    patch: str
+    target_c: float
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A script for a run: touches and sensor faults (for simulated devices), target changes."""
+
+    touches: tuple[Touch, ...] = ()
+    faults: tuple[FaultInjection, ...] = ()
+    targets: tuple[TargetChange, ...] = ()
+    source: str = ""
+
+
+@dataclass(frozen=True)
+class Layout:
+    """A validated skin layout."""
+
+    skin: str
+    tick_s: float
+    plugins: tuple[str, ...]
+    devices: Mapping[str, DeviceSpec]
+    loops: Mapping[str, LoopSpec]
+    safety: SafetySpec
+    sinks: Mapping[str, SinkSpec]
+    scenario: Scenario
+    source: str
+
+    def patches(self) -> Iterator[PatchSpec]:
+        """Every patch of every loop, loop by loop in layout order."""
+        for loop in self.loops.values():
+            yield from loop.patches
+
+    def patch(self, name: str) -> PatchSpec:
+        for p in self.patches():
+            if p.name == name:
+                return p
+        raise KeyError(name)
+
+    def loop_of_actuator(self, device: str) -> LoopSpec | None:
+        """The loop that ``device`` actuates, if any."""
+        for loop in self.loops.values():
+            if loop.actuator == device:
+                return loop
+        return None

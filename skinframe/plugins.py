@@ -1,0 +1,144 @@
+"""The plugin manager: built-ins by dotted name, entry points, modules named in a layout.
+
+Order of loading: built-in plugins (:data:`BUILTIN_PLUGINS`), then third-party plugins
+from the entry-point group ``skinframe`` (unless the environment variable
+:data:`DISABLE_AUTOLOAD_ENV` is set, as the tests do), then modules listed under
+``plugins:`` in the layout. After loading, ``check_pending()`` makes a misspelled hook
+fail at start, then every plugin registers its kinds.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.metadata
+import os
+import traceback
+from dataclasses import dataclass, field
+from types import ModuleType
+from typing import Any, Iterable
+
+import pluggy
+
+from . import __version__, hookspecs
+from .errors import PluginError
+from .registry import KindRegistry
+
+BUILTIN_PLUGINS: tuple[str, ...] = (
+    "skinframe_plugins.sim",
+    "skinframe_plugins.bangbang",
+    "skinframe_plugins.jsonl",
+)
+ENTRY_POINT_GROUP = "skinframe"
+DISABLE_AUTOLOAD_ENV = "SKINFRAME_DISABLE_PLUGIN_AUTOLOAD"
+
+
+@dataclass(frozen=True)
+class PluginInfo:
+    """Where a loaded plugin came from: ``builtin``, ``entry point <dist>`` or ``layout``."""
+
+    name: str
+    source: str
+    version: str
+
+
+@dataclass
+class Plugins:
+    """The loaded plugins: pluggy's manager, the registry of kinds, and their origins."""
+
+    pm: pluggy.PluginManager
+    registry: KindRegistry
+    info: dict[str, PluginInfo] = field(default_factory=dict)
+
+    def name_of(self, plugin: object) -> str:
+        return self.pm.get_name(plugin) or repr(plugin)
+
+
+def new_manager() -> pluggy.PluginManager:
+    """A plugin manager with skinframe's hook specifications."""
+    pm = pluggy.PluginManager(hookspecs.PROJECT)
+    pm.add_hookspecs(hookspecs)
+    return pm
+
+
+def _import(dotted: str, what: str) -> ModuleType:
+    try:
+        return importlib.import_module(dotted)
+    except Exception as exc:  # a plugin's import error must name the plugin
+        last = traceback.extract_tb(exc.__traceback__)[-1] if exc.__traceback__ else None
+        where = f" at {last.filename}:{last.lineno}" if last else ""
+        raise PluginError(f"plugin '{dotted}' ({what}): import failed: {type(exc).__name__}: {exc}{where}") from exc
+
+
+def _register(plugins: Plugins, obj: object, info: PluginInfo) -> None:
+    if plugins.pm.has_plugin(info.name) or plugins.pm.is_registered(obj):
+        return
+    try:
+        plugins.pm.register(obj, name=info.name)
+    except pluggy.PluginValidationError as exc:
+        raise PluginError(f"plugin '{info.name}' ({info.source}): {exc}") from exc
+    except ValueError as exc:
+        raise PluginError(f"plugin '{info.name}' ({info.source}): {exc}") from exc
+    plugins.info[info.name] = info
+
+
+def autoload_enabled() -> bool:
+    """False when :data:`DISABLE_AUTOLOAD_ENV` is set to anything but empty or ``0``."""
+    return os.environ.get(DISABLE_AUTOLOAD_ENV, "") in ("", "0")
+
+
+def load_plugins(layout_modules: Iterable[str] = (), *, extra: Iterable[tuple[str, object]] = (),
+                 autoload: bool | None = None) -> Plugins:
+    """Load every plugin and let each register its kinds.
+
+    :param layout_modules: dotted module names from a layout's ``plugins:`` list.
+    :param extra: ``(name, object)`` plugins given directly by a program (or a test).
+    :param autoload: load entry points; default: unless :data:`DISABLE_AUTOLOAD_ENV` is set.
+    :raises PluginError: naming the plugin that failed to import, validate or register.
+    """
+    plugins = Plugins(new_manager(), KindRegistry())
+    for dotted in BUILTIN_PLUGINS:
+        _register(plugins, _import(dotted, "builtin"), PluginInfo(dotted, "builtin", __version__))
+    if autoload_enabled() if autoload is None else autoload:
+        for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP):
+            dist = ep.dist.name if ep.dist else "?"
+            version = ep.dist.version if ep.dist else ""
+            try:
+                obj = ep.load()
+            except Exception as exc:
+                raise PluginError(f"plugin '{ep.name}' (entry point {ep.value} of {dist}): load failed: "
+                                  f"{type(exc).__name__}: {exc}") from exc
+            _register(plugins, obj, PluginInfo(ep.name, f"entry point of {dist}", version))
+    for dotted in layout_modules:
+        _register(plugins, _import(dotted, "named in the layout"), PluginInfo(dotted, "layout", _version_of(dotted)))
+    for name, obj in extra:
+        _register(plugins, obj, PluginInfo(name, "api", ""))
+    try:
+        plugins.pm.check_pending()
+    except pluggy.PluginValidationError as exc:
+        name = plugins.name_of(exc.plugin)
+        raise PluginError(f"plugin '{name}': {exc} (a misspelled hook? every hook is named skinframe_*)") from exc
+    _register_kinds(plugins)
+    return plugins
+
+
+def _register_kinds(plugins: Plugins) -> None:
+    for impl in plugins.pm.hook.skinframe_register_kinds.get_hookimpls():
+        info = plugins.info.get(impl.plugin_name, PluginInfo(impl.plugin_name, "?", ""))
+        plugins.registry.set_origin(info.name, info.version)
+        try:
+            impl.function(registry=plugins.registry)
+        except PluginError:
+            raise
+        except Exception as exc:
+            raise PluginError(f"plugin '{info.name}': skinframe_register_kinds failed: "
+                              f"{type(exc).__name__}: {exc}") from exc
+    plugins.registry.set_origin("<api>", "")
+
+
+def _version_of(dotted: str) -> str:
+    top = dotted.split(".")[0]
+    try:
+        return importlib.metadata.version(top)
+    except importlib.metadata.PackageNotFoundError:
+        module: Any = importlib.import_module(dotted)
+        return str(getattr(module, "__version__", ""))

@@ -1,0 +1,178 @@
+"""The safety guard: limits and trips that no plugin can turn off.
+
+Every tick, for every loop, the guard checks the readings (sensor status, staleness,
+temperatures against the trip limits, the board's own fault flags) and then the
+controller's command (setpoint within the Peltier range and slew limit, no further
+heating above ``cover_max_c`` nor cooling below ``cover_min_c``, duties within 0..1 and
+0..100 %). A trip latches the loop in its safe state (Peltier disabled, pump off, valves
+closed) with a fault event naming the reason, until :meth:`SafetyGuard.reset` re-checks
+the readings and clears it. Other loops go on.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .bus import FaultEvent
+from .errors import SafetyTrip
+from .layout import Layout, LoopSpec, PatchSpec
+from .types import ActuatorStatus, ChannelStatus, LoopCommand, describe_fault_flags
+from .wiring import LoopReadings, LoopWiring
+
+CLEAR_GRACE_S = 1.0
+"""After a reset, how long the board may take to clear its fault flags."""
+STATUS_WORDS = {int(s): s.name.lower().replace("_", " ") for s in ChannelStatus}
+
+
+@dataclass
+class LoopTrip:
+    """A latched trip: when, who noticed, why."""
+
+    t: float
+    source: str
+    reason: str
+
+
+class SafetyGuard:
+    """Checks readings and commands of every loop; holds the latched trips."""
+
+    def __init__(self, layout: Layout) -> None:
+        self.layout = layout
+        self.limits = layout.safety
+        self.stale_after_s = layout.safety.stale_ticks * layout.tick_s + 1e-6
+        self.trips: dict[str, LoopTrip] = {}
+        self.events: list[FaultEvent] = []
+        self.clearing: dict[str, float] = {}  # loop -> until when board fault flags may still show
+        self._last_setpoint: dict[str, float] = {}
+
+    # --- trips ----------------------------------------------------------------------
+
+    def is_tripped(self, loop: str) -> bool:
+        return loop in self.trips
+
+    def trip(self, loop: str, t: float, source: str, reason: str) -> None:
+        """Latch ``loop`` in its safe state; the first trip of a latch emits a fault event."""
+        if loop in self.trips:
+            return
+        self.trips[loop] = LoopTrip(t, source, reason)
+        self.clearing.pop(loop, None)
+        patches = self.layout.loops[loop].patch_names()
+        self.events.append(FaultEvent(t, source, reason, loop, patches, latched=True))
+
+    def trip_all(self, t: float, source: str, reason: str) -> None:
+        for name in self.layout.loops:
+            self.trip(name, t, source, reason)
+
+    def reset(self, loop: str, readings: LoopReadings | None, wiring: LoopWiring | None, t: float) -> None:
+        """Clear a latched trip if the readings are healthy now; raises :class:`SafetyTrip` if not."""
+        if loop not in self.trips:
+            return
+        if readings is not None and wiring is not None:
+            problem = self._reading_problem(self.layout.loops[loop], readings, wiring)
+            if problem:
+                raise SafetyTrip(f"loop '{loop}' cannot be reset: {problem}")
+        del self.trips[loop]
+        self.clearing[loop] = t + CLEAR_GRACE_S
+        self._last_setpoint.pop(loop, None)
+        self.events.append(FaultEvent(t, "safety", "trip cleared by reset", loop,
+                                      self.layout.loops[loop].patch_names(), latched=False))
+
+    def check_target(self, patch: PatchSpec, target_c: float) -> None:
+        """Raise :class:`SafetyTrip` if ``target_c`` is outside the layout's target limits."""
+        low, high = self.limits.target_min_c, self.limits.target_max_c
+        if not (math.isfinite(target_c) and low <= target_c <= high):
+            raise SafetyTrip(f"target {target_c:g} degC for patch '{patch.name}' is outside the safety "
+                             f"limits {low:g}..{high:g} degC")
+
+    # --- readings -------------------------------------------------------------------
+
+    def check_readings(self, loop: LoopSpec, readings: LoopReadings, wiring: LoopWiring,
+                       status: ActuatorStatus | None, t: float) -> None:
+        """Trip ``loop`` on a faulted, stale or out-of-limit reading or a board fault."""
+        if loop.name in self.trips:
+            return
+        problem = self._reading_problem(loop, readings, wiring)
+        if problem is None and status is not None:
+            if status.fault_flags and t > self.clearing.get(loop.name, -math.inf):
+                problem = f"board '{loop.actuator}' reports: {describe_fault_flags(status.fault_flags)}"
+            elif t - status.stamp > self.stale_after_s:
+                problem = f"board '{loop.actuator}' silent for {t - status.stamp:.2f} s"
+        if problem:
+            self.trip(loop.name, t, "safety", problem)
+
+    def _reading_problem(self, loop: LoopSpec, readings: LoopReadings, wiring: LoopWiring) -> str | None:
+        lim = self.limits
+        for role, r in [*readings.roles.items(), ("tank", readings.tank)]:
+            bad = r.has & ((r.status != ChannelStatus.OK) | (r.age_s > self.stale_after_s))
+            if bad.any():
+                j = int(np.flatnonzero(bad)[0])
+                what = self._what(loop, role, j, wiring)
+                if r.status[j] != ChannelStatus.OK:
+                    return f"{what}: {STATUS_WORDS.get(int(r.status[j]), f'status {int(r.status[j])}')}"
+                return f"{what}: stale (no sample for {r.age_s[j]:.2f} s)"
+        for role in ("pipe", "surface"):
+            r = readings.roles[role]
+            if not r.has.any():
+                continue
+            hot = r.has & (r.value > lim.trip_max_c)
+            cold = r.has & (r.value < lim.trip_min_c)
+            for mask, word, limit in ((hot, "above", lim.trip_max_c), (cold, "below", lim.trip_min_c)):
+                if mask.any():
+                    j = int(np.flatnonzero(mask)[0])
+                    return (f"{self._what(loop, role, j, wiring)} reads {r.value[j]:.2f} degC, {word} the trip "
+                            f"limit {limit:g} degC")
+        return None
+
+    @staticmethod
+    def _what(loop: LoopSpec, role: str, j: int, wiring: LoopWiring) -> str:
+        if role == "tank":
+            return f"tank sensor {loop.tank} of loop '{loop.name}'"
+        return f"{role} sensor {wiring.refs[role][j]} of patch '{loop.patches[j].name}'"
+
+    # --- commands -------------------------------------------------------------------
+
+    def guard_command(self, loop: LoopSpec, command: LoopCommand, readings: LoopReadings, t: float) -> LoopCommand:
+        """The command that may be sent: clamped, or the safe command if the loop is tripped."""
+        n_branches = len(loop.branches)
+        if loop.name in self.trips:
+            return LoopCommand.safe(n_branches)
+        duty = np.asarray(command.valve_duty, dtype=float)
+        if duty.shape != (n_branches,):
+            self.trip(loop.name, t, "safety", f"controller returned {duty.size} valve duties for "
+                                              f"{n_branches} branches")
+            return LoopCommand.safe(n_branches)
+        if command.peltier_enable and not math.isfinite(command.peltier_setpoint_c):
+            self.trip(loop.name, t, "safety", f"controller returned Peltier setpoint {command.peltier_setpoint_c}")
+            return LoopCommand.safe(n_branches)
+        duty = np.clip(np.nan_to_num(duty, nan=0.0), 0.0, 1.0)
+        pump = command.pump_duty_pct if math.isfinite(command.pump_duty_pct) else 0.0
+        pump = min(max(pump, 0.0), 100.0)
+        if not command.peltier_enable:
+            self._last_setpoint.pop(loop.name, None)
+            return LoopCommand(float("nan"), False, pump, duty)
+        lim = self.limits
+        setpoint = min(max(command.peltier_setpoint_c, loop.peltier.min_c), loop.peltier.max_c)
+        last = self._last_setpoint.get(loop.name)
+        if last is not None:
+            step = loop.peltier.rate_c_s * self.layout.tick_s
+            setpoint = min(max(setpoint, last - step), last + step)
+        pipe, surface = (np.where(readings.roles[r].has, readings.roles[r].value, np.nan) for r in ("pipe", "surface"))
+        hottest, coldest = np.fmax(pipe, surface), np.fmin(pipe, surface)
+        too_hot = hottest > lim.cover_max_c
+        too_cold = coldest < lim.cover_min_c
+        if too_hot.any():
+            setpoint = min(setpoint, lim.cover_max_c)
+        if too_cold.any():
+            setpoint = max(setpoint, lim.cover_min_c)
+        tank = readings.tank.value[0] if len(readings.tank.value) else np.nan
+        if too_hot.any() or too_cold.any():
+            branch = np.array([p.branch for p in loop.patches])
+            # Water no cooler than a hot patch (or no warmer than a cold one) must not reach it.
+            hot_b = np.bincount(branch[too_hot & ~(tank < hottest)], minlength=n_branches) > 0
+            cold_b = np.bincount(branch[too_cold & ~(tank > coldest)], minlength=n_branches) > 0
+            duty = np.where(hot_b | cold_b, 0.0, duty)
+        self._last_setpoint[loop.name] = setpoint
+        return LoopCommand(setpoint, True, pump, duty)

@@ -1,0 +1,123 @@
+"""Scenarios: scripted touches, sensor faults and target changes for a run.
+
+A scenario is the ``scenario:`` section of a layout or a YAML file of its own with the
+same keys, given to ``skinframe run --scenario``. Touches and faults are played by
+devices that can (the simulator); target changes by the skin itself.
+"""
+
+from __future__ import annotations
+
+import fnmatch
+from pathlib import Path
+from typing import Any
+
+from .errors import ConfigError
+from .layout import FaultInjection, Layout, Scenario, TargetChange, Touch, ChannelRef
+from .schema import Field, Validator
+from .yamlsrc import LNode, load_located
+
+TOUCH_RESISTANCE_K_W = {"grasp": 1.5, "touch": 12.0}
+"""Default skin-to-cover contact resistance by kind of contact (full contact)."""
+
+FAULT_KINDS = ("open", "short", "out_of_range", "stuck", "dropout")
+
+TOUCH = {
+    "patch": Field(str, doc="name of the touched patch"),
+    "onset_s": Field(float, min=0, doc="start of the contact, seconds from the run's start"),
+    "duration_s": Field(float, min=0, min_exclusive=True, doc="length of the contact"),
+    "kind": Field(str, "touch", choices=tuple(TOUCH_RESISTANCE_K_W), doc="grasp (firm) or touch (soft)"),
+    "skin_c": Field(float, 34.0, min=20, max=45, doc="skin temperature"),
+    "resistance_k_w": Field(float, None, min=0.01, max=1000, nullable=True,
+                            doc="contact resistance at full contact; default by kind"),
+    "ramp_s": Field(float, 0.3, min=0, max=10, doc="time to reach and to leave full contact"),
+}
+FAULT = {
+    "channel": Field(str, parse=ChannelRef.parse, doc="the channel, device/chN"),
+    "kind": Field(str, choices=FAULT_KINDS),
+    "at_s": Field(float, min=0),
+    "duration_s": Field(float, None, min=0, min_exclusive=True, nullable=True, doc="none: until the end"),
+}
+TARGET = {
+    "at_s": Field(float, min=0),
+    "patch": Field(str, doc="patch name or glob, e.g. 'arm.*'"),
+    "target_c": Field(float, min=-50, max=100),
+}
+SCENARIO = {
+    "touches": Field("list", (), item=Field("section", schema=TOUCH)),
+    "faults": Field("list", (), item=Field("section", schema=FAULT)),
+    "targets": Field("list", (), item=Field("section", schema=TARGET)),
+}
+
+
+def read_scenario(node: LNode | None, v: Validator, path: str, layout_patches: dict[str, Any],
+                  devices: dict[str, Any], target_range: tuple[float, float], source: str) -> Scenario:
+    """Validate a scenario section against the layout's patches, devices and target limits."""
+    raw = v.section(node, SCENARIO, path)
+    if raw is None:
+        return Scenario(source=source)
+    touches: list[Touch] = []
+    for i, t in enumerate(raw.get("touches") or ()):
+        if not t or None in (t.get("patch"), t.get("onset_s"), t.get("duration_s")):
+            continue
+        where = f"{path}.touches[{i}]"
+        if t["patch"] not in layout_patches:
+            _unknown(v, f"{where}.patch", t["patch"], layout_patches, "patch")
+            continue
+        resistance = t["resistance_k_w"] if t["resistance_k_w"] is not None else TOUCH_RESISTANCE_K_W[t["kind"]]
+        touches.append(Touch(t["patch"], t["onset_s"], t["duration_s"], t["skin_c"], resistance,
+                             t["ramp_s"], t["kind"]))
+    faults: list[FaultInjection] = []
+    for i, f in enumerate(raw.get("faults") or ()):
+        if not f or None in (f.get("channel"), f.get("kind"), f.get("at_s")):
+            continue
+        ref: ChannelRef = f["channel"]
+        if ref.device not in devices:
+            _unknown(v, f"{path}.faults[{i}].channel", ref.device, devices, "device")
+            continue
+        faults.append(FaultInjection(ref.device, ref.channel, f["kind"], f["at_s"], f["duration_s"]))
+    targets: list[TargetChange] = []
+    low, high = target_range
+    for i, t in enumerate(raw.get("targets") or ()):
+        if not t or None in (t.get("patch"), t.get("at_s"), t.get("target_c")):
+            continue
+        where = f"{path}.targets[{i}]"
+        if not fnmatch.filter(layout_patches, t["patch"]):
+            _unknown(v, f"{where}.patch", t["patch"], layout_patches, "patch")
+            continue
+        if not low <= t["target_c"] <= high:
+            v.error(v.mark_of(f"{where}.target_c"), f"{where}.target_c",
+                    f"outside the safety limits (got {t['target_c']:g}; expected {low:g}..{high:g} degC)")
+            continue
+        targets.append(TargetChange(t["at_s"], t["patch"], t["target_c"]))
+    return Scenario(tuple(sorted(touches, key=lambda x: x.onset_s)), tuple(faults),
+                    tuple(sorted(targets, key=lambda x: x.at_s)), source)
+
+
+def _unknown(v: Validator, path: str, name: str, known: dict[str, Any], what: str) -> None:
+    from .schema import suggest
+    hint = suggest(name, list(known))
+    v.error(v.mark_of(path), path, f"no {what} named '{name}'{' (' + hint + ')' if hint else ''} "
+                                   f"(expected one of: {', '.join(known) or 'none'})")
+
+
+def load_scenario(path: str | Path, layout: Layout) -> Scenario:
+    """Read a scenario file for ``layout``; raises :class:`ConfigError` with every problem."""
+    file = str(path)
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as exc:
+        from .errors import ConfigIssue
+        raise ConfigError(ConfigIssue(file, 1, 1, "", f"cannot read scenario: {exc.strerror}")) from None
+    node = load_located(text, file)
+    v = Validator(file)
+    scenario = read_scenario(node, v, "", {p.name: p for p in layout.patches()}, dict(layout.devices),
+                             (layout.safety.target_min_c, layout.safety.target_max_c), file)
+    if v.issues:
+        raise ConfigError(v.issues)
+    return scenario
+
+
+def merge(a: Scenario, b: Scenario) -> Scenario:
+    """Both scenarios at once (a layout's own and one given on the command line)."""
+    return Scenario(tuple(sorted(a.touches + b.touches, key=lambda x: x.onset_s)), a.faults + b.faults,
+                    tuple(sorted(a.targets + b.targets, key=lambda x: x.at_s)), b.source or a.source)

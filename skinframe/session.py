@@ -1,0 +1,295 @@
+"""A running skin: devices, loops, controllers, observers, the guard, the bus and the sinks.
+
+Lifecycle: build (from a validated layout) -> :meth:`Skin.open` (devices in layout
+order) -> ticks (:mod:`skinframe.scheduler`) -> :meth:`Skin.close` (every loop to its safe
+state, stop hooks each isolated, devices closed in reverse order, each isolated). Use it
+as a context manager, or call :meth:`Skin.run`.
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import logging
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+from .bus import EventBus, FaultEvent, Subscription
+from .clocks import Clock, SimulatedClock
+from .errors import PluginError, SafetyTrip, plugin_context
+from .interfaces import (Controller, ControllerContext, Device, DeviceContext, LoopActuator, Observer,
+                         ObserverContext, ScenarioTarget, SensorSource, Sink, SinkContext)
+from .layout import Layout, LoopSpec, Scenario
+from .plugins import Plugins, load_plugins
+from .safety import SafetyGuard
+from .scenario import merge
+from .types import BoardCommand, ChannelFrame, LoopCommand, LoopState
+from .valves import ValveModulator
+from .wiring import LoopReadings, LoopWiring, SensorLayout
+
+log = logging.getLogger("skinframe.session")
+
+
+@dataclass
+class ObserverGroup:
+    """One observer instance and the loop patch indices it watches."""
+
+    observer: Observer
+    index: np.ndarray
+    kind: str
+    plugin: str
+
+
+@dataclass
+class LoopRuntime:
+    """The live state of one loop."""
+
+    spec: LoopSpec
+    wiring: LoopWiring
+    actuator: LoopActuator
+    controller: Controller
+    controller_plugin: str
+    observers: list[ObserverGroup]
+    modulator: ValveModulator
+    target: np.ndarray
+    branch_of: np.ndarray
+    command: LoopCommand
+    proposed: LoopCommand
+    board_command: BoardCommand = field(default_factory=BoardCommand.safe)
+    next_control_t: float = 0.0
+    state: LoopState | None = None
+    readings: LoopReadings | None = None
+    tripped: bool = False
+
+
+class Skin:
+    """A skin built from a layout, ready to open and tick."""
+
+    def __init__(self, layout: Layout, plugins: Plugins | None = None, *, scenario: Scenario | None = None) -> None:
+        self.layout = layout
+        self.plugins = plugins or load_plugins(layout.plugins)
+        self.pm = self.plugins.pm
+        self.bus = EventBus()
+        self.guard = SafetyGuard(layout)
+        self.scenario = merge(layout.scenario, scenario) if scenario else layout.scenario
+        self._pending_targets = list(self.scenario.targets)
+        self.devices: dict[str, Device] = {}
+        self.device_plugin: dict[str, str] = {}
+        for name, spec in layout.devices.items():
+            kind = self.plugins.registry.get("device", spec.kind)
+            self.devices[name] = self._build(kind.plugin, kind.name, name, "build",
+                                             lambda: kind.factory(DeviceContext(name, spec.kind, spec.options, layout)))
+            self.device_plugin[name] = kind.plugin
+        self.sensor_sources = {n: d for n, d in self.devices.items() if isinstance(d, SensorSource)}
+        channels = {n: self.plugins.registry.get("device", layout.devices[n].kind).channels for n in self.sensor_sources}
+        self.sensor_layout = SensorLayout(channels)
+        self.frames: dict[str, ChannelFrame] = {n: ChannelFrame.empty(c) for n, c in channels.items()}
+        self.loops = [self._loop_runtime(spec) for spec in layout.loops.values()]
+        self.sinks: dict[str, Sink] = {}
+        for name, spec in layout.sinks.items():
+            kind = self.plugins.registry.get("sink", spec.kind)
+            self.sinks[name] = self._build(kind.plugin, kind.name, None, "build",
+                                           lambda: kind.factory(SinkContext(name, spec.options, layout)))
+        self._sink_subs: list[Subscription] = []
+        self.clock: Clock = SimulatedClock(layout.tick_s)
+        self.opened: list[str] = []
+        self.closed = False
+        self.start_t = 0.0
+
+    # --- building ---------------------------------------------------------------------
+
+    @staticmethod
+    def _build(plugin: str, kind: str, device: str | None, what: str, make: Callable[[], Any]) -> Any:
+        try:
+            return make()
+        except Exception as exc:
+            raise PluginError(f"{plugin_context(plugin, kind, device)}: {what} failed: "
+                              f"{type(exc).__name__}: {exc}") from exc
+
+    def _loop_runtime(self, spec: LoopSpec) -> LoopRuntime:
+        registry = self.plugins.registry
+        ckind = registry.get("controller", spec.controller.kind)
+        controller = self._build(ckind.plugin, ckind.name, None, f"controller of loop '{spec.name}'",
+                                 lambda: ckind.factory(ControllerContext(spec, spec.controller.options,
+                                                                         spec.controller.period_s, self.layout)))
+        groups: dict[tuple[str, tuple], list[int]] = {}
+        for p in spec.patches:
+            if p.observer is not None:
+                key = (p.observer.kind, tuple(sorted((k, repr(v)) for k, v in p.observer.options.items())))
+                groups.setdefault(key, []).append(p.index)
+        observers = []
+        for (kind_name, _), idx in groups.items():
+            okind = registry.get("observer", kind_name)
+            patches = tuple(spec.patches[i] for i in idx)
+            ctx = ObserverContext(spec, patches, tuple(idx), patches[0].observer.options, self.layout.tick_s)
+            obs = self._build(okind.plugin, okind.name, None, f"observer of loop '{spec.name}'",
+                              lambda: okind.factory(ctx))
+            observers.append(ObserverGroup(obs, np.array(idx, dtype=int), okind.name, okind.plugin))
+        actuator = self.devices[spec.actuator]
+        assert isinstance(actuator, LoopActuator)
+        n_b = len(spec.branches)
+        return LoopRuntime(spec, LoopWiring(spec, self.sensor_layout), actuator, controller, ckind.plugin, observers,
+                           ValveModulator(np.array([b.valve for b in spec.branches])),
+                           np.array([p.target_c for p in spec.patches]), np.array([p.branch for p in spec.patches]),
+                           LoopCommand.safe(n_b), LoopCommand.safe(n_b))
+
+    # --- lifecycle ----------------------------------------------------------------------
+
+    def open(self, clock: Clock | None = None) -> None:
+        """Configure hooks, open every device in layout order, then start hooks.
+
+        On a failure, the devices already opened are closed again before the error is raised.
+        """
+        if clock is not None:
+            self.clock = clock
+        try:
+            self.pm.hook.skinframe_configure(layout=self.layout)
+        except Exception as exc:
+            raise PluginError(f"skinframe_configure refused the layout: {type(exc).__name__}: {exc}") from exc
+        for name, device in self.devices.items():
+            device.context.now = self.clock.now
+            try:
+                device.open()
+            except Exception as exc:
+                self.close(f"device '{name}' failed to open")
+                raise PluginError(f"{plugin_context(self.device_plugin[name], self.layout.devices[name].kind, name)}: "
+                                  f"open failed: {type(exc).__name__}: {exc}") from exc
+            self.opened.append(name)
+            if isinstance(device, ScenarioTarget):
+                device.apply_scenario(self.scenario)
+        for name, sink in self.sinks.items():
+            self._sink_subs.append(self.bus.subscribe(self._sink_callback(name, sink), maxsize=10000,
+                                                      name=f"sink {name}"))
+        try:
+            self.pm.hook.skinframe_start(skin=self)
+        except Exception as exc:
+            self.close("a start hook failed")
+            raise PluginError(f"skinframe_start failed: {type(exc).__name__}: {exc}") from exc
+
+    def _sink_callback(self, name: str, sink: Sink) -> Callable[[Any], None]:
+        kind = self.layout.sinks[name].kind
+        plugin = self.plugins.registry.get("sink", kind).plugin
+        failed = False
+
+        def deliver(event: Any) -> None:
+            nonlocal failed
+            try:
+                sink.handle(event)
+            except Exception as exc:
+                log.error("%s: sink '%s' failed: %s", plugin_context(plugin, kind), name, exc)
+                if not failed:  # one fault event per sink, not one per event it fails on
+                    failed = True
+                    self.bus.publish(FaultEvent(self.clock.now(), plugin_context(plugin, kind),
+                                                f"sink '{name}' failed: {type(exc).__name__}: {exc}"))
+        return deliver
+
+    def safe_all(self, t: float) -> None:
+        """Send every loop's safe command and a host-safe heartbeat (errors logged, never raised)."""
+        for lr in self.loops:
+            lr.command = lr.proposed = LoopCommand.safe(len(lr.spec.branches))
+            lr.board_command = BoardCommand.safe()
+            name = lr.spec.actuator
+            if name not in self.opened:
+                continue
+            try:
+                lr.actuator.write(lr.board_command, t)
+                lr.actuator.heartbeat(t, False)
+            except Exception as exc:
+                log.error("%s: safe-state write failed: %s",
+                          plugin_context(self.device_plugin[name], self.layout.devices[name].kind, name), exc)
+
+    def close(self, reason: str = "stopped") -> None:
+        """Every loop to its safe state, stop hooks (isolated), devices closed in reverse order."""
+        if self.closed:
+            return
+        self.closed = True
+        t = self.clock.now()
+        self.safe_all(t)
+        from .scheduler import call_isolated
+        call_isolated(self.plugins, "skinframe_stop", skin=self, reason=reason)
+        for name in reversed(self.opened):
+            try:
+                self.devices[name].close()
+            except Exception as exc:
+                log.error("%s: close failed: %s",
+                          plugin_context(self.device_plugin[name], self.layout.devices[name].kind, name), exc)
+        self.bus.close()
+        for name, sink in self.sinks.items():
+            try:
+                sink.close()
+            except Exception as exc:
+                log.error("sink '%s': close failed: %s", name, exc)
+
+    def __enter__(self) -> "Skin":
+        self.open()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close("interrupted" if exc[0] is KeyboardInterrupt else "error" if exc[0] else "stopped")
+
+    # --- control API --------------------------------------------------------------------
+
+    def loop_of_patch(self, patch: str) -> tuple[LoopRuntime, int]:
+        for lr in self.loops:
+            for p in lr.spec.patches:
+                if p.name == patch:
+                    return lr, p.index
+        raise KeyError(f"no patch named '{patch}'")
+
+    def set_target(self, patch: str, target_c: float) -> None:
+        """Set the target of ``patch`` (or every patch matching a glob); refused outside the limits."""
+        matched = [p for p in self.layout.patches() if fnmatch.fnmatchcase(p.name, patch)]
+        if not matched:
+            raise KeyError(f"no patch matches '{patch}'")
+        for p in matched:
+            self.guard.check_target(p, target_c)
+        for p in matched:
+            lr, j = self.loop_of_patch(p.name)
+            lr.target[j] = target_c
+
+    def reset(self, loop: str) -> None:
+        """Clear a latched trip of ``loop`` after re-checking its readings (raises SafetyTrip if unhealthy)."""
+        lr = next((x for x in self.loops if x.spec.name == loop), None)
+        if lr is None:
+            raise KeyError(f"no loop named '{loop}'")
+        self.guard.reset(loop, lr.readings, lr.wiring, self.clock.now())
+        lr.controller.reset()
+        lr.next_control_t = self.clock.now()
+
+    def apply_due_targets(self, t: float) -> None:
+        """Scenario target changes whose time has come."""
+        while self._pending_targets and self._pending_targets[0].at_s <= t + 1e-9:
+            change = self._pending_targets.pop(0)
+            try:
+                self.set_target(change.patch, change.target_c)
+            except (KeyError, SafetyTrip) as exc:
+                log.error("scenario target change at %.1f s refused: %s", change.at_s, exc)
+
+    def subscribe(self, callback: Callable[[Any], Any] | None = None, **filters: Any) -> Subscription:
+        """Subscribe to the skin's events (see :meth:`skinframe.bus.EventBus.subscribe`)."""
+        return self.bus.subscribe(callback, **filters)
+
+    def run(self, duration_s: float, *, clock: Clock | None = None, recorder: Any = None,
+            on_tick: Callable[[Any], None] | None = None) -> "RunSummary":
+        """Open, tick for ``duration_s`` of run time, close; returns the run's summary."""
+        from .scheduler import Scheduler
+        clock = clock or SimulatedClock(self.layout.tick_s)
+        self.open(clock)
+        scheduler = Scheduler(self, clock, recorder=recorder)
+        reason = "duration reached"
+        try:
+            scheduler.run(duration_s, on_tick=on_tick)
+        except KeyboardInterrupt:
+            reason = "interrupted"
+        except BaseException as exc:
+            reason = f"error: {exc}"
+            raise
+        finally:
+            if recorder is not None:
+                recorder.close()
+            self.close(reason)
+        return scheduler.summary(reason)
+
+
+from .scheduler import RunSummary  # noqa: E402  (type used in annotations above)

@@ -1,0 +1,78 @@
+"""Telemetry: one CSV row per tick (time, every reading, commands, estimates).
+
+Load it in one line: ``pandas.read_csv(path)`` or ``numpy.genfromtxt(path, delimiter=",",
+names=True)``. Columns are ``t_s``, then per loop ``<loop>.<quantity>``, then per patch
+``<patch>.<quantity>``; units are in the names.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import IO, TYPE_CHECKING, Sequence
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from .session import LoopRuntime
+
+LOOP_COLUMNS = ("peltier_setpoint_c", "peltier_enable", "pump_duty_pct", "valve_mask", "peltier_c", "tank_c",
+                "flow_ml_min", "fault_flags", "tripped")
+PATCH_COLUMNS = ("pipe_c", "surface_c", "inlet_c", "target_c", "valve_duty", "heat_flow_w", "contact", "valid")
+
+
+class TelemetryRecorder:
+    """Writes one CSV row per tick; buffered, flushed every ``flush_rows`` rows and on close."""
+
+    def __init__(self, path: str | Path, loops: Sequence["LoopRuntime"], flush_rows: int = 200) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file: IO[str] | None = self.path.open("w", encoding="utf-8", newline="")
+        header = ["t_s"]
+        for lr in loops:
+            header += [f"{lr.spec.name}.{c}" for c in LOOP_COLUMNS]
+        for lr in loops:
+            header += [f"{p.name}.{c}" for p in lr.spec.patches for c in PATCH_COLUMNS]
+        self._file.write(",".join(header) + "\n")
+        self.columns = header
+        self._rows: list[np.ndarray] = []
+        self.flush_rows = flush_rows
+        self.rows_written = 0
+
+    def record(self, t: float, loops: Sequence["LoopRuntime"]) -> None:
+        """Add the row of the tick at ``t``."""
+        parts: list[np.ndarray] = [np.array([t])]
+        for lr in loops:
+            s, c, b = lr.state, lr.command, lr.board_command
+            parts.append(np.array([c.peltier_setpoint_c if c.peltier_enable else np.nan, float(c.peltier_enable),
+                                   c.pump_duty_pct, float(b.valve_mask), s.peltier_c if s else np.nan,
+                                   s.tank_c if s else np.nan, s.flow_ml_min if s else np.nan,
+                                   float(s.fault_flags) if s else np.nan, float(lr.tripped)]))
+        for lr in loops:
+            s = lr.state
+            n = len(lr.spec.patches)
+            if s is None:
+                parts.append(np.full(n * len(PATCH_COLUMNS), np.nan))
+                continue
+            duty = lr.command.valve_duty[lr.branch_of]
+            block = np.stack([s.pipe_c, s.surface_c, s.inlet_c, s.target_c, duty, s.heat_flow_w,
+                              s.contact.astype(float), s.valid.astype(float)], axis=1)
+            parts.append(block.ravel())
+        self._rows.append(np.concatenate(parts))
+        if len(self._rows) >= self.flush_rows:
+            self.flush()
+
+    def flush(self) -> None:
+        if self._file is None or not self._rows:
+            return
+        block = np.vstack(self._rows)
+        np.savetxt(self._file, block, delimiter=",", fmt="%.6g")
+        self.rows_written += len(self._rows)
+        self._rows.clear()
+        self._file.flush()
+
+    def close(self) -> None:
+        if self._file is None:
+            return
+        self.flush()
+        self._file.close()
+        self._file = None

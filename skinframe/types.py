@@ -1,0 +1,157 @@
+"""The records passed between the stages of a tick.
+
+Readings travel as arrays indexed by channel, states and estimates as arrays indexed by
+a loop's patch order, so that a loop with hundreds of patches is handled with numpy
+operations rather than per-patch Python calls.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+import numpy as np
+
+
+class ChannelStatus(IntEnum):
+    """Per-channel status codes, as on the reference board's wire (PROTOCOL.md)."""
+
+    OK = 0
+    OPEN_CIRCUIT = 1
+    SHORT = 2
+    OUT_OF_RANGE = 3
+    STALE = 4
+
+
+NO_SAMPLE = -np.inf
+"""Timestamp of a channel that has never been sampled."""
+
+
+@dataclass
+class ChannelFrame:
+    """The latest reading of every channel of one sensor device.
+
+    ``values`` in degC (NaN where unknown), ``status`` as :class:`ChannelStatus`,
+    ``stamp`` the time of the sample in the run's clock (seconds), ``NO_SAMPLE`` if none.
+    All three arrays have one entry per channel of the device.
+    """
+
+    values: np.ndarray
+    status: np.ndarray
+    stamp: np.ndarray
+
+    @classmethod
+    def empty(cls, channels: int) -> "ChannelFrame":
+        return cls(np.full(channels, np.nan), np.full(channels, ChannelStatus.STALE, dtype=np.int8),
+                   np.full(channels, NO_SAMPLE))
+
+
+@dataclass(frozen=True)
+class ActuatorStatus:
+    """What a loop's actuator reports about itself (LoopStatus on the reference board).
+
+    ``fault_flags`` uses the bits of PROTOCOL.md (bit 0 heartbeat lost, ...); ``stamp``
+    is when the report was made, in the run's clock.
+    """
+
+    peltier_c: float
+    pump_duty_pct: float
+    flow_ml_min: float
+    fault_flags: int
+    stamp: float
+
+
+FAULT_FLAG_NAMES = {
+    0x01: "heartbeat lost (board in its safe state)",
+    0x02: "Peltier over-temperature",
+    0x04: "pump stalled or flow too low",
+    0x08: "temperature channel fault",
+    0x10: "command out of range",
+}
+
+
+def describe_fault_flags(flags: int) -> str:
+    """Words for a fault_flags byte, e.g. ``'heartbeat lost (...), pump stalled ...'``."""
+    words = [text for bit, text in FAULT_FLAG_NAMES.items() if flags & bit]
+    unknown = flags & ~sum(FAULT_FLAG_NAMES)
+    if unknown:
+        words.append(f"unknown flags 0x{unknown:02X}")
+    return ", ".join(words) or "none"
+
+
+@dataclass(frozen=True)
+class LoopCommand:
+    """What a controller proposes for its loop.
+
+    ``valve_duty`` has one entry per branch of the loop (layout order), each in 0..1; the
+    write stage turns duties into on/off valve timing. ``peltier_setpoint_c`` is ignored
+    while ``peltier_enable`` is false.
+    """
+
+    peltier_setpoint_c: float
+    peltier_enable: bool
+    pump_duty_pct: float
+    valve_duty: np.ndarray
+
+    @classmethod
+    def safe(cls, branches: int) -> "LoopCommand":
+        """The safe command: Peltier disabled, pump off, valves closed."""
+        return cls(float("nan"), False, 0.0, np.zeros(branches))
+
+    @property
+    def is_safe(self) -> bool:
+        return (not self.peltier_enable) and self.pump_duty_pct == 0.0 and not np.any(self.valve_duty > 0)
+
+
+@dataclass(frozen=True)
+class BoardCommand:
+    """A command as a board receives it (LoopCommand on the wire): valves as a bit mask."""
+
+    peltier_setpoint_c: float
+    peltier_enable: bool
+    pump_duty_pct: float
+    valve_mask: int
+    clear_fault: bool = False
+
+    @classmethod
+    def safe(cls) -> "BoardCommand":
+        return cls(0.0, False, 0.0, 0, False)
+
+
+@dataclass
+class LoopState:
+    """Everything a controller or observer may know about its loop at one tick.
+
+    Patch arrays are in the loop's patch order (``LoopSpec.patches``). Temperatures of
+    roles a patch has no sensor for are NaN. ``controlled_c`` is what control acts on:
+    the surface reading where a patch has one, else its pipe reading.
+    """
+
+    t: float
+    tank_c: float
+    peltier_c: float
+    pump_duty_pct: float
+    flow_ml_min: float
+    fault_flags: int
+    pipe_c: np.ndarray
+    surface_c: np.ndarray
+    inlet_c: np.ndarray
+    target_c: np.ndarray
+    controlled_c: np.ndarray
+    valid: np.ndarray
+    heat_flow_w: np.ndarray
+    contact: np.ndarray
+    last_command: LoopCommand
+    tripped: bool = False
+
+
+@dataclass
+class ObserverOutput:
+    """An observer's result for the patches it watches (in the order it was given them).
+
+    ``events`` are contact events without sequence numbers; the bus numbers them.
+    """
+
+    heat_flow_w: np.ndarray
+    contact: np.ndarray
+    events: list = field(default_factory=list)

@@ -1,0 +1,23 @@
+"""Valve duty (0..1 per branch, from a controller) to on/off valve states over time.
+
+Time-proportioning: within each period of ``period_s`` a branch's valve is open for the
+first ``duty * period_s`` seconds. Duties 0 and 1 give closed and open without switching.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class ValveModulator:
+    """Turns per-branch duties into a valve bit mask at a given time."""
+
+    def __init__(self, valves: np.ndarray, period_s: float = 10.0) -> None:
+        self.bits = (1 << np.asarray(valves, dtype=np.int64)).astype(np.int64)
+        self.period_s = period_s
+
+    def mask(self, duty: np.ndarray, t: float) -> int:
+        """The valve mask at time ``t`` for branch duties ``duty``."""
+        phase = (t % self.period_s) / self.period_s
+        open_ = np.asarray(duty) > phase
+        return int(self.bits[open_].sum())

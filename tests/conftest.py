@@ -1,0 +1,48 @@
+"""Shared fixtures. Entry-point autoloading is off so that plugins installed on the
+machine cannot change what the tests see (tests that need it turn it on explicitly)."""
+
+from __future__ import annotations
+
+import os
+import textwrap
+from pathlib import Path
+
+import pytest
+
+os.environ["SKINFRAME_DISABLE_PLUGIN_AUTOLOAD"] = "1"
+
+REPO = Path(__file__).resolve().parent.parent
+CONFIGS = REPO / "configs"
+
+ONE_PATCH = """\
+skin: test
+tick_s: 0.1
+devices:
+  board1: {kind: sim, seed: 3}
+loops:
+  arm:
+    actuator: board1
+    peltier: {min_c: 10, max_c: 40}
+    pump: {flow_ml_min: 300}
+    controller: {kind: bangbang, period_s: 1.0}
+    sensors: {tank: board1/ch0}
+    patches:
+      - name: arm.front
+        valve: 0
+        sensors: {pipe: board1/ch1, surface: board1/ch2}
+        target_c: 30
+"""
+
+
+def dedent(text: str) -> str:
+    return textwrap.dedent(text).lstrip("\n")
+
+
+@pytest.fixture
+def write_layout(tmp_path: Path):
+    """Write layout text to a file and return its path."""
+    def write(text: str, name: str = "layout.yaml") -> Path:
+        path = tmp_path / name
+        path.write_text(dedent(text), encoding="utf-8")
+        return path
+    return write

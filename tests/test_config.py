@@ -1,0 +1,257 @@
+"""Layout validation: every error class located by file:line:col and key path."""
+
+from __future__ import annotations
+
+import re
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from skinframe.config import load_layout, parse_layout, summarize
+from skinframe.errors import ConfigError
+from skinframe.models import MODEL_SETS
+
+from conftest import CONFIGS, ONE_PATCH, dedent
+from kinds import plugins_with
+
+
+def issues(text: str, plugins=None) -> list:
+    with pytest.raises(ConfigError) as info:
+        parse_layout(dedent(text), "lay.yaml", plugins=plugins)
+    return info.value.issues
+
+
+def only(text: str, plugins=None):
+    found = issues(text, plugins)
+    assert len(found) == 1, [str(i) for i in found]
+    return found[0]
+
+
+def at(issue, line: int, column: int | None = None) -> None:
+    assert issue.file == "lay.yaml"
+    assert issue.line == line, str(issue)
+    if column is not None:
+        assert issue.column == column, str(issue)
+
+
+def test_shipped_configs_are_valid():
+    for path in sorted(CONFIGS.glob("*.yaml")):
+        layout = load_layout(path)
+        assert layout.loops and "loop" in summarize(layout)
+
+
+def test_valid_layout_is_typed_and_immutable():
+    layout = parse_layout(ONE_PATCH)
+    loop = layout.loops["arm"]
+    patch = loop.patches[0]
+    assert (patch.name, patch.valve, str(patch.pipe), str(patch.surface), patch.target_c) == \
+           ("arm.front", 0, "board1/ch1", "board1/ch2", 30.0)
+    assert patch.model is MODEL_SETS["default"]
+    assert loop.controller.kind == "bangbang" and loop.controller.period_s == 1.0
+    with pytest.raises(TypeError):
+        layout.loops["other"] = loop  # type: ignore[index]
+    with pytest.raises(AttributeError):
+        patch.target_c = 20  # type: ignore[misc]
+
+
+def test_unknown_key_suggests_and_is_located():
+    issue = only(ONE_PATCH.replace("pump: {flow_ml_min: 300}", "pump: {flow_ml_mn: 300}"))
+    assert issue.path == "loops.arm.pump.flow_ml_mn"
+    assert "did you mean 'flow_ml_min'" in issue.message
+    at(issue, 9, 12)
+
+
+def test_misspelled_required_key_reported_once_with_others():
+    found = issues(ONE_PATCH.replace("pump: {flow_ml_min: 300}", "pump: {flow_ml_mn: 300}").replace(
+        "tick_s: 0.1", "tick_ss: 0.1"))
+    paths = {i.path for i in found}
+    assert {"tick_ss", "loops.arm.pump.flow_ml_mn"} <= paths and "loops.arm.pump.flow_ml_min" not in paths
+    assert any("did you mean 'tick_s'" in i.message for i in found)
+
+
+def test_duplicate_key():
+    issue = only(ONE_PATCH.replace("tick_s: 0.1\n", "tick_s: 0.1\ntick_s: 0.2\n"))
+    assert "duplicate key 'tick_s'" in issue.message and "line 2" in issue.message
+    at(issue, 3, 1)
+
+
+def test_yaml11_boolean_where_a_number_belongs():
+    issue = only(ONE_PATCH.replace("target_c: 30", "target_c: off"))
+    assert issue.path == "loops.arm.patches[0].target_c"
+    assert "YAML boolean" in issue.message and "got off" in issue.message
+    at(issue, 16, 19)
+
+
+def test_out_of_range_and_wrong_type_say_what_was_expected():
+    found = issues(ONE_PATCH.replace("max_c: 40", "max_c: 80").replace("tick_s: 0.1", "tick_s: fast"))
+    by_path = {i.path: i for i in found}
+    assert "got 80" in by_path["loops.arm.peltier.max_c"].message
+    assert "-10..60" in by_path["loops.arm.peltier.max_c"].message
+    assert "got 'fast'" in by_path["tick_s"].message and "a number" in by_path["tick_s"].message
+    at(by_path["tick_s"], 2, 9)
+
+
+def test_dangling_device_reference_names_both_ends():
+    issue = only(ONE_PATCH.replace("surface: board1/ch2", "surface: board9/ch2"))
+    assert issue.path == "loops.arm.patches[0].sensors.surface"
+    assert "no device named 'board9'" in issue.message and "board1" in issue.message
+    at(issue, 15, 46)
+
+
+def test_channel_that_does_not_exist():
+    text = ONE_PATCH.replace("  board1: {kind: sim, seed: 3}", "  board1: {kind: sim, seed: 3}\n  daq: {kind: fixed-daq}")
+    issue = only(text.replace("surface: board1/ch2", "surface: daq/ch8"), plugins_with())
+    assert issue.path == "loops.arm.patches[0].sensors.surface"
+    assert "device 'daq' (kind 'fixed-daq') has no channel 8" in issue.message and "ch0..ch7" in issue.message
+
+
+def test_valve_that_does_not_exist():
+    text = ONE_PATCH.replace("  board1: {kind: sim, seed: 3}", "  board1: {kind: sim, seed: 3}\n  box: {kind: valve-box}")
+    text = text.replace("actuator: board1", "actuator: box").replace("valve: 0", "valve: 7")
+    found = issues(text, plugins_with())
+    valve = [i for i in found if i.path == "loops.arm.patches[0].valve"]
+    assert valve and "device 'box' (kind 'valve-box') has no valve 7 (expected 0..3)" in valve[0].message
+
+
+def test_sensor_role_on_a_device_without_sensors():
+    text = ONE_PATCH.replace("  board1: {kind: sim, seed: 3}", "  board1: {kind: sim, seed: 3}\n  box: {kind: valve-box}")
+    issue = only(text.replace("pipe: board1/ch1", "pipe: box/ch1"), plugins_with())
+    assert issue.path == "loops.arm.patches[0].sensors.pipe"
+    assert "device 'box' (kind 'valve-box') has no sensors" in issue.message
+
+
+def test_actuator_on_a_device_that_cannot_actuate():
+    text = ONE_PATCH.replace("  board1: {kind: sim, seed: 3}", "  board1: {kind: sim, seed: 3}\n  daq: {kind: fixed-daq}")
+    found = issues(text.replace("actuator: board1", "actuator: daq"), plugins_with())
+    act = [i for i in found if i.path == "loops.arm.actuator"]
+    assert act and "device 'daq' (kind 'fixed-daq') has no actuator" in act[0].message
+    at(act[0], 8, 15)
+
+
+def test_duplicate_patch_channel_and_valve():
+    text = ONE_PATCH + dedent("""
+          - name: arm.front
+            valve: 0
+            sensors: {pipe: board1/ch1}
+            target_c: 30
+    """).replace("- name", "      - name").replace("\n  ", "\n        ")
+    found = issues(text)
+    messages = " | ".join(str(i) for i in found)
+    assert "patch 'arm.front' is already declared" in messages
+    assert "channel board1/ch1 is already the pipe of patch 'arm.front'" in messages
+    assert "valve 0 is already used" in messages
+
+
+def test_target_outside_safety_limits_and_safety_cannot_widen_hard_limits():
+    found = issues(ONE_PATCH.replace("target_c: 30", "target_c: 45") + "safety: {trip_max_c: 50}\n")
+    by_path = {i.path: i for i in found}
+    assert "outside the safety limits" in by_path["loops.arm.patches[0].target_c"].message
+    assert "15..41" in by_path["loops.arm.patches[0].target_c"].message
+    assert "got 50" in by_path["safety.trip_max_c"].message
+
+
+def test_unknown_kind_with_suggestion():
+    issue = only(ONE_PATCH.replace("kind: bangbang", "kind: bangbnag"))
+    assert issue.path == "loops.arm.controller.kind"
+    assert "unknown controller kind 'bangbnag'" in issue.message and "did you mean 'bangbang'" in issue.message
+
+
+def test_plugin_sections_are_validated_by_their_schema():
+    found = issues(ONE_PATCH.replace("{kind: sim, seed: 3}", "{kind: sim, sead: 3, noise_c: -1}"))
+    by_path = {i.path: i for i in found}
+    assert "did you mean 'seed'" in by_path["devices.board1.sead"].message
+    assert "got -1" in by_path["devices.board1.noise_c"].message
+    at(by_path["devices.board1.noise_c"], 4)
+
+
+def test_all_errors_of_a_file_reported_at_once():
+    text = ONE_PATCH.replace("tick_s: 0.1", "tick_s: -1").replace("target_c: 30", "target_c: yes").replace(
+        "kind: bangbang", "kind: nope")
+    assert len(issues(text)) == 3
+
+
+def test_syntax_error_is_located():
+    issue = only("skin: x\nloops: [a, b\n")
+    assert issue.path == "" and "YAML syntax" in issue.message
+    assert issue.line >= 2
+
+
+def test_sim_device_must_actuate_the_loop_that_reads_it():
+    text = ONE_PATCH.replace("  board1: {kind: sim, seed: 3}", "  board1: {kind: sim, seed: 3}\n  spare: {kind: sim}")
+    issue = only(text)
+    assert issue.path == "devices.spare" and "no loop names it as its actuator" in issue.message
+
+
+def test_branches_and_patches_are_exclusive_and_branch_patches_take_the_branch_valve():
+    text = ONE_PATCH.replace("    patches:\n      - name: arm.front\n        valve: 0\n",
+                             "    branches:\n      - valve: 0\n        patches:\n        - name: arm.front\n          valve: 1\n")
+    text = text.replace("        sensors: {pipe", "          sensors: {pipe").replace("        target_c", "          target_c")
+    issue = only(text)
+    assert issue.path == "loops.arm.branches[0].patches[0].valve" and "branch's valve" in issue.message
+
+
+def test_model_by_name_or_overrides():
+    layout = parse_layout(ONE_PATCH.replace("target_c: 30", "target_c: 30\n        model: {base: paper, heat: {tau_s: 480}}"))
+    model = layout.loops["arm"].patches[0].model
+    assert model.heat.tau_s == 480 and model.cool.tau_s == 450 and model.heat.c_w_j_k == pytest.approx(197.41)
+    issue = only(ONE_PATCH.replace("target_c: 30", "target_c: 30\n        model: papper"))
+    assert issue.path == "loops.arm.patches[0].model" and "did you mean 'paper'" in issue.message
+
+
+def test_layout_file_that_cannot_be_read(tmp_path):
+    with pytest.raises(ConfigError) as info:
+        load_layout(tmp_path / "missing.yaml")
+    assert "cannot read layout" in str(info.value)
+
+
+def test_not_a_mapping():
+    assert "a layout is a mapping" in only("- a\n- b\n").message
+    assert "empty file" in only("").message
+
+
+LOCATED = re.compile(r"^lay\.yaml:\d+:\d+: ")
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.data())
+def test_fuzzed_layouts_give_located_errors_never_tracebacks(data):
+    text = (CONFIGS / "forearm.yaml").read_text()
+    lines = text.splitlines()
+    for _ in range(data.draw(st.integers(1, 4))):
+        op = data.draw(st.sampled_from(["delete", "duplicate", "garble", "indent", "value"]))
+        i = data.draw(st.integers(0, len(lines) - 1))
+        if op == "delete":
+            del lines[i]
+        elif op == "duplicate":
+            lines.insert(i, lines[i])
+        elif op == "garble":
+            pos = data.draw(st.integers(0, max(len(lines[i]) - 1, 0)))
+            ch = data.draw(st.sampled_from(list(":{}[]-,'\"*&!%@`|>#") + ["  ", "\t", "off", "1e999", "\x00"]))
+            lines[i] = lines[i][:pos] + ch + lines[i][pos + 1:]
+        elif op == "indent":
+            lines[i] = "  " + lines[i]
+        else:
+            lines[i] = re.sub(r"\d+(\.\d+)?", data.draw(st.sampled_from(["-5", "yes", "1e9", "nan", "[]", "{}", "~"])),
+                              lines[i], count=1)
+        if not lines:
+            lines = [""]
+    try:
+        parse_layout("\n".join(lines), "lay.yaml")
+    except ConfigError as exc:
+        assert exc.issues
+        for line in str(exc).splitlines():
+            assert LOCATED.match(line), line
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.recursive(st.none() | st.booleans() | st.floats(allow_nan=True) | st.integers() | st.text(max_size=8),
+                    lambda children: st.lists(children, max_size=4) | st.dictionaries(st.text(max_size=8), children, max_size=4),
+                    max_leaves=20))
+def test_arbitrary_yaml_structures_give_config_errors(value):
+    import yaml
+    text = yaml.safe_dump(value)
+    try:
+        parse_layout(text, "lay.yaml")
+    except ConfigError as exc:
+        assert exc.issues
