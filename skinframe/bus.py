@@ -90,7 +90,11 @@ def event_to_dict(event: Delivered) -> dict[str, Any]:
 
 @dataclass(frozen=True)
 class EventFilter:
-    """Which events a subscriber wants: patch glob, phases, labels, kinds (``contact``, ``fault``)."""
+    """Which events a subscriber wants: patch glob, phases, labels, kinds (``contact``, ``fault``).
+
+    Phases and labels narrow contact events only: a fault about a matching patch is
+    delivered unless ``kinds`` leaves faults out.
+    """
 
     patch: str = "*"
     phases: frozenset[str] | None = None

@@ -59,7 +59,7 @@ def read_scenario(node: LNode | None, v: Validator, path: str, layout_patches: d
     for i, t in enumerate(raw.get("touches") or ()):
         if not t or None in (t.get("patch"), t.get("onset_s"), t.get("duration_s")):
             continue
-        where = f"{path}.touches[{i}]"
+        where = _join(path, f"touches[{i}]")
         if t["patch"] not in layout_patches:
             _unknown(v, f"{where}.patch", t["patch"], layout_patches, "patch")
             continue
@@ -72,7 +72,7 @@ def read_scenario(node: LNode | None, v: Validator, path: str, layout_patches: d
             continue
         ref: ChannelRef = f["channel"]
         if ref.device not in devices:
-            _unknown(v, f"{path}.faults[{i}].channel", ref.device, devices, "device")
+            _unknown(v, _join(path, f"faults[{i}].channel"), ref.device, devices, "device")
             continue
         faults.append(FaultInjection(ref.device, ref.channel, f["kind"], f["at_s"], f["duration_s"]))
     targets: list[TargetChange] = []
@@ -80,7 +80,7 @@ def read_scenario(node: LNode | None, v: Validator, path: str, layout_patches: d
     for i, t in enumerate(raw.get("targets") or ()):
         if not t or None in (t.get("patch"), t.get("at_s"), t.get("target_c")):
             continue
-        where = f"{path}.targets[{i}]"
+        where = _join(path, f"targets[{i}]")
         if not fnmatch.filter(layout_patches, t["patch"]):
             _unknown(v, f"{where}.patch", t["patch"], layout_patches, "patch")
             continue
@@ -91,6 +91,10 @@ def read_scenario(node: LNode | None, v: Validator, path: str, layout_patches: d
         targets.append(TargetChange(t["at_s"], t["patch"], t["target_c"]))
     return Scenario(tuple(sorted(touches, key=lambda x: x.onset_s)), tuple(faults),
                     tuple(sorted(targets, key=lambda x: x.at_s)), source)
+
+
+def _join(path: str, key: str) -> str:
+    return f"{path}.{key}" if path else key
 
 
 def _unknown(v: Validator, path: str, name: str, known: dict[str, Any], what: str) -> None:

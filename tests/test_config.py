@@ -255,3 +255,8 @@ def test_arbitrary_yaml_structures_give_config_errors(value):
         parse_layout(text, "lay.yaml")
     except ConfigError as exc:
         assert exc.issues
+
+
+def test_sim_sampling_slower_than_the_stale_limit_is_refused():
+    issue = only(ONE_PATCH.replace("tick_s: 0.1", "tick_s: 0.02"))
+    assert issue.path == "devices.board1.sample_hz" and "are stale" in issue.message

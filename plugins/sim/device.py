@@ -184,6 +184,12 @@ def check_layout(layout: Layout, name: str) -> list[tuple[str, str]]:
         return [(f"devices.{name}", "a sim device simulates one loop, but no loop names it as its actuator "
                                     "(got no loop with actuator: " + name + ")")]
     problems = []
+    sample_hz = layout.devices[name].options["sample_hz"]
+    stale_s = layout.safety.stale_ticks * layout.tick_s
+    if 1.0 / sample_hz > stale_s:
+        problems.append((f"devices.{name}.sample_hz", f"samples every {1 / sample_hz:g} s, but readings older "
+                                                      f"than {stale_s:g} s (safety.stale_ticks x tick_s) are stale "
+                                                      f"(got {sample_hz:g}; expected >= {1 / stale_s:g})"))
     for other in layout.loops.values():
         if other.name == loop.name:
             continue

@@ -1,0 +1,144 @@
+"""The event bus: numbering, filters, bounded queues, slow and raising subscribers."""
+
+from __future__ import annotations
+
+import asyncio
+import threading
+import time
+
+import pytest
+
+from skinframe.bus import ContactEvent, EventBus, EventsLost, FaultEvent, event_to_dict
+
+
+def contact(patch: str, phase: str = "start", label: str = "touch") -> ContactEvent:
+    return ContactEvent(patch=patch, phase=phase, t=1.0, onset_s=0.5, label=label)
+
+
+def drain(sub, n: int, timeout: float = 2.0) -> list:
+    got = []
+    deadline = time.monotonic() + timeout
+    while len(got) < n and time.monotonic() < deadline:
+        item = sub.get(timeout=0.05)
+        if item is not None:
+            got.append(item)
+    return got
+
+
+def test_sequence_numbers_are_monotonic_and_never_reused():
+    bus = EventBus(start_seq=41)
+    seqs = [bus.publish(contact("a")).seq for _ in range(5)]
+    assert seqs == [41, 42, 43, 44, 45] and bus.last_seq == 45
+
+
+def test_filters_by_patch_glob_phase_label_and_kind():
+    bus = EventBus()
+    arm_starts = bus.subscribe(patch="arm.*", phase="start")
+    grasps = bus.subscribe(label="grasp")
+    faults = bus.subscribe(kinds=("fault",), patch="leg.*")
+    bus.publish(contact("arm.upper", "start"))
+    bus.publish(contact("arm.upper", "end"))
+    bus.publish(contact("leg.front", "start", "grasp"))
+    bus.publish(FaultEvent(2.0, "safety", "open circuit", "leg", ("leg.front",), True))
+    bus.publish(FaultEvent(2.0, "safety", "other loop", "arm", ("arm.upper",), True))
+    # phase and label narrow contact events; faults about matching patches still arrive
+    assert [e.seq for e in drain(arm_starts, 2)] == [1, 5]
+    assert [e.seq for e in drain(grasps, 3)] == [3, 4, 5]
+    assert [e.reason for e in drain(faults, 1)] == ["open circuit"]
+    assert arm_starts.get(timeout=0.01) is None and faults.get(timeout=0.01) is None
+    contacts_only = bus.subscribe(kinds=("contact",))
+    bus.publish(FaultEvent(3.0, "safety", "x", "arm", ("arm.upper",), True))
+    assert contacts_only.get(timeout=0.01) is None
+    with pytest.raises(ValueError, match="phase must be one of"):
+        bus.subscribe(phase="middle")
+
+
+def test_full_queue_loses_the_subscribers_own_events_and_tells_it_how_many():
+    bus = EventBus()
+    slow = bus.subscribe(maxsize=3)
+    fast = bus.subscribe(maxsize=100)
+    for _ in range(10):
+        bus.publish(contact("a"))
+    assert slow.lost == 7 and fast.lost == 0
+    got = drain(slow, 3)
+    assert [e.seq for e in got] == [1, 2, 3]
+    bus.publish(contact("a"))  # room again: the gap is announced where it is
+    notice, after = drain(slow, 2)
+    assert isinstance(notice, EventsLost) and (notice.count, notice.first_seq, notice.last_seq) == (7, 4, 10)
+    assert after.seq == 11
+    assert [e.seq for e in drain(fast, 11)] == list(range(1, 12))
+
+
+def test_a_stalled_callback_never_blocks_publish_and_a_raising_one_keeps_receiving():
+    bus = EventBus()
+    release = threading.Event()
+    stalled_got = []
+
+    def stalled(event):
+        release.wait(5)
+        stalled_got.append(event)
+
+    raising_got = []
+
+    def raising(event):
+        raising_got.append(event)
+        raise RuntimeError("subscriber bug")
+
+    stall = bus.subscribe(stalled, maxsize=5)
+    bad = bus.subscribe(raising, maxsize=1000)
+    done = threading.Event()
+
+    def producer():
+        for _ in range(500):
+            bus.publish(contact("a"))
+        done.set()
+
+    threading.Thread(target=producer).start()
+    assert done.wait(2.0)  # publishing finished while one subscriber is stuck
+    assert stall.lost >= 490
+    for _ in range(200):
+        if len(raising_got) == 500:
+            break
+        time.sleep(0.01)
+    assert len(raising_got) == 500 and bad.callback_errors == 500
+    release.set()
+    stall.close()
+    assert any(isinstance(e, EventsLost) for e in stalled_got)
+
+
+def test_async_iteration():
+    bus = EventBus()
+    sub = bus.subscribe(patch="arm.*")
+
+    async def consume():
+        got = []
+        async for event in sub:
+            got.append(event.patch)
+            if len(got) == 3:
+                break
+        return got
+
+    async def main():
+        task = asyncio.create_task(consume())
+        await asyncio.sleep(0.01)
+        for name in ("arm.a", "leg.b", "arm.b", "arm.c"):
+            await asyncio.to_thread(bus.publish, contact(name))
+        return await asyncio.wait_for(task, 2.0)
+
+    assert asyncio.run(main()) == ["arm.a", "arm.b", "arm.c"]
+
+
+def test_blocking_iteration_ends_when_closed():
+    bus = EventBus()
+    sub = bus.subscribe()
+    bus.publish(contact("a"))
+    bus.publish(contact("b"))
+    threading.Timer(0.1, sub.close).start()
+    assert [e.patch for e in sub] == ["a", "b"]
+
+
+def test_events_serialise_to_json_ready_dicts():
+    bus = EventBus()
+    d = event_to_dict(bus.publish(FaultEvent(1.5, "safety", "stale", "arm", ("arm.a",), True)))
+    assert d == {"kind": "fault", "t": 1.5, "source": "safety", "reason": "stale", "loop": "arm",
+                 "patches": ["arm.a"], "latched": True, "seq": 1}

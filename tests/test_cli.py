@@ -1,0 +1,130 @@
+"""The skinframe command, end to end; and the README's promises (commands, plugin example, hooks)."""
+
+from __future__ import annotations
+
+import inspect
+import re
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from skinframe import hookspecs
+from skinframe.cli import main, parse_duration
+
+from conftest import CONFIGS, ONE_PATCH, REPO
+
+
+def test_forearm_demo_runs_drives_patches_toward_targets_and_ends_safe(tmp_path, capsys):
+    record = tmp_path / "forearm.csv"
+    code = main(["run", str(CONFIGS / "forearm.yaml"), "--duration", "20m", "--speed", "max",
+                 "--record", str(record)])
+    out = capsys.readouterr().out
+    assert code == 0
+    assert "1200.0 s simulated" in out and "loop arm: ran without trips" in out
+    assert "left in its safe state" in out
+    data = np.genfromtxt(record, delimiter=",", names=True, deletechars="")
+    assert len(data) == 12001
+    for name in ("arm.upper.front", "arm.lower.front", "arm.wrist.top"):
+        target = data[f"{name}.target_c"]
+        surface = data[f"{name}.surface_c"]
+        assert abs(surface[-1] - target[-1]) < 1.5 < abs(surface[0] - target[0])
+    assert data["arm.peltier_enable"].max() == 1.0 and data["arm.tripped"].max() == 0.0
+
+
+def test_paper_runs_30_minutes(capsys):
+    assert main(["run", str(CONFIGS / "paper.yaml"), "--duration", "30m", "--speed", "max", "--quiet"]) == 0
+    assert "1800.0 s simulated" in capsys.readouterr().out
+
+
+def test_check_prints_a_summary_or_located_errors_without_traceback(tmp_path):
+    ok = subprocess.run([sys.executable, "-m", "skinframe.cli", "check", str(CONFIGS / "forearm.yaml")],
+                        capture_output=True, text=True)
+    assert ok.returncode == 0 and "8 patch(es)" in ok.stdout and "layout OK" in ok.stdout
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(ONE_PATCH.replace("flow_ml_min", "flow_ml_mn").replace("target_c: 30", "target_c: off"))
+    out = subprocess.run([sys.executable, "-m", "skinframe.cli", "check", str(bad)], capture_output=True, text=True)
+    assert out.returncode == 2 and "Traceback" not in out.stderr
+    assert f"{bad}:9:12: loops.arm.pump.flow_ml_mn: unknown key (did you mean 'flow_ml_min'?)" in out.stderr
+    assert f"{bad}:16:19: loops.arm.patches[0].target_c: 'off' is a YAML boolean" in out.stderr
+    assert "2 problems found" in out.stderr
+
+
+def test_plugins_lists_every_builtin_kind(capsys):
+    assert main(["plugins", "--options"]) == 0
+    out = capsys.readouterr().out
+    for kind, category in (("sim", "device (actuator+sensors)"), ("bangbang", "controller"), ("jsonl", "sink")):
+        assert re.search(rf"^{kind}\s+{re.escape(category)}\s+skinframe_plugins\.\w+\s+0\.1\.0", out, re.M), out
+    assert "noise_c: a number in 0..5, default 0.01" in out
+
+
+def test_bad_command_lines(capsys, tmp_path):
+    assert main(["run", str(CONFIGS / "paper.yaml"), "--speed", "max"]) == 2
+    assert "--speed max needs --duration" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["run", str(CONFIGS / "paper.yaml"), "--duration", "soon"])
+    scenario = tmp_path / "s.yaml"
+    scenario.write_text("touches: [{patch: nobody, onset_s: 1, duration_s: 2}]\n")
+    assert main(["run", str(CONFIGS / "paper.yaml"), "--duration", "1m", "--speed", "max",
+                 "--scenario", str(scenario)]) == 2
+    assert f"{scenario}:1:19: touches[0].patch: no patch named 'nobody'" in capsys.readouterr().err
+
+
+def test_scenario_file_and_seed(tmp_path, capsys):
+    scenario = tmp_path / "s.yaml"
+    scenario.write_text("faults: [{channel: proto/ch1, kind: open, at_s: 5}]\n")
+    events = tmp_path / "ev.jsonl"
+    layout = tmp_path / "p.yaml"
+    layout.write_text((CONFIGS / "paper.yaml").read_text() + f"sinks:\n  log: {{kind: jsonl, path: {events}}}\n")
+    assert main(["run", str(layout), "--duration", "10s", "--speed", "max", "--seed", "5",
+                 "--scenario", str(scenario)]) == 0
+    out = capsys.readouterr()
+    assert "TRIPPED: pipe sensor proto/ch1 of patch 'cover': open circuit" in out.out
+    assert "fault loop main: pipe sensor proto/ch1" in out.err
+    import json
+    lines = [json.loads(l) for l in events.read_text().splitlines()]
+    assert lines[0]["kind"] == "fault" and lines[0]["seq"] == 1 and lines[0]["latched"] is True
+
+
+def test_durations():
+    assert parse_duration("30m") == 1800 and parse_duration("1.5h") == 5400 and parse_duration("90") == 90
+
+
+def _readme() -> str:
+    return (REPO / "README.md").read_text()
+
+
+def test_readme_has_the_two_commands_and_ci_runs_the_test_command():
+    readme = _readme()
+    blocks = re.findall(r"```sh\n(.*?)\n```", readme, re.S)
+    assert "skinframe run configs/forearm.yaml" in blocks[0] and "pip install -e ." in blocks[0]
+    assert "pytest" in blocks[1]
+    assert blocks[1] in (REPO / ".ci" / "run").read_text()
+
+
+def test_readme_plugin_example_runs(tmp_path, monkeypatch):
+    code = re.search(r"## Writing a plugin.*?```python\n(.*?)```", _readme(), re.S).group(1)
+    assert len(code.strip().splitlines()) <= 22
+    (tmp_path / "readme_lab.py").write_text(code)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    layout = tmp_path / "l.yaml"
+    layout.write_text(ONE_PATCH.replace("tick_s: 0.1\n", "tick_s: 0.1\nplugins: [readme_lab]\n").replace(
+        "kind: bangbang, period_s: 1.0", "kind: hold, setpoint_c: 32"))
+    from skinframe.config import load_layout
+    from skinframe.session import Skin
+    skin = Skin(load_layout(layout))
+    setpoints = []
+    skin.run(300.0, on_tick=lambda info: setpoints.append(skin.loops[0].command.peltier_setpoint_c))
+    assert setpoints[-1] == 32.0 and not skin.guard.trips
+    assert skin.loops[0].state.controlled_c[0] > 24.0
+
+
+def test_every_hook_is_documented_with_its_signature():
+    readme = _readme()
+    hooks = [(n, f) for n, f in vars(hookspecs).items() if n.startswith("skinframe_") and callable(f)]
+    assert len(hooks) == 7
+    for name, func in hooks:
+        params = ", ".join(inspect.signature(func).parameters)
+        assert f"`{name}({params})`" in readme, name
+        assert func.__doc__ and "param" in func.__doc__ or "returns" in func.__doc__

@@ -1,0 +1,250 @@
+"""Plugins: built-ins, entry points (installed as a user would), layout modules, hooks, attribution."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from skinframe import hookimpl
+from skinframe.bus import FaultEvent
+from skinframe.config import parse_layout
+from skinframe.errors import ConfigError, PluginError
+from skinframe.interfaces import Controller
+from skinframe.plugins import BUILTIN_PLUGINS, load_plugins
+from skinframe.session import Skin
+from skinframe.types import BoardCommand
+
+from conftest import ONE_PATCH, dedent
+from kinds import plugins_with
+
+EXTERNAL_PLUGIN = '''
+"""A lab's own controller, shipped as a package with an entry point."""
+from skinframe import hookimpl
+from skinframe.interfaces import Controller
+from skinframe.schema import Field
+from skinframe.types import LoopCommand
+import numpy as np
+
+class Hold(Controller):
+    """Holds the Peltier at a fixed setpoint with the pump on."""
+    def plan(self, state):
+        return LoopCommand(self.context.options["setpoint_c"], True, 100.0, np.ones(len(self.context.loop.branches)))
+
+@hookimpl
+def skinframe_register_kinds(registry):
+    registry.add_controller("lab-hold", Hold, {"setpoint_c": Field(float, 30.0, min=10, max=40)})
+'''
+
+
+@pytest.fixture(scope="module")
+def installed_plugin(tmp_path_factory) -> Path:
+    """A real package with an entry point in group 'skinframe', pip-installed into a folder."""
+    src = tmp_path_factory.mktemp("lab_src")
+    (src / "lab_skin").mkdir()
+    (src / "lab_skin" / "__init__.py").write_text(EXTERNAL_PLUGIN)
+    (src / "pyproject.toml").write_text(textwrap.dedent("""
+        [build-system]
+        requires = ["setuptools>=64"]
+        build-backend = "setuptools.build_meta"
+        [project]
+        name = "lab-skin"
+        version = "1.2.3"
+        [project.entry-points.skinframe]
+        lab = "lab_skin"
+        [tool.setuptools]
+        packages = ["lab_skin"]
+    """))
+    target = tmp_path_factory.mktemp("site")
+    subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-build-isolation",
+                    "--target", str(target), str(src)], check=True, capture_output=True)
+    return target
+
+
+def _cli(args: list[str], site: Path, autoload: bool = True) -> subprocess.CompletedProcess:
+    env = {**os.environ, "PYTHONPATH": str(site)}
+    env.pop("SKINFRAME_DISABLE_PLUGIN_AUTOLOAD", None)
+    if not autoload:
+        env["SKINFRAME_DISABLE_PLUGIN_AUTOLOAD"] = "1"
+    return subprocess.run([sys.executable, "-m", "skinframe.cli", *args], env=env, capture_output=True, text=True,
+                          timeout=120)
+
+
+def test_installed_plugin_is_listed_and_usable_from_a_layout(installed_plugin, tmp_path):
+    out = _cli(["plugins"], installed_plugin)
+    assert out.returncode == 0, out.stderr
+    line = next(l for l in out.stdout.splitlines() if l.startswith("lab-hold"))
+    assert "controller" in line and " lab " in f" {line} " and "1.2.3" in line
+    assert "Holds the Peltier" in line
+    layout = tmp_path / "lab.yaml"
+    layout.write_text(ONE_PATCH.replace("kind: bangbang, period_s: 1.0", "kind: lab-hold, setpoint_c: 33"))
+    out = _cli(["run", str(layout), "--duration", "60s", "--speed", "max", "--quiet"], installed_plugin)
+    assert out.returncode == 0, out.stderr
+    assert "ran without trips" in out.stdout
+    # with autoloading disabled the kind is unknown, and the message says why
+    out = _cli(["check", str(layout)], installed_plugin, autoload=False)
+    assert out.returncode == 2 and "unknown controller kind 'lab-hold'" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_builtins_are_loaded_by_dotted_name():
+    plugins = load_plugins()
+    assert set(BUILTIN_PLUGINS) <= set(plugins.info)
+    assert plugins.registry.get("device", "sim").plugin == "skinframe_plugins.sim"
+    assert {"sim"} <= set(plugins.registry.names("device"))
+    assert plugins.registry.get("device", "sim").provides == {"actuator", "sensors"}
+
+
+def test_misspelled_hook_fails_at_start():
+    class Typo:
+        @hookimpl
+        def skinframe_regster_kinds(self, registry):
+            pass
+
+    with pytest.raises(PluginError, match=r"plugin 'typo'.*skinframe_regster_kinds"):
+        load_plugins(extra=[("typo", Typo())])
+
+
+def test_layout_plugin_module_that_fails_to_import_is_located(tmp_path, monkeypatch):
+    (tmp_path / "bad_lab.py").write_text("import no_such_module_here\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    text = ONE_PATCH.replace("tick_s: 0.1\n", "tick_s: 0.1\nplugins: [bad_lab]\n")
+    with pytest.raises(ConfigError) as info:
+        parse_layout(text, "lay.yaml")
+    issue = info.value.issues[0]
+    assert (issue.line, issue.path) == (3, "plugins[0]")
+    assert "plugin 'bad_lab' (named in the layout): import failed: ModuleNotFoundError" in issue.message
+
+
+def test_layout_plugin_module_provides_kinds(tmp_path, monkeypatch):
+    (tmp_path / "good_lab.py").write_text(EXTERNAL_PLUGIN)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    text = ONE_PATCH.replace("tick_s: 0.1\n", "tick_s: 0.1\nplugins: [good_lab]\n").replace(
+        "kind: bangbang, period_s: 1.0", "kind: lab-hold")
+    layout = parse_layout(text)
+    assert layout.loops["arm"].controller.kind == "lab-hold"
+    assert layout.plugins == ("good_lab",)
+
+
+def test_two_plugins_registering_one_kind_are_both_named():
+    class Again:
+        @hookimpl
+        def skinframe_register_kinds(self, registry):
+            from kinds import FullHeat
+            registry.add_controller("bangbang", FullHeat, {})
+
+    with pytest.raises(PluginError, match=r"plugin 'again': controller kind 'bangbang' is already registered by "
+                                          r"plugin 'skinframe_plugins.bangbang'"):
+        load_plugins(extra=[("again", Again())])
+
+
+class Exploding(Controller):
+    """Raises on its third plan."""
+
+    def __init__(self, context):
+        super().__init__(context)
+        self.calls = 0
+
+    def plan(self, state):
+        self.calls += 1
+        if self.calls == 3:
+            raise ZeroDivisionError("gain / 0")
+        from kinds import FullHeat
+        return FullHeat.plan(self, state)
+
+
+class ExplodingKinds:
+    @hookimpl
+    def skinframe_register_kinds(self, registry):
+        registry.add_controller("exploding", Exploding, {})
+
+
+def test_plugin_raising_in_a_tick_is_attributed_and_its_loop_goes_safe():
+    plugins = plugins_with(("lab.exploding", ExplodingKinds()))
+    layout = parse_layout(ONE_PATCH.replace("kind: bangbang", "kind: exploding"), plugins=plugins)
+    skin = Skin(layout, plugins)
+    events: list = []
+    skin.bus.subscribe(events.append)
+    applied = []
+    skin.run(10.0, on_tick=lambda info: applied.append(skin.devices["board1"].applied))
+    assert skin.guard.trips["arm"].reason == ("plugin 'lab.exploding' (kind 'exploding'): controller of loop 'arm' "
+                                              "failed: ZeroDivisionError: gain / 0")
+    assert applied[15].pump_duty_pct == 100.0  # running before the failure (plans at 0 s and 1 s) ...
+    assert all(a == BoardCommand.safe() for a in applied[21:])  # ... safe from the failing plan at 2 s on
+    import time
+    time.sleep(0.1)
+    fault = [e for e in events if isinstance(e, FaultEvent)]
+    assert fault and fault[0].source == "plugin 'lab.exploding'" and fault[0].latched
+
+
+def test_tick_wrapper_sees_every_tick_and_a_raising_one_trips_every_loop():
+    seen = []
+
+    class Timer:
+        @hookimpl(wrapper=True)
+        def skinframe_tick(self, tick):
+            result = yield
+            seen.append((tick.index, set(tick.states), set(tick.timings)))
+            return result
+
+    class Broken:
+        @hookimpl(wrapper=True)
+        def skinframe_tick(self, tick):
+            if tick.index == 5:
+                raise RuntimeError("wrapper bug")
+            return (yield)
+
+    plugins = plugins_with(("timer", Timer()), ("broken-wrapper", Broken()))
+    skin = Skin(parse_layout(ONE_PATCH, plugins=plugins), plugins)
+    skin.run(2.0)
+    assert seen[0][1] == {"arm"} and "publish" in seen[0][2]
+    assert len(seen) == 20  # every tick but the broken one
+    assert skin.guard.trips["arm"].reason == "plugin 'broken-wrapper': skinframe_tick raised RuntimeError: wrapper bug"
+
+
+def test_lifecycle_hooks_are_called_and_a_raising_stop_hook_is_isolated():
+    calls = []
+
+    class Watcher:
+        @hookimpl
+        def skinframe_configure(self, layout):
+            calls.append(("configure", layout.skin))
+
+        @hookimpl
+        def skinframe_start(self, skin):
+            calls.append(("start", len(skin.loops)))
+
+        @hookimpl
+        def skinframe_fault(self, event):
+            calls.append(("fault", event.seq))
+
+        @hookimpl
+        def skinframe_stop(self, skin, reason):
+            calls.append(("stop", reason))
+
+    class BadStop:
+        @hookimpl
+        def skinframe_stop(self, skin, reason):
+            raise RuntimeError("stop bug")
+
+    plugins = plugins_with(("watcher", Watcher()), ("bad-stop", BadStop()))
+    text = ONE_PATCH + "scenario:\n  faults: [{channel: board1/ch1, kind: open, at_s: 1}]\n"
+    skin = Skin(parse_layout(text, plugins=plugins), plugins)
+    skin.run(2.0)
+    assert calls == [("configure", "test"), ("start", 1), ("fault", 1), ("stop", "duration reached")]
+    assert skin.devices["board1"].applied == BoardCommand.safe()
+
+
+def test_sensor_only_device_feeds_a_loop():
+    plugins = plugins_with()
+    text = ONE_PATCH.replace("  board1: {kind: sim, seed: 3}",
+                             "  board1: {kind: sim, seed: 3}\n  daq: {kind: fixed-daq, value_c: 26.5}")
+    text = text.replace("surface: board1/ch2", "surface: daq/ch5")
+    skin = Skin(parse_layout(text, plugins=plugins), plugins)
+    skin.run(1.0)
+    state = skin.loops[0].state
+    assert state.surface_c[0] == 26.5 and state.controlled_c[0] == 26.5 and state.valid[0]
+    assert 21.5 < state.pipe_c[0] < 23.0  # the pipe still comes from the simulated board

@@ -1,0 +1,197 @@
+"""The safety guard, judged on the plant side (the simulator's true temperatures)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from skinframe.bus import FaultEvent
+from skinframe.clocks import SimulatedClock
+from skinframe.config import parse_layout
+from skinframe.errors import SafetyTrip
+from skinframe.scheduler import Scheduler, TickInfo
+from skinframe.session import Skin
+from skinframe.types import BoardCommand
+
+from conftest import ONE_PATCH, dedent
+from kinds import plugins_with
+
+def two_loops() -> str:
+    return ONE_PATCH.replace("  board1: {kind: sim, seed: 3}",
+                             "  board1: {kind: sim, seed: 3}\n  board2: {kind: sim, seed: 4}") + (
+        "  leg:\n"
+        "    actuator: board2\n"
+        "    peltier: {min_c: 10, max_c: 40}\n"
+        "    pump: {flow_ml_min: 300}\n"
+        "    controller: {kind: bangbang}\n"
+        "    patches:\n"
+        "      - {name: leg.front, valve: 0, sensors: {pipe: board2/ch1}, target_c: 30}\n")
+
+
+def run_skin(text: str, seconds: float, plugins=None, watch=None):
+    layout = parse_layout(dedent(text), "lay.yaml", plugins=plugins)
+    skin = Skin(layout, plugins)
+    events: list = []
+    skin.open(SimulatedClock(layout.tick_s))
+    skin.subscribe(events.append)
+    scheduler = Scheduler(skin, skin.clock)
+    scheduler.run(seconds, on_tick=watch)
+    return skin, events, scheduler
+
+
+def wait_for(events: list, n: int = 1) -> list:
+    import time
+    for _ in range(200):
+        if len(events) >= n:
+            break
+        time.sleep(0.01)
+    return events
+
+
+def test_a_reckless_controller_cannot_drive_the_plant_past_the_limits():
+    text = ONE_PATCH.replace("kind: bangbang, period_s: 1.0", "kind: full-heat, period_s: 1.0").replace(
+        "max_c: 40", "max_c: 60")
+    plugins = plugins_with()
+    skin = Skin(parse_layout(dedent(text), plugins=plugins), plugins)
+    highest: list[float] = []
+
+    def watch(info):
+        true = skin.devices["board1"].true_temperatures()
+        highest.append(max(true["cover"].max(), true["pipe"].max()))
+
+    skin.run(3600.0, on_tick=watch)
+    # Judged on the plant's true temperatures: held near cover_max (41), never at the trip limit.
+    assert 40.0 < max(highest) < 42.0
+
+
+def test_reading_above_the_trip_limit_latches_the_safe_state_with_a_reason():
+    text = ONE_PATCH.replace("{kind: sim, seed: 3}", "{kind: sim, seed: 3, initial_c: 44}")
+    skin, events, _ = run_skin(text, 5.0)
+    assert skin.guard.is_tripped("arm")
+    assert skin.devices["board1"].applied == BoardCommand.safe()
+    trip = [e for e in wait_for(events) if isinstance(e, FaultEvent) and e.latched]
+    assert trip and "above the trip limit 43" in trip[0].reason and trip[0].patches == ("arm.front",)
+    assert trip[0].loop == "arm" and trip[0].source == "safety"
+    skin.close()
+
+
+def test_cover_max_stops_further_heating_before_any_trip():
+    text = ONE_PATCH.replace("kind: bangbang, period_s: 1.0", "kind: full-heat, period_s: 1.0").replace(
+        "max_c: 40", "max_c: 60") + "safety: {cover_max_c: 33}\n"
+    plugins = plugins_with()
+    skin = Skin(parse_layout(dedent(text), plugins=plugins), plugins)
+    setpoints: list[float] = []
+    skin.run(1500.0, on_tick=lambda info: setpoints.append(skin.loops[0].command.peltier_setpoint_c))
+    assert not skin.guard.trips
+    assert max(setpoints) == 60.0  # heated at full power at first ...
+    assert max(setpoints[-5000:]) < 36.0  # ... then held near the cover limit (released below it)
+    assert skin.devices["board1"].true_temperatures()["cover"].max() < 33.5
+
+
+def test_open_sensor_trips_its_loop_within_a_tick_and_names_patch_and_channel():
+    text = ONE_PATCH + dedent("""
+        scenario:
+          faults: [{channel: board1/ch2, kind: open, at_s: 30}]
+    """)
+    tripped_at = []
+    skin = None
+
+    def watch(info):
+        if skin.guard.is_tripped("arm") and not tripped_at:
+            tripped_at.append(info.t)
+
+    layout = parse_layout(dedent(text))
+    skin = Skin(layout)
+    events: list = []
+    skin.open(SimulatedClock(layout.tick_s))
+    skin.subscribe(events.append)
+    Scheduler(skin, skin.clock).run(40.0, on_tick=watch)
+    assert tripped_at and 30.0 <= tripped_at[0] <= 30.1 + 1e-9
+    fault = wait_for(events)[0]
+    assert "surface sensor board1/ch2 of patch 'arm.front': open circuit" in fault.reason
+    assert skin.devices["board1"].applied == BoardCommand.safe()
+    skin.close()
+
+
+def test_dropout_trips_after_the_stale_limit():
+    text = ONE_PATCH + dedent("""
+        scenario:
+          faults: [{channel: board1/ch1, kind: dropout, at_s: 20}]
+    """)
+    layout = parse_layout(dedent(text))
+    skin = Skin(layout)
+    times = []
+    skin.run(25.0, on_tick=lambda info: times.append(info.t) if skin.guard.is_tripped("arm") else None)
+    assert times and 20.3 <= times[0] <= 20.5
+    assert "stale" in skin.guard.trips["arm"].reason
+
+
+def test_one_loop_trips_the_other_goes_on():
+    text = two_loops() + dedent("""
+        scenario:
+          faults: [{channel: board2/ch1, kind: short, at_s: 10}]
+    """)
+    layout = parse_layout(text)
+    skin = Skin(layout)
+    skin.run(600.0)
+    assert skin.guard.is_tripped("leg") and not skin.guard.is_tripped("arm")
+    assert "short" in skin.guard.trips["leg"].reason
+    arm = skin.loops[0]
+    assert arm.state.controlled_c[0] > 25.0  # still being heated toward 30
+
+
+def test_targets_outside_the_limits_are_refused_with_the_limit():
+    skin = Skin(parse_layout(ONE_PATCH))
+    with pytest.raises(SafetyTrip, match=r"outside the safety limits 15\.\.41"):
+        skin.set_target("arm.front", 45.0)
+    skin.set_target("arm.*", 35.0)
+    assert skin.loops[0].target[0] == 35.0
+
+
+def test_reset_rechecks_the_readings_and_clears_the_board_fault():
+    text = ONE_PATCH + dedent("""
+        scenario:
+          faults: [{channel: board1/ch1, kind: open, at_s: 5, duration_s: 5}]
+    """)
+    layout = parse_layout(dedent(text))
+    skin = Skin(layout)
+    skin.open(SimulatedClock(layout.tick_s))
+    sched = Scheduler(skin, skin.clock)
+    sched.run(7.0)
+    assert skin.guard.is_tripped("arm")
+    with pytest.raises(SafetyTrip, match="cannot be reset: pipe sensor board1/ch1"):
+        skin.reset("arm")
+    # After the fault has gone, a reset clears the trip and the loop runs again.
+    run_ticks(skin, sched, 71, 120)
+    skin.reset("arm")
+    run_ticks(skin, sched, 120, 200)
+    assert not skin.guard.is_tripped("arm")
+    assert skin.devices["board1"].applied.pump_duty_pct > 0
+    skin.close()
+
+
+def run_ticks(skin, sched, first: int, last: int) -> None:
+    for k in range(first, last):
+        skin.clock.tick = k
+        sched.run_stages(TickInfo(k, k * skin.layout.tick_s))
+
+
+def test_nan_setpoint_from_a_controller_goes_safe():
+    from skinframe.interfaces import Controller
+    from skinframe.types import LoopCommand
+    from skinframe import hookimpl
+
+    class NanController(Controller):
+        def plan(self, state):
+            return LoopCommand(float("nan"), True, 100.0, np.ones(1))
+
+    class P:
+        @hookimpl
+        def skinframe_register_kinds(self, registry):
+            registry.add_controller("nan", NanController, {})
+
+    plugins = plugins_with(("nan-plugin", P()))
+    layout = parse_layout(ONE_PATCH.replace("kind: bangbang", "kind: nan"), plugins=plugins)
+    skin = Skin(layout, plugins)
+    skin.run(2.0)
+    assert "Peltier setpoint nan" in skin.guard.trips["arm"].reason

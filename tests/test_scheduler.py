@@ -1,0 +1,149 @@
+"""The tick: clocks, controller periods, stage timing and overrun accounting."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from skinframe import hookimpl
+from skinframe.clocks import RealTimeClock, SimulatedClock
+from skinframe.config import load_layout, parse_layout
+from skinframe.interfaces import Controller, Observer
+from skinframe.scheduler import STAGES
+from skinframe.session import Skin
+from skinframe.types import LoopCommand, ObserverOutput
+
+from conftest import CONFIGS, ONE_PATCH, dedent
+from kinds import plugins_with
+
+
+def commands(clock) -> list[tuple]:
+    layout = load_layout(CONFIGS / "forearm.yaml")
+    skin = Skin(layout)
+    sent: list[tuple] = []
+    skin.run(15.0, clock=clock, on_tick=lambda info: sent.extend(
+        (lr.board_command.peltier_setpoint_c, lr.board_command.pump_duty_pct, lr.board_command.valve_mask)
+        for lr in skin.loops))
+    return sent
+
+
+def test_simulated_and_real_time_clocks_give_the_same_commands():
+    simulated = commands(SimulatedClock(0.1))
+    real = commands(RealTimeClock(0.1, speed=20.0))
+    assert len(simulated) == len(real) == 151
+    assert simulated == real
+    assert any(c[1] > 0 for c in simulated)  # the commands did something
+
+
+def test_real_time_clock_keeps_time():
+    layout = parse_layout(ONE_PATCH)
+    skin = Skin(layout)
+    start = time.monotonic()
+    summary = skin.run(2.0, clock=RealTimeClock(0.1, speed=4.0))
+    wall = time.monotonic() - start
+    assert 0.45 < wall < 1.5
+    assert summary.ticks == 21 and summary.jitter.count == 21
+
+
+class Counting(Controller):
+    """Counts its plans; holds the Peltier off."""
+
+    calls: list[float] = []
+
+    def plan(self, state):
+        Counting.calls.append(state.t)
+        return LoopCommand.safe(len(self.context.loop.branches))
+
+
+class Slow(Observer):
+    """Takes longer than a tick for the first ``slow_ticks`` updates."""
+
+    def __init__(self, context):
+        super().__init__(context)
+        self.updates = 0
+
+    def update(self, state):
+        self.updates += 1
+        if self.updates <= self.context.options["slow_ticks"]:
+            time.sleep(0.03)
+        n = len(self.context.patches)
+        return ObserverOutput(np.zeros(n), np.zeros(n, dtype=bool))
+
+
+class Kinds:
+    @hookimpl
+    def skinframe_register_kinds(self, registry):
+        from skinframe.schema import Field
+        registry.add_controller("counting", Counting, {})
+        registry.add_observer("slow", Slow, {"slow_ticks": Field(int, 3)})
+
+
+def test_controller_runs_at_its_own_period():
+    plugins = plugins_with(("k", Kinds()))
+    Counting.calls = []
+    layout = parse_layout(ONE_PATCH.replace("kind: bangbang, period_s: 1.0", "kind: counting, period_s: 2.5"),
+                          plugins=plugins)
+    Skin(layout, plugins).run(10.0)
+    assert np.allclose(Counting.calls, [0.0, 2.5, 5.0, 7.5, 10.0])
+
+
+def test_overrunning_stage_is_counted_and_a_run_of_overruns_trips():
+    plugins = plugins_with(("k", Kinds()))
+    text = ONE_PATCH.replace("tick_s: 0.1", "tick_s: 0.02").replace("seed: 3}", "seed: 3, sample_hz: 100}").replace(
+        "target_c: 30", "target_c: 30\n        observer: {kind: slow, slow_ticks: 3}")
+    layout = parse_layout(text, plugins=plugins)
+    summary = Skin(layout, plugins).run(1.0, clock=RealTimeClock(0.02))
+    assert summary.overruns >= 3 and summary.overruns_by_stage["estimate"] >= 3
+    assert summary.stage_stats["estimate"].max_s >= 0.03
+    assert "arm" not in summary.trips  # 3 in a row is below the default run of 10
+
+    text = text.replace("slow_ticks: 3", "slow_ticks: 8") + "safety: {overrun_ticks: 5}\n"
+    layout = parse_layout(text, plugins=plugins)
+    summary = Skin(layout, plugins).run(1.0, clock=RealTimeClock(0.02))
+    assert "5 deadline overruns in a row (slowest stage: estimate)" in summary.trips["arm"]
+
+
+def test_every_stage_is_timed():
+    summary = Skin(parse_layout(ONE_PATCH)).run(1.0)
+    assert set(summary.stage_stats) == set(STAGES)
+    assert all(s.count == summary.ticks == 11 for s in summary.stage_stats.values())
+
+
+def test_run_ends_with_every_loop_in_its_safe_state():
+    layout = load_layout(CONFIGS / "forearm.yaml")
+    skin = Skin(layout)
+    saw_running = []
+    skin.run(30.0, on_tick=lambda info: saw_running.append(skin.devices["board1"].applied.pump_duty_pct))
+    board = skin.devices["board1"]
+    assert max(saw_running) > 0
+    assert board.applied.pump_duty_pct == 0 and not board.applied.peltier_enable and board.applied.valve_mask == 0
+
+
+def test_device_open_failure_closes_those_already_open():
+    from skinframe.interfaces import Device, SensorSource
+    import pytest
+    from skinframe.errors import PluginError
+    closed = []
+
+    class Broken(Device, SensorSource):
+        def open(self):
+            raise OSError("port /dev/ttyX busy")
+
+        def read(self, now):
+            raise AssertionError
+
+    class Kind:
+        @hookimpl
+        def skinframe_register_kinds(self, registry):
+            registry.add_device("broken", Broken, {}, channels=4)
+
+    plugins = plugins_with(("broken-plugin", Kind()))
+    text = ONE_PATCH.replace("  board1: {kind: sim, seed: 3}", "  board1: {kind: sim, seed: 3}\n  daq: {kind: broken}")
+    text = text.replace("surface: board1/ch2", "surface: daq/ch2")
+    skin = Skin(parse_layout(text, plugins=plugins), plugins)
+    skin.devices["board1"].close = lambda: closed.append("board1")  # type: ignore[method-assign]
+    with pytest.raises(PluginError, match=r"plugin 'broken-plugin' \(kind 'broken', device 'daq'\): open failed: "
+                                          r"OSError: port /dev/ttyX busy"):
+        skin.open()
+    assert closed == ["board1"]
