@@ -171,9 +171,9 @@ class _LayoutReader:
         safety_raw = v.section(self.node("safety"), SAFETY, "safety") or {}
         safety = SafetySpec(**{k: val for k, val in safety_raw.items() if val is not None})
         self._check_safety(safety)
-        devices = self._devices()
+        devices: dict[str, DeviceSpec] = self._named_kinds("devices", "device", DeviceSpec, required=True)
         loops = self._loops(devices, safety)
-        sinks = self._sinks()
+        sinks: dict[str, SinkSpec] = self._named_kinds("sinks", "sink", SinkSpec, required=False)
         layout = Layout(self.top.get("skin") or "", self.top.get("tick_s") or 0.1, self.plugin_modules,
                         frozen_map(devices), frozen_map(loops), safety, frozen_map(sinks), Scenario(),
                         v.file)
@@ -223,20 +223,13 @@ class _LayoutReader:
         options.pop("kind", None)
         return kind, options
 
-    def _devices(self) -> dict[str, DeviceSpec]:
-        out: dict[str, DeviceSpec] = {}
-        for name, node in self._named_items("devices", required=True):
-            got = self._kind_section(node, "device", f"devices.{name}")
+    def _named_kinds(self, section: str, category: str, make: Any, *, required: bool) -> dict[str, Any]:
+        """A section of named plugin sections (devices, sinks): ``make(name, kind, options)`` each."""
+        out: dict[str, Any] = {}
+        for name, node in self._named_items(section, required=required):
+            got = self._kind_section(node, category, f"{section}.{name}")
             if got is not None:
-                out[name] = DeviceSpec(name, got[0].name, frozen_map(got[1]))
-        return out
-
-    def _sinks(self) -> dict[str, SinkSpec]:
-        out: dict[str, SinkSpec] = {}
-        for name, node in self._named_items("sinks", required=False):
-            got = self._kind_section(node, "sink", f"sinks.{name}")
-            if got is not None:
-                out[name] = SinkSpec(name, got[0].name, frozen_map(got[1]))
+                out[name] = make(name, got[0].name, frozen_map(got[1]))
         return out
 
     def _named_items(self, section: str, *, required: bool) -> list[tuple[str, LNode]]:
@@ -351,9 +344,9 @@ class _LayoutReader:
                     b_valve = one.valve
             if b_valve is None or not names:
                 continue
-            where = f"{p_path}[{b_index}].valve" if own_valve else f"{p_path[:-len('.patches')]}.valve"
+            valve_path = f"{p_path}[{b_index}].valve" if own_valve else f"{p_path[:-len('.patches')]}.valve"
             if b_valve in valve_seen:
-                v.error(v.mark_of(where), where, f"valve {b_valve} is already used by {valve_seen[b_valve]}")
+                v.error(v.mark_of(valve_path), valve_path, f"valve {b_valve} is already used by {valve_seen[b_valve]}")
             valve_seen[b_valve] = f"branch '{names[0] if own_valve else b_name}'"
             specs.append(BranchSpec(names[0] if own_valve else b_name, b_valve, tuple(names)))
         if len(specs) != len(groups):

@@ -33,8 +33,12 @@ log = logging.getLogger("skinframe.scheduler")
 STAGES = ("read", "estimate", "control", "guard", "write", "publish")
 
 
-def call_isolated(plugins: Plugins, hook: str, **kwargs: Any) -> list[str]:
-    """Call every (non-wrapper) implementation of ``hook`` on its own; failures are logged and returned."""
+def call_isolated(plugins: Plugins, hook: str, **kwargs: Any) -> list[tuple[str, str]]:
+    """Call every (non-wrapper) implementation of ``hook`` on its own.
+
+    Failures are logged and returned as ``(plugin name, message)``; they never stop the
+    other implementations from being called.
+    """
     errors = []
     for impl in reversed(getattr(plugins.pm.hook, hook).get_hookimpls()):
         if impl.hookwrapper or impl.wrapper:
@@ -44,7 +48,7 @@ def call_isolated(plugins: Plugins, hook: str, **kwargs: Any) -> list[str]:
         except Exception as exc:
             msg = f"plugin '{impl.plugin_name}': {hook} raised {type(exc).__name__}: {exc}"
             log.error(msg)
-            errors.append(msg)
+            errors.append((impl.plugin_name, msg))
     return errors
 
 
@@ -211,7 +215,7 @@ class Scheduler:
         if elapsed > self.clock.budget_s:
             self.overruns += 1
             self.consecutive_overruns += 1
-            slowest = max(info.timings, key=info.timings.get) if info.timings else "read"
+            slowest = max(info.timings, key=lambda stage: info.timings[stage]) if info.timings else "read"
             self.overruns_by_stage[slowest] += 1
             if self.consecutive_overruns == self.skin.layout.safety.overrun_ticks:
                 self.skin.guard.trip_all(info.t, "scheduler", f"{self.consecutive_overruns} deadline overruns "
@@ -267,16 +271,16 @@ class Scheduler:
             skin.guard.check_readings(lr.spec, readings, lr.wiring, act_status, t)
             if lr.spec.name in skin.guard.clearing and act_status is not None and act_status.fault_flags == 0:
                 skin.guard.clearing.pop(lr.spec.name, None)
-            lr.state = self._state(lr, t, act_status)
+            lr.state = self._state(lr, t, act_status, skin.guard.stale_after_s)
             tick.states[lr.spec.name] = lr.state
 
     @staticmethod
-    def _state(lr: "LoopRuntime", t: float, status: ActuatorStatus | None) -> LoopState:
+    def _state(lr: "LoopRuntime", t: float, status: ActuatorStatus | None, stale_s: float) -> LoopState:
         r = lr.readings
         assert r is not None
         ok = np.ones(len(lr.spec.patches), dtype=bool)
         for role in r.roles.values():
-            ok &= ~role.has | (role.status == ChannelStatus.OK)
+            ok &= ~role.has | ((role.status == ChannelStatus.OK) & (role.age_s <= stale_s))
         surface, pipe = r.roles["surface"], r.roles["pipe"]
         controlled = np.where(surface.has, surface.value, pipe.value)
         n = len(lr.spec.patches)
@@ -378,8 +382,8 @@ class Scheduler:
             numbered = skin.bus.publish(event)
             self.events += 1
             hook = "skinframe_contact" if isinstance(numbered, ContactEvent) else "skinframe_fault"
-            for error in call_isolated(skin.plugins, hook, event=numbered):
-                log.error("%s (event %d)", error, numbered.seq)
+            for plugin, error in call_isolated(skin.plugins, hook, event=numbered):
+                skin.guard.trip_all(tick.t, f"plugin '{plugin}'", f"{error} (event {numbered.seq})")
 
     # --- results ----------------------------------------------------------------------
 

@@ -87,10 +87,10 @@ class Skin:
         self.frames: dict[str, ChannelFrame] = {n: ChannelFrame.empty(c) for n, c in channels.items()}
         self.loops = [self._loop_runtime(spec) for spec in layout.loops.values()]
         self.sinks: dict[str, Sink] = {}
-        for name, spec in layout.sinks.items():
-            kind = self.plugins.registry.get("sink", spec.kind)
+        for name, sink_spec in layout.sinks.items():
+            kind = self.plugins.registry.get("sink", sink_spec.kind)
             self.sinks[name] = self._build(kind.plugin, kind.name, None, "build",
-                                           lambda: kind.factory(SinkContext(name, spec.options, layout)))
+                                           lambda: kind.factory(SinkContext(name, sink_spec.options, layout)))
         self._sink_subs: list[Subscription] = []
         self.clock: Clock = SimulatedClock(layout.tick_s)
         self.opened: list[str] = []
@@ -122,7 +122,8 @@ class Skin:
         for (kind_name, _), idx in groups.items():
             okind = registry.get("observer", kind_name)
             patches = tuple(spec.patches[i] for i in idx)
-            ctx = ObserverContext(spec, patches, tuple(idx), patches[0].observer.options, self.layout.tick_s)
+            options = patches[0].observer.options if patches[0].observer else {}
+            ctx = ObserverContext(spec, patches, tuple(idx), options, self.layout.tick_s)
             obs = self._build(okind.plugin, okind.name, None, f"observer of loop '{spec.name}'",
                               lambda: okind.factory(ctx))
             observers.append(ObserverGroup(obs, np.array(idx, dtype=int), okind.name, okind.plugin))

@@ -248,3 +248,52 @@ def test_sensor_only_device_feeds_a_loop():
     state = skin.loops[0].state
     assert state.surface_c[0] == 26.5 and state.controlled_c[0] == 26.5 and state.valid[0]
     assert 21.5 < state.pipe_c[0] < 23.0  # the pipe still comes from the simulated board
+
+
+def test_raising_event_hook_is_attributed_and_trips_every_loop():
+    class BadListener:
+        @hookimpl
+        def skinframe_fault(self, event):
+            raise KeyError("no such dashboard")
+
+    plugins = plugins_with(("lab.dashboard", BadListener()))
+    text = ONE_PATCH + "scenario:\n  faults: [{channel: board1/ch1, kind: open, at_s: 1}]\n"
+    skin = Skin(parse_layout(text, plugins=plugins), plugins)
+    skin.run(2.0)
+    assert skin.guard.trips["arm"].reason.startswith("pipe sensor")  # the first trip stays the reason
+    skin2 = Skin(parse_layout(ONE_PATCH, plugins=plugins), plugins)
+    skin2.guard.events.append(FaultEvent(0.0, "test", "injected"))
+    skin2.run(1.0)
+    assert skin2.guard.trips["arm"].reason == ("plugin 'lab.dashboard': skinframe_fault raised KeyError: "
+                                               "'no such dashboard' (event 1)")
+
+
+def test_failing_sink_gets_one_fault_event_and_the_tick_goes_on():
+    from skinframe.interfaces import Sink
+
+    class Broken(Sink):
+        def handle(self, event):
+            raise OSError("disk full")
+
+    class Kinds:
+        @hookimpl
+        def skinframe_register_kinds(self, registry):
+            registry.add_sink("broken", Broken, {})
+
+    plugins = plugins_with(("lab.sinks", Kinds()))
+    text = ONE_PATCH + "sinks: {store: {kind: broken}}\n"
+    text += "scenario:\n  faults: [{channel: board1/ch1, kind: open, at_s: 1, duration_s: 1}]\n"
+    skin = Skin(parse_layout(text, plugins=plugins), plugins)
+    events: list = []
+    skin.open()
+    skin.subscribe(events.append)
+    from skinframe.scheduler import Scheduler
+    summary_sched = Scheduler(skin, skin.clock)
+    summary_sched.run(3.0)
+    import time
+    time.sleep(0.2)
+    skin.close()
+    sink_faults = [e for e in events if isinstance(e, FaultEvent) and "sink 'store' failed" in e.reason]
+    assert len(sink_faults) == 1 and "OSError: disk full" in sink_faults[0].reason
+    assert sink_faults[0].source == "plugin 'lab.sinks' (kind 'broken')" and not sink_faults[0].latched
+    assert summary_sched.ticks == 31

@@ -90,7 +90,7 @@ class LoopNetwork:
         self.g_amb[self.pipe] = 1.0 / params.r_pipe_amb_k_w
         self.g_amb[self.cover] = 0.0 if math.isinf(params.r_cover_amb_k_w) else 1.0 / params.r_cover_amb_k_w
 
-        pipes, covers = list(self.pipe), list(self.cover)
+        pipes, covers = [int(i) for i in self.pipe], [int(i) for i in self.cover]
         self._K = {
             True: _sym(pipes, covers, [1.0 / params.r_pipe_cover_k_w] * n, size),
             False: _sym(pipes, covers, [1.0 / params.r_pipe_cover_cool_k_w] * n, size),
