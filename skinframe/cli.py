@@ -107,6 +107,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SkinframeError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_FAILURE
+    except OSError as exc:  # e.g. a telemetry file that cannot be written
+        print(f"error: {exc.filename or ''}: {exc.strerror or exc}", file=sys.stderr)
+        return EXIT_FAILURE
 
 
 def _check(args: argparse.Namespace) -> int:

@@ -160,12 +160,12 @@ class Scheduler:
     def run(self, duration_s: float, on_tick: Callable[[TickInfo], None] | None = None) -> None:
         """Tick until ``duration_s`` of run time has passed (or :meth:`stop`)."""
         clock, skin = self.clock, self.skin
-        last = int(round(duration_s / clock.tick_s))
+        last = int(round(duration_s / clock.tick_s)) if math.isfinite(duration_s) else None
         clock.start()
         wall0 = time.perf_counter()
         k = 0
         try:
-            while k <= last and not self._stop:
+            while (last is None or k <= last) and not self._stop:
                 lateness = clock.wait(k)
                 info = TickInfo(k, k * clock.tick_s, lateness)
                 start = time.perf_counter()
