@@ -1,6 +1,8 @@
-# A forearm cover: 8 patches on one water loop, in three parallel branches (one valve
-# each); the patches of a branch sit in series along its pipe. Some patches have a
-# surface sensor, the others are controlled on their pipe temperature.
+# A forearm cover: 8 patches on one water loop, in four parallel branches (one valve
+# each); the patches of a branch sit in series along its pipe, so they share its water.
+# Patches with a surface sensor are controlled on it; the wrist's underside has a pipe
+# sensor only and is controlled on the pipe temperature (the prototype's experiment 2
+# mode), alone on its branch since pipe and cover settle at different temperatures.
 skin: forearm
 tick_s: 0.1
 devices:
@@ -12,25 +14,27 @@ loops:
     pump: {flow_ml_min: 300}
     controller: {kind: bangbang, period_s: 1.0}
     sensors: {tank: board1/ch0}
-    model: default
     branches:
       - name: upper
         valve: 0
         patches:
           - {name: arm.upper.front, sensors: {pipe: board1/ch1, surface: board1/ch11}, target_c: 31}
           - {name: arm.upper.side, sensors: {pipe: board1/ch2, surface: board1/ch12}, target_c: 31}
-          - {name: arm.upper.back, sensors: {pipe: board1/ch3}, target_c: 31}
+          - {name: arm.upper.back, sensors: {pipe: board1/ch3, surface: board1/ch13}, target_c: 31}
       - name: lower
         valve: 1
         patches:
           - {name: arm.lower.front, sensors: {pipe: board1/ch4, surface: board1/ch14}, target_c: 29}
-          - {name: arm.lower.side, sensors: {pipe: board1/ch5}, target_c: 29}
+          - {name: arm.lower.side, sensors: {pipe: board1/ch5, surface: board1/ch15}, target_c: 29}
           - {name: arm.lower.back, sensors: {pipe: board1/ch6, surface: board1/ch16}, target_c: 29}
       - name: wrist
         valve: 2
         patches:
           - {name: arm.wrist.top, sensors: {pipe: board1/ch7, surface: board1/ch17}, target_c: 27}
-          - {name: arm.wrist.under, sensors: {pipe: board1/ch8, inlet: board1/ch20}, target_c: 27}
+      - name: wrist-under
+        valve: 3
+        patches:
+          - {name: arm.wrist.under, sensors: {pipe: board1/ch8, inlet: board1/ch20}, target_c: 28}
 safety: {cover_max_c: 41, trip_max_c: 43, cover_min_c: 15}
 scenario:
   touches:
@@ -38,4 +42,4 @@ scenario:
     - {patch: arm.lower.side, onset_s: 600, duration_s: 8, kind: touch}
     - {patch: arm.wrist.top, onset_s: 840, duration_s: 20, kind: grasp, skin_c: 34.5}
   targets:
-    - {at_s: 900, patch: "arm.wrist.*", target_c: 28}
+    - {at_s: 900, patch: "arm.wrist.top", target_c: 28}

@@ -15,7 +15,7 @@ from .layout import (BOARD_PELTIER_MAX_C, BOARD_PELTIER_MIN_C, HARD_TARGET_MAX_C
                      HARD_TRIP_MAX_C, HARD_TRIP_MIN_C, NAME_PATTERN, BranchSpec, ChannelRef,
                      ControllerSpec, DeviceSpec, KindSpec, Layout, LoopSpec, PatchSpec, PeltierSpec,
                      PumpSpec, SafetySpec, Scenario, SinkSpec, frozen_map)
-from .models import MODEL_SETS, PARAM_NAMES, ThermalModel, build_model
+from .models import MODEL_SETS, PARAM_NAMES, ThermalModel, build_model, for_role
 from .plugins import Plugins, load_plugins
 from .registry import Kind
 from .scenario import read_scenario
@@ -56,6 +56,8 @@ LOOP: Schema = {
     "pump": Field("section", schema=PUMP),
     "controller": Field("any", doc="{kind: ..., period_s: ..., options}"),
     "sensors": Field("section", {"tank": None}, schema={"tank": _CHANNEL}),
+    "valve_period_s": Field(float, 60.0, min=1, max=3600,
+                            doc="time-proportioning period of valve duties (long enough for a pulse to flush a branch)"),
     "model": Field("any", "default", doc="default model of the loop's patches"),
     "observer": Field("any", None, doc="default observer of the loop's patches"),
     "branches": Field("any", None),
@@ -290,7 +292,7 @@ class _LayoutReader:
         return LoopSpec(name, actuator, PeltierSpec(peltier["min_c"], peltier["max_c"], peltier["rate_c_s"]),
                         PumpSpec(pump["flow_ml_min"], pump["run_duty_pct"]),
                         ControllerSpec(controller[0].name, controller[1].pop("period_s"), frozen_map(controller[1])),
-                        tank, tuple(specs), tuple(patches))
+                        tank, tuple(specs), tuple(patches), raw["valve_period_s"])
 
     def _branches(self, loop: str, path: str, devices: dict[str, DeviceSpec], safety: SafetySpec,
                   default_model: ThermalModel | None, default_observer: KindSpec | None,
@@ -387,6 +389,8 @@ class _LayoutReader:
                 self._check_channel(f"{path}.sensors.{role}", ref, devices, f"{role} of {label}", channel_seen)
         model_node = node.items.get("model") if isinstance(node, LMap) else None
         model = self._model(model_node, f"{path}.model", None) if model_node is not None else default_model
+        if model is not None:
+            model = for_role(model, sensors.get("surface") is None)
         observer_node = node.items.get("observer") if isinstance(node, LMap) else None
         observer = self._observer(observer_node, f"{path}.observer") if observer_node is not None else default_observer
         if None in (name, target, sensors.get("pipe"), model) or (own_valve and valve is None):

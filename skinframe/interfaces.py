@@ -100,10 +100,20 @@ class ControllerContext:
 
 
 class Controller(ABC):
-    """Plans one loop's commands. One instance per loop."""
+    """Plans one loop's commands. One instance per loop.
+
+    A controller that cannot plan well (a solver that failed, say) returns its best safe
+    command and calls :meth:`report_fault`; the scheduler publishes each report as a
+    fault event of the loop, attributed to the controller's plugin.
+    """
 
     def __init__(self, context: ControllerContext) -> None:
         self.context = context
+        self.pending_faults: list[str] = []
+
+    def report_fault(self, reason: str) -> None:
+        """Queue a fault event (not a trip) for the loop, e.g. ``'QP solve failed: ...'``."""
+        self.pending_faults.append(reason)
 
     @abstractmethod
     def plan(self, state: LoopState) -> LoopCommand:

@@ -128,7 +128,10 @@ class BranchSpec:
 
 @dataclass(frozen=True)
 class LoopSpec:
-    """One water loop: actuator device, limits, controller, tank sensor, branches, patches."""
+    """One water loop: actuator device, limits, controller, tank sensor, branches, patches.
+
+    ``valve_period_s`` is the period over which a branch's valve duty becomes open time.
+    """
 
     name: str
     actuator: str
@@ -138,6 +141,7 @@ class LoopSpec:
     tank: ChannelRef | None
     branches: tuple[BranchSpec, ...]
     patches: tuple[PatchSpec, ...]
+    valve_period_s: float = 60.0
 
     def patch_names(self) -> tuple[str, ...]:
         return tuple(p.name for p in self.patches)

@@ -17,7 +17,9 @@ class ModeParams:
     """Parameters of one direction (heating or cooling).
 
     Control model (FOPDT, eq. 5-7): ``tau_s`` = R_com C_com, ``dead_time_s`` = L_d,
-    ``r_a_k_w`` = R_a. Observer network (eq. 1-4): capacities in J/K, resistances in K/W.
+    ``r_a_k_w`` = R_a, ``gain`` the steady-state rise of the controlled temperature per
+    degC of Peltier rise above ambient (eq. 5 folds it into q_a; 1 there). Observer
+    network (eq. 1-4): capacities in J/K, resistances in K/W.
     """
 
     tau_s: float
@@ -30,6 +32,7 @@ class ModeParams:
     r_w_k_w: float
     r_c_k_w: float
     r_aw_k_w: float
+    gain: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -49,12 +52,13 @@ _PAPER_HEAT = ModeParams(tau_s=500.0, dead_time_s=45.0, r_a_k_w=0.2, c_co_j_k=11
 _PAPER_COOL = ModeParams(tau_s=450.0, dead_time_s=30.0, r_a_k_w=0.3, c_co_j_k=1152.57, c_w_j_k=182.79,
                          c_c_j_k=0.10, r_co_k_w=0.09, r_w_k_w=5.56, r_c_k_w=30.03, r_aw_k_w=2.1)
 
-# The default set describes the built-in simulator's default preset, as identified by a
-# step test on it (`skinframe bench sim` prints the identification). The network values
-# are the simulator's own defaults.
-_DEFAULT_HEAT = ModeParams(tau_s=405.0, dead_time_s=38.0, r_a_k_w=0.2, c_co_j_k=1150.0, c_w_j_k=60.0,
-                           c_c_j_k=50.0, r_co_k_w=0.02, r_w_k_w=0.048, r_c_k_w=10.0, r_aw_k_w=20.0)
-_DEFAULT_COOL = _DEFAULT_HEAT
+# The default sets describe the built-in simulator's default preset as identified by a
+# step test on it (`skinframe bench sim` prints the identification): the cover, and the
+# pipe for patches controlled on their pipe temperature. Network values are the
+# simulator's own.
+_DEFAULT_HEAT = ModeParams(tau_s=396.0, dead_time_s=35.0, r_a_k_w=0.2, c_co_j_k=1150.0, c_w_j_k=10.0,
+                           c_c_j_k=200.0, r_co_k_w=0.02, r_w_k_w=0.048, r_c_k_w=2.0, r_aw_k_w=20.0, gain=0.932)
+_DEFAULT_PIPE = replace(_DEFAULT_HEAT, tau_s=31.0, dead_time_s=8.0, gain=0.975)
 
 MODEL_SETS: Mapping[str, ThermalModel] = MappingProxyType({
     "paper": ThermalModel("paper", _PAPER_HEAT, _PAPER_COOL),
@@ -64,8 +68,28 @@ MODEL_SETS: Mapping[str, ThermalModel] = MappingProxyType({
         replace(_PAPER_HEAT, tau_s=500.0, r_a_k_w=0.3),
         replace(_PAPER_COOL, tau_s=410.0, r_a_k_w=0.7),
     ),
-    "default": ThermalModel("default", _DEFAULT_HEAT, _DEFAULT_COOL),
+    "default": ThermalModel("default", _DEFAULT_HEAT, _DEFAULT_HEAT),
+    "default-pipe": ThermalModel("default-pipe", _DEFAULT_PIPE, _DEFAULT_PIPE),
+    # The simulator's `paper` preset (Table 1's network) as a step test identifies it:
+    # its FOPDT differs from Table 1's (longer dead time, gain about 0.26 above ambient).
+    "sim-paper": ThermalModel(
+        "sim-paper",
+        replace(_PAPER_HEAT, tau_s=357.0, dead_time_s=127.0, gain=0.256),
+        replace(_PAPER_COOL, tau_s=344.0, dead_time_s=95.0, gain=0.271),
+    ),
+    "sim-paper-pipe": ThermalModel(
+        "sim-paper-pipe",
+        replace(_PAPER_HEAT, tau_s=349.0, dead_time_s=83.0, gain=0.256),
+        replace(_PAPER_COOL, tau_s=343.0, dead_time_s=83.0, gain=0.271),
+    ),
 })
+
+
+def for_role(model: ThermalModel, controlled_on_pipe: bool) -> ThermalModel:
+    """The ``-pipe`` variant of a named set for a patch controlled on its pipe, where one exists."""
+    if controlled_on_pipe and f"{model.name}-pipe" in MODEL_SETS:
+        return MODEL_SETS[f"{model.name}-pipe"]
+    return model
 
 
 def build_model(base: str, heat: Mapping[str, float], cool: Mapping[str, float]) -> ThermalModel:

@@ -26,6 +26,7 @@ from .registry import KindRegistry
 BUILTIN_PLUGINS: tuple[str, ...] = (
     "skinframe_plugins.sim",
     "skinframe_plugins.bangbang",
+    "skinframe_plugins.mpc",
     "skinframe_plugins.jsonl",
 )
 ENTRY_POINT_GROUP = "skinframe"

@@ -330,6 +330,10 @@ class Scheduler:
                 if not isinstance(cmd, LoopCommand):
                     raise TypeError(f"plan() returned {type(cmd).__name__}, expected LoopCommand")
                 lr.proposed = cmd
+                source = plugin_context(lr.controller_plugin, lr.spec.controller.kind)
+                for reason in lr.controller.pending_faults:
+                    tick.events.append(FaultEvent(t, source, reason, lr.spec.name, lr.spec.patch_names()))
+                lr.controller.pending_faults.clear()
             except Exception as exc:
                 self._trip(lr, t, f"plugin '{lr.controller_plugin}'",
                            f"{plugin_context(lr.controller_plugin, lr.spec.controller.kind)}: controller of loop "

@@ -131,7 +131,7 @@ class Skin:
         assert isinstance(actuator, LoopActuator)
         n_b = len(spec.branches)
         return LoopRuntime(spec, LoopWiring(spec, self.sensor_layout), actuator, controller, ckind.plugin, observers,
-                           ValveModulator(np.array([b.valve for b in spec.branches])),
+                           ValveModulator(np.array([b.valve for b in spec.branches]), spec.valve_period_s),
                            np.array([p.target_c for p in spec.patches]), np.array([p.branch for p in spec.patches]),
                            LoopCommand.safe(n_b), LoopCommand.safe(n_b))
 

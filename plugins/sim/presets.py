@@ -27,9 +27,9 @@ class SimParams:
     tube_c_j_k: float = 40.0
     tube_segments: int = 8
     tube_r_amb_k_w: float = 6.0
-    c_pipe_j_k: float = 60.0
-    c_cover_j_k: float = 50.0
-    r_pipe_cover_k_w: float = 10.0
+    c_pipe_j_k: float = 10.0
+    c_cover_j_k: float = 200.0
+    r_pipe_cover_k_w: float = 2.0
     r_pipe_amb_k_w: float = 20.0
     r_cover_amb_k_w: float = 40.0
     # "advective": water carries heat along tubes and pipes (plug flow through segments).
@@ -37,7 +37,7 @@ class SimParams:
     coupling: str = "advective"
     r_w_k_w: float = 6.0
     r_w_cool_k_w: float = 6.0
-    r_pipe_cover_cool_k_w: float = 10.0
+    r_pipe_cover_cool_k_w: float = 2.0
 
 
 PRESETS: Mapping[str, SimParams] = {

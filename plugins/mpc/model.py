@@ -1,0 +1,105 @@
+"""Discrete FOPDT models, their condensed predictions, move blocking and input history.
+
+``x(k+1) = a x(k) + b u(k - d)``: ``x`` the controlled temperature's deviation (from
+ambient for ``mpc``), ``u`` the input, ``d`` whole periods of dead time. Predictions use
+the inputs already sent for the first ``d`` steps, so dead time costs no decision
+variables.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class DiscreteFOPDT:
+    """One patch's sampled first-order-plus-dead-time model."""
+
+    a: float
+    b: float
+    d: int
+
+
+def discretise(tau_s: float, dead_time_s: float, gain: float, ts: float, method: str = "zoh") -> DiscreteFOPDT:
+    """Sample a FOPDT model every ``ts`` seconds.
+
+    ``zoh`` is exact for an input held over each period: ``a = exp(-ts/tau)``. ``paper``
+    is the prototype's eq. 7: ``a = tau / (tau + ts)`` (backward Euler).
+    """
+    if method == "zoh":
+        a = math.exp(-ts / tau_s)
+    elif method == "paper":
+        a = tau_s / (tau_s + ts)
+    else:
+        raise ValueError(f"unknown discretisation {method!r}")
+    return DiscreteFOPDT(a, gain * (1.0 - a), int(round(dead_time_s / ts)))
+
+
+def forced_matrix(m: DiscreteFOPDT, horizon: int) -> np.ndarray:
+    """``Phi[i-1, s]``: effect on ``x(k+i)`` (i = 1..H) of a unit input at ``k+s`` (s = 0..H-1)."""
+    i = np.arange(1, horizon + 1)[:, None]
+    s = np.arange(horizon)[None, :]
+    lag = i - 1 - s - m.d
+    with np.errstate(invalid="ignore"):
+        return np.where(lag >= 0, m.b * m.a ** np.maximum(lag, 0), 0.0)
+
+
+def block_lengths(horizon: int, blocks: int, growth: float = 1.25) -> np.ndarray:
+    """Lengths (in periods) of ``blocks`` move blocks covering ``horizon``, short ones first."""
+    blocks = max(1, min(blocks, horizon))
+    raw = growth ** np.arange(blocks)
+    lengths = np.maximum(1, np.floor(raw / raw.sum() * horizon)).astype(int)
+    lengths[-1] += horizon - lengths.sum()
+    while lengths[-1] < 1:  # rounding left the last block empty: borrow from the longest
+        k = int(np.argmax(lengths[:-1]))
+        lengths[k] -= 1
+        lengths[-1] += 1
+    return lengths
+
+
+def block_matrix(lengths: np.ndarray) -> np.ndarray:
+    """``B`` such that the input sequence is ``B @ blocked`` (each block held over its length)."""
+    rows = int(lengths.sum())
+    out = np.zeros((rows, len(lengths)))
+    start = 0
+    for j, n in enumerate(lengths):
+        out[start:start + n, j] = 1.0
+        start += n
+    return out
+
+
+def free_response(a: np.ndarray, b: np.ndarray, d: np.ndarray, x0: np.ndarray, history: np.ndarray,
+                  horizon: int) -> np.ndarray:
+    """Predicted ``x(k+1..k+H)`` of many models with no new input, from the inputs already sent.
+
+    ``history[j, -1]`` is model j's input at ``k-1``, ``history[j, -2]`` at ``k-2``, ...;
+    returns an array of shape (models, H).
+    """
+    n = len(x0)
+    out = np.empty((n, horizon))
+    x = x0.astype(float).copy()
+    rows = np.arange(n)
+    depth = history.shape[1]
+    for i in range(1, horizon + 1):
+        lag = i - 1 - d  # input index relative to now: negative means already sent
+        past = lag < 0
+        u = np.zeros(n)
+        if past.any():
+            u[past] = history[rows[past], depth + lag[past]]
+        x = a * x + b * u
+        out[:, i - 1] = x
+    return out
+
+
+class InputHistory:
+    """The last ``depth`` inputs of several channels (newest last)."""
+
+    def __init__(self, channels: int, depth: int, initial: float = 0.0) -> None:
+        self.values = np.full((channels, max(depth, 1)), initial)
+
+    def push(self, inputs: np.ndarray) -> None:
+        self.values = np.roll(self.values, -1, axis=1)
+        self.values[:, -1] = inputs

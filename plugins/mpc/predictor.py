@@ -1,0 +1,68 @@
+"""Parallel patch models with output-disturbance estimates (offset-free predictions).
+
+Each patch's FOPDT model runs alongside the plant on the inputs actually applied; the
+difference between measurement and model, filtered, is taken as a constant disturbance
+over the horizon (the DMC scheme), which removes steady-state offset from model error.
+Heating and cooling sets share the state; only their parameters differ.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .model import DiscreteFOPDT, InputHistory, free_response
+
+
+class PatchPredictor:
+    """Models of ``len(channel_of)`` patches; patch j is driven by input channel ``channel_of[j]``."""
+
+    def __init__(self, heat: list[DiscreteFOPDT], cool: list[DiscreteFOPDT], channel_of: np.ndarray,
+                 channels: int, disturbance_gain: float) -> None:
+        self.sets = {True: heat, False: cool}
+        self.params = {key: (np.array([m.a for m in ms]), np.array([m.b for m in ms]), np.array([m.d for m in ms]))
+                       for key, ms in self.sets.items()}
+        self.channel_of = np.asarray(channel_of, dtype=int)
+        depth = int(max(max(m.d for m in heat), max(m.d for m in cool))) + 1
+        self.history = InputHistory(channels, depth)
+        self.channels = channels
+        self.alpha = disturbance_gain
+        n = len(channel_of)
+        self.x = np.zeros(n)
+        self.disturbance = np.zeros(n)
+        self.started = False
+
+    def update(self, measured: np.ndarray, valid: np.ndarray, applied: np.ndarray, heating_set: bool) -> None:
+        """Advance one period with the inputs ``applied`` over the last one, then correct.
+
+        The first call starts the models at the measurements, at equilibrium.
+        """
+        a, b, d = self.params[heating_set]
+        if not self.started:
+            gain = b / (1.0 - a)
+            start = np.where(valid, measured, 0.0)
+            self.x = start.copy()
+            per_channel = np.zeros(self.channels)
+            counts = np.bincount(self.channel_of, minlength=self.channels)
+            np.add.at(per_channel, self.channel_of, start / gain)
+            self.history.values[:] = (per_channel / np.maximum(counts, 1))[:, None]
+            self.started = True
+        self.history.push(applied)
+        hist = self.history.values
+        arriving = hist[self.channel_of, hist.shape[1] - 1 - d]
+        self.x = a * self.x + b * arriving
+        error = measured - self.x - self.disturbance
+        self.disturbance = np.where(valid, self.disturbance + self.alpha * error, self.disturbance)
+
+    def holding_input(self, heating_set: bool) -> np.ndarray:
+        """Per channel, the input that holds its models where they are (for undriven periods)."""
+        a, b, _ = self.params[heating_set]
+        per_patch = self.x * (1.0 - a) / b
+        total = np.zeros(self.channels)
+        np.add.at(total, self.channel_of, per_patch)
+        return total / np.maximum(np.bincount(self.channel_of, minlength=self.channels), 1)
+
+    def free(self, heating_set: bool, horizon: int) -> np.ndarray:
+        """Predicted measurements (patches x horizon) if no new input is given, disturbance included."""
+        a, b, d = self.params[heating_set]
+        inputs = self.history.values[self.channel_of]
+        return free_response(a, b, d, self.x, inputs, horizon) + self.disturbance[:, None]

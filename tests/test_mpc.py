@@ -1,0 +1,202 @@
+"""Model predictive control: discretisation, dead time, bounds, failures, equivalences, tracking."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from skinframe.bus import FaultEvent
+from skinframe.config import parse_layout
+from skinframe.interfaces import ControllerContext
+from skinframe.session import Skin
+from skinframe.types import LoopCommand, LoopState
+from skinframe_plugins.mpc.model import (block_lengths, block_matrix, discretise, forced_matrix, free_response)
+from skinframe_plugins.mpc.multi import MultiPatchMPC
+from skinframe_plugins.mpc.qp import LoopQP, QpsolversBackend
+
+from conftest import ONE_PATCH
+
+THREE_BRANCHES = """\
+skin: three
+devices: {b: {kind: sim, seed: 2}}
+loops:
+  l:
+    actuator: b
+    peltier: {min_c: 10, max_c: 40, rate_c_s: 0.5}
+    pump: {flow_ml_min: 300}
+    controller: {kind: mpc, period_s: 1.0, horizon_s: 300, blocks: 8}
+    sensors: {tank: b/ch0}
+    branches:
+      - {valve: 0, patches: [{name: a1, sensors: {pipe: b/ch1, surface: b/ch2}, target_c: 30},
+                             {name: a2, sensors: {pipe: b/ch3, surface: b/ch4}, target_c: 30}]}
+      - {valve: 1, patches: [{name: b1, sensors: {pipe: b/ch5, surface: b/ch6}, target_c: 27}]}
+      - {valve: 2, patches: [{name: c1, sensors: {pipe: b/ch7, surface: b/ch8}, target_c: 24, weight: 2}]}
+"""
+
+
+def controller(text: str) -> MultiPatchMPC:
+    layout = parse_layout(text)
+    skin = Skin(layout)
+    return skin.loops[0].controller
+
+
+def state_for(ctrl, measured, targets, last: LoopCommand, peltier_c: float = 22.0, t: float = 0.0) -> LoopState:
+    n = len(measured)
+    m = np.asarray(measured, float)
+    return LoopState(t=t, tank_c=peltier_c, peltier_c=peltier_c, pump_duty_pct=last.pump_duty_pct, flow_ml_min=0.0,
+                     fault_flags=0, pipe_c=m, surface_c=m, inlet_c=np.full(n, np.nan),
+                     target_c=np.asarray(targets, float), controlled_c=m, valid=np.ones(n, bool),
+                     heat_flow_w=np.zeros(n), contact=np.zeros(n, bool), last_command=last)
+
+
+def test_zoh_discretisation_matches_the_continuous_step_response():
+    m = discretise(tau_s=405.0, dead_time_s=38.0, gain=0.93, ts=1.0)
+    assert m.d == 38
+    k = np.arange(1, 2001)
+    x = free_response(np.array([m.a]), np.array([m.b]), np.array([0]), np.zeros(1), np.zeros((1, 1)), 1)
+    assert x.shape == (1, 1)
+    step = forced_matrix(m, 2000) @ np.ones(2000)  # unit input held from now on
+    continuous = np.where(k > m.d, 0.93 * (1 - np.exp(-(k - m.d) / 405.0)), 0.0)
+    assert np.allclose(step, continuous, atol=1e-12)
+    paper = discretise(500.0, 45.0, 1.0, 1.0, method="paper")
+    step = forced_matrix(paper, 2000) @ np.ones(2000)
+    assert paper.a == pytest.approx(500.0 / 501.0)
+    assert np.max(np.abs(step - np.where(k > 45, 1 - np.exp(-(k - 45) / 500.0), 0.0))) < 1e-3
+
+
+def test_dead_time_is_respected_and_costs_no_variables():
+    m = discretise(300.0, 20.0, 1.0, 1.0)
+    phi = forced_matrix(m, 100)
+    assert np.all(phi[: m.d, :] == 0.0)  # nothing decided now shows before the dead time
+    assert phi[m.d, 0] > 0.0
+    history = np.zeros((1, m.d + 1))
+    history[0, -1] = 1.0  # an input already sent one period ago
+    free = free_response(np.array([m.a]), np.array([m.b]), np.array([m.d]), np.zeros(1), history, 100)[0]
+    assert np.all(free[: m.d - 1] == 0.0) and free[m.d - 1] > 0.0  # arrives exactly after the dead time
+
+
+def test_block_lengths_cover_the_horizon():
+    for horizon, blocks in ((120, 10), (600, 10), (7, 10), (300, 1)):
+        lengths = block_lengths(horizon, blocks)
+        assert lengths.sum() == horizon and np.all(lengths >= 1) and lengths[0] <= lengths[-1]
+        assert block_matrix(lengths).sum(axis=1).tolist() == [1.0] * horizon
+
+
+@settings(max_examples=40, deadline=None)
+@given(measured=st.lists(st.floats(15, 40), min_size=4, max_size=4),
+       targets=st.lists(st.floats(15, 41), min_size=4, max_size=4),
+       previous=st.floats(10, 40), duty=st.lists(st.floats(0, 1), min_size=3, max_size=3))
+def test_plans_never_violate_the_bounds(measured, targets, previous, duty):
+    ctrl = controller(THREE_BRANCHES)
+    last = LoopCommand(previous, True, 100.0, np.array(duty))
+    for step in range(3):
+        cmd = ctrl.plan(state_for(ctrl, measured, targets, last, peltier_c=previous, t=float(step)))
+        loop = ctrl.context.loop
+        if cmd.peltier_enable:
+            assert loop.peltier.min_c - 1e-6 <= cmd.peltier_setpoint_c <= loop.peltier.max_c + 1e-6
+            assert abs(cmd.peltier_setpoint_c - last.peltier_setpoint_c) <= loop.peltier.rate_c_s * 1.0 + 1e-4
+        assert np.all((cmd.valve_duty >= 0) & (cmd.valve_duty <= 1)) and cmd.valve_duty.shape == (3,)
+        assert 0 <= cmd.pump_duty_pct <= 100
+        last = cmd if cmd.peltier_enable else last
+
+
+def test_failed_solve_follows_the_last_plan_then_goes_safe_and_reports():
+    ctrl = controller(THREE_BRANCHES)
+    last = LoopCommand(30.0, True, 100.0, np.ones(3))
+    good = ctrl.plan(state_for(ctrl, [25, 25, 25, 23], [30, 30, 27, 24], last, 30.0, t=0.0))
+    assert good.peltier_enable and not ctrl.pending_faults
+
+    def broken(*args):
+        raise ArithmeticError("factorisation failed")
+
+    ctrl.backend.solve = broken
+    held = ctrl.plan(state_for(ctrl, [25, 25, 25, 23], [30, 30, 27, 24], good, 30.0, t=1.0))
+    assert held.peltier_enable and held.peltier_setpoint_c == pytest.approx(good.peltier_setpoint_c, abs=1.0)
+    assert "QP solve raised ArithmeticError: factorisation failed; following the plan" in ctrl.pending_faults[0]
+    late = ctrl.plan(state_for(ctrl, [25, 25, 25, 23], [30, 30, 27, 24], held, 30.0, t=20.0))
+    assert late.is_safe and "no recent plan: safe command" in ctrl.pending_faults[-1]
+
+
+def test_infeasible_problem_in_a_run_gives_a_fault_event_not_an_exception():
+    # Heating with the Peltier capped below ambient: no drive can satisfy 0 <= v <= T - T_amb.
+    text = ONE_PATCH.replace("kind: bangbang, period_s: 1.0", "kind: mpc, period_s: 1.0, ambient_c: 25").replace(
+        "min_c: 10, max_c: 40", "min_c: 10, max_c: 20")
+    skin = Skin(parse_layout(text))
+    events: list = []
+    skin.subscribe(events.append)
+    skin.run(5.0)
+    import time
+    time.sleep(0.1)
+    faults = [e for e in events if isinstance(e, FaultEvent)]
+    assert faults and "QP solve failed" in faults[0].reason and "safe command" in faults[0].reason
+    assert faults[0].source == "plugin 'skinframe_plugins.mpc' (kind 'mpc')" and not faults[0].latched
+    assert not skin.guard.trips  # reported, not tripped: the controller itself sent the safe command
+    assert skin.devices["board1"].applied.pump_duty_pct == 0
+
+
+def test_single_patch_plan_of_the_shared_loop_controller_equals_the_single_patch_qp():
+    text = ONE_PATCH.replace("kind: bangbang, period_s: 1.0",
+                             "kind: mpc, period_s: 1.0, horizon_s: 400, blocks: 8, throttle_weight: 10, "
+                             "move_weight: 0.001")
+    ctrl = controller(text)
+    last = LoopCommand(24.0, True, 100.0, np.ones(1))
+    state = state_for(ctrl, [23.0], [30.0], last, 24.0)
+    cmd = ctrl.plan(state)
+    # The same problem with the valve fully open (v = T - T_amb), T the only variable, built here.
+    amb, o = 22.0, ctrl.context.options
+    m = discretise(396.0, 35.0, 0.932, 1.0)
+    H = ctrl.horizon
+    lengths = block_lengths(H, 8)
+    M = forced_matrix(m, H) @ block_matrix(lengths)
+    free = ctrl.predictor.free(True, H)[0]
+    e = free - (30.0 - amb)
+    nb = len(lengths)
+    D = np.eye(nb) - np.eye(nb, k=-1)
+    P = 2 * M.T @ M + 2 * o["move_weight"] * D.T @ D
+    q = 2 * M.T @ (e - M @ np.full(nb, amb)) - 2 * o["move_weight"] * 24.0 * np.eye(nb)[0]
+    gaps = np.concatenate([[1.0], lengths[:-1]]) * 0.5
+    first = np.zeros(nb)
+    first[0] = 24.0
+    G = np.vstack([np.eye(nb), -np.eye(nb), D, -D])
+    h = np.concatenate([np.full(nb, 40.0), np.full(nb, -10.0), gaps + first, gaps - first])
+    ref = QpsolversBackend("piqp", {}).solve(sp.csc_matrix(np.triu(P)), q, sp.csc_matrix(G), h)
+    assert ref.z is not None
+    assert cmd.peltier_setpoint_c == pytest.approx(ref.z[0], abs=0.05)
+    assert cmd.valve_duty[0] == pytest.approx(1.0, abs=0.02)
+
+
+def test_in_place_clarabel_matches_the_qpsolvers_oracle_over_a_run():
+    def setpoints(extra: str) -> list[float]:
+        text = THREE_BRANCHES.replace("horizon_s: 300, blocks: 8", f"horizon_s: 300, blocks: 8{extra}")
+        skin = Skin(parse_layout(text))
+        out: list[float] = []
+        skin.run(120.0, on_tick=lambda info: out.append(skin.loops[0].proposed.peltier_setpoint_c))
+        return out
+
+    in_place = setpoints("")
+    oracle = setpoints(", solver: piqp")
+    assert np.allclose(in_place, oracle, atol=0.02)
+    assert max(in_place) > 30.0  # it did plan a heating trajectory
+
+
+def test_closed_loop_tracking_of_one_patch():
+    text = ONE_PATCH.replace("kind: bangbang, period_s: 1.0", "kind: mpc, period_s: 1.0")
+    skin = Skin(parse_layout(text))
+    surface: list[float] = []
+    skin.run(2400.0, on_tick=lambda info: surface.append(info.states["arm"].surface_c[0]))
+    y = np.array(surface)
+    assert y.max() < 30.3  # overshoot under 0.3 degC
+    assert np.all(np.abs(y[-3000:] - 30.0) < 0.2)  # within 0.2 degC over the last 5 minutes
+
+
+def test_paper_mpc_tracks_one_patch():
+    text = ONE_PATCH.replace("kind: bangbang, period_s: 1.0", "kind: paper-mpc, period_s: 1.0")
+    skin = Skin(parse_layout(text))
+    surface: list[float] = []
+    skin.run(3000.0, on_tick=lambda info: surface.append(info.states["arm"].surface_c[0]))
+    assert abs(np.mean(surface[-3000:]) - 30.0) < 0.5
