@@ -15,7 +15,7 @@ loops:
     pump: {flow_ml_min: 300}
     controller: {kind: bangbang, period_s: 1.0}
     sensors: {tank: proto/ch0}
-    model: paper
+    model: sim-paper      # the FOPDT a step test identifies on the `paper` preset (Table 1 network)
     patches:
       - name: cover
         valve: 0

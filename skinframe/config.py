@@ -70,7 +70,7 @@ PATCH_SENSORS: Schema = {
 }
 PATCH: Schema = {
     "name": Field(str, parse=_name),
-    "valve": Field(int, None, min=0, max=63, nullable=True, doc="in a loop's patches list: its own valve"),
+    "valve": Field(int, None, min=0, max=1023, nullable=True, doc="in a loop's patches list: its own valve"),
     "sensors": Field("section", schema=PATCH_SENSORS),
     "target_c": Field(float, min=-50, max=100),
     "weight": Field(float, 1.0, min=0, min_exclusive=True, max=1e6, doc="weight of its tracking error"),
@@ -79,7 +79,7 @@ PATCH: Schema = {
 }
 BRANCH: Schema = {
     "name": Field(str, None, nullable=True, parse=_name),
-    "valve": Field(int, min=0, max=63),
+    "valve": Field(int, min=0, max=1023),
     "patches": Field("any"),
 }
 SAFETY: Schema = {

@@ -12,12 +12,11 @@ import numpy as np
 class ValveModulator:
     """Turns per-branch duties into a valve bit mask at a given time."""
 
-    def __init__(self, valves: np.ndarray, period_s: float = 10.0) -> None:
-        self.bits = (1 << np.asarray(valves, dtype=np.int64)).astype(np.int64)
+    def __init__(self, valves: np.ndarray, period_s: float = 60.0) -> None:
+        self.bits = [1 << int(v) for v in valves]  # Python ints: a simulated loop may have > 63 valves
         self.period_s = period_s
 
     def mask(self, duty: np.ndarray, t: float) -> int:
         """The valve mask at time ``t`` for branch duties ``duty``."""
         phase = (t % self.period_s) / self.period_s
-        open_ = np.asarray(duty) > phase
-        return int(self.bits[open_].sum())
+        return sum(self.bits[i] for i in np.flatnonzero(np.asarray(duty) > phase))

@@ -260,3 +260,9 @@ def test_arbitrary_yaml_structures_give_config_errors(value):
 def test_sim_sampling_slower_than_the_stale_limit_is_refused():
     issue = only(ONE_PATCH.replace("tick_s: 0.1", "tick_s: 0.02"))
     assert issue.path == "devices.board1.sample_hz" and "are stale" in issue.message
+
+
+def test_shipped_scenarios_are_valid_for_their_layout():
+    from skinframe.scenario import load_scenario
+    scenario = load_scenario(CONFIGS / "scenarios" / "experiment1.yaml", load_layout(CONFIGS / "paper.yaml"))
+    assert [t.target_c for t in scenario.targets] == [23, 25, 27, 21.5, 21, 20, 21.5, 23, 24]

@@ -21,6 +21,8 @@ def test_valve_duty_becomes_on_off_timing():
     assert open0 == pytest.approx(0.3, abs=0.01)
     assert all(m & 0b1000 for m in masks)  # duty 1: always open, no switching
     assert mod.mask(np.array([0.0, 0.0]), 3.0) == 0
+    wide = ValveModulator(np.array([5, 70, 500]))
+    assert wide.mask(np.ones(3), 0.0) == (1 << 5) | (1 << 70) | (1 << 500)
 
 
 def test_fopdt_fit_recovers_known_parameters():

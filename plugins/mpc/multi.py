@@ -37,7 +37,7 @@ SOLVER_SCHEMA = {
 
 SCHEMA = {
     **SOLVER_SCHEMA,
-    "move_weight": Field(float, 1e-3, min=0, max=1e6, doc="cost of Peltier setpoint changes, per degC^2"),
+    "move_weight": Field(float, 0.2, min=0, max=1e6, doc="cost of Peltier setpoint changes, per degC^2"),
     "throttle_weight": Field(float, 1e-4, min=0, max=1e6,
                              doc="cost of water hotter (colder) than a branch needs, per degC^2 and period"),
     "ambient_c": Field(float, 22.0, min=-10, max=45, doc="ambient temperature the drives are measured from"),
@@ -156,13 +156,19 @@ class MultiPatchMPC(Controller):
         if abs(mean_error) > o["mode_hysteresis_c"]:
             self.heat_set = mean_error > 0
         self.predictor.update(y, valid, self._applied_drive(state, amb), self.heat_set)
-        mean_target = float(w @ r / w.sum())
-        if abs(mean_target) > o["mode_hysteresis_c"]:
-            self.heating = mean_target > 0
         previous = state.last_command.peltier_setpoint_c if state.last_command.peltier_enable else state.peltier_c
         if not math.isfinite(previous):
             previous = amb
         previous = min(max(previous, loop.peltier.min_c), loop.peltier.max_c)
+        mean_target = float(w @ r / w.sum())
+        if abs(mean_target) > o["mode_hysteresis_c"]:
+            # Switch mode only once the rate-limited Peltier can reach the other side of
+            # ambient; until then the plan brings it there with the valves closing.
+            step = loop.peltier.rate_c_s * self.ts
+            wanted = mean_target > 0
+            if wanted or previous - amb <= step:
+                if not wanted or amb - previous <= step:
+                    self.heating = wanted
         P, q = self._objective(state.t, w, r, previous, amb)
         A, b = self.qp.constraints(self.heating, amb, loop.peltier.min_c, loop.peltier.max_c, loop.peltier.rate_c_s,
                                    previous)

@@ -77,10 +77,11 @@ class PaperMPC(Controller):
         pumping = cmd.pump_duty_pct > 0 and cmd.peltier_enable and math.isfinite(cmd.peltier_setpoint_c)
         # While the pump is off the patch is not driven: record the input that holds the model.
         if pumping or not self.predictor.started:
-            applied = np.array([cmd.peltier_setpoint_c if pumping else 0.0])
+            applied = np.array([cmd.peltier_setpoint_c if pumping else state.peltier_c])
         else:
             applied = self.predictor.holding_input(self.heat_set)
-        self.predictor.update(y, valid, applied, self.heat_set)
+        held = state.peltier_c if math.isfinite(state.peltier_c) else float(w @ y / w.sum())
+        self.predictor.update(y, valid, applied, self.heat_set, initial_input=held)
         # bang-bang pump: stop at the command, restart after drifting hysteresis_c away
         reached = error <= 0 if self.heat_set else error >= 0
         if self.pump_on and reached:

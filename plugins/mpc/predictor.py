@@ -31,12 +31,20 @@ class PatchPredictor:
         self.disturbance = np.zeros(n)
         self.started = False
 
-    def update(self, measured: np.ndarray, valid: np.ndarray, applied: np.ndarray, heating_set: bool) -> None:
+    def update(self, measured: np.ndarray, valid: np.ndarray, applied: np.ndarray, heating_set: bool,
+               initial_input: float | None = None) -> None:
         """Advance one period with the inputs ``applied`` over the last one, then correct.
 
-        The first call starts the models at the measurements, at equilibrium.
+        The first call starts the models at equilibrium: with ``initial_input`` (the input
+        known to have been applied for long), at that input's steady state with the rest of
+        the measurement taken as disturbance; without it, at the measurements.
         """
         a, b, d = self.params[heating_set]
+        if not self.started and initial_input is not None:
+            self.history.values[:] = initial_input
+            self.x = b / (1.0 - a) * initial_input
+            self.disturbance = np.where(valid, measured - self.x, 0.0)
+            self.started = True
         if not self.started:
             gain = b / (1.0 - a)
             start = np.where(valid, measured, 0.0)

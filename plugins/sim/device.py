@@ -22,7 +22,7 @@ from .presets import params_for
 from .sensors import SensorSettings, SimulatedChannels
 
 CHANNELS = 2048  # a simulated loop may have more channels than one reference board
-VALVES = 64
+VALVES = 1024  # a simulated loop may have more branches than one reference board
 HEARTBEAT_TIMEOUT_S = 0.5
 FLAG_HEARTBEAT_LOST = 0x01
 FLAG_OUT_OF_RANGE = 0x10
@@ -53,7 +53,8 @@ class SimDevice(Device, SensorSource, LoopActuator, ScenarioTarget):
                     wired[ref.channel] = int(nodes[role])
         settings = SensorSettings(o["sample_hz"], o["noise_c"], o["quantum_c"], o["offset_c"], o["drift_c_h"])
         self.sensors = SimulatedChannels(CHANNELS, wired, settings, o["seed"])
-        self.branch_valves = np.array([b.valve for b in loop.branches], dtype=int)
+        self.branch_valves = [b.valve for b in loop.branches]
+        self._mask_cache: tuple[int, tuple[int, ...]] = (0, ())
         self.command = BoardCommand.safe()
         self.applied = BoardCommand.safe()
         self.fault_flags = 0
@@ -146,8 +147,7 @@ class SimDevice(Device, SensorSource, LoopActuator, ScenarioTarget):
         net, a = self.net, self.applied
         if until <= net.t + 1e-12:
             return
-        open_mask = (a.valve_mask >> self.branch_valves) & 1
-        open_branches = tuple(int(i) for i in np.flatnonzero(open_mask))
+        open_branches = self._open_branches(a.valve_mask)
         setpoint = 0.0 if math.isnan(a.peltier_setpoint_c) else a.peltier_setpoint_c
         steps = max(1, math.ceil((until - net.t) / self._dt - 1e-9))
         dt = (until - net.t) / steps
@@ -158,6 +158,12 @@ class SimDevice(Device, SensorSource, LoopActuator, ScenarioTarget):
             if len(live):
                 g, gt = self._contact(live, net.t + 0.5 * dt)
             net.step(dt, setpoint, a.peltier_enable, a.pump_duty_pct, open_branches, g, gt)
+
+    def _open_branches(self, mask: int) -> tuple[int, ...]:
+        """Indices of the branches whose valve bit is set (masks are Python ints of any width)."""
+        if mask != self._mask_cache[0]:
+            self._mask_cache = (mask, tuple(i for i, v in enumerate(self.branch_valves) if (mask >> v) & 1))
+        return self._mask_cache[1]
 
     def _contact(self, live: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
         onset, end, ramp, g_full, skin, idx = live.T
