@@ -105,6 +105,8 @@ def bench_tracking(quick: bool, plot: str | None) -> dict[str, dict[str, Trackin
         results[f"experiment 1, {kind}"] = {"cover": tracking(data["t"], data["cover"], data["cover.target"])}
         print(f"  experiment 1 with {kind}: {time.perf_counter() - start:.0f} s wall", flush=True)
     forearm = load_layout(CONFIGS / "forearm.yaml")
+    # tracking without the layout's touches: a touch warms a cover, which is not overshoot
+    forearm = dataclasses.replace(forearm, scenario=dataclasses.replace(forearm.scenario, touches=()))
     for kind in CONTROLLERS:
         data, _ = run_tracking(with_controller(forearm, kind, registry), 1800.0 if quick else 3600.0)
         results[f"forearm, {kind}"] = {p.name: tracking(data["t"], data[p.name], data[p.name + ".target"])
