@@ -60,6 +60,12 @@ def block_lengths(horizon: int, blocks: int, growth: float = 1.25) -> np.ndarray
     return lengths
 
 
+def horizon_and_blocks(horizon_s: float, blocks: int, ts: float) -> tuple[int, np.ndarray]:
+    """The horizon in periods (at least 2) and its move-block lengths."""
+    horizon = max(2, int(round(horizon_s / ts)))
+    return horizon, block_lengths(horizon, blocks)
+
+
 def block_matrix(lengths: np.ndarray) -> np.ndarray:
     """``B`` such that the input sequence is ``B @ blocked`` (each block held over its length)."""
     rows = int(lengths.sum())

@@ -20,7 +20,7 @@ from skinframe.interfaces import Controller, ControllerContext
 from skinframe.schema import Field
 from skinframe.types import LoopCommand, LoopState
 
-from .model import DiscreteFOPDT, block_lengths, block_matrix, discretise, forced_matrix
+from .model import DiscreteFOPDT, block_matrix, discretise, forced_matrix, horizon_and_blocks
 from .predictor import PatchPredictor
 from .qp import LoopQP, make_backend
 
@@ -103,8 +103,7 @@ class MultiPatchMPC(Controller):
         super().__init__(context)
         o, loop = context.options, context.loop
         self.ts = ts = context.period_s
-        self.horizon = max(2, int(round(o["horizon_s"] / ts)))
-        self.lengths = block_lengths(self.horizon, o["blocks"])
+        self.horizon, self.lengths = horizon_and_blocks(o["horizon_s"], o["blocks"], ts)
         self.nb = len(self.lengths)
         self.n_branches = len(loop.branches)
         self.branch_of = np.array([p.branch for p in loop.patches])

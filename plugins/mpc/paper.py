@@ -15,17 +15,16 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import scipy.sparse as sp
 
 from skinframe.interfaces import Controller, ControllerContext
 from skinframe.schema import Field
 from skinframe.types import LoopCommand, LoopState
 
-from .model import block_lengths, block_matrix, forced_matrix
+from .model import block_matrix, forced_matrix, horizon_and_blocks
 from .multi import SOLVER_SCHEMA, PlanFallback, Plan, backend_settings, patch_models
 from .predictor import PatchPredictor
 from .qp import Solution, make_backend
-
-import scipy.sparse as sp
 
 SCHEMA = {
     **{k: f for k, f in SOLVER_SCHEMA.items() if k != "in_place"},
@@ -43,8 +42,7 @@ class PaperMPC(Controller):
         super().__init__(context)
         o, loop = context.options, context.loop
         self.ts = ts = context.period_s
-        self.horizon = max(2, int(round(o["horizon_s"] / ts)))
-        self.lengths = block_lengths(self.horizon, o["blocks"])
+        self.horizon, self.lengths = horizon_and_blocks(o["horizon_s"], o["blocks"], ts)
         self.weights = np.array([p.weight for p in loop.patches])
         heat, cool = patch_models(context, ts, method="paper")
         self.predictor = PatchPredictor(heat, cool, np.zeros(len(loop.patches), dtype=int), 1, o["disturbance_gain"])
