@@ -476,8 +476,7 @@ class _LayoutReader:
             kind = self.registry.get("device", layout.devices[loop.actuator].kind)
             for b_index, branch in enumerate(loop.branches):
                 if branch.valve >= kind.valves:
-                    first = loop.patches[[p.name for p in loop.patches].index(branch.patches[0])]
-                    where = self._valve_path(loop, b_index, first)
+                    where = self._valve_path(loop, b_index)
                     v.error(v.mark_of(where), where, f"device '{loop.actuator}' (kind '{kind.name}') has no valve "
                                                      f"{branch.valve} (expected 0..{kind.valves - 1})")
         for name, spec in layout.devices.items():
@@ -493,7 +492,7 @@ class _LayoutReader:
             for where, message in problems:
                 v.error(v.mark_of(where) or v.mark_of(f"devices.{name}"), where, message)
 
-    def _valve_path(self, loop: LoopSpec, branch: int, first: PatchSpec) -> str:
+    def _valve_path(self, loop: LoopSpec, branch: int) -> str:
         if self.node("loops", loop.name, "branches") is not None:
             return f"loops.{loop.name}.branches[{branch}].valve"
         return f"loops.{loop.name}.patches[{branch}].valve"
