@@ -87,9 +87,11 @@ class PlanFallback:
         return LoopCommand.safe(branches)
 
 
-def patch_models(context: ControllerContext, ts: float, method: str = "zoh") -> tuple[list, list]:
+def patch_models(context: ControllerContext, ts: float,
+                 method: str = "zoh") -> tuple[list[DiscreteFOPDT], list[DiscreteFOPDT]]:
     """Heat and cool discrete models of every patch of the loop."""
-    heat, cool = [], []
+    heat: list[DiscreteFOPDT] = []
+    cool: list[DiscreteFOPDT] = []
     for p in context.loop.patches:
         for mode, out in ((p.model.heat, heat), (p.model.cool, cool)):
             out.append(discretise(mode.tau_s, mode.dead_time_s, mode.gain, ts, method))
