@@ -1,8 +1,7 @@
 # A forearm cover: 8 patches on one water loop, in four parallel branches (one valve
-# each); the patches of a branch sit in series along its pipe, so they share its water.
-# Patches with a surface sensor are controlled on it; the wrist's underside has a pipe
-# sensor only and is controlled on the pipe temperature (the prototype's experiment 2
-# mode), alone on its branch since pipe and cover settle at different temperatures.
+# each); the patches of a branch sit in series along its pipe, so they share its water
+# and have one target. Every patch is controlled on its surface sensor; the wrist's
+# underside also reads the water entering it (inlet).
 skin: forearm
 tick_s: 0.1
 devices:
@@ -24,9 +23,9 @@ loops:
       - name: lower
         valve: 1
         patches:
-          - {name: arm.lower.front, sensors: {pipe: board1/ch4, surface: board1/ch14}, target_c: 29}
-          - {name: arm.lower.side, sensors: {pipe: board1/ch5, surface: board1/ch15}, target_c: 29}
-          - {name: arm.lower.back, sensors: {pipe: board1/ch6, surface: board1/ch16}, target_c: 29}
+          - {name: arm.lower.front, sensors: {pipe: board1/ch4, surface: board1/ch14}, target_c: 30}
+          - {name: arm.lower.side, sensors: {pipe: board1/ch5, surface: board1/ch15}, target_c: 30}
+          - {name: arm.lower.back, sensors: {pipe: board1/ch6, surface: board1/ch16}, target_c: 30}
       - name: wrist
         valve: 2
         patches:
@@ -34,7 +33,7 @@ loops:
       - name: wrist-under
         valve: 3
         patches:
-          - {name: arm.wrist.under, sensors: {pipe: board1/ch8, inlet: board1/ch20}, target_c: 28}
+          - {name: arm.wrist.under, sensors: {pipe: board1/ch8, surface: board1/ch18, inlet: board1/ch20}, target_c: 28}
 safety: {cover_max_c: 41, trip_max_c: 43, cover_min_c: 15}
 scenario:
   touches:

@@ -56,7 +56,7 @@ LOOP: Schema = {
     "pump": Field("section", schema=PUMP),
     "controller": Field("any", doc="{kind: ..., period_s: ..., options}"),
     "sensors": Field("section", {"tank": None}, schema={"tank": _CHANNEL}),
-    "valve_period_s": Field(float, 60.0, min=1, max=3600,
+    "valve_period_s": Field(float, 120.0, min=1, max=3600,
                             doc="time-proportioning period of valve duties (long enough for a pulse to flush a branch)"),
     "model": Field("any", "default", doc="default model of the loop's patches"),
     "observer": Field("any", None, doc="default observer of the loop's patches"),

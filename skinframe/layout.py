@@ -141,7 +141,7 @@ class LoopSpec:
     tank: ChannelRef | None
     branches: tuple[BranchSpec, ...]
     patches: tuple[PatchSpec, ...]
-    valve_period_s: float = 60.0
+    valve_period_s: float = 120.0
 
     def patch_names(self) -> tuple[str, ...]:
         return tuple(p.name for p in self.patches)

@@ -12,7 +12,7 @@ import numpy as np
 class ValveModulator:
     """Turns per-branch duties into a valve bit mask at a given time."""
 
-    def __init__(self, valves: np.ndarray, period_s: float = 60.0) -> None:
+    def __init__(self, valves: np.ndarray, period_s: float = 120.0) -> None:
         self.bits = [1 << int(v) for v in valves]  # Python ints: a simulated loop may have > 63 valves
         self.period_s = period_s
 

@@ -142,31 +142,34 @@ def test_infeasible_problem_in_a_run_gives_a_fault_event_not_an_exception():
 def test_single_patch_plan_of_the_shared_loop_controller_equals_the_single_patch_qp():
     text = ONE_PATCH.replace("kind: bangbang, period_s: 1.0",
                              "kind: mpc, period_s: 1.0, horizon_s: 400, blocks: 8, throttle_weight: 10, "
-                             "move_weight: 0.001")
+                             "move_weight: 0.001").replace("max_c: 40}", "max_c: 40, rate_c_s: 10}")
     ctrl = controller(text)
     last = LoopCommand(24.0, True, 100.0, np.ones(1))
     state = state_for(ctrl, [23.0], [30.0], last, 24.0)
     cmd = ctrl.plan(state)
-    # The same problem with the valve fully open (v = T - T_amb), T the only variable, built here.
-    amb, o = 22.0, ctrl.context.options
-    m = discretise(396.0, 35.0, 0.932, 1.0)
-    H = ctrl.horizon
-    lengths = block_lengths(H, 8)
-    M = forced_matrix(m, H) @ block_matrix(lengths)
-    free = ctrl.predictor.free(True, H)[0]
-    e = free - (30.0 - amb)
-    nb = len(lengths)
+    plan = ctrl.fallback.plan
+    # The same problem with the valve fully open (drive = supply - patch), the Peltier
+    # trajectory the only variable, assembled here as one dense QP.
+    amb, o, nb = 22.0, ctrl.context.options, ctrl.nb
+    lengths = ctrl.lengths.astype(float)
+    supply_free = ctrl.tank_decay * 24.0
+    M = ctrl.condensed[True][0]  # patch response per unit drive held over each block
+    free = ctrl.predictor.free(True, ctrl.horizon)[0]
+    # drive per block = supply_free + Mt T - 23 (the patch now); patch = free + M drive
+    K = M @ ctrl.tank_rows
+    e = free + M @ (supply_free - 23.0) - (30.0 - amb)
     D = np.eye(nb) - np.eye(nb, k=-1)
-    P = 2 * M.T @ M + 2 * o["move_weight"] * D.T @ D
-    q = 2 * M.T @ (e - M @ np.full(nb, amb)) - 2 * o["move_weight"] * 24.0 * np.eye(nb)[0]
-    gaps = np.concatenate([[1.0], lengths[:-1]]) * 0.5
+    P = 2 * K.T @ K + 2 * o["move_weight"] * D.T @ D
+    q = 2 * K.T @ e - 2 * o["move_weight"] * 24.0 * np.eye(nb)[0]
+    gaps = np.concatenate([[1.0], lengths[:-1]]) * 10.0
     first = np.zeros(nb)
     first[0] = 24.0
-    G = np.vstack([np.eye(nb), -np.eye(nb), D, -D])
-    h = np.concatenate([np.full(nb, 40.0), np.full(nb, -10.0), gaps + first, gaps - first])
+    G = np.vstack([np.eye(nb), -np.eye(nb), D, -D, -ctrl.tank_rows])
+    h = np.concatenate([np.full(nb, 40.0), np.full(nb, -10.0), gaps + first, gaps - first, supply_free - 23.0])
     ref = QpsolversBackend("piqp", {}).solve(sp.csc_matrix(np.triu(P)), q, sp.csc_matrix(G), h)
     assert ref.z is not None
-    assert cmd.peltier_setpoint_c == pytest.approx(ref.z[0], abs=0.05)
+    assert np.allclose(plan.setpoints, ref.z, atol=0.15), (plan.setpoints, ref.z)
+    assert ref.z.max() - ref.z.min() > 3.0  # a real trajectory, not a bound
     assert cmd.valve_duty[0] == pytest.approx(1.0, abs=0.02)
 
 

@@ -109,3 +109,24 @@ class InputHistory:
     def push(self, inputs: np.ndarray) -> None:
         self.values = np.roll(self.values, -1, axis=1)
         self.values[:, -1] = inputs
+
+
+def cover_drive_model(tau_s: float, dead_time_s: float, gain: float, tank_tau_s: float, ts: float) -> DiscreteFOPDT:
+    """The patch driven by ``v = duty * (T_supply - T_patch)``, from its FOPDT at full flow.
+
+    At full flow the FOPDT says ``C dT/dt = G_c (T_s - T) - G_loss (T - T_amb)`` with
+    ``G_c / C = K / tau`` and ``G_loss / C = (1 - K) / tau``. Written in the drive ``v``,
+    the patch (deviation from ambient) is first order with time constant
+    ``tau / (1 - K)`` and gain ``K / (1 - K)``: opening a valve heats it with ``tau``,
+    closing it leaves it to coast with the much slower loss time constant, as the plant
+    does. The dead time left to the valve is the FOPDT's less the tank's lag.
+    """
+    k = min(max(gain, 1e-3), 0.995)
+    a = math.exp(-ts * (1.0 - k) / tau_s)
+    return DiscreteFOPDT(a, k / (1.0 - k) * (1.0 - a), int(round(max(0.0, dead_time_s - tank_tau_s) / ts)))
+
+
+def tank_model(tau_s: float, ts: float) -> DiscreteFOPDT:
+    """The supply (tank) temperature following the Peltier setpoint with unit gain."""
+    a = math.exp(-ts / max(tau_s, 1e-6))
+    return DiscreteFOPDT(a, 1.0 - a, 0)

@@ -1,11 +1,20 @@
 """The ``mpc`` controller: one shared water loop, every patch at once.
 
 It plans the Peltier setpoint trajectory and the drive of every branch over the horizon
-(see :mod:`.qp`), tracking each patch's target with its weight under its own heat or
-cool model and dead time. The first planned setpoint and valve duties are applied; the
-duty is the planned drive over the supply-to-ambient difference. A solve that fails
-never raises into the tick: the previous plan is followed while it is recent, then the
-loop gets a safe command; each failure is reported as a fault event.
+(see :mod:`.qp`), tracking each patch's target with its weight. A branch's drive is its
+valve duty times the difference between the supply and its patches. The supply is the
+tank, which follows the Peltier setpoint with its lag (``C_co R_co`` of the patch model).
+Each patch answers its branch's drive with the first-order model its FOPDT implies at
+full flow (:func:`.model.cover_drive_model`): opening a valve heats with the FOPDT's
+time constant, closing it leaves the patch to coast on its losses, as the plant does.
+The first planned setpoint and valve duties are applied.
+
+The heat or cool sign is fixed for the horizon: heating while the patches are below
+their targets, or near them and above ambient; cooling otherwise. A branch on the wrong
+side of the supply for the mode keeps its valve closed and pulls the supply past its
+patches. A solve that fails never raises into the tick: the previous plan is followed
+while it is recent, then the loop gets a safe command; each failure is reported as a
+fault event.
 """
 
 from __future__ import annotations
@@ -20,7 +29,8 @@ from skinframe.interfaces import Controller, ControllerContext
 from skinframe.schema import Field
 from skinframe.types import LoopCommand, LoopState
 
-from .model import DiscreteFOPDT, block_matrix, discretise, forced_matrix, horizon_and_blocks
+from .model import (DiscreteFOPDT, block_matrix, cover_drive_model, forced_matrix, horizon_and_blocks,
+                    tank_model)
 from .predictor import PatchPredictor
 from .qp import LoopQP, make_backend
 
@@ -40,8 +50,10 @@ SCHEMA = {
     "move_weight": Field(float, 0.2, min=0, max=1e6, doc="cost of Peltier setpoint changes, per degC^2"),
     "throttle_weight": Field(float, 1e-4, min=0, max=1e6,
                              doc="cost of water hotter (colder) than a branch needs, per degC^2 and period"),
-    "ambient_c": Field(float, 22.0, min=-10, max=45, doc="ambient temperature the drives are measured from"),
+    "ambient_c": Field(float, 22.0, min=-10, max=45, doc="ambient temperature the patches lose heat to"),
     "mode_hysteresis_c": Field(float, 0.1, min=0, max=5, doc="error needed to switch heat/cool model sets"),
+    "crossing_c": Field(float, 1.0, min=0, max=20,
+                        doc="how far past a closed branch's patches the supply is pulled when the mode changes"),
 }
 
 
@@ -87,14 +99,13 @@ class PlanFallback:
         return LoopCommand.safe(branches)
 
 
-def patch_models(context: ControllerContext, ts: float,
-                 method: str = "zoh") -> tuple[list[DiscreteFOPDT], list[DiscreteFOPDT]]:
-    """Heat and cool discrete models of every patch of the loop."""
+def drive_models(context: ControllerContext, ts: float) -> tuple[list[DiscreteFOPDT], list[DiscreteFOPDT]]:
+    """Heat and cool models of every patch driven by duty x (supply - patch) (see cover_drive_model)."""
     heat: list[DiscreteFOPDT] = []
     cool: list[DiscreteFOPDT] = []
     for p in context.loop.patches:
         for mode, out in ((p.model.heat, heat), (p.model.cool, cool)):
-            out.append(discretise(mode.tau_s, mode.dead_time_s, mode.gain, ts, method))
+            out.append(cover_drive_model(mode.tau_s, mode.dead_time_s, mode.gain, mode.c_co_j_k * mode.r_co_k_w, ts))
     return heat, cool
 
 
@@ -110,9 +121,18 @@ class MultiPatchMPC(Controller):
         self.n_branches = len(loop.branches)
         self.branch_of = np.array([p.branch for p in loop.patches])
         self.weights = np.array([p.weight for p in loop.patches])
-        heat, cool = patch_models(context, ts)
+        heat, cool = drive_models(context, ts)
         self.predictor = PatchPredictor(heat, cool, self.branch_of, self.n_branches, o["disturbance_gain"])
         blocking = block_matrix(self.lengths)
+        tank_tau = float(np.mean([p.model.heat.c_co_j_k * p.model.heat.r_co_k_w for p in loop.patches]))
+        self.tank = tank_model(tank_tau, ts)
+        steps = forced_matrix(self.tank, self.horizon) @ blocking  # (H, nb): supply per block setpoint
+        self.block_of_step = np.repeat(np.arange(self.nb), self.lengths)
+        counts = self.lengths.astype(float)[:, None]
+        tank_rows = np.zeros((self.nb, self.nb))
+        np.add.at(tank_rows, self.block_of_step, steps)
+        self.tank_rows = np.tril(tank_rows / counts)
+        self.tank_decay = np.bincount(self.block_of_step, self.tank.a ** np.arange(1, self.horizon + 1)) / counts[:, 0]
         self.model_keys: dict[bool, np.ndarray] = {}
         self.condensed: dict[bool, np.ndarray] = {}  # per set: (unique models, H, nb)
         self.gram: dict[bool, np.ndarray] = {}  # per set: (unique models, nb, nb)
@@ -122,7 +142,7 @@ class MultiPatchMPC(Controller):
             mats = np.stack([forced_matrix(m, self.horizon) @ blocking for m in unique])
             self.model_keys[key], self.condensed[key] = idx, mats
             self.gram[key] = np.einsum("khi,khj->kij", mats, mats)
-        self.qp = LoopQP(self.lengths, self.n_branches, ts)
+        self.qp = LoopQP(self.lengths, self.n_branches, ts, self.tank_rows)
         self.backend = make_backend(o["solver"], o["in_place"], backend_settings(o))
         self.fallback = PlanFallback(self, ts, self.lengths, o["fallback_s"])
         self.heating = True
@@ -135,14 +155,12 @@ class MultiPatchMPC(Controller):
 
     # --- one period -----------------------------------------------------------------
 
-    def _applied_drive(self, state: LoopState, ambient: float) -> np.ndarray:
-        cmd = state.last_command
-        if cmd.peltier_enable and math.isfinite(cmd.peltier_setpoint_c):
-            supply = cmd.peltier_setpoint_c
-        else:
-            supply = state.peltier_c if math.isfinite(state.peltier_c) else ambient
-        flowing = 1.0 if cmd.pump_duty_pct > 0 else 0.0
-        return np.asarray(cmd.valve_duty, dtype=float) * flowing * (supply - ambient)
+    def _supply(self, state: LoopState, ambient: float) -> float:
+        """The supply temperature now: the tank sensor, else the Peltier plate, else ambient."""
+        for value in (state.tank_c, state.peltier_c):
+            if math.isfinite(value):
+                return float(value)
+        return ambient
 
     def plan(self, state: LoopState) -> LoopCommand:
         o, loop = self.context.options, self.context.loop
@@ -151,28 +169,34 @@ class MultiPatchMPC(Controller):
         if not valid.any():
             return LoopCommand.safe(self.n_branches)
         w = np.where(valid, self.weights, 0.0)
-        y = np.where(valid, state.controlled_c - amb, 0.0)
-        r = state.target_c - amb
+        y = np.where(valid, state.controlled_c, 0.0)
+        r = state.target_c
+        wb = np.bincount(self.branch_of, w, self.n_branches)
+        reference = np.bincount(self.branch_of, w * y, self.n_branches) / np.maximum(wb, 1e-12)
+        supply = self._supply(state, amb)
+        cmd = state.last_command
+        flowing = 1.0 if cmd.pump_duty_pct > 0 else 0.0
+        applied = np.asarray(cmd.valve_duty, dtype=float) * flowing * (supply - reference)
         mean_error = float(w @ (r - y) / w.sum())
-        if abs(mean_error) > o["mode_hysteresis_c"]:
-            self.heat_set = mean_error > 0
-        self.predictor.update(y, valid, self._applied_drive(state, amb), self.heat_set)
-        previous = state.last_command.peltier_setpoint_c if state.last_command.peltier_enable else state.peltier_c
+        h = o["mode_hysteresis_c"]
+        if abs(mean_error) > h:
+            self.heat_set = self.heating = mean_error > 0
+        else:  # near the targets: hold them against the losses
+            self.heating = float(w @ r / w.sum()) > amb
+        self.predictor.update(y - amb, valid, applied, self.heat_set)
+        sign = 1.0 if self.heating else -1.0
+        active = (wb > 0) & (sign * (supply - reference) >= 0)
+        previous = cmd.peltier_setpoint_c if cmd.peltier_enable else state.peltier_c
         if not math.isfinite(previous):
-            previous = amb
+            previous = supply
         previous = min(max(previous, loop.peltier.min_c), loop.peltier.max_c)
-        mean_target = float(w @ r / w.sum())
-        if abs(mean_target) > o["mode_hysteresis_c"]:
-            # Switch mode only once the rate-limited Peltier can reach the other side of
-            # ambient; until then the plan brings it there with the valves closing.
-            step = loop.peltier.rate_c_s * self.ts
-            wanted = mean_target > 0
-            if wanted or previous - amb <= step:
-                if not wanted or amb - previous <= step:
-                    self.heating = wanted
-        P, q = self._objective(state.t, w, r, previous, amb)
-        A, b = self.qp.constraints(self.heating, amb, loop.peltier.min_c, loop.peltier.max_c, loop.peltier.rate_c_s,
-                                   previous)
+        tank_free = self.tank_decay * supply
+        # Every branch with patches feels the throttle: an inactive one (closed this period)
+        # pulls the supply past its patches, so that it can take part again.
+        pull = np.where(active, reference, reference + sign * o["crossing_c"])
+        P, q = self._objective(w, r - amb, previous, wb > 0, tank_free, pull)
+        A, b = self.qp.constraints(self.heating, active, tank_free, reference, loop.peltier.min_c,
+                                   loop.peltier.max_c, loop.peltier.rate_c_s, previous)
         pump = loop.pump.run_duty_pct
         try:
             solution = self.backend.solve(P, q, A, b)
@@ -181,15 +205,16 @@ class MultiPatchMPC(Controller):
         self.last_solution = solution
         if solution.z is None:
             return self.fallback.failed(state.t, f"QP solve failed ({solution.status})", self.n_branches, pump)
-        plan = self._decode(state.t, solution.z, amb)
+        plan = self._decode(state.t, solution.z, tank_free, reference)
         self.fallback.succeeded(plan)
         duty = plan.duties[:, 0]
         return LoopCommand(float(plan.setpoints[0]), True, pump if duty.max() > 0.02 else 0.0, duty)
 
-    def _objective(self, t: float, w: np.ndarray, r: np.ndarray, previous: float, amb: float):
+    def _objective(self, w: np.ndarray, r: np.ndarray, previous: float, throttled: np.ndarray,
+                   tank_free: np.ndarray, reference: np.ndarray):
         o = self.context.options
         key = self.heat_set
-        free = self.predictor.free(key, self.horizon)  # (patches, H)
+        free = self.predictor.free(key, self.horizon)  # (patches, H), deviations from ambient
         error = (free - r[:, None]) * w[:, None]
         models = self.model_keys[key]
         n_models = self.condensed[key].shape[0]
@@ -200,16 +225,17 @@ class MultiPatchMPC(Controller):
         wsum = np.zeros((self.n_branches, n_models))
         np.add.at(wsum, (self.branch_of, models), w)
         blocks = np.einsum("bk,kij->bij", wsum, self.gram[key])
-        P = self.qp.hessian(blocks, o["move_weight"], o["throttle_weight"])
-        q = self.qp.gradient(linear, o["move_weight"], o["throttle_weight"], amb, previous)
+        P = self.qp.hessian(blocks, throttled, o["move_weight"], o["throttle_weight"])
+        q = self.qp.gradient(linear, throttled, o["move_weight"], o["throttle_weight"], tank_free, reference, previous)
         return P, q
 
-    def _decode(self, t: float, z: np.ndarray, amb: float) -> Plan:
+    def _decode(self, t: float, z: np.ndarray, tank_free: np.ndarray, reference: np.ndarray) -> Plan:
         nb = self.nb
         setpoints = z[:nb]
         drives = z[nb:].reshape(self.n_branches, nb)
-        supply = setpoints - amb
+        supply = tank_free + self.qp.tank_rows @ setpoints  # per block
+        gap = supply[None, :] - reference[:, None]
         sign = 1.0 if self.heating else -1.0
         with np.errstate(divide="ignore", invalid="ignore"):
-            duty = np.where(sign * supply > 0.05, drives / supply, np.where(sign * drives > 0.05, 1.0, 0.0))
+            duty = np.where(sign * gap > 0.05, drives / gap, np.where(sign * drives > 0.05, 1.0, 0.0))
         return Plan(t, setpoints.copy(), np.clip(np.nan_to_num(duty), 0.0, 1.0))

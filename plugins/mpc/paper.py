@@ -21,8 +21,8 @@ from skinframe.interfaces import Controller, ControllerContext
 from skinframe.schema import Field
 from skinframe.types import LoopCommand, LoopState
 
-from .model import block_matrix, forced_matrix, horizon_and_blocks
-from .multi import SOLVER_SCHEMA, PlanFallback, Plan, backend_settings, patch_models
+from .model import DiscreteFOPDT, block_matrix, discretise, forced_matrix, horizon_and_blocks
+from .multi import SOLVER_SCHEMA, PlanFallback, Plan, backend_settings
 from .predictor import PatchPredictor
 from .qp import Solution, make_backend
 
@@ -33,6 +33,17 @@ SCHEMA = {
     "w2": Field(float, 1e-4, min=0, max=1e6, doc="weight of the Peltier temperature squared (eq. 6 W2)"),
     "hysteresis_c": Field(float, 0.1, min=0, max=5, doc="the pump restarts this far from the command"),
 }
+
+
+def patch_models(context: ControllerContext, ts: float,
+                 method: str = "zoh") -> tuple[list[DiscreteFOPDT], list[DiscreteFOPDT]]:
+    """Heat and cool discrete models of every patch of the loop."""
+    heat: list[DiscreteFOPDT] = []
+    cool: list[DiscreteFOPDT] = []
+    for p in context.loop.patches:
+        for mode, out in ((p.model.heat, heat), (p.model.cool, cool)):
+            out.append(discretise(mode.tau_s, mode.dead_time_s, mode.gain, ts, method))
+    return heat, cool
 
 
 class PaperMPC(Controller):

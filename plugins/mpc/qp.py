@@ -1,9 +1,12 @@
 """The shared-loop QP: one Peltier trajectory and one drive per branch, move-blocked.
 
 Variables ``z = [T (nb), v_0 (nb), ..., v_{B-1} (nb)]``: ``T`` the Peltier setpoint per
-block (degC), ``v_b`` branch b's drive, the valve duty times the supply-to-ambient
-difference, which keeps the problem convex: when heating ``0 <= v_b <= T - T_amb``,
-when cooling ``T - T_amb <= v_b <= 0``, linear in ``T`` (DESIGN.md section 3).
+block (degC), ``v_b`` branch b's drive, the valve duty times the difference between the
+supply (the tank, which follows ``T`` with its lag) and the branch's patches, which keeps
+the problem convex once the sign is fixed for the horizon: heating
+``0 <= v_b <= T_supply - T_branch``, cooling ``T_supply - T_branch <= v_b <= 0``, linear
+in ``T`` (DESIGN.md section 3). A branch whose patches are on the wrong side of the
+supply for the mode keeps its valve closed this period.
 
 Each patch is condensed: its predicted temperatures are an affine function of its
 branch's drive, so its tracking cost adds a dense ``nb x nb`` block to its branch. With
@@ -32,19 +35,33 @@ class Solution:
 
 
 class LoopQP:
-    """The structure and values of one loop's QP (see module docstring)."""
+    """The structure and values of one loop's QP (see module docstring).
 
-    def __init__(self, lengths: np.ndarray, branches: int, ts: float) -> None:
+    ``tank_rows[i, j]``: the mean supply temperature over block ``i`` per degC of Peltier
+    setpoint in block ``j`` (lower triangular); ``tank_free[i]`` enters with the values.
+    """
+
+    def __init__(self, lengths: np.ndarray, branches: int, ts: float, tank_rows: np.ndarray) -> None:
         self.lengths = np.asarray(lengths, dtype=int)
         self.nb = nb = len(lengths)
         self.branches = branches
         self.ts = ts
         self.n = nb * (1 + branches)
+        # The tank forgets a block within a few of its time constants: entries below 1e-6 of
+        # the largest are dropped once, here, so that the pattern stays sparse and fixed.
+        tank_rows = np.where(np.abs(tank_rows) > 1e-6 * np.abs(tank_rows).max(), tank_rows, 0.0)
+        self.tank_rows = tank_rows
+        lengths_f = self.lengths.astype(float)
+        self._mt_l_mt = tank_rows.T @ (lengths_f[:, None] * tank_rows)  # Mt' L Mt
+        self._tri_r, self._tri_c = np.nonzero(tank_rows)  # (i, j) with j <= i: Mt's pattern
+        d = np.eye(nb) - np.eye(nb, k=-1)
+        tt = np.triu((np.abs(self._mt_l_mt) > 0) | (np.abs(d.T @ d) > 0) | np.eye(nb, dtype=bool))
+        self._tt_r, self._tt_c = np.nonzero(tt)
         self._p_rows, self._p_cols = self._p_pattern()
         self._a_rows, self._a_cols = self._a_pattern()
         self.m = int(self._a_rows.max()) + 1
-        self._p_order, self.P_triu_shape = self._csc_order(self._p_rows, self._p_cols, (self.n, self.n))
-        self._a_order, _ = self._csc_order(self._a_rows, self._a_cols, (self.m, self.n))
+        self._p_order = self._csc_order(self._p_rows, self._p_cols, (self.n, self.n))
+        self._a_order = self._csc_order(self._a_rows, self._a_cols, (self.m, self.n))
 
     # --- patterns ------------------------------------------------------------------
 
@@ -52,17 +69,15 @@ class LoopQP:
         return slice(self.nb * (1 + b), self.nb * (2 + b))
 
     def _p_pattern(self) -> tuple[np.ndarray, np.ndarray]:
-        nb, rows, cols = self.nb, [], []
-        i = np.arange(nb)
-        rows += [i, i[:-1]]  # T-T: diagonal and first super-diagonal (upper triangle only)
-        cols += [i, i[1:]]
+        nb = self.nb
+        ur, uc = np.triu_indices(nb)
+        rows, cols = [self._tt_r], [self._tt_c]  # T-T: moves, and throttles through the tank
         for b in range(self.branches):
             off = nb * (1 + b)
-            rows.append(i)  # T-v_b coupling (T rows come first: upper triangle)
-            cols.append(off + i)
-            r, c = np.triu_indices(nb)
-            rows.append(off + r)
-            cols.append(off + c)
+            rows.append(self._tri_c)  # T_j - v_bi for j <= i (T rows first: upper triangle)
+            cols.append(off + self._tri_r)
+            rows.append(off + ur)
+            cols.append(off + uc)
         return np.concatenate(rows), np.concatenate(cols)
 
     def _a_pattern(self) -> tuple[np.ndarray, np.ndarray]:
@@ -73,8 +88,8 @@ class LoopQP:
             off = nb * (1 + b)
             rows.append(r + i)  # -s v <= 0
             cols.append(off + i)
-            rows += [r + nb + i, r + nb + i]  # s v - s T <= -s amb
-            cols += [off + i, i]
+            rows += [r + nb + i, r + nb + self._tri_r]  # s v - s (Mt T) <= s (free - ref)
+            cols += [off + i, self._tri_c]
             r += 2 * nb
         rows += [r + i, r + nb + i]  # T <= max, -T <= -min
         cols += [i, i]
@@ -86,58 +101,72 @@ class LoopQP:
         return np.concatenate(rows), np.concatenate(cols)
 
     @staticmethod
-    def _csc_order(rows: np.ndarray, cols: np.ndarray, shape: tuple[int, int]) -> tuple[sp.csc_matrix, tuple]:
+    def _csc_order(rows: np.ndarray, cols: np.ndarray, shape: tuple[int, int]) -> sp.csc_matrix:
         """A CSC matrix whose ``data`` holds the COO index of each entry (to reorder values)."""
         m = sp.coo_matrix((np.arange(len(rows), dtype=float) + 1.0, (rows, cols)), shape=shape).tocsc()
         m.sort_indices()
-        order = m.copy()
-        order.data = (order.data - 1.0).astype(int)
-        return order, shape
+        m.data = m.data - 1.0
+        return m
 
-    def _csc(self, order: sp.csc_matrix, values: np.ndarray) -> sp.csc_matrix:
-        out = order.copy().astype(float)
+    @staticmethod
+    def _csc(order: sp.csc_matrix, values: np.ndarray) -> sp.csc_matrix:
+        out = order.copy()
         out.data = values[order.data.astype(int)]
         return out
 
     # --- values --------------------------------------------------------------------
 
-    def hessian(self, branch_blocks: np.ndarray, move_weight: float, throttle_weight: float,
+    def hessian(self, branch_blocks: np.ndarray, throttled: np.ndarray, move_weight: float, throttle_weight: float,
                 regularisation: float = 1e-8) -> sp.csc_matrix:
-        """Upper triangle of P from each branch's tracking block ``(B, nb, nb)`` and the weights."""
+        """Upper triangle of P from each branch's tracking block ``(B, nb, nb)``, the branches
+        whose throttle counts, and the weights."""
         nb, lengths = self.nb, self.lengths.astype(float)
         lam, mu = move_weight, throttle_weight
-        d_diag = np.full(nb, 2.0)
-        d_diag[-1] = 1.0  # D'D of the first differences T_0 - T_prev, T_1 - T_0, ...
-        d_off = np.full(nb - 1, -1.0)
-        tt_diag = 2 * lam * d_diag + 2 * mu * self.branches * lengths + regularisation
-        values = [tt_diag, 2 * lam * d_off]
-        r, c = np.triu_indices(nb)
+        d = np.eye(nb) - np.eye(nb, k=-1)  # first differences T_0 - T_prev, T_1 - T_0, ...
+        tt = 2 * lam * d.T @ d + 2 * mu * int(throttled.sum()) * self._mt_l_mt + regularisation * np.eye(nb)
+        ur, uc = np.triu_indices(nb)
+        values = [tt[self._tt_r, self._tt_c]]
+        coupling = -2 * mu * self.tank_rows[self._tri_r, self._tri_c] * lengths[self._tri_r]
         for b in range(self.branches):
-            values.append(-2 * mu * lengths)
-            block = 2 * branch_blocks[b] + np.diag(2 * mu * lengths + regularisation)
-            values.append(block[r, c])
+            mu_b = mu if throttled[b] else 0.0
+            values.append(coupling if throttled[b] else np.zeros_like(coupling))
+            block = 2 * branch_blocks[b] + np.diag(2 * mu_b * lengths + regularisation)
+            values.append(block[ur, uc])
         return self._csc(self._p_order, np.concatenate(values))
 
-    def gradient(self, branch_linear: np.ndarray, move_weight: float, throttle_weight: float,
-                 ambient_c: float, previous_setpoint_c: float) -> np.ndarray:
-        """q from each branch's tracking gradient ``(B, nb)`` (already times 2), moves and throttle."""
+    def gradient(self, branch_linear: np.ndarray, throttled: np.ndarray, move_weight: float, throttle_weight: float,
+                 tank_free: np.ndarray, reference: np.ndarray, previous_setpoint_c: float) -> np.ndarray:
+        """q from each branch's tracking gradient ``(B, nb)`` (already times 2), moves and throttle.
+
+        The throttle of a branch is ``mu sum len (supply - reference_b - v_b)^2``.
+        """
         lengths = self.lengths.astype(float)
+        mu = throttle_weight
         q = np.zeros(self.n)
-        q[: self.nb] = -2 * throttle_weight * self.branches * lengths * ambient_c
-        q[0] += -2 * move_weight * previous_setpoint_c
+        q[0] = -2 * move_weight * previous_setpoint_c
         for b in range(self.branches):
-            q[self.v_slice(b)] = branch_linear[b] + 2 * throttle_weight * lengths * ambient_c
+            q[self.v_slice(b)] = branch_linear[b]
+            if throttled[b]:
+                gap = tank_free - reference[b]
+                q[: self.nb] += 2 * mu * self.tank_rows.T @ (lengths * gap)
+                q[self.v_slice(b)] += -2 * mu * lengths * gap
         return q
 
-    def constraints(self, heating: bool, ambient_c: float, min_c: float, max_c: float, rate_c_s: float,
+    def constraints(self, heating: bool, active: np.ndarray, tank_free: np.ndarray, reference: np.ndarray,
+                    min_c: float, max_c: float, rate_c_s: float,
                     previous_setpoint_c: float) -> tuple[sp.csc_matrix, np.ndarray]:
-        """A and b of ``A z <= b`` for the mode (heating or cooling) and limits."""
+        """A and b of ``A z <= b``: drives between 0 and the supply-to-patch difference of
+        active branches (closed valves for the others), Peltier range and rate."""
         nb, s = self.nb, 1.0 if heating else -1.0
-        values = []
-        b_parts = []
-        for _ in range(self.branches):
-            values += [np.full(nb, -s), np.full(nb, s), np.full(nb, -s)]
-            b_parts += [np.zeros(nb), np.full(nb, -s * ambient_c)]
+        tri = self.tank_rows[self._tri_r, self._tri_c]
+        values, b_parts = [], []
+        for b in range(self.branches):
+            if active[b]:
+                values += [np.full(nb, -s), np.full(nb, s), -s * tri]
+                b_parts += [np.zeros(nb), s * (tank_free - reference[b])]
+            else:  # 0 <= s v <= 0: the valve stays closed
+                values += [np.full(nb, -s), np.full(nb, s), np.zeros_like(tri)]
+                b_parts += [np.zeros(nb), np.zeros(nb)]
         values += [np.ones(nb), -np.ones(nb), np.ones(nb), -np.ones(nb), -np.ones(nb - 1), np.ones(nb - 1)]
         b_parts += [np.full(nb, max_c), np.full(nb, -min_c)]
         gaps = np.concatenate([[1.0], self.lengths[:-1].astype(float)]) * self.ts * rate_c_s
