@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 import platform
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -108,4 +109,26 @@ def run_bench(what: str, quick: bool = False) -> int:
                           for s in ("read", "estimate", "control", "guard", "write", "publish"))
         print(f"{n:>8} {np.percentile(arr, 50):>12.3f} {np.percentile(arr, 99):>12.3f} {stages} {summary.speed:>13.0f}")
     print("stage columns: p50 wall time in ms; read includes the simulator's physics")
+    slopes = memory_per_patch(scaled_layout)
+    print("memory: " + ", ".join(f"{b / 1024:.1f} KiB per patch from {lo} to {hi}" for lo, hi, b in slopes)
+          + " (traced allocations of a built skin after 10 s; equal slopes mean linear growth)")
     return 0
+
+
+def memory_per_patch(make_layout: "Callable[[int], str]", sizes: tuple[int, ...] = (100, 300, 500),
+                     run_s: float = 10.0) -> list[tuple[int, int, float]]:
+    """Bytes of Python allocations per added patch between successive sizes: each skin is
+    built and run for ``run_s`` under tracemalloc; returns ``(from, to, bytes per patch)``."""
+    import gc
+    import tracemalloc
+    used = []
+    for n in sizes:
+        gc.collect()
+        tracemalloc.start()
+        skin = Skin(parse_layout(make_layout(n), f"<{n} patches>"))
+        skin.run(run_s)
+        gc.collect()
+        used.append(tracemalloc.get_traced_memory()[0])
+        tracemalloc.stop()
+        del skin
+    return [(a, b, (ub - ua) / (b - a)) for (a, ua), (b, ub) in zip(zip(sizes, used), zip(sizes[1:], used[1:]))]

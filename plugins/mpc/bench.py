@@ -142,17 +142,22 @@ def plot_experiment1(traces: dict[str, dict[str, np.ndarray]], path: str) -> Non
     print(f"figure: {path}")
 
 
+def one_valve_each(n: int, horizon_s: float = 120.0) -> str:
+    """A loop of ``n`` patches, each on its own branch, under ``mpc``."""
+    lines = ["skin: scale", "devices: {d: {kind: sim, seed: 1}}", "loops:", "  l:", "    actuator: d",
+             "    peltier: {min_c: 10, max_c: 40}", "    pump: {flow_ml_min: 300}",
+             f"    controller: {{kind: mpc, period_s: 1.0, horizon_s: {horizon_s:g}, blocks: 10}}", "    patches:"]
+    for j in range(n):
+        lines.append(f"      - {{name: p{j}, valve: {j}, sensors: {{pipe: d/ch{2 * j}, surface: d/ch{2 * j + 1}}}, "
+                     f"target_c: {27 + j % 5}}}")
+    return "\n".join(lines) + "\n"
+
+
 def bench_solve(quick: bool) -> None:
     print(f"{'patches':>8} {'build ms':>9} {'solve p50 ms':>13} {'solve p95 ms':>13} {'plan p50 ms':>12} "
           f"{'plan p95 ms':>12} {'iterations':>10}")
     for n in (1, 10, 100, 500):
-        lines = ["skin: scale", "devices: {d: {kind: sim, seed: 1}}", "loops:", "  l:", "    actuator: d",
-                 "    peltier: {min_c: 10, max_c: 40}", "    pump: {flow_ml_min: 300}",
-                 "    controller: {kind: mpc, period_s: 1.0, horizon_s: 120, blocks: 10}", "    patches:"]
-        for j in range(n):
-            lines.append(f"      - {{name: p{j}, valve: {j}, sensors: {{pipe: d/ch{2 * j}, surface: d/ch{2 * j + 1}}}, "
-                         f"target_c: {27 + j % 5}}}")
-        layout = parse_layout("\n".join(lines) + "\n", f"<{n} patches>")
+        layout = parse_layout(one_valve_each(n), f"<{n} patches>")
         start = time.perf_counter()
         skin = Skin(layout)
         build_ms = (time.perf_counter() - start) * 1e3
@@ -188,6 +193,10 @@ def run(quick: bool = False, plot: str | None = None) -> int:
     print(f"machine: {machine()}")
     print("solve time, mpc, each patch on its own branch, H = 120 steps of 1 s, 10 move blocks, in-place clarabel:")
     bench_solve(quick)
+    from skinframe.bench import memory_per_patch
+    slopes = memory_per_patch(one_valve_each)
+    print("memory with mpc: " + ", ".join(f"{b / 1024:.1f} KiB per patch from {lo} to {hi}" for lo, hi, b in slopes)
+          + " (each patch on its own branch; equal slopes mean linear growth)")
     print("tracking (IAE in degC s; overshoot degC; settling to +-0.2 degC, worst step; steady |error| over each "
           "step's last 5 min, worst step):")
     results = bench_tracking(quick, plot)

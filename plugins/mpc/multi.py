@@ -41,7 +41,8 @@ SOLVER_SCHEMA = {
     "solver": Field(str, "clarabel", doc="clarabel, or any qpsolvers backend by name (piqp, ...)"),
     "in_place": Field(bool, True, doc="clarabel: one persistent solver updated in place"),
     "max_iter": Field(int, 50, min=1, max=1000, doc="solver iteration limit"),
-    "iterative_refinement": Field(bool, True, doc="clarabel's iterative refinement (off is faster)"),
+    "iterative_refinement": Field(bool, False,
+                                  doc="clarabel's iterative refinement of each linear solve (on: slower; the oracle tests pass off)"),
     "fallback_s": Field(float, 10.0, min=0, max=3600, doc="follow the last good plan this long after a failed solve"),
 }
 
@@ -194,24 +195,24 @@ class MultiPatchMPC(Controller):
         # Every branch with patches feels the throttle: an inactive one (closed this period)
         # pulls the supply past its patches, so that it can take part again.
         pull = np.where(active, reference, reference + sign * o["crossing_c"])
-        P, q = self._objective(w, r - amb, previous, wb > 0, tank_free, pull)
+        P, q = self._objective(w, r - amb, previous, wb > 0, pull)
         A, b = self.qp.constraints(self.heating, active, tank_free, reference, loop.peltier.min_c,
                                    loop.peltier.max_c, loop.peltier.rate_c_s, previous)
         pump = loop.pump.run_duty_pct
         try:
-            solution = self.backend.solve(P, q, A, b)
+            solution = self.backend.solve(P, q, A, b, self.qp.n_eq)
         except Exception as exc:  # a backend error is a failed solve, never an exception in the tick
             return self.fallback.failed(state.t, f"QP solve raised {type(exc).__name__}: {exc}", self.n_branches, pump)
         self.last_solution = solution
         if solution.z is None:
             return self.fallback.failed(state.t, f"QP solve failed ({solution.status})", self.n_branches, pump)
-        plan = self._decode(state.t, solution.z, tank_free, reference)
+        plan = self._decode(state.t, solution.z, reference)
         self.fallback.succeeded(plan)
         duty = plan.duties[:, 0]
         return LoopCommand(float(plan.setpoints[0]), True, pump if duty.max() > 0.02 else 0.0, duty)
 
     def _objective(self, w: np.ndarray, r: np.ndarray, previous: float, throttled: np.ndarray,
-                   tank_free: np.ndarray, reference: np.ndarray):
+                   pull: np.ndarray):
         o = self.context.options
         key = self.heat_set
         free = self.predictor.free(key, self.horizon)  # (patches, H), deviations from ambient
@@ -226,14 +227,13 @@ class MultiPatchMPC(Controller):
         np.add.at(wsum, (self.branch_of, models), w)
         blocks = np.einsum("bk,kij->bij", wsum, self.gram[key])
         P = self.qp.hessian(blocks, throttled, o["move_weight"], o["throttle_weight"])
-        q = self.qp.gradient(linear, throttled, o["move_weight"], o["throttle_weight"], tank_free, reference, previous)
+        q = self.qp.gradient(linear, throttled, o["move_weight"], o["throttle_weight"], pull, previous)
         return P, q
 
-    def _decode(self, t: float, z: np.ndarray, tank_free: np.ndarray, reference: np.ndarray) -> Plan:
+    def _decode(self, t: float, z: np.ndarray, reference: np.ndarray) -> Plan:
         nb = self.nb
-        setpoints = z[:nb]
-        drives = z[nb:].reshape(self.n_branches, nb)
-        supply = tank_free + self.qp.tank_rows @ setpoints  # per block
+        setpoints, supply = z[:nb], z[nb: 2 * nb]
+        drives = z[2 * nb:].reshape(self.n_branches, nb)
         gap = supply[None, :] - reference[:, None]
         sign = 1.0 if self.heating else -1.0
         with np.errstate(divide="ignore", invalid="ignore"):

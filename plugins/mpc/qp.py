@@ -37,8 +37,11 @@ class Solution:
 class LoopQP:
     """The structure and values of one loop's QP (see module docstring).
 
-    ``tank_rows[i, j]``: the mean supply temperature over block ``i`` per degC of Peltier
-    setpoint in block ``j`` (lower triangular); ``tank_free[i]`` enters with the values.
+    Variables ``z = [T (nb), S (nb), v_0 (nb), ..., v_{B-1} (nb)]``: Peltier setpoints,
+    supply (tank) temperatures and branch drives per block. The supply is tied to the
+    setpoints by ``nb`` equality rows ``S - Mt T = S_free`` (``tank_rows`` is ``Mt``:
+    mean supply over block ``i`` per degC of setpoint in block ``j``), so every branch
+    touches one supply entry per block and the KKT system stays an arrow.
     """
 
     def __init__(self, lengths: np.ndarray, branches: int, ts: float, tank_rows: np.ndarray) -> None:
@@ -46,17 +49,10 @@ class LoopQP:
         self.nb = nb = len(lengths)
         self.branches = branches
         self.ts = ts
-        self.n = nb * (1 + branches)
-        # The tank forgets a block within a few of its time constants: entries below 1e-6 of
-        # the largest are dropped once, here, so that the pattern stays sparse and fixed.
-        tank_rows = np.where(np.abs(tank_rows) > 1e-6 * np.abs(tank_rows).max(), tank_rows, 0.0)
-        self.tank_rows = tank_rows
-        lengths_f = self.lengths.astype(float)
-        self._mt_l_mt = tank_rows.T @ (lengths_f[:, None] * tank_rows)  # Mt' L Mt
-        self._tri_r, self._tri_c = np.nonzero(tank_rows)  # (i, j) with j <= i: Mt's pattern
-        d = np.eye(nb) - np.eye(nb, k=-1)
-        tt = np.triu((np.abs(self._mt_l_mt) > 0) | (np.abs(d.T @ d) > 0) | np.eye(nb, dtype=bool))
-        self._tt_r, self._tt_c = np.nonzero(tt)
+        self.n = nb * (2 + branches)
+        self.n_eq = nb
+        self.tank_rows = np.where(np.abs(tank_rows) > 1e-9 * np.abs(tank_rows).max(), tank_rows, 0.0)
+        self._mt_r, self._mt_c = np.nonzero(self.tank_rows)
         self._p_rows, self._p_cols = self._p_pattern()
         self._a_rows, self._a_cols = self._a_pattern()
         self.m = int(self._a_rows.max()) + 1
@@ -66,38 +62,36 @@ class LoopQP:
     # --- patterns ------------------------------------------------------------------
 
     def v_slice(self, b: int) -> slice:
-        return slice(self.nb * (1 + b), self.nb * (2 + b))
+        return slice(self.nb * (2 + b), self.nb * (3 + b))
 
     def _p_pattern(self) -> tuple[np.ndarray, np.ndarray]:
         nb = self.nb
+        i = np.arange(nb)
         ur, uc = np.triu_indices(nb)
-        rows, cols = [self._tt_r], [self._tt_c]  # T-T: moves, and throttles through the tank
+        rows = [i, i[:-1], nb + i]  # T-T: diagonal and super-diagonal (moves); S-S: diagonal
+        cols = [i, i[1:], nb + i]
         for b in range(self.branches):
-            off = nb * (1 + b)
-            rows.append(self._tri_c)  # T_j - v_bi for j <= i (T rows first: upper triangle)
-            cols.append(off + self._tri_r)
-            rows.append(off + ur)
-            cols.append(off + uc)
+            off = nb * (2 + b)
+            rows += [nb + i, off + ur]  # S_i - v_bi, then v_b - v_b (dense upper triangle)
+            cols += [off + i, off + uc]
         return np.concatenate(rows), np.concatenate(cols)
 
     def _a_pattern(self) -> tuple[np.ndarray, np.ndarray]:
-        nb, rows, cols = self.nb, [], []
+        nb = self.nb
         i = np.arange(nb)
-        r = 0
+        rows = [i, self._mt_r]  # equality rows first: S_i - sum_j Mt[i, j] T_j = S_free_i
+        cols = [nb + i, self._mt_c]
+        r = nb
         for b in range(self.branches):
-            off = nb * (1 + b)
-            rows.append(r + i)  # -s v <= 0
-            cols.append(off + i)
-            rows += [r + nb + i, r + nb + self._tri_r]  # s v - s (Mt T) <= s (free - ref)
-            cols += [off + i, self._tri_c]
+            off = nb * (2 + b)
+            rows += [r + i, r + nb + i, r + nb + i]  # -s v <= 0; s v - s S <= -s ref
+            cols += [off + i, off + i, nb + i]
             r += 2 * nb
         rows += [r + i, r + nb + i]  # T <= max, -T <= -min
         cols += [i, i]
         r += 2 * nb
-        rows += [r + i, r + nb + i]  # rate: T_i - T_{i-1} <= rate gap, and the negative
-        cols += [i, i]
-        rows += [r + i[1:], r + nb + i[1:]]
-        cols += [i[:-1], i[:-1]]
+        rows += [r + i, r + nb + i, r + i[1:], r + nb + i[1:]]  # rate limits
+        cols += [i, i, i[:-1], i[:-1]]
         return np.concatenate(rows), np.concatenate(cols)
 
     @staticmethod
@@ -122,51 +116,47 @@ class LoopQP:
         whose throttle counts, and the weights."""
         nb, lengths = self.nb, self.lengths.astype(float)
         lam, mu = move_weight, throttle_weight
-        d = np.eye(nb) - np.eye(nb, k=-1)  # first differences T_0 - T_prev, T_1 - T_0, ...
-        tt = 2 * lam * d.T @ d + 2 * mu * int(throttled.sum()) * self._mt_l_mt + regularisation * np.eye(nb)
+        d_diag = np.full(nb, 2.0)
+        d_diag[-1] = 1.0  # D'D of the first differences T_0 - T_prev, T_1 - T_0, ...
+        values = [2 * lam * d_diag + regularisation, np.full(nb - 1, -2 * lam),
+                  2 * mu * int(throttled.sum()) * lengths + regularisation]
         ur, uc = np.triu_indices(nb)
-        values = [tt[self._tt_r, self._tt_c]]
-        coupling = -2 * mu * self.tank_rows[self._tri_r, self._tri_c] * lengths[self._tri_r]
         for b in range(self.branches):
             mu_b = mu if throttled[b] else 0.0
-            values.append(coupling if throttled[b] else np.zeros_like(coupling))
+            values.append(-2 * mu_b * lengths)
             block = 2 * branch_blocks[b] + np.diag(2 * mu_b * lengths + regularisation)
             values.append(block[ur, uc])
         return self._csc(self._p_order, np.concatenate(values))
 
     def gradient(self, branch_linear: np.ndarray, throttled: np.ndarray, move_weight: float, throttle_weight: float,
-                 tank_free: np.ndarray, reference: np.ndarray, previous_setpoint_c: float) -> np.ndarray:
+                 pull: np.ndarray, previous_setpoint_c: float) -> np.ndarray:
         """q from each branch's tracking gradient ``(B, nb)`` (already times 2), moves and throttle.
 
-        The throttle of a branch is ``mu sum len (supply - reference_b - v_b)^2``.
+        The throttle of a branch is ``mu sum len (S - pull_b - v_b)^2``.
         """
-        lengths = self.lengths.astype(float)
-        mu = throttle_weight
+        nb, lengths, mu = self.nb, self.lengths.astype(float), throttle_weight
         q = np.zeros(self.n)
         q[0] = -2 * move_weight * previous_setpoint_c
         for b in range(self.branches):
             q[self.v_slice(b)] = branch_linear[b]
             if throttled[b]:
-                gap = tank_free - reference[b]
-                q[: self.nb] += 2 * mu * self.tank_rows.T @ (lengths * gap)
-                q[self.v_slice(b)] += -2 * mu * lengths * gap
+                q[nb: 2 * nb] += -2 * mu * lengths * pull[b]
+                q[self.v_slice(b)] += 2 * mu * lengths * pull[b]
         return q
 
     def constraints(self, heating: bool, active: np.ndarray, tank_free: np.ndarray, reference: np.ndarray,
                     min_c: float, max_c: float, rate_c_s: float,
                     previous_setpoint_c: float) -> tuple[sp.csc_matrix, np.ndarray]:
-        """A and b of ``A z <= b``: drives between 0 and the supply-to-patch difference of
-        active branches (closed valves for the others), Peltier range and rate."""
+        """A and b of ``A z (=, <=) b`` (the first ``n_eq`` rows equalities): the supply's
+        lag, drives between 0 and the supply-to-patch difference of active branches (closed
+        valves for the others), Peltier range and rate."""
         nb, s = self.nb, 1.0 if heating else -1.0
-        tri = self.tank_rows[self._tri_r, self._tri_c]
-        values, b_parts = [], []
+        values = [np.ones(nb), -self.tank_rows[self._mt_r, self._mt_c]]
+        b_parts = [tank_free]
         for b in range(self.branches):
-            if active[b]:
-                values += [np.full(nb, -s), np.full(nb, s), -s * tri]
-                b_parts += [np.zeros(nb), s * (tank_free - reference[b])]
-            else:  # 0 <= s v <= 0: the valve stays closed
-                values += [np.full(nb, -s), np.full(nb, s), np.zeros_like(tri)]
-                b_parts += [np.zeros(nb), np.zeros(nb)]
+            on = 1.0 if active[b] else 0.0
+            values += [np.full(nb, -s), np.full(nb, s), np.full(nb, -s * on)]
+            b_parts += [np.zeros(nb), np.full(nb, -s * reference[b] * on)]
         values += [np.ones(nb), -np.ones(nb), np.ones(nb), -np.ones(nb), -np.ones(nb - 1), np.ones(nb - 1)]
         b_parts += [np.full(nb, max_c), np.full(nb, -min_c)]
         gaps = np.concatenate([[1.0], self.lengths[:-1].astype(float)]) * self.ts * rate_c_s
@@ -190,9 +180,12 @@ class InPlaceClarabel:
             setattr(self.settings, key, value)
         self.solver: Any = None
 
-    def solve(self, P: sp.csc_matrix, q: np.ndarray, A: sp.csc_matrix, b: np.ndarray) -> Solution:
+    def solve(self, P: sp.csc_matrix, q: np.ndarray, A: sp.csc_matrix, b: np.ndarray, n_eq: int = 0) -> Solution:
+        """Solve ``min 1/2 z'Pz + q'z`` s.t. the first ``n_eq`` rows of ``A z = b``, the rest ``<=``."""
         if self.solver is None:
-            cones = [self._clarabel.NonnegativeConeT(A.shape[0])]
+            cones = [self._clarabel.NonnegativeConeT(A.shape[0] - n_eq)]
+            if n_eq:
+                cones.insert(0, self._clarabel.ZeroConeT(n_eq))
             self.solver = self._clarabel.DefaultSolver(P, q, A, b, cones, self.settings)
         else:
             self.solver.update(P=P.data, q=q, A=A.data, b=b)
@@ -209,10 +202,15 @@ class QpsolversBackend:
         self.solver = solver
         self.settings = settings
 
-    def solve(self, P: sp.csc_matrix, q: np.ndarray, A: sp.csc_matrix, b: np.ndarray) -> Solution:
+    def solve(self, P: sp.csc_matrix, q: np.ndarray, A: sp.csc_matrix, b: np.ndarray, n_eq: int = 0) -> Solution:
+        """As :meth:`InPlaceClarabel.solve`, through qpsolvers."""
         import qpsolvers
         full = (P + sp.triu(P, k=1).T).tocsc()
-        problem = qpsolvers.Problem(full, q, A, b)
+        A = A.tocsr()
+        if n_eq:
+            problem = qpsolvers.Problem(full, q, A[n_eq:].tocsc(), b[n_eq:], A[:n_eq].tocsc(), b[:n_eq])
+        else:
+            problem = qpsolvers.Problem(full, q, A.tocsc(), b)
         sol = qpsolvers.solve_problem(problem, solver=self.solver, **self.settings)
         if not sol.found or sol.x is None or not np.all(np.isfinite(sol.x)):
             return Solution(None, "not found", 0)
