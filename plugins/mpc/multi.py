@@ -52,7 +52,8 @@ SCHEMA = {
     "throttle_weight": Field(float, 1e-4, min=0, max=1e6,
                              doc="cost of water hotter (colder) than a branch needs, per degC^2 and period"),
     "ambient_c": Field(float, 22.0, min=-10, max=45, doc="ambient temperature the patches lose heat to"),
-    "mode_hysteresis_c": Field(float, 0.1, min=0, max=5, doc="error needed to switch heat/cool model sets"),
+    "mode_hysteresis_c": Field(float, 0.1, min=0, max=5,
+                               doc="mean error that switches heating/cooling (and the heat/cool model sets)"),
     "crossing_c": Field(float, 1.0, min=0, max=20,
                         doc="how far past a closed branch's patches the supply is pulled when the mode changes"),
 }
