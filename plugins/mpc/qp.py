@@ -1,19 +1,20 @@
 """The shared-loop QP: one Peltier trajectory and one drive per branch, move-blocked.
 
-Variables ``z = [T (nb), v_0 (nb), ..., v_{B-1} (nb)]``: ``T`` the Peltier setpoint per
-block (degC), ``v_b`` branch b's drive, the valve duty times the difference between the
-supply (the tank, which follows ``T`` with its lag) and the branch's patches, which keeps
-the problem convex once the sign is fixed for the horizon: heating
-``0 <= v_b <= T_supply - T_branch``, cooling ``T_supply - T_branch <= v_b <= 0``, linear
-in ``T`` (DESIGN.md section 3). A branch whose patches are on the wrong side of the
-supply for the mode keeps its valve closed this period.
+Variables ``z = [T (nb), S (nb), v_0 (nb), ..., v_{B-1} (nb)]``: ``T`` the Peltier
+setpoint per block (degC), ``S`` the supply (tank) temperature per block, tied to ``T``
+by the tank's lag through equality rows, and ``v_b`` branch b's drive: the valve duty
+times the difference between the supply and the branch's patches. Once the sign is fixed
+for the horizon the problem is convex: heating ``0 <= v_b <= S - T_branch``, cooling
+``S - T_branch <= v_b <= 0`` (DESIGN.md section 3). A branch whose patches are on the
+wrong side of the supply for the mode keeps its valve closed this period.
 
 Each patch is condensed: its predicted temperatures are an affine function of its
-branch's drive, so its tracking cost adds a dense ``nb x nb`` block to its branch. With
-the couplings to ``T`` the Hessian is an arrow, which factorises in time linear in the
-number of branches. The sparsity pattern is built once; each period only values change,
-so a persistent clarabel solver is updated in place (``presolve_enable = False``); the
-qpsolvers path builds the same problem for any backend (and is the tests' oracle).
+branch's drive, so its tracking cost adds a dense ``nb x nb`` block to its branch. Every
+branch touches the shared ``S`` and ``T`` through diagonal couplings only, so the KKT
+system is an arrow, which factorises in time linear in the number of branches. The
+sparsity pattern is built once; each period only values change, so a persistent
+clarabel solver is updated in place (``presolve_enable = False``); the qpsolvers path
+builds the same problem for any backend (and is the tests' oracle).
 """
 
 from __future__ import annotations
