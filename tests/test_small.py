@@ -44,3 +44,42 @@ def test_telemetry_loads_in_one_line(tmp_path):
     assert data["arm.front.target_c"][0] == 30.0
     assert np.all(data["arm.pump_duty_pct"][:50] == 100.0)  # below target: pump on
     assert data["arm.front.surface_c"][-1] > data["arm.front.surface_c"][0]
+
+
+def test_bangbang_opens_valves_of_branches_short_of_target_only():
+    from skinframe.types import LoopCommand, LoopState
+    text = ONE_PATCH.replace(
+        "      - name: arm.front\n        valve: 0\n        sensors: {pipe: board1/ch1, surface: board1/ch2}\n        target_c: 30\n",
+        "      - {name: a, valve: 0, sensors: {pipe: board1/ch1, surface: board1/ch2}, target_c: 30}\n"
+        "      - {name: b, valve: 1, sensors: {pipe: board1/ch3, surface: board1/ch4}, target_c: 30}\n")
+    ctrl = Skin(parse_layout(text)).loops[0].controller
+
+    def state(a: float, b: float, ta: float = 30.0, tb: float = 30.0) -> LoopState:
+        m = np.array([a, b])
+        return LoopState(t=0.0, tank_c=25.0, peltier_c=25.0, pump_duty_pct=0.0, flow_ml_min=0.0, fault_flags=0,
+                         pipe_c=m, surface_c=m, inlet_c=np.full(2, np.nan), target_c=np.array([ta, tb]),
+                         controlled_c=m, valid=np.ones(2, bool), heat_flow_w=np.zeros(2),
+                         contact=np.zeros(2, bool), last_command=LoopCommand.safe(2))
+
+    heat = ctrl.plan(state(25.0, 30.5))  # a is short of its target, b is past it
+    assert heat.valve_duty.tolist() == [1.0, 0.0] and heat.pump_duty_pct == 100.0
+    assert heat.peltier_enable and heat.peltier_setpoint_c > 30.0
+    done = ctrl.plan(state(30.05, 30.1))  # both reached their targets: valves close, the pump stops
+    assert done.valve_duty.tolist() == [0.0, 0.0] and done.pump_duty_pct == 0.0
+    cool = ctrl.plan(state(25.0, 25.0, 20.0, 24.95))  # cooling: a is above its target, b is at it
+    assert cool.valve_duty.tolist() == [1.0, 0.0] and cool.peltier_setpoint_c < 25.0
+
+
+def test_status_line_shows_time_temperatures_targets_and_events(capsys):
+    from skinframe.bus import FaultEvent
+    from skinframe.cli import StatusLine
+    from skinframe.scheduler import TickInfo
+    skin = Skin(parse_layout(ONE_PATCH))
+    skin.run(1.0)
+    line = StatusLine(skin, enabled=True)
+    line.event(FaultEvent(1.0, "safety", "pipe sensor board1/ch1 of patch 'arm.front': open circuit", "arm",
+                          ("arm.front",), True, seq=7))
+    line.tick(TickInfo(10, 1.0))
+    err = capsys.readouterr().err
+    assert "#7 fault loop arm: pipe sensor board1/ch1 of patch 'arm.front': open circuit (safety)" in err
+    assert "t      1.0 s" in err and "arm.front 22.0" in err and "/30" in err and "events 1" in err
