@@ -16,11 +16,15 @@ import numpy as np
 
 @dataclass(frozen=True)
 class DiscreteFOPDT:
-    """One patch's sampled first-order-plus-dead-time model."""
+    """One patch's sampled model: ``p(k+1) = lag p(k) + (1 - lag) u(k - d)``, then
+    ``x(k+1) = a x(k) + b p(k+1)``. With ``lag = 0`` it is the plain first order plus dead
+    time ``x(k+1) = a x(k) + b u(k - d)``; a lag models a fast node (the pipe's water) in
+    front of the slow one, which keeps heating it for a while after the input stops."""
 
     a: float
     b: float
     d: int
+    lag: float = 0.0
 
 
 def discretise(tau_s: float, dead_time_s: float, gain: float, ts: float, method: str = "zoh") -> DiscreteFOPDT:
@@ -38,13 +42,23 @@ def discretise(tau_s: float, dead_time_s: float, gain: float, ts: float, method:
     return DiscreteFOPDT(a, gain * (1.0 - a), int(round(dead_time_s / ts)))
 
 
+def pulse_response(m: DiscreteFOPDT, horizon: int) -> np.ndarray:
+    """``r[j]``: ``x(k+1+j)`` after a unit input at ``k`` alone (dead time included)."""
+    out = np.empty(horizon)
+    p = x = 0.0
+    for j in range(horizon):
+        p = m.lag * p + (1.0 - m.lag) * (1.0 if j == m.d else 0.0)
+        x = m.a * x + m.b * p
+        out[j] = x
+    return out
+
+
 def forced_matrix(m: DiscreteFOPDT, horizon: int) -> np.ndarray:
     """``Phi[i-1, s]``: effect on ``x(k+i)`` (i = 1..H) of a unit input at ``k+s`` (s = 0..H-1)."""
-    i = np.arange(1, horizon + 1)[:, None]
+    r = pulse_response(m, horizon)
+    i = np.arange(horizon)[:, None]
     s = np.arange(horizon)[None, :]
-    lag = i - 1 - s - m.d
-    with np.errstate(invalid="ignore"):
-        return np.where(lag >= 0, m.b * m.a ** np.maximum(lag, 0), 0.0)
+    return np.where(i >= s, r[np.clip(i - s, 0, horizon - 1)], 0.0)
 
 
 def block_lengths(horizon: int, blocks: int, growth: float = 1.25) -> np.ndarray:
@@ -78,24 +92,27 @@ def block_matrix(lengths: np.ndarray) -> np.ndarray:
 
 
 def free_response(a: np.ndarray, b: np.ndarray, d: np.ndarray, x0: np.ndarray, history: np.ndarray,
-                  horizon: int) -> np.ndarray:
+                  horizon: int, lag: np.ndarray | None = None, p0: np.ndarray | None = None) -> np.ndarray:
     """Predicted ``x(k+1..k+H)`` of many models with no new input, from the inputs already sent.
 
     ``history[j, -1]`` is model j's input at ``k-1``, ``history[j, -2]`` at ``k-2``, ...;
-    returns an array of shape (models, H).
+    ``lag`` and ``p0`` give the fast nodes (none by default). Returns shape (models, H).
     """
     n = len(x0)
     out = np.empty((n, horizon))
     x = x0.astype(float).copy()
+    lag = np.zeros(n) if lag is None else lag
+    p = np.zeros(n) if p0 is None else p0.astype(float).copy()
     rows = np.arange(n)
     depth = history.shape[1]
     for i in range(1, horizon + 1):
-        lag = i - 1 - d  # input index relative to now: negative means already sent
-        past = lag < 0
+        offset = i - 1 - d  # input index relative to now: negative means already sent
+        past = offset < 0
         u = np.zeros(n)
         if past.any():
-            u[past] = history[rows[past], depth + lag[past]]
-        x = a * x + b * u
+            u[past] = history[rows[past], depth + offset[past]]
+        p = lag * p + (1.0 - lag) * u
+        x = a * x + b * p
         out[:, i - 1] = x
     return out
 
@@ -111,7 +128,8 @@ class InputHistory:
         self.values[:, -1] = inputs
 
 
-def cover_drive_model(tau_s: float, dead_time_s: float, gain: float, tank_tau_s: float, ts: float) -> DiscreteFOPDT:
+def cover_drive_model(tau_s: float, dead_time_s: float, gain: float, tank_tau_s: float, fast_tau_s: float,
+                      ts: float) -> DiscreteFOPDT:
     """The patch driven by ``v = duty * (T_supply - T_patch)``, from its FOPDT at full flow.
 
     At full flow the FOPDT says ``C dT/dt = G_c (T_s - T) - G_loss (T - T_amb)`` with
@@ -119,11 +137,15 @@ def cover_drive_model(tau_s: float, dead_time_s: float, gain: float, tank_tau_s:
     the patch (deviation from ambient) is first order with time constant
     ``tau / (1 - K)`` and gain ``K / (1 - K)``: opening a valve heats it with ``tau``,
     closing it leaves it to coast with the much slower loss time constant, as the plant
-    does. The dead time left to the valve is the FOPDT's less the tank's lag.
+    does. In front of it sits the fast node (``fast_tau_s``, the pipe's water or a thin
+    cover), which goes on heating for a while after a valve closes. The dead time left to
+    the valve is the FOPDT's less the tank's and the fast node's lags.
     """
     k = min(max(gain, 1e-3), 0.995)
     a = math.exp(-ts * (1.0 - k) / tau_s)
-    return DiscreteFOPDT(a, k / (1.0 - k) * (1.0 - a), int(round(max(0.0, dead_time_s - tank_tau_s) / ts)))
+    lag = math.exp(-ts / fast_tau_s) if fast_tau_s > 0 else 0.0
+    d = int(round(max(0.0, dead_time_s - tank_tau_s - fast_tau_s) / ts))
+    return DiscreteFOPDT(a, k / (1.0 - k) * (1.0 - a), d, lag)
 
 
 def tank_model(tau_s: float, ts: float) -> DiscreteFOPDT:

@@ -107,7 +107,11 @@ def drive_models(context: ControllerContext, ts: float) -> tuple[list[DiscreteFO
     cool: list[DiscreteFOPDT] = []
     for p in context.loop.patches:
         for mode, out in ((p.model.heat, heat), (p.model.cool, cool)):
-            out.append(cover_drive_model(mode.tau_s, mode.dead_time_s, mode.gain, mode.c_co_j_k * mode.r_co_k_w, ts))
+            # the fast node: the pipe's water (thin pipe) or the cover (thin cover), whichever is quicker
+            pipe_s = mode.c_w_j_k / (1.0 / mode.r_c_k_w + 1.0 / mode.r_aw_k_w)
+            fast_s = min(pipe_s, mode.c_c_j_k * mode.r_c_k_w)
+            out.append(cover_drive_model(mode.tau_s, mode.dead_time_s, mode.gain, mode.c_co_j_k * mode.r_co_k_w,
+                                         fast_s, ts))
     return heat, cool
 
 

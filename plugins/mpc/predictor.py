@@ -21,6 +21,7 @@ class PatchPredictor:
         self.sets = {True: heat, False: cool}
         self.params = {key: (np.array([m.a for m in ms]), np.array([m.b for m in ms]), np.array([m.d for m in ms]))
                        for key, ms in self.sets.items()}
+        self.lags = {key: np.array([m.lag for m in ms]) for key, ms in self.sets.items()}
         self.channel_of = np.asarray(channel_of, dtype=int)
         depth = int(max(max(m.d for m in heat), max(m.d for m in cool))) + 1
         self.history = InputHistory(channels, depth)
@@ -28,6 +29,7 @@ class PatchPredictor:
         self.alpha = disturbance_gain
         n = len(channel_of)
         self.x = np.zeros(n)
+        self.p = np.zeros(n)  # the fast nodes' states (inputs at equilibrium)
         self.disturbance = np.zeros(n)
         self.started = False
 
@@ -40,8 +42,10 @@ class PatchPredictor:
         the measurement taken as disturbance; without it, at the measurements.
         """
         a, b, d = self.params[heating_set]
+        lag = self.lags[heating_set]
         if not self.started and initial_input is not None:
             self.history.values[:] = initial_input
+            self.p = np.full(len(self.x), float(initial_input))
             self.x = b / (1.0 - a) * initial_input
             self.disturbance = np.where(valid, measured - self.x, 0.0)
             self.started = True
@@ -53,11 +57,13 @@ class PatchPredictor:
             counts = np.bincount(self.channel_of, minlength=self.channels)
             np.add.at(per_channel, self.channel_of, start / gain)
             self.history.values[:] = (per_channel / np.maximum(counts, 1))[:, None]
+            self.p = self.history.values[self.channel_of, -1].copy()
             self.started = True
         self.history.push(applied)
         hist = self.history.values
         arriving = hist[self.channel_of, hist.shape[1] - 1 - d]
-        self.x = a * self.x + b * arriving
+        self.p = lag * self.p + (1.0 - lag) * arriving
+        self.x = a * self.x + b * self.p
         error = measured - self.x - self.disturbance
         self.disturbance = np.where(valid, self.disturbance + self.alpha * error, self.disturbance)
 
@@ -73,4 +79,4 @@ class PatchPredictor:
         """Predicted measurements (patches x horizon) if no new input is given, disturbance included."""
         a, b, d = self.params[heating_set]
         inputs = self.history.values[self.channel_of]
-        return free_response(a, b, d, self.x, inputs, horizon) + self.disturbance[:, None]
+        return free_response(a, b, d, self.x, inputs, horizon, self.lags[heating_set], self.p) + self.disturbance[:, None]
