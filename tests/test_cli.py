@@ -128,3 +128,20 @@ def test_every_hook_is_documented_with_its_signature():
         params = ", ".join(inspect.signature(func).parameters)
         assert f"`{name}({params})`" in readme, name
         assert func.__doc__ and "param" in func.__doc__ or "returns" in func.__doc__
+
+
+def test_status_line_shows_time_temperatures_targets_and_events(capsys):
+    from skinframe.bus import FaultEvent
+    from skinframe.cli import StatusLine
+    from skinframe.scheduler import TickInfo
+    from skinframe.config import parse_layout
+    from skinframe.session import Skin
+    skin = Skin(parse_layout(ONE_PATCH))
+    skin.run(1.0)
+    line = StatusLine(skin, enabled=True)
+    line.event(FaultEvent(1.0, "safety", "pipe sensor board1/ch1 of patch 'arm.front': open circuit", "arm",
+                          ("arm.front",), True, seq=7))
+    line.tick(TickInfo(10, 1.0))
+    err = capsys.readouterr().err
+    assert "#7 fault loop arm: pipe sensor board1/ch1 of patch 'arm.front': open circuit (safety)" in err
+    assert "t      1.0 s" in err and "arm.front 22.0" in err and "/30" in err and "events 1" in err
