@@ -201,10 +201,6 @@ class Subscription:
                 self._waiters.append((loop, ready))
             await ready.wait()
 
-    def pending(self) -> int:
-        with self._cond:
-            return len(self._queue)
-
     def close(self, drain_timeout_s: float = 2.0) -> None:
         """Stop receiving; a callback subscriber first delivers what is queued (up to the timeout)."""
         with self._cond:

@@ -47,6 +47,7 @@ class SafetyGuard:
         self.events: list[FaultEvent] = []
         self.clearing: dict[str, float] = {}  # loop -> until when board fault flags may still show
         self._last_setpoint: dict[str, float] = {}
+        self._branches: dict[str, np.ndarray] = {}
 
     # --- trips ----------------------------------------------------------------------
 
@@ -134,6 +135,13 @@ class SafetyGuard:
 
     # --- commands -------------------------------------------------------------------
 
+    def _branch_of(self, loop: LoopSpec) -> np.ndarray:
+        """Each patch's branch index (built once per loop)."""
+        cached = self._branches.get(loop.name)
+        if cached is None:
+            cached = self._branches[loop.name] = np.array([p.branch for p in loop.patches], dtype=int)
+        return cached
+
     def guard_command(self, loop: LoopSpec, command: LoopCommand, readings: LoopReadings, t: float) -> LoopCommand:
         """The command that may be sent: clamped, or the safe command if the loop is tripped."""
         n_branches = len(loop.branches)
@@ -169,7 +177,7 @@ class SafetyGuard:
             setpoint = max(setpoint, lim.cover_min_c)
         tank = readings.tank.value[0] if len(readings.tank.value) else np.nan
         if too_hot.any() or too_cold.any():
-            branch = np.array([p.branch for p in loop.patches])
+            branch = self._branch_of(loop)
             # Water no cooler than a hot patch (or no warmer than a cold one) must not reach it.
             hot_b = np.bincount(branch[too_hot & ~(tank < hottest)], minlength=n_branches) > 0
             cold_b = np.bincount(branch[too_cold & ~(tank > coldest)], minlength=n_branches) > 0

@@ -256,7 +256,7 @@ class Scheduler:
             off = skin.sensor_layout.offset[name]
             status[off:off + skin.frames[name].values.size] = ChannelStatus.STALE
         for lr in skin.loops:
-            for name in lr.spec.devices_used() & failed.keys():
+            for name in lr.devices & failed.keys():
                 self._trip(lr, t, f"plugin '{skin.device_plugin[name]}'", failed[name])
             readings = lr.wiring.gather(values, status, stamp, t, skin.start_t)
             lr.readings = readings

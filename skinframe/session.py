@@ -61,6 +61,7 @@ class LoopRuntime:
     state: LoopState | None = None
     readings: LoopReadings | None = None
     tripped: bool = False
+    devices: frozenset[str] = frozenset()
 
 
 class Skin:
@@ -133,7 +134,7 @@ class Skin:
         return LoopRuntime(spec, LoopWiring(spec, self.sensor_layout), actuator, controller, ckind.plugin, observers,
                            ValveModulator(np.array([b.valve for b in spec.branches]), spec.valve_period_s),
                            np.array([p.target_c for p in spec.patches]), np.array([p.branch for p in spec.patches]),
-                           LoopCommand.safe(n_b), LoopCommand.safe(n_b))
+                           LoopCommand.safe(n_b), LoopCommand.safe(n_b), devices=frozenset(spec.devices_used()))
 
     # --- lifecycle ----------------------------------------------------------------------
 

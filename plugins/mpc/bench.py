@@ -20,6 +20,7 @@ from skinframe.bench import CONFIGS, machine
 from skinframe.config import load_layout, parse_layout
 from skinframe.layout import Layout
 from skinframe.scenario import load_scenario
+from skinframe.schema import defaults as schema_defaults
 from skinframe.session import Skin
 
 CONTROLLERS = ("bangbang", "paper-mpc", "mpc")
@@ -27,8 +28,7 @@ CONTROLLERS = ("bangbang", "paper-mpc", "mpc")
 
 def with_controller(layout: Layout, kind: str, registry: Any, **options: Any) -> Layout:
     """The layout with every loop's controller replaced by ``kind`` (its defaults plus ``options``)."""
-    schema = registry.get("controller", kind).schema
-    defaults = {k: f.default for k, f in schema.items() if not f.required}
+    defaults = schema_defaults(registry.get("controller", kind).schema)
     loops = {}
     for name, loop in layout.loops.items():
         spec = dataclasses.replace(loop.controller, kind=kind, options={**defaults, **options})

@@ -21,11 +21,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
 from skinframe.interfaces import Controller, ControllerContext
+from skinframe.models import ModeParams
 from skinframe.schema import Field
 from skinframe.types import LoopCommand, LoopState
 
@@ -101,18 +102,19 @@ class PlanFallback:
         return LoopCommand.safe(branches)
 
 
-def drive_models(context: ControllerContext, ts: float) -> tuple[list[DiscreteFOPDT], list[DiscreteFOPDT]]:
-    """Heat and cool models of every patch driven by duty x (supply - patch) (see cover_drive_model)."""
-    heat: list[DiscreteFOPDT] = []
-    cool: list[DiscreteFOPDT] = []
-    for p in context.loop.patches:
-        for mode, out in ((p.model.heat, heat), (p.model.cool, cool)):
-            # the fast node: the pipe's water (thin pipe) or the cover (thin cover), whichever is quicker
-            pipe_s = mode.c_w_j_k / (1.0 / mode.r_c_k_w + 1.0 / mode.r_aw_k_w)
-            fast_s = min(pipe_s, mode.c_c_j_k * mode.r_c_k_w)
-            out.append(cover_drive_model(mode.tau_s, mode.dead_time_s, mode.gain, mode.c_co_j_k * mode.r_co_k_w,
-                                         fast_s, ts))
-    return heat, cool
+def models_per_mode(context: ControllerContext,
+                    make: Callable[[ModeParams], DiscreteFOPDT]) -> tuple[list[DiscreteFOPDT], list[DiscreteFOPDT]]:
+    """``make`` applied to every patch's heat and to its cool parameters: (heat list, cool list)."""
+    patches = context.loop.patches
+    return [make(p.model.heat) for p in patches], [make(p.model.cool) for p in patches]
+
+
+def drive_model(mode: ModeParams, ts: float) -> DiscreteFOPDT:
+    """A patch driven by duty x (supply - patch) (see cover_drive_model), from its parameters."""
+    # the fast node: the pipe's water (thin pipe) or the cover (thin cover), whichever is quicker
+    pipe_s = mode.c_w_j_k / (1.0 / mode.r_c_k_w + 1.0 / mode.r_aw_k_w)
+    fast_s = min(pipe_s, mode.c_c_j_k * mode.r_c_k_w)
+    return cover_drive_model(mode.tau_s, mode.dead_time_s, mode.gain, mode.c_co_j_k * mode.r_co_k_w, fast_s, ts)
 
 
 class MultiPatchMPC(Controller):
@@ -127,7 +129,7 @@ class MultiPatchMPC(Controller):
         self.n_branches = len(loop.branches)
         self.branch_of = np.array([p.branch for p in loop.patches])
         self.weights = np.array([p.weight for p in loop.patches])
-        heat, cool = drive_models(context, ts)
+        heat, cool = models_per_mode(context, lambda mode: drive_model(mode, ts))
         self.predictor = PatchPredictor(heat, cool, self.branch_of, self.n_branches, o["disturbance_gain"])
         blocking = block_matrix(self.lengths)
         tank_tau = float(np.mean([p.model.heat.c_co_j_k * p.model.heat.r_co_k_w for p in loop.patches]))

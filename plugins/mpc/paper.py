@@ -21,8 +21,8 @@ from skinframe.interfaces import Controller, ControllerContext
 from skinframe.schema import Field
 from skinframe.types import LoopCommand, LoopState
 
-from .model import DiscreteFOPDT, block_matrix, discretise, forced_matrix, horizon_and_blocks
-from .multi import SOLVER_SCHEMA, PlanFallback, Plan, backend_settings
+from .model import block_matrix, discretise, forced_matrix, horizon_and_blocks
+from .multi import SOLVER_SCHEMA, Plan, PlanFallback, backend_settings, models_per_mode
 from .predictor import PatchPredictor
 from .qp import Solution, make_backend
 
@@ -35,17 +35,6 @@ SCHEMA = {
 }
 
 
-def patch_models(context: ControllerContext, ts: float,
-                 method: str = "zoh") -> tuple[list[DiscreteFOPDT], list[DiscreteFOPDT]]:
-    """Heat and cool discrete models of every patch of the loop."""
-    heat: list[DiscreteFOPDT] = []
-    cool: list[DiscreteFOPDT] = []
-    for p in context.loop.patches:
-        for mode, out in ((p.model.heat, heat), (p.model.cool, cool)):
-            out.append(discretise(mode.tau_s, mode.dead_time_s, mode.gain, ts, method))
-    return heat, cool
-
-
 class PaperMPC(Controller):
     """The prototype's MPC (see module doc)."""
 
@@ -55,7 +44,8 @@ class PaperMPC(Controller):
         self.ts = ts = context.period_s
         self.horizon, self.lengths = horizon_and_blocks(o["horizon_s"], o["blocks"], ts)
         self.weights = np.array([p.weight for p in loop.patches])
-        heat, cool = patch_models(context, ts, method="paper")
+        heat, cool = models_per_mode(
+            context, lambda mode: discretise(mode.tau_s, mode.dead_time_s, mode.gain, ts, method="paper"))
         self.predictor = PatchPredictor(heat, cool, np.zeros(len(loop.patches), dtype=int), 1, o["disturbance_gain"])
         blocking = block_matrix(self.lengths)
         self.condensed = {True: [forced_matrix(m, self.horizon) @ blocking for m in heat],
