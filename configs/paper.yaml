@@ -16,6 +16,7 @@ loops:
     controller: {kind: bangbang, period_s: 1.0}
     sensors: {tank: proto/ch0}
     model: sim-paper      # the FOPDT a step test identifies on the `paper` preset (Table 1 network)
+    observer: {kind: heatflow, params: paper}   # contact detection on the same network
     patches:
       - name: cover
         valve: 0

@@ -76,11 +76,12 @@ def build_parser() -> argparse.ArgumentParser:
     plugins.add_argument("--options", action="store_true", help="also list each kind's options")
 
     bench = sub.add_parser("bench", help="benchmarks (figures for notes, not tests)")
-    bench.add_argument("what", choices=("sim", "tick", "mpc"),
+    bench.add_argument("what", choices=("sim", "tick", "mpc", "detect"),
                        help="sim: simulator speed and step-test identification; tick: whole-tick time against "
                             "patches; mpc: controller tracking and solve time")
     bench.add_argument("--quick", action="store_true", help="shorter runs")
-    bench.add_argument("--plot", metavar="FILE", help="mpc: also draw Experiment 1 (PNG or PDF; needs matplotlib)")
+    bench.add_argument("--plot", metavar="FILE",
+                       help="mpc: also draw Experiment 1; detect: Experiment 2 (PNG or PDF; needs matplotlib)")
     return parser
 
 
@@ -98,6 +99,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             if args.what == "mpc":
                 from skinframe_plugins.mpc.bench import run as run_mpc_bench
                 return run_mpc_bench(quick=args.quick, plot=args.plot)
+            if args.what == "detect":
+                from skinframe_plugins.heatflow.bench import run as run_detect_bench
+                return run_detect_bench(quick=args.quick, plot=args.plot)
             from .bench import run_bench
             return run_bench(args.what, quick=args.quick)
         return _run(args)

@@ -19,7 +19,7 @@ from .models import MODEL_SETS, PARAM_NAMES, ThermalModel, build_model, for_role
 from .plugins import Plugins, load_plugins
 from .registry import Kind
 from .scenario import read_scenario
-from .schema import Field, Schema, Validator, suggest
+from .schema import Field, Schema, Validator, defaults, suggest
 from .yamlsrc import LMap, LNode, LScalar, LSeq, load_located
 
 
@@ -59,10 +59,14 @@ LOOP: Schema = {
     "valve_period_s": Field(float, 120.0, min=1, max=3600,
                             doc="time-proportioning period of valve duties (long enough for a pulse to flush a branch)"),
     "model": Field("any", "default", doc="default model of the loop's patches"),
-    "observer": Field("any", None, doc="default observer of the loop's patches"),
+    "observer": Field("any", None, doc="default observer of the loop's patches (none: no observer; "
+                                       "absent: heatflow with its defaults)"),
     "branches": Field("any", None),
     "patches": Field("any", None),
 }
+DEFAULT_OBSERVER = "heatflow"
+"""The observer of a loop that names none (``observer: none`` turns observing off)."""
+
 PATCH_SENSORS: Schema = {
     "pipe": Field(str, parse=ChannelRef.parse, doc="pipe temperature channel (required)"),
     "surface": _CHANNEL,
@@ -281,7 +285,7 @@ class _LayoutReader:
         if tank is not None:
             self._check_channel(f"{path}.sensors.tank", tank, devices, f"tank of loop '{name}'", channel_seen)
         default_model = self._model(self.node("loops", name, "model"), f"{path}.model", "default")
-        default_observer = self._observer(self.node("loops", name, "observer"), f"{path}.observer")
+        default_observer = self._loop_observer(self.node("loops", name, "observer"), f"{path}.observer")
         branches = self._branches(name, path, devices, safety, default_model, default_observer,
                                   patch_seen, channel_seen)
         pump = raw.get("pump") or {}
@@ -417,8 +421,16 @@ class _LayoutReader:
         cool = {k: x for k, x in (raw.get("cool") or {}).items() if x is not None}
         return build_model(raw["base"], heat, cool)
 
+    def _loop_observer(self, node: LNode | None, path: str) -> KindSpec | None:
+        """A loop's observer: absent means the default kind with its defaults, if it is registered."""
+        if node is None:
+            if DEFAULT_OBSERVER not in self.registry.names("observer"):
+                return None
+            return KindSpec(DEFAULT_OBSERVER, frozen_map(defaults(self.registry.get("observer", DEFAULT_OBSERVER).schema)))
+        return self._observer(node, path)
+
     def _observer(self, node: LNode | None, path: str) -> KindSpec | None:
-        if node is None or (isinstance(node, LScalar) and node.value is None):
+        if node is None or (isinstance(node, LScalar) and node.value in (None, "none")):
             return None
         got = self._kind_section(node, "observer", path)
         return KindSpec(got[0].name, frozen_map(got[1])) if got else None

@@ -27,6 +27,7 @@ BUILTIN_PLUGINS: tuple[str, ...] = (
     "skinframe_plugins.sim",
     "skinframe_plugins.bangbang",
     "skinframe_plugins.mpc",
+    "skinframe_plugins.heatflow",
     "skinframe_plugins.jsonl",
 )
 ENTRY_POINT_GROUP = "skinframe"

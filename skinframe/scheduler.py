@@ -295,7 +295,7 @@ class Scheduler:
             target_c=lr.target.copy(), controlled_c=controlled, valid=ok & np.isfinite(controlled),
             heat_flow_w=prev.heat_flow_w if prev is not None else np.zeros(n),
             contact=prev.contact if prev is not None else np.zeros(n, dtype=bool),
-            last_command=lr.command, tripped=lr.tripped)
+            last_command=lr.command, tripped=lr.tripped, valve_open=lr.valve_open)
 
     def _stage_estimate(self, tick: TickInfo) -> None:
         skin, t = self.skin, tick.t
@@ -352,7 +352,8 @@ class Scheduler:
         skin, t = self.skin, tick.t
         for lr in skin.loops:
             c = lr.command
-            mask = lr.modulator.mask(c.valve_duty, t)
+            lr.valve_open = lr.modulator.open_branches(c.valve_duty, t)
+            mask = lr.modulator.mask_of(lr.valve_open)
             clearing = lr.spec.name in skin.guard.clearing
             lr.board_command = BoardCommand(c.peltier_setpoint_c if c.peltier_enable else 0.0, c.peltier_enable,
                                             c.pump_duty_pct, mask, clear_fault=clearing)
@@ -366,6 +367,7 @@ class Scheduler:
                            f"write failed: {type(exc).__name__}: {exc}")
                 lr.command = LoopCommand.safe(len(lr.spec.branches))
                 lr.board_command = BoardCommand.safe()
+                lr.valve_open = np.zeros(len(lr.spec.branches), dtype=bool)
                 lr.tripped = True
                 try:
                     lr.actuator.write(lr.board_command, t)

@@ -57,6 +57,7 @@ class LoopRuntime:
     command: LoopCommand
     proposed: LoopCommand
     board_command: BoardCommand = field(default_factory=BoardCommand.safe)
+    valve_open: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
     next_control_t: float = 0.0
     state: LoopState | None = None
     readings: LoopReadings | None = None
@@ -134,7 +135,8 @@ class Skin:
         return LoopRuntime(spec, LoopWiring(spec, self.sensor_layout), actuator, controller, ckind.plugin, observers,
                            ValveModulator(np.array([b.valve for b in spec.branches]), spec.valve_period_s),
                            np.array([p.target_c for p in spec.patches]), np.array([p.branch for p in spec.patches]),
-                           LoopCommand.safe(n_b), LoopCommand.safe(n_b), devices=frozenset(spec.devices_used()))
+                           LoopCommand.safe(n_b), LoopCommand.safe(n_b), devices=frozenset(spec.devices_used()),
+                           valve_open=np.zeros(n_b, dtype=bool))
 
     # --- lifecycle ----------------------------------------------------------------------
 
@@ -191,6 +193,7 @@ class Skin:
         for lr in self.loops:
             lr.command = lr.proposed = LoopCommand.safe(len(lr.spec.branches))
             lr.board_command = BoardCommand.safe()
+            lr.valve_open = np.zeros(len(lr.spec.branches), dtype=bool)
             name = lr.spec.actuator
             if name not in self.opened:
                 continue

@@ -124,7 +124,9 @@ class LoopState:
 
     Patch arrays are in the loop's patch order (``LoopSpec.patches``). Temperatures of
     roles a patch has no sensor for are NaN. ``controlled_c`` is what control acts on:
-    the surface reading where a patch has one, else its pipe reading.
+    the surface reading where a patch has one, else its pipe reading. ``valve_open``
+    (per branch) is what the host last wrote to the valves, ``pump_duty_pct`` what the
+    board reports running.
     """
 
     t: float
@@ -143,6 +145,7 @@ class LoopState:
     contact: np.ndarray
     last_command: LoopCommand
     tripped: bool = False
+    valve_open: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
 
 
 @dataclass

@@ -16,7 +16,15 @@ class ValveModulator:
         self.bits = [1 << int(v) for v in valves]  # Python ints: a simulated loop may have > 63 valves
         self.period_s = period_s
 
+    def open_branches(self, duty: np.ndarray, t: float) -> np.ndarray:
+        """Which branches' valves are open at time ``t`` for branch duties ``duty``."""
+        phase = (t % self.period_s) / self.period_s
+        return np.asarray(duty) > phase
+
+    def mask_of(self, open_branches: np.ndarray) -> int:
+        """The valve bit mask of the open branches."""
+        return sum(self.bits[i] for i in np.flatnonzero(open_branches))
+
     def mask(self, duty: np.ndarray, t: float) -> int:
         """The valve mask at time ``t`` for branch duties ``duty``."""
-        phase = (t % self.period_s) / self.period_s
-        return sum(self.bits[i] for i in np.flatnonzero(np.asarray(duty) > phase))
+        return self.mask_of(self.open_branches(duty, t))

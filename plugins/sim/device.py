@@ -182,6 +182,11 @@ class SimDevice(Device, SensorSource, LoopActuator, ScenarioTarget):
         return {"tank": np.array([net.T[net.tank]]), "pipe": net.T[net.pipe].copy(),
                 "cover": net.T[net.cover].copy(), "plate": np.array([net.plate_c])}
 
+    def true_contact(self) -> dict[str, np.ndarray]:
+        """Per patch (loop order): the heat flowing from skin into the cover now (W) and
+        the contact energy since the start (J), from the network itself."""
+        return {"heat_flow_w": self.net.contact_q_w.copy(), "energy_j": self.net.contact_energy_j.copy()}
+
 
 def check_layout(layout: Layout, name: str) -> list[tuple[str, str]]:
     """A sim device simulates exactly the loop it actuates; no other loop may read it."""

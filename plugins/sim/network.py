@@ -112,6 +112,8 @@ class LoopNetwork:
         self.peltier_in_j = 0.0
         self.contact_in_j = 0.0
         self.lost_j = 0.0
+        self.contact_q_w = np.zeros(n)  # heat flowing from skin into each cover now (W)
+        self.contact_energy_j = np.zeros(n)  # per patch, since the start
 
     # --- structure ---------------------------------------------------------------
 
@@ -216,6 +218,10 @@ class LoopNetwork:
             q_touch = touch_gt - touch_g * T[self.cover]
             dT[self.cover] += q_touch
             self.contact_in_j += dt * float(q_touch.sum())
+            self.contact_q_w = q_touch
+            self.contact_energy_j += dt * q_touch
+        elif self.contact_q_w.any():
+            self.contact_q_w = np.zeros(self.n_patches)
         self.peltier_in_j += dt * q_pelt
         self.lost_j += dt * float(loss.sum())
         T += dt * dT / self.C

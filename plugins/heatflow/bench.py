@@ -1,0 +1,232 @@
+"""``skinframe bench detect``: contact detection by ``heatflow`` and ``heatflow-paper`` (figures, not tests).
+
+For the simulator's ``default`` and ``paper`` presets, on ``configs/forearm.yaml`` with
+bang-bang control (so the pump and the valves switch): one run with generated touches
+(0.5-20 s, grasp or soft touch, random patches, setpoint changes, sensor noise 0.01 degC,
+fixed seeds) and one hour-long run with setpoint changes and no contact. Each run is
+simulated once and replayed into every observer, so all see the same run. Reported per
+observer: recall per touch duration, false alarms per hour (and those right after a pump
+or valve switch), median detection delay from onset, onset-time error, energy against
+the truth, the label, and the shortest touch found with 90 % recall. ``heatflow-paper``
+gets its fixed threshold from a third, no-contact calibration run: the lowest giving at
+most one false alarm per patch and hour. Then: what sensor noise a 1 s touch needs,
+the observer's update time against patches, and the prototype's Experiment 2.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Any
+
+import numpy as np
+
+from skinframe.bench import CONFIGS, machine
+from skinframe.config import load_layout
+from skinframe.layout import Layout, Scenario
+from skinframe.scenario import load_scenario
+from skinframe.session import Skin
+
+from .replay import Recording, build_observer, record, replay, without_surface
+from .scoring import DURATION_BINS_S, Score, generate, score
+
+OBSERVERS = ("heatflow", "heatflow-paper")
+PAPER_FALSE_ALARMS_PER_H = 1.0
+
+
+def forearm(preset: str, noise_c: float = 0.01) -> Layout:
+    """``configs/forearm.yaml`` on a simulator preset (the paper network needs a wider Peltier range)."""
+    layout = load_layout(CONFIGS / "forearm.yaml")
+    dev = layout.devices["board1"]
+    devices = {"board1": dataclasses.replace(dev, options={**dev.options, "preset": preset, "noise_c": noise_c})}
+    loop = next(iter(layout.loops.values()))
+    if preset == "paper":
+        loop = dataclasses.replace(loop, peltier=dataclasses.replace(loop.peltier, min_c=0, max_c=55))
+    return dataclasses.replace(layout, devices=devices, loops={loop.name: loop})
+
+
+def targets_for(preset: str) -> tuple[float, float]:
+    return (23.0, 27.0) if preset == "paper" else (26.0, 32.0)
+
+
+def paper_threshold(registry: Any, rec: Recording, patches: tuple, per_h: float) -> float:
+    """The lowest |q| threshold with at most ``per_h`` up-crossings per patch and hour on ``rec``."""
+    obs = build_observer(registry, "heatflow-paper", rec.loop, patches, {"threshold_w": 1e9}, rec.layout.tick_s)
+    q = np.abs(replay(rec, obs).heat_flow_w[int(60 / rec.layout.tick_s):])  # after a minute of settling
+    allowed = per_h * rec.hours * q.shape[1]
+    for threshold in np.geomspace(max(q.max(), 1e-9) * 1e-3, max(q.max(), 1e-9) * 1.01, 400):
+        above = q > threshold
+        crossings = int((above[1:] & ~above[:-1]).sum() + above[0].sum())
+        if crossings <= allowed:
+            return float(threshold)
+    return float(q.max() * 1.01)
+
+
+def evaluate(registry: Any, kind: str, options: dict, patches: tuple, contact: Recording,
+             quiet: Recording) -> tuple[Score, Score, float]:
+    """Scores of one observer on the contact and the no-contact run, and its median update (ms)."""
+    out = []
+    update_ms = 0.0
+    for rec in (contact, quiet):
+        obs = build_observer(registry, kind, rec.loop, patches, options, rec.layout.tick_s)
+        r = replay(rec, obs)
+        update_ms = max(update_ms, float(np.median(r.update_s)) * 1e3)
+        index = {p.name: p.index for p in rec.loop.patches}
+        out.append(score(r.events, rec.scenario, rec.hours, len(patches), rec.switch_times(),
+                         lambda touch, rec=rec: rec.touch_energy_j(index[touch.patch], touch.onset_s,
+                                                                   touch.onset_s + touch.duration_s + 1.0)))
+    return out[0], out[1], update_ms
+
+
+def report(name: str, contact: Score, quiet: Score, update_ms: float) -> None:
+    bins = list(zip(DURATION_BINS_S, DURATION_BINS_S[1:]))
+    print(f"  {name}")
+    print("    recall by duration   " + " ".join(f"{lo:>4g}-{hi:<4g}" for lo, hi in bins) + "   shortest at 90 %")
+    for kind in ("grasp", "touch"):
+        cells = []
+        for i, (lo, hi) in enumerate(bins):
+            r, count = contact.recall(lo, hi + (1e-9 if i == len(bins) - 1 else 0.0), kind)
+            cells.append(f"{r:>4.0%}/{count:<3d}" if count else f"{'-':>8}")
+        shortest = contact.shortest_detected(kind)
+        print(f"    {kind:<20} " + " ".join(cells) + f"   {shortest:g} s" if np.isfinite(shortest)
+              else f"    {kind:<20} " + " ".join(cells) + "   none")
+    onset = np.array(contact.onset_errors_s) if contact.onset_errors_s else np.array([np.nan])
+    energy = np.array(contact.energy_ratio) if contact.energy_ratio else np.array([np.nan])
+    labels = np.mean(contact.labels_right) if contact.labels_right else float("nan")
+    print(f"    median delay from onset: grasp {contact.median_delay('grasp'):.2f} s (>= 3 s: "
+          f"{contact.median_delay('grasp', 3.0):.2f} s), touch {contact.median_delay('touch'):.2f} s; "
+          f"onset error median {np.median(onset):+.2f} s (|err| {np.median(np.abs(onset)):.2f} s)")
+    print(f"    energy estimated/true median {np.median(energy):.2f} (IQR {np.percentile(energy, 25):.2f}-"
+          f"{np.percentile(energy, 75):.2f}); label right {labels:.0%}")
+    for what, s in (("contact run", contact), ("no-contact run", quiet)):
+        print(f"    false alarms, {what}: {s.false_alarms} in {s.hours:.2f} h = {s.false_per_h:.1f}/h for the "
+              f"skin, {s.false_per_h / s.patches:.2f}/h per patch ({s.false_after_switch} within "
+              f"{15:g} s after a pump or valve switch)")
+    print(f"    observer update: median {update_ms:.3f} ms per tick for {contact.patches} patches")
+
+
+def bench_presets(registry: Any, quick: bool) -> None:
+    duration = 1200.0 if quick else 3600.0
+    for preset in ("default", "paper"):
+        layout = forearm(preset)
+        loop = next(iter(layout.loops.values()))
+        start = time.perf_counter()
+        contact = record(layout, generate(loop, 11, duration, targets_c=targets_for(preset)), duration)
+        quiet = record(layout, generate(loop, 12, duration, touches=False, targets_c=targets_for(preset)), duration)
+        calib = record(layout, generate(loop, 13, 1200.0, touches=False, targets_c=targets_for(preset)), 1200.0)
+        print(f"\npreset {preset}: {len(contact.scenario.touches)} touches in {duration / 60:.0f} min, "
+              f"{duration / 60:.0f} min without contact ({len(quiet.switch_times())} pump/valve switches); "
+              f"simulated in {time.perf_counter() - start:.0f} s")
+        threshold = paper_threshold(registry, calib, loop.patches, PAPER_FALSE_ALARMS_PER_H)
+        runs = [("heatflow (surface sensors)", "heatflow", {"params": preset}, loop.patches),
+                ("heatflow (pipe sensor only)", "heatflow", {"params": preset}, without_surface(loop)),
+                (f"heatflow-paper (threshold {threshold:.3g} W)", "heatflow-paper", {"threshold_w": threshold},
+                 loop.patches)]
+        for name, kind, options, patches in runs:
+            report(name, *evaluate(registry, kind, options, patches, contact, quiet))
+
+
+def bench_noise(registry: Any, quick: bool) -> None:
+    """Recall of 1 s touches against sensor noise (default preset, surface sensors)."""
+    print("\nwhat a 1 s contact needs (default preset, 1 s touches only, observer told the noise):")
+    print(f"  {'noise degC':>10} {'1 s grasps':>11} {'1 s touches':>12} {'false/h/patch':>14}")
+    duration = 900.0 if quick else 1800.0
+    for noise in (0.01, 0.005, 0.002, 0.001):
+        layout = forearm("default", noise)
+        loop = next(iter(layout.loops.values()))
+        base = generate(loop, 21, duration)
+        touches = tuple(dataclasses.replace(t, duration_s=1.0) for t in base.touches)
+        rec = record(layout, dataclasses.replace(base, touches=touches), duration)
+        obs = build_observer(registry, "heatflow", loop, loop.patches, {"noise_c": noise}, layout.tick_s)
+        s = score(replay(rec, obs).events, rec.scenario, rec.hours, len(loop.patches), rec.switch_times())
+        grasp, touch = s.recall(0.9, 1.1, "grasp")[0], s.recall(0.9, 1.1, "touch")[0]
+        print(f"  {noise:>10g} {grasp:>11.0%} {touch:>12.0%} {s.false_per_h / s.patches:>14.2f}")
+
+
+def bench_update_time(registry: Any) -> None:
+    """Median observer update against patches (cover model, every patch with a surface sensor)."""
+    from skinframe.bench import scaled_layout
+    from skinframe.config import parse_layout
+    print("\nobserver update (heatflow, median of 600 ticks):")
+    for n in (10, 100, 500):
+        layout = parse_layout(scaled_layout(n), f"<{n} patches>")
+        loop = next(iter(layout.loops.values()))
+        rec = record(layout, Scenario(), 60.0)
+        for label, patches in (("surface", loop.patches), ("pipe only", without_surface(loop))):
+            obs = build_observer(registry, "heatflow", loop, patches, {}, layout.tick_s)
+            r = replay(rec, obs)
+            print(f"  {n:>4} patches, {label:<9}: {np.median(r.update_s) * 1e3:.3f} ms "
+                  f"(p99 {np.percentile(r.update_s, 99) * 1e3:.3f} ms)")
+
+
+def experiment2(registry: Any, plot: str | None) -> None:
+    """The prototype's Experiment 2 (configs/paper-pipe.yaml), both observers on one run."""
+    layout = load_layout(CONFIGS / "paper-pipe.yaml")
+    scenario = load_scenario(CONFIGS / "scenarios" / "experiment2.yaml", layout)
+    loop = next(iter(layout.loops.values()))
+    rec = record(layout, scenario, 330.0)
+    calib = record(layout, dataclasses.replace(scenario, touches=()), 1200.0)
+    threshold = paper_threshold(registry, calib, loop.patches, PAPER_FALSE_ALARMS_PER_H)
+    print(f"\nexperiment 2 (configs/paper-pipe.yaml, pipe sensor only; heatflow-paper threshold {threshold:.3g} W):")
+    for touch in scenario.touches:
+        print(f"  truth: {touch.label} at {touch.onset_s:g}-{touch.onset_s + touch.duration_s:g} s, "
+              f"{rec.touch_energy_j(0, touch.onset_s, touch.onset_s + touch.duration_s + 1):.1f} J")
+    traces = {}
+    for kind, options in (("heatflow", {"params": "paper"}), ("heatflow-paper", {"threshold_w": threshold})):
+        r = replay(rec, build_observer(registry, kind, loop, loop.patches, options, layout.tick_s))
+        traces[kind] = r
+        for e in r.events:
+            print(f"  {kind}: {e.phase} at {e.t:.1f} s (onset {e.onset_s:.1f} s"
+                  + (f", end {e.end_s:.1f} s" if e.end_s is not None else "")
+                  + f"), {e.label}, energy {e.energy_j:.2f} J")
+        if not r.events:
+            print(f"  {kind}: no contact found")
+    if plot:
+        plot_experiment2(rec, traces, threshold, plot)
+
+
+def plot_experiment2(rec: Recording, traces: dict, threshold: float, path: str) -> None:
+    """The paper's figure: pipe temperature and target above, estimated heat flow below, contacts shaded."""
+    try:
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        print("plot skipped: matplotlib is not installed (pip install 'skinframe[plot]')")
+        return
+    t = rec.t
+    fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True, gridspec_kw={"height_ratios": [2, 1.2, 1.2]})
+    axes[0].plot(t, [s.target_c[0] for s in rec.states], ":", color="k", label="command")
+    axes[0].plot(t, [s.pipe_c[0] for s in rec.states], "-", color="tab:red", label="pipe")
+    axes[0].set_ylabel("temperature (degC)")
+    axes[0].legend(loc="upper left")
+    for ax, (kind, r) in zip(axes[1:], traces.items()):
+        ax.plot(t, r.heat_flow_w[:, 0], color="tab:blue", lw=0.8, label=f"{kind} estimate")
+        if kind == "heatflow-paper":
+            for sign in (1, -1):
+                ax.axhline(sign * threshold, color="tab:gray", ls="--", lw=0.8)
+        for e in r.events:
+            if e.phase == "end":
+                ax.axvspan(e.onset_s, e.end_s, color="tab:orange", alpha=0.3)
+        ax.set_ylabel("heat flow (W)")
+        ax.legend(loc="upper left")
+    for ax in axes:
+        for touch in rec.scenario.touches:
+            ax.axvspan(touch.onset_s, touch.onset_s + touch.duration_s, color="tab:green", alpha=0.25)
+    axes[-1].set_xlabel("time (s); green: true contact, orange: detected contact")
+    fig.tight_layout()
+    fig.savefig(path)
+    print(f"figure written to {path}")
+
+
+def run(quick: bool = False, plot: str | None = None) -> int:
+    """Print every figure; ``plot``: also draw Experiment 2."""
+    print(f"machine: {machine()}")
+    registry = Skin(load_layout(CONFIGS / "forearm.yaml")).plugins.registry
+    start = time.perf_counter()
+    bench_presets(registry, quick)
+    bench_noise(registry, quick)
+    bench_update_time(registry)
+    experiment2(registry, plot)
+    print(f"\nbench detect: {time.perf_counter() - start:.0f} s wall")
+    return 0

@@ -1,0 +1,153 @@
+"""A generalised likelihood ratio (GLR) test for steps of contact heat flow, over patches.
+
+Input: each patch's normalised innovations ``e`` of the no-contact twin filter
+(:mod:`.kalman`), white N(0, 1) while nobody touches. A step of ``theta`` watts in the
+heat entering the cover, ``j`` ticks ago, adds ``theta * rho[0..j-1]`` to the last ``j``
+innovations (``rho``: the filter's signature). For every candidate onset ``j`` in a set of
+lags the test computes the maximum-likelihood ``theta`` and the log-likelihood ratio
+
+    llr_j = (sum_i rho_i e_i)^2 / (2 sum_i rho_i^2),   theta_j = sum_i rho_i e_i / sum_i rho_i^2
+
+and fires when the largest exceeds ``h`` for ``min_on`` ticks; the arg-max lag is the
+onset estimate (Willsky & Jones 1976). Lags are spread geometrically from one tick to
+the window, so a firm grasp is seen within ticks and a light touch over seconds.
+
+``h`` is set for a false-alarm rate: :func:`calibrate_threshold` runs the test on white
+noise, which is what it sees at rest when the model holds; the rate a layout sets is
+what the design gives.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+import scipy.signal as ss
+
+
+def onset_lags(window_ticks: int, count: int = 18, shortest: int = 3) -> np.ndarray:
+    """Candidate onsets (ticks ago), from ``shortest`` growing geometrically up to ``window_ticks``.
+
+    The shortest lags are left out: a contact's first ticks carry almost no evidence, and
+    a test over one or two ticks would fire on a single outlying reading.
+    """
+    shortest = min(shortest, window_ticks)
+    return np.unique(np.round(np.geomspace(shortest, window_ticks, count)).astype(int))
+
+
+def signature_matrix(signature: np.ndarray, lags: np.ndarray) -> np.ndarray:
+    """Columns of the matched filters: for lag j, rho[0..j-1] on the newest j rows of the window."""
+    m = int(lags.max())
+    w = np.zeros((m, len(lags)))
+    for c, j in enumerate(lags):
+        w[m - j:, c] = signature[:j]
+    return w
+
+
+@dataclass
+class Alarm:
+    """Patches whose test fired this tick: the estimated step (W) and how many ticks ago it began."""
+
+    fired: np.ndarray
+    theta_w: np.ndarray
+    lag: np.ndarray
+
+
+class GlrDetector:
+    """The windowed GLR over a set of patches sharing one signature."""
+
+    def __init__(self, signature: np.ndarray, lags: np.ndarray, threshold: float, min_on: int, count: int) -> None:
+        self.lags = lags
+        self.w = signature_matrix(signature, lags)
+        self.energy = (self.w ** 2).sum(axis=0)
+        self.m = m = int(lags.max())
+        self.h = threshold
+        self.min_on = min_on
+        self.buffer = np.zeros((count, 2 * m))  # each innovation written twice: a contiguous window
+        self.pos = 0
+        self.above = np.zeros(count, dtype=int)
+        self.llr = np.zeros(count)
+
+    def update(self, e: np.ndarray, enabled: np.ndarray, stricter: np.ndarray | None = None) -> Alarm:
+        """Take this tick's innovations; which patches fire (``enabled`` ones only; those in
+        ``stricter`` need twice the threshold)."""
+        m = self.m
+        self.buffer[:, self.pos] = e
+        self.buffer[:, self.pos + m] = e
+        self.pos = (self.pos + 1) % m
+        a = self.buffer[:, self.pos:self.pos + m] @ self.w
+        llr = a * a / (2.0 * self.energy)
+        best = np.argmax(llr, axis=1)
+        rows = np.arange(len(e))
+        self.llr = llr[rows, best]
+        h = self.h if stricter is None else np.where(stricter, 2.0 * self.h, self.h)
+        self.above = np.where(enabled & (self.llr > h), self.above + 1, 0)
+        fired = self.above >= self.min_on
+        return Alarm(fired, a[rows, best] / self.energy[best], self.lags[best])
+
+    def window(self) -> np.ndarray:
+        """The last m innovations of every patch, oldest first (a view)."""
+        return self.buffer[:, self.pos:self.pos + self.m]
+
+    def clear(self, mask: np.ndarray) -> None:
+        """Forget the evidence of the patches in ``mask`` (after a change has been accounted)."""
+        self.buffer[mask] = 0.0
+        self.above[mask] = 0
+        self.llr[mask] = 0.0
+
+
+def glr_statistic(e: np.ndarray, w: np.ndarray, energy: np.ndarray) -> np.ndarray:
+    """The largest llr over lags at every tick of ``e`` (ticks x channels), by FFT correlation."""
+    out = np.zeros((e.shape[0] - w.shape[0] + 1, e.shape[1]))
+    for c in range(w.shape[1]):
+        a = ss.fftconvolve(e, w[::-1, c][:, None], mode="valid", axes=0)
+        np.maximum(out, a * a / (2.0 * energy[c]), out=out)
+    return out
+
+
+def alarm_count(stat: np.ndarray, threshold: float, min_on: int, dead: int) -> int:
+    """Alarms on ``stat`` (ticks x channels): ``min_on`` ticks over the threshold, counted
+    once per burst (a run starting within ``dead`` ticks of the previous one is the same)."""
+    above = stat > threshold
+    held = above.copy()
+    for k in range(1, min_on):
+        held[k:] &= above[:-k]
+        held[:k] = False
+    starts = held.copy()
+    starts[1:] &= ~held[:-1]
+    channel, tick = np.nonzero(starts.T)  # sorted by channel, then tick
+    if not len(tick):
+        return 0
+    new = np.ones(len(tick), dtype=bool)
+    new[1:] = (channel[1:] != channel[:-1]) | (tick[1:] - tick[:-1] > dead)
+    return int(new.sum())
+
+
+@lru_cache(maxsize=32)
+def calibrate_threshold(signature: tuple[float, ...], lags: tuple[int, ...], min_on: int,
+                        false_alarms_per_h: float, dt: float, seed: int = 2024) -> float:
+    """The threshold ``h`` giving ``false_alarms_per_h`` per patch when nobody touches.
+
+    Runs the test on 33 h of white noise (100 channels of 20 minutes; about a second,
+    cached); alarm rates are counted over a grid of thresholds, and below the rates that
+    can be counted extrapolated on the last points: the log of the rate falls linearly
+    with ``h`` (the tail of a likelihood ratio).
+    """
+    rho, lag_arr = np.array(signature), np.array(lags)
+    w = signature_matrix(rho, lag_arr)
+    energy = (w ** 2).sum(axis=0)
+    rng = np.random.default_rng(seed)
+    channels, steps = 100, int(round(1200.0 / dt))
+    stat = glr_statistic(rng.standard_normal((steps + w.shape[0] - 1, channels)), w, energy)
+    hours = stat.size * dt / 3600.0
+    grid = np.linspace(4.0, 20.0, 17)
+    rates = np.array([alarm_count(stat, h, min_on, w.shape[0]) for h in grid]) / hours
+    usable = rates * hours >= 10
+    if false_alarms_per_h >= rates[0]:
+        return float(grid[0])
+    hs, logr = grid[usable], np.log(rates[usable])
+    if len(hs) >= 2 and false_alarms_per_h >= rates[usable][-1]:
+        return float(np.interp(-np.log(false_alarms_per_h), -logr, hs))
+    slope, icept = np.polyfit(hs[-4:], logr[-4:], 1)
+    return float((np.log(false_alarms_per_h) - icept) / slope)

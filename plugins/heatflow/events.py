@@ -1,0 +1,37 @@
+"""From detector transitions to contact events: onset, energy, peak and mean heat flow, label.
+
+Label: a grasp is firm contact of a large area, a touch light contact of a fingertip; what
+separates them physically is the contact conductance, the heat flow per kelvin between
+skin and cover. It is estimated as ``|mean heat flow| / |skin_c - cover temperature|``
+(energy over duration, so a short contact is not judged by a filtered peak); at or above
+``grasp_w_k`` the contact is a ``grasp``. The confidence grows with the distance of that
+conductance from the boundary on a log scale: 0.5 at the boundary, 0.9 at a factor 3.
+"""
+
+from __future__ import annotations
+
+import math
+
+from skinframe.bus import ContactEvent
+
+LABEL_SPREAD = math.log(3.0) / math.log(9.0)  # logistic scale: a factor 3 from the boundary gives 0.9
+
+
+def label_of(mean_w: float, cover_c: float, skin_c: float, grasp_w_k: float) -> tuple[str, float]:
+    """(label, confidence) from the mean heat flow and the temperature difference across the contact."""
+    difference = max(abs(skin_c - cover_c), 1.0) if math.isfinite(cover_c) else 10.0
+    conductance = max(abs(mean_w) / difference, 1e-9)
+    distance = math.log(conductance / grasp_w_k)
+    confidence = 1.0 / (1.0 + math.exp(-abs(distance) / LABEL_SPREAD))
+    return ("grasp" if distance >= 0 else "touch"), round(confidence, 3)
+
+
+def contact_event(patch: str, phase: str, t: float, onset_s: float, end_s: float | None, peak_w: float,
+                  energy_j: float, cover_c: float, skin_c: float, grasp_w_k: float,
+                  certain: bool = True) -> ContactEvent:
+    """A contact event with its mean heat flow, label and confidence (0 when not ``certain``)."""
+    duration = max((end_s if end_s is not None else t) - onset_s, 1e-3)
+    mean = energy_j / duration
+    label, confidence = label_of(mean, cover_c, skin_c, grasp_w_k)
+    return ContactEvent(patch, phase, round(t, 3), round(onset_s, 3), None if end_s is None else round(end_s, 3),
+                        round(peak_w, 4), round(mean, 4), round(energy_j, 4), label, confidence if certain else 0.0)

@@ -1,0 +1,261 @@
+"""Banks of Kalman filters, one per patch, each with a disturbance state q for the heat
+entering the cover that the network does not explain.
+
+Two models of the corrected network (q enters the cover node):
+
+- ``cover`` (the patch has a surface sensor): states [T_c, q]; inputs the measured pipe
+  temperature and ambient; measured T_c. Pump and valves do not enter it at all: the
+  pipe reading already says what the water does to the cover.
+- ``pipe`` (pipe sensor alone): states [T_w, T_c, q]; inputs the water feeding the patch
+  and ambient, the water coupling m (W/K, from pump duty and valves); measured T_w.
+
+q is a random walk whose intensity sets the filter's bandwidth. The observer runs two
+banks per model: a fast one whose q is the reported heat flow, and a slow twin whose q
+is the no-contact baseline. The twin's q can be frozen per patch (while a contact is on)
+and a known extra heat flow added (the contact's level); its normalised innovations are
+white N(0, 1) while the model holds and nobody touches, and a step of contact heat
+leaves a known signature in them (:attr:`Discrete.signature`), which is what the
+detector's likelihood ratio test looks for. The filters are discretised exactly
+(zero-order hold, matrix exponential) per distinct (heating, m), and the covariances
+are propagated with numpy over all patches at once (Joseph form, valid for any gain).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg as sla
+
+from .network import PatchNetwork
+
+MODELS = ("cover", "pipe")
+SIGNATURE_TICKS = 1200  # the longest onset window, in ticks
+FROZEN_TICKS = 3000  # beyond, a frozen filter's response to a step has settled
+
+
+def step_response(phi: np.ndarray, gain: np.ndarray, ticks: int) -> tuple[np.ndarray, np.ndarray]:
+    """Innovations, and the state error after each correction, of a filter with fixed
+    ``gain`` when the true q steps by 1 W over the first tick (from rest)."""
+    n = phi.shape[0]
+    true, est = np.zeros(n), np.zeros(n)
+    true[-1] = 1.0
+    rho, error = np.zeros(ticks), np.zeros((ticks, n))
+    for j in range(ticks):
+        true, est = phi @ true, phi @ est
+        rho[j] = true[0] - est[0]
+        est = est + gain * rho[j]
+        error[j] = true - est
+    return rho, error
+
+
+@dataclass(frozen=True)
+class Discrete:
+    """One discretised model, x+ = phi x + gamma u, and what its steady-state filter does."""
+
+    phi: np.ndarray
+    gamma: np.ndarray
+    gain: np.ndarray  # steady-state Kalman gain (n x 1)
+    innovation_var: float  # steady-state variance of the innovation
+    q_std_h0: float  # std of the q estimate at rest, the model right
+    signature: np.ndarray  # normalised innovations after a 1 W step of q, ticks 1..SIGNATURE_TICKS
+    frozen_signature: np.ndarray  # the same with the filter's q frozen, ticks 1..FROZEN_TICKS
+    frozen_error: np.ndarray  # (true - estimated) state then, per tick (FROZEN_TICKS x n)
+
+
+def continuous(model: str, net: PatchNetwork, heating: bool, m: float) -> tuple[np.ndarray, np.ndarray]:
+    """(A, B) of ``model`` with inputs u = [feed temperature, ambient]."""
+    g_c = net.g_cover[0 if heating else 1]
+    cc, cw = net.c_cover, net.c_pipe
+    if model == "cover":
+        a = np.array([[-(g_c + net.g_cover_amb) / cc, 1.0 / cc], [0.0, 0.0]])
+        b = np.array([[g_c / cc, net.g_cover_amb / cc], [0.0, 0.0]])
+        return a, b
+    a = np.array([[-(m + g_c + net.g_pipe_amb) / cw, g_c / cw, 0.0],
+                  [g_c / cc, -(g_c + net.g_cover_amb) / cc, 1.0 / cc],
+                  [0.0, 0.0, 0.0]])
+    b = np.array([[m / cw, net.g_pipe_amb / cw], [0.0, net.g_cover_amb / cc], [0.0, 0.0]])
+    return a, b
+
+
+def zoh(a: np.ndarray, b: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact discretisation with inputs held over ``dt``."""
+    n, nu = a.shape[0], b.shape[1]
+    block = np.zeros((n + nu, n + nu))
+    block[:n, :n], block[:n, n:] = a, b
+    e = sla.expm(block * dt)
+    return e[:n, :n], e[:n, n:]
+
+
+@dataclass(frozen=True)
+class FilterDesign:
+    """What the filters assume: measurement noise, q's random walk, model noise on temperatures."""
+
+    noise_c: float  # std of a reading (noise and quantisation)
+    q_walk_w: float  # std of q's change per sqrt(s) (W / sqrt(s))
+    temp_walk_c: float  # std of unmodelled temperature change per sqrt(s)
+    dt: float
+
+
+class KalmanBank:
+    """Kalman filters of one model for a set of patches (arrays over patches)."""
+
+    def __init__(self, model: str, net: PatchNetwork, design: FilterDesign, count: int, initial_c: float,
+                 q_uncertainty_w: float = 1.0) -> None:
+        if model not in MODELS:
+            raise ValueError(f"unknown model '{model}' (expected one of: {', '.join(MODELS)})")
+        self.model, self.net, self.design = model, net, design
+        self.n = n = 2 if model == "cover" else 3
+        self.x = np.zeros((count, n))
+        self.x[:, : n - 1] = initial_c
+        p0 = np.diag([design.noise_c ** 2 * 4] * (n - 1) + [q_uncertainty_w ** 2])
+        self.P = np.repeat(p0[None], count, axis=0)
+        self.Qd = np.diag([design.temp_walk_c ** 2] * (n - 1) + [design.q_walk_w ** 2]) * design.dt
+        self.R = design.noise_c ** 2
+        self.innovation = np.zeros(count)  # last normalised innovation per patch (0: no reading)
+        self._last_feed = np.full(count, np.nan)
+        self._cache: dict[tuple[bool, float], Discrete] = {}
+
+    @property
+    def q(self) -> np.ndarray:
+        """The estimated disturbance heat flow into each cover (W)."""
+        return self.x[:, -1]
+
+    def discrete(self, heating: bool, m: float) -> Discrete:
+        """The discretised model at (heating, m) and its steady-state figures (cached)."""
+        key = (heating, round(m, 6) if self.model == "pipe" else 0.0)
+        got = self._cache.get(key)
+        if got is None:
+            a, b = continuous(self.model, self.net, heating, key[1])
+            phi, gamma = zoh(a, b, self.design.dt)
+            got = Discrete(phi, gamma, *self._steady_state(phi, gamma))
+            if len(self._cache) > 512:
+                self._cache.clear()
+            self._cache[key] = got
+        return got
+
+    def _steady_state(self, phi: np.ndarray, gamma: np.ndarray) -> tuple[np.ndarray, float, float, np.ndarray,
+                                                                           np.ndarray, np.ndarray]:
+        """Steady-state gain and innovation variance; std of the q estimate at rest; the
+        signature of a 1 W step of q, and its signature and state error with q frozen.
+
+        At rest the true q does not wander: the estimate moves only by the reading's and
+        the feed's noise through the steady-state filter (a Lyapunov equation).
+        """
+        n = self.n
+        h = np.zeros((1, n))
+        h[0, 0] = 1.0
+        p = sla.solve_discrete_are(phi.T, h.T, self.Qd, np.array([[self.R]]))
+        s = float((h @ p @ h.T)[0, 0] + self.R)
+        k = p @ h.T / s
+        f = (np.eye(n) - k @ h) @ phi
+        g_feed = (np.eye(n) - k @ h) @ gamma[:, :1]
+        sigma = sla.solve_discrete_lyapunov(f, self.R * (k @ k.T + g_feed @ g_feed.T))
+        rho, _ = step_response(phi, k[:, 0], SIGNATURE_TICKS)
+        frozen_gain = k[:, 0].copy()
+        frozen_gain[-1] = 0.0
+        rho_frozen, error_frozen = step_response(phi, frozen_gain, FROZEN_TICKS)
+        return (k, s, float(np.sqrt(max(sigma[-1, -1], 1e-30))), rho / np.sqrt(s), rho_frozen / np.sqrt(s),
+                error_frozen)
+
+    def account_contact(self, mask: np.ndarray, theta_w: np.ndarray, since_onset: np.ndarray,
+                        since_end: np.ndarray, heating: bool, m: float) -> None:
+        """A contact of ``theta_w`` watts, from ``since_onset`` to ``since_end`` ticks ago,
+        ran while q was frozen and the filter did not know of it: correct the temperatures
+        it disturbed (Willsky and Jones), so the filter goes on as if it had known."""
+        d = self.discrete(heating, m)
+        rows = np.flatnonzero(mask)
+        last = FROZEN_TICKS - 1
+        a = np.clip(since_onset[mask], 0, last)
+        e = np.clip(since_end[mask], 0, last)
+        shift = d.frozen_error[a] - np.where((since_end[mask] > 0)[:, None], d.frozen_error[e], 0.0)
+        self.x[rows, : self.n - 1] += theta_w[mask][:, None] * shift[:, : self.n - 1]
+
+    def start_at(self, measured_c: np.ndarray, cover_c: np.ndarray) -> None:
+        """Start from the first readings: the measured node, and the cover (for the pipe
+        model the cover is not measured: ``cover_c`` is the best guess of it)."""
+        n = self.n
+        ok = np.isfinite(measured_c)
+        self.x[ok, 0] = measured_c[ok]
+        if n == 3:
+            guess = np.where(np.isfinite(cover_c), cover_c, measured_c)
+            self.x[ok, 1] = guess[ok]
+
+    def take_over(self, mask: np.ndarray, other: "KalmanBank") -> None:
+        """Restart the temperatures of the patches in ``mask`` from ``other``'s (same model),
+        keeping q: for a filter that has lost the plant."""
+        n = self.n
+        self.x[mask, : n - 1] = other.x[mask, : n - 1]
+        self.P[mask, : n - 1, :] = 0.0
+        self.P[mask, :, : n - 1] = 0.0
+        self.P[mask, : n - 1, : n - 1] = other.P[mask, : n - 1, : n - 1]
+        self.P[mask, n - 1, n - 1] = np.maximum(self.P[mask, n - 1, n - 1], other.P[mask, n - 1, n - 1])
+
+    def step(self, feed_c: np.ndarray, ambient_c: float, measured_c: np.ndarray, heating: bool,
+             coupling: np.ndarray | None = None, extra_q_w: np.ndarray | None = None,
+             frozen: np.ndarray | None = None, steady: bool = False) -> np.ndarray:
+        """Predict over one tick and correct with ``measured_c`` (NaN: predict only).
+
+        ``extra_q_w`` is heat known to enter each cover besides q (W); where ``frozen``, q
+        is not corrected. ``steady``: use the steady-state gain (so a step leaves exactly
+        the signature computed for it) instead of the covariance's, which a long frozen
+        stretch would inflate; the covariance is then not propagated. Leaves the normalised innovation in :attr:`innovation`; returns
+        the std of q at rest per patch (W), for normalising the estimate.
+        """
+        count, n = len(self.x), self.n
+        if self.model == "pipe":
+            assert coupling is not None
+            keys, inverse = np.unique(np.round(coupling, 6), return_inverse=True)
+            models = [self.discrete(heating, float(m)) for m in keys]
+            phi = np.stack([d.phi for d in models])[inverse]
+            gamma = np.stack([d.gamma for d in models])[inverse]
+            q_std = np.array([d.q_std_h0 for d in models])[inverse]
+            gains = np.stack([d.gain[:, 0] for d in models])[inverse]
+            s_steady = np.array([d.innovation_var for d in models])[inverse]
+        else:
+            d = self.discrete(heating, 0.0)
+            phi = np.broadcast_to(d.phi, (count, n, n))
+            gamma = np.broadcast_to(d.gamma, (count, n, 2))
+            q_std = np.full(count, d.q_std_h0)
+            gains = np.broadcast_to(d.gain[:, 0], (count, n))
+            s_steady = np.full(count, d.innovation_var)
+        u = np.empty((count, 2))
+        # the feed over the tick: the mean of its readings at both ends (a valve opening
+        # changes the water within a tick; holding one end's value would read as heat)
+        u[:, 0] = np.where(np.isfinite(self._last_feed), 0.5 * (feed_c + self._last_feed), feed_c)
+        u[:, 1] = ambient_c
+        self._last_feed = np.asarray(feed_c, dtype=float).copy()
+        x = (phi @ self.x[:, :, None])[:, :, 0] + (gamma @ u[:, :, None])[:, :, 0]
+        if extra_q_w is not None:
+            x[:, : n - 1] += phi[:, : n - 1, n - 1] * extra_q_w[:, None]
+        ok = np.isfinite(measured_c) & np.isfinite(x[:, 0])
+        if steady:
+            P, s = self.P, s_steady
+            k = np.where(ok[:, None], gains, 0.0)
+        else:
+            feed = gamma[:, :, 0]  # the feed reading's noise enters like process noise (its mean of two: var / 2)
+            P = (phi @ self.P @ np.swapaxes(phi, 1, 2) + self.Qd
+                 + 0.5 * self.R * feed[:, :, None] * feed[:, None, :])
+            if frozen is not None and frozen.any():  # a frozen q neither learns nor wanders
+                P[frozen, n - 1, n - 1] -= self.Qd[n - 1, n - 1]
+            s = P[:, 0, 0] + self.R
+            k = np.where(ok[:, None], P[:, :, 0] / s[:, None], 0.0)
+        if frozen is not None:
+            k[frozen, n - 1] = 0.0
+        innovation = np.where(ok, measured_c - x[:, 0], 0.0)
+        x += k * innovation[:, None]
+        if not steady:
+            optimal = P - k[:, :, None] * P[:, None, 0, :]
+            if frozen is not None and frozen.any():  # a gain that is not the optimal one: Joseph form
+                kf, pf = k[frozen], P[frozen]
+                i_kh = np.repeat(np.eye(n)[None], len(kf), axis=0)
+                i_kh[:, :, 0] -= kf
+                optimal[frozen] = i_kh @ pf @ np.swapaxes(i_kh, 1, 2) + self.R * kf[:, :, None] * kf[:, None, :]
+            P = optimal
+        stale = ~np.isfinite(x).all(axis=1)
+        if stale.any():  # no feed reading: hold the estimate rather than carry NaN
+            x[stale] = self.x[stale]
+            P[stale] = self.P[stale]
+        self.x, self.P = x, P
+        self.innovation = innovation / np.sqrt(s)
+        return q_std

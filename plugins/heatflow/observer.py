@@ -1,0 +1,336 @@
+"""The ``heatflow`` observer: Kalman filters on the corrected network, a GLR detector.
+
+Per patch a Kalman filter (:mod:`.kalman`) estimates the heat q entering the cover that
+the network does not explain, with a bandwidth set for touch detection: that is the heat
+flow the observer reports. Its no-contact twin, with q held at what is known (the
+baseline, plus the contact's level while one is on), gives white innovations at rest; a
+GLR test (:mod:`.detector`) finds steps of q in them at the false-alarm rate the layout
+sets. The contact is segmented: its start is a step away from the baseline, each later
+step re-anchors the contact's level, and it ends when a step brings the level back to
+within ``end_sigma`` of zero. Onset and end are the test's change-point estimates.
+
+The baseline takes out what the model misses at rest (a resistance a little off, a
+sensor offset); it adapts slowly, only while no contact is on, the test is not leaning
+towards one, and ``hold_s`` has passed since the last, so a long contact is never
+absorbed into it.
+
+Patches with a surface sensor use the ``cover`` model (pump and valves do not enter it);
+patches with the pipe sensor alone use the ``pipe`` model, fed with the water entering
+the patch: the inlet sensor if the patch has one, else the water of the patch upstream
+on its branch, else the tank's after the supply tube. So warm water from a touch
+upstream is explained by the model downstream, and is not reported there again.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from skinframe.bus import ContactEvent
+from skinframe.interfaces import Observer, ObserverContext
+from skinframe.schema import Field
+from skinframe.types import LoopState, ObserverOutput
+
+from .detector import GlrDetector, calibrate_threshold, onset_lags
+from .events import contact_event
+from .kalman import FilterDesign, KalmanBank
+from .segments import ContactSegments
+from .network import OVERRIDABLE, PRESETS, WaterFeed, network_params
+
+NETWORK_OPTIONS = {
+    "params": Field(str, "default", choices=tuple(PRESETS),
+                    doc="the patch network assumed (a simulator preset), before the overrides below"),
+    **{name: Field(int if name == "tube_segments" else float, None, min=0, min_exclusive=name.startswith(("c_", "r_")),
+                   nullable=True, doc="override of the network parameter")
+       for name in OVERRIDABLE},
+}
+
+SENSOR_OPTIONS = {
+    "noise_c": Field(float, 0.01, min=1e-5, max=5, doc="std of a reading's noise (measure it at rest)"),
+    "quantum_c": Field(float, 0.01, min=0, max=1, doc="resolution of a reading"),
+}
+
+SCHEMA = {
+    **NETWORK_OPTIONS,
+    **SENSOR_OPTIONS,
+    "bandwidth_hz": Field(float, 0.25, min=0.001, max=5, doc="bandwidth of the reported heat-flow estimate"),
+    "false_alarms_per_h": Field(float, 1.0, min=1e-4, max=3600, doc="false contacts per patch per hour, at rest"),
+    "window_s": Field(float, 15.0, min=0.5, max=120, doc="longest onset the test looks back for (light touches)"),
+    "pipe_window_s": Field(float, 45.0, min=0.5, max=300,
+                           doc="the same for pipe-only patches (heat reaches the pipe through the cover, slowly)"),
+    "min_on_s": Field(float, 0.2, min=0, max=10, doc="the test must hold this long before a contact starts"),
+    "end_sigma": Field(float, 2.0, min=0, max=10,
+                       doc="a contact also ends once its level is within this many std of zero"),
+    "baseline_tau_s": Field(float, 120.0, min=1, max=86400, doc="time scale of the no-contact baseline's drift"),
+    "hold_s": Field(float, 20.0, min=0, max=3600, doc="baseline frozen this long after a contact"),
+    "warmup_s": Field(float, 30.0, min=0, max=3600, doc="no detection while the filters settle at start"),
+    "switch_settle_s": Field(float, 2.0, min=0, max=60,
+                             doc="pipe-only patches: readings ignored this long after a pump or valve switch"),
+    "confirm_s": Field(float, 1.5, min=0, max=60,
+                       doc="an end is told this long after it, unless the contact resumes (then it was none)"),
+    "min_contact_w": Field(float, 0.05, min=0, max=100,
+                           doc="the least heat flow (W) that counts as contact (a light touch gives about 0.2)"),
+    "skin_c": Field(float, 34.0, min=20, max=45, doc="skin temperature assumed for the label and the sign check"),
+    "grasp_w_k": Field(float, 0.25, min=1e-4, max=100,
+                       doc="contact conductance (W/K) from which a contact is a grasp, not a touch"),
+}
+
+
+LOST_SIGMA = 25.0  # innovations this large for LOST_AFTER_S with no contact on: the twin has lost the plant
+LOST_AFTER_S = 3.0
+SIGN_MARGIN_C = 1.5  # skin this much warmer than the cover: contact heat flows into the cover
+END_WINDOW_S = 60.0  # how far back a contact's end is looked for
+TEMPERATURE_WALK_C = 1e-4  # unmodelled temperature change the filters allow, per sqrt(s)
+
+
+def reading_noise(options: Any) -> float:
+    """Std of a reading: its noise and its quantisation (uniform, quantum^2 / 12)."""
+    return math.sqrt(options["noise_c"] ** 2 + options["quantum_c"] ** 2 / 12.0)
+
+
+@dataclass
+class Bank:
+    """The filters and the test of the watched patches that share one model."""
+
+    members: np.ndarray  # positions among the observer's patches
+    filters: KalmanBank  # fast: the reported heat flow
+    twin: KalmanBank  # slow: the baseline, and the innovations the tests read
+    test: GlrDetector  # onsets
+    segments: ContactSegments  # levels and ends
+
+
+class HeatFlowObserver(Observer):
+    """Contact heat flow and contact events for the patches of one loop (the default observer)."""
+
+    def __init__(self, context: ObserverContext) -> None:
+        super().__init__(context)
+        self.o = o = context.options
+        patches = context.patches
+        self.dt = dt = context.tick_s
+        self.feed = WaterFeed(context.loop, patches, network_params(o), dt)
+        self.net = self.feed.net
+        self.names = tuple(p.name for p in patches)
+        self.loop_index = np.array(context.patch_index, dtype=int)
+        self.has_surface = np.array([p.surface is not None for p in patches], dtype=bool)
+        sigma = reading_noise(o)
+        omega = 2 * math.pi * o["bandwidth_hz"]
+        self.min_on = max(1, int(round(o["min_on_s"] / dt)))
+        self.banks: list[Bank] = []
+        for model, members in (("cover", np.flatnonzero(self.has_surface)), ("pipe", np.flatnonzero(~self.has_surface))):
+            if not len(members):
+                continue
+            capacity = self.net.c_cover if model == "cover" else self.net.c_cover + self.net.c_pipe
+
+            def bank(bandwidth_rad_s: float) -> KalmanBank:
+                walk = capacity * bandwidth_rad_s ** 2 * sigma * math.sqrt(dt)  # q walk for that bandwidth
+                return KalmanBank(model, self.net, FilterDesign(sigma, walk, TEMPERATURE_WALK_C, dt), len(members),
+                                  self.net.ambient_c)
+
+            window = o["window_s"] if model == "cover" else o["pipe_window_s"]
+            lags = onset_lags(max(2, int(round(window / dt))))
+            end_lags = onset_lags(max(2, int(round(max(window, END_WINDOW_S) / dt))), count=24)
+            filters, twin = bank(omega), bank(1.0 / o["baseline_tau_s"])
+            nominal = twin.discrete(True, self._nominal_coupling())
+            h = calibrate_threshold(tuple(np.round(nominal.signature, 12)), tuple(int(j) for j in lags), self.min_on,
+                                    o["false_alarms_per_h"], dt)
+            self.banks.append(Bank(members, filters, twin, GlrDetector(nominal.signature, lags, h, self.min_on,
+                                                                       len(members)),
+                                   ContactSegments(nominal.frozen_signature, end_lags, h, self.min_on, len(members),
+                                                   o["end_sigma"])))
+        n = len(patches)
+        self.baseline = np.zeros(n)
+        self.peak = np.zeros(n)
+        self.closed_j = np.zeros(n)  # energy of the closed segments of the contact in progress
+        self.segment_start = np.zeros(n)
+        self.onset = np.zeros(n)
+        self.active = np.zeros(n, dtype=bool)
+        self.flow = np.zeros(n)
+        self.q_std = np.ones(n)
+        self.quiet_until = np.full(n, o["warmup_s"])
+        self.hold_until = np.zeros(n)
+        self.tick = 0
+        self.t_now = 0.0
+        self.pending = np.zeros(n, dtype=bool)  # ended, the end not told yet (it may resume)
+        self.pending_until = np.zeros(n)
+        self.pending_end = np.zeros(n)
+        self.off_ticks = np.zeros(n, dtype=int)
+        self.lost_ticks = max(1, int(round(LOST_AFTER_S / dt)))
+        self.spread = np.ones(n)  # variance of the twin's normalised innovations at rest (1 if the model holds)
+        self.coupling = np.full(n, np.nan)  # water coupling of each patch at the last tick (pipe model)
+        self.settle_until = np.zeros(n)
+        self.heating = True
+        self._started = False
+        self._initialised = False
+
+    def _nominal_coupling(self) -> float:
+        """Water coupling with the pump at full duty and every branch open (for the signature)."""
+        if self.net.advective:
+            return self.feed.m_nominal / max(int(self.feed.branch.max()) + 1, 1)
+        return self.net.g_water[0]
+
+    @property
+    def thresholds(self) -> dict[str, float]:
+        """The GLR threshold of each model in use, as the false-alarm setting gave it."""
+        return {b.filters.model: b.test.h for b in self.banks}
+
+    def update(self, state: LoopState) -> ObserverOutput:
+        if not self._started:
+            self._started = True
+            self.quiet_until += state.t
+        if np.isfinite(state.peltier_c) and np.isfinite(state.tank_c):
+            self.heating = bool(state.peltier_c >= state.tank_c)
+        t, dt, o = state.t, self.dt, self.o
+        li = self.loop_index
+        pipe, surface = state.pipe_c[li], state.surface_c[li]
+        valid = state.valid[li] & np.isfinite(pipe)
+        cover = np.where(self.has_surface, surface, pipe)
+        warm = valid & (t >= self.quiet_until)
+        events: list[ContactEvent] = []
+
+        self.tick += 1
+        self.t_now = t
+        k = self.tick
+        events += self._confirm_end(np.ones(len(li), dtype=bool), cover, t)
+        events += self._confirm_end(~valid, cover, certain=False)
+        broken = self.active & ~valid
+        if broken.any():
+            for bank in self.banks:
+                level = bank.segments.theta_w
+                for j in np.flatnonzero(broken[bank.members]):
+                    i = bank.members[j]
+                    energy = self.closed_j[i] + level[j] * (t - self.segment_start[i])
+                    events.append(self._event(i, "end", t, t, cover[i], energy_j=energy, certain=False))
+            for bank in self.banks:
+                cut = broken[bank.members]
+                bank.segments.stop(cut)
+                bank.test.clear(cut)
+            self._finish(broken, t)
+
+        held = self.active | (t < self.hold_until)
+        for bank in self.banks:
+            m = bank.members
+            measured = np.where(valid[m], np.where(self.has_surface[m], surface[m], pipe[m]), np.nan)
+            if not self._initialised:
+                for b in (bank.filters, bank.twin):
+                    b.start_at(measured, pipe[m])
+            settling = np.zeros(len(m), dtype=bool)
+            if bank.filters.model == "cover":
+                args: tuple = (state.pipe_c[li[m]], self.net.ambient_c, measured, self.heating)
+            else:
+                coupling = self.feed.coupling(state, self.heating)[m]
+                self.settle_until[m] = np.where(coupling != self.coupling[m], t + self.o["switch_settle_s"],
+                                                self.settle_until[m])
+                self.coupling[m] = coupling
+                # just after a pump or valve switch the pipe's water changes within a tick,
+                # faster than a lumped model times it: the readings then say little
+                settling = t < self.settle_until[m]
+                measured = np.where(settling, np.nan, measured)
+                args = (self.feed.inlet(state)[m], self.net.ambient_c, measured, self.heating, coupling)
+            # the fast filter settles within seconds: after the warm-up its steady-state gain will do
+            self.q_std[m] = bank.filters.step(*args, steady=t >= self.quiet_until[0])
+            bank.twin.step(*args, frozen=held[m])
+            self.baseline[m] = bank.twin.q
+            self.flow[m] = bank.filters.q - self.baseline[m]
+            events += self._detect(bank, k, t, warm[m] & ~self.active[m] & ~settling, cover)
+            # innovations far out for seconds with no contact found: the twin no longer
+            # follows the plant (e.g. a contact accounted badly); restart it from the fast filter
+            off = ~self.active[m] & (np.abs(bank.twin.innovation) > LOST_SIGMA)
+            self.off_ticks[m] = np.where(off, self.off_ticks[m] + 1, 0)
+            lost = self.off_ticks[m] >= self.lost_ticks
+            if lost.any():
+                bank.twin.take_over(lost, bank.filters)
+                bank.test.clear(lost)
+                self.off_ticks[m[lost]] = 0
+        self._initialised = True
+        return ObserverOutput(self.flow.copy(), self.active | self.pending, events)
+
+    def _detect(self, bank: Bank, k: int, t: float, enabled: np.ndarray, cover: np.ndarray) -> list[ContactEvent]:
+        """Onsets, level changes and ends on one bank's patches this tick, as events."""
+        events: list[ContactEvent] = []
+        dt, m, seg = self.dt, bank.members, bank.segments
+        # the innovations' spread at rest, learnt slowly: noise the model leaves out (a
+        # feed it only estimates, sensors noisier than stated) widens it, and the tests
+        # then ask for more rather than fire more often
+        calm = enabled & ~self.active[m] & (bank.test.llr < 0.5 * bank.test.h)
+        rate = dt / self.o["baseline_tau_s"]
+        self.spread[m] = np.where(calm, self.spread[m] + rate * (bank.twin.innovation ** 2 - self.spread[m]),
+                                  self.spread[m])
+        innovation = bank.twin.innovation / np.sqrt(np.maximum(self.spread[m], 1.0))
+        alarm = bank.test.update(innovation, enabled, stricter=(t < self.hold_until[m]) & ~self.pending[m])
+        seg.record(innovation)
+        points = seg.update(k, innovation)
+        if alarm.fired.any():
+            # heat flows from the warmer side: a step of the wrong sign for the skin and the
+            # cover is what is left of an earlier contact, not a new one; nor is a step of
+            # less heat than the lightest touch gives
+            across = self.o["skin_c"] - cover[m]
+            wrong = alarm.fired & (np.sign(alarm.theta_w) != np.sign(across)) & (np.abs(across) > SIGN_MARGIN_C)
+            wrong |= alarm.fired & (np.abs(alarm.theta_w) < self.o["min_contact_w"])  # too little heat for skin
+            bank.test.clear(wrong)
+            fired = alarm.fired & ~wrong
+            if fired.any():
+                seg.start(fired, k, alarm.lag)
+                theta = seg.theta_w
+                for j in np.flatnonzero(fired):
+                    i = m[j]
+                    self.active[i] = True
+                    changed_at = t - (alarm.lag[j] - 0.5) * dt
+                    if self.pending[i] and np.sign(theta[j]) == np.sign(self.peak[i]):
+                        self.pending[i] = False  # the contact went on: its end was not one
+                        self.segment_start[i] = changed_at
+                        continue
+                    events += self._confirm_end(np.arange(len(self.active)) == i, cover)
+                    self.onset[i] = self.segment_start[i] = changed_at
+                    self.closed_j[i] = 0.0
+                    self.peak[i] = theta[j]
+                    events.append(self._event(i, "start", t, None, cover[i], energy_j=theta[j] * (t - self.onset[i])))
+        since_onset = k - seg.onset_tick + 1
+        closing = points.ended | points.changed
+        if closing.any():  # the closed segments become known to the twin
+            bank.twin.account_contact(closing, points.before_w, since_onset, points.lag, self.heating,
+                                      self._nominal_coupling())
+        for j in np.flatnonzero(closing):
+            i = m[j]
+            at = t - (points.lag[j] - 0.5) * dt
+            self.closed_j[i] += points.before_w[j] * (at - self.segment_start[i])
+            self.segment_start[i] = at
+            if abs(points.before_w[j]) > abs(self.peak[i]):
+                self.peak[i] = points.before_w[j]
+            if points.ended[j]:  # told once no contact of the same sign resumes within confirm_s
+                self.pending[i] = True
+                self.pending_until[i] = t + self.o["confirm_s"]
+                self.pending_end[i] = at
+        if points.changed.any():
+            seg.change(points.changed, k, points.lag, points.before_w)
+        if points.ended.any():
+            seg.stop(points.ended)
+            bank.test.clear(points.ended)
+            self._finish(np.isin(np.arange(len(self.active)), m[points.ended]), t)
+        level, level_std = seg.theta_w, seg.theta_std_w
+        grows = seg.active & (np.abs(level) > 3 * level_std) & (np.abs(level) > np.abs(self.peak[m]))
+        self.peak[m[grows]] = level[grows]
+        return events
+
+    def _confirm_end(self, mask: np.ndarray, cover: np.ndarray, t: float | None = None,
+                     certain: bool = True) -> list[ContactEvent]:
+        """End events of the pending ends in ``mask`` (all due ones if ``t`` is given)."""
+        due = mask & self.pending
+        if t is not None:
+            due &= t >= self.pending_until
+        events = [self._event(i, "end", self.t_now, float(self.pending_end[i]), cover[i], energy_j=self.closed_j[i],
+                              certain=certain) for i in np.flatnonzero(due)]
+        self.pending &= ~due
+        return events
+
+    def _event(self, i: int, phase: str, t: float, end_s: float | None, cover_c: float, *, energy_j: float,
+               certain: bool = True) -> ContactEvent:
+        return contact_event(self.names[i], phase, t, float(self.onset[i]), end_s, float(self.peak[i]),
+                             float(energy_j), float(cover_c), self.o["skin_c"], self.o["grasp_w_k"], certain)
+
+    def _finish(self, mask: np.ndarray, t: float) -> None:
+        """Contacts in ``mask`` are over: back to the baseline, the baseline held for a while."""
+        self.active &= ~mask
+        self.hold_until[mask] = t + self.o["hold_s"]
