@@ -8,8 +8,8 @@ lags the test computes the maximum-likelihood ``theta`` and the log-likelihood r
 
     llr_j = (sum_i rho_i e_i)^2 / (2 sum_i rho_i^2),   theta_j = sum_i rho_i e_i / sum_i rho_i^2
 
-and fires when the largest exceeds ``h`` for ``min_on`` ticks; the arg-max lag is the
-onset estimate (Willsky & Jones 1976). Lags are spread geometrically from one tick to
+and fires when the largest exceeds ``h`` for ``min_on`` ticks; the arg-max over every lag
+up to the window (computed only then) is the onset estimate (Willsky & Jones 1976). Lags are spread geometrically from one tick to
 the window, so a firm grasp is seen within ticks and a light touch over seconds.
 
 ``h`` is set for a false-alarm rate: :func:`calibrate_threshold` runs the test on white
@@ -59,6 +59,8 @@ class GlrDetector:
 
     def __init__(self, signature: np.ndarray, lags: np.ndarray, threshold: float, min_on: int, count: int) -> None:
         self.lags = lags
+        self.signature = signature
+        self._dense_filters: tuple[np.ndarray, np.ndarray] | None = None
         self.w = signature_matrix(signature, lags)
         self.energy = (self.w ** 2).sum(axis=0)
         self.m = m = int(lags.max())
@@ -84,7 +86,22 @@ class GlrDetector:
         h = self.h if stricter is None else np.where(stricter, 2.0 * self.h, self.h)
         self.above = np.where(enabled & (self.llr > h), self.above + 1, 0)
         fired = self.above >= self.min_on
-        return Alarm(fired, a[rows, best] / self.energy[best], self.lags[best])
+        theta, lag = a[rows, best] / self.energy[best], self.lags[best]
+        if fired.any():  # the onset on every tick, not just the test's lags
+            f = np.flatnonzero(fired)
+            w, energy = self._dense()
+            a_d = self.buffer[f, self.pos:self.pos + m] @ w
+            best_d = np.argmax(a_d * a_d / energy, axis=1)
+            lag[f] = best_d + 1
+            theta[f] = a_d[np.arange(len(f)), best_d] / energy[best_d]
+        return Alarm(fired, theta, lag)
+
+    def _dense(self) -> tuple[np.ndarray, np.ndarray]:
+        """Matched filters for every lag up to the window (built on first use)."""
+        if self._dense_filters is None:
+            w = signature_matrix(self.signature, np.arange(1, self.m + 1))
+            self._dense_filters = (w, (w ** 2).sum(axis=0))
+        return self._dense_filters
 
     def window(self) -> np.ndarray:
         """The last m innovations of every patch, oldest first (a view)."""

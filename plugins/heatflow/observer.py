@@ -65,7 +65,8 @@ SCHEMA = {
     "end_sigma": Field(float, 2.0, min=0, max=10,
                        doc="a contact also ends once its level is within this many std of zero"),
     "baseline_tau_s": Field(float, 120.0, min=1, max=86400, doc="time scale of the no-contact baseline's drift"),
-    "hold_s": Field(float, 20.0, min=0, max=3600, doc="baseline frozen this long after a contact"),
+    "hold_s": Field(float, 20.0, min=0, max=3600,
+                    doc="after a contact (or half its length if longer): baseline frozen, onsets need twice the threshold"),
     "warmup_s": Field(float, 30.0, min=0, max=3600, doc="no detection while the filters settle at start"),
     "switch_settle_s": Field(float, 2.0, min=0, max=60,
                              doc="pipe-only patches: readings ignored this long after a pump or valve switch"),
@@ -331,6 +332,8 @@ class HeatFlowObserver(Observer):
                              float(energy_j), float(cover_c), self.o["skin_c"], self.o["grasp_w_k"], certain)
 
     def _finish(self, mask: np.ndarray, t: float) -> None:
-        """Contacts in ``mask`` are over: back to the baseline, the baseline held for a while."""
+        """Contacts in ``mask`` are over: back to the baseline, held for ``hold_s`` or half the
+        contact's length if longer (a long contact leaves more of its model error behind),
+        while new onsets need twice the threshold."""
         self.active &= ~mask
-        self.hold_until[mask] = t + self.o["hold_s"]
+        self.hold_until[mask] = t + np.maximum(self.o["hold_s"], 0.5 * (t - self.onset[mask]))

@@ -9,6 +9,7 @@ simulator's truth: the contact heat flow and energy of every patch.
 from __future__ import annotations
 
 import dataclasses
+import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping
 
@@ -111,6 +112,7 @@ class Replay:
 
     events: list[ContactEvent]
     heat_flow_w: np.ndarray  # ticks x patches
+    contact: np.ndarray  # ticks x patches
     update_s: np.ndarray  # wall time of each update
 
 
@@ -124,14 +126,14 @@ def build_observer(registry: Any, kind: str, loop: LoopSpec, patches: tuple[Patc
 
 def replay(rec: Recording, observer: Any) -> Replay:
     """Feed every recorded state to ``observer``; its events and heat-flow estimates."""
-    import time
     events: list[ContactEvent] = []
     flows = np.zeros((len(rec.states), len(rec.loop.patches)))
+    contact = np.zeros(flows.shape, dtype=bool)
     times = np.zeros(len(rec.states))
     for i, state in enumerate(rec.states):
         start = time.perf_counter()
         out = observer.update(state)
         times[i] = time.perf_counter() - start
-        flows[i] = out.heat_flow_w
+        flows[i], contact[i] = out.heat_flow_w, out.contact
         events.extend(out.events)
-    return Replay(events, flows, times)
+    return Replay(events, flows, contact, times)

@@ -7,15 +7,17 @@ signature and ``age`` the ticks since the segment began. The level ``theta`` is 
 least-squares (maximum-likelihood) fit since then, sharpening as the contact goes on.
 
 A contact's heat flow is not constant (a grasp tightens, a thin cover saturates at skin
-temperature), so each tick a generalised likelihood ratio tests "the level changed
-``j`` ticks ago, to a new value fitted on the data since" against "unchanged, the level
-fitted on all the data" over lags up to a minute (a light touch's end shows slowly; a
-history of the running fit gives the level before each candidate change). When it
-exceeds the threshold for ``min_on`` ticks there is a change point: if the new level is
-within ``fade_sigma`` std of zero, or of the other sign, the contact has ended there;
-otherwise the segment ends and a new one begins at the new level (the caller tells the
-filter about the old one, and the innovations kept are corrected to match). A contact
-whose level fades to within ``fade_sigma`` std of zero ends too.
+temperature), so each tick two likelihood ratios are computed over lags up to a minute
+(a light touch's end shows slowly; a history of the running fit gives the level before
+each candidate change), each against "unchanged, the level fitted on all the data":
+"ended ``j`` ticks ago" (the level back to zero) and "changed ``j`` ticks ago to a new
+level fitted on the data since". An end over the threshold for ``min_on`` ticks ends the
+contact there. A change needs twice the threshold (a ramp-like signature lets a small
+early step mimic a late large one); the segment then ends and a new one begins at the
+new level (the caller tells the filter about the old one, and the innovations kept are
+corrected to match), unless the new level is within ``fade_sigma`` std of zero or of
+the other sign: an end. A contact whose level fades to within ``fade_sigma`` std of zero
+ends too. Either change point is then located on every tick of the window.
 """
 
 from __future__ import annotations
@@ -68,6 +70,7 @@ class ContactSegments:
         self.a_hist = np.zeros((count, m))  # a and b at each of the last m ticks (ring, by tick % m)
         self.b_hist = np.zeros((count, m))
         self.above = np.zeros(count, dtype=int)
+        self._dense_filters: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     @property
     def theta_w(self) -> np.ndarray:
@@ -123,38 +126,79 @@ class ContactSegments:
         self.b[rows] += rho_now * rho_now
         self.a_hist[rows, k % self.m] = self.a[rows]
         self.b_hist[rows, k % self.m] = self.b[rows]
-        theta_on = (self.a[rows] / self.b[rows])[:, None]
+        theta_on = self.a[rows] / self.b[rows]
+        pick = np.arange(len(rows))
+        change, end, before, step = self._llr(k, rows, age, theta_on, self.lags, self.w, self.last, self.energy)
+        best_end, best_change = np.argmax(end, axis=1), np.argmax(change, axis=1)
+        # an end (the level back to zero: one parameter fewer) has the threshold; a change of
+        # level, which a ramp-like signature lets a smaller, earlier step mimic, needs twice it
+        over_end = end[pick, best_end] > self.h
+        over_change = change[pick, best_change] > 2.0 * self.h
+        self.above[rows] = np.where(over_end | over_change, self.above[rows] + 1, 0)
+        fired = self.above[rows] >= self.min_on
+        ending = fired & over_end
+        changing = fired & ~over_end & over_change
+        lag = np.ones(len(rows), dtype=int)
+        before_b = theta_on.copy()
+        after_b = np.zeros(len(rows))
+        if fired.any():  # the change point on every tick, not just the test's lags
+            f = np.flatnonzero(fired)
+            w, last, energy = self._dense()
+            dense = np.arange(1, self.m + 1)
+            change_d, end_d, before_d, step_d = self._llr(k, rows[f], age[f], theta_on[f], dense, w, last, energy)
+            best_d = np.where(ending[f], np.argmax(end_d, axis=1), np.argmax(change_d, axis=1))
+            pick_d = np.arange(len(f))
+            lag[f] = dense[best_d]
+            before_b[f] = before_d[pick_d, best_d]
+            after_b[f] = np.where(ending[f], 0.0, (before_d + step_d)[pick_d, best_d])
+            after_std = 1.0 / np.sqrt(energy[best_d])
+            gone = (np.abs(after_b[f]) < self.fade_sigma * after_std) | (np.sign(after_b[f]) != np.sign(before_b[f]))
+            ending[f] |= changing[f] & gone
+            changing[f] &= ~gone
+        faded = ~fired & (np.abs(theta_on) * np.sqrt(self.b[rows]) < self.fade_sigma)
+        out.ended[rows] = ending | faded
+        out.changed[rows] = changing
+        out.lag[rows] = lag
+        out.before_w[rows] = before_b
+        out.after_w[rows] = after_b
+        return out
+
+    def _dense(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Matched filters for every lag up to the window (built on first use)."""
+        if self._dense_filters is None:
+            lags = np.arange(1, self.m + 1)
+            w = signature_matrix(self.rho, lags)
+            self._dense_filters = (w, signature_matrix(np.ones(self.m), lags), (w ** 2).sum(axis=0))
+        return self._dense_filters
+
+    def _llr(self, k: int, rows: np.ndarray, age: np.ndarray, theta_on: np.ndarray, lags: np.ndarray,
+             w: np.ndarray, last: np.ndarray, energy: np.ndarray
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Per row and lag: the log-likelihood ratios of a change of level there and of an
+        end there (the level back to zero), the level before it, and the step at it."""
+        t_on = theta_on[:, None]
         rho_a = self._rho_at(self._ages(k, rows))
         e_w = self._window()[rows]
-        s1 = (e_w * rho_a) @ self.last  # sums over the last j samples, per lag j
-        s2 = (rho_a * rho_a) @ self.last
-        s3 = e_w @ self.w
-        s4 = rho_a @ self.w
-        at = (k - self.lags[None, :]) % self.m  # the tick before each candidate change
+        s1 = (e_w * rho_a) @ last  # sums over the last j samples, per lag j
+        s2 = (rho_a * rho_a) @ last
+        s3 = e_w @ w
+        s4 = rho_a @ w
+        at = (k - lags[None, :]) % self.m  # the tick before each candidate change
         b_pre = self.b_hist[rows[:, None], at]
         before = np.where(b_pre > 0, self.a_hist[rows[:, None], at] / np.maximum(b_pre, 1e-300), 0.0)
         c = s3 - before * s4  # what the change's signature explains of the residuals after it
-        step = c / self.energy[None, :]
-        # log-likelihood ratio: the fit before the change is better than the overall one,
-        # and the residuals of the last j samples are smaller with the change
-        ss_on = -2 * theta_on * s1 + theta_on ** 2 * s2
-        ss_change = -2 * before * s1 + before ** 2 * s2 - c * step
-        llr = 0.5 * b_pre * (theta_on - before) ** 2 + 0.5 * (ss_on - ss_change)
-        llr = np.where(self.lags[None, :] < age[:, None], llr, -np.inf)  # not before the segment began
-        best = np.argmax(llr, axis=1)
-        pick = np.arange(len(rows))
-        self.above[rows] = np.where(llr[pick, best] > self.h, self.above[rows] + 1, 0)
-        fired = self.above[rows] >= self.min_on
-        before_b, after_b = before[pick, best], (before + step)[pick, best]
-        after_std = 1.0 / np.sqrt(self.energy[best])
-        gone = (np.abs(after_b) < self.fade_sigma * after_std) | (np.sign(after_b) != np.sign(before_b))
-        faded = ~fired & (np.abs(theta_on[:, 0]) * np.sqrt(self.b[rows]) < self.fade_sigma)
-        out.ended[rows] = (fired & gone) | faded
-        out.changed[rows] = fired & ~gone
-        out.lag[rows] = np.where(fired, self.lags[best], 1)
-        out.before_w[rows] = np.where(fired, before_b, theta_on[:, 0])
-        out.after_w[rows] = after_b
-        return out
+        step = c / energy[None, :]
+        # the fit before the change is better than the overall one, and the residuals of the
+        # last j samples are smaller with the change
+        ss_on = -2 * t_on * s1 + t_on ** 2 * s2
+        ss_pre = -2 * before * s1 + before ** 2 * s2
+        ss_change = ss_pre - c * step
+        ss_end = ss_pre + 2 * before * c + before ** 2 * energy[None, :]
+        fit_before = 0.5 * b_pre * (t_on - before) ** 2
+        possible = lags[None, :] < age[:, None]  # not before the segment began
+        change = np.where(possible, fit_before + 0.5 * (ss_on - ss_change), -np.inf)
+        end = np.where(possible, fit_before + 0.5 * (ss_on - ss_end), -np.inf)
+        return change, end, before, step
 
     def change(self, mask: np.ndarray, k: int, lag: np.ndarray, before_w: np.ndarray) -> None:
         """Close the segments in ``mask`` ``lag`` ticks ago at level ``before_w`` and begin new

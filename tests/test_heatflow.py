@@ -1,0 +1,235 @@
+"""The ``heatflow`` observer: against the model's analytic response, and on simulated runs
+whose truth the simulator knows (contact heat, energy, onset)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from functools import lru_cache
+
+import numpy as np
+import pytest
+
+from conftest import CONFIGS, ONE_PATCH
+from skinframe.bus import ContactEvent
+from skinframe.config import load_layout, parse_layout
+from skinframe.layout import FaultInjection, Scenario, TargetChange, Touch
+from skinframe.scenario import TOUCH_RESISTANCE_K_W
+from skinframe.session import Skin
+from skinframe.types import LoopCommand, LoopState
+from skinframe_plugins.heatflow.network import PatchNetwork
+from skinframe_plugins.heatflow.replay import Recording, build_observer, record, replay, without_surface
+from skinframe_plugins.heatflow.scoring import generate
+from skinframe_plugins.sim.presets import PRESETS
+
+
+@lru_cache(maxsize=None)
+def forearm():
+    layout = load_layout(CONFIGS / "forearm.yaml")
+    return layout, next(iter(layout.loops.values())), Skin(layout).plugins.registry
+
+
+def touch(patch: str, onset: float, duration: float, kind: str = "grasp", skin_c: float = 34.0) -> Touch:
+    return Touch(patch, onset, duration, skin_c, TOUCH_RESISTANCE_K_W[kind], 0.3, kind)
+
+
+@lru_cache(maxsize=None)
+def forearm_run(touches: tuple[Touch, ...], duration_s: float, seed: int = 5) -> Recording:
+    """A simulated forearm run with bang-bang control and setpoint changes (pumps and valves switch)."""
+    layout, loop, _ = forearm()
+    changes = generate(loop, seed, duration_s, touches=False).targets
+    return record(layout, Scenario(touches, (), changes), duration_s)
+
+
+def starts(events: list[ContactEvent], patch: str | None = None) -> list[ContactEvent]:
+    return [e for e in events if e.phase == "start" and (patch is None or e.patch == patch)]
+
+
+def ends(events: list[ContactEvent], patch: str | None = None) -> list[ContactEvent]:
+    return [e for e in events if e.phase == "end" and (patch is None or e.patch == patch)]
+
+
+def observe(rec: Recording, patches=None, **options):
+    _, loop, registry = forearm()
+    obs = build_observer(registry, "heatflow", rec.loop, patches or rec.loop.patches, options, rec.layout.tick_s)
+    return obs, replay(rec, obs)
+
+
+# --- against the model's analytic response ---------------------------------------------
+
+
+def one_patch_states(q_w: float, onset_s: float, duration_s: float, noise_c: float, seed: int = 1):
+    """Loop states of one patch whose cover follows the network exactly (analytic solution)
+    with the pipe held at 30 degC and a step of q_w into the cover at onset_s."""
+    net = PatchNetwork.from_params(PRESETS["default"])
+    g = net.g_cover[0] + net.g_cover_amb
+    pipe_c = 30.0
+    rest = (net.g_cover[0] * pipe_c + net.g_cover_amb * net.ambient_c) / g
+    rng = np.random.default_rng(seed)
+    dt = 0.1
+    states = []
+    for k in range(int(duration_s / dt) + 1):
+        t = k * dt
+        cover = rest + (q_w / g) * (1 - math.exp(-(t - onset_s) * g / net.c_cover)) if t > onset_s else rest
+        states.append(LoopState(
+            t=t, tank_c=31.0, peltier_c=32.0, pump_duty_pct=100.0, flow_ml_min=300.0, fault_flags=0,
+            pipe_c=np.array([pipe_c + rng.normal(0, noise_c)]), surface_c=np.array([cover + rng.normal(0, noise_c)]),
+            inlet_c=np.array([np.nan]), target_c=np.array([30.0]), controlled_c=np.array([cover]),
+            valid=np.array([True]), heat_flow_w=np.zeros(1), contact=np.zeros(1, dtype=bool),
+            last_command=LoopCommand.safe(1), valve_open=np.array([True])))
+    return states
+
+
+def one_patch_observer(**options):
+    layout = parse_layout(ONE_PATCH, "<one patch>")
+    loop = next(iter(layout.loops.values()))
+    registry = Skin(layout).plugins.registry
+    return build_observer(registry, "heatflow", loop, loop.patches, {"noise_c": 0.01, "quantum_c": 0.0, **options},
+                          0.1)
+
+
+def test_heat_flow_estimate_follows_a_known_step_in_amplitude_and_delay():
+    q, onset = 3.0, 60.0
+    states = one_patch_states(q, onset, 120.0, noise_c=0.01)
+    obs = one_patch_observer()
+    flow, events = [], []
+    for s in states:
+        out = obs.update(s)
+        flow.append(out.heat_flow_w[0])
+        events += out.events
+    t, flow = np.array([s.t for s in states]), np.array(flow)
+    before = flow[(t > 35) & (t < onset)]
+    after = flow[(t > onset + 10) & (t < onset + 50)]
+    assert abs(before.mean()) < 0.1 and abs(after.mean() - q) < 0.05 * q
+    # the estimate's bandwidth (0.25 Hz) sets how soon it shows the step: half of it within a second
+    smooth = np.convolve(flow, np.ones(5) / 5, mode="same")
+    half = t[(t > onset) & (smooth > q / 2)][0]
+    assert half - onset < 1.0
+    start = starts(events)
+    assert len(start) == 1 and start[0].t - onset < 2.0 and abs(start[0].onset_s - onset) < 0.5
+
+
+def test_no_contact_on_the_analytic_model_gives_no_event():
+    obs = one_patch_observer()
+    events = [e for s in one_patch_states(0.0, 1e9, 600.0, noise_c=0.01, seed=4) for e in obs.update(s).events]
+    assert events == []
+
+
+# --- simulated runs ---------------------------------------------------------------------
+
+
+def test_pump_and_valve_switching_without_contact_gives_no_event():
+    rec = forearm_run((), 1200.0)
+    assert len(rec.switch_times()) >= 5  # bang-bang with setpoint changes: the pump and the valves switch
+    _, r = observe(rec, false_alarms_per_h=0.01)  # random false alarms made negligible: what is left is the model's
+    assert starts(r.events) == []
+
+
+def test_pump_switching_with_the_pipe_sensor_alone_gives_no_event():
+    layout = load_layout(CONFIGS / "paper-pipe.yaml")
+    loop = next(iter(layout.loops.values()))
+    changes = tuple(TargetChange(t, "*", c) for t, c in ((0, 23), (300, 25), (600, 23.5), (900, 24.5)))
+    rec = record(layout, Scenario((), (), changes), 1200.0)
+    pump = np.array([s.pump_duty_pct > 0 for s in rec.states])
+    assert np.count_nonzero(pump[1:] != pump[:-1]) >= 4
+    obs = build_observer(Skin(layout).plugins.registry, "heatflow", loop, loop.patches,
+                         {"params": "paper", "false_alarms_per_h": 0.01}, layout.tick_s)
+    assert starts(replay(rec, obs).events) == []
+
+
+def test_a_long_contact_is_not_absorbed_into_the_baseline():
+    onset, duration = 300.0, 120.0
+    rec = forearm_run((touch("arm.wrist.top", onset, duration),), 600.0)
+    obs, r = observe(rec)
+    i = [p.name for p in rec.loop.patches].index("arm.wrist.top")
+    assert len(starts(r.events, "arm.wrist.top")) == 1 and len(ends(r.events, "arm.wrist.top")) == 1
+    t = rec.t
+    during = (t > onset + 3) & (t < onset + duration)
+    assert r.contact[during, i].mean() > 0.99
+    flows = r.heat_flow_w[:, i]
+    true = np.array(rec.contact_w)[:, i]
+    assert flows[during].mean() == pytest.approx(true[during].mean(), rel=0.1)  # still all there after 2 minutes
+    end = ends(r.events, "arm.wrist.top")[0]
+    assert abs(end.end_s - (onset + duration)) < 2.0
+    assert abs(obs.baseline[i]) < 0.1  # the baseline did not take the contact in
+
+
+def test_a_touch_upstream_is_not_reported_downstream():
+    rec = forearm_run((touch("arm.upper.front", 300.0, 20.0),), 600.0)
+    _, r = observe(rec)
+    assert len(starts(r.events, "arm.upper.front")) == 1
+    assert starts(r.events, "arm.upper.side") == [] and starts(r.events, "arm.upper.back") == []
+
+
+def test_event_fields_match_the_simulated_truth():
+    grasp, soft = touch("arm.lower.front", 300.0, 5.0), touch("arm.lower.side", 400.0, 12.0, "touch")
+    rec = forearm_run((grasp, soft), 600.0)
+    _, r = observe(rec)
+    index = {p.name: p.index for p in rec.loop.patches}
+    # a light touch gives a tenth of a grasp's heat: its change points are found later and
+    # less sharply (documented tolerances of the README)
+    for truth, onset_tol, end_tol, energy_tol in ((grasp, 0.5, 1.5, 0.25), (soft, 2.0, 6.0, 0.6)):
+        (start,), (end,) = starts(r.events, truth.patch), ends(r.events, truth.patch)
+        assert abs(start.onset_s - truth.onset_s) < onset_tol
+        assert start.t > truth.onset_s and start.end_s is None
+        assert abs(end.end_s - (truth.onset_s + truth.duration_s)) < end_tol
+        energy = rec.touch_energy_j(index[truth.patch], truth.onset_s, truth.onset_s + truth.duration_s + 1)
+        assert end.energy_j == pytest.approx(energy, rel=energy_tol)
+        assert end.mean_w == pytest.approx(end.energy_j / (end.end_s - end.onset_s), rel=1e-3)
+        assert end.label == truth.label and 0.5 <= end.confidence <= 1.0
+        assert end.peak_w >= end.mean_w * 0.8 > 0
+
+
+def test_false_alarm_rate_follows_its_setting_on_a_no_contact_run():
+    rec = forearm_run((), 1200.0)
+    setting = 30.0
+    _, r = observe(rec, false_alarms_per_h=setting)
+    patch_hours = (rec.hours - 30 / 3600) * len(rec.loop.patches)  # detection is off for the 30 s warm-up
+    rate = len(starts(r.events)) / patch_hours
+    # the test's own rate is the setting; steps of the wrong sign for skin warmer than the
+    # cover are then set aside as no contact, which removes about half of them
+    assert setting / 4 <= rate <= setting * 1.5
+
+
+def test_a_sensor_fault_during_a_contact_ends_it_without_confidence():
+    layout, loop, _ = forearm()
+    fault = FaultInjection("board1", 17, "open", 310.0, 30.0)  # arm.wrist.top's surface channel
+    rec = record(layout, Scenario((touch("arm.wrist.top", 300.0, 30.0),), (fault,), ()), 400.0)
+    _, r = observe(rec)
+    (end,) = ends(r.events, "arm.wrist.top")[:1]
+    assert end.confidence == 0.0 and 309.0 < end.t < 312.0
+
+
+def test_the_pipe_sensor_alone_finds_a_grasp_on_the_paper_network():
+    layout = load_layout(CONFIGS / "paper-pipe.yaml")
+    loop = next(iter(layout.loops.values()))
+    rec = record(layout, Scenario((touch("cover", 60.0, 10.0),), (), ()), 200.0)
+    obs = build_observer(Skin(layout).plugins.registry, "heatflow", loop, loop.patches, {"params": "paper"},
+                         layout.tick_s)
+    found = starts(replay(rec, obs).events)
+    assert len(found) == 1 and 60.0 < found[0].t < 100.0
+
+
+def test_contact_events_reach_subscribers_and_hooks_in_a_run():
+    layout, _, _ = forearm()
+    layout = dataclasses.replace(layout, scenario=Scenario((touch("arm.upper.back", 60.0, 4.0),), (), ()))
+    skin = Skin(layout)
+    got = []
+    skin.subscribe(got.append, phase="start")
+    skin.run(90.0)
+    contacts = [e for e in got if isinstance(e, ContactEvent)]
+    assert [e.patch for e in contacts] == ["arm.upper.back"] and contacts[0].seq > 0
+
+
+def test_a_layout_names_no_observer_and_gets_heatflow_unless_it_says_none():
+    layout = parse_layout(ONE_PATCH, "<one patch>")
+    assert next(layout.patches()).observer.kind == "heatflow"
+    off = parse_layout(ONE_PATCH.replace("    sensors: {tank: board1/ch0}\n",
+                                         "    sensors: {tank: board1/ch0}\n    observer: none\n"), "<off>")
+    assert next(off.patches()).observer is None
+
+
+def test_pipe_only_patches_use_the_pipe_model():
+    rec = forearm_run((), 60.0)
+    obs, _ = observe(rec, patches=without_surface(rec.loop))
+    assert [b.filters.model for b in obs.banks] == ["pipe"]

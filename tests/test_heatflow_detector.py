@@ -1,0 +1,108 @@
+"""The GLR onset test and its calibration, and the contact segments (level, change, end)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from skinframe_plugins.heatflow.detector import GlrDetector, alarm_count, calibrate_threshold, glr_statistic, onset_lags, signature_matrix
+from skinframe_plugins.heatflow.kalman import FilterDesign, KalmanBank
+from skinframe_plugins.heatflow.network import PatchNetwork
+from skinframe_plugins.heatflow.segments import ContactSegments
+from skinframe_plugins.sim.presets import PRESETS
+
+DT = 0.1
+
+
+def twin_signatures():
+    net = PatchNetwork.from_params(PRESETS["default"])
+    bank = KalmanBank("cover", net, FilterDesign(0.0104, 200 * (1 / 120) ** 2 * 0.0104 * DT ** 0.5, 1e-4, DT), 1, 22)
+    d = bank.discrete(True, 0.0)
+    return d.signature, d.frozen_signature
+
+
+def test_threshold_gives_the_false_alarm_rate_it_was_set_for_on_white_noise():
+    signature, _ = twin_signatures()
+    lags = onset_lags(150)
+    setting = 20.0
+    h = calibrate_threshold(tuple(np.round(signature, 12)), tuple(int(j) for j in lags), 2, setting, DT)
+    rng = np.random.default_rng(99)  # other noise than the calibration's
+    w = signature_matrix(signature, lags)
+    stat = glr_statistic(rng.standard_normal((20000 + w.shape[0] - 1, 100)), w, (w ** 2).sum(axis=0))
+    hours = stat.size * DT / 3600
+    rate = alarm_count(stat, h, 2, w.shape[0]) / hours
+    assert setting / 1.5 < rate < setting * 1.5
+    assert calibrate_threshold(tuple(np.round(signature, 12)), tuple(int(j) for j in lags), 2, 0.1, DT) > h
+
+
+def test_the_test_finds_a_step_its_size_and_its_onset():
+    signature, _ = twin_signatures()
+    lags = onset_lags(150)
+    det = GlrDetector(signature, lags, 12.0, 2, 1)
+    rng = np.random.default_rng(3)
+    onset, theta = 300, 2.0
+    for k in range(600):
+        age = k - onset
+        e = rng.standard_normal(1) + (theta * signature[age] if age >= 0 else 0.0)
+        alarm = det.update(e, np.ones(1, dtype=bool))
+        if alarm.fired[0]:
+            break
+    assert onset < k < onset + 30
+    assert abs((k - alarm.lag[0] + 1) - onset) <= 5
+    assert alarm.theta_w[0] == np.clip(alarm.theta_w[0], 0.5 * theta, 2.0 * theta)
+
+
+def run_segments(level_w: list[tuple[int, float]], ticks: int, seed: int = 4):
+    """Innovations of a frozen twin for a piecewise-constant contact level starting at tick 100
+    (the test is told of the onset there), through ContactSegments."""
+    _, frozen = twin_signatures()
+    lags = onset_lags(600, count=24)
+    seg = ContactSegments(frozen, lags, 12.0, 2, 1)
+    rng = np.random.default_rng(seed)
+    out: list = []
+    steps = [(tick, level - (level_w[i - 1][1] if i else 0.0)) for i, (tick, level) in enumerate(level_w)]
+    known: list[tuple[int, float]] = []  # what the twin has been told: closed segments
+    for k in range(ticks):
+        e = rng.standard_normal() + sum(d * frozen[k - tick] for tick, d in steps if k >= tick) \
+            - sum(d * frozen[k - tick] for tick, d in known if k >= tick)
+        seg.record(np.array([e]))
+        if k == 110:
+            seg.start(np.ones(1, dtype=bool), k, np.array([11]))
+            continue
+        if not seg.active[0]:
+            continue
+        p = seg.update(k, np.array([e]))
+        if p.changed[0] or p.ended[0]:
+            out.append(("end" if p.ended[0] else "change", k - p.lag[0], p.before_w[0], p.after_w[0]))
+            if p.ended[0]:
+                seg.stop(p.ended)
+                break
+            # the twin is told of the closed segment; the innovations kept follow suit
+            known += [(int(seg.onset_tick[0]), p.before_w[0]), (k - int(p.lag[0]) + 1, -p.before_w[0])]
+            seg.change(p.changed, k, p.lag, p.before_w)
+        out.append(("level", k, seg.theta_w[0], seg.theta_std_w[0])) if k % 100 == 0 else None
+    return out
+
+
+def test_segments_fit_the_level_and_find_the_end():
+    out = run_segments([(100, 3.0), (400, 0.0)], 900)
+    ends = [o for o in out if o[0] == "end"]
+    assert len(ends) == 1
+    _, at, before, _ = ends[0]
+    assert abs(at - 400) <= 10 and abs(before - 3.0) < 0.3
+    levels = [o for o in out if o[0] == "level" and o[1] == 300]
+    assert levels and abs(levels[0][2] - 3.0) < 0.3 and levels[0][3] < 0.2
+
+
+def test_segments_follow_a_grip_that_tightens_then_find_its_end():
+    out = run_segments([(100, 3.0), (350, 6.0), (600, 0.0)], 1100)
+    kinds = [o[0] for o in out if o[0] in ("change", "end")]
+    assert kinds[0] == "change" and kinds[-1] == "end" and kinds.count("end") == 1
+    change = next(o for o in out if o[0] == "change")
+    assert abs(change[1] - 350) <= 15 and abs(change[2] - 3.0) < 0.3 and change[3] > 4.0  # later changes refine it
+    end = next(o for o in out if o[0] == "end")
+    assert abs(end[1] - 600) <= 10 and abs(end[2] - 6.0) < 0.5
+
+
+def test_onset_lags_start_at_three_ticks_and_reach_the_window():
+    lags = onset_lags(150)
+    assert lags[0] == 3 and lags[-1] == 150 and np.all(np.diff(lags) > 0)
