@@ -28,17 +28,19 @@ from skinframe.scenario import load_scenario
 from skinframe.session import Skin
 
 from .replay import Recording, build_observer, record, replay, without_surface
-from .scoring import DURATION_BINS_S, Score, generate, score
+from .scoring import DURATION_BINS_S, SWITCH_WINDOW_S, Score, generate, score
 
 OBSERVERS = ("heatflow", "heatflow-paper")
 PAPER_FALSE_ALARMS_PER_H = 1.0
 
 
 def forearm(preset: str, noise_c: float = 0.01) -> Layout:
-    """``configs/forearm.yaml`` on a simulator preset (the paper network needs a wider Peltier range)."""
+    """``configs/forearm.yaml`` on a simulator preset (the paper network needs a wider Peltier
+    range), its sensors' noise and resolution both ``noise_c``."""
     layout = load_layout(CONFIGS / "forearm.yaml")
     dev = layout.devices["board1"]
-    devices = {"board1": dataclasses.replace(dev, options={**dev.options, "preset": preset, "noise_c": noise_c})}
+    devices = {"board1": dataclasses.replace(dev, options={**dev.options, "preset": preset, "noise_c": noise_c,
+                                                          "quantum_c": noise_c})}
     loop = next(iter(layout.loops.values()))
     if preset == "paper":
         loop = dataclasses.replace(loop, peltier=dataclasses.replace(loop.peltier, min_c=0, max_c=55))
@@ -101,7 +103,7 @@ def report(name: str, contact: Score, quiet: Score, update_ms: float) -> None:
     for what, s in (("contact run", contact), ("no-contact run", quiet)):
         print(f"    false alarms, {what}: {s.false_alarms} in {s.hours:.2f} h = {s.false_per_h:.1f}/h for the "
               f"skin, {s.false_per_h / s.patches:.2f}/h per patch ({s.false_after_switch} within "
-              f"{15:g} s after a pump or valve switch)")
+              f"{SWITCH_WINDOW_S:g} s after a pump or valve switch)")
     print(f"    observer update: median {update_ms:.3f} ms per tick for {contact.patches} patches")
 
 
@@ -128,7 +130,8 @@ def bench_presets(registry: Any, quick: bool) -> None:
 
 def bench_noise(registry: Any, quick: bool) -> None:
     """Recall of 1 s touches against sensor noise (default preset, surface sensors)."""
-    print("\nwhat a 1 s contact needs (default preset, 1 s touches only, observer told the noise):")
+    print("\nwhat a 1 s contact needs (default preset, 1 s touches only; sensor noise and resolution both")
+    print("the value, and the observer told so):")
     print(f"  {'noise degC':>10} {'1 s grasps':>11} {'1 s touches':>12} {'false/h/patch':>14}")
     duration = 900.0 if quick else 1800.0
     for noise in (0.01, 0.005, 0.002, 0.001):
@@ -137,7 +140,8 @@ def bench_noise(registry: Any, quick: bool) -> None:
         base = generate(loop, 21, duration)
         touches = tuple(dataclasses.replace(t, duration_s=1.0) for t in base.touches)
         rec = record(layout, dataclasses.replace(base, touches=touches), duration)
-        obs = build_observer(registry, "heatflow", loop, loop.patches, {"noise_c": noise}, layout.tick_s)
+        obs = build_observer(registry, "heatflow", loop, loop.patches, {"noise_c": noise, "quantum_c": noise},
+                             layout.tick_s)
         s = score(replay(rec, obs).events, rec.scenario, rec.hours, len(loop.patches), rec.switch_times())
         grasp, touch = s.recall(0.9, 1.1, "grasp")[0], s.recall(0.9, 1.1, "touch")[0]
         print(f"  {noise:>10g} {grasp:>11.0%} {touch:>12.0%} {s.false_per_h / s.patches:>14.2f}")

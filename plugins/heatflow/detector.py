@@ -89,12 +89,20 @@ class GlrDetector:
         theta, lag = a[rows, best] / self.energy[best], self.lags[best]
         if fired.any():  # the onset on every tick, not just the test's lags
             f = np.flatnonzero(fired)
-            w, energy = self._dense()
-            a_d = self.buffer[f, self.pos:self.pos + m] @ w
-            best_d = np.argmax(a_d * a_d / energy, axis=1)
-            lag[f] = best_d + 1
-            theta[f] = a_d[np.arange(len(f)), best_d] / energy[best_d]
+            lag[f], theta[f] = self.locate(fired)
         return Alarm(fired, theta, lag)
+
+    def locate(self, mask: np.ndarray, longest: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """For the patches in ``mask``: the most likely onset (ticks ago, every tick up to the
+        window or ``longest``) of a step in the window, and the step (W)."""
+        f = np.flatnonzero(mask)
+        w, energy = self._dense()
+        a = self.buffer[f, self.pos:self.pos + self.m] @ w
+        llr = a * a / energy
+        if longest is not None:
+            llr = np.where(np.arange(1, self.m + 1)[None, :] <= longest[f][:, None], llr, -np.inf)
+        best = np.argmax(llr, axis=1)
+        return best + 1, a[np.arange(len(f)), best] / energy[best]
 
     def _dense(self) -> tuple[np.ndarray, np.ndarray]:
         """Matched filters for every lag up to the window (built on first use)."""

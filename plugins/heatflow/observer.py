@@ -57,6 +57,8 @@ SCHEMA = {
     **NETWORK_OPTIONS,
     **SENSOR_OPTIONS,
     "bandwidth_hz": Field(float, 0.25, min=0.001, max=5, doc="bandwidth of the reported heat-flow estimate"),
+    "pipe_bandwidth_hz": Field(float, 0.02, min=0.0001, max=5,
+                               doc="the same for pipe-only patches (the heat they see is slow, the noise not)"),
     "false_alarms_per_h": Field(float, 1.0, min=1e-4, max=3600, doc="false contacts per patch per hour, at rest"),
     "window_s": Field(float, 15.0, min=0.5, max=120, doc="longest onset the test looks back for (light touches)"),
     "pipe_window_s": Field(float, 45.0, min=0.5, max=300,
@@ -117,7 +119,7 @@ class HeatFlowObserver(Observer):
         self.loop_index = np.array(context.patch_index, dtype=int)
         self.has_surface = np.array([p.surface is not None for p in patches], dtype=bool)
         sigma = reading_noise(o)
-        omega = 2 * math.pi * o["bandwidth_hz"]
+        omegas = {"cover": 2 * math.pi * o["bandwidth_hz"], "pipe": 2 * math.pi * o["pipe_bandwidth_hz"]}
         self.min_on = max(1, int(round(o["min_on_s"] / dt)))
         self.banks: list[Bank] = []
         for model, members in (("cover", np.flatnonzero(self.has_surface)), ("pipe", np.flatnonzero(~self.has_surface))):
@@ -133,7 +135,7 @@ class HeatFlowObserver(Observer):
             window = o["window_s"] if model == "cover" else o["pipe_window_s"]
             lags = onset_lags(max(2, int(round(window / dt))))
             end_lags = onset_lags(max(2, int(round(max(window, END_WINDOW_S) / dt))), count=24)
-            filters, twin = bank(omega), bank(1.0 / o["baseline_tau_s"])
+            filters, twin = bank(omegas[model]), bank(1.0 / o["baseline_tau_s"])
             nominal = twin.discrete(True, self._nominal_coupling())
             h = calibrate_threshold(tuple(np.round(nominal.signature, 12)), tuple(int(j) for j in lags), self.min_on,
                                     o["false_alarms_per_h"], dt)

@@ -3,14 +3,14 @@
     q_i = [ D(s) T_w - (R_c C_c s + 1)(q_w + q_aw) ] / [ (R_c C_w s + 1)(R_c C_c s + 1) ]
     D(s) = R_c C_w C_c s^2 + (C_w + C_c) s
 
-with Table 1's parameters (heat / cool, switched as the network switches: heating while
-the Peltier plate is warmer than the tank), inputs the pipe reading T_w and the tank
+with Table 1's parameters (heat / cool, both run all along and the output switched as
+the network switches: heating while the Peltier plate is warmer than the tank), inputs the pipe reading T_w and the tank
 reading T_co, ``q_w = (T_co - T_w) / R_w`` while the pump runs and the patch's valve is
 open (0 otherwise), ``q_aw = (T_a - T_w) / R_aw`` the ambient loss compensated with a
 fixed ambient temperature, as the prototype does. Discretised with the bilinear
 (Tustin) transform at the tick, which maps the stable slow poles (R_c C_w, about
 23 700 s, and R_c C_c, about 48 s) to stable ones and keeps the DC gain; the two
-transfer functions are realised as state space, so a heat/cool switch keeps the state.
+transfer functions are realised as state space.
 A fixed threshold on |q_i| decides contact.
 """
 
@@ -73,7 +73,7 @@ class PaperHeatFlowObserver(Observer):
         n = len(context.patches)
         self.loop_index = np.array(context.patch_index, dtype=int)
         self.branch = np.array([p.branch for p in context.patches], dtype=int)
-        self.x = np.zeros((2, n, 2))  # per input path, per patch, 2 states
+        self.x = {True: np.zeros((2, n, 2)), False: np.zeros((2, n, 2))}  # per set: per input path, patch, 2 states
         self.heating = True
         self.initialised = False
         self.names = tuple(p.name for p in context.patches)
@@ -106,19 +106,24 @@ class PaperHeatFlowObserver(Observer):
     def update(self, state: LoopState) -> ObserverOutput:
         if np.isfinite(state.peltier_c) and np.isfinite(state.tank_c):
             self.heating = bool(state.peltier_c >= state.tank_c)
-        paths = self.models[self.heating]
-        t_w, q_in = self._inputs(state, self.heating)
-        valid = state.valid[self.loop_index] & np.isfinite(t_w) & np.isfinite(q_in)
-        u = (np.where(valid, t_w, 0.0), np.where(valid, q_in, 0.0))
-        if not self.initialised and valid.all():  # start at rest on the first readings (no start-up step)
+        # both parameter sets run all along, so switching between them switches between two
+        # settled estimates rather than reading one set's state through the other's matrices
+        estimates = {}
+        for heat, paths in self.models.items():
+            t_w, q_in = self._inputs(state, heat)
+            valid = state.valid[self.loop_index] & np.isfinite(t_w) & np.isfinite(q_in)
+            u = (np.where(valid, t_w, 0.0), np.where(valid, q_in, 0.0))
+            x = self.x[heat]
+            if not self.initialised and valid.all():  # start at rest on the first readings (no start-up step)
+                for k, path in enumerate(paths):
+                    x[k] = np.linalg.solve(np.eye(2) - path.a, path.b)[None, :] * u[k][:, None]
+            q = np.zeros(len(t_w))
             for k, path in enumerate(paths):
-                steady = np.linalg.solve(np.eye(2) - path.a, path.b)
-                self.x[k] = steady[None, :] * u[k][:, None]
-            self.initialised = True
-        q = np.zeros(len(t_w))
-        for k, path in enumerate(paths):
-            q += self.x[k] @ path.c + path.d * u[k]
-            self.x[k] = np.where(valid[:, None], self.x[k] @ path.a.T + u[k][:, None] * path.b[None, :], self.x[k])
+                q += x[k] @ path.c + path.d * u[k]
+                x[k] = np.where(valid[:, None], x[k] @ path.a.T + u[k][:, None] * path.b[None, :], x[k])
+            estimates[heat] = (q, valid, t_w)
+        self.initialised = self.initialised or bool(estimates[True][1].all())
+        q, valid, t_w = estimates[self.heating]
         q = np.where(valid, q, 0.0)
         on = valid & (np.abs(q) > self.o["threshold_w"])
         started, ended = on & ~self.active, self.active & ~on

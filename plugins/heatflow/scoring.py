@@ -12,7 +12,7 @@ from skinframe.scenario import TOUCH_RESISTANCE_K_W
 
 DURATION_BINS_S = (0.5, 1.0, 2.0, 3.0, 5.0, 10.0, 20.0)
 MATCH_AFTER_END_S = 30.0  # a start this long after a touch ended still counts as its detection
-SWITCH_WINDOW_S = 15.0  # a false alarm this soon after a pump or valve switch is blamed on it
+SWITCH_WINDOW_S = 3.0  # a false alarm with its onset this soon after a pump or valve switch is blamed on it
 
 
 def generate(loop: LoopSpec, seed: int, duration_s: float, *, touches: bool = True, first_s: float = 120.0,
@@ -126,6 +126,6 @@ def score(events: list[ContactEvent], scenario: Scenario, hours: float, patches:
         if k in used:
             continue
         s.false_alarms += 1
-        if len(switches) and np.any((switches <= e.onset_s + 1.0) & (switches >= e.onset_s - SWITCH_WINDOW_S)):
+        if len(switches) and np.any((switches <= e.onset_s + 0.5) & (switches >= e.onset_s - SWITCH_WINDOW_S)):
             s.false_after_switch += 1
     return s
