@@ -233,3 +233,13 @@ def test_pipe_only_patches_use_the_pipe_model():
     rec = forearm_run((), 60.0)
     obs, _ = observe(rec, patches=without_surface(rec.loop))
     assert [b.filters.model for b in obs.banks] == ["pipe"]
+
+
+def test_a_misspelt_observer_option_is_a_located_error():
+    from skinframe.errors import ConfigError
+    bad = ONE_PATCH.replace("    sensors: {tank: board1/ch0}\n",
+                            "    sensors: {tank: board1/ch0}\n    observer: {kind: heatflow, bandwith_hz: 1}\n")
+    with pytest.raises(ConfigError) as err:
+        parse_layout(bad, "bad.yaml")
+    text = str(err.value)
+    assert "bad.yaml:" in text and "bandwith_hz" in text and "bandwidth_hz" in text

@@ -151,16 +151,17 @@ def bench_update_time(registry: Any) -> None:
     """Median observer update against patches (cover model, every patch with a surface sensor)."""
     from skinframe.bench import scaled_layout
     from skinframe.config import parse_layout
-    print("\nobserver update (heatflow, median of 600 ticks):")
+    settled_s = 30.0 + 3 * 120.0  # warm-up, then the baseline's settling: both filters at their steady gains
+    print(f"\nobserver update (heatflow, 60 s after the first {settled_s:.0f} s):")
     for n in (10, 100, 500):
         layout = parse_layout(scaled_layout(n), f"<{n} patches>")
         loop = next(iter(layout.loops.values()))
-        rec = record(layout, Scenario(), 60.0)
+        rec = record(layout, Scenario(), settled_s + 60.0)
         for label, patches in (("surface", loop.patches), ("pipe only", without_surface(loop))):
             obs = build_observer(registry, "heatflow", loop, patches, {}, layout.tick_s)
-            r = replay(rec, obs)
-            print(f"  {n:>4} patches, {label:<9}: {np.median(r.update_s) * 1e3:.3f} ms "
-                  f"(p99 {np.percentile(r.update_s, 99) * 1e3:.3f} ms)")
+            times = replay(rec, obs).update_s[int(settled_s / layout.tick_s):]
+            print(f"  {n:>4} patches, {label:<9}: median {np.median(times) * 1e3:.3f} ms, "
+                  f"p99 {np.percentile(times, 99) * 1e3:.3f} ms")
 
 
 def experiment2(registry: Any, plot: str | None) -> None:

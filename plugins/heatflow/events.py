@@ -1,4 +1,4 @@
-"""From detector transitions to contact events: onset, energy, peak and mean heat flow, label.
+"""Contact events: onset, end, energy, peak and mean heat flow, the label and its confidence.
 
 Label: a grasp is firm contact of a large area, a touch light contact of a fingertip; what
 separates them physically is the contact conductance, the heat flow per kelvin between

@@ -40,12 +40,15 @@ from .kalman import FilterDesign, KalmanBank
 from .segments import ContactSegments
 from .network import OVERRIDABLE, PRESETS, WaterFeed, network_params
 
+NOT_OBSERVED = ("peltier_tau_s", "peltier_rate_c_s", "c_tank_j_k", "r_plate_tank_k_w", "r_tank_amb_k_w")
+"""Preset parameters of the plate and the tank: the observers read the tank, they do not model it."""
+
 NETWORK_OPTIONS = {
     "params": Field(str, "default", choices=tuple(PRESETS),
                     doc="the patch network assumed (a simulator preset), before the overrides below"),
     **{name: Field(int if name == "tube_segments" else float, None, min=0, min_exclusive=name.startswith(("c_", "r_")),
                    nullable=True, doc="override of the network parameter")
-       for name in OVERRIDABLE},
+       for name in OVERRIDABLE if name not in NOT_OBSERVED},
 }
 
 SENSOR_OPTIONS = {
@@ -63,7 +66,7 @@ SCHEMA = {
     "window_s": Field(float, 15.0, min=0.5, max=120, doc="longest onset the test looks back for (light touches)"),
     "pipe_window_s": Field(float, 45.0, min=0.5, max=300,
                            doc="the same for pipe-only patches (heat reaches the pipe through the cover, slowly)"),
-    "min_on_s": Field(float, 0.2, min=0, max=10, doc="the test must hold this long before a contact starts"),
+    "min_on_s": Field(float, 0.1, min=0, max=10, doc="the test must hold this long before a contact starts"),
     "end_sigma": Field(float, 2.0, min=0, max=10,
                        doc="a contact also ends once its level is within this many std of zero"),
     "baseline_tau_s": Field(float, 120.0, min=1, max=86400, doc="time scale of the no-contact baseline's drift"),
@@ -151,7 +154,7 @@ class HeatFlowObserver(Observer):
         self.onset = np.zeros(n)
         self.active = np.zeros(n, dtype=bool)
         self.flow = np.zeros(n)
-        self.q_std = np.ones(n)
+        self.flow_std_w = np.ones(n)  # std of the reported heat flow at rest (W), per patch
         self.quiet_until = np.full(n, o["warmup_s"])
         self.hold_until = np.zeros(n)
         self.tick = 0
@@ -159,6 +162,8 @@ class HeatFlowObserver(Observer):
         self.pending = np.zeros(n, dtype=bool)  # ended, the end not told yet (it may resume)
         self.pending_until = np.zeros(n)
         self.pending_end = np.zeros(n)
+        self.last_end = np.full(n, -np.inf)  # the end of each patch's last contact told
+        self.last_sign = np.zeros(n)
         self.off_ticks = np.zeros(n, dtype=int)
         self.lost_ticks = max(1, int(round(LOST_AFTER_S / dt)))
         self.spread = np.ones(n)  # variance of the twin's normalised innovations at rest (1 if the model holds)
@@ -166,7 +171,6 @@ class HeatFlowObserver(Observer):
         self.settle_until = np.zeros(n)
         self.heating = True
         self._started = False
-        self._initialised = False
 
     def _nominal_coupling(self) -> float:
         """Water coupling with the pump at full duty and every branch open (for the signature)."""
@@ -180,7 +184,8 @@ class HeatFlowObserver(Observer):
         return {b.filters.model: b.test.h for b in self.banks}
 
     def update(self, state: LoopState) -> ObserverOutput:
-        if not self._started:
+        first = not self._started
+        if first:
             self._started = True
             self.quiet_until += state.t
         if np.isfinite(state.peltier_c) and np.isfinite(state.tank_c):
@@ -216,7 +221,7 @@ class HeatFlowObserver(Observer):
         for bank in self.banks:
             m = bank.members
             measured = np.where(valid[m], np.where(self.has_surface[m], surface[m], pipe[m]), np.nan)
-            if not self._initialised:
+            if first:  # start from the first readings, not from ambient
                 for b in (bank.filters, bank.twin):
                     b.start_at(measured, pipe[m])
             settling = np.zeros(len(m), dtype=bool)
@@ -233,8 +238,10 @@ class HeatFlowObserver(Observer):
                 measured = np.where(settling, np.nan, measured)
                 args = (self.feed.inlet(state)[m], self.net.ambient_c, measured, self.heating, coupling)
             # the fast filter settles within seconds: after the warm-up its steady-state gain will do
-            self.q_std[m] = bank.filters.step(*args, steady=t >= self.quiet_until[0])
-            bank.twin.step(*args, frozen=held[m])
+            self.flow_std_w[m] = bank.filters.step(*args, steady=t >= self.quiet_until[0])
+            # once its baseline has settled, the twin too runs at its steady-state gain: the one
+            # its signatures were computed for
+            bank.twin.step(*args, frozen=held[m], steady=t >= self.quiet_until[0] + 3 * o["baseline_tau_s"])
             self.baseline[m] = bank.twin.q
             self.flow[m] = bank.filters.q - self.baseline[m]
             events += self._detect(bank, k, t, warm[m] & ~self.active[m] & ~settling, cover)
@@ -247,7 +254,6 @@ class HeatFlowObserver(Observer):
                 bank.twin.take_over(lost, bank.filters)
                 bank.test.clear(lost)
                 self.off_ticks[m[lost]] = 0
-        self._initialised = True
         return ObserverOutput(self.flow.copy(), self.active | self.pending, events)
 
     def _detect(self, bank: Bank, k: int, t: float, enabled: np.ndarray, cover: np.ndarray) -> list[ContactEvent]:
@@ -274,6 +280,15 @@ class HeatFlowObserver(Observer):
             wrong |= alarm.fired & (np.abs(alarm.theta_w) < self.o["min_contact_w"])  # too little heat for skin
             bank.test.clear(wrong)
             fired = alarm.fired & ~wrong
+            # a step found soon after a contact was told over, of its sign and begun before its
+            # end, is what the end's estimate left out of it: the twin restarts from the fast filter
+            onset_at = t - (alarm.lag - 0.5) * dt
+            rest = fired & ~self.pending[m] & (t < self.hold_until[m]) & (onset_at <= self.last_end[m] + 1.0) \
+                & (np.sign(alarm.theta_w) == self.last_sign[m])
+            if rest.any():
+                bank.twin.take_over(rest, bank.filters)
+                bank.test.clear(rest)
+                fired &= ~rest
             if fired.any():
                 seg.start(fired, k, alarm.lag)
                 theta = seg.theta_w
@@ -325,6 +340,8 @@ class HeatFlowObserver(Observer):
             due &= t >= self.pending_until
         events = [self._event(i, "end", self.t_now, float(self.pending_end[i]), cover[i], energy_j=self.closed_j[i],
                               certain=certain) for i in np.flatnonzero(due)]
+        self.last_end[due] = self.pending_end[due]
+        self.last_sign[due] = np.sign(self.peak[due])
         self.pending &= ~due
         return events
 
