@@ -61,12 +61,15 @@ class GlrDetector:
         self.lags = lags
         self.signature = signature
         self._dense_filters: tuple[np.ndarray, np.ndarray] | None = None
-        self.w = signature_matrix(signature, lags)
-        self.energy = (self.w ** 2).sum(axis=0)
+        w = signature_matrix(signature, lags)
+        self.energy = (w ** 2).sum(axis=0)
+        # single precision for the matched filters: half the time, and sums of a few hundred
+        # unit-variance innovations lose nothing a threshold of about 10 would notice
+        self.w = w.astype(np.float32)
         self.m = m = int(lags.max())
         self.h = threshold
         self.min_on = min_on
-        self.buffer = np.zeros((count, 2 * m))  # each innovation written twice: a contiguous window
+        self.buffer = np.zeros((count, 2 * m), dtype=np.float32)  # each innovation written twice: a contiguous window
         self.pos = 0
         self.above = np.zeros(count, dtype=int)
         self.llr = np.zeros(count)
@@ -78,7 +81,7 @@ class GlrDetector:
         self.buffer[:, self.pos] = e
         self.buffer[:, self.pos + m] = e
         self.pos = (self.pos + 1) % m
-        a = self.buffer[:, self.pos:self.pos + m] @ self.w
+        a = (self.buffer[:, self.pos:self.pos + m] @ self.w).astype(np.float64)
         llr = a * a / (2.0 * self.energy)
         best = np.argmax(llr, axis=1)
         rows = np.arange(len(e))
@@ -97,7 +100,7 @@ class GlrDetector:
         window or ``longest``) of a step in the window, and the step (W)."""
         f = np.flatnonzero(mask)
         w, energy = self._dense()
-        a = self.buffer[f, self.pos:self.pos + self.m] @ w
+        a = self.buffer[f, self.pos:self.pos + self.m].astype(np.float64) @ w
         llr = a * a / energy
         if longest is not None:
             llr = np.where(np.arange(1, self.m + 1)[None, :] <= longest[f][:, None], llr, -np.inf)

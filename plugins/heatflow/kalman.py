@@ -203,9 +203,9 @@ class KalmanBank:
         the std of q at rest per patch (W), for normalising the estimate.
         """
         count, n = len(self.x), self.n
-        if self.model == "pipe":
-            assert coupling is not None
-            keys, inverse = np.unique(np.round(coupling, 6), return_inverse=True)
+        keys, inverse = (np.unique(np.round(coupling, 6), return_inverse=True) if self.model == "pipe"
+                         and coupling is not None else (np.zeros(1), None))
+        if len(keys) > 1:  # patches of this bank see different water couplings (valves, branches)
             models = [self.discrete(heating, float(m)) for m in keys]
             phi = np.stack([d.phi for d in models])[inverse]
             gamma = np.stack([d.gamma for d in models])[inverse]
@@ -213,7 +213,7 @@ class KalmanBank:
             gains = np.stack([d.gain[:, 0] for d in models])[inverse]
             s_steady = np.array([d.innovation_var for d in models])[inverse]
         else:
-            d = self.discrete(heating, 0.0)
+            d = self.discrete(heating, float(keys[0]))
             phi = np.broadcast_to(d.phi, (count, n, n))
             gamma = np.broadcast_to(d.gamma, (count, n, 2))
             q_std = np.full(count, d.q_std_h0)

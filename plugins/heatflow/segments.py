@@ -61,7 +61,7 @@ class ContactSegments:
         self.energy = (self.w ** 2).sum(axis=0)
         self.last = signature_matrix(np.ones(m), lags)  # sums over the last j samples
         self.h, self.min_on, self.fade_sigma = threshold, min_on, fade_sigma
-        self.buffer = np.zeros((count, 2 * m))  # the last m innovations, each written twice (see GlrDetector)
+        self.buffer = np.zeros((count, 2 * m), dtype=np.float32)  # the last m innovations, twice (see GlrDetector)
         self.pos = 0
         self.active = np.zeros(count, dtype=bool)
         self.onset_tick = np.zeros(count, dtype=int)  # first innovation the current segment touched
@@ -82,8 +82,9 @@ class ContactSegments:
         """Std of that level (W)."""
         return np.where(self.b > 0, 1.0 / np.sqrt(np.maximum(self.b, 1e-300)), np.inf)
 
-    def _window(self) -> np.ndarray:
-        return self.buffer[:, self.pos:self.pos + self.m]
+    def _window(self, rows: np.ndarray) -> np.ndarray:
+        """The last m innovations of ``rows``, oldest first."""
+        return self.buffer[rows, self.pos:self.pos + self.m].astype(np.float64)
 
     def _rho_at(self, ages: np.ndarray) -> np.ndarray:
         return np.where(ages >= 0, self.rho[np.clip(ages, 0, len(self.rho) - 1)], 0.0)
@@ -106,7 +107,7 @@ class ContactSegments:
         self.active[rows] = True
         self.onset_tick[rows] = k - lag[rows] + 1
         rho = self._rho_at(self._ages(k, rows))
-        a_cum = np.cumsum(rho * self._window()[rows], axis=1)
+        a_cum = np.cumsum(rho * self._window(rows), axis=1)
         b_cum = np.cumsum(rho * rho, axis=1)
         self.a[rows], self.b[rows] = a_cum[:, -1], b_cum[:, -1]
         ticks = (k - np.arange(self.m - 1, -1, -1)) % self.m
@@ -178,7 +179,7 @@ class ContactSegments:
         end there (the level back to zero), the level before it, and the step at it."""
         t_on = theta_on[:, None]
         rho_a = self._rho_at(self._ages(k, rows))
-        e_w = self._window()[rows]
+        e_w = self._window(rows)
         s1 = (e_w * rho_a) @ last  # sums over the last j samples, per lag j
         s2 = (rho_a * rho_a) @ last
         s3 = e_w @ w
@@ -208,8 +209,7 @@ class ContactSegments:
         ages = self._ages(k, rows)
         since_change = ages - (ages[:, -1:] - lag[rows][:, None] + 1)  # 0 at the first tick after it
         known = before_w[rows][:, None] * (self._rho_at(ages) - self._rho_at(since_change))
-        window = self._window()
-        corrected = window[rows] - known
+        corrected = self._window(rows) - known
         for offset in (self.pos, (self.pos + self.m) % (2 * self.m)):
             cols = (np.arange(self.m) + offset) % (2 * self.m)
             self.buffer[rows[:, None], cols[None, :]] = corrected
