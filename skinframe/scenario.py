@@ -57,7 +57,9 @@ def read_scenario(node: LNode | None, v: Validator, path: str, layout_patches: d
         return Scenario(source=source)
     touches: list[Touch] = []
     for i, t in enumerate(raw.get("touches") or ()):
-        if not t or None in (t.get("patch"), t.get("onset_s"), t.get("duration_s")):
+        # a field that failed validation is None here (its error is recorded): skip the touch
+        if not t or None in (t.get("patch"), t.get("onset_s"), t.get("duration_s"), t.get("kind"), t.get("skin_c"),
+                             t.get("ramp_s")):
             continue
         where = _join(path, f"touches[{i}]")
         if t["patch"] not in layout_patches:

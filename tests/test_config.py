@@ -266,3 +266,13 @@ def test_shipped_scenarios_are_valid_for_their_layout():
     from skinframe.scenario import load_scenario
     scenario = load_scenario(CONFIGS / "scenarios" / "experiment1.yaml", load_layout(CONFIGS / "paper.yaml"))
     assert [t.target_c for t in scenario.targets] == [23, 25, 27, 21.5, 21, 20, 21.5, 23, 24]
+    two = load_scenario(CONFIGS / "scenarios" / "experiment2.yaml", load_layout(CONFIGS / "paper-pipe.yaml"))
+    assert [(t.label, t.duration_s) for t in two.touches] == [("grasp", 5.0), ("touch", 5.0)]
+
+
+def test_a_touch_with_a_bad_kind_is_a_located_error(write_layout):
+    from conftest import ONE_PATCH
+    path = write_layout(ONE_PATCH + "scenario:\n  touches:\n    - {patch: arm.front, onset_s: 1, duration_s: 2, kind: }\n")
+    with pytest.raises(ConfigError) as err:
+        load_layout(path)
+    assert "scenario.touches[0].kind" in str(err.value)
