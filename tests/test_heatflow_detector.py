@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from skinframe_plugins.heatflow.detector import GlrDetector, alarm_count, calibrate_threshold, glr_statistic, onset_lags, signature_matrix
+from skinframe_plugins.heatflow.detector import (GlrDetector, alarm_count, calibrate_threshold, glr_statistic,
+                                                 onset_lags, signature_matrix)
 from skinframe_plugins.heatflow.kalman import FilterDesign, KalmanBank
 from skinframe_plugins.heatflow.network import PatchNetwork
 from skinframe_plugins.heatflow.segments import ContactSegments

@@ -9,8 +9,9 @@ lags the test computes the maximum-likelihood ``theta`` and the log-likelihood r
     llr_j = (sum_i rho_i e_i)^2 / (2 sum_i rho_i^2),   theta_j = sum_i rho_i e_i / sum_i rho_i^2
 
 and fires when the largest exceeds ``h`` for ``min_on`` ticks; the arg-max over every lag
-up to the window (computed only then) is the onset estimate (Willsky & Jones 1976). Lags are spread geometrically from one tick to
-the window, so a firm grasp is seen within ticks and a light touch over seconds.
+up to the window (computed only then) is the onset estimate (Willsky & Jones 1976). Lags
+are spread geometrically up to the window, so a firm grasp is seen within ticks and a
+light touch over seconds.
 
 ``h`` is set for a false-alarm rate: :func:`calibrate_threshold` runs the test on white
 noise, which is what it sees at rest when the model holds; the rate a layout sets is

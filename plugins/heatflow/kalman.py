@@ -198,9 +198,9 @@ class KalmanBank:
 
         ``extra_q_w`` is heat known to enter each cover besides q (W); where ``frozen``, q
         is not corrected. ``steady``: use the steady-state gain (so a step leaves exactly
-        the signature computed for it) instead of the covariance's, which a long frozen
-        stretch would inflate; the covariance is then not propagated. Leaves the normalised innovation in :attr:`innovation`; returns
-        the std of q at rest per patch (W), for normalising the estimate.
+        the signature computed for it) and leave the covariance as it is. Leaves the
+        normalised innovation in :attr:`innovation`; returns the std of q at rest per
+        patch (W).
         """
         count, n = len(self.x), self.n
         keys, inverse = (np.unique(np.round(coupling, 6), return_inverse=True) if self.model == "pipe"

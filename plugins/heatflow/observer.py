@@ -71,7 +71,8 @@ SCHEMA = {
                        doc="a contact also ends once its level is within this many std of zero"),
     "baseline_tau_s": Field(float, 120.0, min=1, max=86400, doc="time scale of the no-contact baseline's drift"),
     "hold_s": Field(float, 20.0, min=0, max=3600,
-                    doc="after a contact (or half its length if longer): baseline frozen, onsets need twice the threshold"),
+                    doc="after a contact (or half its length if longer): baseline frozen, onsets need "
+                        "twice the threshold"),
     "warmup_s": Field(float, 30.0, min=0, max=3600, doc="no detection while the filters settle at start"),
     "switch_settle_s": Field(float, 2.0, min=0, max=60,
                              doc="pipe-only patches: readings ignored this long after a pump or valve switch"),
@@ -125,7 +126,8 @@ class HeatFlowObserver(Observer):
         omegas = {"cover": 2 * math.pi * o["bandwidth_hz"], "pipe": 2 * math.pi * o["pipe_bandwidth_hz"]}
         self.min_on = max(1, int(round(o["min_on_s"] / dt)))
         self.banks: list[Bank] = []
-        for model, members in (("cover", np.flatnonzero(self.has_surface)), ("pipe", np.flatnonzero(~self.has_surface))):
+        models = (("cover", np.flatnonzero(self.has_surface)), ("pipe", np.flatnonzero(~self.has_surface)))
+        for model, members in models:
             if not len(members):
                 continue
             capacity = self.net.c_cover if model == "cover" else self.net.c_cover + self.net.c_pipe

@@ -36,7 +36,8 @@ TABLE1 = {  # heat, cool
 }
 
 SCHEMA = {
-    **{name: Field(float, heat, min=0, min_exclusive=True, doc="Table 1, heating") for name, (heat, _) in TABLE1.items()},
+    **{name: Field(float, heat, min=0, min_exclusive=True, doc="Table 1, heating")
+       for name, (heat, _) in TABLE1.items()},
     **{name.replace("_j_k", "_cool_j_k").replace("_k_w", "_cool_k_w"): Field(float, cool, min=0, min_exclusive=True,
                                                                              doc="Table 1, cooling")
        for name, (_, cool) in TABLE1.items()},
@@ -135,6 +136,7 @@ class PaperHeatFlowObserver(Observer):
             for i in np.flatnonzero(which):
                 events.append(contact_event(self.names[i], phase, state.t, float(self.onset[i]),
                                             state.t if phase == "end" else None, float(self.peak[i]),
-                                            float(self.energy[i]), float(t_w[i]), self.o["skin_c"], self.o["grasp_w_k"]))
+                                            float(self.energy[i]), float(t_w[i]), self.o["skin_c"],
+                                            self.o["grasp_w_k"]))
         self.active = on
         return ObserverOutput(q, on.copy(), events)
