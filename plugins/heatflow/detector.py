@@ -115,10 +115,6 @@ class GlrDetector:
             self._dense_filters = (w, (w ** 2).sum(axis=0))
         return self._dense_filters
 
-    def window(self) -> np.ndarray:
-        """The last m innovations of every patch, oldest first (a view)."""
-        return self.buffer[:, self.pos:self.pos + self.m]
-
     def clear(self, mask: np.ndarray) -> None:
         """Forget the evidence of the patches in ``mask`` (after a change has been accounted)."""
         self.buffer[mask] = 0.0

@@ -57,7 +57,6 @@ class Discrete:
     gamma: np.ndarray
     gain: np.ndarray  # steady-state Kalman gain (n x 1)
     innovation_var: float  # steady-state variance of the innovation
-    q_std_h0: float  # std of the q estimate at rest, the model right
     signature: np.ndarray  # normalised innovations after a 1 W step of q, ticks 1..SIGNATURE_TICKS
     frozen_signature: np.ndarray  # the same with the filter's q frozen, ticks 1..FROZEN_TICKS
     frozen_error: np.ndarray  # (true - estimated) state then, per tick (FROZEN_TICKS x n)
@@ -128,35 +127,26 @@ class KalmanBank:
         if got is None:
             a, b = continuous(self.model, self.net, heating, key[1])
             phi, gamma = zoh(a, b, self.design.dt)
-            got = Discrete(phi, gamma, *self._steady_state(phi, gamma))
+            got = Discrete(phi, gamma, *self._steady_state(phi))
             if len(self._cache) > 512:
                 self._cache.clear()
             self._cache[key] = got
         return got
 
-    def _steady_state(self, phi: np.ndarray, gamma: np.ndarray) -> tuple[np.ndarray, float, float, np.ndarray,
-                                                                           np.ndarray, np.ndarray]:
-        """Steady-state gain and innovation variance; std of the q estimate at rest; the
-        signature of a 1 W step of q, and its signature and state error with q frozen.
-
-        At rest the true q does not wander: the estimate moves only by the reading's and
-        the feed's noise through the steady-state filter (a Lyapunov equation).
-        """
+    def _steady_state(self, phi: np.ndarray) -> tuple[np.ndarray, float, np.ndarray, np.ndarray, np.ndarray]:
+        """Steady-state gain and innovation variance; the signature of a 1 W step of q, and
+        its signature and state error with q frozen."""
         n = self.n
         h = np.zeros((1, n))
         h[0, 0] = 1.0
         p = sla.solve_discrete_are(phi.T, h.T, self.Qd, np.array([[self.R]]))
         s = float((h @ p @ h.T)[0, 0] + self.R)
         k = p @ h.T / s
-        f = (np.eye(n) - k @ h) @ phi
-        g_feed = (np.eye(n) - k @ h) @ gamma[:, :1]
-        sigma = sla.solve_discrete_lyapunov(f, self.R * (k @ k.T + g_feed @ g_feed.T))
         rho, _ = step_response(phi, k[:, 0], SIGNATURE_TICKS)
         frozen_gain = k[:, 0].copy()
         frozen_gain[-1] = 0.0
         rho_frozen, error_frozen = step_response(phi, frozen_gain, FROZEN_TICKS)
-        return (k, s, float(np.sqrt(max(sigma[-1, -1], 1e-30))), rho / np.sqrt(s), rho_frozen / np.sqrt(s),
-                error_frozen)
+        return k, s, rho / np.sqrt(s), rho_frozen / np.sqrt(s), error_frozen
 
     def account_contact(self, mask: np.ndarray, theta_w: np.ndarray, since_onset: np.ndarray,
                         since_end: np.ndarray, heating: bool, m: float) -> None:
@@ -193,14 +183,13 @@ class KalmanBank:
 
     def step(self, feed_c: np.ndarray, ambient_c: float, measured_c: np.ndarray, heating: bool,
              coupling: np.ndarray | None = None, extra_q_w: np.ndarray | None = None,
-             frozen: np.ndarray | None = None, steady: bool = False) -> np.ndarray:
+             frozen: np.ndarray | None = None, steady: bool = False) -> None:
         """Predict over one tick and correct with ``measured_c`` (NaN: predict only).
 
         ``extra_q_w`` is heat known to enter each cover besides q (W); where ``frozen``, q
         is not corrected. ``steady``: use the steady-state gain (so a step leaves exactly
         the signature computed for it) and leave the covariance as it is. Leaves the
-        normalised innovation in :attr:`innovation`; returns the std of q at rest per
-        patch (W).
+        normalised innovation in :attr:`innovation`.
         """
         count, n = len(self.x), self.n
         keys, inverse = (np.unique(np.round(coupling, 6), return_inverse=True) if self.model == "pipe"
@@ -209,14 +198,12 @@ class KalmanBank:
             models = [self.discrete(heating, float(m)) for m in keys]
             phi = np.stack([d.phi for d in models])[inverse]
             gamma = np.stack([d.gamma for d in models])[inverse]
-            q_std = np.array([d.q_std_h0 for d in models])[inverse]
             gains = np.stack([d.gain[:, 0] for d in models])[inverse]
             s_steady = np.array([d.innovation_var for d in models])[inverse]
         else:
             d = self.discrete(heating, float(keys[0]))
             phi = np.broadcast_to(d.phi, (count, n, n))
             gamma = np.broadcast_to(d.gamma, (count, n, 2))
-            q_std = np.full(count, d.q_std_h0)
             gains = np.broadcast_to(d.gain[:, 0], (count, n))
             s_steady = np.full(count, d.innovation_var)
         u = np.empty((count, 2))
@@ -258,4 +245,3 @@ class KalmanBank:
             P[stale] = self.P[stale]
         self.x, self.P = x, P
         self.innovation = innovation / np.sqrt(s)
-        return q_std

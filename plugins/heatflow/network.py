@@ -23,7 +23,15 @@ from skinframe.types import LoopState
 from skinframe_plugins.sim.network import flow_capacity_w_k
 from skinframe_plugins.sim.presets import OVERRIDABLE, PRESETS, SimParams, params_for
 
-__all__ = ["PRESETS", "OVERRIDABLE", "PatchNetwork", "WaterFeed", "network_params"]
+__all__ = ["PRESETS", "OVERRIDABLE", "PatchNetwork", "WaterFeed", "heating", "network_params"]
+
+
+def heating(state: LoopState, previous: bool) -> bool:
+    """Whether the network is in its heating set, as the simulator decides it: the Peltier
+    plate at least as warm as the tank (``previous`` while either is unknown)."""
+    if np.isfinite(state.peltier_c) and np.isfinite(state.tank_c):
+        return bool(state.peltier_c >= state.tank_c)
+    return previous
 
 
 def network_params(options: Mapping[str, Any]) -> SimParams:

@@ -38,7 +38,7 @@ from .detector import GlrDetector, calibrate_threshold, onset_lags
 from .events import contact_event
 from .kalman import FilterDesign, KalmanBank
 from .segments import ContactSegments
-from .network import OVERRIDABLE, PRESETS, WaterFeed, network_params
+from .network import OVERRIDABLE, PRESETS, WaterFeed, heating, network_params
 
 NOT_OBSERVED = ("peltier_tau_s", "peltier_rate_c_s", "c_tank_j_k", "r_plate_tank_k_w", "r_tank_amb_k_w")
 """Preset parameters of the plate and the tank: the observers read the tank, they do not model it."""
@@ -156,7 +156,6 @@ class HeatFlowObserver(Observer):
         self.onset = np.zeros(n)
         self.active = np.zeros(n, dtype=bool)
         self.flow = np.zeros(n)
-        self.flow_std_w = np.ones(n)  # std of the reported heat flow at rest (W), per patch
         self.quiet_until = np.full(n, o["warmup_s"])
         self.hold_until = np.zeros(n)
         self.tick = 0
@@ -190,8 +189,7 @@ class HeatFlowObserver(Observer):
         if first:
             self._started = True
             self.quiet_until += state.t
-        if np.isfinite(state.peltier_c) and np.isfinite(state.tank_c):
-            self.heating = bool(state.peltier_c >= state.tank_c)
+        self.heating = heating(state, self.heating)
         t, dt, o = state.t, self.dt, self.o
         li = self.loop_index
         pipe, surface = state.pipe_c[li], state.surface_c[li]
@@ -240,7 +238,7 @@ class HeatFlowObserver(Observer):
                 measured = np.where(settling, np.nan, measured)
                 args = (self.feed.inlet(state)[m], self.net.ambient_c, measured, self.heating, coupling)
             # the fast filter settles within seconds: after the warm-up its steady-state gain will do
-            self.flow_std_w[m] = bank.filters.step(*args, steady=t >= self.quiet_until[0])
+            bank.filters.step(*args, steady=t >= self.quiet_until[0])
             # once its baseline has settled, the twin too runs at its steady-state gain: the one
             # its signatures were computed for
             bank.twin.step(*args, frozen=held[m], steady=t >= self.quiet_until[0] + 3 * o["baseline_tau_s"])

@@ -4,10 +4,10 @@
     D(s) = R_c C_w C_c s^2 + (C_w + C_c) s
 
 with Table 1's parameters (heat / cool, both run all along and the output switched as
-the network switches: heating while the Peltier plate is warmer than the tank), inputs the pipe reading T_w and the tank
-reading T_co, ``q_w = (T_co - T_w) / R_w`` while the pump runs and the patch's valve is
-open (0 otherwise), ``q_aw = (T_a - T_w) / R_aw`` the ambient loss compensated with a
-fixed ambient temperature, as the prototype does. Discretised with the bilinear
+the network switches: heating while the Peltier plate is warmer than the tank), inputs
+the pipe reading T_w and the tank reading T_co, ``q_w = (T_co - T_w) / R_w`` while the
+pump runs and the patch's valve is open (0 otherwise), ``q_aw = (T_a - T_w) / R_aw`` the
+ambient loss compensated with a fixed ambient temperature, as the prototype does. Discretised with the bilinear
 (Tustin) transform at the tick, which maps the stable slow poles (R_c C_w, about
 23 700 s, and R_c C_c, about 48 s) to stable ones and keeps the DC gain; the two
 transfer functions are realised as state space.
@@ -27,6 +27,7 @@ from skinframe.schema import Field
 from skinframe.types import LoopState, ObserverOutput
 
 from .events import contact_event
+from .network import heating
 
 TABLE1 = {  # heat, cool
     "c_w_j_k": (197.41, 182.79),
@@ -105,8 +106,7 @@ class PaperHeatFlowObserver(Observer):
         return t_w, q_w + q_aw
 
     def update(self, state: LoopState) -> ObserverOutput:
-        if np.isfinite(state.peltier_c) and np.isfinite(state.tank_c):
-            self.heating = bool(state.peltier_c >= state.tank_c)
+        self.heating = heating(state, self.heating)
         # both parameter sets run all along, so switching between them switches between two
         # settled estimates rather than reading one set's state through the other's matrices
         estimates = {}

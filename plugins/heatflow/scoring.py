@@ -83,15 +83,11 @@ class Score:
         return best
 
     def median_delay(self, kind: str | None = None, min_duration_s: float = 0.0) -> float:
-        sel = [d for d, dur, k, det in zip(self.all_delays(), self.durations_s, self.kinds, self.detected)
-               if det and dur >= min_duration_s and (kind is None or k == kind)]
+        """Median detection delay of the detected touches (of a kind, at least so long)."""
+        found = [(dur, k) for dur, k, det in zip(self.durations_s, self.kinds, self.detected) if det]
+        sel = [delay for delay, (dur, k) in zip(self.delays_s, found)
+               if dur >= min_duration_s and (kind is None or k == kind)]
         return float(np.median(sel)) if sel else float("nan")
-
-    def all_delays(self) -> list[float]:
-        out, it = [], iter(self.delays_s)
-        for det in self.detected:
-            out.append(next(it) if det else float("nan"))
-        return out
 
 
 def score(events: list[ContactEvent], scenario: Scenario, hours: float, patches: int,
