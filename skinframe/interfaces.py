@@ -11,6 +11,7 @@ Everything here is called from the tick thread; nothing may block past the tick.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping
 
@@ -34,10 +35,20 @@ class DeviceContext:
 
 
 class Device(ABC):
-    """A connection to hardware or a simulation. Closing is idempotent; use as a context manager."""
+    """A connection to hardware or a simulation. Closing is idempotent; use as a context manager.
+
+    A device that sees something wrong on its link (a garbled frame, an unknown message,
+    a board's fault report, a lost connection) calls :meth:`report_fault`, from any
+    thread; the scheduler publishes each report as a fault event of the device's loop.
+    """
 
     def __init__(self, context: DeviceContext) -> None:
         self.context = context
+        self.pending_faults: deque[str] = deque(maxlen=1000)
+
+    def report_fault(self, reason: str) -> None:
+        """Queue a fault event (not a trip) about this device; thread-safe."""
+        self.pending_faults.append(reason)
 
     @property
     def name(self) -> str:

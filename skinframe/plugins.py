@@ -29,6 +29,8 @@ BUILTIN_PLUGINS: tuple[str, ...] = (
     "skinframe_plugins.mpc",
     "skinframe_plugins.heatflow",
     "skinframe_plugins.jsonl",
+    "skinframe_plugins.can",
+    "skinframe_plugins.serial",
 )
 ENTRY_POINT_GROUP = "skinframe"
 DISABLE_AUTOLOAD_ENV = "SKINFRAME_DISABLE_PLUGIN_AUTOLOAD"

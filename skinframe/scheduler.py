@@ -251,6 +251,7 @@ class Scheduler:
             except Exception as exc:
                 failed[name] = (f"{plugin_context(skin.device_plugin[name], skin.layout.devices[name].kind, name)}: "
                                 f"read failed: {type(exc).__name__}: {exc}")
+        self._device_faults(tick)
         values, status, stamp = skin.sensor_layout.concat(skin.frames)
         for name in failed:  # a device that failed to read has no valid channel this tick
             off = skin.sensor_layout.offset[name]
@@ -274,6 +275,19 @@ class Scheduler:
             lr.state = self._state(lr, t, act_status, skin.guard.stale_after_s)
             tick.states[lr.spec.name] = lr.state
 
+    def _device_faults(self, tick: TickInfo) -> None:
+        """What devices reported about their links since the last tick, as fault events."""
+        skin = self.skin
+        for name, dev in skin.devices.items():
+            if not dev.pending_faults:
+                continue
+            loop = skin.layout.loop_of_actuator(name)
+            source = plugin_context(skin.device_plugin[name], skin.layout.devices[name].kind, name)
+            while dev.pending_faults:
+                reason = dev.pending_faults.popleft()
+                tick.events.append(FaultEvent(tick.t, source, reason, loop.name if loop else None,
+                                              loop.patch_names() if loop else ()))
+
     @staticmethod
     def _state(lr: "LoopRuntime", t: float, status: ActuatorStatus | None, stale_s: float) -> LoopState:
         r = lr.readings
@@ -285,8 +299,9 @@ class Scheduler:
         controlled = np.where(surface.has, surface.value, pipe.value)
         n = len(lr.spec.patches)
         prev = lr.state
+        tank_c = float(r.tank.value[0]) if len(r.tank.value) else (status.tank_c if status else math.nan)
         return LoopState(
-            t=t, tank_c=float(r.tank.value[0]) if len(r.tank.value) else math.nan,
+            t=t, tank_c=tank_c,
             peltier_c=status.peltier_c if status else math.nan,
             pump_duty_pct=status.pump_duty_pct if status else math.nan,
             flow_ml_min=status.flow_ml_min if status else math.nan,

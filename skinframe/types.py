@@ -51,7 +51,8 @@ class ActuatorStatus:
     """What a loop's actuator reports about itself (LoopStatus on the reference board).
 
     ``fault_flags`` uses the bits of PROTOCOL.md (bit 0 heartbeat lost, ...); ``stamp``
-    is when the report was made, in the run's clock.
+    is when the report was made, in the run's clock. ``tank_c`` is the board's own tank
+    reading (NaN if it has none); a loop without a tank sensor uses it.
     """
 
     peltier_c: float
@@ -59,6 +60,7 @@ class ActuatorStatus:
     flow_ml_min: float
     fault_flags: int
     stamp: float
+    tank_c: float = float("nan")
 
 
 FAULT_FLAG_NAMES = {

@@ -46,3 +46,15 @@ def write_layout(tmp_path: Path):
         path.write_text(dedent(text), encoding="utf-8")
         return path
     return write
+
+
+def wait_until(condition, timeout_s: float = 10.0) -> bool:
+    """Poll ``condition`` until it holds or ``timeout_s`` passes (events arrive on the
+    bus's delivery thread, later on a loaded machine); return whether it held."""
+    import time
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.01)
+    return True

@@ -19,7 +19,7 @@ from skinframe_plugins.mpc.model import (block_lengths, block_matrix, discretise
 from skinframe_plugins.mpc.multi import MultiPatchMPC
 from skinframe_plugins.mpc.qp import LoopQP, QpsolversBackend
 
-from conftest import ONE_PATCH
+from conftest import ONE_PATCH, wait_until
 
 THREE_BRANCHES = """\
 skin: three
@@ -130,8 +130,7 @@ def test_infeasible_problem_in_a_run_gives_a_fault_event_not_an_exception():
     events: list = []
     skin.subscribe(events.append)
     skin.run(5.0)
-    import time
-    time.sleep(0.1)
+    wait_until(lambda: any(isinstance(e, FaultEvent) for e in events))
     faults = [e for e in events if isinstance(e, FaultEvent)]
     assert faults and "QP solve failed" in faults[0].reason and "safe command" in faults[0].reason
     assert faults[0].source == "plugin 'skinframe_plugins.mpc' (kind 'mpc')" and not faults[0].latched

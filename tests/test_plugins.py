@@ -19,7 +19,7 @@ from skinframe.plugins import BUILTIN_PLUGINS, load_plugins
 from skinframe.session import Skin
 from skinframe.types import BoardCommand
 
-from conftest import ONE_PATCH, dedent
+from conftest import ONE_PATCH, dedent, wait_until
 from kinds import plugins_with
 
 EXTERNAL_PLUGIN = '''
@@ -174,8 +174,7 @@ def test_plugin_raising_in_a_tick_is_attributed_and_its_loop_goes_safe():
                                               "failed: ZeroDivisionError: gain / 0")
     assert applied[15].pump_duty_pct == 100.0  # running before the failure (plans at 0 s and 1 s) ...
     assert all(a == BoardCommand.safe() for a in applied[21:])  # ... safe from the failing plan at 2 s on
-    import time
-    time.sleep(0.1)
+    wait_until(lambda: any(isinstance(e, FaultEvent) for e in events))
     fault = [e for e in events if isinstance(e, FaultEvent)]
     assert fault and fault[0].source == "plugin 'lab.exploding'" and fault[0].latched
 
@@ -290,8 +289,7 @@ def test_failing_sink_gets_one_fault_event_and_the_tick_goes_on():
     from skinframe.scheduler import Scheduler
     summary_sched = Scheduler(skin, skin.clock)
     summary_sched.run(3.0)
-    import time
-    time.sleep(0.2)
+    wait_until(lambda: any(isinstance(e, FaultEvent) and "sink 'store' failed" in e.reason for e in events))
     skin.close()
     sink_faults = [e for e in events if isinstance(e, FaultEvent) and "sink 'store' failed" in e.reason]
     assert len(sink_faults) == 1 and "OSError: disk full" in sink_faults[0].reason

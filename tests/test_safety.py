@@ -13,7 +13,7 @@ from skinframe.scheduler import Scheduler, TickInfo
 from skinframe.session import Skin
 from skinframe.types import BoardCommand
 
-from conftest import ONE_PATCH, dedent
+from conftest import ONE_PATCH, dedent, wait_until
 from kinds import plugins_with
 
 def two_loops() -> str:
@@ -40,11 +40,7 @@ def run_skin(text: str, seconds: float, plugins=None, watch=None):
 
 
 def wait_for(events: list, n: int = 1) -> list:
-    import time
-    for _ in range(200):
-        if len(events) >= n:
-            break
-        time.sleep(0.01)
+    wait_until(lambda: len(events) >= n)
     return events
 
 

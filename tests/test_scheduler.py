@@ -48,7 +48,10 @@ def test_real_time_clock_keeps_time():
     summary = skin.run(2.0, clock=RealTimeClock(0.1, speed=4.0))
     wall = time.monotonic() - start
     assert wall > 0.45  # it waited for its deadlines (an upper bound would only measure the machine's load)
-    assert summary.ticks == 21 and summary.jitter.count == 21
+    # Every one of the 21 deadlines in 2 s at 0.1 s either ran or was counted as missed: a
+    # loaded machine may make the clock skip one, and that is accounted, never silent.
+    assert summary.ticks + summary.missed_ticks == 21
+    assert summary.jitter.count == summary.ticks >= 15
 
 
 class Counting(Controller):

@@ -113,11 +113,23 @@ class SimDevice(Device, SensorSource, LoopActuator, ScenarioTarget):
         self.host_running = running
         self._apply()
 
+    def latch_safe(self, flag: int) -> None:
+        """Enter the safe state with fault ``flag`` raised, as the board does on a fault it
+        detects; it stays there until heartbeats arrive and a command clears the fault."""
+        self.latched_safe = True
+        self.fault_flags |= flag
+        self._apply()
+
+    def heartbeat_alive(self, now: float) -> bool:
+        """Whether a heartbeat arrived within the board's 500 ms timeout."""
+        return self._heartbeat_alive(now)
+
     def status(self) -> ActuatorStatus:
         a = self.applied
         flowing = a.pump_duty_pct > 0 and a.valve_mask != 0
         flow = a.pump_duty_pct / 100.0 * self.loop.pump.flow_ml_min if flowing else 0.0
-        return ActuatorStatus(self.net.plate_c, a.pump_duty_pct, flow, self.fault_flags, self.net.t)
+        return ActuatorStatus(self.net.plate_c, a.pump_duty_pct, flow, self.fault_flags, self.net.t,
+                              float(self.net.T[self.net.tank]))
 
     def close(self) -> None:
         if self._closed:

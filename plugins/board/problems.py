@@ -1,0 +1,45 @@
+"""Link problems counted by kind and reported without flooding the event bus."""
+
+from __future__ import annotations
+
+import logging
+import threading
+from collections import Counter
+from typing import Callable
+
+REPORT_EVERY_S = 10.0
+
+
+class LinkProblems:
+    """Counts problems of a link (garbled lines, unknown frames, ...) by kind.
+
+    The first problem of a kind is reported at once; later ones of that kind at most every
+    ``every_s`` seconds, with how many were seen in between, so a noisy bus gives a
+    handful of fault events rather than one per frame. ``counts`` holds the totals.
+    """
+
+    def __init__(self, report: Callable[[str], None], now: Callable[[], float], log: logging.Logger,
+                 every_s: float = REPORT_EVERY_S) -> None:
+        self.report = report
+        self.now = now
+        self.log = log
+        self.every_s = every_s
+        self.counts: Counter[str] = Counter()
+        self._last_report: dict[str, float] = {}
+        self._unreported: Counter[str] = Counter()
+        self._lock = threading.Lock()
+
+    def add(self, kind: str, detail: str) -> None:
+        """Count one problem of ``kind``; ``detail`` says what and where (e.g. the frame)."""
+        t = self.now()
+        with self._lock:
+            self.counts[kind] += 1
+            last = self._last_report.get(kind)
+            if last is not None and t - last < self.every_s:
+                self._unreported[kind] += 1
+                return
+            skipped = self._unreported.pop(kind, 0)
+            self._last_report[kind] = t
+        more = f" ({skipped} more {kind} since the last report)" if skipped else ""
+        self.log.warning("%s%s", detail, more)
+        self.report(detail + more)

@@ -1,0 +1,240 @@
+"""The ``can`` device: a board on a CAN bus, described by a DBC file and a role mapping.
+
+A background thread receives every frame and keeps the latest of each channel and of the
+board's status, so the tick's ``read`` never waits for the bus. Commands go out when they
+change and at least every ``command_period_s``; heartbeats every ``heartbeat_period_s``,
+both from the tick, so a host that stops ticking stops the heartbeat and the board's own
+watchdog takes it to its safe state. Anything odd on the bus (unknown or malformed
+frames, values out of range, another host commanding this board, bus errors, a receive
+thread that died) is counted and reported as a fault event; none of it raises into the tick.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+from pathlib import Path
+from typing import Any
+
+import can
+
+from skinframe.interfaces import Device, DeviceContext, LoopActuator, SensorSource
+from skinframe.layout import Layout
+from skinframe.types import ActuatorStatus, BoardCommand, ChannelFrame
+
+from skinframe_plugins.board.mirror import BoardMirror
+from skinframe_plugins.board.pacing import Pacer
+from skinframe_plugins.board.problems import LinkProblems
+
+from .codec import CanCodec, FrameError, describe_frame
+from .mapping import HOST_SENDS, REFERENCE_DBC, load_dbc
+
+log = logging.getLogger("skinframe.can")
+
+CHANNELS = 256  # the widest channel index a one-byte signal can carry; the DBC narrows it
+VALVES = 64
+HOST_RUNNING, HOST_SAFE = 1, 2
+RECV_POLL_S = 0.05
+SEND_TIMEOUT_S = 0.02
+FAULT_CODES = {0x0001: "heartbeat lost", 0x0002: "Peltier over-temperature", 0x0004: "pump stalled or flow too low",
+               0x0008: "temperature channel fault", 0x0010: "command out of range"}
+
+
+def dbc_path(layout: Layout, option: str | None) -> Path:
+    """The DBC file a device option names (relative to the layout's folder), or the reference board's."""
+    if option is None:
+        return REFERENCE_DBC
+    path = Path(option).expanduser()
+    if not path.is_absolute() and layout.source and Path(layout.source).is_file():
+        path = Path(layout.source).resolve().parent / path
+    return path
+
+
+def describe_fault(code: int, index: int | None) -> str:
+    """Words for a BoardFault code, e.g. ``'temperature channel fault (0x0008) at channel 12'``."""
+    words = FAULT_CODES.get(code, "unknown fault")
+    where = ""
+    if index is not None and index != 0xFF:
+        where = f" at {'channel' if code == 0x0008 else 'index'} {index}"
+    return f"{words} (0x{code:04X}){where}"
+
+
+class CanDevice(Device, SensorSource, LoopActuator):
+    """A loop's board on a CAN bus (python-can), its messages described by a DBC."""
+
+    def __init__(self, context: DeviceContext) -> None:
+        super().__init__(context)
+        o = context.options
+        self.where = f"{o['interface']} {o['channel']} node {o['node']}"
+        self.codec = CanCodec(load_dbc(dbc_path(context.layout, o["dbc"])), o["mapping"], o["node"])
+        tick_s = context.layout.tick_s
+        self.command_pacer = Pacer(o["command_period_s"], tick_s)
+        self.heartbeat_pacer = Pacer(o["heartbeat_period_s"], tick_s)
+        self.mirror = BoardMirror(CHANNELS, lambda: self.context.now())
+        self.problems = LinkProblems(self.report_fault, lambda: self.context.now(), log)
+        self.bus: can.BusABC | None = None
+        self.sequence = 0
+        self.heartbeat_counter = 0
+        self.frames_received = 0
+        self.frames_sent = 0
+        self._stop = threading.Event()
+        self._reader: threading.Thread | None = None
+        self._reader_restarts = 0
+        self._closed = False
+
+    # --- connection -------------------------------------------------------------------
+
+    def open(self) -> None:
+        o = self.context.options
+        try:
+            self.bus = can.Bus(interface=o["interface"], channel=o["channel"], bitrate=o["bitrate"],
+                               **dict(o["bus_options"] or {}))
+        except Exception as exc:
+            raise ConnectionError(f"cannot open CAN bus {o['interface']} {o['channel']}: "
+                                  f"{type(exc).__name__}: {exc}") from exc
+        self._start_reader()
+        wait_s = o["connect_timeout_s"]
+        if wait_s > 0 and not self.mirror.wait_first_status(wait_s):
+            self.close()
+            status = self.codec.roles["status"]
+            raise ConnectionError(f"no {status.message.name} (0x{status.frame_id:03X}) from the board on {self.where} "
+                                  f"within {wait_s:g} s: is it powered, on this bus, and is its node id "
+                                  f"{o['node']}?")
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        if self.bus is not None:
+            try:  # the session sent the safe state already; say it once more on the way out
+                self._send(self.codec.encode("command", self._command_values(BoardCommand.safe())))
+                self._send(self.codec.encode("heartbeat", {"counter": self.heartbeat_counter, "state": HOST_SAFE}))
+            except Exception as exc:
+                log.warning("%s: final safe command not sent: %s", self.where, exc)
+        self._stop.set()
+        if self._reader is not None:
+            self._reader.join(timeout=1.0)
+        if self.bus is not None:
+            try:
+                self.bus.shutdown()
+            except Exception as exc:
+                log.warning("%s: bus shutdown failed: %s", self.where, exc)
+            self.bus = None
+
+    # --- receiving ----------------------------------------------------------------------
+
+    def _start_reader(self) -> None:
+        self._reader = threading.Thread(target=self._receive, name=f"can-rx {self.name}", daemon=True)
+        self._reader.start()
+
+    def _receive(self) -> None:
+        bus = self.bus
+        assert bus is not None
+        while not self._stop.is_set():
+            try:
+                msg = bus.recv(timeout=RECV_POLL_S)
+            except can.CanError as exc:
+                self.problems.add("bus errors", f"CAN bus {self.where}: receive failed: {exc}")
+                self._stop.wait(RECV_POLL_S)
+                continue
+            if msg is None:
+                continue
+            try:
+                self.take(msg)
+            except Exception as exc:  # a bug in handling one frame must not end reception
+                self.problems.add("handler errors", f"frame {describe_frame(msg)} on {self.where} could not be "
+                                                    f"handled: {type(exc).__name__}: {exc}")
+
+    def take(self, msg: can.Message) -> None:
+        """Handle one received frame (the receive thread calls this)."""
+        self.frames_received += 1
+        if msg.is_error_frame:
+            self.problems.add("bus errors", f"error frame on {self.where}: {describe_frame(msg)}")
+            return
+        role = self.codec.role_of(msg)
+        if role is None:
+            if not self.codec.is_known(msg):
+                self.problems.add("unknown frames", f"unknown frame {describe_frame(msg)} on {self.where} "
+                                                    "(not in the DBC)")
+            return  # other boards' traffic, or messages the mapping does not use
+        if role in HOST_SENDS:
+            name = self.codec.roles[role].message.name
+            self.problems.add("foreign host", f"another host sends {name} on {self.where}: "
+                                              f"{describe_frame(msg)} (two hosts must not drive one board)")
+            return
+        try:
+            role, v = self.codec.decode(msg)
+        except FrameError as exc:
+            self.problems.add(f"{exc.kind} frames", f"{exc} on {self.where} (dropped)")
+            return
+        if role == "status":
+            self.mirror.board_status(v["peltier_temp"], v.get("tank_temp", math.nan), v["pump_duty"],
+                                     v.get("flow", math.nan), int(v["fault_flags"]))
+        elif role == "thermo":
+            channel = int(v["channel"])
+            if channel >= self.mirror.channels:
+                self.problems.add("out of range frames", f"ThermoData for channel {channel} on {self.where} "
+                                                         f"(at most {self.mirror.channels - 1}; dropped)")
+                return
+            self.mirror.channel(channel, int(v.get("status", 0)), v["temperature"])
+        elif role == "fault":
+            index = int(v["index"]) if "index" in v else None
+            self.report_fault(f"board on {self.where} reports {describe_fault(int(v['code']), index)}")
+
+    def _watch_reader(self) -> None:
+        """A receive thread that ended on its own is reported and restarted (its data goes stale meanwhile)."""
+        if self._closed or self._reader is None or self._reader.is_alive() or self._stop.is_set():
+            return
+        self._reader_restarts += 1
+        self.report_fault(f"CAN receive thread of {self.where} died; restarted (restart {self._reader_restarts})")
+        log.error("%s: receive thread died; restarting", self.where)
+        self._start_reader()
+
+    # --- the tick's side ------------------------------------------------------------------
+
+    def read(self, now: float) -> ChannelFrame:
+        self._watch_reader()
+        return self.mirror.frame()
+
+    def status(self) -> ActuatorStatus:
+        return self.mirror.status()
+
+    @staticmethod
+    def _command_values(command: BoardCommand) -> dict[str, Any]:
+        setpoint = command.peltier_setpoint_c if command.peltier_enable else 0.0
+        return {"setpoint": round(setpoint, 2), "enable": int(command.peltier_enable),
+                "pump_duty": int(round(command.pump_duty_pct)), "valve_mask": int(command.valve_mask),
+                "clear_fault": int(command.clear_fault)}
+
+    def write(self, command: BoardCommand, now: float) -> None:
+        if self._closed:
+            return
+        values = self._command_values(command)
+        key = tuple(values.values())
+        if not self.command_pacer.due(key, now):
+            return
+        values["sequence"] = self.sequence
+        msg = self.codec.encode("command", values)  # FrameError (out of range): nothing is sent
+        self._send(msg)
+        self.sequence = (self.sequence + 1) & 0xFF
+        self.command_pacer.sent(key, now)
+
+    def heartbeat(self, now: float, running: bool) -> None:
+        if self._closed:
+            return
+        state = HOST_RUNNING if running else HOST_SAFE
+        if not self.heartbeat_pacer.due(state, now):
+            return
+        self._send(self.codec.encode("heartbeat", {"counter": self.heartbeat_counter, "state": state}))
+        self.heartbeat_counter = (self.heartbeat_counter + 1) & 0xFF
+        self.heartbeat_pacer.sent(state, now)
+
+    def _send(self, msg: can.Message) -> None:
+        if self.bus is None:
+            raise ConnectionError(f"CAN bus {self.where} is not open")
+        try:
+            self.bus.send(msg, timeout=SEND_TIMEOUT_S)
+        except can.CanError as exc:
+            raise ConnectionError(f"CAN bus {self.where}: send of {describe_frame(msg)} failed: {exc}") from exc
+        self.frames_sent += 1

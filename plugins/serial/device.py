@@ -1,0 +1,263 @@
+"""The ``serial`` device: the reference board over a serial line (USB CDC or UART), pyserial.
+
+A background thread reads every line, verifies its checksum and keeps the latest status
+and channel readings, so the tick's ``read`` never waits for the port. Replies (``OK``,
+``ERR``) are matched to the requests that asked for them in order; a request without a
+reply in time is reported. When the port disappears the thread reconnects with backoff;
+meanwhile readings go stale (the loop goes safe) and writes raise, so the loop trips with
+the reason. Garbled, truncated and bad-checksum lines are counted and reported, never raised.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import threading
+from typing import Any
+
+import serial
+
+from skinframe.interfaces import Device, DeviceContext, LoopActuator, SensorSource
+from skinframe.types import ActuatorStatus, BoardCommand, ChannelFrame
+
+from skinframe_plugins.board.mirror import BoardMirror
+from skinframe_plugins.board.pacing import Pacer
+from skinframe_plugins.board.problems import LinkProblems
+from skinframe_plugins.can.device import describe_fault
+
+from . import lines as wire
+
+log = logging.getLogger("skinframe.serial")
+
+CHANNELS = 64
+VALVES = 16
+READ_TIMEOUT_S = 0.05
+WRITE_TIMEOUT_S = 0.05
+
+
+class SerialDevice(Device, SensorSource, LoopActuator):
+    """A loop's board on a serial port, speaking the line protocol of PROTOCOL.md."""
+
+    def __init__(self, context: DeviceContext) -> None:
+        super().__init__(context)
+        o = context.options
+        self.port_name: str = o["port"]
+        tick_s = context.layout.tick_s
+        self.command_pacer = Pacer(o["command_period_s"], tick_s)
+        self.heartbeat_pacer = Pacer(o["heartbeat_period_s"], tick_s)
+        self.mirror = BoardMirror(CHANNELS, lambda: self.context.now())
+        self.problems = LinkProblems(self.report_fault, lambda: self.context.now(), log)
+        self.identity: wire.Identity | None = None
+        self.heartbeat_counter = 0
+        self.lines_received = 0
+        self.reconnects = 0
+        self._port: serial.SerialBase | None = None
+        self._write_lock = threading.Lock()
+        self._pending: collections.deque[tuple[str, float]] = collections.deque()
+        self._pending_lock = threading.Lock()
+        self._connected = threading.Event()
+        self._stop = threading.Event()
+        self._reader: threading.Thread | None = None
+        self._closed = False
+
+    # --- connection -------------------------------------------------------------------
+
+    def _open_port(self) -> serial.SerialBase:
+        o = self.context.options
+        port = serial.serial_for_url(self.port_name, baudrate=o["baudrate"], timeout=READ_TIMEOUT_S,
+                                     write_timeout=WRITE_TIMEOUT_S, do_not_open=True)
+        if o["exclusive"] and hasattr(port, "exclusive"):
+            port.exclusive = True  # no second program may open the board's port (POSIX ports)
+        port.open()
+        return port
+
+    def open(self) -> None:
+        try:
+            self._port = self._open_port()
+        except (serial.SerialException, OSError, ValueError) as exc:
+            raise ConnectionError(f"cannot open serial port {self.port_name}: {exc}") from exc
+        self._connected.set()
+        self._reader = threading.Thread(target=self._run, name=f"serial-rx {self.name}", daemon=True)
+        self._reader.start()
+        self._request("ID?")
+        wait_s = self.context.options["connect_timeout_s"]
+        if wait_s > 0 and not self.mirror.wait_first_status(wait_s):
+            self.close()
+            raise ConnectionError(f"no status line (ST) from the board on {self.port_name} within {wait_s:g} s: "
+                                  "is it powered, and is this its port and baud rate?")
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        if self._connected.is_set():
+            try:  # the session sent the safe state already; say it once more on the way out
+                self._write(wire.set_line(wire.SetCommand(0.0, False, 0.0, 0)))
+            except Exception as exc:
+                log.warning("%s: final safe command not sent: %s", self.port_name, exc)
+        self._stop.set()
+        if self._reader is not None:
+            self._reader.join(timeout=1.0)
+        self._drop_port()
+
+    def _drop_port(self) -> None:
+        self._connected.clear()
+        port, self._port = self._port, None
+        if port is not None:
+            try:
+                port.close()
+            except Exception as exc:
+                log.debug("%s: close failed: %s", self.port_name, exc)
+
+    def _lost(self, why: str) -> None:
+        if not self._connected.is_set():
+            return
+        self._drop_port()
+        with self._pending_lock:
+            self._pending.clear()
+        self.report_fault(f"serial port {self.port_name} lost ({why}); reconnecting")
+        log.error("%s lost (%s); reconnecting", self.port_name, why)
+
+    def _reconnect(self) -> None:
+        """Try to reopen the port with exponential backoff until it works or the device closes."""
+        delay = self.context.options["reconnect_min_s"]
+        while not self._stop.wait(delay):
+            try:
+                port = self._open_port()
+            except (serial.SerialException, OSError, ValueError) as exc:
+                log.debug("%s: reconnect failed: %s", self.port_name, exc)
+                delay = min(2 * delay, self.context.options["reconnect_max_s"])
+                continue
+            self._port = port
+            self.reconnects += 1
+            self.command_pacer.forget()
+            self.heartbeat_pacer.forget()
+            self._connected.set()
+            self.report_fault(f"serial port {self.port_name} reconnected (reconnect {self.reconnects})")
+            log.warning("%s reconnected", self.port_name)
+            return
+
+    # --- receiving ----------------------------------------------------------------------
+
+    def _run(self) -> None:
+        splitter = wire.LineSplitter()
+        while not self._stop.is_set():
+            port = self._port
+            if port is None or not self._connected.is_set():
+                rest = splitter.reset()
+                if rest:
+                    self.problems.add("truncated lines", f"truncated line {rest[:80]!r} from {self.port_name} "
+                                                         "(dropped)")
+                self._reconnect()
+                continue
+            try:
+                data = port.read(max(1, port.in_waiting))
+            except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
+                # pyserial raises TypeError/AttributeError from a port closed under it
+                self._lost(f"{type(exc).__name__}: {exc}")
+                continue
+            for raw in splitter.feed(data):
+                try:
+                    self.take(raw)
+                except Exception as exc:  # a bug in handling one line must not end reception
+                    self.problems.add("handler errors", f"line {raw[:80]!r} from {self.port_name} could not be "
+                                                        f"handled: {type(exc).__name__}: {exc}")
+
+    def take(self, raw: bytes) -> None:
+        """Handle one received line (the receive thread calls this)."""
+        self.lines_received += 1
+        if not raw.endswith(b"\n"):
+            self.problems.add("garbled lines", f"overlong line {raw[:80]!r}... from {self.port_name} (dropped)")
+            return
+        try:
+            item = wire.parse_board_line(wire.unframe(raw))
+        except wire.LineError as exc:
+            self.problems.add(f"{exc.kind} lines", f"{exc} from {self.port_name} (dropped)")
+            return
+        if isinstance(item, wire.Status):
+            self.mirror.board_status(item.peltier_c, item.tank_c, item.pump_duty_pct, item.flow_ml_min,
+                                     item.fault_flags)
+        elif isinstance(item, wire.Channel):
+            self.mirror.channel(item.channel, item.status, item.value_c)
+        elif isinstance(item, wire.Fault):
+            self.report_fault(f"board on {self.port_name} reports {describe_fault(item.code, item.index)}")
+        else:
+            self._reply(item)
+
+    def _reply(self, item: wire.Reply | wire.Identity) -> None:
+        with self._pending_lock:
+            request = self._pending.popleft()[0] if self._pending else None
+        if request is None:
+            if isinstance(item, wire.Reply) and item.code == wire.ERR_CHECKSUM:
+                self.problems.add("lines corrupted on the way", f"board on {self.port_name} received a corrupted "
+                                                                f"line (ERR 1 {item.text})")
+            else:
+                self.problems.add("unexpected replies", f"reply {item} from {self.port_name} to no request")
+            return
+        if isinstance(item, wire.Identity):
+            self.identity = item
+            log.info("%s: board %s firmware %s, %d channels", self.port_name, item.model, item.firmware,
+                     item.channels)
+        elif item.code:
+            self.report_fault(f"board on {self.port_name} refused {request}: ERR {item.code} {item.text}")
+
+    def _expire_requests(self, now: float) -> None:
+        timeout = self.context.options["reply_timeout_s"]
+        with self._pending_lock:
+            while self._pending and now - self._pending[0][1] > timeout:
+                request, _ = self._pending.popleft()
+                self.problems.add("missing replies", f"no reply from the board on {self.port_name} to {request} "
+                                                     f"within {timeout:g} s")
+
+    # --- the tick's side ------------------------------------------------------------------
+
+    def read(self, now: float) -> ChannelFrame:
+        self._expire_requests(self.context.now())
+        return self.mirror.frame()
+
+    def status(self) -> ActuatorStatus:
+        return self.mirror.status()
+
+    def write(self, command: BoardCommand, now: float) -> None:
+        if self._closed:
+            return
+        setpoint = command.peltier_setpoint_c if command.peltier_enable else 0.0
+        cmd = wire.SetCommand(round(setpoint, 2), command.peltier_enable, float(round(command.pump_duty_pct)),
+                              int(command.valve_mask))
+        key: Any = (cmd, command.clear_fault)
+        if not self.command_pacer.due(key, now):
+            return
+        if command.clear_fault:
+            self._request("CLR")
+        self._request(wire.set_line(cmd))
+        self.command_pacer.sent(key, now)
+
+    def heartbeat(self, now: float, running: bool) -> None:
+        if self._closed or not self.heartbeat_pacer.due(running, now):
+            return
+        self._write(wire.heartbeat_line(wire.Heartbeat(self.heartbeat_counter)))
+        self.heartbeat_counter = (self.heartbeat_counter + 1) & 0xFF
+        self.heartbeat_pacer.sent(running, now)
+
+    def _request(self, body: str) -> None:
+        """Send a line that the board answers; its reply is matched in order."""
+        with self._pending_lock:
+            self._pending.append((body, self.context.now()))
+        try:
+            self._write(body)
+        except ConnectionError:
+            with self._pending_lock:
+                if self._pending and self._pending[-1][0] == body:
+                    self._pending.pop()
+            raise
+
+    def _write(self, body: str) -> None:
+        port = self._port
+        if port is None or not self._connected.is_set():
+            raise ConnectionError(f"serial port {self.port_name} is not connected (reconnecting)")
+        try:
+            with self._write_lock:
+                port.write(wire.frame(body))
+        except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
+            self._lost(f"write failed: {type(exc).__name__}: {exc}")
+            raise ConnectionError(f"serial port {self.port_name}: write failed: {exc}") from exc
