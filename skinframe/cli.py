@@ -52,6 +52,14 @@ def parse_speed(text: str) -> float:
     return speed
 
 
+def _factor(text: str) -> float:
+    speed = parse_speed(text)
+    if math.isinf(speed):
+        raise argparse.ArgumentTypeError("an emulated board runs against the wall clock (expected a factor like 1 "
+                                         "or 10, not max)")
+    return speed
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="skinframe", description="Run and check soft thermal robot skins.")
     parser.add_argument("--version", action="version", version=f"skinframe {__version__}")
@@ -68,6 +76,25 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--scenario", metavar="FILE", help="touches, faults and target changes to play")
     run.add_argument("--seed", type=int, default=None, help="seed of every simulated device")
     run.add_argument("--quiet", action="store_true", help="no status line and no event lines")
+    run.add_argument("--emulate", action="store_true",
+                     help="drive emulated reference boards (in this process) instead of the layout's can and "
+                          "serial boards")
+
+    emulate = sub.add_parser("emulate", help="emulate the reference board of a layout's can or serial device")
+    emulate.add_argument("layout")
+    emulate.add_argument("--device", help="which board (default: the layout's only can/serial board)")
+    where = emulate.add_mutually_exclusive_group(required=True)
+    where.add_argument("--can", metavar="INTERFACE:CHANNEL", help="a python-can bus, e.g. socketcan:vcan0")
+    where.add_argument("--serial", metavar="LINK", help="a new pseudo-terminal, named by the symbolic link LINK")
+    emulate.add_argument("--node", type=int, default=None, help="CAN node id (default: the layout's)")
+    emulate.add_argument("--speed", type=_factor, default=1.0, help="times real time (default 1)")
+    emulate.add_argument("--seed", type=int, default=0, help="seed of the simulated sensors' noise")
+    emulate.add_argument("--preset", default=None, help="simulator parameter set (default: default)")
+    emulate.add_argument("--duration", type=parse_duration, default=None, help="board time to run (default: "
+                                                                               "until stopped)")
+
+    dbc = sub.add_parser("dbc", help="print the reference board's DBC for a node id")
+    dbc.add_argument("--node", type=int, default=1, choices=range(1, 16), metavar="N", help="node id 1..15")
 
     check = sub.add_parser("check", help="validate a layout and print its summary")
     check.add_argument("layout")
@@ -95,6 +122,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _check(args)
         if args.command == "plugins":
             return _plugins(args)
+        if args.command == "emulate":
+            from skinframe_plugins.emulator.command import run as run_emulator
+            return run_emulator(args)
+        if args.command == "dbc":
+            from skinframe_plugins.can.mapping import reference_dbc_text
+            sys.stdout.write(reference_dbc_text(args.node))
+            return EXIT_OK
         if args.command == "bench":
             if args.what == "mpc":
                 from skinframe_plugins.mpc.bench import run as run_mpc_bench
@@ -153,9 +187,11 @@ def with_seed(layout: Layout, seed: int, plugins: Plugins) -> Layout:
     return dataclasses.replace(layout, devices=devices)
 
 
-def _clock_for(layout: Layout, speed: float, plugins: Plugins) -> Clock:
+def _clock_for(layout: Layout, speed: float, plugins: Plugins, emulated: set[str] = frozenset()) -> Clock:
+    """The run's clock; hardware runs in real time only (an emulated board follows any factor)."""
     if speed != 1.0:
-        hardware = [n for n, d in layout.devices.items() if not plugins.registry.get("device", d.kind).simulated]
+        hardware = [n for n, d in layout.devices.items()
+                    if not plugins.registry.get("device", d.kind).simulated and n not in emulated]
         if hardware:
             raise ConfigError([_cli_issue(f"--speed {speed:g}: device '{hardware[0]}' is hardware and runs in real "
                                           "time only (use --speed 1)")])
@@ -169,7 +205,6 @@ def _cli_issue(message: str) -> Any:
 
 def _run(args: argparse.Namespace) -> int:
     from .session import Skin
-    from .telemetry import TelemetryRecorder
     layout = load_layout(args.layout)
     plugins = load_plugins(layout.plugins)
     if args.seed is not None:
@@ -177,8 +212,36 @@ def _run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario, layout) if args.scenario else None
     if args.duration is None and math.isinf(args.speed):
         raise ConfigError([_cli_issue("--speed max needs --duration (a simulated run would never end)")])
-    clock = _clock_for(layout, args.speed, plugins)
-    skin = Skin(layout, plugins, scenario=scenario)
+    emulated: dict[str, Any] = {}
+    if args.emulate:
+        layout, emulated = _emulated(layout, args, scenario)
+    try:
+        clock = _clock_for(layout, args.speed, plugins, emulated=set(emulated))
+        skin = Skin(layout, plugins, scenario=scenario)
+        return _run_skin(skin, args, clock)
+    finally:
+        for link in emulated.values():
+            link.stop()
+
+
+def _emulated(layout: Layout, args: argparse.Namespace, scenario: Any) -> tuple[Layout, dict[str, Any]]:
+    """Emulated boards for the layout's can and serial boards, playing its scenario."""
+    from skinframe_plugins.emulator import emulate_layout
+    from .scenario import merge
+    if math.isinf(args.speed):
+        raise ConfigError([_cli_issue("--emulate: emulated boards run against the wall clock (use --speed 1 or a "
+                                      "factor like 10, not max)")])
+    played = merge(layout.scenario, scenario) if scenario else layout.scenario
+    layout, links = emulate_layout(layout, speed=args.speed, options={"seed": args.seed or 0}, scenario=played)
+    if not links:
+        raise ConfigError([_cli_issue(f"--emulate: {layout.source} has no can or serial board driving a loop")])
+    for name, link in links.items():
+        print(f"emulated board '{name}' on {link.description}", file=sys.stderr)
+    return layout, links
+
+
+def _run_skin(skin: Any, args: argparse.Namespace, clock: Clock) -> int:
+    from .telemetry import TelemetryRecorder
     status = StatusLine(skin, enabled=not args.quiet and sys.stderr.isatty())
     if not args.quiet:
         skin.subscribe(status.event, name="cli")

@@ -100,6 +100,20 @@ def load_dbc(path: str | Path) -> Database:
         raise ValueError(f"DBC file {p} cannot be read: {type(exc).__name__}: {exc}") from None
 
 
+def reference_dbc_text(node: int) -> str:
+    """The reference board's DBC with the identifiers of board ``node`` (for cantools and
+    other tools that decode one board's traffic)."""
+    db = cantools.database.load_file(str(REFERENCE_DBC), database_format="dbc")
+    assert isinstance(db, Database)
+    base = int(REFERENCE_MAPPING["node_base"])
+    per_node = {REFERENCE_MAPPING[role]["message"] for role in ROLE_PARTS if REFERENCE_MAPPING[role]["per_node"]}
+    for message in db.messages:
+        if message.name in per_node:
+            message.frame_id = message.frame_id - base + node
+    db.version = f"skinframe reference board SKB-1, node {node}"
+    return db.as_dbc_string()
+
+
 def _hint(word: str, names: list[str]) -> str:
     close = difflib.get_close_matches(word, names, n=1, cutoff=0.6)
     return f" (did you mean '{close[0]}'?)" if close else ""

@@ -14,7 +14,7 @@ from typing import Any, Mapping
 
 import can
 
-from skinframe.layout import Layout
+from skinframe.layout import Layout, Scenario
 
 from .board import EmulatedBoard
 from .can_link import CanBoardLink
@@ -27,9 +27,9 @@ _names = itertools.count(1)
 
 def emulate_can(layout: Layout, device: str, *, interface: str = "virtual", channel: str, node: int = 1,
                 speed: float = 1.0, options: Mapping[str, Any] | None = None,
-                bus_options: Mapping[str, Any] | None = None) -> CanBoardLink:
+                bus_options: Mapping[str, Any] | None = None, scenario: Scenario | None = None) -> CanBoardLink:
     """A started emulated board for ``device`` of ``layout`` on a python-can bus."""
-    board = EmulatedBoard(layout, device, options, speed)
+    board = EmulatedBoard(layout, device, options, speed, scenario)
     bus = can.Bus(interface=interface, channel=channel, **dict(bus_options or {}))
     link = CanBoardLink(board, bus, node)
     link.start()
@@ -37,20 +37,22 @@ def emulate_can(layout: Layout, device: str, *, interface: str = "virtual", chan
 
 
 def emulate_serial(layout: Layout, device: str, *, link: str | Path | None = None, speed: float = 1.0,
-                   options: Mapping[str, Any] | None = None) -> SerialBoardLink:
+                   options: Mapping[str, Any] | None = None, scenario: Scenario | None = None) -> SerialBoardLink:
     """A started emulated board for ``device`` of ``layout`` on a new pseudo-terminal
     (``link``: a symbolic link to name it by)."""
-    board = EmulatedBoard(layout, device, options, speed)
+    board = EmulatedBoard(layout, device, options, speed, scenario)
     serial_link = SerialBoardLink(board, link)
     serial_link.start()
     return serial_link
 
 
-def emulate_layout(layout: Layout, *, speed: float = 1.0, options: Mapping[str, Any] | None = None
-                   ) -> tuple[Layout, dict[str, BoardLink]]:
+def emulate_layout(layout: Layout, *, speed: float = 1.0, options: Mapping[str, Any] | None = None,
+                   scenario: Scenario | None = None) -> tuple[Layout, dict[str, BoardLink]]:
     """Start an emulated board for every ``can`` and ``serial`` device that drives a loop,
     in this process, and return the layout rewired to reach them (CAN devices onto the
-    virtual bus, serial devices onto the boards' pseudo-terminals) with the started links."""
+    virtual bus, serial devices onto the boards' pseudo-terminals) with the started links.
+    The boards play ``scenario``'s touches and faults (default: the layout's), in board time."""
+    scenario = layout.scenario if scenario is None else scenario
     devices = dict(layout.devices)
     links: dict[str, BoardLink] = {}
     try:
@@ -60,10 +62,10 @@ def emulate_layout(layout: Layout, *, speed: float = 1.0, options: Mapping[str, 
             if spec.kind == "can":
                 channel = f"skinframe-emulated-{name}-{next(_names)}"
                 links[name] = emulate_can(layout, name, channel=channel, node=spec.options["node"], speed=speed,
-                                          options=options)
+                                          options=options, scenario=scenario)
                 new = {**spec.options, "interface": "virtual", "channel": channel, "bus_options": {}}
             else:
-                serial_link = emulate_serial(layout, name, speed=speed, options=options)
+                serial_link = emulate_serial(layout, name, speed=speed, options=options, scenario=scenario)
                 links[name] = serial_link
                 new = {**spec.options, "port": serial_link.port, "exclusive": False}
             devices[name] = dataclasses.replace(spec, options=new)

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from typing import Any, Mapping
 
 from skinframe.interfaces import DeviceContext
-from skinframe.layout import DeviceSpec, Layout, frozen_map
+from skinframe.layout import DeviceSpec, Layout, Scenario, frozen_map
 from skinframe.schema import defaults
 from skinframe.types import BoardCommand, ChannelStatus
 
@@ -66,11 +66,12 @@ def sim_layout(layout: Layout, device: str, options: Mapping[str, Any]) -> tuple
 class EmulatedBoard:
     """The reference board of one loop, its plant simulated.
 
-    ``options`` are ``sim`` device options (``seed``, ``preset``, ``noise_c``, ...).
+    ``options`` are ``sim`` device options (``seed``, ``preset``, ``noise_c``, ...); the
+    board plays the touches and sensor faults of ``scenario`` (times in board time).
     """
 
     def __init__(self, layout: Layout, device: str, options: Mapping[str, Any] | None = None,
-                 speed: float = 1.0) -> None:
+                 speed: float = 1.0, scenario: Scenario | None = None) -> None:
         if layout.loop_of_actuator(device) is None:
             raise ValueError(f"device '{device}' drives no loop of the layout, so there is no board to emulate "
                              f"(devices driving loops: {', '.join(l.actuator for l in layout.loops.values())})")
@@ -79,6 +80,8 @@ class EmulatedBoard:
         self.device = device
         layout_sim, sim_options = sim_layout(layout, device, options or {})
         self.sim = SimDevice(DeviceContext(device, "sim", sim_options, layout_sim))
+        if scenario is not None:
+            self.sim.apply_scenario(scenario)
         self.speed = speed
         self.lock = threading.RLock()
         self.sequence = 0

@@ -1,0 +1,47 @@
+# The forearm cover of forearm.yaml on the reference board over a serial line (USB CDC,
+# 115200 8N1; PROTOCOL.md). Everything but the device is the same layout.
+# Without hardware: `skinframe run configs/forearm-serial.yaml --emulate` (an emulated board
+# on a pseudo-terminal, in the same process), or in two terminals:
+#   skinframe emulate configs/forearm-serial.yaml --serial /tmp/skinboard
+#   skinframe run configs/forearm-serial.yaml     (with port: /tmp/skinboard below)
+# The scenario's touches are played by an emulated board.
+skin: forearm
+tick_s: 0.1
+devices:
+  board1: {kind: serial, port: /dev/ttyACM0}
+loops:
+  arm:
+    actuator: board1
+    peltier: {min_c: 10, max_c: 40, rate_c_s: 0.5}
+    pump: {flow_ml_min: 600}     # about 75 mL/min per patch: series patches stay within 0.1 degC
+    controller: {kind: bangbang, period_s: 1.0}
+    sensors: {tank: board1/ch0}
+    branches:
+      - name: upper
+        valve: 0
+        patches:
+          - {name: arm.upper.front, sensors: {pipe: board1/ch1, surface: board1/ch11}, target_c: 31}
+          - {name: arm.upper.side, sensors: {pipe: board1/ch2, surface: board1/ch12}, target_c: 31}
+          - {name: arm.upper.back, sensors: {pipe: board1/ch3, surface: board1/ch13}, target_c: 31}
+      - name: lower
+        valve: 1
+        patches:
+          - {name: arm.lower.front, sensors: {pipe: board1/ch4, surface: board1/ch14}, target_c: 30}
+          - {name: arm.lower.side, sensors: {pipe: board1/ch5, surface: board1/ch15}, target_c: 30}
+          - {name: arm.lower.back, sensors: {pipe: board1/ch6, surface: board1/ch16}, target_c: 30}
+      - name: wrist
+        valve: 2
+        patches:
+          - {name: arm.wrist.top, sensors: {pipe: board1/ch7, surface: board1/ch17}, target_c: 27}
+      - name: wrist-under
+        valve: 3
+        patches:
+          - {name: arm.wrist.under, sensors: {pipe: board1/ch8, surface: board1/ch18, inlet: board1/ch20}, target_c: 28}
+safety: {cover_max_c: 41, trip_max_c: 43, cover_min_c: 15}
+scenario:
+  touches:
+    - {patch: arm.upper.front, onset_s: 420, duration_s: 5, kind: grasp}
+    - {patch: arm.lower.side, onset_s: 600, duration_s: 8, kind: touch}
+    - {patch: arm.wrist.top, onset_s: 840, duration_s: 20, kind: grasp, skin_c: 34.5}
+  targets:
+    - {at_s: 900, patch: "arm.wrist.top", target_c: 28}
