@@ -7,10 +7,12 @@ from typing import Any, Mapping
 import can
 from cantools.database.can import Database
 
+from skinframe.errors import BoardError
+
 from .mapping import RoleMessage, bind
 
 
-class FrameError(ValueError):
+class FrameError(BoardError):
     """A frame that cannot be taken: malformed, or a value outside its signal's range.
 
     ``kind`` is ``'malformed'`` or ``'out of range'`` (how link problems are counted).

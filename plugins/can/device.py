@@ -19,6 +19,7 @@ from typing import Any
 
 import can
 
+from skinframe.errors import BoardError, BoardTimeout
 from skinframe.interfaces import Device, DeviceContext, LoopActuator, SensorSource
 from skinframe.layout import Layout
 from skinframe.types import ActuatorStatus, BoardCommand, ChannelFrame
@@ -91,14 +92,14 @@ class CanDevice(Device, SensorSource, LoopActuator):
             self.bus = can.Bus(interface=o["interface"], channel=o["channel"], bitrate=o["bitrate"],
                                **dict(o["bus_options"] or {}))
         except Exception as exc:
-            raise ConnectionError(f"cannot open CAN bus {o['interface']} {o['channel']}: "
+            raise BoardError(f"cannot open CAN bus {o['interface']} {o['channel']}: "
                                   f"{type(exc).__name__}: {exc}") from exc
         self._start_reader()
         wait_s = o["connect_timeout_s"]
         if wait_s > 0 and not self.mirror.wait_first_status(wait_s):
             self.close()
             status = self.codec.roles["status"]
-            raise ConnectionError(f"no {status.message.name} (0x{status.frame_id:03X}) from the board on {self.where} "
+            raise BoardTimeout(f"no {status.message.name} (0x{status.frame_id:03X}) from the board on {self.where} "
                                   f"within {wait_s:g} s: is it powered, on this bus, and is its node id "
                                   f"{o['node']}?")
 
@@ -108,7 +109,8 @@ class CanDevice(Device, SensorSource, LoopActuator):
         self._closed = True
         if self.bus is not None:
             try:  # the session sent the safe state already; say it once more on the way out
-                self._send(self.codec.encode("command", self._command_values(BoardCommand.safe())))
+                self._send(self.codec.encode("command", {**self._command_values(BoardCommand.safe()),
+                                                         "sequence": self.sequence}))
                 self._send(self.codec.encode("heartbeat", {"counter": self.heartbeat_counter, "state": HOST_SAFE}))
             except Exception as exc:
                 log.warning("%s: final safe command not sent: %s", self.where, exc)
@@ -232,9 +234,9 @@ class CanDevice(Device, SensorSource, LoopActuator):
 
     def _send(self, msg: can.Message) -> None:
         if self.bus is None:
-            raise ConnectionError(f"CAN bus {self.where} is not open")
+            raise BoardError(f"CAN bus {self.where} is not open")
         try:
             self.bus.send(msg, timeout=SEND_TIMEOUT_S)
         except can.CanError as exc:
-            raise ConnectionError(f"CAN bus {self.where}: send of {describe_frame(msg)} failed: {exc}") from exc
+            raise BoardError(f"CAN bus {self.where}: send of {describe_frame(msg)} failed: {exc}") from exc
         self.frames_sent += 1

@@ -17,6 +17,7 @@ from typing import Any
 
 import serial
 
+from skinframe.errors import BoardError, BoardTimeout
 from skinframe.interfaces import Device, DeviceContext, LoopActuator, SensorSource
 from skinframe.types import ActuatorStatus, BoardCommand, ChannelFrame
 
@@ -75,7 +76,7 @@ class SerialDevice(Device, SensorSource, LoopActuator):
         try:
             self._port = self._open_port()
         except (serial.SerialException, OSError, ValueError) as exc:
-            raise ConnectionError(f"cannot open serial port {self.port_name}: {exc}") from exc
+            raise BoardError(f"cannot open serial port {self.port_name}: {exc}") from exc
         self._connected.set()
         self._reader = threading.Thread(target=self._run, name=f"serial-rx {self.name}", daemon=True)
         self._reader.start()
@@ -83,7 +84,7 @@ class SerialDevice(Device, SensorSource, LoopActuator):
         wait_s = self.context.options["connect_timeout_s"]
         if wait_s > 0 and not self.mirror.wait_first_status(wait_s):
             self.close()
-            raise ConnectionError(f"no status line (ST) from the board on {self.port_name} within {wait_s:g} s: "
+            raise BoardTimeout(f"no status line (ST) from the board on {self.port_name} within {wait_s:g} s: "
                                   "is it powered, and is this its port and baud rate?")
 
     def close(self) -> None:
@@ -245,7 +246,7 @@ class SerialDevice(Device, SensorSource, LoopActuator):
             self._pending.append((body, self.context.now()))
         try:
             self._write(body)
-        except ConnectionError:
+        except BoardError:
             with self._pending_lock:
                 if self._pending and self._pending[-1][0] == body:
                     self._pending.pop()
@@ -254,10 +255,10 @@ class SerialDevice(Device, SensorSource, LoopActuator):
     def _write(self, body: str) -> None:
         port = self._port
         if port is None or not self._connected.is_set():
-            raise ConnectionError(f"serial port {self.port_name} is not connected (reconnecting)")
+            raise BoardError(f"serial port {self.port_name} is not connected (reconnecting)")
         try:
             with self._write_lock:
                 port.write(wire.frame(body))
         except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
             self._lost(f"write failed: {type(exc).__name__}: {exc}")
-            raise ConnectionError(f"serial port {self.port_name}: write failed: {exc}") from exc
+            raise BoardError(f"serial port {self.port_name}: write failed: {exc}") from exc
