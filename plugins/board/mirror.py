@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 from typing import Callable
 
 import numpy as np
@@ -57,13 +58,22 @@ class BoardMirror:
         with self._lock:
             return self._status
 
-    def wait_first_status(self, timeout_s: float) -> bool:
-        """Block until the board has reported its status once (for ``open``); False on timeout."""
-        return self._first_status.wait(timeout_s)
+    def wait_ready(self, channels: list[int], timeout_s: float) -> bool:
+        """Block until the board has reported its status and each of ``channels`` once (for
+        ``open``: the first tick then has every reading); False on timeout."""
+        deadline = time.monotonic() + timeout_s
+        if not self._first_status.wait(timeout_s):
+            return False
+        wanted = np.array(sorted(set(channels)), dtype=int)
+        while True:
+            with self._lock:
+                if not len(wanted) or np.all(np.isfinite(self._frame.stamp[wanted])):
+                    return True
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.005)
 
-    def reset(self) -> None:
-        """Forget everything (a reconnect: nothing older than the new link may count as fresh)."""
+    def missing(self, channels: list[int]) -> list[int]:
+        """Which of ``channels`` have never been reported."""
         with self._lock:
-            self._frame.stamp[:] = NO_SAMPLE
-            self._frame.status[:] = np.int8(4)
-        self._first_status.clear()
+            return [c for c in sorted(set(channels)) if not np.isfinite(self._frame.stamp[c])]

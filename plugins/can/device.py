@@ -24,6 +24,7 @@ from skinframe.interfaces import Device, DeviceContext, LoopActuator, SensorSour
 from skinframe.layout import Layout
 from skinframe.types import ActuatorStatus, BoardCommand, ChannelFrame
 
+from skinframe_plugins.board.checks import channel_uses
 from skinframe_plugins.board.mirror import BoardMirror
 from skinframe_plugins.board.pacing import Pacer
 from skinframe_plugins.board.problems import LinkProblems
@@ -96,12 +97,17 @@ class CanDevice(Device, SensorSource, LoopActuator):
                                   f"{type(exc).__name__}: {exc}") from exc
         self._start_reader()
         wait_s = o["connect_timeout_s"]
-        if wait_s > 0 and not self.mirror.wait_first_status(wait_s):
+        used = [c for _, c in channel_uses(self.context.layout, self.name)]
+        if wait_s > 0 and not self.mirror.wait_ready(used, wait_s):
             self.close()
             status = self.codec.roles["status"]
-            raise BoardTimeout(f"no {status.message.name} (0x{status.frame_id:03X}) from the board on {self.where} "
-                                  f"within {wait_s:g} s: is it powered, on this bus, and is its node id "
-                                  f"{o['node']}?")
+            if self.mirror.status().stamp == -math.inf:
+                raise BoardTimeout(f"no {status.message.name} (0x{status.frame_id:03X}) from the board on "
+                                   f"{self.where} within {wait_s:g} s: is it powered, on this bus, and is its node id "
+                                   f"{o['node']}?")
+            raise BoardTimeout(f"the board on {self.where} reported no reading of channel(s) "
+                               f"{', '.join(map(str, self.mirror.missing(used)))} within {wait_s:g} s (the layout "
+                               "reads them)")
 
     def close(self) -> None:
         if self._closed:

@@ -51,6 +51,8 @@ class CanBoardLink(BoardLink):
                                bool(v.get("clear_fault", 0)))
 
     def _send(self, role: str, values: dict[str, float | int]) -> None:
+        if self.silent.is_set():
+            return
         msg = self.codec.encode(role, values)
         try:
             self.bus.send(msg, timeout=0.02)

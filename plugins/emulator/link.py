@@ -18,7 +18,7 @@ class BoardLink(ABC):
 
     def __init__(self, board: EmulatedBoard) -> None:
         self.board = board
-        self.silent = threading.Event()
+        self.silent = threading.Event()  # set: the board sends nothing at all (it still listens)
         self.reports = 0
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []

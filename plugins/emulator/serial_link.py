@@ -111,7 +111,7 @@ class SerialBoardLink(BoardLink):
     def _send(self, body: str) -> None:
         data = wire.frame(body)
         with self._io:
-            if self._master < 0:
+            if self._master < 0 or self.silent.is_set():
                 return
             try:
                 os.write(self._master, data)

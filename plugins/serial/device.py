@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import collections
 import logging
+import math
 import threading
 from typing import Any
 
@@ -21,6 +22,7 @@ from skinframe.errors import BoardError, BoardTimeout
 from skinframe.interfaces import Device, DeviceContext, LoopActuator, SensorSource
 from skinframe.types import ActuatorStatus, BoardCommand, ChannelFrame
 
+from skinframe_plugins.board.checks import channel_uses
 from skinframe_plugins.board.mirror import BoardMirror
 from skinframe_plugins.board.pacing import Pacer
 from skinframe_plugins.board.problems import LinkProblems
@@ -82,10 +84,15 @@ class SerialDevice(Device, SensorSource, LoopActuator):
         self._reader.start()
         self._request("ID?")
         wait_s = self.context.options["connect_timeout_s"]
-        if wait_s > 0 and not self.mirror.wait_first_status(wait_s):
+        used = [c for _, c in channel_uses(self.context.layout, self.name)]
+        if wait_s > 0 and not self.mirror.wait_ready(used, wait_s):
             self.close()
-            raise BoardTimeout(f"no status line (ST) from the board on {self.port_name} within {wait_s:g} s: "
-                                  "is it powered, and is this its port and baud rate?")
+            if self.mirror.status().stamp == -math.inf:
+                raise BoardTimeout(f"no status line (ST) from the board on {self.port_name} within {wait_s:g} s: "
+                                   "is it powered, and is this its port and baud rate?")
+            raise BoardTimeout(f"the board on {self.port_name} reported no reading of channel(s) "
+                               f"{', '.join(map(str, self.mirror.missing(used)))} within {wait_s:g} s (the layout "
+                               "reads them)")
 
     def close(self) -> None:
         if self._closed:

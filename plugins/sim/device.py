@@ -60,6 +60,7 @@ class SimDevice(Device, SensorSource, LoopActuator, ScenarioTarget):
         self.fault_flags = 0
         self.latched_safe = False
         self.last_heartbeat: float | None = None
+        self.watchdog_fired_s: float | None = None  # when the heartbeat watchdog last took it safe
         self.host_running = False
         self._touch = np.zeros((0, 6))  # onset, end, ramp, conductance, skin_c, patch index
         self._max_touch_g = 0.0
@@ -150,6 +151,7 @@ class SimDevice(Device, SensorSource, LoopActuator, ScenarioTarget):
             deadline = self.last_heartbeat + HEARTBEAT_TIMEOUT_S
             if deadline < now:
                 self._integrate(deadline)
+                self.watchdog_fired_s = deadline
                 self.latched_safe = True
                 self.fault_flags |= FLAG_HEARTBEAT_LOST
                 self._apply()
