@@ -121,7 +121,8 @@ def test_frames_from_the_board_fill_channels_status_and_fault_reports():
     # node 1's BoardFault, and the host's own messages coming from another host
     assert any(f.startswith("board on virtual ") and "node 1 reports temperature channel fault (0x0008) at "
                "channel 12" in f for f in faults)
-    assert any("another host sends HostHeartbeat" in f and "two hosts must not drive one board" in f for f in faults)
+    assert any("another host sends LoopCommand" in f and "two hosts must not drive one board" in f for f in faults)
+    assert not any("HostHeartbeat" in f for f in faults)  # bus-wide: every host's devices send one
 
 
 def test_garbled_unknown_and_out_of_range_frames_are_counted_reported_and_dropped():
@@ -343,8 +344,56 @@ def test_a_missing_dbc_and_channels_the_dbc_cannot_carry_are_layout_errors(tmp_p
         load_layout(path)
 
 
+def test_two_devices_on_one_board_are_a_layout_error():
+    text = can_patch("x").replace("devices:\n", "devices:\n  board0: {kind: can, interface: virtual, channel: x}\n")
+    with pytest.raises(ConfigError, match=r"devices.board1.node: device 'board0' is node 1 on virtual x already"):
+        parse_layout(text)
+
+
 def test_a_tick_slower_than_the_heartbeat_is_a_layout_error():
     text = can_patch("x").replace("tick_s: 0.1", "tick_s: 0.2")
     with pytest.raises(ConfigError, match=r"board 'board1' needs a heartbeat every 0.1 s, but the skin ticks every "
                                           r"0.2 s"):
         parse_layout(textwrap.dedent(text))
+
+
+def test_the_readme_mapping_example_loads_against_its_dbc(tmp_path):
+    import re
+
+    from skinframe.config import load_layout
+    from conftest import REPO
+    readme = (REPO / "README.md").read_text()
+    block = re.search(r"\*\*Another board over CAN.*?```yaml\n(.*?)```", readme, re.S).group(1)
+    (tmp_path / "my_board.dbc").write_text(OTHER_DBC)
+    rest = can_patch("x").split("loops:", 1)[1]
+    (tmp_path / "layout.yaml").write_text("skin: test\ntick_s: 0.1\n" + block + "loops:" + rest)
+    layout = load_layout(tmp_path / "layout.yaml")
+    assert layout.devices["board1"].options["mapping"]["status"]["message"] == "State"
+
+
+def test_a_recording_made_with_python_cans_logger_decodes_with_cantools_and_the_shipped_dbc(tmp_path):
+    import subprocess
+    import sys
+
+    from skinframe_plugins.emulator import emulate_layout
+    from skinframe.session import Skin
+    from skinframe.clocks import RealTimeClock
+    channel = bus_name()
+    layout, links = emulate_layout(parse_layout(can_patch(channel)), options={"seed": 3})
+    recorder_bus = listener(layout.devices["board1"].options["channel"])
+    log_file = tmp_path / "board.log"
+    logger = can.Logger(str(log_file))  # what `python -m can.logger -f board.log` writes
+    notifier = can.Notifier(recorder_bus, [logger])
+    try:
+        Skin(layout).run(1.0, clock=RealTimeClock(0.1, speed=2.0))
+    finally:
+        notifier.stop()
+        logger.stop()
+        recorder_bus.shutdown()
+        links["board1"].stop()
+    decoded = subprocess.run([sys.executable, "-m", "cantools", "decode", "--single-line", str(REFERENCE_DBC)],
+                             input=log_file.read_text(), capture_output=True, text=True, timeout=60)
+    assert decoded.returncode == 0, decoded.stderr
+    out = decoded.stdout
+    assert "LoopStatus(" in out and "ThermoData(" in out and "HostHeartbeat(" in out and "LoopCommand(" in out
+    assert "host_state: running" in out and "channel: 2" in out

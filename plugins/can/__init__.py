@@ -45,6 +45,14 @@ def check_layout(layout: Layout, name: str) -> list[tuple[str, str]]:
     except MappingError as exc:
         where = f"devices.{name}.mapping" + (f".{exc.path}" if options["mapping"] is not None else "")
         return [(where, f"{exc} (DBC {dbc_path(layout, options['dbc']).name})")]
+    for other, spec in layout.devices.items():
+        if other != name and spec.kind == "can" and (spec.options["interface"], spec.options["channel"],
+                                                     spec.options["node"]) == (options["interface"],
+                                                                               options["channel"], options["node"]):
+            if list(layout.devices).index(other) < list(layout.devices).index(name):
+                return [(f"devices.{name}.node", f"device '{other}' is node {options['node']} on "
+                                                 f"{options['interface']} {options['channel']} already "
+                                                 "(two devices cannot drive one board)")]
     thermo = roles["thermo"]
     channel_signal = thermo.message.get_signal_by_name(thermo.parts["channel"])
     channels = min(CHANNELS, int(channel_signal.maximum if channel_signal.maximum is not None

@@ -19,15 +19,12 @@ from typing import Any
 
 import can
 
-from skinframe.errors import BoardError, BoardTimeout
-from skinframe.interfaces import Device, DeviceContext, LoopActuator, SensorSource
+from skinframe.errors import BoardError
+from skinframe.interfaces import DeviceContext
 from skinframe.layout import Layout
-from skinframe.types import ActuatorStatus, BoardCommand, ChannelFrame
+from skinframe.types import BoardCommand
 
-from skinframe_plugins.board.checks import channel_uses
-from skinframe_plugins.board.mirror import BoardMirror
-from skinframe_plugins.board.pacing import Pacer
-from skinframe_plugins.board.problems import LinkProblems
+from skinframe_plugins.board.device import BoardDevice, describe_fault
 
 from .codec import CanCodec, FrameError, describe_frame
 from .mapping import HOST_SENDS, REFERENCE_DBC, load_dbc
@@ -39,10 +36,6 @@ VALVES = 64
 HOST_RUNNING, HOST_SAFE = 1, 2
 RECV_POLL_S = 0.05
 SEND_TIMEOUT_S = 0.02
-FAULT_CODES = {0x0001: "heartbeat lost", 0x0002: "Peltier over-temperature", 0x0004: "pump stalled or flow too low",
-               0x0008: "temperature channel fault", 0x0010: "command out of range"}
-
-
 def dbc_path(layout: Layout, option: str | None) -> Path:
     """The DBC file a device option names (relative to the layout's folder), or the reference board's."""
     if option is None:
@@ -53,37 +46,19 @@ def dbc_path(layout: Layout, option: str | None) -> Path:
     return path
 
 
-def describe_fault(code: int, index: int | None) -> str:
-    """Words for a BoardFault code, e.g. ``'temperature channel fault (0x0008) at channel 12'``."""
-    words = FAULT_CODES.get(code, "unknown fault")
-    where = ""
-    if index is not None and index != 0xFF:
-        where = f" at {'channel' if code == 0x0008 else 'index'} {index}"
-    return f"{words} (0x{code:04X}){where}"
-
-
-class CanDevice(Device, SensorSource, LoopActuator):
+class CanDevice(BoardDevice):
     """A loop's board on a CAN bus (python-can), its messages described by a DBC."""
 
     def __init__(self, context: DeviceContext) -> None:
-        super().__init__(context)
+        super().__init__(context, CHANNELS, log)
         o = context.options
         self.where = f"{o['interface']} {o['channel']} node {o['node']}"
         self.codec = CanCodec(load_dbc(dbc_path(context.layout, o["dbc"])), o["mapping"], o["node"])
-        tick_s = context.layout.tick_s
-        self.command_pacer = Pacer(o["command_period_s"], tick_s)
-        self.heartbeat_pacer = Pacer(o["heartbeat_period_s"], tick_s)
-        self.mirror = BoardMirror(CHANNELS, lambda: self.context.now())
-        self.problems = LinkProblems(self.report_fault, lambda: self.context.now(), log)
         self.bus: can.BusABC | None = None
         self.sequence = 0
-        self.heartbeat_counter = 0
         self.frames_received = 0
         self.frames_sent = 0
-        self._stop = threading.Event()
-        self._reader: threading.Thread | None = None
         self._reader_restarts = 0
-        self._closed = False
 
     # --- connection -------------------------------------------------------------------
 
@@ -96,18 +71,10 @@ class CanDevice(Device, SensorSource, LoopActuator):
             raise BoardError(f"cannot open CAN bus {o['interface']} {o['channel']}: "
                                   f"{type(exc).__name__}: {exc}") from exc
         self._start_reader()
-        wait_s = o["connect_timeout_s"]
-        used = [c for _, c in channel_uses(self.context.layout, self.name)]
-        if wait_s > 0 and not self.mirror.wait_ready(used, wait_s):
-            self.close()
-            status = self.codec.roles["status"]
-            if self.mirror.status().stamp == -math.inf:
-                raise BoardTimeout(f"no {status.message.name} (0x{status.frame_id:03X}) from the board on "
-                                   f"{self.where} within {wait_s:g} s: is it powered, on this bus, and is its node id "
-                                   f"{o['node']}?")
-            raise BoardTimeout(f"the board on {self.where} reported no reading of channel(s) "
-                               f"{', '.join(map(str, self.mirror.missing(used)))} within {wait_s:g} s (the layout "
-                               "reads them)")
+        status = self.codec.roles["status"]
+        self.wait_first_report(self.where, f"no {status.message.name} (0x{status.frame_id:03X}) from the board on "
+                                           f"{self.where}", f"is it powered, on this bus, and is its node id "
+                                                            f"{o['node']}?")
 
     def close(self) -> None:
         if self._closed:
@@ -167,6 +134,8 @@ class CanDevice(Device, SensorSource, LoopActuator):
                                                     "(not in the DBC)")
             return  # other boards' traffic, or messages the mapping does not use
         if role in HOST_SENDS:
+            if not self.codec.roles[role].per_node:
+                return  # a bus-wide message (the heartbeat): other hosts' devices on this bus send it too
             name = self.codec.roles[role].message.name
             self.problems.add("foreign host", f"another host sends {name} on {self.where}: "
                                               f"{describe_frame(msg)} (two hosts must not drive one board)")
@@ -190,6 +159,9 @@ class CanDevice(Device, SensorSource, LoopActuator):
             index = int(v["index"]) if "index" in v else None
             self.report_fault(f"board on {self.where} reports {describe_fault(int(v['code']), index)}")
 
+    def upkeep(self) -> None:
+        self._watch_reader()
+
     def _watch_reader(self) -> None:
         """A receive thread that ended on its own is reported and restarted (its data goes stale meanwhile)."""
         if self._closed or self._reader is None or self._reader.is_alive() or self._stop.is_set():
@@ -200,13 +172,6 @@ class CanDevice(Device, SensorSource, LoopActuator):
         self._start_reader()
 
     # --- the tick's side ------------------------------------------------------------------
-
-    def read(self, now: float) -> ChannelFrame:
-        self._watch_reader()
-        return self.mirror.frame()
-
-    def status(self) -> ActuatorStatus:
-        return self.mirror.status()
 
     @staticmethod
     def _command_values(command: BoardCommand) -> dict[str, Any]:

@@ -12,21 +12,16 @@ from __future__ import annotations
 
 import collections
 import logging
-import math
 import threading
 from typing import Any
 
 import serial
 
-from skinframe.errors import BoardError, BoardTimeout
-from skinframe.interfaces import Device, DeviceContext, LoopActuator, SensorSource
-from skinframe.types import ActuatorStatus, BoardCommand, ChannelFrame
+from skinframe.errors import BoardError
+from skinframe.interfaces import DeviceContext
+from skinframe.types import BoardCommand
 
-from skinframe_plugins.board.checks import channel_uses
-from skinframe_plugins.board.mirror import BoardMirror
-from skinframe_plugins.board.pacing import Pacer
-from skinframe_plugins.board.problems import LinkProblems
-from skinframe_plugins.can.device import describe_fault
+from skinframe_plugins.board.device import BoardDevice, describe_fault
 
 from . import lines as wire
 
@@ -38,20 +33,13 @@ READ_TIMEOUT_S = 0.05
 WRITE_TIMEOUT_S = 0.05
 
 
-class SerialDevice(Device, SensorSource, LoopActuator):
+class SerialDevice(BoardDevice):
     """A loop's board on a serial port, speaking the line protocol of PROTOCOL.md."""
 
     def __init__(self, context: DeviceContext) -> None:
-        super().__init__(context)
-        o = context.options
-        self.port_name: str = o["port"]
-        tick_s = context.layout.tick_s
-        self.command_pacer = Pacer(o["command_period_s"], tick_s)
-        self.heartbeat_pacer = Pacer(o["heartbeat_period_s"], tick_s)
-        self.mirror = BoardMirror(CHANNELS, lambda: self.context.now())
-        self.problems = LinkProblems(self.report_fault, lambda: self.context.now(), log)
+        super().__init__(context, CHANNELS, log)
+        self.port_name: str = context.options["port"]
         self.identity: wire.Identity | None = None
-        self.heartbeat_counter = 0
         self.lines_received = 0
         self.reconnects = 0
         self._port: serial.SerialBase | None = None
@@ -59,9 +47,6 @@ class SerialDevice(Device, SensorSource, LoopActuator):
         self._pending: collections.deque[tuple[str, float]] = collections.deque()
         self._pending_lock = threading.Lock()
         self._connected = threading.Event()
-        self._stop = threading.Event()
-        self._reader: threading.Thread | None = None
-        self._closed = False
 
     # --- connection -------------------------------------------------------------------
 
@@ -83,16 +68,8 @@ class SerialDevice(Device, SensorSource, LoopActuator):
         self._reader = threading.Thread(target=self._run, name=f"serial-rx {self.name}", daemon=True)
         self._reader.start()
         self._request("ID?")
-        wait_s = self.context.options["connect_timeout_s"]
-        used = [c for _, c in channel_uses(self.context.layout, self.name)]
-        if wait_s > 0 and not self.mirror.wait_ready(used, wait_s):
-            self.close()
-            if self.mirror.status().stamp == -math.inf:
-                raise BoardTimeout(f"no status line (ST) from the board on {self.port_name} within {wait_s:g} s: "
-                                   "is it powered, and is this its port and baud rate?")
-            raise BoardTimeout(f"the board on {self.port_name} reported no reading of channel(s) "
-                               f"{', '.join(map(str, self.mirror.missing(used)))} within {wait_s:g} s (the layout "
-                               "reads them)")
+        self.wait_first_report(self.port_name, f"no status line (ST) from the board on {self.port_name}",
+                               "is it powered, and is this its port and baud rate?")
 
     def close(self) -> None:
         if self._closed:
@@ -219,12 +196,8 @@ class SerialDevice(Device, SensorSource, LoopActuator):
 
     # --- the tick's side ------------------------------------------------------------------
 
-    def read(self, now: float) -> ChannelFrame:
+    def upkeep(self) -> None:
         self._expire_requests(self.context.now())
-        return self.mirror.frame()
-
-    def status(self) -> ActuatorStatus:
-        return self.mirror.status()
 
     def write(self, command: BoardCommand, now: float) -> None:
         if self._closed:

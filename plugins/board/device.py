@@ -1,0 +1,77 @@
+"""The part of a board device that does not depend on the wire: the latest reports, the
+pacing of what it sends, link problems, the wait for the first complete report."""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+
+from skinframe.errors import BoardTimeout
+from skinframe.interfaces import Device, DeviceContext, LoopActuator, SensorSource
+from skinframe.types import ActuatorStatus, ChannelFrame
+
+from .checks import channel_uses
+from .mirror import BoardMirror
+from .pacing import Pacer
+from .problems import LinkProblems
+
+FAULT_CODES = {0x0001: "heartbeat lost", 0x0002: "Peltier over-temperature", 0x0004: "pump stalled or flow too low",
+               0x0008: "temperature channel fault", 0x0010: "command out of range"}
+
+
+def describe_fault(code: int, index: int | None) -> str:
+    """Words for a board fault code, e.g. ``'temperature channel fault (0x0008) at channel 12'``."""
+    words = FAULT_CODES.get(code, "unknown fault")
+    where = ""
+    if index is not None and index != 0xFF:
+        where = f" at {'channel' if code == 0x0008 else 'index'} {index}"
+    return f"{words} (0x{code:04X}){where}"
+
+
+class BoardDevice(Device, SensorSource, LoopActuator):
+    """A loop's board reached over a link; subclasses receive in ``_reader`` and send.
+
+    The tick's ``read`` and ``status`` return copies of the latest reports (never
+    waiting); :meth:`upkeep` is the per-tick work of a link (watching its thread,
+    expiring requests).
+    """
+
+    def __init__(self, context: DeviceContext, channels: int, log: logging.Logger) -> None:
+        super().__init__(context)
+        o = context.options
+        tick_s = context.layout.tick_s
+        self.log = log
+        self.command_pacer = Pacer(o["command_period_s"], tick_s)
+        self.heartbeat_pacer = Pacer(o["heartbeat_period_s"], tick_s)
+        self.mirror = BoardMirror(channels, lambda: self.context.now())
+        self.problems = LinkProblems(self.report_fault, lambda: self.context.now(), log)
+        self.heartbeat_counter = 0
+        self._stop = threading.Event()
+        self._reader: threading.Thread | None = None
+        self._closed = False
+
+    def wait_first_report(self, where: str, no_status: str, hint: str) -> None:
+        """Wait up to ``connect_timeout_s`` for the status and every channel the layout reads
+        from this board; on timeout close and raise :class:`BoardTimeout` (``no_status``
+        names what did not come, ``hint`` what to check)."""
+        wait_s = self.context.options["connect_timeout_s"]
+        used = [c for _, c in channel_uses(self.context.layout, self.name)]
+        if wait_s <= 0 or self.mirror.wait_ready(used, wait_s):
+            return
+        self.close()
+        if self.mirror.status().stamp == -math.inf:
+            raise BoardTimeout(f"{no_status} within {wait_s:g} s: {hint}")
+        raise BoardTimeout(f"the board on {where} reported no reading of channel(s) "
+                           f"{', '.join(map(str, self.mirror.missing(used)))} within {wait_s:g} s (the layout "
+                           "reads them)")
+
+    def upkeep(self) -> None:
+        """Per-tick work of the link, before the readings are copied (none by default)."""
+
+    def read(self, now: float) -> ChannelFrame:
+        self.upkeep()
+        return self.mirror.frame()
+
+    def status(self) -> ActuatorStatus:
+        return self.mirror.status()
