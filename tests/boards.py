@@ -7,8 +7,6 @@ import time
 
 import can
 
-from skinframe.config import parse_layout
-
 from conftest import ONE_PATCH
 
 _names = itertools.count(1)
@@ -29,10 +27,6 @@ def can_patch(channel: str, extra: str = "") -> str:
 def serial_patch(port: str, extra: str = "") -> str:
     """ONE_PATCH on a reference board over a serial port."""
     return ONE_PATCH.replace(SIM_DEVICE, "board1: {kind: serial, port: '" + port + "', exclusive: false" + extra + "}")
-
-
-def one_patch_layout():
-    return parse_layout(ONE_PATCH)
 
 
 def listener(channel: str) -> can.BusABC:

@@ -192,6 +192,43 @@ def test_a_dead_receive_thread_is_reported_and_restarted():
         board_side.shutdown()
 
 
+def test_bus_errors_are_counted_and_reported_and_reception_goes_on():
+    channel = bus_name()
+    board_side = listener(channel)
+    device = make_device(channel)
+    device.open()
+    real_recv = device.bus.recv
+    failures = iter(range(3))
+
+    def recv(timeout=None):
+        if next(failures, None) is not None:
+            raise can.CanOperationError("bus off")
+        return real_recv(timeout)
+
+    device.bus.recv = recv
+    try:
+        assert wait_until(lambda: device.problems.counts["bus errors"] == 3)
+        board_side.send(can.Message(arbitration_id=0x201, data=bytes.fromhex("0C 00 A2 71 04 00 34 12"),
+                                    is_extended_id=False))
+        assert wait_until(lambda: device.read(1.0).values[12] == pytest.approx(29.1234))
+    finally:
+        device.close()
+        board_side.shutdown()
+    assert "receive failed: bus off" in device.pending_faults[0]
+
+
+def test_any_python_can_option_reaches_the_bus():
+    # receive_own_messages: the device hears its own command, which looks like a second host's
+    layout = parse_layout(can_patch(bus_name(), ", connect_timeout_s: 0, bus_options: {receive_own_messages: true}"))
+    device = CanDevice(DeviceContext("board1", "can", layout.devices["board1"].options, layout))
+    device.open()
+    try:
+        device.write(BoardCommand(25.0, True, 50.0, 1), 0.0)
+        assert wait_until(lambda: device.problems.counts["foreign host"] == 1)
+    finally:
+        device.close()
+
+
 def test_a_command_outside_the_dbc_range_is_not_sent():
     channel = bus_name()
     board_side = listener(channel)

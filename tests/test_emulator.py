@@ -295,3 +295,53 @@ def test_skinframe_dbc_writes_a_node_s_dbc_that_cantools_decodes(tmp_path):
     assert {m.name: m.frame_id for m in db.messages} == {"HostHeartbeat": 0x000, "LoopCommand": 0x105,
                                                          "LoopStatus": 0x185, "ThermoData": 0x205, "BoardFault": 0x085}
     assert db.decode_message(0x185, bytes.fromhex("35 0C 6A FF 3C 99 11 09"))["flow"] == pytest.approx(450.5)
+
+
+BAD_CAN = [
+    ("0x7FF", 0x7FF, "01 02"),                           # not in the DBC
+    ("channel 99", 0x201, "63 00 40 42 0F 00 00 00"),     # 100 degC on a channel the board does not have
+    ("pump 250 %", 0x181, "35 0C 6A FF FA 99 11 00"),     # out of the signal's range
+    ("truncated", 0x201, "02 00 40 42"),                  # channel 2, cut after 4 bytes
+]
+BAD_SERIAL = [
+    b"TC 2 0 100.0000*00\n",                              # bad checksum
+    b"TC 2 0 100.0000\n",                                 # no checksum
+    b"TC 99 0 100.0000*" + b"%02X" % 0 + b"\n",           # bad checksum and no such channel
+    b"ST 99.00 99.00 250 0.0 00*",                        # truncated (the next line glues on)
+    b"\x00\xff\xfe garbage\n",
+]
+
+
+@pytest.mark.parametrize("kind", ["can", "serial"])
+def test_line_noise_during_a_run_is_counted_and_never_reaches_a_command(kind):
+    import can as pycan
+    text = can_patch(bus_name()) if kind == "can" else serial_patch("/dev/null")
+    layout, links = emulate_layout(parse_layout(text), options={"seed": 3})
+    link = links["board1"]
+    b = link.board
+    skin = Skin(layout)
+    noise = pycan.Bus(interface="virtual", channel=layout.devices["board1"].options["channel"]) \
+        if kind == "can" else None
+    surface: list[float] = []
+
+    def watch(info):
+        surface.append(skin.loops[0].state.surface_c[0])
+        if 10 <= info.index < 20:  # a second of noise, ten bursts
+            if noise is not None:
+                for _, frame_id, data in BAD_CAN:
+                    noise.send(pycan.Message(arbitration_id=frame_id, data=bytes.fromhex(data), is_extended_id=False))
+            else:
+                for raw in BAD_SERIAL:
+                    link.inject(raw)
+
+    try:
+        summary = skin.run(4.0, clock=RealTimeClock(0.1, speed=2.0), on_tick=watch)
+    finally:
+        link.stop()
+        if noise is not None:
+            noise.shutdown()
+    device = skin.devices["board1"]
+    assert sum(device.problems.counts.values()) >= 30
+    assert summary.trips == {}  # nothing of it was taken as a reading (100 degC would trip the loop)
+    assert max(surface) < 30
+    assert not b.sim.fault_flags & 0x10 and b.commands > 10  # every command the board got was in range

@@ -120,6 +120,12 @@ class SerialBoardLink(BoardLink):
             except OSError:
                 self.dropped_bytes += len(data)
 
+    def inject(self, raw: bytes) -> None:
+        """Write ``raw`` to the host as it is, checksum or not: line noise, for fault injection."""
+        with self._io:
+            if self._master >= 0:
+                os.write(self._master, raw)
+
     def send_status(self, r: BoardReport) -> None:
         self._send(wire.status_line(wire.Status(r.peltier_c, r.tank_c, r.pump_duty_pct, r.flow_ml_min,
                                                 r.fault_flags)))
