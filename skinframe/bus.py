@@ -12,6 +12,7 @@ from __future__ import annotations
 import asyncio
 import dataclasses
 import fnmatch
+import json
 import logging
 import threading
 from collections import deque
@@ -80,12 +81,47 @@ Event = Union[ContactEvent, FaultEvent]
 Delivered = Union[ContactEvent, FaultEvent, EventsLost]
 
 
+_KINDS: dict[str, type] = {"contact": ContactEvent, "fault": FaultEvent, "lost": EventsLost}
+_FIELDS: dict[type, tuple[str, ...]] = {}
+
+
 def event_to_dict(event: Delivered) -> dict[str, Any]:
     """A JSON-ready dict of an event, ``kind`` first."""
-    d = dataclasses.asdict(event)
+    names = _FIELDS.get(type(event))
+    if names is None:
+        names = _FIELDS[type(event)] = tuple(f.name for f in dataclasses.fields(event) if f.name != "kind")
+    d: dict[str, Any] = {"kind": event.kind}
+    for name in names:
+        d[name] = getattr(event, name)
     if "patches" in d:
         d["patches"] = list(d["patches"])
-    return {"kind": d.pop("kind"), **d}
+    return d
+
+
+_ENCODER = json.JSONEncoder(separators=(",", ":"))
+
+
+def event_line(event: Delivered) -> bytes:
+    """An event as one JSON line (what the daemon streams and the store keeps)."""
+    return (_ENCODER.encode(event_to_dict(event)) + "\n").encode()
+
+
+_INIT_FIELDS: dict[type, frozenset[str]] = {}
+
+
+def event_from_dict(d: dict[str, Any]) -> Delivered:
+    """The event an :func:`event_to_dict` dict describes (unknown keys are ignored, so a
+    newer daemon's extra fields do not break an older client)."""
+    cls = _KINDS.get(d.get("kind", ""))
+    if cls is None:
+        raise ValueError(f"not an event: kind {d.get('kind')!r}")
+    names = _INIT_FIELDS.get(cls)
+    if names is None:
+        names = _INIT_FIELDS[cls] = frozenset(f.name for f in dataclasses.fields(cls) if f.init)
+    values = {k: v for k, v in d.items() if k in names}
+    if "patches" in values:
+        values["patches"] = tuple(values["patches"])
+    return cls(**values)
 
 
 @dataclass(frozen=True)
@@ -212,22 +248,29 @@ class Subscription:
 
     # --- callback delivery --------------------------------------------------------------
 
-    def _run_callback(self, callback: Callable[[Delivered], Any]) -> None:
+    def _run_callback(self, callback: Callable[[Any], Any], batch: bool) -> None:
         while True:
             with self._cond:
                 while not self._queue and not self._closed:
                     self._cond.wait()
-                item = self._pop_locked()
-                if item is None and self._closed:
-                    return
-            if item is None:
+                if batch:
+                    items: list[Delivered] = []
+                    while (item := self._pop_locked()) is not None:
+                        items.append(item)
+                    if not items and self._closed:
+                        return
+                else:
+                    item = self._pop_locked()
+                    if item is None and self._closed:
+                        return
+            if (not items) if batch else item is None:
                 continue
             try:
-                callback(item)
+                callback(items if batch else item)
             except Exception:
                 self.callback_errors += 1
                 log.exception("subscriber '%s' raised on event %s (delivery goes on)", self.name,
-                              getattr(item, "seq", "?"))
+                              getattr(items[0] if batch else item, "seq", "?"))
 
 
 class EventBus:
@@ -245,11 +288,13 @@ class EventBus:
 
     def subscribe(self, callback: Callable[[Delivered], Any] | None = None, *, patch: str = "*",
                   phase: str | tuple[str, ...] | None = None, label: str | tuple[str, ...] | None = None,
-                  kinds: tuple[str, ...] | None = None, maxsize: int = 1000, name: str = "") -> Subscription:
+                  kinds: tuple[str, ...] | None = None, maxsize: int = 1000, name: str = "",
+                  batch: bool = False) -> Subscription:
         """Subscribe to events matching the patch glob, phase(s), label(s) and kinds.
 
-        With ``callback``, events are delivered to it from a thread of this subscription;
-        otherwise iterate the returned :class:`Subscription` (``for`` or ``async for``).
+        With ``callback``, events are delivered to it from a thread of this subscription
+        (with ``batch``, as a list of every event queued so far, in order); otherwise
+        iterate the returned :class:`Subscription` (``for`` or ``async for``).
         """
         if maxsize < 1:
             raise ValueError("maxsize must be at least 1")
@@ -260,7 +305,7 @@ class EventBus:
         sub = Subscription(self, EventFilter(patch, phases, as_set(label), as_set(kinds)), maxsize,
                            name or (getattr(callback, "__qualname__", "") if callback else "") or f"sub{len(self._subs)}")
         if callback is not None:
-            sub._thread = threading.Thread(target=sub._run_callback, args=(callback,),
+            sub._thread = threading.Thread(target=sub._run_callback, args=(callback, batch),
                                            name=f"skinframe-sub-{sub.name}", daemon=True)
             sub._thread.start()
         with self._lock:

@@ -60,11 +60,40 @@ def _factor(text: str) -> float:
     return speed
 
 
+def _host_port(text: str) -> tuple[str, int]:
+    host, _, port = text.rpartition(":")
+    try:
+        number = int(port)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid address {text!r} (expected [HOST:]PORT)") from None
+    if not 0 <= number <= 65535:
+        raise argparse.ArgumentTypeError(f"invalid port {number}")
+    return host or "127.0.0.1", number
+
+
+def _client_options(parser: argparse.ArgumentParser) -> None:
+    where = parser.add_mutually_exclusive_group()
+    where.add_argument("--socket", metavar="PATH", help="the daemon's socket (default: the only one running)")
+    where.add_argument("--skin", metavar="NAME", help="the daemon of this skin")
+    where.add_argument("--tcp", metavar="[HOST:]PORT", type=_host_port, help="a daemon serving TCP")
+    parser.add_argument("--token-file", metavar="FILE", help="the token for --tcp")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="skinframe", description="Run and check soft thermal robot skins.")
     parser.add_argument("--version", action="version", version=f"skinframe {__version__}")
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)")
+    parser.add_argument("--log-format", choices=("text", "json"), default="text",
+                        help="log lines as text or as JSON objects (for journald or a log shipper)")
+    # -v and --log-format work before or after the command (`skinframe run L -v`)
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("-v", "--verbose", action="count", default=argparse.SUPPRESS,
+                        help="more log output (-vv for debug)")
+    common.add_argument("--log-format", choices=("text", "json"), default=argparse.SUPPRESS,
+                        help="log lines as text or as JSON objects")
     sub = parser.add_subparsers(dest="command", required=True)
+    original = sub.add_parser
+    sub.add_parser = lambda *a, **k: original(*a, parents=[common], **k)  # type: ignore[method-assign]
 
     run = sub.add_parser("run", help="run a skin layout (simulated or real boards)")
     run.add_argument("layout")
@@ -79,6 +108,50 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--emulate", action="store_true",
                      help="drive emulated reference boards (in this process) instead of the layout's can and "
                           "serial boards")
+    serve = run.add_mutually_exclusive_group()
+    serve.add_argument("--serve", dest="serve", action="store_true", default=None,
+                       help="serve events and control on a socket (default: in real time, not with --speed max)")
+    serve.add_argument("--no-serve", dest="serve", action="store_false", help="serve nothing")
+    run.add_argument("--socket", metavar="PATH", help="the Unix socket (default: <runtime dir>/<skin>.sock)")
+    run.add_argument("--socket-mode", type=lambda x: int(x, 8), default=0o600, metavar="MODE",
+                     help="its permissions, octal (default 600; 660 with --socket-group)")
+    run.add_argument("--socket-group", metavar="GROUP", help="the group that may use the socket")
+    run.add_argument("--tcp", metavar="[HOST:]PORT", type=_host_port,
+                     help="also serve on TCP (host default 127.0.0.1), with the token of --token-file")
+    run.add_argument("--token-file", metavar="FILE", help="a file holding the TCP clients' token")
+    run.add_argument("--record-max-mb", type=float, default=None, metavar="MB",
+                     help="rotate the telemetry file at this size (FILE -> FILE.1 -> ...)")
+    run.add_argument("--record-keep", type=int, default=5, metavar="N", help="rotated telemetry files kept (5)")
+
+    events = sub.add_parser("events", help="print a daemon's events (JSON lines), or a stored database's")
+    _client_options(events)
+    events.add_argument("--db", metavar="FILE", help="read an event store (a sqlite sink's file) instead")
+    events.add_argument("--since", type=int, default=None, metavar="SEQ", help="events after SEQ (default: new only; "
+                                                                               "0 with --db)")
+    events.add_argument("--patch", default="*", metavar="GLOB", help="only these patches (e.g. 'arm.*')")
+    events.add_argument("--phase", choices=("start", "end"), action="append", help="only these contact phases")
+    events.add_argument("--label", action="append", help="only these contact labels")
+    events.add_argument("--kind", choices=("contact", "fault"), action="append", help="only these kinds")
+    events.add_argument("--follow", action="store_true", help="then wait for new events (until Ctrl-C)")
+    events.add_argument("--text", action="store_true", help="one readable line per event instead of JSON")
+
+    status = sub.add_parser("status", help="a running daemon's loops and patches")
+    _client_options(status)
+    status.add_argument("--json", action="store_true", help="the status as JSON")
+    setter = sub.add_parser("set", help="set a patch's target on a running daemon")
+    _client_options(setter)
+    setter.add_argument("patch", help="a patch name or glob")
+    setter.add_argument("target_c", type=float, help="degC")
+    for op, text in (("pause", "hold a loop in its safe state"), ("resume", "let a paused loop run again"),
+                     ("clear", "clear a loop's latched trip")):
+        p = sub.add_parser(op, help=text + " on a running daemon")
+        _client_options(p)
+        p.add_argument("loop")
+
+    plot = sub.add_parser("plot", help="draw a telemetry file (needs matplotlib: pip install 'skinframe[plot]')")
+    plot.add_argument("telemetry", metavar="FILE")
+    plot.add_argument("--patch", default="*", metavar="GLOB", help="only these patches")
+    plot.add_argument("-o", "--output", metavar="OUT", help="PNG or PDF (default: FILE with .png)")
 
     emulate = sub.add_parser("emulate", help="emulate the reference board of a layout's can or serial device")
     emulate.add_argument("layout")
@@ -103,7 +176,7 @@ def build_parser() -> argparse.ArgumentParser:
     plugins.add_argument("--options", action="store_true", help="also list each kind's options")
 
     bench = sub.add_parser("bench", help="benchmarks (figures for notes, not tests)")
-    bench.add_argument("what", choices=("sim", "tick", "mpc", "detect"),
+    bench.add_argument("what", choices=("sim", "tick", "mpc", "detect", "events"),
                        help="sim: simulator speed and step-test identification; tick: whole-tick time against "
                             "patches; mpc: controller tracking and solve time")
     bench.add_argument("--quick", action="store_true", help="shorter runs")
@@ -115,8 +188,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``skinframe`` command; returns the exit code."""
     args = build_parser().parse_args(argv)
-    logging.basicConfig(level=[logging.WARNING, logging.INFO, logging.DEBUG][min(args.verbose, 2)],
-                        format="%(levelname)s %(name)s: %(message)s")
+    from . import logs
+    logs.configure([logging.WARNING, logging.INFO, logging.DEBUG][min(args.verbose, 2)], args.log_format)
     try:
         if args.command == "check":
             return _check(args)
@@ -129,10 +202,19 @@ def main(argv: Sequence[str] | None = None) -> int:
             from skinframe_plugins.can.mapping import reference_dbc_text
             sys.stdout.write(reference_dbc_text(args.node))
             return EXIT_OK
+        if args.command in ("events", "status", "set", "pause", "resume", "clear"):
+            from .control_cli import run_client_command
+            return run_client_command(args)
+        if args.command == "plot":
+            from .plot import run_plot
+            return run_plot(args)
         if args.command == "bench":
             if args.what == "mpc":
                 from skinframe_plugins.mpc.bench import run as run_mpc_bench
                 return run_mpc_bench(quick=args.quick, plot=args.plot)
+            if args.what == "events":
+                from .eventbench import run as run_events_bench
+                return run_events_bench(quick=args.quick)
             if args.what == "detect":
                 from skinframe_plugins.heatflow.bench import run as run_detect_bench
                 return run_detect_bench(quick=args.quick, plot=args.plot)
@@ -204,7 +286,6 @@ def _cli_issue(message: str) -> Any:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from .session import Skin
     layout = load_layout(args.layout)
     plugins = load_plugins(layout.plugins)
     if args.seed is not None:
@@ -217,11 +298,46 @@ def _run(args: argparse.Namespace) -> int:
         layout, emulated = _emulated(layout, args, scenario)
     try:
         clock = _clock_for(layout, args.speed, plugins, emulated=set(emulated))
-        skin = Skin(layout, plugins, scenario=scenario)
-        return _run_skin(skin, args, clock)
+        return _run_daemon(layout, plugins, scenario, clock, args)
     finally:
         for link in emulated.values():
             link.stop()
+
+
+def _run_daemon(layout: Layout, plugins: Plugins, scenario: Any, clock: Clock, args: argparse.Namespace) -> int:
+    from .daemon import Daemon
+    from .telemetry import TelemetryRecorder
+    serve = args.serve if args.serve is not None else clock.realtime
+    token = None
+    if args.tcp:
+        if not args.token_file:
+            raise ConfigError([_cli_issue("--tcp needs --token-file (TCP clients authenticate with its token)")])
+        token = _read_token(args.token_file)
+    mode = args.socket_mode if args.socket_group is None or args.socket_mode != 0o600 else 0o660
+    daemon = Daemon(layout, plugins, clock, scenario=scenario, serve=serve, socket=args.socket, socket_mode=mode,
+                    socket_group=args.socket_group, tcp=args.tcp if serve else None, token=token)
+    skin = daemon.skin
+    if args.record:
+        daemon.recorder = TelemetryRecorder(args.record, skin.loops, max_bytes=int(args.record_max_mb * 1e6)
+                                            if args.record_max_mb else None, keep=args.record_keep)
+    status = StatusLine(skin, enabled=not args.quiet and sys.stderr.isatty())
+    if not args.quiet:
+        skin.subscribe(status.event, name="cli")
+    duration = args.duration if args.duration is not None else math.inf
+    summary = daemon.run(duration, on_tick=status.tick)
+    status.clear()
+    print(format_summary(skin, summary, args.record))
+    return EXIT_OK
+
+
+def _read_token(path: str) -> str:
+    try:
+        token = open(path, encoding="utf-8").read().strip()
+    except OSError as exc:
+        raise ConfigError([_cli_issue(f"--token-file {path}: {exc.strerror or exc}")]) from None
+    if len(token) < 16:
+        raise ConfigError([_cli_issue(f"--token-file {path}: the token must be at least 16 characters")])
+    return token
 
 
 def _emulated(layout: Layout, args: argparse.Namespace, scenario: Any) -> tuple[Layout, dict[str, Any]]:
@@ -238,19 +354,6 @@ def _emulated(layout: Layout, args: argparse.Namespace, scenario: Any) -> tuple[
     for name, link in links.items():
         print(f"emulated board '{name}' on {link.description}", file=sys.stderr)
     return layout, links
-
-
-def _run_skin(skin: Any, args: argparse.Namespace, clock: Clock) -> int:
-    from .telemetry import TelemetryRecorder
-    status = StatusLine(skin, enabled=not args.quiet and sys.stderr.isatty())
-    if not args.quiet:
-        skin.subscribe(status.event, name="cli")
-    recorder = TelemetryRecorder(args.record, skin.loops) if args.record else None
-    duration = args.duration if args.duration is not None else math.inf
-    summary = skin.run(duration, clock=clock, recorder=recorder, on_tick=status.tick)
-    status.clear()
-    print(format_summary(skin, summary, args.record))
-    return EXIT_OK
 
 
 class StatusLine:

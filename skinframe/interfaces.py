@@ -50,6 +50,11 @@ class Device(ABC):
         """Queue a fault event (not a trip) about this device; thread-safe."""
         self.pending_faults.append(reason)
 
+    def claims(self) -> list[str]:
+        """The hardware this device drives, as names (``can-socketcan-can0-node1``), so that
+        two daemons never drive the same board; none for a simulation."""
+        return []
+
     @property
     def name(self) -> str:
         return self.context.name
@@ -181,6 +186,12 @@ class Sink(ABC):
     @abstractmethod
     def handle(self, event: Any) -> None:
         """Store or forward one event (a contact or fault event, or an EventsLost notice)."""
+
+    def handle_batch(self, events: list[Any]) -> None:
+        """Every event queued since the last call, in order (the session calls this; a sink
+        that can store many at once, in one transaction say, overrides it)."""
+        for event in events:
+            self.handle(event)
 
     def flush(self) -> None:
         """Make everything handled so far durable."""

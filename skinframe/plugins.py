@@ -29,6 +29,7 @@ BUILTIN_PLUGINS: tuple[str, ...] = (
     "skinframe_plugins.mpc",
     "skinframe_plugins.heatflow",
     "skinframe_plugins.jsonl",
+    "skinframe_plugins.sqlite",
     "skinframe_plugins.can",
     "skinframe_plugins.serial",
 )

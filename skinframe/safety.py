@@ -48,6 +48,7 @@ class SafetyGuard:
         self.clearing: dict[str, float] = {}  # loop -> until when board fault flags may still show
         self._last_setpoint: dict[str, float] = {}
         self._branches: dict[str, np.ndarray] = {}
+        self.paused: dict[str, str] = {}  # loop -> who paused it (held safe, not a fault)
 
     # --- trips ----------------------------------------------------------------------
 
@@ -80,6 +81,22 @@ class SafetyGuard:
         self._last_setpoint.pop(loop, None)
         self.events.append(FaultEvent(t, "safety", "trip cleared by reset", loop,
                                       self.layout.loops[loop].patch_names(), latched=False))
+
+    def pause(self, loop: str, t: float, who: str) -> None:
+        """Hold ``loop`` in its safe state until :meth:`resume` (an operator's pause, not a trip)."""
+        if loop in self.paused:
+            return
+        self.paused[loop] = who
+        self._last_setpoint.pop(loop, None)
+        self.events.append(FaultEvent(t, who, "paused: held in its safe state", loop,
+                                      self.layout.loops[loop].patch_names(), latched=False))
+
+    def resume(self, loop: str, t: float, who: str) -> None:
+        """End a pause (a latched trip, if any, stays until reset)."""
+        if self.paused.pop(loop, None) is None:
+            return
+        self.events.append(FaultEvent(t, who, "resumed", loop, self.layout.loops[loop].patch_names(),
+                                      latched=False))
 
     def check_target(self, patch: PatchSpec, target_c: float) -> None:
         """Raise :class:`SafetyTrip` if ``target_c`` is outside the layout's target limits."""
@@ -145,7 +162,7 @@ class SafetyGuard:
     def guard_command(self, loop: LoopSpec, command: LoopCommand, readings: LoopReadings, t: float) -> LoopCommand:
         """The command that may be sent: clamped, or the safe command if the loop is tripped."""
         n_branches = len(loop.branches)
-        if loop.name in self.trips:
+        if loop.name in self.trips or loop.name in self.paused:
             return LoopCommand.safe(n_branches)
         duty = np.asarray(command.valve_duty, dtype=float)
         if duty.shape != (n_branches,):

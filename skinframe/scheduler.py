@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import logging
 import math
+import queue
 import time
+from concurrent.futures import Future
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Callable
 
@@ -146,6 +148,7 @@ class Scheduler:
         self.t = 0.0
         self.wall_s = 0.0
         self._stop = False
+        self._calls: queue.SimpleQueue[tuple[Callable[[], Any], Future]] = queue.SimpleQueue()
         pm = skin.plugins.pm
         if pm.has_plugin(self.CORE_PLUGIN):
             pm.unregister(name=self.CORE_PLUGIN)
@@ -154,6 +157,27 @@ class Scheduler:
     def stop(self) -> None:
         """Ask the run to end after the current tick (thread-safe)."""
         self._stop = True
+
+    def submit(self, call: Callable[[], Any]) -> Future:
+        """Run ``call`` on the tick thread after the current tick (thread-safe); its result or
+        exception comes back through the returned future. This is how other threads (the
+        control API) change a running skin, which is not thread-safe itself."""
+        future: Future = Future()
+        self._calls.put((call, future))
+        return future
+
+    def _run_calls(self) -> None:
+        while True:
+            try:
+                call, future = self._calls.get_nowait()
+            except queue.Empty:
+                return
+            if not future.set_running_or_notify_cancel():
+                continue
+            try:
+                future.set_result(call())
+            except Exception as exc:
+                future.set_exception(exc)
 
     # --- the run ----------------------------------------------------------------------
 
@@ -176,12 +200,20 @@ class Scheduler:
                 self._account(info, elapsed)
                 if on_tick is not None:
                     on_tick(info)
+                self._run_calls()
                 nxt = clock.next_tick(k)
                 self.missed_ticks += nxt - k - 1
                 k = nxt
         finally:
             self.wall_s = time.perf_counter() - wall0
             skin.plugins.pm.unregister(name=self.CORE_PLUGIN)
+            while True:  # nothing runs after the last tick: say so rather than leave callers waiting
+                try:
+                    _, future = self._calls.get_nowait()
+                except queue.Empty:
+                    break
+                if future.set_running_or_notify_cancel():
+                    future.set_exception(RuntimeError("the skin stopped ticking"))
 
     def _tick(self, info: TickInfo) -> None:
         try:
@@ -334,7 +366,7 @@ class Scheduler:
     def _stage_control(self, tick: TickInfo) -> None:
         skin, t = self.skin, tick.t
         for lr in skin.loops:
-            if skin.guard.is_tripped(lr.spec.name) or lr.state is None:
+            if skin.guard.is_tripped(lr.spec.name) or lr.spec.name in skin.guard.paused or lr.state is None:
                 lr.next_control_t = t
                 continue
             if t + 1e-9 < lr.next_control_t:

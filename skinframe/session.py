@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import fnmatch
 import logging
+import math
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
@@ -24,6 +25,7 @@ from .layout import Layout, LoopSpec, Scenario
 from .plugins import Plugins, load_plugins
 from .safety import SafetyGuard
 from .scenario import merge
+from .store import DurableSink
 from .types import BoardCommand, ChannelFrame, LoopCommand, LoopState
 from .valves import ValveModulator
 from .wiring import LoopReadings, LoopWiring, SensorLayout
@@ -93,6 +95,9 @@ class Skin:
             kind = self.plugins.registry.get("sink", sink_spec.kind)
             self.sinks[name] = self._build(kind.plugin, kind.name, None, "build",
                                            lambda: kind.factory(SinkContext(name, sink_spec.options, layout)))
+        durable = [s for s in self.sinks.values() if isinstance(s, DurableSink)]
+        if durable:  # numbers are never reused: go on after the last stored event
+            self.bus = EventBus(start_seq=max(s.store.last_seq() for s in durable) + 1)
         self._sink_subs: list[Subscription] = []
         self.clock: Clock = SimulatedClock(layout.tick_s)
         self.opened: list[str] = []
@@ -164,28 +169,35 @@ class Skin:
                 device.apply_scenario(self.scenario)
         for name, sink in self.sinks.items():
             self._sink_subs.append(self.bus.subscribe(self._sink_callback(name, sink), maxsize=10000,
-                                                      name=f"sink {name}"))
+                                                      name=f"sink {name}", batch=True))
         try:
             self.pm.hook.skinframe_start(skin=self)
         except Exception as exc:
             self.close("a start hook failed")
             raise PluginError(f"skinframe_start failed: {type(exc).__name__}: {exc}") from exc
 
-    def _sink_callback(self, name: str, sink: Sink) -> Callable[[Any], None]:
+    def _sink_callback(self, name: str, sink: Sink) -> Callable[[list[Any]], None]:
         kind = self.layout.sinks[name].kind
         plugin = self.plugins.registry.get("sink", kind).plugin
         failed = False
+        # a sink with its own handle_batch takes a batch at once; others get each event on its own,
+        # so that one failing event does not cost them the rest of the batch
+        batched = type(sink).handle_batch is not Sink.handle_batch
 
-        def deliver(event: Any) -> None:
+        def deliver(events: list[Any]) -> None:
             nonlocal failed
-            try:
-                sink.handle(event)
-            except Exception as exc:
-                log.error("%s: sink '%s' failed: %s", plugin_context(plugin, kind), name, exc)
-                if not failed:  # one fault event per sink, not one per event it fails on
-                    failed = True
-                    self.bus.publish(FaultEvent(self.clock.now(), plugin_context(plugin, kind),
-                                                f"sink '{name}' failed: {type(exc).__name__}: {exc}"))
+            for group in [events] if batched else [[e] for e in events]:
+                try:
+                    if batched:
+                        sink.handle_batch(group)
+                    else:
+                        sink.handle(group[0])
+                except Exception as exc:
+                    log.error("%s: sink '%s' failed: %s", plugin_context(plugin, kind), name, exc)
+                    if not failed:  # one fault event per sink, not one per event it fails on
+                        failed = True
+                        self.bus.publish(FaultEvent(self.clock.now(), plugin_context(plugin, kind),
+                                                    f"sink '{name}' failed: {type(exc).__name__}: {exc}"))
         return deliver
 
     def safe_all(self, t: float) -> None:
@@ -255,12 +267,29 @@ class Skin:
 
     def reset(self, loop: str) -> None:
         """Clear a latched trip of ``loop`` after re-checking its readings (raises SafetyTrip if unhealthy)."""
-        lr = next((x for x in self.loops if x.spec.name == loop), None)
-        if lr is None:
-            raise KeyError(f"no loop named '{loop}'")
+        lr = self._loop(loop)
         self.guard.reset(loop, lr.readings, lr.wiring, self.clock.now())
         lr.controller.reset()
         lr.next_control_t = self.clock.now()
+
+    def _loop(self, loop: str) -> LoopRuntime:
+        lr = next((x for x in self.loops if x.spec.name == loop), None)
+        if lr is None:
+            raise KeyError(f"no loop named '{loop}' (loops: {', '.join(x.spec.name for x in self.loops)})")
+        return lr
+
+    def pause(self, loop: str, who: str = "control") -> None:
+        """Hold ``loop`` in its safe state (Peltier off, pump off, valves closed) until :meth:`resume`."""
+        self._loop(loop)
+        self.guard.pause(loop, self.clock.now(), who)
+
+    def resume(self, loop: str, who: str = "control") -> None:
+        """Let a paused loop run again (its controller starts afresh)."""
+        lr = self._loop(loop)
+        if loop in self.guard.paused:
+            self.guard.resume(loop, self.clock.now(), who)
+            lr.controller.reset()
+            lr.next_control_t = self.clock.now()
 
     def apply_due_targets(self, t: float) -> None:
         """Scenario target changes whose time has come."""
@@ -270,6 +299,29 @@ class Skin:
                 self.set_target(change.patch, change.target_c)
             except (KeyError, SafetyTrip) as exc:
                 log.error("scenario target change at %.1f s refused: %s", change.at_s, exc)
+
+    def status(self) -> dict[str, Any]:
+        """Per loop and patch what the skin knows now: temperatures, targets, estimates,
+        contacts, trips and pauses (plain Python values; NaN where there is no reading)."""
+        loops: dict[str, Any] = {}
+        for lr in self.loops:
+            s = lr.state
+            trip = self.guard.trips.get(lr.spec.name)
+            loop: dict[str, Any] = {
+                "tripped": trip.reason if trip else None, "paused": lr.spec.name in self.guard.paused,
+                "peltier_c": s.peltier_c if s else math.nan, "tank_c": s.tank_c if s else math.nan,
+                "pump_duty_pct": s.pump_duty_pct if s else math.nan, "fault_flags": s.fault_flags if s else 0,
+                "peltier_setpoint_c": lr.board_command.peltier_setpoint_c if lr.board_command.peltier_enable else None,
+                "patches": {}}
+            for p in lr.spec.patches:
+                j = p.index
+                loop["patches"][p.name] = {
+                    "target_c": float(lr.target[j]),
+                    **({k: float(getattr(s, k)[j]) for k in ("controlled_c", "pipe_c", "surface_c", "inlet_c",
+                                                              "heat_flow_w")} if s else {}),
+                    "contact": bool(s.contact[j]) if s else False, "valid": bool(s.valid[j]) if s else False}
+            loops[lr.spec.name] = loop
+        return {"skin": self.layout.skin, "t": self.clock.now(), "last_seq": self.bus.last_seq, "loops": loops}
 
     def subscribe(self, callback: Callable[[Any], Any] | None = None, **filters: Any) -> Subscription:
         """Subscribe to the skin's events (see :meth:`skinframe.bus.EventBus.subscribe`)."""

@@ -20,23 +20,51 @@ LOOP_COLUMNS = ("peltier_setpoint_c", "peltier_enable", "pump_duty_pct", "valve_
 PATCH_COLUMNS = ("pipe_c", "surface_c", "inlet_c", "target_c", "valve_duty", "heat_flow_w", "contact", "valid")
 
 
-class TelemetryRecorder:
-    """Writes one CSV row per tick; buffered, flushed every ``flush_rows`` rows and on close."""
+def rotated(path: Path, index: int) -> Path:
+    """The ``index``-th older file of ``path``: ``run.csv`` -> ``run.1.csv``."""
+    return path.with_name(f"{path.stem}.{index}{path.suffix}")
 
-    def __init__(self, path: str | Path, loops: Sequence["LoopRuntime"], flush_rows: int = 200) -> None:
+
+class TelemetryRecorder:
+    """Writes one CSV row per tick; buffered, flushed every ``flush_rows`` rows and on close.
+
+    With ``max_bytes``, a file that grows past it is rotated: ``run.csv`` becomes
+    ``run.1.csv`` (``run.1.csv`` becomes ``run.2.csv``, ...), ``keep`` old files are kept,
+    and each file starts with the header, so each loads on its own.
+    """
+
+    def __init__(self, path: str | Path, loops: Sequence["LoopRuntime"], flush_rows: int = 200,
+                 max_bytes: int | None = None, keep: int = 5) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file: IO[str] | None = self.path.open("w", encoding="utf-8", newline="")
         header = ["t_s"]
         for lr in loops:
             header += [f"{lr.spec.name}.{c}" for c in LOOP_COLUMNS]
         for lr in loops:
             header += [f"{p.name}.{c}" for p in lr.spec.patches for c in PATCH_COLUMNS]
-        self._file.write(",".join(header) + "\n")
         self.columns = header
+        self.max_bytes = max_bytes
+        self.keep = max(keep, 0)
+        self.rotations = 0
+        self._file: IO[str] | None = self._open()
         self._rows: list[np.ndarray] = []
         self.flush_rows = flush_rows
         self.rows_written = 0
+
+    def _open(self) -> IO[str]:
+        f = self.path.open("w", encoding="utf-8", newline="")
+        f.write(",".join(self.columns) + "\n")
+        return f
+
+    def _rotate(self) -> None:
+        assert self._file is not None
+        self._file.close()
+        for i in range(self.keep, 0, -1):  # the oldest is overwritten, so `keep` old files remain
+            older = self.path if i == 1 else rotated(self.path, i - 1)
+            if older.exists():
+                older.replace(rotated(self.path, i))
+        self.rotations += 1
+        self._file = self._open()
 
     def record(self, t: float, loops: Sequence["LoopRuntime"]) -> None:
         """Add the row of the tick at ``t``."""
@@ -69,6 +97,8 @@ class TelemetryRecorder:
         self.rows_written += len(self._rows)
         self._rows.clear()
         self._file.flush()
+        if self.max_bytes is not None and self._file.tell() >= self.max_bytes:
+            self._rotate()
 
     def close(self) -> None:
         if self._file is None:

@@ -62,6 +62,10 @@ class CanDevice(BoardDevice):
 
     # --- connection -------------------------------------------------------------------
 
+    def claims(self) -> list[str]:
+        o = self.context.options
+        return [f"can-{o['interface']}-{o['channel']}-node{o['node']}"]
+
     def open(self) -> None:
         o = self.context.options
         try:

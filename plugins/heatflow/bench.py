@@ -24,6 +24,7 @@ import numpy as np
 from skinframe.bench import CONFIGS, machine
 from skinframe.config import load_layout
 from skinframe.layout import Layout, Scenario
+from skinframe.plot import PlotUnavailable, pyplot
 from skinframe.scenario import load_scenario
 from skinframe.session import Skin
 
@@ -192,11 +193,9 @@ def experiment2(registry: Any, plot: str | None) -> None:
 def plot_experiment2(rec: Recording, traces: dict, threshold: float, path: str) -> None:
     """The paper's figure: pipe temperature and target above, estimated heat flow below, contacts shaded."""
     try:
-        import matplotlib
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        print("plot skipped: matplotlib is not installed (pip install 'skinframe[plot]')")
+        plt = pyplot()
+    except PlotUnavailable as exc:
+        print(f"plot skipped: {exc}")
         return
     t = rec.t
     fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True, gridspec_kw={"height_ratios": [2, 1.2, 1.2]})

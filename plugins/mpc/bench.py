@@ -19,6 +19,7 @@ import numpy as np
 from skinframe.bench import CONFIGS, machine
 from skinframe.config import load_layout, parse_layout
 from skinframe.layout import Layout
+from skinframe.plot import PlotUnavailable, pyplot
 from skinframe.scenario import load_scenario
 from skinframe.schema import defaults as schema_defaults
 from skinframe.session import Skin
@@ -119,11 +120,9 @@ def bench_tracking(quick: bool, plot: str | None) -> dict[str, dict[str, Trackin
 def plot_experiment1(traces: dict[str, dict[str, np.ndarray]], path: str) -> None:
     """The paper's figure: command dotted, response solid, Peltier temperature below."""
     try:
-        import matplotlib
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        print("plot skipped: matplotlib is not installed (pip install 'skinframe[plot]')")
+        plt = pyplot()
+    except PlotUnavailable as exc:
+        print(f"plot skipped: {exc}")
         return
     fig, axes = plt.subplots(2, len(traces), figsize=(5 * len(traces), 6), sharex=True, squeeze=False,
                              gridspec_kw={"height_ratios": [2, 1]})

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import collections
 import logging
+import os
 import threading
 from typing import Any
 
@@ -49,6 +50,9 @@ class SerialDevice(BoardDevice):
         self._connected = threading.Event()
 
     # --- connection -------------------------------------------------------------------
+
+    def claims(self) -> list[str]:
+        return [f"serial-{os.path.realpath(self.port_name)}"] if "://" not in self.port_name else []
 
     def _open_port(self) -> serial.SerialBase:
         o = self.context.options

@@ -1,0 +1,195 @@
+"""Talk to a running skinframe daemon from another program.
+
+Events come as :class:`~skinframe.bus.ContactEvent`, :class:`~skinframe.bus.FaultEvent`
+and :class:`~skinframe.bus.EventsLost`, from a blocking iterator (:meth:`Client.events`)
+or an async one (:meth:`AsyncClient.events`); the control API is methods::
+
+    from skinframe.client import Client
+    client = Client()                      # the only daemon running, or Client(skin="forearm")
+    for event in client.events(since=last_seen, patch="arm.*", follow=True):
+        print(event.seq, event.kind, getattr(event, "patch", ""))
+    client.set_target("arm.wrist.top", 30.0)
+
+Reconnect with ``since`` = the last ``seq`` you handled, and you get every event you
+missed, then the live ones, with no gap and no duplicate.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import socket
+from pathlib import Path
+from typing import Any, AsyncIterator, Iterator
+
+from .bus import Delivered, event_from_dict
+from .errors import SkinframeError
+from .runtime import find_socket
+
+
+class ClientError(SkinframeError):
+    """The daemon refused a request (its message says why), or could not be reached."""
+
+
+def _events_request(since: int | None, patch: str, phase: Any, label: Any, kinds: Any, follow: bool) -> dict:
+    req: dict[str, Any] = {"op": "events", "patch": patch, "follow": follow}
+    for key, value in (("since", since), ("phase", phase), ("label", label), ("kinds", kinds)):
+        if value is not None:
+            req[key] = value
+    return req
+
+
+def _decode(line: bytes) -> Delivered | None:
+    """An event, or ``None`` for the end of a stream; raises :class:`ClientError` on a refusal."""
+    msg = json.loads(line)
+    if "kind" in msg:
+        return event_from_dict(msg)
+    if not msg.get("ok"):
+        raise ClientError(msg.get("error", "the daemon refused the request"))
+    return None
+
+
+class Client:
+    """A blocking client. ``socket`` (a path) or ``skin`` (a name) or ``tcp`` ((host, port)
+    with ``token``); none of them: the only daemon running on this machine for this user."""
+
+    def __init__(self, socket_path: str | Path | None = None, *, skin: str | None = None,
+                 tcp: tuple[str, int] | None = None, token: str | None = None, timeout_s: float = 10.0) -> None:
+        self.tcp = tcp
+        self.token = token
+        self.timeout_s = timeout_s
+        self.socket_path = None if tcp else Path(socket_path) if socket_path else None
+        self._skin = skin
+
+    def _connect(self) -> socket.socket:
+        try:
+            if self.tcp is not None:
+                sock = socket.create_connection(self.tcp, timeout=self.timeout_s)
+            else:
+                path = self.socket_path or find_socket(self._skin)
+                sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+                sock.settimeout(self.timeout_s)
+                sock.connect(str(path))
+        except (OSError, FileNotFoundError) as exc:
+            raise ClientError(f"cannot reach the daemon: {exc}") from exc
+        if self.tcp is not None:
+            sock.sendall(json.dumps({"op": "auth", "token": self.token or ""}).encode() + b"\n")
+            _decode(self._readline(sock.makefile("rb")))
+        return sock
+
+    @staticmethod
+    def _readline(f: Any) -> bytes:
+        line = f.readline()
+        if not line:
+            raise ClientError("the daemon closed the connection")
+        return line
+
+    def request(self, op: str, **fields: Any) -> dict[str, Any]:
+        """One control request; the reply, or :class:`ClientError` with the daemon's reason."""
+        with self._connect() as sock:
+            sock.sendall(json.dumps({"op": op, **fields}).encode() + b"\n")
+            reply = json.loads(self._readline(sock.makefile("rb")))
+        if not reply.get("ok"):
+            raise ClientError(reply.get("error", f"{op} refused"))
+        return reply
+
+    def status(self) -> dict[str, Any]:
+        """Per loop and patch: temperatures, target, estimate, contact, trip and pause."""
+        return self.request("status")["status"]
+
+    def set_target(self, patch: str, target_c: float) -> None:
+        """Set a patch's target (or every patch a glob matches); refused outside the safety limits."""
+        self.request("set", patch=patch, target_c=target_c)
+
+    def pause(self, loop: str) -> None:
+        """Hold a loop in its safe state until :meth:`resume`."""
+        self.request("pause", loop=loop)
+
+    def resume(self, loop: str) -> None:
+        self.request("resume", loop=loop)
+
+    def clear(self, loop: str) -> None:
+        """Clear a loop's latched trip (refused while its readings are unhealthy)."""
+        self.request("clear", loop=loop)
+
+    def events(self, since: int | None = None, patch: str = "*", phase: Any = None, label: Any = None,
+               kinds: Any = None, follow: bool = False) -> Iterator[Delivered]:
+        """Events after ``since`` (none: only new ones), then with ``follow`` the live ones
+        until the daemon stops or the iterator is closed."""
+        sock = self._connect()
+        if follow:
+            sock.settimeout(None)
+        try:
+            sock.sendall(json.dumps(_events_request(since, patch, phase, label, kinds, follow)).encode() + b"\n")
+            f = sock.makefile("rb")
+            while True:
+                line = f.readline()
+                if not line:
+                    return
+                event = _decode(line)
+                if event is None:
+                    return
+                yield event
+        finally:
+            sock.close()
+
+
+class AsyncClient:
+    """The same as :class:`Client`, for asyncio programs."""
+
+    def __init__(self, socket_path: str | Path | None = None, *, skin: str | None = None,
+                 tcp: tuple[str, int] | None = None, token: str | None = None) -> None:
+        self.tcp = tcp
+        self.token = token
+        self.socket_path = None if tcp else Path(socket_path) if socket_path else None
+        self._skin = skin
+
+    async def _connect(self) -> tuple[asyncio.StreamReader, asyncio.StreamWriter]:
+        try:
+            if self.tcp is not None:
+                reader, writer = await asyncio.open_connection(*self.tcp)
+            else:
+                reader, writer = await asyncio.open_unix_connection(str(self.socket_path or find_socket(self._skin)))
+        except (OSError, FileNotFoundError) as exc:
+            raise ClientError(f"cannot reach the daemon: {exc}") from exc
+        if self.tcp is not None:
+            writer.write(json.dumps({"op": "auth", "token": self.token or ""}).encode() + b"\n")
+            _decode(await reader.readline() or b'{"ok": false, "error": "closed"}')
+        return reader, writer
+
+    async def request(self, op: str, **fields: Any) -> dict[str, Any]:
+        reader, writer = await self._connect()
+        try:
+            writer.write(json.dumps({"op": op, **fields}).encode() + b"\n")
+            line = await reader.readline()
+        finally:
+            writer.close()
+        if not line:
+            raise ClientError("the daemon closed the connection")
+        reply = json.loads(line)
+        if not reply.get("ok"):
+            raise ClientError(reply.get("error", f"{op} refused"))
+        return reply
+
+    async def status(self) -> dict[str, Any]:
+        return (await self.request("status"))["status"]
+
+    async def set_target(self, patch: str, target_c: float) -> None:
+        await self.request("set", patch=patch, target_c=target_c)
+
+    async def events(self, since: int | None = None, patch: str = "*", phase: Any = None, label: Any = None,
+                     kinds: Any = None, follow: bool = False) -> AsyncIterator[Delivered]:
+        """``async for event in client.events(...)``: as :meth:`Client.events`."""
+        reader, writer = await self._connect()
+        try:
+            writer.write(json.dumps(_events_request(since, patch, phase, label, kinds, follow)).encode() + b"\n")
+            while True:
+                line = await reader.readline()
+                if not line:
+                    return
+                event = _decode(line)
+                if event is None:
+                    return
+                yield event
+        finally:
+            writer.close()

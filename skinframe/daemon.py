@@ -1,0 +1,192 @@
+"""``skinframe run`` as a long-running service.
+
+Startup, in order, each failure one clear error before any tick:
+
+1. the layout is loaded and validated, and the plugins loaded (by the caller);
+2. the skin's lock is taken (two daemons never run one skin), and a lock for every
+   board it drives;
+3. the boards are opened, and each waits for its first complete report;
+4. the endpoint starts listening (socket, and TCP if asked for);
+5. systemd is told ``READY=1`` (``Type=notify``);
+6. ticking starts.
+
+SIGINT or SIGTERM ends the run after the current tick. Every loop is then put in its
+safe state, the sinks are flushed and closed, the endpoint is stopped and the locks are
+released, and the exit code is 0. A second signal exits at once; the boards' own
+watchdogs then take them safe within 500 ms.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import logging
+import os
+import signal
+import socket
+import threading
+from pathlib import Path
+from typing import IO, Any, Callable
+
+from .clocks import Clock
+from .errors import SkinframeError
+from .layout import Layout, Scenario
+from .plugins import Plugins
+from .runtime import ensure_runtime_dir, safe_name, socket_path
+from .scheduler import RunSummary, Scheduler
+from .session import Skin
+
+log = logging.getLogger("skinframe.daemon")
+EXIT_FORCED = 130
+
+
+class AlreadyRunning(SkinframeError):
+    """Another daemon holds the lock of this skin or of one of its boards."""
+
+
+class Lock:
+    """An exclusive ``flock`` on a file holding the owner's pid; released by the kernel
+    when the process dies, so a crashed daemon never leaves a stale lock."""
+
+    def __init__(self, path: Path, what: str) -> None:
+        self.path = path
+        self.what = what
+        self._file: IO[str] | None = None
+
+    def acquire(self) -> None:
+        self.path.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
+        f = self.path.open("a+", encoding="utf-8")
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.seek(0)
+            owner = f.read().strip() or "?"
+            f.close()
+            raise AlreadyRunning(f"{self.what} is driven by another daemon already (pid {owner}, lock "
+                                 f"{self.path})") from None
+        f.seek(0)
+        f.truncate()
+        f.write(f"{os.getpid()}\n")
+        f.flush()
+        self._file = f
+
+    def release(self) -> None:
+        if self._file is not None:
+            self._file.close()  # closing releases the flock
+            self._file = None
+
+
+def sd_notify(state: str) -> bool:
+    """Tell systemd ``state`` (``READY=1``, ``STOPPING=1``) when run as a ``Type=notify``
+    service; False when there is no ``NOTIFY_SOCKET``."""
+    address = os.environ.get("NOTIFY_SOCKET")
+    if not address:
+        return False
+    if address.startswith("@"):
+        address = "\0" + address[1:]
+    try:
+        with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as s:
+            s.sendto(state.encode(), address)
+        return True
+    except OSError as exc:
+        log.warning("could not notify systemd (%s): %s", address, exc)
+        return False
+
+
+class Daemon:
+    """Runs one skin as a service: locks, boards, endpoint, signals, ticks, orderly stop.
+
+    ``serve`` starts the endpoint (``socket`` path, default in the runtime folder;
+    ``socket_mode``/``socket_group``; ``tcp`` (host, port) with ``token``).
+    """
+
+    def __init__(self, layout: Layout, plugins: Plugins, clock: Clock, *, scenario: Scenario | None = None,
+                 serve: bool = True, socket: str | Path | None = None, socket_mode: int = 0o600,
+                 socket_group: str | None = None, tcp: tuple[str, int] | None = None, token: str | None = None,
+                 recorder: Any = None) -> None:
+        self.layout = layout
+        self.clock = clock
+        self.serve = serve
+        self.recorder = recorder
+        self.skin = Skin(layout, plugins, scenario=scenario)
+        self.socket = Path(socket) if socket else (socket_path(layout.skin) if serve else None)
+        self.endpoint_options = {"socket_mode": socket_mode, "socket_group": socket_group, "tcp": tcp,
+                                 "token": token}
+        self.endpoint: Any = None
+        self.scheduler: Scheduler | None = None
+        self.signals = 0
+        self.reason = "duration reached"
+        self._locks: list[Lock] = []
+        self._stop_requested = threading.Event()
+
+    # --- signals -------------------------------------------------------------------------
+
+    def _on_signal(self, signum: int, frame: Any) -> None:
+        self.signals += 1
+        name = signal.Signals(signum).name
+        if self.signals > 1:
+            log.critical("%s again: exiting now (the boards' watchdogs take them safe within 500 ms)", name)
+            os._exit(EXIT_FORCED)
+        log.warning("%s: stopping (every loop to its safe state); a second signal exits at once", name)
+        self.reason = f"stopped by {name}"
+        self._stop_requested.set()
+        if self.scheduler is not None:
+            self.scheduler.stop()
+
+    def _install_signals(self) -> dict[int, Any]:
+        if threading.current_thread() is not threading.main_thread():
+            return {}
+        return {sig: signal.signal(sig, self._on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+    # --- the run -------------------------------------------------------------------------
+
+    def _lock_all(self) -> None:
+        locks = []
+        if self.serve:
+            locks.append(Lock(ensure_runtime_dir() / f"{safe_name(self.layout.skin)}.lock",
+                              f"skin '{self.layout.skin}'"))
+        for name, device in self.skin.devices.items():
+            for claim in device.claims():
+                locks.append(Lock(ensure_runtime_dir() / "boards" / f"{safe_name(claim)}.lock",
+                                  f"board {claim} (device '{name}')"))
+        for lock in locks:
+            lock.acquire()
+            self._locks.append(lock)
+
+    def run(self, duration_s: float, on_tick: Callable[[Any], None] | None = None) -> RunSummary:
+        """Start in order, tick until ``duration_s`` or a signal, stop in order."""
+        self.reason = "duration reached"
+        previous = self._install_signals()
+        skin = self.skin
+        try:
+            self._lock_all()
+            skin.open(self.clock)
+            self.scheduler = Scheduler(skin, self.clock, recorder=self.recorder)
+            if self.serve:
+                from .server import Endpoint
+                self.endpoint = Endpoint(skin, self.scheduler.submit, socket_path=self.socket,
+                                         **self.endpoint_options)
+                self.endpoint.start()
+                log.info("serving events and control on %s%s", self.socket,
+                         f" and tcp {self.endpoint.tcp[0]}:{self.endpoint.tcp_port}" if self.endpoint.tcp else "")
+            sd_notify("READY=1")
+            log.info("skin '%s' ticking every %g s", self.layout.skin, self.layout.tick_s)
+            if not self._stop_requested.is_set():
+                self.scheduler.run(duration_s, on_tick=on_tick)
+        except KeyboardInterrupt:
+            self.reason = "interrupted"
+        except BaseException as exc:
+            self.reason = f"error: {exc}"
+            raise
+        finally:
+            sd_notify("STOPPING=1")
+            if self.recorder is not None:
+                self.recorder.close()
+            skin.close(self.reason)
+            if self.endpoint is not None:
+                self.endpoint.stop()
+            for lock in reversed(self._locks):
+                lock.release()
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+        assert self.scheduler is not None
+        return self.scheduler.summary(self.reason)

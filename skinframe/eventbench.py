@@ -1,0 +1,204 @@
+"""``skinframe bench events``: event delivery from the daemon to subscribers in other processes.
+
+A skin whose observer is :class:`BurstObserver` publishes ``rate`` contact events per
+second, in one burst per tick. The plugin notes the wall clock time at which each event
+leaves the bus (its ``skinframe_contact`` hook). The events then go through the durable
+store and the endpoint to subscriber processes (``python -m skinframe.eventbench
+subscribe``), which note when each one arrives. The latency of an event is its arrival
+minus its publication. Three runs:
+
+1. no subscriber, for the tick's own timing;
+2. one subscriber;
+3. ten subscribers, one of which stalls: it sends its request and then reads nothing
+   until the run is over. It must end with every event (caught up from the store), and
+   the others must keep their latency.
+
+This module is also the plugin that registers the ``event-burst`` observer kind, so that
+tests and the benchmark can load it from a layout (``plugins: [skinframe.eventbench]``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .bench import machine
+from .bus import ContactEvent
+from .hookspecs import hookimpl
+from .interfaces import Observer, ObserverContext
+from .registry import KindRegistry
+from .schema import Field
+from .types import LoopState, ObserverOutput
+
+
+class BurstObserver(Observer):
+    """Publishes ``per_tick`` contact events each tick from ``start_s`` on (a load, not physics)."""
+
+    def __init__(self, context: ObserverContext) -> None:
+        super().__init__(context)
+        self.made = 0
+
+    def update(self, state: LoopState) -> ObserverOutput:
+        o = self.context.options
+        n = len(self.context.patches)
+        events = []
+        if state.t >= o["start_s"] and (o["total"] == 0 or self.made < o["total"]):
+            count = o["per_tick"] if o["total"] == 0 else min(o["per_tick"], o["total"] - self.made)
+            patch = self.context.patches[0].name
+            events = [ContactEvent(patch, "start", state.t, state.t, label="burst") for _ in range(count)]
+            self.made += count
+        return ObserverOutput(np.zeros(n), np.zeros(n, dtype=bool), events)
+
+
+BURST_SCHEMA = {
+    "per_tick": Field(int, 100, min=1, max=100000, doc="events per tick"),
+    "start_s": Field(float, 0.0, min=0, doc="run time of the first burst"),
+    "total": Field(int, 0, min=0, doc="stop after this many events (0: never)"),
+}
+
+
+PUBLISHED: dict[int, float] = {}
+"""Wall clock time at which each burst event left the bus (by sequence number)."""
+
+
+@hookimpl
+def skinframe_register_kinds(registry: KindRegistry) -> None:
+    registry.add_observer("event-burst", BurstObserver, BURST_SCHEMA)
+
+
+@hookimpl
+def skinframe_contact(event: ContactEvent) -> None:
+    if event.label == "burst":
+        PUBLISHED[event.seq] = time.time()
+
+
+LAYOUT = """\
+skin: bench-events
+tick_s: {tick_s}
+plugins: [skinframe.eventbench]
+devices:
+  board1: {{kind: sim, seed: 1, sample_hz: {sample_hz}}}
+loops:
+  arm:
+    actuator: board1
+    peltier: {{min_c: 10, max_c: 40}}
+    pump: {{flow_ml_min: 300}}
+    controller: {{kind: bangbang, period_s: 1.0}}
+    sensors: {{tank: board1/ch0}}
+    observer: {{kind: event-burst, per_tick: {per_tick}, start_s: {start_s}, total: {total}}}
+    patches:
+      - {{name: arm.front, valve: 0, sensors: {{pipe: board1/ch1, surface: board1/ch2}}, target_c: 30}}
+sinks:
+  store: {{kind: sqlite, path: {db}, synchronous: normal}}
+"""
+
+
+def subscribe(socket_path: str, expect: int, stall_s: float) -> dict[str, Any]:
+    """A subscriber: follow new events until ``expect`` arrived, noting when each came.
+    With ``stall_s``, read nothing for that long after asking (a stalled client)."""
+    from .client import Client
+    client = Client(socket_path, timeout_s=30)
+    stream = client.events(follow=True)
+    first = next(stream)  # the request is out and the first event in; now stall, if asked to
+    arrivals = [(first.seq, time.time())]
+    if stall_s:
+        time.sleep(stall_s)
+    for event in stream:
+        if getattr(event, "kind", "") != "contact":
+            continue
+        arrivals.append((event.seq, time.time()))
+        if len(arrivals) >= expect:
+            break
+    stream.close()
+    return {"arrivals": arrivals}
+
+
+def _figures(arrivals: list[list[float]]) -> dict[str, Any]:
+    seqs = [int(a[0]) for a in arrivals]
+    lat = np.array([(t - PUBLISHED[seq]) * 1e3 for seq, t in arrivals if seq in PUBLISHED])
+    return {"received": len(seqs), "gaps": int(np.sum(np.diff(seqs) != 1)) if len(seqs) > 1 else 0,
+            "first_seq": seqs[0], "last_seq": seqs[-1], "p50_ms": float(np.percentile(lat, 50)),
+            "p99_ms": float(np.percentile(lat, 99)), "max_ms": float(lat.max())}
+
+
+def _run(tmp: Path, name: str, subscribers: int, stall_one: bool, rate: int, seconds: float,
+         tick_s: float) -> dict[str, Any]:
+    from .clocks import RealTimeClock
+    from .config import parse_layout
+    from .daemon import Daemon
+    from .plugins import load_plugins
+    per_tick = max(1, int(round(rate * tick_s)))
+    start_s = 3.0  # subscribers connect first
+    total = int(rate * seconds)
+    db = tmp / f"{name}.db"
+    layout = parse_layout(LAYOUT.format(tick_s=tick_s, sample_hz=max(10.0, 1.0 / tick_s), per_tick=per_tick,
+                                        start_s=start_s, total=total, db=db), f"<{name}>")
+    socket_path = tmp / f"{name}.sock"
+    daemon = Daemon(layout, load_plugins(layout.plugins), RealTimeClock(tick_s), serve=True, socket=socket_path)
+    procs: list[subprocess.Popen] = []
+
+    def spawn(info: Any) -> None:
+        if info.index != 1:
+            return
+        for i in range(subscribers):
+            stall = seconds + 1.0 if stall_one and i == subscribers - 1 else 0.0
+            # subscribers are other programs: they run below the daemon's priority, as they
+            # would on a robot's computer (the daemon's unit file raises its own)
+            procs.append(subprocess.Popen([sys.executable, "-m", "skinframe.eventbench", "subscribe",
+                                           str(socket_path), str(total), str(stall)], stdout=subprocess.PIPE,
+                                          text=True, preexec_fn=lambda: os.nice(SUBSCRIBER_NICE)))
+
+    summary = daemon.run(start_s + seconds + 4.0, on_tick=spawn)
+    results = []
+    for p in procs:
+        out, _ = p.communicate(timeout=60)
+        results.append(_figures(json.loads(out)["arrivals"]) if p.returncode == 0 and out.strip()
+                       else {"error": p.returncode})
+    PUBLISHED.clear()
+    return {"jitter_p50_ms": summary.jitter.percentile(50) * 1e3, "jitter_p99_ms": summary.jitter.percentile(99) * 1e3,
+            "overruns": summary.overruns, "publish_mean_us": summary.stage_stats["publish"].mean_s * 1e6,
+            "events": summary.events, "subscribers": results}
+
+
+RUNS = (("alone", 0, False), ("one", 1, False), ("ten", 10, True))
+SUBSCRIBER_NICE = 10
+
+
+def run(quick: bool = False) -> int:
+    """Print the figures of each run, for ticks of 0.1 s (bursts of 100) and 0.01 s (bursts of 10)."""
+    rate, seconds = 1000, (5.0 if quick else 20.0)
+    print(f"event delivery, {rate} events/s for {seconds:g} s, through the sqlite store (synchronous=normal) "
+          f"and the Unix socket to subscriber processes ({machine()})")
+    with tempfile.TemporaryDirectory() as d:
+        tmp = Path(d)
+        for tick_s in (0.1, 0.01):
+            print(f"\n== tick {tick_s:g} s: a burst of {int(rate * tick_s)} events per tick ==")
+            for name, subs, stall in RUNS:
+                r = _run(tmp, f"{name}-{tick_s:g}", subs, stall, rate, seconds, tick_s)
+                print(f"{name}: {subs} subscriber(s){' (the last stalled for the whole run)' if stall else ''}: "
+                      f"{r['events']} events; tick start jitter p50 {r['jitter_p50_ms']:.2f} ms, p99 "
+                      f"{r['jitter_p99_ms']:.2f} ms, overruns {r['overruns']}; publish stage "
+                      f"{r['publish_mean_us']:.0f} us")
+                for i, sub in enumerate(r["subscribers"]):
+                    if "error" in sub:
+                        print(f"  subscriber {i}: FAILED (exit {sub['error']})")
+                        continue
+                    print(f"  subscriber {i}: {sub['received']} events #{sub['first_seq']}..#{sub['last_seq']}, "
+                          f"gaps {sub['gaps']}; latency p50 {sub['p50_ms']:.2f} ms, p99 {sub['p99_ms']:.2f} ms, "
+                          f"max {sub['max_ms']:.1f} ms")
+    return 0
+
+
+if __name__ == "__main__":
+    if len(sys.argv) == 5 and sys.argv[1] == "subscribe":
+        print(json.dumps(subscribe(sys.argv[2], int(sys.argv[3]), float(sys.argv[4]))))
+    else:
+        sys.exit(run(quick="--quick" in sys.argv))

@@ -1,0 +1,399 @@
+"""The daemon's endpoint: events as JSON lines for other processes, and a small control API.
+
+One request per line, a JSON object with an ``op``. Every reply is one JSON line: ``{"ok":
+true, ...}`` or ``{"ok": false, "error": "..."}``. The ops:
+
+- ``{"op": "events", "since": N, "patch": GLOB, "phase": [...], "label": [...], "kinds": [...],
+  "follow": true}`` streams events, one per line (their ``kind`` is ``contact``, ``fault`` or
+  ``lost``). It sends the stored events after ``since`` first, then the live ones, with no gap
+  and no duplicate. Without ``follow`` it ends with ``{"ok": true, "end": true, "last_seq": N}``.
+- ``{"op": "status"}``: per loop and patch, temperatures, target, estimate, contact, faults.
+- ``{"op": "set", "patch": NAME_OR_GLOB, "target_c": T}``: refused outside the safety limits.
+- ``{"op": "pause", "loop": L}`` and ``{"op": "resume", "loop": L}``: hold a loop in its safe
+  state, and let it run again.
+- ``{"op": "clear", "loop": L}``: clear a latched trip (refused while the readings are unhealthy).
+- ``{"op": "auth", "token": T}``: the first request on TCP.
+
+An event is streamed once the durable store (a ``sqlite`` sink) holds it. Without a store,
+events come from the bus and from a ring of the latest 100 000. A subscriber too slow for
+its queue catches up from the store, or is told how many events it lost. Requests longer
+than 64 KiB, and malformed ones, get an error reply; other clients never notice them.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import grp
+import hmac
+import json
+import logging
+import math
+import os
+import threading
+from collections import deque
+from concurrent.futures import Future
+from pathlib import Path
+from typing import Any, Callable
+
+from .bus import Delivered, EventFilter, EventsLost, event_line
+from .errors import SafetyTrip
+from .store import DurableSink, Stored
+
+log = logging.getLogger("skinframe.server")
+
+MAX_REQUEST = 64 * 1024
+STREAM_QUEUE = 10000
+RING = 100_000
+CONTROL_TIMEOUT_S = 5.0
+REPLAY_BATCH = 1000
+
+Submit = Callable[[Callable[[], Any]], Future]
+
+
+def _dump(obj: dict[str, Any]) -> bytes:
+    return (json.dumps(obj, separators=(",", ":"), allow_nan=False, default=str) + "\n").encode()
+
+
+def _jsonable(value: Any) -> Any:
+    """NaN and infinities as ``null``: JSON has no such numbers."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    return value
+
+
+class Stream:
+    """One subscriber's queue, filled by the feed's thread and drained on the event loop."""
+
+    def __init__(self, loop: asyncio.AbstractEventLoop, flt: EventFilter, maxsize: int = STREAM_QUEUE) -> None:
+        self.loop = loop
+        self.filter = flt
+        self.maxsize = maxsize
+        self.ready = asyncio.Event()
+        self._items: deque[tuple[Delivered, bytes]] = deque()
+        self._lock = threading.Lock()
+        self._signalled = False
+        self.overflowed = False
+
+    def offer(self, batch: Stored) -> None:
+        wanted = [(e, line) for e, line in batch if isinstance(e, EventsLost) or self.filter.matches(e)]
+        if not wanted:
+            return
+        with self._lock:
+            room = self.maxsize - len(self._items)
+            if room < len(wanted):
+                self.overflowed = True  # dropped here; the stream catches up from the store
+                wanted = wanted[:max(room, 0)]
+            self._items.extend(wanted)
+            if self._signalled:
+                return
+            self._signalled = True
+        self.loop.call_soon_threadsafe(self.ready.set)
+
+    def take(self) -> tuple[list[tuple[Delivered, bytes]], bool]:
+        """Everything queued, and whether anything was dropped since the last take."""
+        with self._lock:
+            items = list(self._items)
+            self._items.clear()
+            self._signalled = False
+            overflowed, self.overflowed = self.overflowed, False
+        return items, overflowed
+
+
+class EventFeed:
+    """What the endpoint streams: events once stored (or from the bus without a store), a
+    ring of the latest for replay without a store, and the fan-out to every stream."""
+
+    def __init__(self, skin: Any, ring: int = RING) -> None:
+        self._lock = threading.Lock()
+        self._ring: deque[Delivered] = deque(maxlen=ring)
+        self._streams: set[Stream] = set()
+        self.last_seq = skin.bus.last_seq
+        self.durable: DurableSink | None = next((s for s in skin.sinks.values() if isinstance(s, DurableSink)), None)
+        self.store = self.durable.store if self.durable else None
+        if self.durable is not None:
+            self.durable.add_listener(self.take)
+            self._sub = None
+        else:
+            self._sub = skin.bus.subscribe(lambda events: self.take([(e, event_line(e)) for e in events]),
+                                           maxsize=100000, name="endpoint", batch=True)
+
+    def take(self, batch: Stored) -> None:
+        """Events, stored (called from the store's or the bus's thread)."""
+        with self._lock:
+            for event, _ in batch:
+                if not isinstance(event, EventsLost):
+                    self._ring.append(event)
+                    self.last_seq = event.seq
+            streams = list(self._streams)
+        for s in streams:
+            s.offer(batch)
+
+    def register(self, stream: Stream) -> int:
+        """Start offering events to ``stream``; returns the last sequence number before them."""
+        with self._lock:
+            self._streams.add(stream)
+            return self.last_seq
+
+    def unregister(self, stream: Stream) -> None:
+        with self._lock:
+            self._streams.discard(stream)
+
+    def replay(self, after: int, flt: EventFilter, limit: int = REPLAY_BATCH) -> list[Delivered]:
+        """Events after ``after`` matching ``flt`` (from the store, else the ring, with a notice
+        for what the ring no longer holds)."""
+        if self.store is not None:
+            return self.store.query(after, flt, limit)
+        with self._lock:
+            ring = list(self._ring)
+        out: list[Delivered] = []
+        if ring and ring[0].seq > after + 1 and after < self.last_seq:  # type: ignore[union-attr]
+            first = ring[0].seq  # type: ignore[union-attr]
+            out.append(EventsLost(first - after - 1, after + 1, first - 1))
+        out += [e for e in ring if e.seq > after and flt.matches(e)][:limit]  # type: ignore[union-attr,arg-type]
+        return out
+
+    def close(self) -> None:
+        if self.durable is not None:
+            self.durable.remove_listener(self.take)
+        elif self._sub is not None:
+            self._sub.close(0.5)
+
+
+def _filter(req: dict[str, Any]) -> EventFilter:
+    def names(key: str) -> frozenset[str] | None:
+        value = req.get(key)
+        if value is None:
+            return None
+        if isinstance(value, str):
+            value = [value]
+        if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+            raise ValueError(f"'{key}' must be a name or a list of names")
+        return frozenset(value)
+    patch = req.get("patch", "*")
+    if not isinstance(patch, str):
+        raise ValueError("'patch' must be a glob such as 'arm.*'")
+    return EventFilter(patch, names("phase"), names("label"), names("kinds"))
+
+
+class Endpoint:
+    """Serves events and the control API on a Unix socket (and optionally TCP), in a thread
+    of its own running an asyncio loop. ``submit`` runs a call on the tick thread."""
+
+    def __init__(self, skin: Any, submit: Submit, *, socket_path: str | Path | None, socket_mode: int = 0o600,
+                 socket_group: str | None = None, tcp: tuple[str, int] | None = None,
+                 token: str | None = None) -> None:
+        if tcp is not None and not token:
+            raise ValueError("a TCP endpoint needs a token (--token-file)")
+        self.skin = skin
+        self.submit = submit
+        self.socket_path = Path(socket_path) if socket_path else None
+        self.socket_mode = socket_mode
+        self.socket_group = socket_group
+        self.tcp = tcp
+        self.token = token
+        self.feed = EventFeed(skin)
+        self.tcp_port: int | None = None
+        self.clients = 0
+        self._loop = asyncio.new_event_loop()
+        self._thread: threading.Thread | None = None
+        self._servers: list[asyncio.AbstractServer] = []
+        self._started: Future = Future()
+
+    # --- life -----------------------------------------------------------------------------
+
+    def start(self) -> None:
+        """Listen; raises what prevented it (a path in use, a port taken, an unknown group)."""
+        self._thread = threading.Thread(target=self._run, name="skinframe-endpoint", daemon=True)
+        self._thread.start()
+        self._started.result(timeout=10)
+
+    def _run(self) -> None:
+        asyncio.set_event_loop(self._loop)
+        try:
+            self._loop.run_until_complete(self._listen())
+        except Exception as exc:
+            self._started.set_exception(exc)
+            return
+        self._started.set_result(None)
+        self._loop.run_forever()
+
+    async def _listen(self) -> None:
+        if self.socket_path is not None:
+            path = self.socket_path
+            path.parent.mkdir(parents=True, exist_ok=True)
+            if path.exists() or path.is_symlink():
+                path.unlink()  # left by a daemon that died (the caller holds the skin's lock)
+            old = os.umask(0o177)  # the socket is born 0600: no moment where others may connect
+            try:
+                server = await asyncio.start_unix_server(lambda r, w: self._client(r, w, False), str(path),
+                                                         limit=MAX_REQUEST)
+            finally:
+                os.umask(old)
+            if self.socket_group is not None:
+                os.chown(path, -1, grp.getgrnam(self.socket_group).gr_gid)
+            os.chmod(path, self.socket_mode)
+            self._servers.append(server)
+        if self.tcp is not None:
+            server = await asyncio.start_server(lambda r, w: self._client(r, w, True), self.tcp[0], self.tcp[1],
+                                                limit=MAX_REQUEST)
+            self.tcp_port = server.sockets[0].getsockname()[1]
+            self._servers.append(server)
+
+    def stop(self) -> None:
+        """Stop listening, end every stream, remove the socket file."""
+        self.feed.close()
+        if self._thread is None:
+            return
+
+        async def shutdown() -> None:
+            for server in self._servers:
+                server.close()
+            for task in [t for t in asyncio.all_tasks() if t is not asyncio.current_task()]:
+                task.cancel()
+
+        if self._loop.is_running():
+            asyncio.run_coroutine_threadsafe(shutdown(), self._loop).result(timeout=5)
+            self._loop.call_soon_threadsafe(self._loop.stop)
+        self._thread.join(timeout=5)
+        if self.socket_path is not None and self.socket_path.is_socket():
+            self.socket_path.unlink()
+
+    # --- one client -------------------------------------------------------------------------
+
+    async def _client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter, tcp: bool) -> None:
+        self.clients += 1
+        authed = not tcp
+        try:
+            while True:
+                try:
+                    line = await reader.readline()
+                except (asyncio.LimitOverrunError, ValueError):
+                    await self._send(writer, {"ok": False, "error": f"request longer than {MAX_REQUEST} bytes; "
+                                                                    "closing the connection"})
+                    return
+                if not line:
+                    return
+                try:
+                    req = json.loads(line)
+                    if not isinstance(req, dict) or not isinstance(req.get("op"), str):
+                        raise ValueError("expected an object with an 'op'")
+                except ValueError as exc:
+                    await self._send(writer, {"ok": False, "error": f"malformed request: {exc}"})
+                    continue
+                if not authed:
+                    if req["op"] == "auth" and isinstance(req.get("token"), str) and \
+                            hmac.compare_digest(req["token"].encode(), self.token.encode()):  # type: ignore[union-attr]
+                        authed = True
+                        await self._send(writer, {"ok": True})
+                        continue
+                    await self._send(writer, {"ok": False, "error": "not authorised: the first request on TCP is "
+                                                                    "{\"op\": \"auth\", \"token\": ...}"})
+                    return
+                if req["op"] == "events":
+                    if await self._events(req, writer):
+                        return
+                    continue
+                await self._send(writer, await self._control(req))
+        except (ConnectionError, asyncio.CancelledError):
+            return
+        finally:
+            self.clients -= 1
+            writer.close()
+
+    @staticmethod
+    async def _send(writer: asyncio.StreamWriter, obj: dict[str, Any]) -> None:
+        writer.write(_dump(obj))
+        await writer.drain()
+
+    async def _events(self, req: dict[str, Any], writer: asyncio.StreamWriter) -> bool:
+        """Stream events; True when the stream ran until the client went away (follow)."""
+        try:
+            flt = _filter(req)
+            since = req.get("since")
+            if since is not None and (isinstance(since, bool) or not isinstance(since, int) or since < 0):
+                raise ValueError("'since' must be a sequence number >= 0")
+        except ValueError as exc:
+            await self._send(writer, {"ok": False, "error": str(exc)})
+            return False
+        follow = bool(req.get("follow", False))
+        loop = asyncio.get_running_loop()
+        stream = Stream(loop, flt)
+        live_from = self.feed.register(stream)
+        last = live_from if since is None else since
+        try:
+            last = await self._replay(last, live_from if not follow else None, flt, writer)
+            if not follow:
+                await self._send(writer, {"ok": True, "end": True, "last_seq": last})
+                return False
+            while True:
+                await stream.ready.wait()
+                stream.ready.clear()
+                items, overflowed = stream.take()
+                lines = []
+                for event, line in items:
+                    if isinstance(event, EventsLost):
+                        lines.append(line)
+                    elif event.seq > last:
+                        lines.append(line)
+                        last = event.seq
+                writer.write(b"".join(lines))
+                await writer.drain()
+                if overflowed:  # this client fell behind: what it missed comes from the store
+                    last = await self._replay(last, None, flt, writer)
+        finally:
+            self.feed.unregister(stream)
+
+    async def _replay(self, last: int, until: int | None, flt: EventFilter, writer: asyncio.StreamWriter) -> int:
+        """Send stored events after ``last`` (up to ``until``, or all); returns the last sent."""
+        loop = asyncio.get_running_loop()
+        while True:
+            batch = await loop.run_in_executor(None, self.feed.replay, last, flt, REPLAY_BATCH)
+            for event in batch:
+                if isinstance(event, EventsLost):
+                    writer.write(event_line(event))
+                    last = max(last, event.last_seq)
+                    continue
+                if until is not None and event.seq > until:
+                    return last
+                writer.write(event_line(event))
+                last = event.seq
+            await writer.drain()
+            if len(batch) < REPLAY_BATCH:
+                return last
+
+    async def _control(self, req: dict[str, Any]) -> dict[str, Any]:
+        op = req["op"]
+        skin = self.skin
+        try:
+            if op == "status":
+                call: Callable[[], Any] = skin.status
+            elif op == "set":
+                patch, target = req.get("patch"), req.get("target_c")
+                if not isinstance(patch, str) or isinstance(target, bool) or not isinstance(target, (int, float)):
+                    raise ValueError("set needs 'patch' (a name or glob) and 'target_c' (a number)")
+                call = lambda: skin.set_target(patch, float(target))  # noqa: E731
+            elif op in ("pause", "resume", "clear"):
+                loop_name = req.get("loop")
+                if not isinstance(loop_name, str):
+                    raise ValueError(f"{op} needs 'loop' (a loop's name)")
+                action = {"pause": skin.pause, "resume": skin.resume, "clear": skin.reset}[op]
+                call = lambda: action(loop_name)  # noqa: E731
+            else:
+                raise ValueError(f"unknown op '{op}' (expected events, status, set, pause, resume, clear)")
+        except ValueError as exc:
+            return {"ok": False, "error": str(exc)}
+        try:
+            result = await asyncio.wait_for(asyncio.wrap_future(self.submit(call)), CONTROL_TIMEOUT_S)
+        except asyncio.TimeoutError:
+            return {"ok": False, "error": f"the skin did not answer within {CONTROL_TIMEOUT_S:g} s"}
+        except (SafetyTrip, KeyError, RuntimeError) as exc:
+            message = exc.args[0] if isinstance(exc, KeyError) and exc.args else str(exc)
+            return {"ok": False, "error": message}
+        reply: dict[str, Any] = {"ok": True}
+        if op == "status":
+            reply["status"] = _jsonable(result)
+        return reply
