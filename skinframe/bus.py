@@ -106,7 +106,7 @@ def event_line(event: Delivered) -> bytes:
     return (_ENCODER.encode(event_to_dict(event)) + "\n").encode()
 
 
-_INIT_FIELDS: dict[type, frozenset[str]] = {}
+_TEMPLATES: dict[type, tuple[dict[str, Any], frozenset[str], frozenset[str]]] = {}
 
 
 def event_from_dict(d: dict[str, Any]) -> Delivered:
@@ -115,13 +115,25 @@ def event_from_dict(d: dict[str, Any]) -> Delivered:
     cls = _KINDS.get(d.get("kind", ""))
     if cls is None:
         raise ValueError(f"not an event: kind {d.get('kind')!r}")
-    names = _INIT_FIELDS.get(cls)
-    if names is None:
-        names = _INIT_FIELDS[cls] = frozenset(f.name for f in dataclasses.fields(cls) if f.init)
-    values = {k: v for k, v in d.items() if k in names}
+    template = _TEMPLATES.get(cls)
+    if template is None:
+        fields = dataclasses.fields(cls)
+        required = frozenset(f.name for f in fields if f.init and f.default is dataclasses.MISSING)
+        template = _TEMPLATES[cls] = ({f.name: f.default for f in fields if f.default is not dataclasses.MISSING},
+                                      frozenset(f.name for f in fields if f.init), required)
+    defaults, names, required = template
+    missing = required - d.keys()
+    if missing:
+        raise ValueError(f"{d['kind']} event without {', '.join(sorted(missing))}")
+    # Built without __init__ (a frozen dataclass sets each field through object.__setattr__):
+    # a client decodes thousands of these a second.
+    event = object.__new__(cls)
+    values = event.__dict__
+    values.update(defaults)
+    values.update((k, v) for k, v in d.items() if k in names)
     if "patches" in values:
         values["patches"] = tuple(values["patches"])
-    return cls(**values)
+    return event
 
 
 @dataclass(frozen=True)
@@ -171,22 +183,23 @@ class Subscription:
 
     # --- producer side (the tick) ---------------------------------------------------
 
-    def _offer(self, event: Event) -> None:
+    def _offer(self, events: list[Event]) -> None:
         with self._cond:
             if self._closed:
                 return
-            if len(self._queue) >= self.maxsize:
-                self.lost += 1
-                if self._gap is None:
-                    self._gap = [1, event.seq, event.seq]
-                else:
-                    self._gap[0] += 1
-                    self._gap[2] = event.seq
-                return
-            if self._gap is not None:
-                self._queue.append(EventsLost(*self._gap))
-                self._gap = None
-            self._queue.append(event)
+            for event in events:
+                if len(self._queue) >= self.maxsize:
+                    self.lost += 1
+                    if self._gap is None:
+                        self._gap = [1, event.seq, event.seq]
+                    else:
+                        self._gap[0] += 1
+                        self._gap[2] = event.seq
+                    continue
+                if self._gap is not None:
+                    self._queue.append(EventsLost(*self._gap))
+                    self._gap = None
+                self._queue.append(event)
             self._wake()
 
     def _wake(self) -> None:
@@ -314,14 +327,23 @@ class EventBus:
 
     def publish(self, event: Event) -> Event:
         """Number ``event`` and offer it to every matching subscriber; returns the numbered event."""
+        return self.publish_many([event])[0]
+
+    def publish_many(self, events: list[Event]) -> list[Event]:
+        """Number ``events`` (consecutively, in order) and offer them to every matching
+        subscriber, waking each once; returns the numbered events."""
+        if not events:
+            return []
         with self._lock:
-            numbered = dataclasses.replace(event, seq=self._next_seq)
-            self._next_seq += 1
-            self.published += 1
+            first = self._next_seq
+            numbered = [dataclasses.replace(e, seq=first + i) for i, e in enumerate(events)]
+            self._next_seq += len(events)
+            self.published += len(events)
             subs = list(self._subs)
         for sub in subs:
-            if sub.filter.matches(numbered):
-                sub._offer(numbered)
+            wanted = [e for e in numbered if sub.filter.matches(e)]
+            if wanted:
+                sub._offer(wanted)
         return numbered
 
     def _remove(self, sub: Subscription) -> None:

@@ -23,6 +23,7 @@ import logging
 import os
 import signal
 import socket
+import sys
 import threading
 from pathlib import Path
 from typing import IO, Any, Callable
@@ -37,6 +38,7 @@ from .session import Skin
 
 log = logging.getLogger("skinframe.daemon")
 EXIT_FORCED = 130
+GIL_SWITCH_S = 0.0005
 
 
 class AlreadyRunning(SkinframeError):
@@ -156,6 +158,10 @@ class Daemon:
         """Start in order, tick until ``duration_s`` or a signal, stop in order."""
         self.reason = "duration reached"
         previous = self._install_signals()
+        switch = sys.getswitchinterval()
+        # The tick thread waits for its deadline, then for the GIL: other threads (the store,
+        # the endpoint) give it up at most this often; Python's default is 5 ms.
+        sys.setswitchinterval(GIL_SWITCH_S)
         skin = self.skin
         try:
             self._lock_all()
@@ -188,5 +194,6 @@ class Daemon:
                 lock.release()
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
+            sys.setswitchinterval(switch)
         assert self.scheduler is not None
         return self.scheduler.summary(self.reason)

@@ -431,8 +431,7 @@ class Scheduler:
 
     def _publish(self, events: list[Any], tick: TickInfo) -> None:
         skin = self.skin
-        for event in events:
-            numbered = skin.bus.publish(event)
+        for numbered in skin.bus.publish_many(events):
             self.events += 1
             hook = "skinframe_contact" if isinstance(numbered, ContactEvent) else "skinframe_fault"
             for plugin, error in call_isolated(skin.plugins, hook, event=numbered):

@@ -78,8 +78,13 @@ class Stream:
         self._signalled = False
         self.overflowed = False
 
-    def offer(self, batch: Stored) -> None:
-        wanted = [(e, line) for e, line in batch if isinstance(e, EventsLost) or self.filter.matches(e)]
+    def offer(self, batch: Stored, matching: dict[EventFilter, Stored]) -> None:
+        """Queue what of ``batch`` this stream wants (``matching`` caches that per filter:
+        most subscribers share one)."""
+        wanted = matching.get(self.filter)
+        if wanted is None:
+            wanted = matching[self.filter] = [(e, line) for e, line in batch
+                                              if isinstance(e, EventsLost) or self.filter.matches(e)]
         if not wanted:
             return
         with self._lock:
@@ -129,8 +134,9 @@ class EventFeed:
                     self._ring.append(event)
                     self.last_seq = event.seq
             streams = list(self._streams)
+        matching: dict[EventFilter, Stored] = {}
         for s in streams:
-            s.offer(batch)
+            s.offer(batch, matching)
 
     def register(self, stream: Stream) -> int:
         """Start offering events to ``stream``; returns the last sequence number before them."""
