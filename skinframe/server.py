@@ -14,10 +14,13 @@ true, ...}`` or ``{"ok": false, "error": "..."}``. The ops:
 - ``{"op": "clear", "loop": L}``: clear a latched trip (refused while the readings are unhealthy).
 - ``{"op": "auth", "token": T}``: the first request on TCP.
 
+Malformed requests get an error reply, and so do requests longer than 64 KiB (the
+rest of such a line is skipped); the connection stays usable, and other clients never
+notice them.
+
 An event is streamed once the durable store (a ``sqlite`` sink) holds it. Without a store,
 events come from the bus and from a ring of the latest 100 000. A subscriber too slow for
-its queue catches up from the store, or is told how many events it lost. Requests longer
-than 64 KiB, and malformed ones, get an error reply; other clients never notice them.
+its queue catches up from the store, or is told how many events it lost.
 """
 
 from __future__ import annotations
@@ -68,10 +71,10 @@ def _jsonable(value: Any) -> Any:
 class Stream:
     """One subscriber's queue, filled by the feed's thread and drained on the event loop."""
 
-    def __init__(self, loop: asyncio.AbstractEventLoop, flt: EventFilter, maxsize: int = STREAM_QUEUE) -> None:
+    def __init__(self, loop: asyncio.AbstractEventLoop, flt: EventFilter, maxsize: int | None = None) -> None:
         self.loop = loop
         self.filter = flt
-        self.maxsize = maxsize
+        self.maxsize = maxsize or STREAM_QUEUE
         self.ready = asyncio.Event()
         self._items: deque[tuple[Delivered, bytes]] = deque()
         self._lock = threading.Lock()
@@ -112,9 +115,9 @@ class EventFeed:
     """What the endpoint streams: events once stored (or from the bus without a store), a
     ring of the latest for replay without a store, and the fan-out to every stream."""
 
-    def __init__(self, skin: Any, ring: int = RING) -> None:
+    def __init__(self, skin: Any, ring: int | None = None) -> None:
         self._lock = threading.Lock()
-        self._ring: deque[Delivered] = deque(maxlen=ring)
+        self._ring: deque[Delivered] = deque(maxlen=ring or RING)
         self._streams: set[Stream] = set()
         self.last_seq = skin.bus.last_seq
         self.durable: DurableSink | None = next((s for s in skin.sinks.values() if isinstance(s, DurableSink)), None)
@@ -276,11 +279,14 @@ class Endpoint:
         try:
             while True:
                 try:
-                    line = await reader.readline()
-                except (asyncio.LimitOverrunError, ValueError):
-                    await self._send(writer, {"ok": False, "error": f"request longer than {MAX_REQUEST} bytes; "
-                                                                    "closing the connection"})
-                    return
+                    line = await reader.readuntil(b"\n")
+                except asyncio.IncompleteReadError as exc:  # the client closed, maybe mid-line
+                    line = exc.partial
+                except asyncio.LimitOverrunError as exc:
+                    await self._skip_line(reader, exc.consumed)
+                    await self._send(writer, {"ok": False, "error": f"request longer than {MAX_REQUEST} bytes "
+                                                                    "(skipped)"})
+                    continue
                 if not line:
                     return
                 try:
@@ -309,6 +315,19 @@ class Endpoint:
         finally:
             self.clients -= 1
             writer.close()
+
+    @staticmethod
+    async def _skip_line(reader: asyncio.StreamReader, consumed: int) -> None:
+        """Drop the rest of an overlong line, so the next request is read from its start."""
+        while True:
+            await reader.readexactly(consumed)
+            try:
+                await reader.readuntil(b"\n")
+                return
+            except asyncio.LimitOverrunError as exc:
+                consumed = exc.consumed
+            except asyncio.IncompleteReadError:
+                return
 
     @staticmethod
     async def _send(writer: asyncio.StreamWriter, obj: dict[str, Any]) -> None:

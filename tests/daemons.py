@@ -1,0 +1,65 @@
+"""Helpers of the daemon tests: layouts with an event source and a store, daemons in a thread."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+import threading
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Iterator
+
+from skinframe.clocks import RealTimeClock
+from skinframe.config import parse_layout
+from skinframe.daemon import Daemon
+from skinframe.plugins import load_plugins
+
+from conftest import ONE_PATCH, REPO, wait_until
+
+
+def burst_layout(db: Path | None, per_tick: int = 5, total: int = 0, start_s: float = 0.0, skin: str = "test") -> str:
+    """ONE_PATCH whose observer publishes ``per_tick`` events a tick, with a sqlite store at ``db``."""
+    text = ONE_PATCH.replace("skin: test", f"skin: {skin}").replace(
+        "tick_s: 0.1\n", "tick_s: 0.1\nplugins: [skinframe.eventbench]\n").replace(
+        "controller: {kind: bangbang, period_s: 1.0}",
+        "controller: {kind: bangbang, period_s: 1.0}\n"
+        f"    observer: {{kind: event-burst, per_tick: {per_tick}, total: {total}, start_s: {start_s}}}")
+    if db is not None:
+        text += f"sinks:\n  store: {{kind: sqlite, path: '{db}'}}\n"
+    return text
+
+
+@contextmanager
+def daemon_thread(text: str, socket: Path, **options) -> Iterator[Daemon]:
+    """A daemon ticking in real time in a thread, serving on ``socket``; stopped on exit."""
+    layout = parse_layout(text)
+    daemon = Daemon(layout, load_plugins(layout.plugins), RealTimeClock(layout.tick_s), serve=True, socket=socket,
+                    **options)
+    errors: list[BaseException] = []
+
+    def run() -> None:
+        try:
+            daemon.run(math.inf)
+        except BaseException as exc:  # surfaced in the test
+            errors.append(exc)
+
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    assert wait_until(lambda: socket.is_socket() or bool(errors), 10), "the daemon never listened"
+    if errors:
+        raise errors[0]
+    try:
+        yield daemon
+    finally:
+        if daemon.scheduler is not None:
+            daemon.scheduler.stop()
+        thread.join(10)
+    if errors:
+        raise errors[0]
+
+
+def start_daemon(layout: Path, *extra: str, env: dict | None = None) -> subprocess.Popen:
+    """``skinframe run LAYOUT`` as a process of its own (its stderr piped)."""
+    return subprocess.Popen([sys.executable, "-m", "skinframe.cli", "run", str(layout), "--quiet", *extra],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO, env=env)

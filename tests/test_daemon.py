@@ -1,0 +1,332 @@
+"""The daemon: its endpoint (events and control), its locks, its signals, its store under SIGKILL."""
+
+from __future__ import annotations
+
+import grp
+import json
+import os
+import signal
+import socket
+import stat
+import subprocess
+import sys
+import time
+
+import pytest
+
+from skinframe import server
+from skinframe.client import AsyncClient, Client, ClientError
+from skinframe.config import parse_layout
+from skinframe.store import EventStore
+from skinframe_plugins.emulator import emulate_serial
+
+from boards import serial_patch
+from conftest import ONE_PATCH, REPO, wait_until
+from daemons import burst_layout, daemon_thread, start_daemon
+
+
+def raw(path, *requests: bytes, timeout: float = 5.0) -> list[dict]:
+    """Send request lines on a fresh connection; the reply lines, until it goes quiet or closes."""
+    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
+        s.settimeout(timeout)
+        s.connect(str(path))
+        replies = []
+        f = s.makefile("rb")
+        for req in requests:
+            s.sendall(req)
+            line = f.readline()
+            if not line:
+                break
+            replies.append(json.loads(line))
+        return replies
+
+
+# --- control --------------------------------------------------------------------------------
+
+
+def test_status_set_pause_resume_and_clear_through_the_socket(tmp_path):
+    sock = tmp_path / "skin.sock"
+    with daemon_thread(ONE_PATCH, sock) as daemon:
+        client = Client(sock)
+        status = client.status()
+        patch = status["loops"]["arm"]["patches"]["arm.front"]
+        assert status["skin"] == "test" and patch["target_c"] == 30.0 and 15 < patch["surface_c"] < 30
+        with pytest.raises(ClientError, match=r"target 50 degC for patch 'arm.front' is outside the safety limits "
+                                              r"15..41 degC"):
+            client.set_target("arm.front", 50)
+        client.set_target("arm.*", 29.5)
+        assert client.status()["loops"]["arm"]["patches"]["arm.front"]["target_c"] == 29.5
+        board = daemon.skin.devices["board1"]
+        assert wait_until(lambda: board.applied.pump_duty_pct > 0)
+        client.pause("arm")
+        assert wait_until(lambda: board.applied.pump_duty_pct == 0 and not board.applied.peltier_enable)
+        assert client.status()["loops"]["arm"]["paused"] is True
+        time.sleep(0.3)
+        assert board.applied.pump_duty_pct == 0  # held there, tick after tick
+        client.resume("arm")
+        assert wait_until(lambda: board.applied.pump_duty_pct > 0)
+        client.clear("arm")  # nothing latched: nothing to do, and no error
+        with pytest.raises(ClientError, match="no loop named 'leg'"):
+            client.pause("leg")
+        events = list(client.events(since=0))
+        assert [e.reason for e in events] == ["paused: held in its safe state", "resumed"]
+
+
+def test_malformed_and_oversized_requests_get_an_error_and_disturb_no_one(tmp_path):
+    sock = tmp_path / "skin.sock"
+    with daemon_thread(burst_layout(None, per_tick=2), sock):
+        follower = Client(sock).events(follow=True)
+        assert next(follower).kind == "contact"
+        replies = raw(sock, b"this is not json\n", b'{"no": "op"}\n', b'{"op": "dance"}\n', b'{"op": "status"}\n')
+        assert replies[0]["ok"] is False and replies[0]["error"].startswith("malformed request:")
+        assert "expected an object with an 'op'" in replies[1]["error"]
+        assert "unknown op 'dance'" in replies[2]["error"]
+        assert replies[3]["ok"] is True  # the same connection still works
+        big = raw(sock, b'{"op": "status", "pad": "' + b"x" * 70000 + b'"}\n', b'{"op": "status"}\n')
+        assert "request longer than 65536 bytes (skipped)" in big[0]["error"] and big[1]["ok"] is True
+        assert raw(sock, b'{"op": "events", "since": -1}\n')[0]["error"] == "'since' must be a sequence number >= 0"
+        seqs = [next(follower).seq for _ in range(20)]  # the follower noticed nothing
+        assert seqs == list(range(seqs[0], seqs[0] + 20))
+        follower.close()
+
+
+# --- events ---------------------------------------------------------------------------------
+
+
+def test_a_subscriber_that_reconnects_with_since_gets_exactly_what_it_missed(tmp_path):
+    sock = tmp_path / "skin.sock"
+    with daemon_thread(burst_layout(tmp_path / "e.db", per_tick=5), sock):
+        client = Client(sock)
+        got = []
+        first = client.events(since=0, follow=True)
+        for event in first:
+            got.append(event.seq)
+            if len(got) == 30:
+                break
+        first.close()
+        time.sleep(0.5)  # about 25 events go by unseen
+        for event in client.events(since=got[-1], follow=True):
+            got.append(event.seq)
+            if len(got) == 120:
+                break
+    assert got == list(range(1, 121))  # no gap, no duplicate, stored ones then live ones
+
+
+def test_async_client_follows_and_controls(tmp_path):
+    import asyncio
+    sock = tmp_path / "skin.sock"
+
+    async def use() -> tuple[list[int], dict]:
+        client = AsyncClient(sock)
+        seqs = []
+        async for event in client.events(since=0, follow=True):
+            seqs.append(event.seq)
+            if len(seqs) == 10:
+                break
+        return seqs, await client.status()
+
+    with daemon_thread(burst_layout(tmp_path / "e.db", per_tick=5), sock):
+        seqs, status = asyncio.run(use())
+    assert seqs == list(range(1, 11)) and status["loops"]["arm"]["paused"] is False
+
+
+def test_a_stalled_subscriber_catches_up_from_the_store_and_the_others_go_on(tmp_path, monkeypatch):
+    monkeypatch.setattr(server, "STREAM_QUEUE", 200)
+    sock = tmp_path / "skin.sock"
+    with daemon_thread(burst_layout(tmp_path / "e.db", per_tick=400, total=12000), sock) as daemon:
+        stalled = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        stalled.connect(str(sock))
+        stalled.sendall(b'{"op": "events", "since": 0, "follow": true}\n')  # and then reads nothing for a while
+        others = [Client(sock).events(since=0, follow=True) for _ in range(3)]
+        for stream in others:
+            seqs = []
+            for event in stream:
+                seqs.append(event.seq)
+                if len(seqs) == 12000:
+                    break
+            assert seqs == list(range(1, 12001))
+            stream.close()
+        assert daemon.skin.devices["board1"].applied.pump_duty_pct > 0  # the loop ran all along
+        stalled.settimeout(10)
+        f = stalled.makefile("rb")
+        seqs = [json.loads(f.readline())["seq"] for _ in range(12000)]
+        stalled.close()
+    assert seqs == list(range(1, 12001))  # every event, although its queue overflowed
+
+
+def test_without_a_store_a_stream_that_falls_too_far_behind_is_told_what_it_lost(tmp_path, monkeypatch):
+    monkeypatch.setattr(server, "RING", 500)
+    monkeypatch.setattr(server, "STREAM_QUEUE", 100)
+    sock = tmp_path / "skin.sock"
+    with daemon_thread(burst_layout(None, per_tick=500, total=3000), sock):
+        stalled = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        stalled.connect(str(sock))
+        stalled.sendall(b'{"op": "events", "follow": true}\n')
+        time.sleep(1.5)  # every event published meanwhile; the ring keeps the last 500
+        stalled.settimeout(10)
+        f = stalled.makefile("rb")
+        items = []
+        while not items or items[-1].get("seq") != 3000:
+            items.append(json.loads(f.readline()))
+        stalled.close()
+    lost = [i for i in items if i["kind"] == "lost"]
+    seqs = [i["seq"] for i in items if i["kind"] == "contact"]
+    assert lost and seqs[-1] == 3000
+    # what came and what was announced lost cover every event, in order
+    covered = sorted(seqs + [s for i in lost for s in range(i["first_seq"], i["last_seq"] + 1)])
+    assert covered == list(range(covered[0], 3001))
+
+
+# --- the endpoint's doors ---------------------------------------------------------------------
+
+
+def test_the_socket_is_private_or_shared_with_one_group(tmp_path):
+    sock = tmp_path / "skin.sock"
+    with daemon_thread(ONE_PATCH, sock):
+        assert stat.S_IMODE(os.stat(sock).st_mode) == 0o600
+    group = grp.getgrgid(os.getgid()).gr_name
+    with daemon_thread(ONE_PATCH, sock, socket_group=group, socket_mode=0o660):
+        st = os.stat(sock)
+        assert stat.S_IMODE(st.st_mode) == 0o660 and st.st_gid == os.getgid()
+    assert not sock.exists()  # removed on stop
+
+
+def test_tcp_needs_the_token_and_listens_on_loopback(tmp_path):
+    token = "correct horse battery staple"
+    sock = tmp_path / "skin.sock"
+    with daemon_thread(ONE_PATCH, sock, tcp=("127.0.0.1", 0), token=token) as daemon:
+        port = daemon.endpoint.tcp_port
+        with pytest.raises(ClientError, match="not authorised"):
+            Client(tcp=("127.0.0.1", port), token="wrong").status()
+        with socket.create_connection(("127.0.0.1", port), timeout=5) as s:
+            s.sendall(b'{"op": "status"}\n')
+            reply = json.loads(s.makefile("rb").readline())
+        assert reply["ok"] is False and "the first request on TCP is" in reply["error"]
+        assert Client(tcp=("127.0.0.1", port), token=token).status()["skin"] == "test"
+
+
+# --- the daemon as a process ------------------------------------------------------------------
+
+
+def test_sigterm_leaves_every_loop_safe_on_the_board_and_exits_0(tmp_path):
+    link = tmp_path / "board"
+    layout = tmp_path / "layout.yaml"
+    layout.write_text(serial_patch(str(link)))
+    board_link = emulate_serial(parse_layout(layout.read_text()), "board1", link=link, options={"seed": 3})
+    board = board_link.board
+    host = start_daemon(layout, "--socket", str(tmp_path / "skin.sock"))
+    try:
+        assert wait_until(lambda: board.commands > 10 and not board.in_safe_state, 30), host.stderr.read1(4000)
+        host.send_signal(signal.SIGTERM)
+        assert host.wait(10) == 0
+        assert wait_until(lambda: board.in_safe_state, 0.4)
+        assert board.sim.watchdog_fired_s is None  # commanded safe by the host, not left to the watchdog
+        assert not (tmp_path / "skin.sock").exists()
+    finally:
+        if host.poll() is None:
+            host.kill()
+        board_link.stop()
+
+
+def test_a_second_signal_exits_at_once(tmp_path):
+    # a board that never answers: the daemon waits in its startup, where one signal cannot stop it
+    layout = tmp_path / "layout.yaml"
+    layout.write_text(serial_patch("loop://", ", connect_timeout_s: 30"))
+    host = start_daemon(layout, "--socket", str(tmp_path / "skin.sock"), "-v")
+    try:
+        time.sleep(2.0)
+        host.send_signal(signal.SIGTERM)
+        time.sleep(0.3)
+        host.send_signal(signal.SIGTERM)
+        assert host.wait(5) == 130
+        err = host.stderr.read()
+        assert "SIGTERM: stopping" in err and "SIGTERM again: exiting now" in err
+    finally:
+        if host.poll() is None:
+            host.kill()
+
+
+def test_a_second_daemon_on_the_same_skin_is_refused(tmp_path):
+    layout = tmp_path / "layout.yaml"
+    layout.write_text(ONE_PATCH.replace("skin: test", f"skin: lock-test-{os.getpid()}"))
+    first = start_daemon(layout)
+    try:
+        assert wait_until(lambda: any(p.name.startswith("lock-test") for p in _runtime().glob("*.sock")), 20)
+        second = subprocess.run([sys.executable, "-m", "skinframe.cli", "run", str(layout), "--quiet"],
+                                capture_output=True, text=True, timeout=30, cwd=REPO)
+        assert second.returncode == 1
+        assert f"skin 'lock-test-{os.getpid()}' is driven by another daemon already (pid {first.pid}" in second.stderr
+    finally:
+        first.send_signal(signal.SIGTERM)
+        first.wait(10)
+
+
+def _runtime():
+    from skinframe.runtime import runtime_dir
+    return runtime_dir()
+
+
+def test_systemd_is_told_ready_then_stopping(tmp_path):
+    notify = tmp_path / "notify"
+    listener = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    listener.bind(str(notify))
+    listener.settimeout(20)
+    layout = tmp_path / "layout.yaml"
+    layout.write_text(ONE_PATCH)
+    host = start_daemon(layout, "--duration", "1", "--socket", str(tmp_path / "skin.sock"),
+                        env={**os.environ, "NOTIFY_SOCKET": str(notify)})
+    try:
+        assert listener.recv(100) == b"READY=1"
+        assert (tmp_path / "skin.sock").is_socket()  # ready means listening
+        assert listener.recv(100) == b"STOPPING=1"
+        assert host.wait(10) == 0
+    finally:
+        listener.close()
+        if host.poll() is None:
+            host.kill()
+
+
+def test_sigkill_in_a_burst_loses_no_event_a_subscriber_saw_and_numbering_goes_on(tmp_path):
+    db = tmp_path / "events.db"
+    layout = tmp_path / "layout.yaml"
+    layout.write_text(burst_layout(db, per_tick=200))
+    sock = tmp_path / "skin.sock"
+    host = start_daemon(layout, "--socket", str(sock))
+    seen = []
+    try:
+        assert wait_until(sock.is_socket, 20), host.stderr.read1(4000)
+        for event in Client(sock).events(since=0, follow=True):
+            seen.append(event.seq)
+            if len(seen) == 3000:
+                os.kill(host.pid, signal.SIGKILL)  # mid-burst: 200 events a tick, 2000 a second
+                break
+    finally:
+        if host.poll() is None:
+            host.kill()
+        host.wait(10)
+    store = EventStore(db)
+    assert store.integrity() == "ok"
+    stored = [e.seq for e in store.query(limit=10**6)]
+    assert stored == list(range(1, len(stored) + 1)) and len(stored) >= 3000  # no gap
+    assert set(seen) <= set(stored)  # nothing a subscriber was sent is lost
+    last = stored[-1]
+    store.close()
+
+    layout.write_text(burst_layout(db, per_tick=5, total=10))
+    restarted = subprocess.run([sys.executable, "-m", "skinframe.cli", "run", str(layout), "--quiet", "--duration",
+                                "1", "--speed", "max"], capture_output=True, text=True, timeout=60, cwd=REPO)
+    assert restarted.returncode == 0, restarted.stderr
+    store = EventStore(db, readonly=True)
+    assert [e.seq for e in store.query(since=last - 1)] == list(range(last, last + 11))  # numbering goes on
+
+
+def test_logs_can_be_json_lines_with_a_logger_per_component(tmp_path):
+    layout = tmp_path / "layout.yaml"
+    layout.write_text(ONE_PATCH)
+    done = subprocess.run([sys.executable, "-m", "skinframe.cli", "run", str(layout), "--quiet", "--duration", "1",
+                           "--socket", str(tmp_path / "s.sock"), "--log-format", "json", "-v"],
+                          capture_output=True, text=True, timeout=60, cwd=REPO)
+    assert done.returncode == 0
+    records = [json.loads(line) for line in done.stderr.splitlines()]
+    assert {"ts", "level", "logger", "msg"} <= set(records[0])
+    assert any(r["logger"] == "skinframe.daemon" and "serving events and control on" in r["msg"] for r in records)

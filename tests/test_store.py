@@ -1,0 +1,80 @@
+"""The durable event store: order, filters, retention, numbering across runs, offline queries."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+
+import pytest
+
+from skinframe.bus import ContactEvent, EventFilter, FaultEvent
+from skinframe.cli import main
+from skinframe.config import parse_layout
+from skinframe.session import Skin
+from skinframe.store import EventStore
+
+from daemons import burst_layout
+
+
+def numbered(events):
+    return [dataclasses.replace(e, seq=i + 1) for i, e in enumerate(events)]
+
+
+def sample_events():
+    return numbered([ContactEvent("arm.a", "start", 1.0, 0.5, label="grasp"),
+                     FaultEvent(2.0, "safety", "stale", "arm", ("arm.a", "arm.b"), True),
+                     ContactEvent("leg.b", "start", 3.0, 2.5),
+                     ContactEvent("arm.a", "end", 4.0, 0.5, 3.5, 1.0, 0.8, 2.4, "grasp", 0.9)])
+
+
+def test_events_come_back_in_order_whole_and_filtered(tmp_path):
+    store = EventStore(tmp_path / "e.db")
+    events = sample_events()
+    store.append(events[:2])
+    store.append(events[2:])
+    assert store.last_seq() == 4 and store.count() == 4
+    assert store.query() == events  # every field, faults' patches included
+    assert [e.seq for e in store.query(since=2)] == [3, 4]
+    assert [e.seq for e in store.query(flt=EventFilter("arm.*"))] == [1, 2, 4]  # the fault names arm.a
+    assert [e.seq for e in store.query(flt=EventFilter(phases=frozenset({"end"})))] == [2, 4]  # faults too
+    assert [e.seq for e in store.query(flt=EventFilter(kinds=frozenset({"contact"})), limit=2)] == [1, 3]
+    assert store.integrity() == "ok"
+    store.close()
+
+
+def test_retention_by_count_and_age_keeps_the_newest_and_always_the_last(tmp_path):
+    store = EventStore(tmp_path / "e.db")
+    store.append(numbered([ContactEvent("p", "start", float(i), 0.0) for i in range(10)]))
+    assert store.prune(max_events=3) == 7 and [e.seq for e in store.query()] == [8, 9, 10]
+    time.sleep(0.05)
+    assert store.prune(max_age_s=0.01) == 2 and [e.seq for e in store.query()] == [10]
+    assert store.last_seq() == 10  # numbering resumes after it
+
+
+def test_a_sync_level_that_does_not_exist_is_refused(tmp_path):
+    with pytest.raises(ValueError, match="synchronous must be one of off, normal, full"):
+        EventStore(tmp_path / "e.db", "sometimes")
+
+
+def test_numbering_goes_on_after_a_restart(tmp_path):
+    db = tmp_path / "events.db"
+    layout = parse_layout(burst_layout(db, per_tick=3, total=9))
+    for _ in range(2):
+        Skin(layout).run(1.0)
+    store = EventStore(db, readonly=True)
+    assert [e.seq for e in store.query()] == list(range(1, 19))
+
+
+def test_skinframe_events_reads_a_store_offline(tmp_path, capsys):
+    store = EventStore(tmp_path / "e.db")
+    store.append(sample_events())
+    store.close()
+    assert main(["events", "--db", str(tmp_path / "e.db"), "--patch", "arm.*", "--kind", "contact"]) == 0
+    lines = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert [(d["seq"], d["phase"]) for d in lines] == [(1, "start"), (4, "end")]
+    assert main(["events", "--db", str(tmp_path / "e.db"), "--since", "1", "--text"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0] == "#2 [2.0 s] fault loop arm: stale (safety) LATCHED" and out[1].startswith("#3 [3.0 s] contact")
+    assert main(["events", "--db", str(tmp_path / "missing.db")]) == 1
+    assert "no event store at" in capsys.readouterr().err

@@ -1,0 +1,71 @@
+"""Telemetry files: rotation, and the plot drawn from them."""
+
+from __future__ import annotations
+
+import builtins
+
+import numpy as np
+import pytest
+
+from skinframe.cli import main
+from skinframe.config import parse_layout
+from skinframe.session import Skin
+from skinframe.telemetry import TelemetryRecorder
+
+from conftest import ONE_PATCH
+
+SCENARIO = "scenario:\n  touches: [{patch: arm.front, onset_s: 100, duration_s: 20, kind: grasp}]\n"
+
+
+def record(path, seconds: float, **options) -> TelemetryRecorder:
+    skin = Skin(parse_layout(ONE_PATCH + SCENARIO))
+    recorder = TelemetryRecorder(path, skin.loops, **options)
+    skin.run(seconds, recorder=recorder)
+    return recorder
+
+
+def test_a_rotated_telemetry_file_keeps_its_newest_files_each_with_its_header(tmp_path):
+    path = tmp_path / "run.csv"
+    recorder = record(path, 300.0, max_bytes=40_000, keep=2, flush_rows=100)
+    assert recorder.rotations >= 3
+    files = sorted(tmp_path.glob("run*.csv"))
+    assert [f.name for f in files] == ["run.1.csv", "run.2.csv", "run.csv"]  # older ones dropped
+    times = []
+    for f in (tmp_path / "run.2.csv", tmp_path / "run.1.csv", path):
+        data = np.genfromtxt(f, delimiter=",", names=True, deletechars="")
+        assert "arm.front.surface_c" in data.dtype.names
+        times.append(np.atleast_1d(data["t_s"]))
+    joined = np.concatenate(times)
+    assert np.allclose(np.diff(joined), 0.1) and joined[-1] == pytest.approx(300.0)  # the newest rows, in order
+
+
+def test_skinframe_plot_draws_temperatures_drive_and_contacts(tmp_path, capsys):
+    pytest.importorskip("matplotlib")
+    record(tmp_path / "run.csv", 150.0)
+    out = tmp_path / "run.pdf"
+    assert main(["plot", str(tmp_path / "run.csv"), "--patch", "arm.*", "-o", str(out)]) == 0
+    assert out.read_bytes()[:5] == b"%PDF-" and "1 patch" in capsys.readouterr().out
+    assert main(["plot", str(tmp_path / "run.csv")]) == 0
+    assert (tmp_path / "run.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert main(["plot", str(tmp_path / "run.csv"), "--patch", "leg.*"]) == 1
+    assert "no patch matches 'leg.*' (patches: arm.front)" in capsys.readouterr().err
+
+
+def test_skinframe_plot_without_matplotlib_says_how_to_get_it(tmp_path, capsys, monkeypatch):
+    record(tmp_path / "run.csv", 5.0)
+    real_import = builtins.__import__
+
+    def no_matplotlib(name, *args, **kwargs):
+        if name.startswith("matplotlib"):
+            raise ImportError("No module named 'matplotlib'")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_matplotlib)
+    assert main(["plot", str(tmp_path / "run.csv")]) == 1
+    assert "plotting needs matplotlib: pip install 'skinframe[plot]'" in capsys.readouterr().err
+
+
+def test_a_file_that_is_not_telemetry_is_refused_clearly(tmp_path, capsys):
+    (tmp_path / "x.csv").write_text("a,b\n1,2\n")
+    assert main(["plot", str(tmp_path / "x.csv")]) == 1
+    assert "is not a skinframe telemetry file" in capsys.readouterr().err
