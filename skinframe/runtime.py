@@ -8,6 +8,7 @@ each board's lock ``<dir>/boards/<board>.lock``.
 
 from __future__ import annotations
 
+import fcntl
 import os
 import re
 from pathlib import Path
@@ -39,6 +40,22 @@ def socket_path(skin: str) -> Path:
     return runtime_dir() / f"{safe_name(skin)}.sock"
 
 
+def is_live(sock: Path) -> bool:
+    """Whether a daemon holds the lock beside ``sock`` (a daemon killed with SIGKILL leaves
+    its socket file behind, but the kernel releases its lock)."""
+    lock = sock.with_suffix(".lock")
+    try:
+        with lock.open("a") as f:
+            try:
+                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                return True
+            fcntl.flock(f, fcntl.LOCK_UN)
+            return False
+    except OSError:
+        return False
+
+
 def find_socket(skin: str | None = None) -> Path:
     """The socket of ``skin``, or of the only daemon running; ``FileNotFoundError`` saying
     which exist otherwise."""
@@ -47,7 +64,7 @@ def find_socket(skin: str | None = None) -> Path:
         if not path.is_socket():
             raise FileNotFoundError(f"no daemon of skin '{skin}' ({path} does not exist): is it running?")
         return path
-    found = sorted(runtime_dir().glob("*.sock")) if runtime_dir().is_dir() else []
+    found = [p for p in sorted(runtime_dir().glob("*.sock")) if is_live(p)] if runtime_dir().is_dir() else []
     if len(found) == 1:
         return found[0]
     if not found:

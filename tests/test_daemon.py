@@ -330,3 +330,26 @@ def test_logs_can_be_json_lines_with_a_logger_per_component(tmp_path):
     records = [json.loads(line) for line in done.stderr.splitlines()]
     assert {"ts", "level", "logger", "msg"} <= set(records[0])
     assert any(r["logger"] == "skinframe.daemon" and "serving events and control on" in r["msg"] for r in records)
+
+
+def test_clients_find_the_one_live_daemon_and_skip_sockets_left_by_a_killed_one(tmp_path, monkeypatch):
+    from skinframe.daemon import Lock
+    from skinframe.runtime import find_socket, runtime_dir
+    monkeypatch.setenv("XDG_RUNTIME_DIR", str(tmp_path))
+    folder = runtime_dir()
+    folder.mkdir(mode=0o700)
+    for name in ("dead", "alive"):
+        s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        s.bind(str(folder / f"{name}.sock"))
+        s.close()
+    (folder / "dead.lock").write_text("12345\n")  # its daemon died: nobody holds the lock
+    lock = Lock(folder / "alive.lock", "skin 'alive'")
+    lock.acquire()
+    try:
+        assert find_socket() == folder / "alive.sock"
+        with pytest.raises(FileNotFoundError, match="no daemon of skin 'nothing'"):
+            find_socket("nothing")
+    finally:
+        lock.release()
+    with pytest.raises(FileNotFoundError, match="no skinframe daemon is running"):
+        find_socket()
