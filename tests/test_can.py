@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import math
 import textwrap
+from contextlib import contextmanager
+from typing import Iterator
 
 import can
 import pytest
@@ -71,21 +73,29 @@ def make_device(channel: str, tick_s: float = 0.1) -> CanDevice:
     return device
 
 
-def test_the_host_sends_heartbeats_and_commands_as_the_protocol_says():
+@contextmanager
+def linked(tick_s: float = 0.1) -> Iterator[tuple[CanDevice, can.BusABC]]:
+    """An open device and the board's end of its virtual bus; both closed afterwards."""
     channel = bus_name()
     board_side = listener(channel)
-    device = make_device(channel, tick_s=0.05)
+    device = make_device(channel, tick_s)
     device.open()
     try:
+        yield device, board_side
+    finally:
+        device.close()
+        board_side.shutdown()
+
+
+def test_the_host_sends_heartbeats_and_commands_as_the_protocol_says():
+    with linked(tick_s=0.05) as (device, board_side):
         cmd = BoardCommand(25.5, True, 80.0, 0b101)
         for k in range(4):  # ticks of 50 ms: an unchanged command goes out every 100 ms
             device.write(cmd, 0.05 * k)
             device.heartbeat(0.05 * k, True)
         device.write(BoardCommand(25.5, True, 40.0, 0b101), 0.2)  # a change goes out at once
-    finally:
         device.close()
-    got = frames(board_side, 0.2)
-    board_side.shutdown()
+        got = frames(board_side, 0.2)
     shown = [(m.arbitration_id, m.data.hex(" ").upper()) for m in got]
     assert shown[:6] == [(0x101, "F6 09 01 50 05 00 00 00"), (0x000, "00 01"),
                          (0x101, "F6 09 01 50 05 00 01 00"), (0x000, "01 01"),
@@ -96,11 +106,7 @@ def test_the_host_sends_heartbeats_and_commands_as_the_protocol_says():
 
 
 def test_frames_from_the_board_fill_channels_status_and_fault_reports():
-    channel = bus_name()
-    board_side = listener(channel)
-    device = make_device(channel)
-    device.open()
-    try:
+    with linked() as (device, board_side):
         device.clock["t"] = 7.5
         for _, node, _, frame_id, data in REFERENCE_FRAMES:
             if node == 1 or frame_id == 0x182:  # node 1's, and another board's status
@@ -109,9 +115,6 @@ def test_frames_from_the_board_fill_channels_status_and_fault_reports():
                                     is_extended_id=False))
         assert wait_until(lambda: math.isfinite(device.status().peltier_c))
         assert wait_until(lambda: len(device.pending_faults) >= 2)
-    finally:
-        device.close()
-        board_side.shutdown()
     frame = device.read(7.5)
     assert frame.values[12] == pytest.approx(29.1234) and frame.status[12] == 1 and frame.stamp[12] == 7.5
     s = device.status()
@@ -126,29 +129,22 @@ def test_frames_from_the_board_fill_channels_status_and_fault_reports():
 
 
 def test_garbled_unknown_and_out_of_range_frames_are_counted_reported_and_dropped():
-    channel = bus_name()
-    board_side = listener(channel)
-    device = make_device(channel)
-    device.open()
-    bad = [
-        can.Message(arbitration_id=0x7FF, data=b"\x01\x02", is_extended_id=False),      # not in the DBC
-        can.Message(arbitration_id=0x201, data=bytes.fromhex("63 00 A2 71 04 00 34 12"),  # channel 99
-                    is_extended_id=False),
-        can.Message(arbitration_id=0x181, data=bytes.fromhex("35 0C 6A FF FA 99 11 00"),  # pump 250 %
-                    is_extended_id=False),
-        can.Message(arbitration_id=0x201, data=bytes.fromhex("0C 00 A2 71"), is_extended_id=False),  # truncated
-        can.Message(arbitration_id=0x181, is_remote_frame=True, is_extended_id=False),
-        can.Message(arbitration_id=0x12345, data=b"\x00", is_extended_id=True),           # not CAN 2.0A
-    ]
-    try:
+    with linked() as (device, board_side):
+        bad = [
+            can.Message(arbitration_id=0x7FF, data=b"\x01\x02", is_extended_id=False),      # not in the DBC
+            can.Message(arbitration_id=0x201, data=bytes.fromhex("63 00 A2 71 04 00 34 12"),  # channel 99
+                        is_extended_id=False),
+            can.Message(arbitration_id=0x181, data=bytes.fromhex("35 0C 6A FF FA 99 11 00"),  # pump 250 %
+                        is_extended_id=False),
+            can.Message(arbitration_id=0x201, data=bytes.fromhex("0C 00 A2 71"), is_extended_id=False),  # truncated
+            can.Message(arbitration_id=0x181, is_remote_frame=True, is_extended_id=False),
+            can.Message(arbitration_id=0x12345, data=b"\x00", is_extended_id=True),           # not CAN 2.0A
+        ]
         for _ in range(3):
             for msg in bad:
                 board_side.send(msg)
         assert wait_until(lambda: sum(device.problems.counts.values()) >= 18)
         assert device._reader is not None and device._reader.is_alive()
-    finally:
-        device.close()
-        board_side.shutdown()
     assert device.problems.counts == {"unknown frames": 6, "out of range frames": 6, "malformed frames": 6}
     reports = list(device.pending_faults)
     assert len(reports) == 3  # the first of each kind; the rest counted, not flooding the bus
@@ -161,25 +157,21 @@ def test_garbled_unknown_and_out_of_range_frames_are_counted_reported_and_droppe
 
 @pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")  # the thread dies on purpose
 def test_a_dead_receive_thread_is_reported_and_restarted():
-    channel = bus_name()
-    board_side = listener(channel)
-    device = make_device(channel)
-    device.open()
+    with linked() as (device, board_side):
 
-    class Dies(BaseException):
-        pass
+        class Dies(BaseException):
+            pass
 
-    real_recv = device.bus.recv
-    calls = {"n": 0}
+        real_recv = device.bus.recv
+        calls = {"n": 0}
 
-    def recv(timeout=None):
-        calls["n"] += 1
-        if calls["n"] == 2:
-            raise Dies()  # not an Exception: nothing in the thread catches it
-        return real_recv(timeout)
+        def recv(timeout=None):
+            calls["n"] += 1
+            if calls["n"] == 2:
+                raise Dies()  # not an Exception: nothing in the thread catches it
+            return real_recv(timeout)
 
-    device.bus.recv = recv
-    try:
+        device.bus.recv = recv
         assert wait_until(lambda: not device._reader.is_alive())
         device.read(1.0)
         assert "CAN receive thread of virtual" in device.pending_faults[-1] and "died; restarted" in \
@@ -187,33 +179,23 @@ def test_a_dead_receive_thread_is_reported_and_restarted():
         board_side.send(can.Message(arbitration_id=0x201, data=bytes.fromhex("0C 00 A2 71 04 00 34 12"),
                                     is_extended_id=False))
         assert wait_until(lambda: device.read(1.0).values[12] == pytest.approx(29.1234))
-    finally:
-        device.close()
-        board_side.shutdown()
 
 
 def test_bus_errors_are_counted_and_reported_and_reception_goes_on():
-    channel = bus_name()
-    board_side = listener(channel)
-    device = make_device(channel)
-    device.open()
-    real_recv = device.bus.recv
-    failures = iter(range(3))
+    with linked() as (device, board_side):
+        real_recv = device.bus.recv
+        failures = iter(range(3))
 
-    def recv(timeout=None):
-        if next(failures, None) is not None:
-            raise can.CanOperationError("bus off")
-        return real_recv(timeout)
+        def recv(timeout=None):
+            if next(failures, None) is not None:
+                raise can.CanOperationError("bus off")
+            return real_recv(timeout)
 
-    device.bus.recv = recv
-    try:
+        device.bus.recv = recv
         assert wait_until(lambda: device.problems.counts["bus errors"] == 3)
         board_side.send(can.Message(arbitration_id=0x201, data=bytes.fromhex("0C 00 A2 71 04 00 34 12"),
                                     is_extended_id=False))
         assert wait_until(lambda: device.read(1.0).values[12] == pytest.approx(29.1234))
-    finally:
-        device.close()
-        board_side.shutdown()
     assert "receive failed: bus off" in device.pending_faults[0]
 
 
@@ -230,17 +212,11 @@ def test_any_python_can_option_reaches_the_bus():
 
 
 def test_a_command_outside_the_dbc_range_is_not_sent():
-    channel = bus_name()
-    board_side = listener(channel)
-    device = make_device(channel)
-    device.open()
-    try:
+    with linked() as (device, board_side):
         with pytest.raises(BoardError, match="peltier_setpoint"):
             device.write(BoardCommand(75.0, True, 50.0, 1), 0.0)
-    finally:
         device.close()
-    sent = frames(board_side, 0.1)  # only the safe command of closing
-    board_side.shutdown()
+        sent = frames(board_side, 0.1)  # only the safe command of closing
     assert [m.data.hex(" ").upper() for m in sent if m.arbitration_id == 0x101] == ["00 00 00 00 00 00 00 00"]
 
 
