@@ -177,6 +177,15 @@ class AsyncClient:
     async def set_target(self, patch: str, target_c: float) -> None:
         await self.request("set", patch=patch, target_c=target_c)
 
+    async def pause(self, loop: str) -> None:
+        await self.request("pause", loop=loop)
+
+    async def resume(self, loop: str) -> None:
+        await self.request("resume", loop=loop)
+
+    async def clear(self, loop: str) -> None:
+        await self.request("clear", loop=loop)
+
     async def events(self, since: int | None = None, patch: str = "*", phase: Any = None, label: Any = None,
                      kinds: Any = None, follow: bool = False) -> AsyncIterator[Delivered]:
         """``async for event in client.events(...)``: as :meth:`Client.events`."""

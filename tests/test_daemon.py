@@ -123,11 +123,32 @@ def test_async_client_follows_and_controls(tmp_path):
             seqs.append(event.seq)
             if len(seqs) == 10:
                 break
-        return seqs, await client.status()
+        await client.pause("arm")
+        paused = await client.status()
+        await client.resume("arm")
+        with pytest.raises(ClientError, match="outside the safety limits 15..41 degC"):
+            await client.set_target("arm.front", 45)
+        return seqs, paused
 
     with daemon_thread(burst_layout(tmp_path / "e.db", per_tick=5), sock):
         seqs, status = asyncio.run(use())
-    assert seqs == list(range(1, 11)) and status["loops"]["arm"]["paused"] is False
+    assert seqs == list(range(1, 11)) and status["loops"]["arm"]["paused"] is True
+
+
+def test_the_status_set_and_pause_commands(tmp_path, capsys):
+    from skinframe.cli import main
+    sock = str(tmp_path / "skin.sock")
+    with daemon_thread(ONE_PATCH, tmp_path / "skin.sock"):
+        assert main(["status", "--socket", sock]) == 0
+        out = capsys.readouterr().out
+        assert "skin 'test' at" in out and "loop arm: running" in out and "arm.front" in out
+        assert main(["set", "arm.front", "50", "--socket", sock]) == 1
+        assert "outside the safety limits 15..41 degC" in capsys.readouterr().err
+        assert main(["set", "arm.front", "31", "--socket", sock]) == 0
+        assert main(["pause", "arm", "--socket", sock]) == 0
+        assert main(["status", "--socket", sock, "--json"]) == 0
+        status = json.loads(capsys.readouterr().out.split("\n", 2)[2])
+        assert status["loops"]["arm"]["paused"] and status["loops"]["arm"]["patches"]["arm.front"]["target_c"] == 31
 
 
 def test_a_stalled_subscriber_catches_up_from_the_store_and_the_others_go_on(tmp_path, monkeypatch):
