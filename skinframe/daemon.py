@@ -163,6 +163,7 @@ class Daemon:
         # the endpoint) give it up at most this often; Python's default is 5 ms.
         sys.setswitchinterval(GIL_SWITCH_S)
         skin = self.skin
+        log.info("starting skin '%s' (%d devices, %d loops)", self.layout.skin, len(skin.devices), len(skin.loops))
         try:
             self._lock_all()
             skin.open(self.clock)

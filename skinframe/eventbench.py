@@ -5,13 +5,14 @@ second, in one burst per tick. The plugin notes the wall clock time at which eac
 leaves the bus (its ``skinframe_contact`` hook). The events then go through the durable
 store and the endpoint to subscriber processes (``python -m skinframe.eventbench
 subscribe``), which note when each one arrives. The latency of an event is its arrival
-minus its publication. Three runs:
+minus its publication. Four runs, for ticks of 0.1 s (bursts of 100) and 0.01 s (bursts of 10):
 
 1. no subscriber, for the tick's own timing;
 2. one subscriber;
-3. ten subscribers, one of which stalls: it sends its request and then reads nothing
+3. nine subscribers;
+4. the same nine and a tenth that stalls: it sends its request and then reads nothing
    until the run is over. It must end with every event (caught up from the store), and
-   the others must keep their latency.
+   the nine must keep the latency they had without it.
 
 This module is also the plugin that registers the ``event-burst`` observer kind, so that
 tests and the benchmark can load it from a layout (``plugins: [skinframe.eventbench]``).
@@ -168,7 +169,7 @@ def _run(tmp: Path, name: str, subscribers: int, stall_one: bool, rate: int, sec
             "events": summary.events, "subscribers": results}
 
 
-RUNS = (("alone", 0, False), ("one", 1, False), ("ten", 10, True))
+RUNS = (("alone", 0, False), ("one", 1, False), ("nine", 9, False), ("ten", 10, True))
 SUBSCRIBER_NICE = 10
 
 

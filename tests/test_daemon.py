@@ -255,12 +255,17 @@ def test_a_second_signal_exits_at_once(tmp_path):
     layout.write_text(serial_patch("loop://", ", connect_timeout_s: 30"))
     host = start_daemon(layout, "--socket", str(tmp_path / "skin.sock"), "-v")
     try:
-        time.sleep(2.0)
+        seen = ""
+        while "starting skin" not in seen:  # its signal handlers are in place from here on
+            line = host.stderr.readline()
+            assert line, f"the daemon ended before starting: {seen}"
+            seen += line
+        time.sleep(0.5)
         host.send_signal(signal.SIGTERM)
         time.sleep(0.3)
         host.send_signal(signal.SIGTERM)
         assert host.wait(5) == 130
-        err = host.stderr.read()
+        err = seen + host.stderr.read()
         assert "SIGTERM: stopping" in err and "SIGTERM again: exiting now" in err
     finally:
         if host.poll() is None:
