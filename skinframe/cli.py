@@ -126,8 +126,8 @@ def build_parser() -> argparse.ArgumentParser:
     events = sub.add_parser("events", help="print a daemon's events (JSON lines), or a stored database's")
     _client_options(events)
     events.add_argument("--db", metavar="FILE", help="read an event store (a sqlite sink's file) instead")
-    events.add_argument("--since", type=int, default=None, metavar="SEQ", help="events after SEQ (default: new only; "
-                                                                               "0 with --db)")
+    events.add_argument("--since", type=int, default=None, metavar="SEQ",
+                        help="events after SEQ (default: every stored one; with --follow, only new ones)")
     events.add_argument("--patch", default="*", metavar="GLOB", help="only these patches (e.g. 'arm.*')")
     events.add_argument("--phase", choices=("start", "end"), action="append", help="only these contact phases")
     events.add_argument("--label", action="append", help="only these contact labels")

@@ -59,8 +59,9 @@ def _events(args: argparse.Namespace) -> int:
         store.close()
         return EXIT_OK
     client = _client(args)
+    since = args.since if args.since is not None else (None if args.follow else 0)  # no --follow: all there is
     try:
-        for event in client.events(args.since, args.patch, sorted(phases) if phases else None,
+        for event in client.events(since, args.patch, sorted(phases) if phases else None,
                                    sorted(labels) if labels else None, sorted(kinds) if kinds else None,
                                    follow=args.follow):
             _print_event(event, args.text)

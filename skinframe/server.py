@@ -39,7 +39,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from .bus import Delivered, EventFilter, EventsLost, event_line
-from .errors import SafetyTrip
+from .errors import SafetyTrip, SkinframeError
 from .store import DurableSink, Stored
 
 log = logging.getLogger("skinframe.server")
@@ -243,7 +243,12 @@ class Endpoint:
             finally:
                 os.umask(old)
             if self.socket_group is not None:
-                os.chown(path, -1, grp.getgrnam(self.socket_group).gr_gid)
+                try:
+                    gid = grp.getgrnam(self.socket_group).gr_gid
+                except KeyError:
+                    server.close()
+                    raise SkinframeError(f"socket group '{self.socket_group}' does not exist") from None
+                os.chown(path, -1, gid)
             os.chmod(path, self.socket_mode)
             self._servers.append(server)
         if self.tcp is not None:

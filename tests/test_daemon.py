@@ -148,6 +148,9 @@ def test_the_status_set_and_pause_commands(tmp_path, capsys):
         assert main(["pause", "arm", "--socket", sock]) == 0
         assert main(["status", "--socket", sock, "--json"]) == 0
         status = json.loads(capsys.readouterr().out.split("\n", 2)[2])
+        assert main(["events", "--socket", sock, "--text"]) == 0  # no --follow: every event there is
+        assert capsys.readouterr().out.splitlines()[-1].endswith("fault loop arm: paused: held in its safe state "
+                                                                 "(control)")
         assert status["loops"]["arm"]["paused"] and status["loops"]["arm"]["patches"]["arm.front"]["target_c"] == 31
 
 
@@ -210,6 +213,13 @@ def test_the_socket_is_private_or_shared_with_one_group(tmp_path):
         st = os.stat(sock)
         assert stat.S_IMODE(st.st_mode) == 0o660 and st.st_gid == os.getgid()
     assert not sock.exists()  # removed on stop
+
+
+def test_a_socket_group_that_does_not_exist_is_one_clear_error(tmp_path):
+    from skinframe.errors import SkinframeError
+    with pytest.raises(SkinframeError, match="socket group 'no-such-group-here' does not exist"):
+        with daemon_thread(ONE_PATCH, tmp_path / "skin.sock", socket_group="no-such-group-here"):
+            pass
 
 
 def test_tcp_needs_the_token_and_listens_on_loopback(tmp_path):
