@@ -14,6 +14,7 @@ import dataclasses
 import fnmatch
 import json
 import logging
+import math
 import threading
 from collections import deque
 from dataclasses import dataclass, field
@@ -98,15 +99,53 @@ def event_to_dict(event: Delivered) -> dict[str, Any]:
     return d
 
 
-_ENCODER = json.JSONEncoder(separators=(",", ":"))
+_ENCODER = json.JSONEncoder(separators=(",", ":"), ensure_ascii=False)
+
+
+_string = json.encoder.encode_basestring  # the C escaper json.dumps itself uses (ensure_ascii=False)
+
+
+def _number(x: float | None) -> str:
+    """A number as json.dumps writes it (NaN and Infinity included), or null."""
+    if x is None:
+        return "null"
+    if isinstance(x, int) and not isinstance(x, bool):
+        return int.__repr__(x)
+    if x != x:
+        return "NaN"
+    if x == math.inf:
+        return "Infinity"
+    if x == -math.inf:
+        return "-Infinity"
+    return float.__repr__(float(x))
 
 
 def event_line(event: Delivered) -> bytes:
-    """An event as one JSON line (what the daemon streams and the store keeps)."""
+    """An event as one JSON line (what the daemon streams and the store keeps).
+
+    Contact events, the hot kind, are written by hand, byte for byte what
+    ``json.dumps(event_to_dict(event), separators=(",", ":"), ensure_ascii=False)`` gives,
+    in a third of its time; the other kinds go through ``json``.
+    """
+    if type(event) is ContactEvent:
+        e = event
+        return (f'{{"kind":"contact","patch":{_string(e.patch)},"phase":{_string(e.phase)},"t":{_number(e.t)},'
+                f'"onset_s":{_number(e.onset_s)},"end_s":{_number(e.end_s)},"peak_w":{_number(e.peak_w)},'
+                f'"mean_w":{_number(e.mean_w)},"energy_j":{_number(e.energy_j)},"label":{_string(e.label)},'
+                f'"confidence":{_number(e.confidence)},"seq":{int(e.seq)}}}\n').encode()
     return (_ENCODER.encode(event_to_dict(event)) + "\n").encode()
 
 
 _TEMPLATES: dict[type, tuple[dict[str, Any], frozenset[str], frozenset[str]]] = {}
+
+
+def _numbered(event: Event, seq: int) -> Event:
+    """A copy of ``event`` with ``seq`` (as ``dataclasses.replace``, which costs ten times more:
+    a tick may publish hundreds of events)."""
+    copy = object.__new__(type(event))
+    copy.__dict__.update(event.__dict__)
+    copy.__dict__["seq"] = seq
+    return copy
 
 
 def event_from_dict(d: dict[str, Any]) -> Delivered:
@@ -336,7 +375,7 @@ class EventBus:
             return []
         with self._lock:
             first = self._next_seq
-            numbered = [dataclasses.replace(e, seq=first + i) for i, e in enumerate(events)]
+            numbered = [_numbered(e, first + i) for i, e in enumerate(events)]
             self._next_seq += len(events)
             self.published += len(events)
             subs = list(self._subs)

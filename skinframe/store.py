@@ -42,7 +42,7 @@ CREATE TABLE IF NOT EXISTS events (
     phase TEXT,
     label TEXT,
     stored_at REAL NOT NULL,
-    body TEXT NOT NULL
+    body BLOB NOT NULL
 );
 CREATE INDEX IF NOT EXISTS events_stored_at ON events (stored_at);
 """
@@ -75,7 +75,7 @@ class EventStore:
         now = time.time()
         lines = lines if lines is not None else [event_line(e) for e in events]
         rows = [(e.seq, e.t, e.kind, getattr(e, "patch", None), getattr(e, "loop", None), getattr(e, "phase", None),
-                 getattr(e, "label", None), now, line.decode().rstrip("\n")) for e, line in zip(events, lines)]
+                 getattr(e, "label", None), now, line) for e, line in zip(events, lines)]
         with self._lock:
             self._db.execute("BEGIN")
             try:

@@ -142,3 +142,23 @@ def test_events_serialise_to_json_ready_dicts():
     d = event_to_dict(bus.publish(FaultEvent(1.5, "safety", "stale", "arm", ("arm.a",), True)))
     assert d == {"kind": "fault", "t": 1.5, "source": "safety", "reason": "stale", "loop": "arm",
                  "patches": ["arm.a"], "latched": True, "seq": 1}
+
+
+def test_an_event_line_is_exactly_what_json_writes_and_reads_back_as_the_event():
+    import json
+    import math
+
+    import numpy as np
+
+    from skinframe.bus import event_from_dict, event_line
+    events = [ContactEvent("arm.front", "start", 1.0, 0.5, seq=3),
+              ContactEvent('ärm "x"\n', "end", np.float64(2.5), 0.1, 3.0, math.nan, -math.inf, 1e-300, "grasp",
+                           0.123456789, seq=10**12),
+              ContactEvent("p", "start", 1, 2, None, math.inf, 0, 5, "touch", 1, seq=1),
+              FaultEvent(1.5, "safety", "stale", "arm", ("arm.a", "arm.b"), True, seq=7),
+              EventsLost(3, 10, 12)]
+    for event in events:
+        expected = json.dumps(event_to_dict(event), separators=(",", ":"), ensure_ascii=False) + "\n"
+        assert event_line(event) == expected.encode()
+        back = event_from_dict(json.loads(event_line(event)))
+        assert type(back) is type(event) and event_line(back) == event_line(event)
