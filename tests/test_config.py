@@ -213,10 +213,12 @@ def test_not_a_mapping():
 LOCATED = re.compile(r"^lay\.yaml:\d+:\d+: ")
 
 
+@pytest.mark.fuzz
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.data())
 def test_fuzzed_layouts_give_located_errors_never_tracebacks(data):
-    text = (CONFIGS / "forearm.yaml").read_text()
+    name = data.draw(st.sampled_from(["forearm.yaml", "forearm-can.yaml", "forearm-serial.yaml"]))
+    text = (CONFIGS / name).read_text()
     lines = text.splitlines()
     for _ in range(data.draw(st.integers(1, 4))):
         op = data.draw(st.sampled_from(["delete", "duplicate", "garble", "indent", "value"]))
