@@ -176,9 +176,10 @@ def build_parser() -> argparse.ArgumentParser:
     plugins.add_argument("--options", action="store_true", help="also list each kind's options")
 
     bench = sub.add_parser("bench", help="benchmarks (figures for notes, not tests)")
-    bench.add_argument("what", choices=("sim", "tick", "mpc", "detect", "events"),
+    bench.add_argument("what", choices=("sim", "tick", "mpc", "detect", "events", "soak"),
                        help="sim: simulator speed and step-test identification; tick: whole-tick time against "
-                            "patches; mpc: controller tracking and solve time")
+                            "patches; mpc: controller tracking and solve time; detect: contact detection; events: "
+                            "delivery to subscriber processes; soak: 24 simulated hours of the forearm")
     bench.add_argument("--quick", action="store_true", help="shorter runs")
     bench.add_argument("--plot", metavar="FILE",
                        help="mpc: also draw Experiment 1; detect: Experiment 2 (PNG or PDF; needs matplotlib)")
@@ -212,6 +213,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             if args.what == "mpc":
                 from skinframe_plugins.mpc.bench import run as run_mpc_bench
                 return run_mpc_bench(quick=args.quick, plot=args.plot)
+            if args.what == "soak":
+                from .soak import run as run_soak
+                return run_soak(quick=args.quick)
             if args.what == "events":
                 from .eventbench import run as run_events_bench
                 return run_events_bench(quick=args.quick)
