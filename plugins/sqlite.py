@@ -45,7 +45,6 @@ class SqliteSink(DurableSink):
         o = context.options
         self.store = EventStore(store_path(context), o["synchronous"])
         self._next_prune = time.monotonic()
-        self.pruned = 0
         self._prune()
 
     def handle_batch(self, events: list[Any]) -> None:
@@ -56,7 +55,7 @@ class SqliteSink(DurableSink):
     def _prune(self) -> None:
         o = self.context.options
         if o["max_age_s"] is not None or o["max_events"] is not None:
-            self.pruned += self.store.prune(o["max_age_s"], o["max_events"])
+            self.store.prune(o["max_age_s"], o["max_events"])
         self._next_prune = time.monotonic() + o["prune_every_s"]
 
     def close(self) -> None:

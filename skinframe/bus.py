@@ -305,24 +305,19 @@ class Subscription:
             with self._cond:
                 while not self._queue and not self._closed:
                     self._cond.wait()
-                if batch:
-                    items: list[Delivered] = []
-                    while (item := self._pop_locked()) is not None:
-                        items.append(item)
-                    if not items and self._closed:
-                        return
-                else:
-                    item = self._pop_locked()
-                    if item is None and self._closed:
-                        return
-            if (not items) if batch else item is None:
-                continue
+                items: list[Delivered] = []
+                while (item := self._pop_locked()) is not None:
+                    items.append(item)
+                    if not batch:
+                        break
+                if not items:  # closed and drained
+                    return
             try:
-                callback(items if batch else item)
+                callback(items if batch else items[0])
             except Exception:
                 self.callback_errors += 1
                 log.exception("subscriber '%s' raised on event %s (delivery goes on)", self.name,
-                              getattr(items[0] if batch else item, "seq", "?"))
+                              getattr(items[0], "seq", "?"))
 
 
 class EventBus:

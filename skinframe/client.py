@@ -40,7 +40,10 @@ def _events_request(since: int | None, patch: str, phase: Any, label: Any, kinds
 
 
 def _decode(line: bytes) -> Delivered | None:
-    """An event, or ``None`` for the end of a stream; raises :class:`ClientError` on a refusal."""
+    """An event, or ``None`` for the end of a stream (its last reply, or the connection
+    closed); raises :class:`ClientError` on a refusal."""
+    if not line:
+        return None
     msg = json.loads(line)
     if "kind" in msg:
         return event_from_dict(msg)
@@ -122,13 +125,7 @@ class Client:
         try:
             sock.sendall(json.dumps(_events_request(since, patch, phase, label, kinds, follow)).encode() + b"\n")
             f = sock.makefile("rb")
-            while True:
-                line = f.readline()
-                if not line:
-                    return
-                event = _decode(line)
-                if event is None:
-                    return
+            while (event := _decode(f.readline())) is not None:
                 yield event
         finally:
             sock.close()
@@ -192,13 +189,7 @@ class AsyncClient:
         reader, writer = await self._connect()
         try:
             writer.write(json.dumps(_events_request(since, patch, phase, label, kinds, follow)).encode() + b"\n")
-            while True:
-                line = await reader.readline()
-                if not line:
-                    return
-                event = _decode(line)
-                if event is None:
-                    return
+            while (event := _decode(await reader.readline())) is not None:
                 yield event
         finally:
             writer.close()

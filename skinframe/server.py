@@ -206,7 +206,6 @@ class Endpoint:
         self.token = token
         self.feed = EventFeed(skin)
         self.tcp_port: int | None = None
-        self.clients = 0
         self._loop = asyncio.new_event_loop()
         self._thread: threading.Thread | None = None
         self._servers: list[asyncio.AbstractServer] = []
@@ -279,7 +278,6 @@ class Endpoint:
     # --- one client -------------------------------------------------------------------------
 
     async def _client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter, tcp: bool) -> None:
-        self.clients += 1
         authed = not tcp
         try:
             while True:
@@ -318,7 +316,6 @@ class Endpoint:
         except (ConnectionError, asyncio.CancelledError):
             return
         finally:
-            self.clients -= 1
             writer.close()
 
     @staticmethod

@@ -4,10 +4,15 @@ from __future__ import annotations
 
 import itertools
 import time
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 import can
 
 from conftest import ONE_PATCH
+
+if TYPE_CHECKING:
+    from skinframe_plugins.emulator.serial_link import SerialBoardLink
 
 _names = itertools.count(1)
 SIM_DEVICE = "board1: {kind: sim, seed: 3}"
@@ -27,6 +32,17 @@ def can_patch(channel: str, extra: str = "") -> str:
 def serial_patch(port: str, extra: str = "") -> str:
     """ONE_PATCH on a reference board over a serial port."""
     return ONE_PATCH.replace(SIM_DEVICE, "board1: {kind: serial, port: '" + port + "', exclusive: false" + extra + "}")
+
+
+def serial_board(tmp_path) -> tuple[Path, "SerialBoardLink"]:
+    """A layout file whose board is on a serial port, and the emulated board serving that port
+    (a pty named by a link in ``tmp_path``), for a host running in another process."""
+    from skinframe.config import parse_layout
+    from skinframe_plugins.emulator import emulate_serial
+    link = tmp_path / "board"
+    layout = tmp_path / "layout.yaml"
+    layout.write_text(serial_patch(str(link)))
+    return layout, emulate_serial(parse_layout(layout.read_text()), "board1", link=link, options={"seed": 3})
 
 
 def listener(channel: str) -> can.BusABC:

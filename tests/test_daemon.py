@@ -16,11 +16,9 @@ import pytest
 
 from skinframe import server
 from skinframe.client import AsyncClient, Client, ClientError
-from skinframe.config import parse_layout
 from skinframe.store import EventStore
-from skinframe_plugins.emulator import emulate_serial
 
-from boards import serial_patch
+from boards import serial_board, serial_patch
 from conftest import ONE_PATCH, REPO, wait_until
 from daemons import burst_layout, daemon_thread, start_daemon
 
@@ -240,10 +238,7 @@ def test_tcp_needs_the_token_and_listens_on_loopback(tmp_path):
 
 
 def test_sigterm_leaves_every_loop_safe_on_the_board_and_exits_0(tmp_path):
-    link = tmp_path / "board"
-    layout = tmp_path / "layout.yaml"
-    layout.write_text(serial_patch(str(link)))
-    board_link = emulate_serial(parse_layout(layout.read_text()), "board1", link=link, options={"seed": 3})
+    layout, board_link = serial_board(tmp_path)
     board = board_link.board
     host = start_daemon(layout, "--socket", str(tmp_path / "skin.sock"))
     try:

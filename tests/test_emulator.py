@@ -20,8 +20,9 @@ from skinframe.types import BoardCommand
 from skinframe_plugins.emulator import emulate_layout, emulate_serial
 from skinframe_plugins.emulator.board import EmulatedBoard
 
-from boards import bus_name, can_patch, serial_patch
+from boards import bus_name, can_patch, serial_board, serial_patch
 from conftest import ONE_PATCH, REPO, wait_until
+from daemons import start_daemon
 
 SCENARIO_FAULT = "scenario:\n  faults: [{channel: board1/ch2, kind: open, at_s: 0.5}]\n"
 
@@ -162,13 +163,9 @@ def test_a_host_that_stops_ticking_leaves_the_can_board_safe_within_500_ms():
 
 
 def test_a_killed_host_process_leaves_the_serial_board_safe_within_500_ms(tmp_path):
-    link_path = tmp_path / "board"
-    layout_path = tmp_path / "layout.yaml"
-    layout_path.write_text(serial_patch(str(link_path)))
-    serial_link = emulate_serial(parse_layout(layout_path.read_text()), "board1", link=link_path, options={"seed": 3})
+    layout_path, serial_link = serial_board(tmp_path)
     b = serial_link.board
-    host = subprocess.Popen([sys.executable, "-m", "skinframe.cli", "run", str(layout_path), "--quiet"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=REPO)
+    host = start_daemon(layout_path, "--socket", str(tmp_path / "skin.sock"))
     try:
         assert wait_until(lambda: b.commands > 20 and not b.in_safe_state, 30.0), host.stderr.read1(4000)
         os.kill(host.pid, signal.SIGKILL)

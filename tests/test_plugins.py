@@ -19,7 +19,7 @@ from skinframe.plugins import BUILTIN_PLUGINS, load_plugins
 from skinframe.session import Skin
 from skinframe.types import BoardCommand
 
-from conftest import ONE_PATCH, dedent, wait_until
+from conftest import ONE_PATCH, wait_until
 from kinds import plugins_with
 
 EXTERNAL_PLUGIN = '''

@@ -14,7 +14,7 @@ from skinframe.scheduler import STAGES
 from skinframe.session import Skin
 from skinframe.types import LoopCommand, ObserverOutput
 
-from conftest import CONFIGS, ONE_PATCH, dedent
+from conftest import CONFIGS, ONE_PATCH
 from kinds import plugins_with
 
 

@@ -9,7 +9,7 @@ from cantools.database.can import Database
 
 from skinframe.errors import BoardError
 
-from .mapping import RoleMessage, bind
+from .mapping import bind
 
 
 class FrameError(BoardError):

@@ -56,8 +56,6 @@ class CanDevice(BoardDevice):
         self.codec = CanCodec(load_dbc(dbc_path(context.layout, o["dbc"])), o["mapping"], o["node"])
         self.bus: can.BusABC | None = None
         self.sequence = 0
-        self.frames_received = 0
-        self.frames_sent = 0
         self._reader_restarts = 0
 
     # --- connection -------------------------------------------------------------------
@@ -127,7 +125,6 @@ class CanDevice(BoardDevice):
 
     def take(self, msg: can.Message) -> None:
         """Handle one received frame (the receive thread calls this)."""
-        self.frames_received += 1
         if msg.is_error_frame:
             self.problems.add("bus errors", f"error frame on {self.where}: {describe_frame(msg)}")
             return
@@ -214,4 +211,3 @@ class CanDevice(BoardDevice):
             self.bus.send(msg, timeout=SEND_TIMEOUT_S)
         except can.CanError as exc:
             raise BoardError(f"CAN bus {self.where}: send of {describe_frame(msg)} failed: {exc}") from exc
-        self.frames_sent += 1

@@ -25,7 +25,6 @@ class CanBoardLink(BoardLink):
         self.node = node
         self.owns_bus = owns_bus
         self.codec = CanCodec(load_dbc(REFERENCE_DBC), None, node)
-        self.bad_frames = 0
 
     @property
     def description(self) -> str:
@@ -41,7 +40,6 @@ class CanBoardLink(BoardLink):
         try:
             _, v = self.codec.decode(msg, check_range=False)
         except FrameError as exc:
-            self.bad_frames += 1
             log.warning("%s: dropped %s", self.description, exc)
             return
         if role == "heartbeat":

@@ -30,8 +30,6 @@ class SerialBoardLink(BoardLink):
     def __init__(self, board: EmulatedBoard, link: str | Path | None = None) -> None:
         super().__init__(board)
         self.link = Path(link) if link is not None else None
-        self.bad_lines = 0
-        self.dropped_bytes = 0
         self._io = threading.Lock()
         self._master = -1
         self._slave = -1
@@ -93,7 +91,6 @@ class SerialBoardLink(BoardLink):
         try:
             item = wire.parse_host_line(wire.unframe(raw))
         except wire.LineError as exc:
-            self.bad_lines += 1
             self._send(wire.reply_line(wire.Reply(exc.code, text=wire.ERROR_WORDS[exc.code])))
             return
         board = self.board
@@ -115,10 +112,8 @@ class SerialBoardLink(BoardLink):
                 return
             try:
                 os.write(self._master, data)
-            except BlockingIOError:  # the host is not reading: a real UART drops bytes too
-                self.dropped_bytes += len(data)
-            except OSError:
-                self.dropped_bytes += len(data)
+            except OSError:  # the host is not reading (a real UART drops bytes too), or is gone
+                pass
 
     def inject(self, raw: bytes) -> None:
         """Write ``raw`` to the host as it is, checksum or not: line noise, for fault injection."""

@@ -190,7 +190,7 @@ class HeatFlowObserver(Observer):
             self._started = True
             self.quiet_until += state.t
         self.heating = heating(state, self.heating)
-        t, dt, o = state.t, self.dt, self.o
+        t, o = state.t, self.o
         li = self.loop_index
         pipe, surface = state.pipe_c[li], state.surface_c[li]
         valid = state.valid[li] & np.isfinite(pipe)

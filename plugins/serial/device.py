@@ -41,7 +41,6 @@ class SerialDevice(BoardDevice):
         super().__init__(context, CHANNELS, log)
         self.port_name: str = context.options["port"]
         self.identity: wire.Identity | None = None
-        self.lines_received = 0
         self.reconnects = 0
         self._port: serial.SerialBase | None = None
         self._write_lock = threading.Lock()
@@ -154,7 +153,6 @@ class SerialDevice(BoardDevice):
 
     def take(self, raw: bytes) -> None:
         """Handle one received line (the receive thread calls this)."""
-        self.lines_received += 1
         if not raw.endswith(b"\n"):
             self.problems.add("garbled lines", f"overlong line {raw[:80]!r}... from {self.port_name} (dropped)")
             return
