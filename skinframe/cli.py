@@ -113,7 +113,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help="serve events and control on a socket (default: in real time, not with --speed max)")
     serve.add_argument("--no-serve", dest="serve", action="store_false", help="serve nothing")
     run.add_argument("--socket", metavar="PATH", help="the Unix socket (default: <runtime dir>/<skin>.sock)")
-    run.add_argument("--socket-mode", type=lambda x: int(x, 8), default=0o600, metavar="MODE",
+    run.add_argument("--socket-mode", type=lambda x: int(x, 8), default=None, metavar="MODE",
                      help="its permissions, octal (default 600; 660 with --socket-group)")
     run.add_argument("--socket-group", metavar="GROUP", help="the group that may use the socket")
     run.add_argument("--tcp", metavar="[HOST:]PORT", type=_host_port,
@@ -317,8 +317,8 @@ def _run_daemon(layout: Layout, plugins: Plugins, scenario: Any, clock: Clock, a
         if not args.token_file:
             raise ConfigError([_cli_issue("--tcp needs --token-file (TCP clients authenticate with its token)")])
         token = _read_token(args.token_file)
-    mode = args.socket_mode if args.socket_group is None or args.socket_mode != 0o600 else 0o660
-    daemon = Daemon(layout, plugins, clock, scenario=scenario, serve=serve, socket=args.socket, socket_mode=mode,
+    daemon = Daemon(layout, plugins, clock, scenario=scenario, serve=serve, socket=args.socket,
+                    socket_mode=args.socket_mode,
                     socket_group=args.socket_group, tcp=args.tcp if serve else None, token=token)
     skin = daemon.skin
     if args.record:

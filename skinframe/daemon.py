@@ -102,7 +102,7 @@ class Daemon:
     """
 
     def __init__(self, layout: Layout, plugins: Plugins, clock: Clock, *, scenario: Scenario | None = None,
-                 serve: bool = True, socket: str | Path | None = None, socket_mode: int = 0o600,
+                 serve: bool = True, socket: str | Path | None = None, socket_mode: int | None = None,
                  socket_group: str | None = None, tcp: tuple[str, int] | None = None, token: str | None = None,
                  recorder: Any = None) -> None:
         self.layout = layout

@@ -192,7 +192,7 @@ class Endpoint:
     """Serves events and the control API on a Unix socket (and optionally TCP), in a thread
     of its own running an asyncio loop. ``submit`` runs a call on the tick thread."""
 
-    def __init__(self, skin: Any, submit: Submit, *, socket_path: str | Path | None, socket_mode: int = 0o600,
+    def __init__(self, skin: Any, submit: Submit, *, socket_path: str | Path | None, socket_mode: int | None = None,
                  socket_group: str | None = None, tcp: tuple[str, int] | None = None,
                  token: str | None = None) -> None:
         if tcp is not None and not token:
@@ -200,7 +200,8 @@ class Endpoint:
         self.skin = skin
         self.submit = submit
         self.socket_path = Path(socket_path) if socket_path else None
-        self.socket_mode = socket_mode
+        # private by default; a group's members may connect when a group is named
+        self.socket_mode = socket_mode if socket_mode is not None else 0o660 if socket_group else 0o600
         self.socket_group = socket_group
         self.tcp = tcp
         self.token = token

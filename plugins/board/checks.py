@@ -26,17 +26,18 @@ def check_board(layout: Layout, name: str, heartbeat_s: float, bounds: tuple[int
     where they come from) channels and valves the board does not have. The layout loader
     checks the kind's registered bounds already; ``bounds`` are narrower ones (a DBC's)."""
     problems: list[Problem] = []
-    channels, valves, what = bounds or (1 << 31, 1 << 31, "")
-    for user, channel in channel_uses(layout, name):
-        if channel >= channels:
-            problems.append((f"devices.{name}", f"the {user} is {name}/ch{channel}, but {what} carries "
-                                                f"channels 0..{channels - 1}"))
     loop = layout.loop_of_actuator(name)
-    if loop is not None:
-        for branch in loop.branches:
+    if bounds is not None:
+        channels, valves, what = bounds
+        for user, channel in channel_uses(layout, name):
+            if channel >= channels:
+                problems.append((f"devices.{name}", f"the {user} is {name}/ch{channel}, but {what} carries "
+                                                    f"channels 0..{channels - 1}"))
+        for branch in loop.branches if loop is not None else ():
             if branch.valve >= valves:
                 problems.append((f"devices.{name}", f"branch '{branch.name}' of loop '{loop.name}' uses valve "
                                                     f"{branch.valve}, but {what} has valves 0..{valves - 1}"))
+    if loop is not None:
         if layout.tick_s > heartbeat_s + 1e-9:
             problems.append(("tick_s", f"board '{name}' needs a heartbeat every {heartbeat_s:g} s, but the skin "
                                        f"ticks every {layout.tick_s:g} s (expected tick_s <= {heartbeat_s:g})"))
