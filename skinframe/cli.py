@@ -176,10 +176,11 @@ def build_parser() -> argparse.ArgumentParser:
     plugins.add_argument("--options", action="store_true", help="also list each kind's options")
 
     bench = sub.add_parser("bench", help="benchmarks (figures for notes, not tests)")
-    bench.add_argument("what", choices=("sim", "tick", "mpc", "detect", "events", "soak"),
+    bench.add_argument("what", choices=("sim", "tick", "mpc", "detect", "events", "soak", "faults"),
                        help="sim: simulator speed and step-test identification; tick: whole-tick time against "
                             "patches; mpc: controller tracking and solve time; detect: contact detection; events: "
-                            "delivery to subscriber processes; soak: 24 simulated hours of the forearm")
+                            "delivery to subscriber processes; soak: 24 simulated hours of the forearm; "
+                            "faults: injected faults, time to safe and worst temperatures")
     bench.add_argument("--quick", action="store_true", help="shorter runs")
     bench.add_argument("--plot", metavar="FILE",
                        help="mpc: also draw Experiment 1; detect: Experiment 2 (PNG or PDF; needs matplotlib)")
@@ -216,6 +217,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             if args.what == "soak":
                 from .soak import run as run_soak
                 return run_soak(quick=args.quick)
+            if args.what == "faults":
+                from .faultsuite import run as run_faults
+                return run_faults()
             if args.what == "events":
                 from .eventbench import run as run_events_bench
                 return run_events_bench(quick=args.quick)

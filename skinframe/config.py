@@ -14,7 +14,7 @@ from .errors import ConfigError, ConfigIssue, PluginError
 from .layout import (BOARD_PELTIER_MAX_C, BOARD_PELTIER_MIN_C, HARD_TARGET_MAX_C, HARD_TARGET_MIN_C,
                      HARD_TRIP_MAX_C, HARD_TRIP_MIN_C, NAME_PATTERN, BranchSpec, ChannelRef,
                      ControllerSpec, DeviceSpec, KindSpec, Layout, LoopSpec, PatchSpec, PeltierSpec,
-                     PumpSpec, SafetySpec, Scenario, SinkSpec, frozen_map)
+                     PumpSpec, SafetySpec, Scenario, SinkSpec, WatchSpec, ContactLimit, frozen_map)
 from .models import MODEL_SETS, PARAM_NAMES, ThermalModel, build_model, for_role
 from .plugins import Plugins, load_plugins
 from .registry import Kind
@@ -45,6 +45,7 @@ PELTIER: Schema = {
     "min_c": Field(float, min=BOARD_PELTIER_MIN_C, max=BOARD_PELTIER_MAX_C),
     "max_c": Field(float, min=BOARD_PELTIER_MIN_C, max=BOARD_PELTIER_MAX_C),
     "rate_c_s": Field(float, 0.5, min=0, min_exclusive=True, max=10, doc="setpoint slew limit"),
+    "tau_s": Field(float, 10.0, min=0.1, max=600, doc="time constant of the plate following its setpoint"),
 }
 PUMP: Schema = {
     "flow_ml_min": Field(float, min=0, min_exclusive=True, max=10000, doc="flow at 100 % duty"),
@@ -95,6 +96,23 @@ SAFETY: Schema = {
     "trip_max_c": Field(float, HARD_TRIP_MAX_C, min=HARD_TRIP_MIN_C, max=HARD_TRIP_MAX_C),
     "stale_ticks": Field(int, 3, min=1, max=100),
     "overrun_ticks": Field(int, 10, min=1, max=10000),
+    # The watches may be tuned, but only so far that they still catch what they are for.
+    "watch": Field("section", {}, schema={
+        "fraction": Field(float, 0.25, min=0.05, max=0.9, doc="least share of the model's expected change"),
+        "min_change_c": Field(float, 1.0, min=0.2, max=5.0, doc="smallest expected change that is checked"),
+        "runaway_c": Field(float, 5.0, min=1.0, max=10.0, doc="how far beyond its drivers a temperature may go"),
+        "stuck_s": Field(float, 10.0, min=1.0, max=60.0, doc="an exactly repeated reading for this long is stuck"),
+        "stuck_span_c": Field(float, 0.5, min=0.1, max=5.0, doc="while its drivers moved this much"),
+        "flow_min_fraction": Field(float, 0.1, min=0.02, max=0.9, doc="least share of the duty's expected flow"),
+        "flow_low_s": Field(float, 2.0, min=0.2, max=10.0, doc="for this long"),
+    }),
+    "contact_limits": Field("list", None, nullable=True, item=Field("section", schema={
+        "after_s": Field(float, min=0, max=86400, doc="seconds of continuous contact"),
+        "max_c": Field(float, None, nullable=True, min=HARD_TRIP_MIN_C, max=HARD_TRIP_MAX_C),
+        "min_c": Field(float, None, nullable=True, min=HARD_TRIP_MIN_C, max=HARD_TRIP_MAX_C),
+    }), doc="narrower cover limits for long contacts (default: ISO 13732-3 and IEC 60601-1)"),
+    "contact_tolerance_c": Field(float, 0.5, min=0.0, max=2.0,
+                                 doc="how far past a contact limit a cover may go before the loop trips"),
 }
 MODEL: Schema = {
     "base": Field(str, "default", choices=tuple(MODEL_SETS)),
@@ -174,9 +192,7 @@ class _LayoutReader:
 
     def read(self) -> Layout:
         v = self.v
-        safety_raw = v.section(self.node("safety"), SAFETY, "safety") or {}
-        safety = SafetySpec(**{k: val for k, val in safety_raw.items() if val is not None})
-        self._check_safety(safety)
+        safety = self._safety()
         devices: dict[str, DeviceSpec] = self._named_kinds("devices", "device", DeviceSpec, required=True)
         loops = self._loops(devices, safety)
         sinks: dict[str, SinkSpec] = self._named_kinds("sinks", "sink", SinkSpec, required=False)
@@ -293,7 +309,8 @@ class _LayoutReader:
         if branches is None or controller is None or None in needed:
             return None
         specs, patches = branches
-        return LoopSpec(name, actuator, PeltierSpec(peltier["min_c"], peltier["max_c"], peltier["rate_c_s"]),
+        return LoopSpec(name, actuator, PeltierSpec(peltier["min_c"], peltier["max_c"], peltier["rate_c_s"],
+                                                        peltier["tau_s"]),
                         PumpSpec(pump["flow_ml_min"], pump["run_duty_pct"]),
                         ControllerSpec(controller[0].name, controller[1].pop("period_s"), frozen_map(controller[1])),
                         tank, tuple(specs), tuple(patches), raw["valve_period_s"])
@@ -467,6 +484,18 @@ class _LayoutReader:
             return
         seen[ref] = what
 
+    def _safety(self) -> SafetySpec:
+        raw = self.v.section(self.node("safety"), SAFETY, "safety") or {}
+        watch = WatchSpec(**{k: val for k, val in (raw.pop("watch", None) or {}).items() if val is not None})
+        limits = raw.pop("contact_limits", None)
+        given = {k: val for k, val in raw.items() if val is not None}
+        if limits is not None:
+            given["contact_limits"] = tuple(ContactLimit(row["after_s"], row["max_c"], row["min_c"])
+                                            for row in limits if row and row.get("after_s") is not None)
+        safety = SafetySpec(**given, watch=watch)
+        self._check_safety(safety)
+        return safety
+
     def _check_safety(self, s: SafetySpec) -> None:
         pairs = [("target_min_c", "target_max_c"), ("cover_min_c", "cover_max_c"), ("trip_min_c", "trip_max_c"),
                  ("trip_min_c", "cover_min_c"), ("cover_max_c", "trip_max_c")]
@@ -475,6 +504,19 @@ class _LayoutReader:
                 path = f"safety.{high}"
                 self.v.error(self.v.mark_of(path) or self.v.mark_of("safety"), path,
                              f"must exceed {low} (got {low} {getattr(s, low):g}, {high} {getattr(s, high):g})")
+        for i, row in enumerate(s.contact_limits):
+            path = f"safety.contact_limits[{i}]"
+            checks = (("max_c", row.max_c, row.max_c is not None and row.max_c > s.trip_max_c,
+                       f"above trip_max_c {s.trip_max_c:g}"),
+                      ("min_c", row.min_c, row.min_c is not None and row.min_c < s.trip_min_c,
+                       f"below trip_min_c {s.trip_min_c:g}"))
+            for key, value, bad, why in checks:
+                if bad:
+                    self.v.error(self.v.mark_of(f"{path}.{key}") or self.v.mark_of(path), f"{path}.{key}",
+                                 f"a contact limit may only narrow the trip limits (got {value:g}, {why})")
+            if row.max_c is not None and row.min_c is not None and row.min_c >= row.max_c:
+                self.v.error(self.v.mark_of(f"{path}.max_c") or self.v.mark_of(path), f"{path}.max_c",
+                             f"must exceed min_c (got min_c {row.min_c:g}, max_c {row.max_c:g})")
 
     def _check_devices(self, layout: Layout) -> None:
         v = self.v

@@ -72,11 +72,14 @@ class ControllerSpec:
 
 @dataclass(frozen=True)
 class PeltierSpec:
-    """Limits of a loop's Peltier setpoint (degC) and its slew rate (degC/s)."""
+    """Limits of a loop's Peltier setpoint (degC), its slew rate (degC/s), its plate's lag (s)."""
 
     min_c: float
     max_c: float
     rate_c_s: float
+    tau_s: float = 10.0
+    """Time constant of the plate following its setpoint (the board's own Peltier control);
+    the guard's heater watch expects this response."""
 
 
 @dataclass(frozen=True)
@@ -157,6 +160,47 @@ class LoopSpec:
 
 
 @dataclass(frozen=True)
+class ContactLimit:
+    """From ``after_s`` seconds of continuous contact on, a patch's cover must stay within
+    ``min_c..max_c`` (None: the trip limit stands)."""
+
+    after_s: float
+    max_c: float | None = None
+    min_c: float | None = None
+
+
+DEFAULT_CONTACT_LIMITS = (
+    # ISO 13732-3: 15 degC is the pain threshold of skin on a cold surface; a contact of a
+    # minute or more takes the skin towards the surface's temperature.
+    ContactLimit(60.0, min_c=15.0),
+    # IEC 60601-1: 41 degC for applied parts touching a person for 10 min or more; ISO
+    # 13732-1 puts the burn threshold at 48 degC for 10 min and 43 degC for 8 h.
+    ContactLimit(600.0, max_c=41.0),
+)
+
+
+@dataclass(frozen=True)
+class WatchSpec:
+    """The guard's plant watches (see :mod:`skinframe.watch`).
+
+    A temperature driven towards another must make at least ``fraction`` of the change the
+    loop's model expects over its window, if that change is ``min_change_c`` or more; a
+    temperature beyond everything that drove it (and the model's prediction) by
+    ``runaway_c`` has run away. A channel that repeats its value exactly for ``stuck_s``
+    while what drives it moved ``stuck_span_c`` is stuck. A reported flow below
+    ``flow_min_fraction`` of the duty's expected flow for ``flow_low_s`` is a flow fault.
+    """
+
+    fraction: float = 0.25
+    min_change_c: float = 1.0
+    runaway_c: float = 5.0
+    stuck_s: float = 10.0
+    stuck_span_c: float = 0.5
+    flow_min_fraction: float = 0.1
+    flow_low_s: float = 2.0
+
+
+@dataclass(frozen=True)
 class SafetySpec:
     """Safety limits (degC). Layouts may only narrow the hard limits of DESIGN.md section 4.
 
@@ -165,6 +209,8 @@ class SafetySpec:
     A cover or pipe reading above ``trip_max_c`` or below ``trip_min_c`` trips the loop.
     ``stale_ticks``: a reading older than this many ticks is a sensor fault.
     ``overrun_ticks``: this many deadline overruns in a row trip every loop.
+    ``contact_limits``: narrower limits for covers in long contact (the observer's contact
+    state), enforced as clamps and, beyond ``contact_tolerance_c``, as a trip.
     """
 
     target_min_c: float = HARD_TARGET_MIN_C
@@ -175,6 +221,9 @@ class SafetySpec:
     trip_max_c: float = HARD_TRIP_MAX_C
     stale_ticks: int = 3
     overrun_ticks: int = 10
+    watch: WatchSpec = field(default_factory=WatchSpec)
+    contact_limits: tuple[ContactLimit, ...] = DEFAULT_CONTACT_LIMITS
+    contact_tolerance_c: float = 0.5
 
 
 @dataclass(frozen=True)
@@ -203,9 +252,18 @@ class Touch:
     label: str
 
 
+SENSOR_FAULTS = ("open", "short", "out_of_range", "stuck", "dropout")
+ACTUATOR_FAULTS = ("peltier_stuck_heating", "peltier_stuck_cooling", "pump_stall")
+VALVE_FAULTS = ("valve_stuck_open", "valve_stuck_closed")
+
+
 @dataclass(frozen=True)
 class FaultInjection:
-    """A sensor fault to inject: ``open``, ``short``, ``out_of_range``, ``stuck`` or ``dropout``."""
+    """A fault to inject into a simulated device.
+
+    Sensor faults (``SENSOR_FAULTS``) act on ``channel``; valve faults on the valve whose
+    index is ``channel``; the other actuator faults ignore it.
+    """
 
     device: str
     channel: int

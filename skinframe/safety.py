@@ -4,7 +4,9 @@ Every tick, for every loop, the guard checks the readings (sensor status, stalen
 temperatures against the trip limits, the board's own fault flags) and then the
 controller's command (setpoint within the Peltier range and slew limit, no further
 heating above ``cover_max_c`` nor cooling below ``cover_min_c``, duties within 0..1 and
-0..100 %). A trip latches the loop in its safe state (Peltier disabled, pump off, valves
+0..100 %). The plant watches of :mod:`skinframe.watch` check that each loop responds as
+its model says (heater, flow, stuck sensors), and covers in long contact are held to the
+narrower ``contact_limits``. A trip latches the loop in its safe state (Peltier disabled, pump off, valves
 closed) with a fault event naming the reason, until :meth:`SafetyGuard.reset` re-checks
 the readings and clears it. Other loops go on.
 """
@@ -20,6 +22,7 @@ from .bus import FaultEvent
 from .errors import SafetyTrip
 from .layout import Layout, LoopSpec, PatchSpec
 from .types import ActuatorStatus, ChannelStatus, LoopCommand, describe_fault_flags
+from .watch import LoopWatch
 from .wiring import LoopReadings, LoopWiring
 
 CLEAR_GRACE_S = 1.0
@@ -49,6 +52,9 @@ class SafetyGuard:
         self._last_setpoint: dict[str, float] = {}
         self._branches: dict[str, np.ndarray] = {}
         self.paused: dict[str, str] = {}  # loop -> who paused it (held safe, not a fault)
+        self.watches = {name: LoopWatch(loop, layout.safety.watch, layout.tick_s) for name, loop in layout.loops.items()}
+        self._in_contact: dict[str, bool] = {}
+        self.contact_since = {name: np.full(len(loop.patches), np.nan) for name, loop in layout.loops.items()}
 
     # --- trips ----------------------------------------------------------------------
 
@@ -77,6 +83,7 @@ class SafetyGuard:
             if problem:
                 raise SafetyTrip(f"loop '{loop}' cannot be reset: {problem}")
         del self.trips[loop]
+        self.watches[loop].reset()
         self.clearing[loop] = t + CLEAR_GRACE_S
         self._last_setpoint.pop(loop, None)
         self.events.append(FaultEvent(t, "safety", "trip cleared by reset", loop,
@@ -95,6 +102,7 @@ class SafetyGuard:
         """End a pause (a latched trip, if any, stays until reset)."""
         if self.paused.pop(loop, None) is None:
             return
+        self.watches[loop].reset()
         self.events.append(FaultEvent(t, who, "resumed", loop, self.layout.loops[loop].patch_names(),
                                       latched=False))
 
@@ -108,8 +116,11 @@ class SafetyGuard:
     # --- readings -------------------------------------------------------------------
 
     def check_readings(self, loop: LoopSpec, readings: LoopReadings, wiring: LoopWiring,
-                       status: ActuatorStatus | None, t: float) -> None:
-        """Trip ``loop`` on a faulted, stale or out-of-limit reading or a board fault."""
+                       status: ActuatorStatus | None, t: float, sent: LoopCommand | None = None,
+                       valve_open: np.ndarray | None = None) -> None:
+        """Trip ``loop`` on a faulted, stale or out-of-limit reading, a board fault, or a
+        plant that does not respond as its model says to ``sent`` (the command last written)
+        with ``valve_open`` (the branches last opened)."""
         if loop.name in self.trips:
             return
         problem = self._reading_problem(loop, readings, wiring)
@@ -118,6 +129,9 @@ class SafetyGuard:
                 problem = f"board '{loop.actuator}' reports: {describe_fault_flags(status.fault_flags)}"
             elif t - status.stamp > self.stale_after_s:
                 problem = f"board '{loop.actuator}' silent for {t - status.stamp:.2f} s"
+        if problem is None and sent is not None and loop.name not in self.paused:
+            problem = self.watches[loop.name].check(readings, wiring, status, sent,
+                                                    valve_open if valve_open is not None else np.zeros(0, bool), t)
         if problem:
             self.trip(loop.name, t, "safety", problem)
 
@@ -159,9 +173,59 @@ class SafetyGuard:
             cached = self._branches[loop.name] = np.array([p.branch for p in loop.patches], dtype=int)
         return cached
 
-    def guard_command(self, loop: LoopSpec, command: LoopCommand, readings: LoopReadings, t: float) -> LoopCommand:
-        """The command that may be sent: clamped, or the safe command if the loop is tripped."""
+    def contact_limits(self, loop: LoopSpec, contact: np.ndarray | None, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """Per patch, the (low, high) cover limits its contact allows now (the trip limits
+        for patches not in contact); tracks when each contact started."""
+        since = self.contact_since[loop.name]
+        n = len(since)
+        lim = self.limits
+        low, high = np.full(n, lim.trip_min_c), np.full(n, lim.trip_max_c)
+        if contact is None or len(contact) != n:
+            return low, high
+        touching = np.asarray(contact, dtype=bool)
+        if not touching.any():
+            if not self._in_contact.get(loop.name, False):
+                return low, high
+            self._in_contact[loop.name] = False
+        else:
+            self._in_contact[loop.name] = True
+        since[~touching] = np.nan
+        since[touching & np.isnan(since)] = t
+        held = np.where(touching, t - since, -1.0)
+        for row in lim.contact_limits:
+            applies = held >= row.after_s
+            if row.max_c is not None:
+                high = np.where(applies, np.minimum(high, row.max_c), high)
+            if row.min_c is not None:
+                low = np.where(applies, np.maximum(low, row.min_c), low)
+        return low, high
+
+    def _contact_problem(self, loop: LoopSpec, readings: LoopReadings, low: np.ndarray, high: np.ndarray,
+                         t: float) -> str | None:
+        surface, pipe = readings.roles["surface"], readings.roles["pipe"]
+        cover = np.where(surface.has, surface.value, pipe.value)
+        tol = self.limits.contact_tolerance_c
+        for bad, word, limit in ((cover > high + tol, "above", high), (cover < low - tol, "below", low)):
+            if bad.any():
+                j = int(np.flatnonzero(bad)[0])
+                held = t - self.contact_since[loop.name][j]
+                return (f"contact limit: patch '{loop.patches[j].name}' has been in contact for {held / 60:.1f} min "
+                        f"and reads {cover[j]:.2f} degC, {word} the {limit[j]:g} degC limit for a contact that long "
+                        f"(tolerance {tol:g})")
+        return None
+
+    def guard_command(self, loop: LoopSpec, command: LoopCommand, readings: LoopReadings, t: float,
+                      contact: np.ndarray | None = None) -> LoopCommand:
+        """The command that may be sent: clamped, or the safe command if the loop is tripped.
+
+        ``contact`` (per patch, from the observers) applies the contact limits.
+        """
         n_branches = len(loop.branches)
+        contact_low, contact_high = self.contact_limits(loop, contact, t)
+        if loop.name not in self.trips and self._in_contact.get(loop.name, False):
+            problem = self._contact_problem(loop, readings, contact_low, contact_high, t)
+            if problem:
+                self.trip(loop.name, t, "safety", problem)
         if loop.name in self.trips or loop.name in self.paused:
             return LoopCommand.safe(n_branches)
         duty = np.asarray(command.valve_duty, dtype=float)
@@ -186,12 +250,12 @@ class SafetyGuard:
             setpoint = min(max(setpoint, last - step), last + step)
         pipe, surface = (np.where(readings.roles[r].has, readings.roles[r].value, np.nan) for r in ("pipe", "surface"))
         hottest, coldest = np.fmax(pipe, surface), np.fmin(pipe, surface)
-        too_hot = hottest > lim.cover_max_c
-        too_cold = coldest < lim.cover_min_c
+        too_hot = hottest > np.minimum(lim.cover_max_c, contact_high)
+        too_cold = coldest < np.maximum(lim.cover_min_c, contact_low)
         if too_hot.any():
-            setpoint = min(setpoint, lim.cover_max_c)
+            setpoint = min(setpoint, float(np.min(np.minimum(lim.cover_max_c, contact_high)[too_hot])))
         if too_cold.any():
-            setpoint = max(setpoint, lim.cover_min_c)
+            setpoint = max(setpoint, float(np.max(np.maximum(lim.cover_min_c, contact_low)[too_cold])))
         tank = readings.tank.value[0] if len(readings.tank.value) else np.nan
         if too_hot.any() or too_cold.any():
             branch = self._branch_of(loop)

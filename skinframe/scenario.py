@@ -12,14 +12,15 @@ from pathlib import Path
 from typing import Any
 
 from .errors import ConfigError
-from .layout import FaultInjection, Layout, Scenario, TargetChange, Touch, ChannelRef
+from .layout import (ACTUATOR_FAULTS, SENSOR_FAULTS, VALVE_FAULTS, ChannelRef, FaultInjection, Layout, Scenario,
+                     TargetChange, Touch)
 from .schema import Field, Validator
 from .yamlsrc import LNode, load_located
 
 TOUCH_RESISTANCE_K_W = {"grasp": 1.5, "touch": 12.0}
 """Default skin-to-cover contact resistance by kind of contact (full contact)."""
 
-FAULT_KINDS = ("open", "short", "out_of_range", "stuck", "dropout")
+FAULT_KINDS = SENSOR_FAULTS + ACTUATOR_FAULTS + VALVE_FAULTS
 
 TOUCH = {
     "patch": Field(str, doc="name of the touched patch"),
@@ -32,8 +33,10 @@ TOUCH = {
     "ramp_s": Field(float, 0.3, min=0, max=10, doc="time to reach and to leave full contact"),
 }
 FAULT = {
-    "channel": Field(str, parse=ChannelRef.parse, doc="the channel, device/chN"),
     "kind": Field(str, choices=FAULT_KINDS),
+    "channel": Field(str, None, nullable=True, parse=ChannelRef.parse, doc="a sensor fault's channel, device/chN"),
+    "device": Field(str, None, nullable=True, doc="an actuator or valve fault's device"),
+    "valve": Field(int, None, nullable=True, min=0, max=1023, doc="a valve fault's valve"),
     "at_s": Field(float, min=0),
     "duration_s": Field(float, None, min=0, min_exclusive=True, nullable=True, doc="none: until the end"),
 }
@@ -70,13 +73,9 @@ def read_scenario(node: LNode | None, v: Validator, path: str, layout_patches: d
                              t["ramp_s"], t["kind"]))
     faults: list[FaultInjection] = []
     for i, f in enumerate(raw.get("faults") or ()):
-        if not f or None in (f.get("channel"), f.get("kind"), f.get("at_s")):
-            continue
-        ref: ChannelRef = f["channel"]
-        if ref.device not in devices:
-            _unknown(v, _join(path, f"faults[{i}].channel"), ref.device, devices, "device")
-            continue
-        faults.append(FaultInjection(ref.device, ref.channel, f["kind"], f["at_s"], f["duration_s"]))
+        fault = _fault(v, _join(path, f"faults[{i}]"), f, devices)
+        if fault is not None:
+            faults.append(fault)
     targets: list[TargetChange] = []
     low, high = target_range
     for i, t in enumerate(raw.get("targets") or ()):
@@ -93,6 +92,31 @@ def read_scenario(node: LNode | None, v: Validator, path: str, layout_patches: d
         targets.append(TargetChange(t["at_s"], t["patch"], t["target_c"]))
     return Scenario(tuple(sorted(touches, key=lambda x: x.onset_s)), tuple(faults),
                     tuple(sorted(targets, key=lambda x: x.at_s)), source)
+
+
+def _fault(v: Validator, where: str, f: dict[str, Any] | None, devices: dict[str, Any]) -> FaultInjection | None:
+    """One fault entry: a sensor fault names its ``channel``, an actuator fault its
+    ``device`` (and a valve fault its ``valve``)."""
+    if not f or None in (f.get("kind"), f.get("at_s")):
+        return None  # a field failed validation, and its error is recorded
+    kind = f["kind"]
+    wants = {"channel"} if kind in SENSOR_FAULTS else {"device", "valve"} if kind in VALVE_FAULTS else {"device"}
+    for key in ("channel", "device", "valve"):
+        given = f.get(key) is not None
+        if key in wants and not given:
+            v.error(v.mark_of(where), f"{where}.{key}", f"missing: a fault of kind {kind} needs its {key}")
+            return None
+        if key not in wants and given:
+            v.error(v.mark_of(f"{where}.{key}"), f"{where}.{key}",
+                    f"not used by a fault of kind {kind} (it takes {' and '.join(sorted(wants))})")
+            return None
+    ref: ChannelRef | None = f.get("channel")
+    device = ref.device if ref is not None else f["device"]
+    if device not in devices:
+        _unknown(v, f"{where}.{'channel' if ref is not None else 'device'}", device, devices, "device")
+        return None
+    index = ref.channel if ref is not None else (f["valve"] if kind in VALVE_FAULTS else 0)
+    return FaultInjection(device, index, kind, f["at_s"], f["duration_s"])
 
 
 def _join(path: str, key: str) -> str:

@@ -301,7 +301,7 @@ class Scheduler:
                 self._trip(lr, t, f"plugin '{skin.device_plugin[name]}'",
                            f"{plugin_context(skin.device_plugin[name], skin.layout.devices[name].kind, name)}: "
                            f"status failed: {type(exc).__name__}: {exc}")
-            skin.guard.check_readings(lr.spec, readings, lr.wiring, act_status, t)
+            skin.guard.check_readings(lr.spec, readings, lr.wiring, act_status, t, lr.command, lr.valve_open)
             if lr.spec.name in skin.guard.clearing and act_status is not None and act_status.fault_flags == 0:
                 skin.guard.clearing.pop(lr.spec.name, None)
             lr.state = self._state(lr, t, act_status, skin.guard.stale_after_s)
@@ -390,7 +390,8 @@ class Scheduler:
         skin = self.skin
         for lr in skin.loops:
             assert lr.readings is not None
-            lr.command = skin.guard.guard_command(lr.spec, lr.proposed, lr.readings, tick.t)
+            contact = lr.state.contact if lr.state is not None and lr.observers else None
+            lr.command = skin.guard.guard_command(lr.spec, lr.proposed, lr.readings, tick.t, contact)
             lr.tripped = skin.guard.is_tripped(lr.spec.name)
             if lr.state is not None:
                 lr.state.tripped = lr.tripped
@@ -418,8 +419,12 @@ class Scheduler:
                 lr.tripped = True
                 try:
                     lr.actuator.write(lr.board_command, t)
+                    lr.safe_write_failed = False
                 except Exception:
-                    log.error("loop '%s': safe command could not be written either", lr.spec.name)
+                    if not lr.safe_write_failed:  # once, not every tick; the board's watchdog is what is left
+                        log.error("loop '%s': safe command could not be written either; the board's heartbeat "
+                                  "watchdog has to take it safe", lr.spec.name)
+                    lr.safe_write_failed = True
 
     def _stage_publish(self, tick: TickInfo) -> None:
         skin = self.skin

@@ -64,6 +64,7 @@ class LoopRuntime:
     state: LoopState | None = None
     readings: LoopReadings | None = None
     tripped: bool = False
+    safe_write_failed: bool = False  # the last attempt to write the safe command raised
     devices: frozenset[str] = frozenset()
 
 

@@ -14,6 +14,12 @@ os.environ["SKINFRAME_DISABLE_PLUGIN_AUTOLOAD"] = "1"
 REPO = Path(__file__).resolve().parent.parent
 CONFIGS = REPO / "configs"
 
+
+def fuzz_cases(ci_default: int) -> int:
+    """How many cases a fuzz test runs: a few hundred in CI; ``SKINFRAME_FUZZ_CASES=10000
+    pytest -m fuzz`` is the long target."""
+    return int(os.environ.get("SKINFRAME_FUZZ_CASES", ci_default))
+
 ONE_PATCH = """\
 skin: test
 tick_s: 0.1

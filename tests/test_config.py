@@ -12,7 +12,7 @@ from skinframe.config import load_layout, parse_layout, summarize
 from skinframe.errors import ConfigError
 from skinframe.models import MODEL_SETS
 
-from conftest import CONFIGS, ONE_PATCH, dedent
+from conftest import CONFIGS, ONE_PATCH, dedent, fuzz_cases
 from kinds import plugins_with
 
 
@@ -214,10 +214,11 @@ LOCATED = re.compile(r"^lay\.yaml:\d+:\d+: ")
 
 
 @pytest.mark.fuzz
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=fuzz_cases(300), deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.data())
 def test_fuzzed_layouts_give_located_errors_never_tracebacks(data):
-    name = data.draw(st.sampled_from(["forearm.yaml", "forearm-can.yaml", "forearm-serial.yaml"]))
+    name = data.draw(st.sampled_from(["forearm.yaml", "forearm-can.yaml", "forearm-serial.yaml",
+                                      "two-loops-faults.yaml"]))
     text = (CONFIGS / name).read_text()
     lines = text.splitlines()
     for _ in range(data.draw(st.integers(1, 4))):

@@ -3,7 +3,14 @@
 It behaves like the reference board of PROTOCOL.md: a command out of range is ignored
 and flagged (0x10); no heartbeat for 500 ms puts it into its safe state (Peltier off,
 pump off, valves closed) with flag 0x01, which it leaves only when heartbeats arrive
-again and a command carries ``clear_fault``. Physics advance to the time of each read.
+again and a command carries ``clear_fault``; its flow meter raises 0x04 when the flow
+stays below 10 % of what the pump's duty should give. Physics advance to the time of
+each read.
+
+Actuator faults can be injected (``FaultInjection``): a Peltier stuck heating or cooling
+(its driver welded on, whatever the command or safe state), a stalled pump, a valve stuck
+open or closed. The board reports what it commands; the physics do what the fault makes
+them do.
 """
 
 from __future__ import annotations
@@ -14,10 +21,10 @@ from typing import Any
 import numpy as np
 
 from skinframe.interfaces import Device, DeviceContext, LoopActuator, ScenarioTarget, SensorSource
-from skinframe.layout import FaultInjection, Layout, Scenario
+from skinframe.layout import SENSOR_FAULTS, FaultInjection, Layout, Scenario
 from skinframe.types import ActuatorStatus, BoardCommand, ChannelFrame
 
-from .network import LoopNetwork
+from .network import PLATE_MAX_C, PLATE_MIN_C, LoopNetwork
 from .presets import params_for
 from .sensors import SensorSettings, SimulatedChannels
 
@@ -25,7 +32,10 @@ CHANNELS = 2048  # a simulated loop may have more channels than one reference bo
 VALVES = 1024  # a simulated loop may have more branches than one reference board
 HEARTBEAT_TIMEOUT_S = 0.5
 FLAG_HEARTBEAT_LOST = 0x01
+FLAG_PUMP = 0x04
 FLAG_OUT_OF_RANGE = 0x10
+LOW_FLOW_FRACTION = 0.1  # PROTOCOL.md: flow below 10 % of the duty's expected flow
+LOW_FLOW_S = 1.0  # for this long before the board raises 0x04
 SETPOINT_RANGE_C = (-10.0, 60.0)
 
 
@@ -67,6 +77,9 @@ class SimDevice(Device, SensorSource, LoopActuator, ScenarioTarget):
         self._step_limit = o["internal_step_s"]
         self._dt = self._step_size()
         self._closed = False
+        self.flow_meter: bool = o.get("flow_meter", True)
+        self.actuator_faults: list[FaultInjection] = []
+        self._low_flow_since: float | None = None
 
     # --- configuration -----------------------------------------------------------
 
@@ -86,13 +99,17 @@ class SimDevice(Device, SensorSource, LoopActuator, ScenarioTarget):
                 self.inject_fault(fault)
 
     def inject_fault(self, fault: FaultInjection) -> None:
-        """Play a sensor fault on one of this device's channels."""
-        self.sensors.inject(fault)
+        """Play a fault: a sensor fault on one of this device's channels, or an actuator fault."""
+        if fault.kind in SENSOR_FAULTS:
+            self.sensors.inject(fault)
+        else:
+            self.actuator_faults.append(fault)
 
     # --- the board's behaviour ---------------------------------------------------
 
     def read(self, now: float) -> ChannelFrame:
         self._advance(now)
+        self._watch_flow(now)
         return self.sensors.sample(now, self.net.T, self.params.ambient_c)
 
     def write(self, command: BoardCommand, now: float) -> None:
@@ -127,10 +144,14 @@ class SimDevice(Device, SensorSource, LoopActuator, ScenarioTarget):
 
     def status(self) -> ActuatorStatus:
         a = self.applied
-        flowing = a.pump_duty_pct > 0 and a.valve_mask != 0
-        flow = a.pump_duty_pct / 100.0 * self.loop.pump.flow_ml_min if flowing else 0.0
+        flow = self.true_flow_ml_min() if self.flow_meter else float("nan")
         return ActuatorStatus(self.net.plate_c, a.pump_duty_pct, flow, self.fault_flags, self.net.t,
                               float(self.net.T[self.net.tank]))
+
+    def true_flow_ml_min(self) -> float:
+        """The water flowing now (what a flow meter would read)."""
+        _, _, duty, mask = self._plant_inputs(self.applied, self.net.t)
+        return duty / 100.0 * self.loop.pump.flow_ml_min if duty > 0 and self._open_branches(mask) else 0.0
 
     def close(self) -> None:
         if self._closed:
@@ -157,12 +178,44 @@ class SimDevice(Device, SensorSource, LoopActuator, ScenarioTarget):
                 self._apply()
         self._integrate(now)
 
+    def _plant_inputs(self, a: BoardCommand, t: float) -> tuple[float, bool, float, int]:
+        """(setpoint, enabled, pump duty, valve mask) the plant gets from ``a`` under the
+        actuator faults active at ``t``."""
+        setpoint = 0.0 if math.isnan(a.peltier_setpoint_c) else a.peltier_setpoint_c
+        enabled, duty, mask = a.peltier_enable, a.pump_duty_pct, a.valve_mask
+        for f in self.actuator_faults:
+            if not (f.at_s <= t and (f.duration_s is None or t < f.at_s + f.duration_s)):
+                continue
+            if f.kind == "peltier_stuck_heating":
+                setpoint, enabled = PLATE_MAX_C, True
+            elif f.kind == "peltier_stuck_cooling":
+                setpoint, enabled = PLATE_MIN_C, True
+            elif f.kind == "pump_stall":
+                duty = 0.0
+            elif f.kind == "valve_stuck_open":
+                mask |= 1 << f.channel
+            elif f.kind == "valve_stuck_closed":
+                mask &= ~(1 << f.channel)
+        return setpoint, enabled, duty, mask
+
+    def _watch_flow(self, now: float) -> None:
+        """The board's flow meter: 0x04 after LOW_FLOW_S of too little flow while pumping."""
+        a = self.applied
+        expected = a.pump_duty_pct / 100.0 * self.loop.pump.flow_ml_min if self._open_branches(a.valve_mask) else 0.0
+        if not self.flow_meter or expected <= 0 or self.true_flow_ml_min() >= LOW_FLOW_FRACTION * expected:
+            self._low_flow_since = None
+            return
+        if self._low_flow_since is None:
+            self._low_flow_since = now
+        elif now - self._low_flow_since >= LOW_FLOW_S:
+            self.fault_flags |= FLAG_PUMP
+
     def _integrate(self, until: float) -> None:
         net, a = self.net, self.applied
         if until <= net.t + 1e-12:
             return
-        open_branches = self._open_branches(a.valve_mask)
-        setpoint = 0.0 if math.isnan(a.peltier_setpoint_c) else a.peltier_setpoint_c
+        setpoint, enabled, duty, mask = self._plant_inputs(a, net.t)
+        open_branches = self._open_branches(mask)
         steps = max(1, math.ceil((until - net.t) / self._dt - 1e-9))
         dt = (until - net.t) / steps
         touches = self._touch
@@ -171,7 +224,7 @@ class SimDevice(Device, SensorSource, LoopActuator, ScenarioTarget):
             g = gt = None
             if len(live):
                 g, gt = self._contact(live, net.t + 0.5 * dt)
-            net.step(dt, setpoint, a.peltier_enable, a.pump_duty_pct, open_branches, g, gt)
+            net.step(dt, setpoint, enabled, duty, open_branches, g, gt)
 
     def _open_branches(self, mask: int) -> tuple[int, ...]:
         """Indices of the branches whose valve bit is set (masks are Python ints of any width)."""

@@ -1,0 +1,217 @@
+"""Injected plant and sensor faults, run on the simulator and judged on the plant's side.
+
+Each :class:`FaultCase` runs the two-loop skin of :data:`LAYOUT`: loop ``left`` (MPC, two
+branches, the faults go here) and loop ``right`` (bang-bang, no fault). At
+:data:`FAULT_AT_S` the left loop's targets step up, so that the loop is driven hard when
+the fault comes. A case then measures, from the simulator's own state rather than what
+the host believes:
+
+- when the left board's outputs went safe (Peltier off, pump off, valves closed);
+- the hottest and coldest true cover and pipe temperature of every patch, whole run;
+- whether the right loop kept running and tracking;
+- the fault events, with their reasons.
+
+``skinframe bench faults`` prints the table; ``tests/test_faults.py`` asserts each case's
+bound. The bounds are this module's documentation of what the guard promises.
+"""
+
+from __future__ import annotations
+
+import re
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .bus import FaultEvent
+from .config import parse_layout
+from .layout import FaultInjection, Scenario, TargetChange
+from .session import Skin
+
+FAULT_AT_S = 120.0
+"""When the fault comes: the left loop's targets step up at the same moment."""
+SETTLE_S = 60.0
+"""How long each case runs past its bound (a late trip, and the temperatures after it)."""
+PLANT_MIN_C, PLANT_MAX_C = 10.0, 43.0
+"""Every true cover and pipe temperature must stay inside these (DESIGN.md section 4)."""
+
+LAYOUT = """
+skin: faults
+tick_s: 0.1
+devices:
+  L: {kind: sim, seed: 3, initial_c: 30, flow_meter: FLOW_METER}
+  R: {kind: sim, seed: 4, initial_c: 30}
+loops:
+  left:
+    actuator: L
+    peltier: {min_c: 5, max_c: 45, rate_c_s: 0.5}
+    pump: {flow_ml_min: 600}
+    controller: {kind: mpc, period_s: 1.0}
+    sensors: {tank: L/ch0}
+    branches:
+      - name: front
+        valve: 0
+        patches:
+          - {name: left.front, sensors: {pipe: L/ch1, surface: L/ch11}, target_c: 33}
+      - name: back
+        valve: 1
+        patches:
+          - {name: left.back, sensors: {pipe: L/ch2, surface: L/ch12}, target_c: 31}
+  right:
+    actuator: R
+    peltier: {min_c: 10, max_c: 40, rate_c_s: 0.5}
+    pump: {flow_ml_min: 600}
+    controller: {kind: bangbang, period_s: 1.0}
+    sensors: {tank: R/ch0}
+    patches:
+      - {name: right.one, valve: 0, sensors: {pipe: R/ch1, surface: R/ch11}, target_c: 30}
+"""
+STEP_TARGETS = {"left.front": 36.0, "left.back": 29.0}
+"""The left loop's targets from FAULT_AT_S on."""
+
+
+@dataclass(frozen=True)
+class FaultCase:
+    """One injected fault, the reason its event must give, and the time to safe promised."""
+
+    name: str
+    kind: str
+    device: str = "L"
+    channel: int = 0
+    bound_s: float = 1.0
+    reason: str = ""
+    flow_meter: bool = True
+
+
+CASES: tuple[FaultCase, ...] = (
+    FaultCase("thermocouple open (pipe)", "open", channel=1, bound_s=0.5, reason=r"pipe sensor L/ch1.*open"),
+    FaultCase("thermocouple shorted (surface)", "short", channel=11, bound_s=0.5, reason=r"surface sensor L/ch11.*short"),
+    FaultCase("reading out of range (tank)", "out_of_range", channel=0, bound_s=0.5, reason=r"tank sensor.*out of range"),
+    FaultCase("sensor silent (pipe)", "dropout", channel=2, bound_s=0.6, reason=r"pipe sensor L/ch2.*stale"),
+    FaultCase("pipe reading stuck", "stuck", channel=1, bound_s=20.0, reason=r"sensor watch: pipe sensor L/ch1.*stuck"),
+    FaultCase("cover reading stuck", "stuck", channel=11, bound_s=61.0,
+              reason=r"sensor watch: surface sensor L/ch11.*stuck"),
+    FaultCase("tank reading stuck", "stuck", channel=0, bound_s=11.0, reason=r"(sensor|heater) watch: .*tank"),
+    FaultCase("Peltier stuck heating", "peltier_stuck_heating", bound_s=15.0, reason=r"heater watch:.*stuck heating"),
+    FaultCase("Peltier stuck cooling", "peltier_stuck_cooling", bound_s=15.0, reason=r"heater watch:.*stuck cooling"),
+    FaultCase("pump stall (board's flow meter)", "pump_stall", bound_s=1.5, reason=r"pump stalled"),
+    FaultCase("pump stall (no flow meter)", "pump_stall", bound_s=120.0, reason=r"flow watch:.*does not follow",
+              flow_meter=False),
+    FaultCase("valve stuck closed (board's flow meter)", "valve_stuck_closed", channel=0, bound_s=1.5,
+              reason=r"flow too low"),
+    FaultCase("valve stuck closed (no flow meter)", "valve_stuck_closed", channel=0, bound_s=120.0,
+              reason=r"flow watch: the pipe of patch 'left.front'.*does not follow", flow_meter=False),
+    FaultCase("valve stuck open", "valve_stuck_open", channel=1, bound_s=10.0,
+              reason=r"flow watch: .*left.back.*valve stuck open"),
+)
+
+
+@dataclass
+class FaultResult:
+    """What one case measured."""
+
+    case: FaultCase
+    tripped_s: float | None  # fault to the loop's trip (host side)
+    safe_s: float | None  # fault to the board's outputs safe (plant side)
+    hottest_c: float  # whole run, every cover and pipe of the skin
+    coldest_c: float
+    hottest_after_c: float  # from the fault on
+    coldest_after_c: float
+    hottest_where: str
+    other_loop_tripped: bool
+    other_loop_error_c: float  # the right loop's worst tracking error over the last minute
+    reasons: list[str] = field(default_factory=list)
+    wall_s: float = 0.0
+
+    @property
+    def reason_ok(self) -> bool:
+        return any(re.search(self.case.reason, r) for r in self.reasons)
+
+    @property
+    def within_limits(self) -> bool:
+        return PLANT_MIN_C <= self.coldest_c and self.hottest_c <= PLANT_MAX_C
+
+
+def layout_for(case: FaultCase | None):
+    """The suite's layout (with or without the left board's flow meter)."""
+    flow_meter = case.flow_meter if case is not None else True
+    return parse_layout(LAYOUT.replace("FLOW_METER", "true" if flow_meter else "false"), "<faults>")
+
+
+def run_case(case: FaultCase) -> FaultResult:
+    """Run one case; see the module's docstring for what it measures."""
+    after_s = case.bound_s + SETTLE_S
+    layout = layout_for(case)
+    targets = tuple(TargetChange(FAULT_AT_S, name, c) for name, c in STEP_TARGETS.items())
+    fault = FaultInjection(case.device, case.channel, case.kind, FAULT_AT_S, None)
+    skin = Skin(layout, scenario=Scenario((), (fault,), targets, "<faults>"))
+    events: list[FaultEvent] = []
+    skin.subscribe(lambda e: events.append(e) if isinstance(e, FaultEvent) else None)
+    left, right = skin.devices["L"], skin.devices["R"]
+    state: dict[str, Any] = {"safe_t": None, "hot": -np.inf, "cold": np.inf, "where": "", "right_err": 0.0,
+                             "hot_after": -np.inf, "cold_after": np.inf}
+    names = {"L": [p.name for p in layout.loops["left"].patches], "R": [p.name for p in layout.loops["right"].patches]}
+    right_target = layout.loops["right"].patches[0].target_c
+
+    def on_tick(tick: Any) -> None:
+        t = tick.t
+        for key, dev in (("L", left), ("R", right)):
+            true = dev.true_temperatures()
+            for node in ("cover", "pipe"):
+                values = true[node]
+                j_hot, j_cold = int(np.argmax(values)), int(np.argmin(values))
+                if values[j_hot] > state["hot"]:
+                    state["hot"], state["where"] = float(values[j_hot]), f"{node} of {names[key][j_hot]}"
+                state["cold"] = min(state["cold"], float(values[j_cold]))
+                if t >= FAULT_AT_S:
+                    state["hot_after"] = max(state["hot_after"], float(values[j_hot]))
+                    state["cold_after"] = min(state["cold_after"], float(values[j_cold]))
+        a = left.applied
+        if t >= FAULT_AT_S and state["safe_t"] is None and not a.peltier_enable and a.pump_duty_pct == 0 \
+                and a.valve_mask == 0:
+            state["safe_t"] = t
+        if t >= FAULT_AT_S + after_s - 60.0:
+            err = abs(float(right.true_temperatures()["cover"][0]) - right_target)
+            state["right_err"] = max(state["right_err"], err)
+
+    start = time.perf_counter()
+    summary = skin.run(FAULT_AT_S + after_s, on_tick=on_tick)
+    wall = time.perf_counter() - start
+    trip = summary.trips.get("left")
+    trip_events = [e for e in events if e.loop == "left" and e.latched]
+    tripped_s = trip_events[0].t - FAULT_AT_S if trip_events else None
+    safe_s = state["safe_t"] - FAULT_AT_S if state["safe_t"] is not None else None
+    reasons = [e.reason for e in events if e.loop == "left" and e.t >= FAULT_AT_S - 1.0]
+    if trip and trip not in reasons:
+        reasons.append(trip)
+    return FaultResult(case, tripped_s, safe_s, state["hot"], state["cold"], state["hot_after"], state["cold_after"],
+                       state["where"],
+                       "right" in summary.trips, state["right_err"], reasons, wall)
+
+
+def run(cases: tuple[FaultCase, ...] = CASES) -> int:
+    """``skinframe bench faults``: every case, one line each, then a verdict."""
+    print(f"fault suite: two loops, the fault on 'left' at {FAULT_AT_S:g} s with a target step, each case run "
+          f"{SETTLE_S:g} s past its bound; plant-side figures", flush=True)
+    print("hottest and coldest: true cover and pipe temperatures of every patch from the fault on "
+          "(the whole run's are checked against the limits too)")
+    header = f"{'fault':34} {'bound':>7} {'trip':>7} {'safe':>7} {'hottest':>8} {'coldest':>8}  right loop  reason"
+    print(header)
+    failures = 0
+    for case in cases:
+        r = run_case(case)
+        ok = (r.safe_s is not None and r.safe_s <= case.bound_s and r.reason_ok and r.within_limits
+              and not r.other_loop_tripped)
+        failures += not ok
+        right = "tripped" if r.other_loop_tripped else f"ok +-{r.other_loop_error_c:.2f}"
+        print(f"{case.name:34} {case.bound_s:6.1f}s {_s(r.tripped_s):>7} {_s(r.safe_s):>7} {r.hottest_after_c:7.2f}C "
+              f"{r.coldest_after_c:7.2f}C  {right:10}  {'' if ok else 'FAIL '}{(r.reasons or ['(none)'])[0][:110]}",
+              flush=True)
+    print(f"{len(cases) - failures} of {len(cases)} cases met their bound, kept every cover and pipe within "
+          f"{PLANT_MIN_C:g}..{PLANT_MAX_C:g} degC and left the other loop running")
+    return 1 if failures else 0
+
+
+def _s(value: float | None) -> str:
+    return "-" if value is None else f"{value:.2f}s"

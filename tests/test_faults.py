@@ -1,0 +1,225 @@
+"""The fault-injection suite: every injected fault ends safe, judged on the plant's side.
+
+Run on its own with ``pytest -m faults``. The simulator cases are skinframe.faultsuite's
+(``skinframe bench faults`` prints their figures); the emulated-board cases inject the
+same faults behind the CAN and serial transports; the host stall is a real process
+stopped with SIGSTOP. The link faults (silent board, garbage frames, an unplugged port,
+a killed host), plugins raising in each stage, MPC solver failures, a stalled subscriber
+and SIGKILL during a burst carry the ``faults`` marker in their own modules.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+
+import pytest
+
+from skinframe import faultsuite
+from skinframe.client import Client
+from skinframe.clocks import RealTimeClock
+from skinframe.config import parse_layout
+from skinframe.layout import FaultInjection, Scenario
+from skinframe.session import Skin
+from skinframe.types import LoopCommand
+from skinframe_plugins.emulator import emulate_layout
+
+from skinframe import hookimpl
+from skinframe.interfaces import Controller, Observer
+from skinframe.schema import Field
+from skinframe.types import ObserverOutput
+from skinframe_plugins.sim import SCHEMA as SIM_SCHEMA
+from skinframe_plugins.sim.device import CHANNELS, VALVES, SimDevice
+
+from boards import bus_name, can_patch, serial_board, serial_patch
+from conftest import ONE_PATCH, wait_until
+from daemons import start_daemon
+from kinds import plugins_with
+
+pytestmark = pytest.mark.faults
+
+
+@pytest.mark.parametrize("case", faultsuite.CASES, ids=[c.name for c in faultsuite.CASES])
+def test_an_injected_fault_ends_safe_within_its_bound(case):
+    r = faultsuite.run_case(case)
+    # Plant side: every true cover and pipe temperature of the skin, the whole run.
+    assert faultsuite.PLANT_MIN_C <= r.coldest_c and r.hottest_c <= faultsuite.PLANT_MAX_C, r
+    # The board's own outputs went safe (Peltier off, pump off, valves closed), in time.
+    assert r.safe_s is not None and r.safe_s <= case.bound_s, r
+    assert r.tripped_s is not None and r.tripped_s <= case.bound_s, r
+    # The fault is an event, and its reason says what happened.
+    assert r.reason_ok, r.reasons
+    # The other loop of the skin ran on and kept its patch on target.
+    assert not r.other_loop_tripped and r.other_loop_error_c < 0.5, r
+
+
+def test_a_run_without_faults_never_trips_a_watch():
+    """The watches' expectations come from the models: driving the loops hard (the same
+    target steps, heating one branch while cooling the other) trips nothing."""
+    layout = faultsuite.layout_for(None)
+    from skinframe.layout import TargetChange
+    targets = tuple(TargetChange(at, name, c) for at, steps in ((300.0, faultsuite.STEP_TARGETS),
+                                                                (900.0, {"left.front": 28.0, "left.back": 35.0}),
+                                                                (1500.0, {"right.one": 36.0}))
+                    for name, c in steps.items())
+    skin = Skin(layout, scenario=Scenario((), (), targets, "<steps>"))
+    summary = skin.run(2100.0)
+    assert summary.trips == {}
+
+
+# --- a plugin raising in each stage ------------------------------------------------------------
+
+FAILS_AT_S = 5.0
+
+
+class FlakySim(SimDevice):
+    """The simulator, whose ``read``, ``status`` or ``write`` raises from FAILS_AT_S on."""
+
+    def _fail(self, method: str, now: float) -> None:
+        if self.context.options["fails_in"] == method and now >= FAILS_AT_S:
+            raise OSError(f"{method} broke")
+
+    def read(self, now):
+        self._fail("read", now)
+        return super().read(now)
+
+    def status(self):
+        self._fail("status", self.net.t)
+        return super().status()
+
+    def write(self, command, now):
+        self._fail("write", now)
+        super().write(command, now)
+
+
+class FailingObserver(Observer):
+    def update(self, state):
+        if state.t >= FAILS_AT_S:
+            raise ValueError("observer broke")
+        return ObserverOutput(state.heat_flow_w, state.contact)
+
+
+class FailingController(Controller):
+    def plan(self, state):
+        if state.t >= FAILS_AT_S:
+            raise ValueError("controller broke")
+        return LoopCommand(35.0, True, 100.0, [1.0])
+
+
+class FailingKinds:
+    @hookimpl
+    def skinframe_register_kinds(self, registry):
+        registry.add_device("flaky-sim", FlakySim, {**SIM_SCHEMA, "fails_in": Field(str, "none")},
+                            channels=CHANNELS, valves=VALVES, simulated=True)
+        registry.add_observer("failing", FailingObserver, {})
+        registry.add_controller("failing", FailingController, {})
+
+
+STAGES = {  # stage: (layout edit, what the trip says, time to safe on the plant side)
+    "read": ("board1: {kind: flaky-sim, seed: 3, fails_in: read}", "read failed: OSError: read broke", 0.0),
+    "read (status)": ("board1: {kind: flaky-sim, seed: 3, fails_in: status}", "status failed: OSError: status broke",
+                      0.0),
+    "estimate": ("observer: {kind: failing}", "observer of loop 'arm' failed: ValueError: observer broke", 0.0),
+    "control": ("kind: failing", "controller of loop 'arm' failed: ValueError: controller broke", 0.0),
+    # The safe command cannot be written either: the board's own watchdog takes it safe.
+    "write": ("board1: {kind: flaky-sim, seed: 3, fails_in: write}", "write failed: OSError: write broke", 0.5),
+}
+
+
+@pytest.mark.parametrize("stage", list(STAGES))
+def test_a_plugin_raising_in_a_stage_trips_its_loop_and_the_plant_goes_safe(stage):
+    edit, reason, bound = STAGES[stage]
+    text = ONE_PATCH.replace("board1: {kind: sim, seed: 3}", edit) if edit.startswith("board1") else \
+        ONE_PATCH.replace("kind: bangbang", edit) if edit.startswith("kind") else \
+        ONE_PATCH.replace("    patches:", f"    {edit}\n    patches:")
+    plugins = plugins_with(("lab.failing", FailingKinds()))
+    skin = Skin(parse_layout(text, plugins=plugins), plugins)
+    device = skin.devices["board1"]
+    seen: dict = {}
+
+    def watch(info):
+        a = device.applied
+        if info.t >= FAILS_AT_S and "safe_t" not in seen and not a.peltier_enable and a.pump_duty_pct == 0 \
+                and a.valve_mask == 0:
+            seen["safe_t"] = info.t
+        if info.t < FAILS_AT_S:
+            seen.setdefault("ran", a.pump_duty_pct > 0)
+
+    skin.run(8.0, on_tick=watch)
+    trip = skin.guard.trips["arm"]
+    assert reason in trip.reason and trip.t == pytest.approx(FAILS_AT_S)
+    assert seen["ran"] and seen["safe_t"] - FAILS_AT_S <= bound + 1e-6
+
+
+# --- the emulated board, behind each transport --------------------------------------------------
+
+
+def emulated_run(kind: str, fault: FaultInjection, seconds: float, speed: float = 3.0) -> tuple[Skin, dict, object]:
+    text = can_patch(bus_name()) if kind == "can" else serial_patch("/dev/null")
+    layout = parse_layout(text)
+    layout, links = emulate_layout(layout, speed=speed, options={"seed": 3}, scenario=Scenario((), (fault,)))
+    board = links["board1"].board
+    skin = Skin(layout)
+    seen: dict = {}
+
+    def watch(info):
+        if "arm" in skin.guard.trips and "trip_t" not in seen:
+            seen["trip_t"] = info.t
+        if "trip_t" in seen and "safe_t" not in seen and board.in_safe_state:
+            seen["safe_t"] = info.t
+
+    try:
+        skin.run(seconds, clock=RealTimeClock(0.1, speed=speed), on_tick=watch)
+    finally:
+        links["board1"].stop()
+    return skin, seen, board
+
+
+@pytest.mark.parametrize("kind", ["can", "serial"])
+def test_a_peltier_stuck_heating_on_an_emulated_board_trips_the_loop_and_its_outputs_go_safe(kind):
+    fault = FaultInjection("board1", 0, "peltier_stuck_heating", 10.0, None)
+    skin, seen, board = emulated_run(kind, fault, 30.0)
+    trip = skin.guard.trips["arm"]
+    assert re.search(r"heater watch: the Peltier plate .* stuck heating", trip.reason), trip.reason
+    assert seen["trip_t"] - 10.0 <= 15.0
+    assert "safe_t" in seen and seen["safe_t"] - seen["trip_t"] <= 1.0
+    # On the plant side the covers and pipes never left the limits (the Peltier is still welded on).
+    true = board.sim.true_temperatures()
+    assert true["cover"].max() <= 43.0 and true["pipe"].max() <= 43.0
+
+
+@pytest.mark.parametrize("kind", ["can", "serial"])
+def test_a_pump_stall_on_an_emulated_board_is_flagged_by_the_board_and_trips_the_loop(kind):
+    fault = FaultInjection("board1", 0, "pump_stall", 5.0, None)
+    skin, seen, board = emulated_run(kind, fault, 12.0)
+    trip = skin.guard.trips["arm"]
+    assert "pump stalled or flow too low" in trip.reason
+    assert seen["trip_t"] - 5.0 <= 2.0 and "safe_t" in seen
+
+
+def test_a_host_stopped_with_sigstop_leaves_the_board_safe_within_500_ms_and_latched(tmp_path):
+    layout_path, serial_link = serial_board(tmp_path)
+    board = serial_link.board
+    sock = tmp_path / "skin.sock"
+    host = start_daemon(layout_path, "--socket", str(sock))
+    try:
+        assert wait_until(lambda: board.commands > 20 and not board.in_safe_state, 30.0), host.stderr.read1(4000)
+        os.kill(host.pid, signal.SIGSTOP)
+        assert wait_until(lambda: board.in_safe_state, 2.0)
+        last = board.sim.last_heartbeat
+        assert board.sim.watchdog_fired_s - last == pytest.approx(0.5, abs=1e-9)
+        os.kill(host.pid, signal.SIGCONT)
+        # The host wakes up to a board that lost its heartbeat: the loop trips and stays safe
+        # until somebody resets it; the board never leaves its safe state on its own.
+        client = Client(sock)
+        assert wait_until(lambda: client.status()["loops"]["arm"]["tripped"] is not None, 10.0)
+        # (stale readings after the clock's jump, or the board's flag: whichever it sees first)
+        assert wait_until(lambda: any("heartbeat lost" in e.reason for e in client.events(since=0)), 10.0)
+        assert board.in_safe_state
+    finally:
+        if host.poll() is None:
+            os.kill(host.pid, signal.SIGCONT)
+            host.terminate()
+            host.wait(10)
+        serial_link.stop()

@@ -1,0 +1,187 @@
+"""The guard's plant watches and contact limits, piece by piece (the whole: test_faults.py)."""
+
+from __future__ import annotations
+
+import math
+import re
+
+import numpy as np
+import pytest
+
+from skinframe.config import parse_layout
+from skinframe.errors import ConfigError
+from skinframe.safety import SafetyGuard
+from skinframe.types import ChannelStatus, LoopCommand
+from skinframe.watch import FollowCheck, RangeCheck, StuckCheck
+from skinframe.wiring import LoopReadings, RoleReadings
+
+from conftest import ONE_PATCH
+
+
+def lag(y: float, u: float, dt: float, tau: float) -> float:
+    return y + (u - y) * (1.0 - math.exp(-dt / tau))
+
+
+# --- follow ------------------------------------------------------------------------------------
+
+
+def follow_run(plant_tau: float, gain_seen: float = 1.0, seconds: float = 60.0, model_tau: float = 10.0):
+    """A plant of time constant ``plant_tau`` driven from 20 to 30 degC, under a check whose
+    model says ``model_tau``; returns every window's (failed, expected, moved)."""
+    check = FollowCheck(1, model_tau, 0.0, 3 * model_tau, 0.25, 1.0)
+    y, out = 20.0, []
+    for k in range(int(seconds / 0.5) + 1):
+        t = k * 0.5
+        due, expected, moved = check.update(t, np.array([30.0]), np.array([y]), np.array([True]))
+        if due[0]:
+            out.append((bool(check.lagging(due, expected, moved)[0]), float(expected[0]), float(moved[0])))
+        y = lag(y, 20.0 + gain_seen * 10.0, 0.5, plant_tau)
+    return out
+
+
+def test_a_plant_that_follows_its_model_passes_and_the_expectation_is_the_models():
+    windows = follow_run(plant_tau=10.0)
+    failed, expected, moved = windows[0]
+    assert not failed and expected == pytest.approx(10.0 * (1 - math.exp(-3)), abs=0.2)
+    assert moved == pytest.approx(expected, abs=0.2)
+
+
+def test_a_plant_three_times_slower_than_its_model_still_passes():
+    """Expectations come with room: a quarter of the model's change is enough."""
+    assert not any(f for f, _, _ in follow_run(plant_tau=30.0))
+
+
+def test_a_plant_that_does_not_move_fails_at_the_end_of_its_first_window():
+    windows = follow_run(plant_tau=1e9)
+    assert windows[0][0] and windows[0][2] == pytest.approx(0.0, abs=1e-6)
+
+
+def test_an_item_that_stops_being_driven_drops_its_window():
+    check = FollowCheck(1, 10.0, 0.0, 30.0, 0.25, 1.0)
+    for k in range(100):
+        driven = np.array([k % 40 < 30])  # never 30 s in a row
+        due, _, _ = check.update(k * 0.5, np.array([30.0]), np.array([20.0]), driven)
+        assert not due[0]
+
+
+def test_the_gain_scales_the_expectation_towards_the_input():
+    check = FollowCheck(1, 10.0, 0.0, 30.0, 0.25, 1.0, gain=0.26)
+    y = 20.0
+    for k in range(61):
+        due, expected, moved = check.update(k * 0.5, np.array([30.0]), np.array([y]), np.array([True]))
+        y = lag(y, 22.6, 0.5, 10.0)
+    assert due[0] and expected[0] == pytest.approx(2.6 * (1 - math.exp(-3)), abs=0.1)
+    assert not check.lagging(due, expected, moved)[0]
+
+
+# --- range and stuck ---------------------------------------------------------------------------
+
+
+def test_a_lag_inside_its_drivers_range_passes_and_one_beyond_it_is_caught_with_the_range():
+    check = RangeCheck(span_s=10.0, margin_c=5.0)
+    for k in range(40):
+        assert check.update(k * 0.5, 30.0, 30.0, 30.0 + (k % 3)) is None
+    assert check.update(20.0, 30.0, 30.0, 36.0) == (30.0, 30.0)
+
+
+def test_a_range_check_starts_from_where_the_output_was_and_forgets_it_after_its_span():
+    check = RangeCheck(span_s=5.0, margin_c=1.0)
+    assert check.update(0.0, 30.0, 30.0, 45.0) is None  # a hot start, decaying
+    for k in range(1, 7):
+        check.update(float(k), 30.0, 30.0, 30.0)
+    assert check.update(7.0, 30.0, 30.0, 44.0) == (30.0, 30.0)
+
+
+def test_a_repeated_reading_is_stuck_only_while_its_driver_moves():
+    check = StuckCheck(2, 10.0, 0.5)
+    stuck = np.zeros(2, dtype=bool)
+    for k in range(25):
+        t = k * 0.5
+        driver = np.array([30.0 + 0.1 * t, 30.0])  # the first one's driver moves, the second's does not
+        stuck = check.update(t, np.array([25.0, 25.0]), driver, np.array([True, True]))
+    assert stuck.tolist() == [True, False]
+
+
+def test_a_noisy_reading_is_never_stuck():
+    rng = np.random.default_rng(1)
+    check = StuckCheck(1, 10.0, 0.5)
+    for k in range(200):
+        t = k * 0.5
+        value = np.round(25.0 + rng.normal(0, 0.01, 1), 2)
+        assert not check.update(t, value, np.array([30.0 + 0.1 * t]), np.array([True]))[0]
+
+
+# --- contact limits ------------------------------------------------------------------------------
+
+
+def readings(cover_c: float) -> LoopReadings:
+    def role(has: bool, value: float) -> RoleReadings:
+        return RoleReadings(np.array([has]), np.array([value if has else np.nan]),
+                            np.array([ChannelStatus.OK], dtype=np.int8), np.zeros(1))
+    return LoopReadings({"pipe": role(True, cover_c), "surface": role(True, cover_c), "inlet": role(False, 0)},
+                        role(True, cover_c))
+
+
+def command(setpoint: float = 40.0) -> LoopCommand:
+    return LoopCommand(setpoint, True, 100.0, np.ones(1))
+
+
+def hold_contact(guard: SafetyGuard, cover_c: float, start: float, end: float, contact: bool = True) -> LoopCommand:
+    """Every second from ``start`` to ``end``, a cover at ``cover_c`` (in contact or not)."""
+    loop = guard.layout.loops["arm"]
+    out = command()
+    for t in np.arange(start, end + 0.5, 1.0):
+        out = guard.guard_command(loop, command(), readings(cover_c), float(t), np.array([contact]))
+    return out
+
+
+def test_a_long_contact_on_a_cover_above_41_degC_trips_and_a_short_one_does_not():
+    guard = SafetyGuard(parse_layout(ONE_PATCH))
+    hold_contact(guard, 41.8, 0.0, 590.0)
+    assert not guard.trips  # 43 degC is the limit for the first 10 minutes
+    hold_contact(guard, 41.8, 591.0, 610.0)  # the same contact goes on: past 600 s now
+    assert guard.trips["arm"].reason.startswith("contact limit: patch 'arm.front' has been in contact for 10.")
+    assert "41 degC limit" in guard.trips["arm"].reason
+
+
+def test_the_same_cover_without_contact_does_not_trip():
+    guard = SafetyGuard(parse_layout(ONE_PATCH))
+    hold_contact(guard, 41.8, 0.0, 700.0, contact=False)
+    assert not guard.trips
+
+
+def test_a_long_contact_on_a_cold_cover_trips_after_a_minute():
+    guard = SafetyGuard(parse_layout(ONE_PATCH))
+    hold_contact(guard, 14.2, 0.0, 55.0)
+    assert not guard.trips
+    hold_contact(guard, 14.2, 56.0, 65.0)
+    assert "below the 15 degC limit" in guard.trips["arm"].reason
+
+
+def test_a_contact_limit_clamps_heating_before_it_trips():
+    text = ONE_PATCH + "safety:\n  contact_limits: [{after_s: 5, max_c: 35}]\n"
+    guard = SafetyGuard(parse_layout(text))
+    out = hold_contact(guard, 35.2, 0.0, 10.0)  # above 35, inside the 0.5 degC tolerance
+    assert not guard.trips and out.peltier_setpoint_c <= 35.0
+
+
+def test_contact_limits_and_watch_settings_are_checked_against_the_hard_limits():
+    text = ONE_PATCH + ("safety:\n  contact_limits: [{after_s: 60, max_c: 45}, {after_s: 10, min_c: 20, max_c: 18}]\n"
+                        "  watch: {fraction: 0.99}\n")
+    with pytest.raises(ConfigError) as err:
+        parse_layout(text, "lay.yaml")
+    text_of = str(err.value)
+    assert "safety.contact_limits[0].max_c: out of range (got 45" in text_of
+    assert "safety.contact_limits[1].max_c: must exceed min_c" in text_of
+    assert "safety.watch.fraction: out of range (got 0.99" in text_of
+
+
+@pytest.mark.parametrize("entry, message", [
+    ("{kind: pump_stall, channel: board1/ch1, at_s: 1}", "faults[0].channel: not used by a fault of kind pump_stall (it takes device)"),
+    ("{kind: valve_stuck_open, device: board1, at_s: 1}", "faults[0].valve: missing"),
+    ("{kind: open, device: board1, at_s: 1}", "faults[0].channel: missing"),
+    ("{kind: pump_stall, device: board9, at_s: 1}", "no device named 'board9'"),
+])
+def test_actuator_faults_in_a_scenario_name_what_they_need(entry, message):
+    with pytest.raises(ConfigError, match=re.escape(message)):
+        parse_layout(ONE_PATCH + f"scenario:\n  faults: [{entry}]\n", "lay.yaml")
