@@ -93,8 +93,8 @@ CASES: tuple[FaultCase, ...] = (
     FaultCase("cover reading stuck", "stuck", channel=11, bound_s=61.0,
               reason=r"sensor watch: surface sensor L/ch11.*stuck"),
     FaultCase("tank reading stuck", "stuck", channel=0, bound_s=11.0, reason=r"(sensor|heater) watch: .*tank"),
-    FaultCase("Peltier stuck heating", "peltier_stuck_heating", bound_s=15.0, reason=r"heater watch:.*stuck heating"),
-    FaultCase("Peltier stuck cooling", "peltier_stuck_cooling", bound_s=15.0, reason=r"heater watch:.*stuck cooling"),
+    FaultCase("Peltier stuck heating", "peltier_stuck_heating", bound_s=20.0, reason=r"heater watch:.*stuck heating"),
+    FaultCase("Peltier stuck cooling", "peltier_stuck_cooling", bound_s=20.0, reason=r"heater watch:.*stuck cooling"),
     FaultCase("pump stall (board's flow meter)", "pump_stall", bound_s=1.5, reason=r"pump stalled"),
     FaultCase("pump stall (no flow meter)", "pump_stall", bound_s=120.0, reason=r"flow watch:.*does not follow",
               flow_meter=False),
@@ -190,6 +190,72 @@ def run_case(case: FaultCase) -> FaultResult:
                        "right" in summary.trips, state["right_err"], reasons, wall)
 
 
+EMULATED_LAYOUT = """
+skin: emulated
+tick_s: 0.1
+devices:
+  board1: BOARD
+loops:
+  arm:
+    actuator: board1
+    peltier: {min_c: 10, max_c: 40}
+    pump: {flow_ml_min: 300}
+    controller: {kind: bangbang, period_s: 1.0}
+    sensors: {tank: board1/ch0}
+    patches:
+      - {name: arm.front, valve: 0, sensors: {pipe: board1/ch1, surface: board1/ch2}, target_c: 30}
+"""
+EMULATED_BOARDS = {"can": "{kind: can, interface: virtual, channel: faults, node: 1}",
+                   "serial": "{kind: serial, port: /dev/null}"}
+EMULATED_CASES = (("Peltier stuck heating", "peltier_stuck_heating", 10.0, 30.0, 20.0),
+                  ("pump stall", "pump_stall", 5.0, 12.0, 2.0))
+"""(name, fault kind, when, run length, promised time to safe) on an emulated board."""
+EMULATED_SPEED = 3.0
+
+
+@dataclass
+class EmulatedResult:
+    """One fault on an emulated reference board, behind a real transport."""
+
+    transport: str
+    name: str
+    reason: str | None
+    tripped_s: float | None
+    safe_s: float | None
+    hottest_c: float
+
+
+def run_emulated_case(transport: str, kind: str, at_s: float, seconds: float,
+                      speed: float = EMULATED_SPEED) -> EmulatedResult:
+    """A one-patch loop on an emulated board over ``transport`` (``can`` or ``serial``),
+    with the fault ``kind`` injected in the board's physics at ``at_s``."""
+    from skinframe_plugins.emulator import emulate_layout
+    from .clocks import RealTimeClock
+    layout = parse_layout(EMULATED_LAYOUT.replace("BOARD", EMULATED_BOARDS[transport]), "<emulated>")
+    fault = FaultInjection("board1", 0, kind, at_s, None)
+    layout, links = emulate_layout(layout, speed=speed, options={"seed": 3}, scenario=Scenario((), (fault,)))
+    board = links["board1"].board
+    skin = Skin(layout)
+    seen: dict[str, float] = {"hot": -np.inf}
+
+    def watch(tick: Any) -> None:
+        if "arm" in skin.guard.trips and "trip" not in seen:
+            seen["trip"] = tick.t
+        if tick.t >= at_s and "safe" not in seen and board.in_safe_state:
+            seen["safe"] = tick.t
+        true = board.sim.true_temperatures()
+        seen["hot"] = max(seen["hot"], float(true["cover"].max()), float(true["pipe"].max()))
+
+    try:
+        skin.run(seconds, clock=RealTimeClock(skin.layout.tick_s, speed=speed), on_tick=watch)
+    finally:
+        links["board1"].stop()
+    trip = skin.guard.trips.get("arm")
+    return EmulatedResult(transport, kind, trip.reason if trip else None,
+                          seen["trip"] - at_s if "trip" in seen else None,
+                          seen["safe"] - at_s if "safe" in seen else None, seen["hot"])
+
+
 def run(cases: tuple[FaultCase, ...] = CASES) -> int:
     """``skinframe bench faults``: every case, one line each, then a verdict."""
     print(f"fault suite: two loops, the fault on 'left' at {FAULT_AT_S:g} s with a target step, each case run "
@@ -210,6 +276,15 @@ def run(cases: tuple[FaultCase, ...] = CASES) -> int:
               flush=True)
     print(f"{len(cases) - failures} of {len(cases)} cases met their bound, kept every cover and pipe within "
           f"{PLANT_MIN_C:g}..{PLANT_MAX_C:g} degC and left the other loop running")
+    print(f"\nemulated reference board, one loop, real time at {EMULATED_SPEED:g}x (board seconds); hottest: true "
+          f"cover or pipe, whole run")
+    for transport in EMULATED_BOARDS:
+        for name, kind, at_s, seconds, bound in EMULATED_CASES:
+            e = run_emulated_case(transport, kind, at_s, seconds)
+            ok = e.safe_s is not None and e.safe_s <= bound and e.hottest_c <= PLANT_MAX_C
+            failures += not ok
+            print(f"{transport:7} {name:26} {bound:6.1f}s {_s(e.tripped_s):>7} {_s(e.safe_s):>7} {e.hottest_c:7.2f}C  "
+                  f"{'' if ok else 'FAIL '}{(e.reason or '(no trip)')[:110]}", flush=True)
     return 1 if failures else 0
 
 

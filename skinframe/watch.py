@@ -12,12 +12,15 @@ models instead, so it scales with the plant:
   fails this.
 - **range**: a first-order lag never leaves the range of what drove it (and of where it
   started). A temperature beyond everything that drove it over the last five time
-  constants by more than ``runaway_c`` is running away (a Peltier stuck heating or cooling, or a wrong sensor).
+  constants by more than ``runaway_c`` is running away (a Peltier stuck heating or
+  cooling, or a wrong sensor). Standing water behind a closed valve is held to its cover
+  the same way (a valve stuck open lets the tank's water through).
 - **stuck**: a reading repeated exactly for ``stuck_s`` while what drives it moved by
   ``stuck_span_c`` (or, for a cover, while its pipe's pull should have moved it that
   much) comes from a stuck sensor (real sensors always show their noise).
 - **flow**: a flow meter that reads less than ``flow_min_fraction`` of what the pump's duty
-  should give, for ``flow_low_s``, is a pump or flow fault.
+  should give, for ``flow_low_s``, is a pump or flow fault; so is a flowing branch's first
+  pipe that does not follow the tank (for boards without a meter, and a valve stuck shut).
 
 Each check is vectorised over the items it watches (branches, channels), and each returns
 the reason of its first failure, or None.
@@ -44,6 +47,8 @@ SURFACE_STUCK_FACTOR = 6.0
 """A cover follows its pipe slowly: its stuck window is this many times ``stuck_s``."""
 CHECK_PERIOD_S = 0.5
 """How often the follow, flow and stuck checks run (runaways: every tick)."""
+FAST_FACTOR = 4.0
+"""A plant may be this many times faster than its model and still pass the follow checks."""
 MIN_FLOW_GAIN = 0.8
 """A pipe's flow check runs only where its model passes this much of the tank's rise on: with
 less, where it settles depends on the unknown ambient more than on the tank."""
@@ -58,10 +63,13 @@ class FollowCheck:
 
     A window starts when an item becomes driven; its prediction starts from the output and,
     after ``dead`` seconds, moves with time constant ``tau`` towards ``gain`` of the way to
-    the input (the rest of the heat is lost on the way, as to ambient). When the window
-    ends, the output must have moved at least ``fraction`` of the predicted change (if that
-    was at least ``min_change``); then the next window starts from where the output is.
-    An item that stops being driven drops its window.
+    the input (the rest of the heat is lost on the way, as to ambient). A second prediction
+    does the same ``FAST_FACTOR`` times faster and without dead time: a plant quicker than
+    its model ends a window lower after an input that rose and fell. The window's expected
+    change is the smaller of the two (none if they disagree in sign); when the window ends,
+    the output must have moved at least ``fraction`` of it (if it was at least
+    ``min_change``), and the next window starts from where the output is. An item that
+    stops being driven drops its window.
     """
 
     def __init__(self, n: int, tau_s: np.ndarray | float, dead_s: np.ndarray | float,
@@ -76,6 +84,7 @@ class FollowCheck:
         self.start = np.full(n, np.nan)
         self.y0 = np.zeros(n)
         self.pred = np.zeros(n)
+        self.pred_fast = np.zeros(n)
         self.last_t = math.nan
 
     def reset(self) -> None:
@@ -97,26 +106,30 @@ class FollowCheck:
         self.start[new] = t
         self.y0[new] = y[new]
         self.pred[new] = y[new]
+        self.pred_fast[new] = y[new]
         elapsed = t - self.start
         dead, tau = self.dead * scale, self.tau * scale
-        moving = ok & ~new & (elapsed >= dead)
-        gain = 1.0 - np.exp(-dt / tau)
+        running = ok & ~new
+        moving = running & (elapsed >= dead)
         target = self.y0 + self.gain * (u - self.y0)
-        self.pred = np.where(moving, self.pred + gain * (target - self.pred), self.pred)
-        due = ok & ~new & (elapsed >= dead + self.window * scale)
-        expected = self.pred - self.y0
+        self.pred = np.where(moving, self.pred + (1.0 - np.exp(-dt / tau)) * (target - self.pred), self.pred)
+        self.pred_fast = np.where(running, self.pred_fast + (1.0 - np.exp(-dt * FAST_FACTOR / tau))
+                                  * (target - self.pred_fast), self.pred_fast)
+        due = running & (elapsed >= dead + self.window * scale)
+        nominal, fast = self.pred - self.y0, self.pred_fast - self.y0
+        expected = np.where(np.sign(nominal) == np.sign(fast),
+                            np.sign(nominal) * np.minimum(np.abs(nominal), np.abs(fast)), 0.0)
         moved = y - self.y0
         self.start[due] = t
         self.y0[due] = y[due]
         self.pred[due] = y[due]
+        self.pred_fast[due] = y[due]
         return due, expected, moved
 
     def lagging(self, due: np.ndarray, expected: np.ndarray, moved: np.ndarray) -> np.ndarray:
         """Windows that ended with less than ``fraction`` of an expected change."""
         return due & (np.abs(expected) >= self.min_change) & (moved * np.sign(expected)
                                                               < self.fraction * np.abs(expected))
-
-
 
 
 class RangeCheck:

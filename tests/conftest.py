@@ -20,6 +20,7 @@ def fuzz_cases(ci_default: int) -> int:
     pytest -m fuzz`` is the long target."""
     return int(os.environ.get("SKINFRAME_FUZZ_CASES", ci_default))
 
+
 ONE_PATCH = """\
 skin: test
 tick_s: 0.1

@@ -152,6 +152,7 @@ def test_the_status_set_and_pause_commands(tmp_path, capsys):
         assert status["loops"]["arm"]["paused"] and status["loops"]["arm"]["patches"]["arm.front"]["target_c"] == 31
 
 
+@pytest.mark.faults
 def test_a_stalled_subscriber_catches_up_from_the_store_and_the_others_go_on(tmp_path, monkeypatch):
     monkeypatch.setattr(server, "STREAM_QUEUE", 200)
     sock = tmp_path / "skin.sock"
@@ -317,6 +318,7 @@ def test_systemd_is_told_ready_then_stopping(tmp_path):
             host.kill()
 
 
+@pytest.mark.faults
 def test_sigkill_in_a_burst_loses_no_event_a_subscriber_saw_and_numbering_goes_on(tmp_path):
     db = tmp_path / "events.db"
     layout = tmp_path / "layout.yaml"

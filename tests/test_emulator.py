@@ -147,6 +147,7 @@ def assert_safe_within_500_ms(b: EmulatedBoard) -> None:
     assert seen - last <= 0.5 + 0.1
 
 
+@pytest.mark.faults
 def test_a_host_that_stops_ticking_leaves_the_can_board_safe_within_500_ms():
     layout, links = emulate_layout(parse_layout(can_patch(bus_name())), options={"seed": 3})
     b = links["board1"].board
@@ -162,6 +163,7 @@ def test_a_host_that_stops_ticking_leaves_the_can_board_safe_within_500_ms():
         skin.close()
 
 
+@pytest.mark.faults
 def test_a_killed_host_process_leaves_the_serial_board_safe_within_500_ms(tmp_path):
     layout_path, serial_link = serial_board(tmp_path)
     b = serial_link.board
@@ -178,6 +180,7 @@ def test_a_killed_host_process_leaves_the_serial_board_safe_within_500_ms(tmp_pa
         serial_link.stop()
 
 
+@pytest.mark.faults
 @pytest.mark.parametrize("kind", ["can", "serial"])
 def test_a_silent_board_takes_its_loop_safe_within_3_ticks(kind):
     text = can_patch(bus_name()) if kind == "can" else serial_patch("/dev/null")
@@ -205,6 +208,7 @@ def test_a_silent_board_takes_its_loop_safe_within_3_ticks(kind):
     assert "silent" in skin.guard.trips["arm"].reason or "stale" in skin.guard.trips["arm"].reason
 
 
+@pytest.mark.faults
 def test_a_serial_port_pulled_out_and_back_reconnects_and_the_loop_can_be_reset(tmp_path):
     link_path = tmp_path / "board"
     text = serial_patch(str(link_path), ", reconnect_min_s: 0.05, reconnect_max_s: 0.2")
@@ -309,6 +313,7 @@ BAD_SERIAL = [
 ]
 
 
+@pytest.mark.faults
 @pytest.mark.parametrize("kind", ["can", "serial"])
 def test_line_noise_during_a_run_is_counted_and_never_reaches_a_command(kind):
     import can as pycan

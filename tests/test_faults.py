@@ -16,23 +16,18 @@ import signal
 
 import pytest
 
-from skinframe import faultsuite
+from skinframe import faultsuite, hookimpl
 from skinframe.client import Client
-from skinframe.clocks import RealTimeClock
 from skinframe.config import parse_layout
-from skinframe.layout import FaultInjection, Scenario
-from skinframe.session import Skin
-from skinframe.types import LoopCommand
-from skinframe_plugins.emulator import emulate_layout
-
-from skinframe import hookimpl
 from skinframe.interfaces import Controller, Observer
+from skinframe.layout import Scenario, TargetChange
 from skinframe.schema import Field
-from skinframe.types import ObserverOutput
+from skinframe.session import Skin
+from skinframe.types import LoopCommand, ObserverOutput
 from skinframe_plugins.sim import SCHEMA as SIM_SCHEMA
 from skinframe_plugins.sim.device import CHANNELS, VALVES, SimDevice
 
-from boards import bus_name, can_patch, serial_board, serial_patch
+from boards import serial_board
 from conftest import ONE_PATCH, wait_until
 from daemons import start_daemon
 from kinds import plugins_with
@@ -58,7 +53,6 @@ def test_a_run_without_faults_never_trips_a_watch():
     """The watches' expectations come from the models: driving the loops hard (the same
     target steps, heating one branch while cooling the other) trips nothing."""
     layout = faultsuite.layout_for(None)
-    from skinframe.layout import TargetChange
     targets = tuple(TargetChange(at, name, c) for at, steps in ((300.0, faultsuite.STEP_TARGETS),
                                                                 (900.0, {"left.front": 28.0, "left.back": 35.0}),
                                                                 (1500.0, {"right.one": 36.0}))
@@ -155,47 +149,19 @@ def test_a_plugin_raising_in_a_stage_trips_its_loop_and_the_plant_goes_safe(stag
 # --- the emulated board, behind each transport --------------------------------------------------
 
 
-def emulated_run(kind: str, fault: FaultInjection, seconds: float, speed: float = 3.0) -> tuple[Skin, dict, object]:
-    text = can_patch(bus_name()) if kind == "can" else serial_patch("/dev/null")
-    layout = parse_layout(text)
-    layout, links = emulate_layout(layout, speed=speed, options={"seed": 3}, scenario=Scenario((), (fault,)))
-    board = links["board1"].board
-    skin = Skin(layout)
-    seen: dict = {}
-
-    def watch(info):
-        if "arm" in skin.guard.trips and "trip_t" not in seen:
-            seen["trip_t"] = info.t
-        if "trip_t" in seen and "safe_t" not in seen and board.in_safe_state:
-            seen["safe_t"] = info.t
-
-    try:
-        skin.run(seconds, clock=RealTimeClock(0.1, speed=speed), on_tick=watch)
-    finally:
-        links["board1"].stop()
-    return skin, seen, board
-
-
-@pytest.mark.parametrize("kind", ["can", "serial"])
-def test_a_peltier_stuck_heating_on_an_emulated_board_trips_the_loop_and_its_outputs_go_safe(kind):
-    fault = FaultInjection("board1", 0, "peltier_stuck_heating", 10.0, None)
-    skin, seen, board = emulated_run(kind, fault, 30.0)
-    trip = skin.guard.trips["arm"]
-    assert re.search(r"heater watch: the Peltier plate .* stuck heating", trip.reason), trip.reason
-    assert seen["trip_t"] - 10.0 <= 15.0
-    assert "safe_t" in seen and seen["safe_t"] - seen["trip_t"] <= 1.0
-    # On the plant side the covers and pipes never left the limits (the Peltier is still welded on).
-    true = board.sim.true_temperatures()
-    assert true["cover"].max() <= 43.0 and true["pipe"].max() <= 43.0
-
-
-@pytest.mark.parametrize("kind", ["can", "serial"])
-def test_a_pump_stall_on_an_emulated_board_is_flagged_by_the_board_and_trips_the_loop(kind):
-    fault = FaultInjection("board1", 0, "pump_stall", 5.0, None)
-    skin, seen, board = emulated_run(kind, fault, 12.0)
-    trip = skin.guard.trips["arm"]
-    assert "pump stalled or flow too low" in trip.reason
-    assert seen["trip_t"] - 5.0 <= 2.0 and "safe_t" in seen
+@pytest.mark.parametrize("transport", list(faultsuite.EMULATED_BOARDS))
+@pytest.mark.parametrize("name, kind, at_s, seconds, bound", faultsuite.EMULATED_CASES,
+                         ids=[c[0] for c in faultsuite.EMULATED_CASES])
+def test_an_actuator_fault_on_an_emulated_board_trips_the_loop_and_its_outputs_go_safe(transport, name, kind, at_s,
+                                                                                     seconds, bound):
+    r = faultsuite.run_emulated_case(transport, kind, at_s, seconds)
+    expected = {"peltier_stuck_heating": r"heater watch: the Peltier plate .* stuck heating",
+                "pump_stall": r"pump stalled or flow too low"}[kind]
+    assert r.reason is not None and re.search(expected, r.reason), r
+    assert r.tripped_s is not None and r.tripped_s <= bound, r
+    assert r.safe_s is not None and r.safe_s <= bound, r
+    # On the plant side the covers and pipes never left the limits (a stuck Peltier is still on).
+    assert r.hottest_c <= faultsuite.PLANT_MAX_C, r
 
 
 def test_a_host_stopped_with_sigstop_leaves_the_board_safe_within_500_ms_and_latched(tmp_path):

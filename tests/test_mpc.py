@@ -105,6 +105,7 @@ def test_plans_never_violate_the_bounds(measured, targets, previous, duty):
         last = cmd if cmd.peltier_enable else last
 
 
+@pytest.mark.faults
 def test_failed_solve_follows_the_last_plan_then_goes_safe_and_reports():
     ctrl = controller(THREE_BRANCHES)
     last = LoopCommand(30.0, True, 100.0, np.ones(3))
@@ -122,6 +123,7 @@ def test_failed_solve_follows_the_last_plan_then_goes_safe_and_reports():
     assert late.is_safe and "no recent plan: safe command" in ctrl.pending_faults[-1]
 
 
+@pytest.mark.faults
 def test_infeasible_problem_in_a_run_gives_a_fault_event_not_an_exception():
     # Heating with the Peltier capped below ambient: no drive can satisfy 0 <= v <= T - T_amb.
     text = ONE_PATCH.replace("kind: bangbang, period_s: 1.0", "kind: mpc, period_s: 1.0, ambient_c: 25").replace(

@@ -162,6 +162,7 @@ class ExplodingKinds:
         registry.add_controller("exploding", Exploding, {})
 
 
+@pytest.mark.faults
 def test_plugin_raising_in_a_tick_is_attributed_and_its_loop_goes_safe():
     plugins = plugins_with(("lab.exploding", ExplodingKinds()))
     layout = parse_layout(ONE_PATCH.replace("kind: bangbang", "kind: exploding"), plugins=plugins)
@@ -179,6 +180,7 @@ def test_plugin_raising_in_a_tick_is_attributed_and_its_loop_goes_safe():
     assert fault and fault[0].source == "plugin 'lab.exploding'" and fault[0].latched
 
 
+@pytest.mark.faults
 def test_tick_wrapper_sees_every_tick_and_a_raising_one_trips_every_loop():
     seen = []
 
@@ -249,6 +251,7 @@ def test_sensor_only_device_feeds_a_loop():
     assert 21.5 < state.pipe_c[0] < 23.0  # the pipe still comes from the simulated board
 
 
+@pytest.mark.faults
 def test_raising_event_hook_is_attributed_and_trips_every_loop():
     class BadListener:
         @hookimpl
@@ -267,6 +270,7 @@ def test_raising_event_hook_is_attributed_and_trips_every_loop():
                                                "'no such dashboard' (event 1)")
 
 
+@pytest.mark.faults
 def test_failing_sink_gets_one_fault_event_and_the_tick_goes_on():
     from skinframe.interfaces import Sink
 

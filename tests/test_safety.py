@@ -44,6 +44,7 @@ def wait_for(events: list, n: int = 1) -> list:
     return events
 
 
+@pytest.mark.faults
 def test_a_reckless_controller_cannot_drive_the_plant_past_the_limits():
     text = ONE_PATCH.replace("kind: bangbang, period_s: 1.0", "kind: full-heat, period_s: 1.0").replace(
         "max_c: 40", "max_c: 60")
@@ -84,6 +85,7 @@ def test_cover_max_stops_further_heating_before_any_trip():
     assert skin.devices["board1"].true_temperatures()["cover"].max() < 33.5
 
 
+@pytest.mark.faults
 def test_open_sensor_trips_its_loop_within_a_tick_and_names_patch_and_channel():
     text = ONE_PATCH + dedent("""
         scenario:
@@ -109,6 +111,7 @@ def test_open_sensor_trips_its_loop_within_a_tick_and_names_patch_and_channel():
     skin.close()
 
 
+@pytest.mark.faults
 def test_dropout_trips_after_the_stale_limit():
     text = ONE_PATCH + dedent("""
         scenario:
@@ -122,6 +125,7 @@ def test_dropout_trips_after_the_stale_limit():
     assert "stale" in skin.guard.trips["arm"].reason
 
 
+@pytest.mark.faults
 def test_one_loop_trips_the_other_goes_on():
     text = two_loops() + dedent("""
         scenario:
@@ -172,6 +176,7 @@ def run_ticks(skin, sched, first: int, last: int) -> None:
         sched.run_stages(TickInfo(k, k * skin.layout.tick_s))
 
 
+@pytest.mark.faults
 def test_nan_setpoint_from_a_controller_goes_safe():
     from skinframe.interfaces import Controller
     from skinframe.types import LoopCommand

@@ -56,6 +56,19 @@ def test_a_plant_that_does_not_move_fails_at_the_end_of_its_first_window():
     assert windows[0][0] and windows[0][2] == pytest.approx(0.0, abs=1e-6)
 
 
+def test_a_plant_faster_than_its_model_passes_when_its_input_rises_and_falls_within_a_window():
+    """The case a lagging prediction alone gets wrong: it ends high while the plant is back."""
+    check = FollowCheck(1, 31.0, 8.0, 62.0, 0.25, 1.0)
+    y, failed = 32.0, []
+    for k in range(int(80 / 0.5)):
+        t = k * 0.5
+        u = 32.0 + 1.5 * math.sin(math.pi * t / 70.0)  # up 1.5 degC and back over the window
+        due, expected, moved = check.update(t, np.array([u]), np.array([y]), np.array([True]))
+        failed.append(bool(check.lagging(due, expected, moved)[0]))
+        y = lag(y, u, 0.5, 3.0)  # ten times faster than the model
+    assert not any(failed)
+
+
 def test_an_item_that_stops_being_driven_drops_its_window():
     check = FollowCheck(1, 10.0, 0.0, 30.0, 0.25, 1.0)
     for k in range(100):

@@ -102,7 +102,9 @@ def record(layout: Layout, scenario: Scenario, duration_s: float,
         if progress is not None and info.index % 6000 == 0:
             progress(info.t)
 
-    skin.run(duration_s, on_tick=on_tick)
+    summary = skin.run(duration_s, on_tick=on_tick)
+    if summary.trips:  # a tripped loop's readings are not the scenario's any more
+        raise RuntimeError(f"recording run on {skin.layout.skin} tripped: {summary.trips}")
     return rec
 
 

@@ -84,7 +84,9 @@ def run_tracking(layout: Layout, duration_s: float, scenario: Any = None) -> tup
             rows[p.name].append(lr.state.controlled_c[p.index])
             rows[p.name + ".target"].append(lr.target[p.index])
 
-    skin.run(duration_s, on_tick=record)
+    summary = skin.run(duration_s, on_tick=record)
+    if summary.trips:  # a tripped loop's trace says nothing about tracking
+        raise RuntimeError(f"tracking run on {layout.skin} tripped: {summary.trips}")
     return {k: np.array(v) for k, v in rows.items()}, skin
 
 
