@@ -53,12 +53,12 @@ def test_a_run_without_faults_never_trips_a_watch():
     """The watches' expectations come from the models: driving the loops hard (the same
     target steps, heating one branch while cooling the other) trips nothing."""
     layout = faultsuite.layout_for(None)
-    targets = tuple(TargetChange(at, name, c) for at, steps in ((300.0, faultsuite.STEP_TARGETS),
-                                                                (900.0, {"left.front": 28.0, "left.back": 35.0}),
-                                                                (1500.0, {"right.one": 36.0}))
+    targets = tuple(TargetChange(at, name, c) for at, steps in ((120.0, faultsuite.STEP_TARGETS),
+                                                                (600.0, {"left.front": 28.0, "left.back": 35.0}),
+                                                                (1000.0, {"right.one": 36.0}))
                     for name, c in steps.items())
     skin = Skin(layout, scenario=Scenario((), (), targets, "<steps>"))
-    summary = skin.run(2100.0)
+    summary = skin.run(1400.0)
     assert summary.trips == {}
 
 

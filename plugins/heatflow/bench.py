@@ -35,6 +35,14 @@ OBSERVERS = ("heatflow", "heatflow-paper")
 PAPER_FALSE_ALARMS_PER_H = 1.0
 
 
+def recorded(layout: Layout, scenario: Scenario, duration_s: float) -> Recording:
+    """:func:`record`, refusing a run that tripped (its readings are no scenario's any more)."""
+    rec = record(layout, scenario, duration_s)
+    if rec.trips:
+        raise RuntimeError(f"detection run on {layout.skin} tripped: {rec.trips}")
+    return rec
+
+
 def forearm(preset: str, noise_c: float = 0.01) -> Layout:
     """``configs/forearm.yaml`` on a simulator preset (the paper network needs a wider Peltier
     range), its sensors' noise and resolution both ``noise_c``."""
@@ -113,9 +121,9 @@ def bench_presets(registry: Any, quick: bool) -> None:
         layout = forearm(preset)
         loop = next(iter(layout.loops.values()))
         start = time.perf_counter()
-        contact = record(layout, generate(loop, 11, duration, targets_c=targets_for(preset)), duration)
-        quiet = record(layout, generate(loop, 12, duration, touches=False, targets_c=targets_for(preset)), duration)
-        calib = record(layout, generate(loop, 13, 1200.0, touches=False, targets_c=targets_for(preset)), 1200.0)
+        contact = recorded(layout, generate(loop, 11, duration, targets_c=targets_for(preset)), duration)
+        quiet = recorded(layout, generate(loop, 12, duration, touches=False, targets_c=targets_for(preset)), duration)
+        calib = recorded(layout, generate(loop, 13, 1200.0, touches=False, targets_c=targets_for(preset)), 1200.0)
         print(f"\npreset {preset}: {len(contact.scenario.touches)} touches in {duration / 60:.0f} min, "
               f"{duration / 60:.0f} min without contact ({len(quiet.switch_times())} pump/valve switches); "
               f"simulated in {time.perf_counter() - start:.0f} s")
@@ -139,7 +147,7 @@ def bench_noise(registry: Any, quick: bool) -> None:
         loop = next(iter(layout.loops.values()))
         base = generate(loop, 21, duration)
         touches = tuple(dataclasses.replace(t, duration_s=1.0) for t in base.touches)
-        rec = record(layout, dataclasses.replace(base, touches=touches), duration)
+        rec = recorded(layout, dataclasses.replace(base, touches=touches), duration)
         obs = build_observer(registry, "heatflow", loop, loop.patches, {"noise_c": noise, "quantum_c": noise},
                              layout.tick_s)
         s = score(replay(rec, obs).events, rec.scenario, rec.hours, len(loop.patches), rec.switch_times())
@@ -156,7 +164,7 @@ def bench_update_time(registry: Any) -> None:
     for n in (10, 100, 500):
         layout = parse_layout(scaled_layout(n), f"<{n} patches>")
         loop = next(iter(layout.loops.values()))
-        rec = record(layout, Scenario(), settled_s + 60.0)
+        rec = recorded(layout, Scenario(), settled_s + 60.0)
         for label, patches in (("surface", loop.patches), ("pipe only", without_surface(loop))):
             obs = build_observer(registry, "heatflow", loop, patches, {}, layout.tick_s)
             times = replay(rec, obs).update_s[int(settled_s / layout.tick_s):]
@@ -169,8 +177,8 @@ def experiment2(registry: Any, plot: str | None) -> None:
     layout = load_layout(CONFIGS / "paper-pipe.yaml")
     scenario = load_scenario(CONFIGS / "scenarios" / "experiment2.yaml", layout)
     loop = next(iter(layout.loops.values()))
-    rec = record(layout, scenario, 330.0)
-    calib = record(layout, dataclasses.replace(scenario, touches=()), 1200.0)
+    rec = recorded(layout, scenario, 330.0)
+    calib = recorded(layout, dataclasses.replace(scenario, touches=()), 1200.0)
     threshold = paper_threshold(registry, calib, loop.patches, PAPER_FALSE_ALARMS_PER_H)
     print(f"\nexperiment 2 (configs/paper-pipe.yaml, pipe sensor only; heatflow-paper threshold {threshold:.3g} W):")
     for touch in scenario.touches:

@@ -47,6 +47,7 @@ class Recording:
     states: list[LoopState] = field(default_factory=list)
     contact_w: list[np.ndarray] = field(default_factory=list)
     contact_j: list[np.ndarray] = field(default_factory=list)
+    trips: dict[str, str] = field(default_factory=dict)  # loop -> reason, for runs that tripped
 
     @property
     def t(self) -> np.ndarray:
@@ -102,9 +103,7 @@ def record(layout: Layout, scenario: Scenario, duration_s: float,
         if progress is not None and info.index % 6000 == 0:
             progress(info.t)
 
-    summary = skin.run(duration_s, on_tick=on_tick)
-    if summary.trips:  # a tripped loop's readings are not the scenario's any more
-        raise RuntimeError(f"recording run on {skin.layout.skin} tripped: {summary.trips}")
+    rec.trips = dict(skin.run(duration_s, on_tick=on_tick).trips)
     return rec
 
 
