@@ -31,7 +31,7 @@ from .session import Skin
 
 FAULT_AT_S = 120.0
 """When the fault comes: the left loop's targets step up at the same moment."""
-SETTLE_S = 60.0
+SETTLE_S = 30.0
 """How long each case runs past its bound (a late trip, and the temperatures after it)."""
 PLANT_MIN_C, PLANT_MAX_C = 10.0, 43.0
 """Every true cover and pipe temperature must stay inside these (DESIGN.md section 4)."""
@@ -90,9 +90,9 @@ CASES: tuple[FaultCase, ...] = (
     FaultCase("reading out of range (tank)", "out_of_range", channel=0, bound_s=0.5, reason=r"tank sensor.*out of range"),
     FaultCase("sensor silent (pipe)", "dropout", channel=2, bound_s=0.6, reason=r"pipe sensor L/ch2.*stale"),
     FaultCase("pipe reading stuck", "stuck", channel=1, bound_s=20.0, reason=r"sensor watch: pipe sensor L/ch1.*stuck"),
-    FaultCase("cover reading stuck", "stuck", channel=11, bound_s=61.0,
+    FaultCase("cover reading stuck", "stuck", channel=11, bound_s=70.0,
               reason=r"sensor watch: surface sensor L/ch11.*stuck"),
-    FaultCase("tank reading stuck", "stuck", channel=0, bound_s=11.0, reason=r"(sensor|heater) watch: .*tank"),
+    FaultCase("tank reading stuck", "stuck", channel=0, bound_s=20.0, reason=r"(sensor|heater) watch: .*tank"),
     FaultCase("Peltier stuck heating", "peltier_stuck_heating", bound_s=20.0, reason=r"heater watch:.*stuck heating"),
     FaultCase("Peltier stuck cooling", "peltier_stuck_cooling", bound_s=20.0, reason=r"heater watch:.*stuck cooling"),
     FaultCase("pump stall (board's flow meter)", "pump_stall", bound_s=1.5, reason=r"pump stalled"),

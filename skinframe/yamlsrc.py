@@ -93,7 +93,8 @@ class _Converter:
         try:
             value = self._constructor.construct_object(node, deep=True)
         except yaml.YAMLError as exc:
-            self.issue(_mark(node, self.file), f"cannot read value {node.value!r}: {exc}")
+            reason = getattr(exc, "problem", None) or " ".join(str(exc).split())  # one line: the mark says where
+            self.issue(_mark(node, self.file), f"cannot read value {node.value!r}: {reason}")
             value = node.value
         return LScalar(value, str(node.value), node.tag, _mark(node, self.file))
 

@@ -21,6 +21,11 @@ def fuzz_cases(ci_default: int) -> int:
     return int(os.environ.get("SKINFRAME_FUZZ_CASES", ci_default))
 
 
+FUZZ_DERANDOMIZE = "SKINFRAME_FUZZ_CASES" not in os.environ
+"""CI's fuzz cases are the same every run (a landing does not hang on a random find); the
+long target draws new ones each time."""
+
+
 ONE_PATCH = """\
 skin: test
 tick_s: 0.1

@@ -12,7 +12,7 @@ from skinframe.config import load_layout, parse_layout, summarize
 from skinframe.errors import ConfigError
 from skinframe.models import MODEL_SETS
 
-from conftest import CONFIGS, ONE_PATCH, dedent, fuzz_cases
+from conftest import CONFIGS, FUZZ_DERANDOMIZE, ONE_PATCH, dedent, fuzz_cases
 from kinds import plugins_with
 
 
@@ -213,8 +213,17 @@ def test_not_a_mapping():
 LOCATED = re.compile(r"^lay\.yaml:\d+:\d+: ")
 
 
+def test_an_unknown_yaml_tag_is_one_located_line():
+    """Found by the long fuzz run: PyYAML's own message spans lines."""
+    text = (CONFIGS / "forearm.yaml").read_text().replace("tick_s: 0.1", "tick_s: !.1")
+    with pytest.raises(ConfigError) as info:
+        parse_layout(text, "lay.yaml")
+    assert str(info.value) == "lay.yaml:6:9: cannot read value '': could not determine a constructor for the tag '!.1'"
+
+
 @pytest.mark.fuzz
-@settings(max_examples=fuzz_cases(300), deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=fuzz_cases(300), derandomize=FUZZ_DERANDOMIZE, deadline=None,
+          suppress_health_check=[HealthCheck.too_slow])
 @given(st.data())
 def test_fuzzed_layouts_give_located_errors_never_tracebacks(data):
     name = data.draw(st.sampled_from(["forearm.yaml", "forearm-can.yaml", "forearm-serial.yaml",

@@ -25,12 +25,13 @@ from skinframe_plugins.serial import lines as wire
 from skinframe_plugins.serial.device import SerialDevice
 
 from boards import bus_name, can_patch, serial_patch
-from conftest import ONE_PATCH, fuzz_cases
+from conftest import FUZZ_DERANDOMIZE, ONE_PATCH, fuzz_cases
 from daemons import daemon_thread
 
 pytestmark = pytest.mark.fuzz
 
-FUZZ = settings(max_examples=fuzz_cases(300), deadline=None, suppress_health_check=[HealthCheck.too_slow])
+FUZZ = settings(max_examples=fuzz_cases(300), derandomize=FUZZ_DERANDOMIZE, deadline=None,
+                suppress_health_check=[HealthCheck.too_slow])
 WORDS = st.sampled_from(["ST", "TC", "FAULT", "OK", "ERR", "ID", "HB", "SET", "CLR", "ID?", "", "nan", "inf", "-1",
                          "1e999", "0", "63", "64", "FFFF", "10000", "25.5", "1.5e3", "-0", "x"])
 LINE_BODIES = st.lists(WORDS, max_size=7).map(" ".join)
@@ -155,7 +156,8 @@ def test_fuzzed_requests_never_disturb_the_daemon(tmp_path):
         conn.connect(str(sock))
         replies = conn.makefile("rb")
 
-        @settings(max_examples=fuzz_cases(200), deadline=None, suppress_health_check=[HealthCheck.too_slow])
+        @settings(max_examples=fuzz_cases(200), derandomize=FUZZ_DERANDOMIZE, deadline=None,
+                  suppress_health_check=[HealthCheck.too_slow])
         @given(requests)
         def check(request: bytes) -> None:
             try:
