@@ -44,7 +44,9 @@ CREATE TABLE IF NOT EXISTS events (
     stored_at REAL NOT NULL,
     body BLOB NOT NULL
 );
-CREATE INDEX IF NOT EXISTS events_stored_at ON events (stored_at);
+-- No index on stored_at: it cost a third of every insert, and events are stored in seq
+-- order, so pruning by age walks the oldest rows by seq instead.
+DROP INDEX IF EXISTS events_stored_at;
 """
 
 
@@ -124,8 +126,12 @@ class EventStore:
         with self._lock:
             (last,) = self._db.execute("SELECT COALESCE(MAX(seq), 0) FROM events").fetchone()
             if max_age_s is not None:
-                deleted += self._db.execute("DELETE FROM events WHERE stored_at < ? AND seq < ?",
-                                            (time.time() - max_age_s, last)).rowcount
+                # The first event young enough, walking from the oldest (rows are stored in seq
+                # order, so this reads only what is deleted); everything before it goes.
+                young = self._db.execute("SELECT seq FROM events WHERE stored_at >= ? ORDER BY seq LIMIT 1",
+                                         (time.time() - max_age_s,)).fetchone()
+                keep_from = min(young[0], last) if young else last
+                deleted += self._db.execute("DELETE FROM events WHERE seq < ?", (keep_from,)).rowcount
             if max_events is not None:
                 deleted += self._db.execute("DELETE FROM events WHERE seq <= ? AND seq < ?",
                                             (last - max(max_events, 1), last)).rowcount

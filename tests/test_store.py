@@ -50,6 +50,10 @@ def test_retention_by_count_and_age_keeps_the_newest_and_always_the_last(tmp_pat
     time.sleep(0.05)
     assert store.prune(max_age_s=0.01) == 2 and [e.seq for e in store.query()] == [10]
     assert store.last_seq() == 10  # numbering resumes after it
+    young = [dataclasses.replace(ContactEvent("p", "start", 0.0, 0.0), seq=11 + i) for i in range(3)]
+    time.sleep(0.3)
+    store.append(young)  # stored 0.3 s after #10
+    assert store.prune(max_age_s=0.2) == 1 and [e.seq for e in store.query()] == [11, 12, 13]
 
 
 def test_a_sync_level_that_does_not_exist_is_refused(tmp_path):
