@@ -6,9 +6,9 @@ controller's command (setpoint within the Peltier range and slew limit, no furth
 heating above ``cover_max_c`` nor cooling below ``cover_min_c``, duties within 0..1 and
 0..100 %). The plant watches of :mod:`skinframe.watch` check that each loop responds as
 its model says (heater, flow, stuck sensors), and covers in long contact are held to the
-narrower ``contact_limits``. A trip latches the loop in its safe state (Peltier disabled, pump off, valves
-closed) with a fault event naming the reason, until :meth:`SafetyGuard.reset` re-checks
-the readings and clears it. Other loops go on.
+narrower ``contact_limits``. A trip latches the loop in its safe state (Peltier disabled,
+pump off, valves closed) with a fault event naming the reason, until
+:meth:`SafetyGuard.reset` re-checks the readings and clears it. Other loops go on.
 """
 
 from __future__ import annotations

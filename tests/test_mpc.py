@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -12,12 +10,11 @@ from hypothesis import strategies as st
 
 from skinframe.bus import FaultEvent
 from skinframe.config import parse_layout
-from skinframe.interfaces import ControllerContext
 from skinframe.session import Skin
 from skinframe.types import LoopCommand, LoopState
 from skinframe_plugins.mpc.model import (block_lengths, block_matrix, discretise, forced_matrix, free_response)
 from skinframe_plugins.mpc.multi import MultiPatchMPC
-from skinframe_plugins.mpc.qp import LoopQP, QpsolversBackend
+from skinframe_plugins.mpc.qp import QpsolversBackend
 
 from conftest import ONE_PATCH, wait_until
 
