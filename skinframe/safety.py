@@ -52,7 +52,7 @@ class SafetyGuard:
         self._last_setpoint: dict[str, float] = {}
         self._branches: dict[str, np.ndarray] = {}
         self.paused: dict[str, str] = {}  # loop -> who paused it (held safe, not a fault)
-        self.watches = {name: LoopWatch(loop, layout.safety.watch, layout.tick_s) for name, loop in layout.loops.items()}
+        self.watches = {name: LoopWatch(loop, layout.safety.watch) for name, loop in layout.loops.items()}
         self._in_contact: dict[str, bool] = {}
         self.contact_since = {name: np.full(len(loop.patches), np.nan) for name, loop in layout.loops.items()}
 

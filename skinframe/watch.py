@@ -49,6 +49,8 @@ CHECK_PERIOD_S = 0.5
 """How often the follow, flow and stuck checks run (runaways: every tick)."""
 FAST_FACTOR = 4.0
 """A plant may be this many times faster than its model and still pass the follow checks."""
+UNKNOWN_TAU_S = 60.0
+"""What a runaway check looks back over where the model gives no time constant."""
 MIN_FLOW_GAIN = 0.8
 """A pipe's flow check runs only where its model passes this much of the tank's rise on: with
 less, where it settles depends on the unknown ambient more than on the tank."""
@@ -211,12 +213,15 @@ class StuckCheck:
 class LoopWatch:
     """Every plant watch of one loop; :meth:`check` gives the first problem or None."""
 
-    def __init__(self, loop: LoopSpec, watch: WatchSpec, tick_s: float) -> None:
+    def __init__(self, loop: LoopSpec, watch: WatchSpec) -> None:
         self.loop = loop
         self.w = watch
         tau_plate = loop.peltier.tau_s
         first = loop.patches[0].model.heat
-        tau_tank = max(first.c_co_j_k * first.r_co_k_w, tick_s)
+        # A model that leaves a time constant at zero says nothing about that response: its
+        # follow check is off, and the runaway check looks back over UNKNOWN_TAU_S.
+        self.tank_known = first.c_co_j_k * first.r_co_k_w > 0
+        tau_tank = first.c_co_j_k * first.r_co_k_w if self.tank_known else UNKNOWN_TAU_S
         self.plate_follow = FollowCheck(1, tau_plate, 0.0, FOLLOW_WINDOW_TAUS * tau_plate, watch.fraction,
                                         watch.min_change_c)
         self.tank_follow = FollowCheck(1, tau_tank, 0.0, FOLLOW_WINDOW_TAUS * tau_tank, watch.fraction,
@@ -227,20 +232,21 @@ class LoopWatch:
         self.heads = np.array([next(p.index for p in loop.patches if p.name == b.patches[0]) for b in loop.branches],
                               dtype=int)
         pipe_models = [for_role(loop.patches[j].model, True).heat for j in self.heads]
-        tau_pipe = np.array([max(m.tau_s, tick_s) for m in pipe_models])
+        tau_pipe = np.array([m.tau_s if m.tau_s > 0 else UNKNOWN_TAU_S for m in pipe_models])
         # Of a rise of the tank, a pipe keeps what its path to ambient lets it (R_aw against R_w).
         to_pipe = np.array([m.r_aw_k_w / (m.r_w_k_w + m.r_aw_k_w) for m in pipe_models])
         self.flow_follow = FollowCheck(len(self.heads), tau_pipe, [m.dead_time_s for m in pipe_models],
                                        FLOW_WINDOW_TAUS * tau_pipe, watch.fraction, watch.min_change_c, to_pipe)
-        self.flow_checked = to_pipe >= MIN_FLOW_GAIN
+        self.flow_checked = (to_pipe >= MIN_FLOW_GAIN) & np.array([m.tau_s > 0 for m in pipe_models])
         # Behind a closed valve the pipe's water stands still and settles towards its cover
         # (C_w R_c), keeping what its path to ambient lets it (R_aw against R_c): it stays
         # within its cover's range plus what is left of where it started. Going past that
         # towards the tank is water leaking through.
         heads_model = [loop.patches[j].model.heat for j in self.heads]
         to_cover = np.array([m.r_aw_k_w / (m.r_c_k_w + m.r_aw_k_w) for m in heads_model])
-        self.standing_checked = to_cover >= MIN_FLOW_GAIN
-        self.standing_tau = STANDING_TAU_FACTOR * np.array([max(m.c_w_j_k * m.r_c_k_w, tick_s) for m in heads_model])
+        stand = np.array([m.c_w_j_k * m.r_c_k_w for m in heads_model])
+        self.standing_checked = (to_cover >= MIN_FLOW_GAIN) & (stand > 0)
+        self.standing_tau = STANDING_TAU_FACTOR * np.where(stand > 0, stand, UNKNOWN_TAU_S)
         n_heads = len(self.heads)
         self.standing_t0, self.standing_y0 = np.full(n_heads, np.nan), np.zeros(n_heads)
         self.standing_low, self.standing_high = np.zeros(n_heads), np.zeros(n_heads)
@@ -250,8 +256,9 @@ class LoopWatch:
                                        watch.stuck_span_c) for role in ("pipe", "inlet", "surface")}
         self.tank_stuck = StuckCheck(1, watch.stuck_s, watch.stuck_span_c)
         # How much of its gap to the pipe a cover closes over its stuck window (C_c R_c).
-        tau_cover = np.array([max(p.model.heat.c_c_j_k * p.model.heat.r_c_k_w, tick_s) for p in loop.patches])
-        self.cover_pull = 1.0 - np.exp(-watch.stuck_s * SURFACE_STUCK_FACTOR / tau_cover)
+        tau_cover = np.array([p.model.heat.c_c_j_k * p.model.heat.r_c_k_w for p in loop.patches])
+        self.cover_pull = np.where(tau_cover > 0, 1.0 - np.exp(-watch.stuck_s * SURFACE_STUCK_FACTOR
+                                                                / np.where(tau_cover > 0, tau_cover, 1.0)), 0.0)
         self.low_flow_since: float | None = None
         self.next_check_t = -math.inf
         self._no_flow = np.zeros(len(loop.branches), dtype=bool)
@@ -339,7 +346,7 @@ class LoopWatch:
                         f"expects {expected[0]:+.1f} degC over {self.plate_follow.window[0]:.0f} s, it moved "
                         f"{moved[0]:+.1f} (Peltier or its driver failed, or the plate sensor)")
         due, expected, moved = self.tank_follow.update(t, np.array([plate]), np.array([tank]),
-                                                       np.array([math.isfinite(plate)]))
+                                                       np.array([math.isfinite(plate) and self.tank_known]))
         if self.tank_follow.lagging(due, expected, moved)[0]:
             return (f"heater watch: the tank of loop '{name}' does not follow the Peltier plate: the model expects "
                     f"{expected[0]:+.1f} degC over {self.tank_follow.window[0]:.0f} s, it moved {moved[0]:+.1f} "

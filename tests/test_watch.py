@@ -124,6 +124,14 @@ def test_a_noisy_reading_is_never_stuck():
         assert not check.update(t, value, np.array([30.0 + 0.1 * t]), np.array([True]))[0]
 
 
+def test_a_model_without_time_constants_turns_those_checks_off_rather_than_tripping():
+    from skinframe.session import Skin
+    zeros = "{base: default, heat: {c_co_j_k: 0, tau_s: 0, c_w_j_k: 0, c_c_j_k: 0}}"
+    text = ONE_PATCH.replace("    patches:", f"    model: {zeros}\n    observer: none\n    patches:")
+    skin = Skin(parse_layout(text))
+    assert skin.run(600.0).trips == {}
+
+
 # --- contact limits ------------------------------------------------------------------------------
 
 
