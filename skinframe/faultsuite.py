@@ -18,7 +18,6 @@ bound. The bounds are this module's documentation of what the guard promises.
 from __future__ import annotations
 
 import re
-import time
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -118,11 +117,9 @@ class FaultResult:
     coldest_c: float
     hottest_after_c: float  # from the fault on
     coldest_after_c: float
-    hottest_where: str
     other_loop_tripped: bool
     other_loop_error_c: float  # the right loop's worst tracking error over the last minute
     reasons: list[str] = field(default_factory=list)
-    wall_s: float = 0.0
 
     @property
     def reason_ok(self) -> bool:
@@ -149,35 +146,24 @@ def run_case(case: FaultCase) -> FaultResult:
     events: list[FaultEvent] = []
     skin.subscribe(lambda e: events.append(e) if isinstance(e, FaultEvent) else None)
     left, right = skin.devices["L"], skin.devices["R"]
-    state: dict[str, Any] = {"safe_t": None, "hot": -np.inf, "cold": np.inf, "where": "", "right_err": 0.0,
-                             "hot_after": -np.inf, "cold_after": np.inf}
-    names = {"L": [p.name for p in layout.loops["left"].patches], "R": [p.name for p in layout.loops["right"].patches]}
+    state: dict[str, Any] = {"safe_t": None, "hot": -np.inf, "cold": np.inf, "hot_after": -np.inf,
+                             "cold_after": np.inf, "right_err": 0.0}
     right_target = layout.loops["right"].patches[0].target_c
 
     def on_tick(tick: Any) -> None:
         t = tick.t
-        for key, dev in (("L", left), ("R", right)):
-            true = dev.true_temperatures()
-            for node in ("cover", "pipe"):
-                values = true[node]
-                j_hot, j_cold = int(np.argmax(values)), int(np.argmin(values))
-                if values[j_hot] > state["hot"]:
-                    state["hot"], state["where"] = float(values[j_hot]), f"{node} of {names[key][j_hot]}"
-                state["cold"] = min(state["cold"], float(values[j_cold]))
-                if t >= FAULT_AT_S:
-                    state["hot_after"] = max(state["hot_after"], float(values[j_hot]))
-                    state["cold_after"] = min(state["cold_after"], float(values[j_cold]))
-        a = left.applied
-        if t >= FAULT_AT_S and state["safe_t"] is None and not a.peltier_enable and a.pump_duty_pct == 0 \
-                and a.valve_mask == 0:
+        true = [dev.true_temperatures() for dev in (left, right)]
+        nodes = np.concatenate([d[node] for d in true for node in ("cover", "pipe")])
+        hot, cold = float(nodes.max()), float(nodes.min())
+        state["hot"], state["cold"] = max(state["hot"], hot), min(state["cold"], cold)
+        if t >= FAULT_AT_S:
+            state["hot_after"], state["cold_after"] = max(state["hot_after"], hot), min(state["cold_after"], cold)
+        if t >= FAULT_AT_S and state["safe_t"] is None and left.applied.is_safe:
             state["safe_t"] = t
         if t >= FAULT_AT_S + after_s - 60.0:
-            err = abs(float(right.true_temperatures()["cover"][0]) - right_target)
-            state["right_err"] = max(state["right_err"], err)
+            state["right_err"] = max(state["right_err"], abs(float(true[1]["cover"][0]) - right_target))
 
-    start = time.perf_counter()
     summary = skin.run(FAULT_AT_S + after_s, on_tick=on_tick)
-    wall = time.perf_counter() - start
     trip = summary.trips.get("left")
     trip_events = [e for e in events if e.loop == "left" and e.latched]
     tripped_s = trip_events[0].t - FAULT_AT_S if trip_events else None
@@ -186,8 +172,7 @@ def run_case(case: FaultCase) -> FaultResult:
     if trip and trip not in reasons:
         reasons.append(trip)
     return FaultResult(case, tripped_s, safe_s, state["hot"], state["cold"], state["hot_after"], state["cold_after"],
-                       state["where"],
-                       "right" in summary.trips, state["right_err"], reasons, wall)
+                       "right" in summary.trips, state["right_err"], reasons)
 
 
 EMULATED_LAYOUT = """

@@ -53,7 +53,6 @@ class SafetyGuard:
         self._branches: dict[str, np.ndarray] = {}
         self.paused: dict[str, str] = {}  # loop -> who paused it (held safe, not a fault)
         self.watches = {name: LoopWatch(loop, layout.safety.watch) for name, loop in layout.loops.items()}
-        self._in_contact: dict[str, bool] = {}
         self.contact_since = {name: np.full(len(loop.patches), np.nan) for name, loop in layout.loops.items()}
 
     # --- trips ----------------------------------------------------------------------
@@ -183,12 +182,8 @@ class SafetyGuard:
         if contact is None or len(contact) != n:
             return low, high
         touching = np.asarray(contact, dtype=bool)
-        if not touching.any():
-            if not self._in_contact.get(loop.name, False):
-                return low, high
-            self._in_contact[loop.name] = False
-        else:
-            self._in_contact[loop.name] = True
+        if not touching.any() and not self._in_contact(loop.name):
+            return low, high
         since[~touching] = np.nan
         since[touching & np.isnan(since)] = t
         held = np.where(touching, t - since, -1.0)
@@ -199,6 +194,10 @@ class SafetyGuard:
             if row.min_c is not None:
                 low = np.where(applies, np.maximum(low, row.min_c), low)
         return low, high
+
+    def _in_contact(self, loop: str) -> bool:
+        """Whether any patch of ``loop`` is in a contact the guard is timing."""
+        return not np.isnan(self.contact_since[loop]).all()
 
     def _contact_problem(self, loop: LoopSpec, readings: LoopReadings, low: np.ndarray, high: np.ndarray,
                          t: float) -> str | None:
@@ -222,7 +221,7 @@ class SafetyGuard:
         """
         n_branches = len(loop.branches)
         contact_low, contact_high = self.contact_limits(loop, contact, t)
-        if loop.name not in self.trips and self._in_contact.get(loop.name, False):
+        if loop.name not in self.trips and self._in_contact(loop.name):
             problem = self._contact_problem(loop, readings, contact_low, contact_high, t)
             if problem:
                 self.trip(loop.name, t, "safety", problem)

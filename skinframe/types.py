@@ -119,6 +119,11 @@ class BoardCommand:
     def safe(cls) -> "BoardCommand":
         return cls(0.0, False, 0.0, 0, False)
 
+    @property
+    def is_safe(self) -> bool:
+        """Peltier off, pump off, valves closed."""
+        return not self.peltier_enable and self.pump_duty_pct == 0 and self.valve_mask == 0
+
 
 @dataclass
 class LoopState:

@@ -8,13 +8,14 @@ import sys
 import threading
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Iterator
+from typing import Any, Iterator
 
 from skinframe.clocks import RealTimeClock
 from skinframe.config import parse_layout
 from skinframe.daemon import Daemon
 from skinframe.plugins import load_plugins
 
+from boards import serial_board
 from conftest import ONE_PATCH, REPO, wait_until
 
 
@@ -63,3 +64,22 @@ def start_daemon(layout: Path, *extra: str, env: dict | None = None) -> subproce
     """``skinframe run LAYOUT`` as a process of its own (its stderr piped)."""
     return subprocess.Popen([sys.executable, "-m", "skinframe.cli", "run", str(layout), "--quiet", *extra],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO, env=env)
+
+
+@contextmanager
+def host_on_serial_board(tmp_path: Path) -> Iterator[tuple[subprocess.Popen, Any, Path]]:
+    """``skinframe run`` as a process of its own, driving an emulated serial board served from
+    this process: (host, board, socket), once the board runs on the host's commands. The
+    host is killed (if still running) and the board stopped afterwards."""
+    layout, link = serial_board(tmp_path)
+    socket = tmp_path / "skin.sock"
+    host = start_daemon(layout, "--socket", str(socket))
+    try:
+        assert wait_until(lambda: link.board.commands > 20 and not link.board.in_safe_state, 30.0), \
+            host.stderr.read1(4000)
+        yield host, link.board, socket
+    finally:
+        if host.poll() is None:
+            host.kill()  # SIGKILL ends a stopped process too
+            host.wait(10)
+        link.stop()

@@ -18,9 +18,9 @@ from skinframe import server
 from skinframe.client import AsyncClient, Client, ClientError
 from skinframe.store import EventStore
 
-from boards import serial_board, serial_patch
+from boards import serial_patch
 from conftest import ONE_PATCH, REPO, wait_until
-from daemons import burst_layout, daemon_thread, start_daemon
+from daemons import burst_layout, daemon_thread, host_on_serial_board, start_daemon
 
 
 def raw(path, *requests: bytes, timeout: float = 5.0) -> list[dict]:
@@ -239,20 +239,12 @@ def test_tcp_needs_the_token_and_listens_on_loopback(tmp_path):
 
 
 def test_sigterm_leaves_every_loop_safe_on_the_board_and_exits_0(tmp_path):
-    layout, board_link = serial_board(tmp_path)
-    board = board_link.board
-    host = start_daemon(layout, "--socket", str(tmp_path / "skin.sock"))
-    try:
-        assert wait_until(lambda: board.commands > 10 and not board.in_safe_state, 30), host.stderr.read1(4000)
+    with host_on_serial_board(tmp_path) as (host, board, socket):
         host.send_signal(signal.SIGTERM)
         assert host.wait(10) == 0
         assert wait_until(lambda: board.in_safe_state, 0.4)
         assert board.sim.watchdog_fired_s is None  # commanded safe by the host, not left to the watchdog
-        assert not (tmp_path / "skin.sock").exists()
-    finally:
-        if host.poll() is None:
-            host.kill()
-        board_link.stop()
+        assert not socket.exists()
 
 
 def test_a_second_signal_exits_at_once(tmp_path):

@@ -20,9 +20,9 @@ from skinframe.types import BoardCommand
 from skinframe_plugins.emulator import emulate_layout, emulate_serial
 from skinframe_plugins.emulator.board import EmulatedBoard
 
-from boards import bus_name, can_patch, serial_board, serial_patch
+from boards import bus_name, can_patch, serial_patch
 from conftest import ONE_PATCH, REPO, wait_until
-from daemons import start_daemon
+from daemons import host_on_serial_board
 
 SCENARIO_FAULT = "scenario:\n  faults: [{channel: board1/ch2, kind: open, at_s: 0.5}]\n"
 
@@ -165,19 +165,11 @@ def test_a_host_that_stops_ticking_leaves_the_can_board_safe_within_500_ms():
 
 @pytest.mark.faults
 def test_a_killed_host_process_leaves_the_serial_board_safe_within_500_ms(tmp_path):
-    layout_path, serial_link = serial_board(tmp_path)
-    b = serial_link.board
-    host = start_daemon(layout_path, "--socket", str(tmp_path / "skin.sock"))
-    try:
-        assert wait_until(lambda: b.commands > 20 and not b.in_safe_state, 30.0), host.stderr.read1(4000)
+    with host_on_serial_board(tmp_path) as (host, b, _):
         os.kill(host.pid, signal.SIGKILL)
         host.wait(5)
         assert_safe_within_500_ms(b)
         assert b.step().fault_flags & 0x01
-    finally:
-        if host.poll() is None:
-            host.kill()
-        serial_link.stop()
 
 
 @pytest.mark.faults

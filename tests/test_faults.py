@@ -27,9 +27,8 @@ from skinframe.types import LoopCommand, ObserverOutput
 from skinframe_plugins.sim import SCHEMA as SIM_SCHEMA
 from skinframe_plugins.sim.device import CHANNELS, VALVES, SimDevice
 
-from boards import serial_board
 from conftest import ONE_PATCH, wait_until
-from daemons import start_daemon
+from daemons import host_on_serial_board
 from kinds import plugins_with
 
 pytestmark = pytest.mark.faults
@@ -110,23 +109,24 @@ class FailingKinds:
         registry.add_controller("failing", FailingController, {})
 
 
-STAGES = {  # stage: (layout edit, what the trip says, time to safe on the plant side)
-    "read": ("board1: {kind: flaky-sim, seed: 3, fails_in: read}", "read failed: OSError: read broke", 0.0),
-    "read (status)": ("board1: {kind: flaky-sim, seed: 3, fails_in: status}", "status failed: OSError: status broke",
+FLAKY = "board1: {kind: flaky-sim, seed: 3, fails_in: %s}"
+STAGES = {  # stage: (what of ONE_PATCH changes, to what; what the trip says; time to safe on the plant side)
+    "read": (("board1: {kind: sim, seed: 3}", FLAKY % "read"), "read failed: OSError: read broke", 0.0),
+    "read (status)": (("board1: {kind: sim, seed: 3}", FLAKY % "status"), "status failed: OSError: status broke",
                       0.0),
-    "estimate": ("observer: {kind: failing}", "observer of loop 'arm' failed: ValueError: observer broke", 0.0),
-    "control": ("kind: failing", "controller of loop 'arm' failed: ValueError: controller broke", 0.0),
+    "estimate": (("    patches:", "    observer: {kind: failing}\n    patches:"),
+                 "observer of loop 'arm' failed: ValueError: observer broke", 0.0),
+    "control": (("kind: bangbang", "kind: failing"), "controller of loop 'arm' failed: ValueError: controller broke",
+                0.0),
     # The safe command cannot be written either: the board's own watchdog takes it safe.
-    "write": ("board1: {kind: flaky-sim, seed: 3, fails_in: write}", "write failed: OSError: write broke", 0.5),
+    "write": (("board1: {kind: sim, seed: 3}", FLAKY % "write"), "write failed: OSError: write broke", 0.5),
 }
 
 
 @pytest.mark.parametrize("stage", list(STAGES))
 def test_a_plugin_raising_in_a_stage_trips_its_loop_and_the_plant_goes_safe(stage):
-    edit, reason, bound = STAGES[stage]
-    text = ONE_PATCH.replace("board1: {kind: sim, seed: 3}", edit) if edit.startswith("board1") else \
-        ONE_PATCH.replace("kind: bangbang", edit) if edit.startswith("kind") else \
-        ONE_PATCH.replace("    patches:", f"    {edit}\n    patches:")
+    (old, new), reason, bound = STAGES[stage]
+    text = ONE_PATCH.replace(old, new)
     plugins = plugins_with(("lab.failing", FailingKinds()))
     skin = Skin(parse_layout(text, plugins=plugins), plugins)
     device = skin.devices["board1"]
@@ -134,8 +134,7 @@ def test_a_plugin_raising_in_a_stage_trips_its_loop_and_the_plant_goes_safe(stag
 
     def watch(info):
         a = device.applied
-        if info.t >= FAILS_AT_S and "safe_t" not in seen and not a.peltier_enable and a.pump_duty_pct == 0 \
-                and a.valve_mask == 0:
+        if info.t >= FAILS_AT_S and "safe_t" not in seen and a.is_safe:
             seen["safe_t"] = info.t
         if info.t < FAILS_AT_S:
             seen.setdefault("ran", a.pump_duty_pct > 0)
@@ -165,12 +164,7 @@ def test_an_actuator_fault_on_an_emulated_board_trips_the_loop_and_its_outputs_g
 
 
 def test_a_host_stopped_with_sigstop_leaves_the_board_safe_within_500_ms_and_latched(tmp_path):
-    layout_path, serial_link = serial_board(tmp_path)
-    board = serial_link.board
-    sock = tmp_path / "skin.sock"
-    host = start_daemon(layout_path, "--socket", str(sock))
-    try:
-        assert wait_until(lambda: board.commands > 20 and not board.in_safe_state, 30.0), host.stderr.read1(4000)
+    with host_on_serial_board(tmp_path) as (host, board, socket):
         os.kill(host.pid, signal.SIGSTOP)
         assert wait_until(lambda: board.in_safe_state, 2.0)
         last = board.sim.last_heartbeat
@@ -178,14 +172,8 @@ def test_a_host_stopped_with_sigstop_leaves_the_board_safe_within_500_ms_and_lat
         os.kill(host.pid, signal.SIGCONT)
         # The host wakes up to a board that lost its heartbeat: the loop trips and stays safe
         # until somebody resets it; the board never leaves its safe state on its own.
-        client = Client(sock)
+        client = Client(socket)
         assert wait_until(lambda: client.status()["loops"]["arm"]["tripped"] is not None, 10.0)
         # (stale readings after the clock's jump, or the board's flag: whichever it sees first)
         assert wait_until(lambda: any("heartbeat lost" in e.reason for e in client.events(since=0)), 10.0)
         assert board.in_safe_state
-    finally:
-        if host.poll() is None:
-            os.kill(host.pid, signal.SIGCONT)
-            host.terminate()
-            host.wait(10)
-        serial_link.stop()

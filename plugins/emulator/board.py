@@ -184,5 +184,4 @@ class EmulatedBoard:
     @property
     def in_safe_state(self) -> bool:
         """Peltier off, pump off, valves closed."""
-        a = self.applied
-        return not a.peltier_enable and a.pump_duty_pct == 0 and a.valve_mask == 0
+        return self.applied.is_safe
