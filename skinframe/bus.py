@@ -120,6 +120,20 @@ def _number(x: float | None) -> str:
     return float.__repr__(float(x))
 
 
+_float_repr = float.__repr__
+_STRINGS: dict[str, str] = {}
+
+
+def _quoted(text: str) -> str:
+    """``text`` as a JSON string (cached: patch names, phases and labels repeat)."""
+    quoted = _STRINGS.get(text)
+    if quoted is None:
+        quoted = _string(text)
+        if len(_STRINGS) < 10000:
+            _STRINGS[text] = quoted
+    return quoted
+
+
 def event_line(event: Delivered) -> bytes:
     """An event as one JSON line (what the daemon streams and the store keeps).
 
@@ -128,11 +142,14 @@ def event_line(event: Delivered) -> bytes:
     in a third of its time; the other kinds go through ``json``.
     """
     if type(event) is ContactEvent:
-        e = event
-        return (f'{{"kind":"contact","patch":{_string(e.patch)},"phase":{_string(e.phase)},"t":{_number(e.t)},'
-                f'"onset_s":{_number(e.onset_s)},"end_s":{_number(e.end_s)},"peak_w":{_number(e.peak_w)},'
-                f'"mean_w":{_number(e.mean_w)},"energy_j":{_number(e.energy_j)},"label":{_string(e.label)},'
-                f'"confidence":{_number(e.confidence)},"seq":{int(e.seq)}}}\n').encode()
+        d = event.__dict__
+        # finite floats (nearly every value) take the short way; the rest as json writes them
+        t, o, en, pk, mn, ej, cf = [_float_repr(x) if x.__class__ is float and x - x == 0.0 else _number(x)
+                                    for x in (d["t"], d["onset_s"], d["end_s"], d["peak_w"], d["mean_w"],
+                                              d["energy_j"], d["confidence"])]
+        return (f'{{"kind":"contact","patch":{_quoted(d["patch"])},"phase":{_quoted(d["phase"])},"t":{t},'
+                f'"onset_s":{o},"end_s":{en},"peak_w":{pk},"mean_w":{mn},"energy_j":{ej},'
+                f'"label":{_quoted(d["label"])},"confidence":{cf},"seq":{int(d["seq"])}}}\n').encode()
     return (_ENCODER.encode(event_to_dict(event)) + "\n").encode()
 
 
@@ -159,17 +176,20 @@ def event_from_dict(d: dict[str, Any]) -> Delivered:
         fields = dataclasses.fields(cls)
         required = frozenset(f.name for f in fields if f.init and f.default is dataclasses.MISSING)
         template = _TEMPLATES[cls] = ({f.name: f.default for f in fields if f.default is not dataclasses.MISSING},
-                                      frozenset(f.name for f in fields if f.init), required)
+                                      frozenset(f.name for f in fields if f.init) | {"kind"}, required)
     defaults, names, required = template
-    missing = required - d.keys()
-    if missing:
-        raise ValueError(f"{d['kind']} event without {', '.join(sorted(missing))}")
+    keys = d.keys()
+    if not required <= keys:
+        raise ValueError(f"{d['kind']} event without {', '.join(sorted(required - keys))}")
     # Built without __init__ (a frozen dataclass sets each field through object.__setattr__):
     # a client decodes thousands of these a second.
     event = object.__new__(cls)
     values = event.__dict__
     values.update(defaults)
-    values.update((k, v) for k, v in d.items() if k in names)
+    if keys <= names:  # the usual case: exactly the fields this version knows ('kind' is its own)
+        values.update(d)
+    else:
+        values.update((k, v) for k, v in d.items() if k in names)
     if "patches" in values:
         values["patches"] = tuple(values["patches"])
     return event
@@ -265,6 +285,28 @@ class Subscription:
             return EventsLost(*gap)
         return None
 
+    def take_all(self) -> list[Delivered]:
+        """Everything queued now, in order (without waiting)."""
+        with self._cond:
+            items: list[Delivered] = []
+            while (item := self._pop_locked()) is not None:
+                items.append(item)
+            return items
+
+    async def wait_async(self) -> bool:
+        """Wait (on the running event loop) until something is queued; False once the
+        subscription is closed and empty."""
+        loop = asyncio.get_running_loop()
+        while True:
+            ready = asyncio.Event()
+            with self._cond:
+                if self._queue or (self._closed and self._gap is not None):
+                    return True
+                if self._closed:
+                    return False
+                self._waiters.append((loop, ready))
+            await ready.wait()
+
     def __iter__(self) -> Iterator[Delivered]:
         while True:
             item = self.get(timeout=0.5)
@@ -277,17 +319,12 @@ class Subscription:
         return self
 
     async def __anext__(self) -> Delivered:
-        while True:
-            loop = asyncio.get_running_loop()
-            ready = asyncio.Event()
+        while await self.wait_async():
             with self._cond:
                 item = self._pop_locked()
-                if item is not None:
-                    return item
-                if self._closed:
-                    raise StopAsyncIteration
-                self._waiters.append((loop, ready))
-            await ready.wait()
+            if item is not None:
+                return item
+        raise StopAsyncIteration
 
     def close(self, drain_timeout_s: float = 2.0) -> None:
         """Stop receiving; a callback subscriber first delivers what is queued (up to the timeout)."""
@@ -310,8 +347,8 @@ class Subscription:
                     items.append(item)
                     if not batch:
                         break
-                if not items:  # closed and drained
-                    return
+            if not items:  # closed and drained
+                return
             try:
                 callback(items if batch else items[0])
             except Exception:

@@ -166,7 +166,8 @@ class Daemon:
         log.info("starting skin '%s' (%d devices, %d loops)", self.layout.skin, len(skin.devices), len(skin.loops))
         try:
             self._lock_all()
-            skin.open(self.clock)
+            # the endpoint stores and streams the event store's events on its own loop
+            skin.open(self.clock, driven_sinks=[skin.durable_sink] if self.serve and skin.durable_sink else [])
             self.scheduler = Scheduler(skin, self.clock, recorder=self.recorder)
             if self.serve:
                 from .server import Endpoint

@@ -46,7 +46,10 @@ log = logging.getLogger("skinframe.server")
 
 MAX_REQUEST = 64 * 1024
 STREAM_QUEUE = 10000
+STREAM_BUFFER = 2 * 1024 * 1024
+"""Bytes a live stream's connection may hold unsent before it catches up from the store instead."""
 RING = 100_000
+FEED_QUEUE = 100_000
 CONTROL_TIMEOUT_S = 5.0
 REPLAY_BATCH = 1000
 
@@ -68,88 +71,172 @@ def _jsonable(value: Any) -> Any:
     return value
 
 
-class Stream:
-    """One subscriber's queue, filled by the feed's thread and drained on the event loop."""
+class Matching:
+    """What of a stored chunk one filter lets through, and its lines joined once."""
 
-    def __init__(self, loop: asyncio.AbstractEventLoop, flt: EventFilter, maxsize: int | None = None) -> None:
-        self.loop = loop
+    def __init__(self, items: Stored) -> None:
+        self.items = items
+        clean = bool(items) and all(type(e) is not EventsLost for e, _ in items)
+        # first_seq 0 stands for "has a notice of lost events": it is never newer than a stream
+        self.first_seq = items[0][0].seq if clean else 0  # type: ignore[union-attr]
+        self.last_seq = items[-1][0].seq if clean else 0  # type: ignore[union-attr]
+        self._joined: bytes | None = None
+
+    @property
+    def joined(self) -> bytes:
+        if self._joined is None:
+            self._joined = b"".join(line for _, line in self.items)
+        return self._joined
+
+
+class Stream:
+    """One subscriber's events, handled on the endpoint's event loop only.
+
+    While the subscriber is caught up, each stored chunk is written straight to its
+    connection the moment it is stored (:attr:`writer` is set: the stream is live). Before
+    that, while the stored events after its ``since`` are sent, and after it fell behind,
+    events wait in a bounded queue for the stream's task.
+    """
+
+    def __init__(self, flt: EventFilter, maxsize: int | None = None) -> None:
         self.filter = flt
         self.maxsize = maxsize or STREAM_QUEUE
         self.ready = asyncio.Event()
-        self._items: deque[tuple[Delivered, bytes]] = deque()
-        self._lock = threading.Lock()
-        self._signalled = False
+        self.queue: list[tuple[Delivered, bytes]] = []
         self.overflowed = False
+        self.writer: asyncio.StreamWriter | None = None
+        self.last = 0
 
-    def offer(self, batch: Stored, matching: dict[EventFilter, Stored]) -> None:
-        """Queue what of ``batch`` this stream wants (``matching`` caches that per filter:
-        most subscribers share one)."""
+    def go_live(self, writer: asyncio.StreamWriter, last: int) -> None:
+        """From now on write events after ``last`` straight to ``writer`` (the queue is empty)."""
+        self.writer, self.last = writer, last
+
+    def push(self, batch: Stored, matching: dict[EventFilter, Matching]) -> None:
+        """Write or queue what of ``batch`` this stream wants (``matching`` caches that per
+        filter: most subscribers share one)."""
         wanted = matching.get(self.filter)
         if wanted is None:
-            wanted = matching[self.filter] = [(e, line) for e, line in batch
-                                              if isinstance(e, EventsLost) or self.filter.matches(e)]
-        if not wanted:
+            wanted = matching[self.filter] = Matching(
+                [(e, line) for e, line in batch if type(e) is EventsLost or self.filter.matches(e)])
+        if not wanted.items:
             return
-        with self._lock:
-            room = self.maxsize - len(self._items)
-            if room < len(wanted):
+        writer = self.writer
+        if writer is None:
+            items = wanted.items
+            room = self.maxsize - len(self.queue)
+            if room < len(items):
                 self.overflowed = True  # dropped here; the stream catches up from the store
-                wanted = wanted[:max(room, 0)]
-            self._items.extend(wanted)
-            if self._signalled:
-                return
-            self._signalled = True
-        self.loop.call_soon_threadsafe(self.ready.set)
+                items = items[:max(room, 0)]
+            self.queue.extend(items)
+            self.ready.set()
+            return
+        if writer.transport.is_closing():  # the subscriber went away: its task ends
+            self.writer = None
+            self.ready.set()
+            return
+        if wanted.first_seq > self.last:  # all of it is new: the lines joined once for every stream
+            writer.write(wanted.joined)
+            self.last = wanted.last_seq
+        else:
+            lines = []
+            for event, line in wanted.items:
+                if type(event) is EventsLost:
+                    lines.append(line)
+                elif event.seq > self.last:
+                    lines.append(line)
+                    self.last = event.seq
+            writer.write(b"".join(lines))
+        if writer.transport.get_write_buffer_size() > STREAM_BUFFER:
+            self.writer = None  # it does not read fast enough: it catches up from the store
+            self.overflowed = True
+            self.ready.set()
 
     def take(self) -> tuple[list[tuple[Delivered, bytes]], bool]:
         """Everything queued, and whether anything was dropped since the last take."""
-        with self._lock:
-            items = list(self._items)
-            self._items.clear()
-            self._signalled = False
-            overflowed, self.overflowed = self.overflowed, False
+        items, self.queue = self.queue, []
+        overflowed, self.overflowed = self.overflowed, False
         return items, overflowed
 
 
 class EventFeed:
-    """What the endpoint streams: events once stored (or from the bus without a store), a
-    ring of the latest for replay without a store, and the fan-out to every stream."""
+    """What the endpoint streams, on its event loop: every event once stored (or from the
+    bus without a store), a ring of the latest for replay without a store, and the fan-out
+    to every stream.
 
-    def __init__(self, skin: Any, ring: int | None = None) -> None:
-        self._lock = threading.Lock()
+    When the skin handed the durable sink over (:attr:`Skin.driven`), this feed delivers its
+    events on the event loop, and each stored chunk goes out to live streams at once.
+    Otherwise the sink's thread stores, and each chunk is passed to the loop.
+    """
+
+    def __init__(self, skin: Any, loop: asyncio.AbstractEventLoop, ring: int | None = None) -> None:
+        self.loop = loop
+        self._lock = threading.Lock()  # the ring and last_seq, which replays read from other threads
         self._ring: deque[Delivered] = deque(maxlen=ring or RING)
         self._streams: set[Stream] = set()
         self.last_seq = skin.bus.last_seq
-        self.durable: DurableSink | None = next((s for s in skin.sinks.values() if isinstance(s, DurableSink)), None)
+        name = skin.durable_sink
+        self.durable: DurableSink | None = skin.sinks[name] if name else None
         self.store = self.durable.store if self.durable else None
+        self._driven = skin.driven.get(name) if name else None
+        self._source = None
         if self.durable is not None:
             self.durable.add_listener(self.take)
-            self._sub = None
         else:
-            self._sub = skin.bus.subscribe(lambda events: self.take([(e, event_line(e)) for e in events]),
-                                           maxsize=100000, name="endpoint", batch=True)
+            self._source = skin.bus.subscribe(maxsize=FEED_QUEUE, name="endpoint")
+        self._pump: asyncio.Task | None = None
+        self._loop_thread: int | None = None
+
+    def start(self) -> None:
+        """Start delivering (call on the event loop)."""
+        self._loop_thread = threading.get_ident()
+        if self._driven is not None or self._source is not None:
+            self._pump = self.loop.create_task(self._deliver())
+
+    async def _deliver(self) -> None:
+        source = self._driven.subscription if self._driven is not None else self._source
+        assert source is not None
+        while await source.wait_async():
+            try:
+                if self._driven is not None:
+                    self._driven.deliver_pending()  # stores chunk by chunk; take() streams each
+                else:
+                    self.take([(e, event_line(e)) for e in source.take_all()])
+            except Exception:
+                log.exception("event feed: delivery failed")
+            await asyncio.sleep(0)  # let clients' requests in between bursts
 
     def take(self, batch: Stored) -> None:
-        """Events, stored (called from the store's or the bus's thread)."""
+        """Events, stored: streamed at once on the event loop, else passed to it."""
+        if threading.get_ident() == self._loop_thread:
+            self._push(batch)
+            return
+        try:
+            self.loop.call_soon_threadsafe(self._push, batch)
+        except RuntimeError:  # the loop is closed: nobody is streaming any more
+            pass
+
+    def _push(self, batch: Stored) -> None:
         with self._lock:
             for event, _ in batch:
                 if not isinstance(event, EventsLost):
-                    self._ring.append(event)
+                    if self.store is None:
+                        self._ring.append(event)
                     self.last_seq = event.seq
-            streams = list(self._streams)
-        matching: dict[EventFilter, Stored] = {}
-        for s in streams:
-            s.offer(batch, matching)
+        matching: dict[EventFilter, Matching] = {}
+        for s in list(self._streams):
+            try:
+                s.push(batch, matching)
+            except Exception:
+                log.exception("event stream: push failed")
 
     def register(self, stream: Stream) -> int:
-        """Start offering events to ``stream``; returns the last sequence number before them."""
-        with self._lock:
-            self._streams.add(stream)
-            return self.last_seq
+        """Start offering events to ``stream`` (on the event loop); returns the last sequence
+        number before them."""
+        self._streams.add(stream)
+        return self.last_seq
 
     def unregister(self, stream: Stream) -> None:
-        with self._lock:
-            self._streams.discard(stream)
+        self._streams.discard(stream)
 
     def replay(self, after: int, flt: EventFilter, limit: int = REPLAY_BATCH) -> list[Delivered]:
         """Events after ``after`` matching ``flt`` (from the store, else the ring, with a notice
@@ -158,8 +245,9 @@ class EventFeed:
             return self.store.query(after, flt, limit)
         with self._lock:
             ring = list(self._ring)
+            last_seq = self.last_seq
         out: list[Delivered] = []
-        if ring and ring[0].seq > after + 1 and after < self.last_seq:  # type: ignore[union-attr]
+        if ring and ring[0].seq > after + 1 and after < last_seq:  # type: ignore[union-attr]
             first = ring[0].seq  # type: ignore[union-attr]
             out.append(EventsLost(first - after - 1, after + 1, first - 1))
         out += [e for e in ring if e.seq > after and flt.matches(e)][:limit]  # type: ignore[union-attr,arg-type]
@@ -168,8 +256,13 @@ class EventFeed:
     def close(self) -> None:
         if self.durable is not None:
             self.durable.remove_listener(self.take)
-        elif self._sub is not None:
-            self._sub.close(0.5)
+        if self._source is not None:
+            self._source.close(0.5)
+        if self._pump is not None:
+            try:
+                self.loop.call_soon_threadsafe(self._pump.cancel)
+            except RuntimeError:  # the loop is closed already
+                pass
 
 
 def _filter(req: dict[str, Any]) -> EventFilter:
@@ -205,9 +298,11 @@ class Endpoint:
         self.socket_group = socket_group
         self.tcp = tcp
         self.token = token
-        self.feed = EventFeed(skin)
-        self.tcp_port: int | None = None
         self._loop = asyncio.new_event_loop()
+        self.feed = EventFeed(skin, self._loop)
+        self.tcp_port: int | None = None
+        self.catch_ups = 0
+        """How many times a subscriber fell behind and was caught up from the store (or the ring)."""
         self._thread: threading.Thread | None = None
         self._servers: list[asyncio.AbstractServer] = []
         self._started: Future = Future()
@@ -231,6 +326,7 @@ class Endpoint:
         self._loop.run_forever()
 
     async def _listen(self) -> None:
+        self.feed.start()
         if self.socket_path is not None:
             path = self.socket_path
             path.parent.mkdir(parents=True, exist_ok=True)
@@ -348,8 +444,7 @@ class Endpoint:
             await self._send(writer, {"ok": False, "error": str(exc)})
             return False
         follow = bool(req.get("follow", False))
-        loop = asyncio.get_running_loop()
-        stream = Stream(loop, flt)
+        stream = Stream(flt)
         live_from = self.feed.register(stream)
         last = live_from if since is None else since
         try:
@@ -358,7 +453,6 @@ class Endpoint:
                 await self._send(writer, {"ok": True, "end": True, "last_seq": last})
                 return False
             while True:
-                await stream.ready.wait()
                 stream.ready.clear()
                 items, overflowed = stream.take()
                 lines = []
@@ -368,10 +462,22 @@ class Endpoint:
                     elif event.seq > last:
                         lines.append(line)
                         last = event.seq
-                writer.write(b"".join(lines))
-                await writer.drain()
+                if lines:
+                    writer.write(b"".join(lines))
+                    await writer.drain()
                 if overflowed:  # this client fell behind: what it missed comes from the store
+                    self.catch_ups += 1
+                    log.info("a subscriber fell behind after event %d: catching it up from the %s", last,
+                             "store" if self.feed.store is not None else "latest events")
                     last = await self._replay(last, None, flt, writer)
+                    continue
+                if stream.queue:  # more came while this was written
+                    continue
+                stream.go_live(writer, last)
+                await stream.ready.wait()  # it fell behind, or the client went away
+                last = stream.last
+                if writer.transport.is_closing():
+                    return True
         finally:
             self.feed.unregister(stream)
 

@@ -11,8 +11,9 @@ from __future__ import annotations
 import fnmatch
 import logging
 import math
+import threading
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any, Callable, Collection
 
 import numpy as np
 
@@ -31,6 +32,32 @@ from .valves import ValveModulator
 from .wiring import LoopReadings, LoopWiring, SensorLayout
 
 log = logging.getLogger("skinframe.session")
+
+SINK_QUEUE = 10000
+"""Events a sink may fall behind by before it is told how many it lost."""
+
+
+class DrivenSink:
+    """A sink whose events another part of the program delivers, instead of a thread of
+    the skin's: the daemon's endpoint stores each chunk on its own event loop and streams it
+    the moment it is stored, without a hand-over between threads.
+
+    The subscription is made when the skin opens, so nothing published is missed, and the
+    skin delivers whatever is left itself when it closes.
+    """
+
+    def __init__(self, subscription: Subscription, deliver: Callable[[list[Any]], None]) -> None:
+        self.subscription = subscription
+        self._deliver = deliver
+        self._lock = threading.Lock()  # one delivery at a time, so events stay in order
+
+    def deliver_pending(self) -> int:
+        """Deliver everything queued now, as one batch; returns how many events that was."""
+        with self._lock:
+            items = self.subscription.take_all()
+            if items:
+                self._deliver(items)
+        return len(items)
 
 
 @dataclass
@@ -100,6 +127,7 @@ class Skin:
         if durable:  # numbers are never reused: go on after the last stored event
             self.bus = EventBus(start_seq=max(s.store.last_seq() for s in durable) + 1)
         self._sink_subs: list[Subscription] = []
+        self.driven: dict[str, DrivenSink] = {}
         self.clock: Clock = SimulatedClock(layout.tick_s)
         self.opened: list[str] = []
         self.closed = False
@@ -146,11 +174,21 @@ class Skin:
 
     # --- lifecycle ----------------------------------------------------------------------
 
-    def open(self, clock: Clock | None = None) -> None:
+    @property
+    def durable_sink(self) -> str | None:
+        """The name of the first durable sink (the event store the daemon streams from), if any."""
+        return next((name for name, s in self.sinks.items() if isinstance(s, DurableSink)), None)
+
+    def open(self, clock: Clock | None = None, *, driven_sinks: Collection[str] = ()) -> None:
         """Configure hooks, open every device in layout order, then start hooks.
 
-        On a failure, the devices already opened are closed again before the error is raised.
+        The sinks named in ``driven_sinks`` get no thread: their events wait in
+        :attr:`driven` for whoever delivers them. On a failure, the devices already opened
+        are closed again before the error is raised.
         """
+        unknown = sorted(set(driven_sinks) - set(self.sinks))
+        if unknown:
+            raise ValueError(f"no sink named {', '.join(unknown)} (sinks: {', '.join(self.sinks) or 'none'})")
         if clock is not None:
             self.clock = clock
         try:
@@ -169,7 +207,11 @@ class Skin:
             if isinstance(device, ScenarioTarget):
                 device.apply_scenario(self.scenario)
         for name, sink in self.sinks.items():
-            self._sink_subs.append(self.bus.subscribe(self._sink_callback(name, sink), maxsize=10000,
+            if name in driven_sinks:
+                self.driven[name] = DrivenSink(self.bus.subscribe(maxsize=SINK_QUEUE, name=f"sink {name}"),
+                                               self._sink_callback(name, sink))
+                continue
+            self._sink_subs.append(self.bus.subscribe(self._sink_callback(name, sink), maxsize=SINK_QUEUE,
                                                       name=f"sink {name}", batch=True))
         try:
             self.pm.hook.skinframe_start(skin=self)
@@ -233,6 +275,11 @@ class Skin:
                 log.error("%s: close failed: %s",
                           plugin_context(self.device_plugin[name], self.layout.devices[name].kind, name), exc)
         self.bus.close()
+        for name, driven in self.driven.items():
+            try:  # what its driver has not delivered yet
+                driven.deliver_pending()
+            except Exception as exc:
+                log.error("sink '%s': last events not delivered: %s", name, exc)
         for name, sink in self.sinks.items():
             try:
                 sink.close()

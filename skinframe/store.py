@@ -1,12 +1,12 @@
 """The durable event store: every event in a SQLite database under its sequence number.
 
-The database runs in WAL mode, and each event is committed on its own. How durable a
-commit is follows SQLite's ``synchronous`` level:
+The database runs in WAL mode. Events are committed in chunks of up to :data:`CHUNK` (a
+burst's first events are streamed while the rest is written). How durable a commit is
+follows SQLite's ``synchronous`` level:
 
 - ``normal`` (the default): a commit survives a crash of the daemon (SIGKILL included).
   A power loss may lose the last commits, never the database.
-- ``full``: a commit survives a power loss too. It costs an fsync per event, about
-  0.15 ms here against 0.015 ms.
+- ``full``: a commit survives a power loss too. It costs an fsync per commit.
 - ``off``: no fsync at all (tests, RAM disks).
 
 A :class:`DurableSink` is a sink that owns such a store. The session resumes numbering
@@ -31,23 +31,27 @@ from .interfaces import Sink
 log = logging.getLogger("skinframe.store")
 
 SYNC_LEVELS = ("off", "normal", "full")
-CHUNK = 25
-_SCHEMA = """
-CREATE TABLE IF NOT EXISTS events (
+CHUNK = 50
+ROWS_PER_INSERT = 100  # 300 parameters: within every SQLite's limit (999 before 3.32)
+TABLE = "event_log"
+# The table holds only what the daemon needs: the number, when it was stored and the JSON
+# line (the columns the first layout kept beside the line cost a third of every insert).
+# The view ``events`` gives SQL readers the same columns as that first layout did.
+_SCHEMA = f"""
+CREATE TABLE IF NOT EXISTS {TABLE} (
     seq INTEGER PRIMARY KEY,
-    t REAL NOT NULL,
-    kind TEXT NOT NULL,
-    patch TEXT,
-    loop TEXT,
-    phase TEXT,
-    label TEXT,
     stored_at REAL NOT NULL,
     body BLOB NOT NULL
 );
--- No index on stored_at: it cost a third of every insert, and events are stored in seq
--- order, so pruning by age walks the oldest rows by seq instead.
-DROP INDEX IF EXISTS events_stored_at;
 """
+_VIEW = f"""
+CREATE VIEW IF NOT EXISTS events AS SELECT seq,
+    json_extract(body, '$.t') AS t, json_extract(body, '$.kind') AS kind,
+    json_extract(body, '$.patch') AS patch, json_extract(body, '$.loop') AS loop,
+    json_extract(body, '$.phase') AS phase, json_extract(body, '$.label') AS label,
+    stored_at, body FROM {TABLE};
+"""
+_LEGACY = "events"  # the first layout: a table with a column per field beside the line
 
 
 class EventStore:
@@ -63,39 +67,78 @@ class EventStore:
                 raise FileNotFoundError(f"no event store at {self.path}")
             self._db = sqlite3.connect(f"file:{self.path}?mode=ro", uri=True, isolation_level=None,
                                        check_same_thread=False)
+            self._table = TABLE if self._has_table(TABLE) or not self._has_table(_LEGACY) else _LEGACY
         else:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._db = sqlite3.connect(str(self.path), isolation_level=None, check_same_thread=False)
             self._db.execute("PRAGMA journal_mode=WAL")
             self._db.execute(f"PRAGMA synchronous={synchronous.upper()}")
-            self._db.executescript(_SCHEMA)
+            self._migrate_and_create()
+            self._table = TABLE
         self._db.execute("PRAGMA busy_timeout=5000")
+        self._insert: dict[int, str] = {}
+
+    def _has_table(self, name: str) -> bool:
+        return self._db.execute("SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = ?",
+                                (name,)).fetchone() is not None
+
+    def _migrate_and_create(self) -> None:
+        self._db.execute("BEGIN IMMEDIATE")
+        try:
+            self._db.execute(_SCHEMA)
+            if self._has_table(_LEGACY):  # a store of the first layout: its events move over
+                moved = self._db.execute(f"INSERT INTO {TABLE} SELECT seq, stored_at, body FROM {_LEGACY}").rowcount
+                self._db.execute(f"DROP TABLE {_LEGACY}")
+                log.info("event store %s: %d events moved to its current layout", self.path, moved)
+            try:
+                self._db.execute(_VIEW)
+            except sqlite3.OperationalError as exc:  # an SQLite built without its JSON functions
+                log.warning("event store %s: no 'events' view for SQL readers (%s)", self.path, exc)
+        except BaseException:
+            self._db.execute("ROLLBACK")
+            raise
+        self._db.execute("COMMIT")
 
     def append(self, events: list[Event], lines: list[bytes] | None = None) -> None:
         """Store numbered events in one transaction (committed before this returns);
         ``lines`` are their :func:`~skinframe.bus.event_line` if already made."""
-        now = time.time()
         lines = lines if lines is not None else [event_line(e) for e in events]
-        rows = [(e.seq, e.t, e.kind, getattr(e, "patch", None), getattr(e, "loop", None), getattr(e, "phase", None),
-                 getattr(e, "label", None), now, line) for e, line in zip(events, lines)]
+        now = time.time()
+        values: list[Any] = []
+        for event, line in zip(events, lines):
+            values += (event.seq, now, line)
+        # One statement per ROWS_PER_INSERT events, not one per event: SQLite takes many rows
+        # in one step, and Python's module lets other threads run once per step.
+        statements = [(self._insert_sql(min(ROWS_PER_INSERT, len(events) - i)), values[3 * i:3 * (i + ROWS_PER_INSERT)])
+                      for i in range(0, len(events), ROWS_PER_INSERT)]
         with self._lock:
+            if len(statements) == 1:
+                self._db.execute(*statements[0])  # a transaction of its own
+                return
             self._db.execute("BEGIN")
             try:
-                self._db.executemany("INSERT INTO events VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)", rows)
+                for sql, chunk in statements:
+                    self._db.execute(sql, chunk)
             except BaseException:
                 self._db.execute("ROLLBACK")
                 raise
             self._db.execute("COMMIT")
 
+    def _insert_sql(self, rows: int) -> str:
+        sql = self._insert.get(rows)
+        if sql is None:
+            sql = self._insert[rows] = f"INSERT INTO {TABLE} VALUES " + ",".join(["(?, ?, ?)"] * rows)
+        return sql
+
     def last_seq(self) -> int:
         """The highest sequence number stored (0 if none)."""
         with self._lock:
-            (seq,) = self._db.execute("SELECT COALESCE(MAX(seq), 0) FROM events").fetchone()
+            (seq,) = self._db.execute(f"SELECT COALESCE(MAX(seq), 0) FROM {self._table}").fetchone()
         return int(seq)
 
     def count(self) -> int:
         with self._lock:
-            (n,) = self._db.execute("SELECT COUNT(*) FROM events").fetchone()
+            (n,) = self._db.execute(f"SELECT COUNT(*) FROM {self._table}").fetchone()
         return int(n)
 
     def query(self, since: int = 0, flt: EventFilter | None = None, limit: int = 10000) -> list[Delivered]:
@@ -105,7 +148,7 @@ class EventStore:
         after = since
         while len(out) < limit:
             with self._lock:
-                rows = self._db.execute("SELECT seq, body FROM events WHERE seq > ? ORDER BY seq LIMIT ?",
+                rows = self._db.execute(f"SELECT seq, body FROM {self._table} WHERE seq > ? ORDER BY seq LIMIT ?",
                                         (after, 2000)).fetchall()
             if not rows:
                 break
@@ -124,16 +167,16 @@ class EventStore:
         numbering resumes after it."""
         deleted = 0
         with self._lock:
-            (last,) = self._db.execute("SELECT COALESCE(MAX(seq), 0) FROM events").fetchone()
+            (last,) = self._db.execute(f"SELECT COALESCE(MAX(seq), 0) FROM {self._table}").fetchone()
             if max_age_s is not None:
                 # The first event young enough, walking from the oldest (rows are stored in seq
                 # order, so this reads only what is deleted); everything before it goes.
-                young = self._db.execute("SELECT seq FROM events WHERE stored_at >= ? ORDER BY seq LIMIT 1",
+                young = self._db.execute(f"SELECT seq FROM {self._table} WHERE stored_at >= ? ORDER BY seq LIMIT 1",
                                          (time.time() - max_age_s,)).fetchone()
                 keep_from = min(young[0], last) if young else last
-                deleted += self._db.execute("DELETE FROM events WHERE seq < ?", (keep_from,)).rowcount
+                deleted += self._db.execute(f"DELETE FROM {self._table} WHERE seq < ?", (keep_from,)).rowcount
             if max_events is not None:
-                deleted += self._db.execute("DELETE FROM events WHERE seq <= ? AND seq < ?",
+                deleted += self._db.execute(f"DELETE FROM {self._table} WHERE seq <= ? AND seq < ?",
                                             (last - max(max_events, 1), last)).rowcount
         return deleted
 
@@ -154,8 +197,9 @@ Stored = list[tuple[Delivered, bytes]]
 class DurableSink(Sink):
     """A sink that keeps every event under its number in :attr:`store`.
 
-    Listeners added with :meth:`add_listener` are called with each batch once it is
-    stored (from the sink's thread): this is how the daemon streams only what is durable.
+    Listeners added with :meth:`add_listener` are called with each chunk once it is
+    stored (from the thread that delivers the sink's events): this is how the daemon
+    streams only what is durable.
     """
 
     store: EventStore
@@ -181,14 +225,20 @@ class DurableSink(Sink):
             self._store_chunk(events[start:start + CHUNK])
 
     def _store_chunk(self, events: list[Any]) -> None:
-        stored = [(e, event_line(e)) for e in events]
-        real = [(e, line) for e, line in stored if not isinstance(e, EventsLost)]
-        for e, _ in stored:
-            if isinstance(e, EventsLost):
+        stored = []
+        real: list[Any] = []
+        lines = []
+        for e in events:
+            line = event_line(e)
+            stored.append((e, line))
+            if type(e) is EventsLost:
                 log.error("event store %s missed events %d..%d (its queue was full)", self.store.path,
                           e.first_seq, e.last_seq)
+            else:
+                real.append(e)
+                lines.append(line)
         if real:
-            self.store.append([e for e, _ in real], [line for _, line in real])  # type: ignore[misc]
+            self.store.append(real, lines)
         for listener in list(self._listeners):
             try:
                 listener(stored)

@@ -162,3 +162,13 @@ def test_an_event_line_is_exactly_what_json_writes_and_reads_back_as_the_event()
         assert event_line(event) == expected.encode()
         back = event_from_dict(json.loads(event_line(event)))
         assert type(back) is type(event) and event_line(back) == event_line(event)
+
+
+def test_a_client_reads_the_events_of_a_newer_daemon_that_adds_fields():
+    from skinframe.bus import event_from_dict
+    line = {"kind": "contact", "patch": "arm.a", "phase": "start", "t": 1.0, "onset_s": 0.5, "seq": 4,
+            "skin_region": "forearm"}
+    event = event_from_dict(line)
+    assert event == ContactEvent("arm.a", "start", 1.0, 0.5, seq=4) and not hasattr(event, "skin_region")
+    with pytest.raises(ValueError, match="contact event without onset_s, t"):
+        event_from_dict({"kind": "contact", "patch": "arm.a", "phase": "start"})

@@ -110,6 +110,35 @@ def test_a_subscriber_that_reconnects_with_since_gets_exactly_what_it_missed(tmp
     assert got == list(range(1, 121))  # no gap, no duplicate, stored ones then live ones
 
 
+def test_an_endpoint_beside_a_store_on_its_own_thread_streams_the_same(tmp_path):
+    """A program that opens the skin itself, without handing the store to the endpoint."""
+    import threading
+
+    from skinframe.clocks import RealTimeClock
+    from skinframe.config import parse_layout
+    from skinframe.scheduler import Scheduler
+    from skinframe.session import Skin
+    skin = Skin(parse_layout(burst_layout(tmp_path / "e.db", per_tick=5, total=100)))
+    skin.open(RealTimeClock(0.1))
+    scheduler = Scheduler(skin, skin.clock)
+    endpoint = server.Endpoint(skin, scheduler.submit, socket_path=tmp_path / "skin.sock")
+    endpoint.start()
+    ticking = threading.Thread(target=scheduler.run, args=(3.0,), daemon=True)
+    ticking.start()
+    try:
+        seqs = []
+        for event in Client(tmp_path / "skin.sock").events(since=0, follow=True):
+            seqs.append(event.seq)
+            if len(seqs) == 100:
+                break
+    finally:
+        scheduler.stop()
+        ticking.join(5)
+        skin.close()
+        endpoint.stop()
+    assert seqs == list(range(1, 101)) and not skin.driven
+
+
 def test_async_client_follows_and_controls(tmp_path):
     import asyncio
     sock = tmp_path / "skin.sock"
@@ -155,6 +184,7 @@ def test_the_status_set_and_pause_commands(tmp_path, capsys):
 @pytest.mark.faults
 def test_a_stalled_subscriber_catches_up_from_the_store_and_the_others_go_on(tmp_path, monkeypatch):
     monkeypatch.setattr(server, "STREAM_QUEUE", 200)
+    monkeypatch.setattr(server, "STREAM_BUFFER", 40_000)
     sock = tmp_path / "skin.sock"
     with daemon_thread(burst_layout(tmp_path / "e.db", per_tick=400, total=12000), sock) as daemon:
         stalled = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
@@ -174,12 +204,32 @@ def test_a_stalled_subscriber_catches_up_from_the_store_and_the_others_go_on(tmp
         f = stalled.makefile("rb")
         seqs = [json.loads(f.readline())["seq"] for _ in range(12000)]
         stalled.close()
+        assert daemon.endpoint.catch_ups >= 1  # the stalled one fell behind, as this test intends
     assert seqs == list(range(1, 12001))  # every event, although its queue overflowed
+
+
+def test_a_live_subscriber_that_stops_reading_is_caught_up_from_the_store(tmp_path, monkeypatch):
+    monkeypatch.setattr(server, "STREAM_BUFFER", 20_000)
+    sock = tmp_path / "skin.sock"
+    with daemon_thread(burst_layout(tmp_path / "e.db", per_tick=300, total=6000, start_s=1.0), sock) as daemon:
+        slow = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        slow.connect(str(sock))
+        slow.sendall(b'{"op": "events", "follow": true}\n')  # live from the start: nothing to replay
+        slow.settimeout(10)
+        f = slow.makefile("rb")
+        seqs = [json.loads(f.readline())["seq"]]  # it is live and reading...
+        assert wait_until(lambda: daemon.skin.bus.last_seq >= 4000, 20)  # ...then reads nothing for a while
+        while seqs[-1] != 6000:
+            seqs.append(json.loads(f.readline())["seq"])
+        slow.close()
+        assert daemon.endpoint.catch_ups >= 1
+    assert seqs == list(range(seqs[0], 6001))
 
 
 def test_without_a_store_a_stream_that_falls_too_far_behind_is_told_what_it_lost(tmp_path, monkeypatch):
     monkeypatch.setattr(server, "RING", 500)
     monkeypatch.setattr(server, "STREAM_QUEUE", 100)
+    monkeypatch.setattr(server, "STREAM_BUFFER", 20_000)
     sock = tmp_path / "skin.sock"
     with daemon_thread(burst_layout(None, per_tick=500, total=3000), sock):
         stalled = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)

@@ -82,3 +82,57 @@ def test_skinframe_events_reads_a_store_offline(tmp_path, capsys):
     assert out[0] == "#2 [2.0 s] fault loop arm: stale (safety) LATCHED" and out[1].startswith("#3 [3.0 s] contact")
     assert main(["events", "--db", str(tmp_path / "missing.db")]) == 1
     assert "no event store at" in capsys.readouterr().err
+
+
+def test_a_store_of_the_first_layout_moves_over_and_sql_readers_keep_their_columns(tmp_path):
+    import sqlite3
+    path = tmp_path / "old.db"
+    db = sqlite3.connect(path)  # the layout before this one: a column per field beside the line
+    db.execute("CREATE TABLE events (seq INTEGER PRIMARY KEY, t REAL NOT NULL, kind TEXT NOT NULL, patch TEXT, "
+               "loop TEXT, phase TEXT, label TEXT, stored_at REAL NOT NULL, body BLOB NOT NULL)")
+    from skinframe.bus import event_line
+    for e in sample_events():
+        db.execute("INSERT INTO events VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                   (e.seq, e.t, e.kind, getattr(e, "patch", None), getattr(e, "loop", None),
+                    getattr(e, "phase", None), getattr(e, "label", None), time.time(), event_line(e)))
+    db.commit()
+    db.close()
+    assert EventStore(path, readonly=True).query() == sample_events()  # read as it is, offline
+    store = EventStore(path)
+    assert store.query() == sample_events() and store.last_seq() == 4
+    store.append(numbered([ContactEvent("p", "start", 0.0, 0.0)] * 5)[4:])
+    assert [e.seq for e in store.query()] == [1, 2, 3, 4, 5] and store.integrity() == "ok"
+    store.close()
+    rows = sqlite3.connect(path).execute("SELECT seq, kind, patch, loop, phase, label FROM events").fetchall()
+    assert rows == [(1, "contact", "arm.a", None, "start", "grasp"), (2, "fault", None, "arm", None, None),
+                    (3, "contact", "leg.b", None, "start", "touch"), (4, "contact", "arm.a", None, "end", "grasp"),
+                    (5, "contact", "p", None, "start", "touch")]
+
+
+def test_a_burst_bigger_than_one_insert_is_stored_whole_or_not_at_all(tmp_path, monkeypatch):
+    from skinframe import store as store_module
+    monkeypatch.setattr(store_module, "ROWS_PER_INSERT", 7)
+    store = EventStore(tmp_path / "e.db")
+    store.append(numbered([ContactEvent("p", "start", float(i), 0.0) for i in range(30)]))
+    assert [e.seq for e in store.query()] == list(range(1, 31))
+    clash = [dataclasses.replace(ContactEvent("p", "start", 0.0, 0.0), seq=31 + i) for i in range(20)] + \
+        [dataclasses.replace(ContactEvent("p", "start", 0.0, 0.0), seq=5)]  # #5 is there: the whole burst fails
+    with pytest.raises(Exception, match="UNIQUE"):
+        store.append(clash)
+    assert store.last_seq() == 30 and store.count() == 30
+
+
+def test_a_sink_handed_over_to_a_driver_gets_what_the_driver_left_when_the_skin_closes(tmp_path):
+    layout = parse_layout(burst_layout(tmp_path / "e.db", per_tick=7, total=70))
+    skin = Skin(layout)
+    with pytest.raises(ValueError, match="no sink named nope"):
+        skin.open(driven_sinks=["nope"])
+    from skinframe.scheduler import Scheduler
+    skin = Skin(layout)
+    skin.open(driven_sinks=["store"])
+    Scheduler(skin, skin.clock).run(1.0)
+    assert skin.driven["store"].deliver_pending() > 0  # a driver's delivery, on its own schedule
+    Scheduler(skin, skin.clock).run(1.0)
+    skin.close()  # nobody drove the rest: the skin stores it on its way out
+    store = EventStore(tmp_path / "e.db", readonly=True)
+    assert [e.seq for e in store.query()] == list(range(1, 71))
