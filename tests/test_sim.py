@@ -8,7 +8,6 @@ import pytest
 
 from skinframe.clocks import SimulatedClock
 from skinframe.config import parse_layout
-from skinframe.identify import fit_fopdt
 from skinframe.layout import FaultInjection
 from skinframe.session import Skin
 from skinframe.types import BoardCommand, ChannelStatus
