@@ -208,6 +208,11 @@ class EventFilter:
     labels: frozenset[str] | None = None
     kinds: frozenset[str] | None = None
 
+    @property
+    def everything(self) -> bool:
+        """Whether every event passes (nothing needs to be looked at)."""
+        return self.patch == "*" and self.phases is None and self.labels is None and self.kinds is None
+
     def matches(self, event: Event) -> bool:
         if self.kinds is not None and event.kind not in self.kinds:
             return False

@@ -36,7 +36,7 @@ import threading
 from collections import deque
 from concurrent.futures import Future
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, NamedTuple
 
 from .bus import Delivered, EventFilter, EventsLost, event_line
 from .errors import SafetyTrip, SkinframeError
@@ -69,6 +69,14 @@ def _jsonable(value: Any) -> Any:
     if isinstance(value, (list, tuple)):
         return [_jsonable(v) for v in value]
     return value
+
+
+class Replayed(NamedTuple):
+    """One line of a replay: an event's (or, with ``lost``, the last number a notice covers)."""
+
+    seq: int
+    line: bytes
+    lost: bool = False
 
 
 class Matching:
@@ -238,19 +246,20 @@ class EventFeed:
     def unregister(self, stream: Stream) -> None:
         self._streams.discard(stream)
 
-    def replay(self, after: int, flt: EventFilter, limit: int = REPLAY_BATCH) -> list[Delivered]:
-        """Events after ``after`` matching ``flt`` (from the store, else the ring, with a notice
-        for what the ring no longer holds)."""
+    def replay(self, after: int, flt: EventFilter, limit: int = REPLAY_BATCH) -> list[Replayed]:
+        """Events after ``after`` matching ``flt``, as lines: from the store as stored, else
+        from the ring, with a notice for what the ring no longer holds."""
         if self.store is not None:
-            return self.store.query(after, flt, limit)
+            return [Replayed(seq, line) for seq, line in self.store.lines(after, flt, limit)]
         with self._lock:
             ring = list(self._ring)
             last_seq = self.last_seq
-        out: list[Delivered] = []
+        out: list[Replayed] = []
         if ring and ring[0].seq > after + 1 and after < last_seq:  # type: ignore[union-attr]
             first = ring[0].seq  # type: ignore[union-attr]
-            out.append(EventsLost(first - after - 1, after + 1, first - 1))
-        out += [e for e in ring if e.seq > after and flt.matches(e)][:limit]  # type: ignore[union-attr,arg-type]
+            out.append(Replayed(first - 1, event_line(EventsLost(first - after - 1, after + 1, first - 1)), True))
+        out += [Replayed(e.seq, event_line(e)) for e in ring  # type: ignore[union-attr]
+                if e.seq > after and flt.matches(e)][:limit]  # type: ignore[union-attr,arg-type]
         return out
 
     def close(self) -> None:
@@ -486,16 +495,18 @@ class Endpoint:
         loop = asyncio.get_running_loop()
         while True:
             batch = await loop.run_in_executor(None, self.feed.replay, last, flt, REPLAY_BATCH)
-            for event in batch:
-                if isinstance(event, EventsLost):
-                    writer.write(event_line(event))
-                    last = max(last, event.last_seq)
-                    continue
-                if until is not None and event.seq > until:
-                    return last
-                writer.write(event_line(event))
-                last = event.seq
+            lines = []
+            done = False
+            for item in batch:
+                if not item.lost and until is not None and item.seq > until:
+                    done = True
+                    break
+                lines.append(item.line)
+                last = max(last, item.seq)
+            writer.write(b"".join(lines))
             await writer.drain()
+            if done:
+                return last
             if len(batch) < REPLAY_BATCH:
                 return last
 

@@ -77,6 +77,12 @@ class EventStore:
             self._table = TABLE
         self._db.execute("PRAGMA busy_timeout=5000")
         self._insert: dict[int, str] = {}
+        # Queries (a subscriber catching up) read on a connection of their own: in WAL mode
+        # they then never hold up the writer, and the writer never them.
+        self._read_lock = threading.Lock()
+        self._reader = sqlite3.connect(f"file:{self.path}?mode=ro", uri=True, isolation_level=None,
+                                       check_same_thread=False)
+        self._reader.execute("PRAGMA busy_timeout=5000")
 
     def _has_table(self, name: str) -> bool:
         return self._db.execute("SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = ?",
@@ -144,19 +150,31 @@ class EventStore:
     def query(self, since: int = 0, flt: EventFilter | None = None, limit: int = 10000) -> list[Delivered]:
         """Stored events after ``since`` matching ``flt``, in order, at most ``limit`` of them
         (read on from the last one's ``seq`` for more)."""
-        out: list[Delivered] = []
+        return [event for event, _ in self._matching(since, flt, limit, decode=True)]  # type: ignore[misc]
+
+    def lines(self, since: int = 0, flt: EventFilter | None = None, limit: int = 10000) -> list[tuple[int, bytes]]:
+        """As :meth:`query`, the events' numbers and JSON lines as stored (decoded only when
+        ``flt`` has to look at them). Reads do not wait for the writer (WAL)."""
+        return [(seq, line) for seq, line in self._matching(since, flt, limit, decode=False)]  # type: ignore[misc]
+
+    def _matching(self, since: int, flt: EventFilter | None, limit: int, decode: bool) -> list[tuple[Any, bytes]]:
+        flt = None if flt is None or flt.everything else flt
+        out: list[tuple[Any, bytes]] = []
         after = since
         while len(out) < limit:
-            with self._lock:
-                rows = self._db.execute(f"SELECT seq, body FROM {self._table} WHERE seq > ? ORDER BY seq LIMIT ?",
-                                        (after, 2000)).fetchall()
+            with self._read_lock:
+                rows = self._reader.execute(f"SELECT seq, body FROM {self._table} WHERE seq > ? ORDER BY seq LIMIT ?",
+                                            (after, min(2000, limit - len(out)) if flt is None else 2000)).fetchall()
             if not rows:
                 break
             for seq, body in rows:
                 after = seq
+                if flt is None and not decode:
+                    out.append((seq, body))
+                    continue
                 event = event_from_dict(json.loads(body))
                 if flt is None or flt.matches(event):  # type: ignore[arg-type]
-                    out.append(event)
+                    out.append((event if decode else seq, body))
                     if len(out) >= limit:
                         break
         return out
@@ -186,6 +204,8 @@ class EventStore:
             return str(self._db.execute("PRAGMA integrity_check").fetchone()[0])
 
     def close(self) -> None:
+        with self._read_lock:
+            self._reader.close()
         with self._lock:
             self._db.close()
 

@@ -39,6 +39,9 @@ def test_events_come_back_in_order_whole_and_filtered(tmp_path):
     assert [e.seq for e in store.query(flt=EventFilter("arm.*"))] == [1, 2, 4]  # the fault names arm.a
     assert [e.seq for e in store.query(flt=EventFilter(phases=frozenset({"end"})))] == [2, 4]  # faults too
     assert [e.seq for e in store.query(flt=EventFilter(kinds=frozenset({"contact"})), limit=2)] == [1, 3]
+    from skinframe.bus import event_line  # what a catching-up subscriber is sent: the lines as stored
+    assert store.lines(since=1, limit=2) == [(2, event_line(events[1])), (3, event_line(events[2]))]
+    assert store.lines(flt=EventFilter("leg.*")) == [(3, event_line(events[2]))]
     assert store.integrity() == "ok"
     store.close()
 
