@@ -19,6 +19,7 @@ watchdogs then take them safe within 500 ms.
 from __future__ import annotations
 
 import fcntl
+import gc
 import logging
 import os
 import signal
@@ -163,6 +164,7 @@ class Daemon:
         # the endpoint) give it up at most this often; Python's default is 5 ms.
         sys.setswitchinterval(GIL_SWITCH_S)
         skin = self.skin
+        frozen_before = -1  # not frozen by this run (yet)
         log.info("starting skin '%s' (%d devices, %d loops)", self.layout.skin, len(skin.devices), len(skin.loops))
         try:
             self._lock_all()
@@ -179,6 +181,11 @@ class Daemon:
             sd_notify("READY=1")
             log.info("skin '%s' ticking every %g s", self.layout.skin, self.layout.tick_s)
             if not self._stop_requested.is_set():
+                # What start-up made (modules, layout, models) lives as long as the daemon: out
+                # of the cyclic collector's sight, a full collection takes about 1 ms here
+                # instead of 40 ms, which would otherwise land in a tick or an event burst.
+                frozen_before = gc.get_freeze_count()
+                gc.freeze()
                 self.scheduler.run(duration_s, on_tick=on_tick)
         except KeyboardInterrupt:
             self.reason = "interrupted"
@@ -197,5 +204,7 @@ class Daemon:
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
             sys.setswitchinterval(switch)
+            if frozen_before == 0:
+                gc.unfreeze()  # a program that runs a daemon gets its collector back as it was
         assert self.scheduler is not None
         return self.scheduler.summary(self.reason)

@@ -139,6 +139,14 @@ def test_an_endpoint_beside_a_store_on_its_own_thread_streams_the_same(tmp_path)
     assert seqs == list(range(1, 101)) and not skin.driven
 
 
+def test_the_daemon_keeps_its_start_up_objects_out_of_the_collector_while_it_runs(tmp_path):
+    import gc
+    assert gc.get_freeze_count() == 0
+    with daemon_thread(ONE_PATCH, tmp_path / "skin.sock"):
+        assert wait_until(lambda: gc.get_freeze_count() > 0, 5)  # no 40 ms full collection in a tick
+    assert gc.get_freeze_count() == 0  # and the program that ran it gets its collector back
+
+
 def test_async_client_follows_and_controls(tmp_path):
     import asyncio
     sock = tmp_path / "skin.sock"
