@@ -71,6 +71,19 @@ def _jsonable(value: Any) -> Any:
     return value
 
 
+def _after(items: Stored, last: int) -> tuple[bytes, int]:
+    """The lines of ``items`` newer than event ``last`` (notices of lost events always), joined,
+    and the last event number among them."""
+    lines = []
+    for event, line in items:
+        if type(event) is EventsLost:
+            lines.append(line)
+        elif event.seq > last:
+            lines.append(line)
+            last = event.seq
+    return b"".join(lines), last
+
+
 class Replayed(NamedTuple):
     """One line of a replay: an event's (or, with ``lost``, the last number a notice covers)."""
 
@@ -146,14 +159,8 @@ class Stream:
             writer.write(wanted.joined)
             self.last = wanted.last_seq
         else:
-            lines = []
-            for event, line in wanted.items:
-                if type(event) is EventsLost:
-                    lines.append(line)
-                elif event.seq > self.last:
-                    lines.append(line)
-                    self.last = event.seq
-            writer.write(b"".join(lines))
+            data, self.last = _after(wanted.items, self.last)
+            writer.write(data)
         if writer.transport.get_write_buffer_size() > STREAM_BUFFER:
             self.writer = None  # it does not read fast enough: it catches up from the store
             self.overflowed = True
@@ -366,6 +373,7 @@ class Endpoint:
         """Stop listening, end every stream, remove the socket file."""
         self.feed.close()
         if self._thread is None:
+            self._loop.close()
             return
 
         async def shutdown() -> None:
@@ -378,6 +386,10 @@ class Endpoint:
             asyncio.run_coroutine_threadsafe(shutdown(), self._loop).result(timeout=5)
             self._loop.call_soon_threadsafe(self._loop.stop)
         self._thread.join(timeout=5)
+        if not self._thread.is_alive():
+            # closed here, not left to the collector: a loop collected unclosed finds its own
+            # sockets already finalised and raises in __del__
+            self._loop.close()
         if self.socket_path is not None and self.socket_path.is_socket():
             self.socket_path.unlink()
 
@@ -464,15 +476,9 @@ class Endpoint:
             while True:
                 stream.ready.clear()
                 items, overflowed = stream.take()
-                lines = []
-                for event, line in items:
-                    if isinstance(event, EventsLost):
-                        lines.append(line)
-                    elif event.seq > last:
-                        lines.append(line)
-                        last = event.seq
-                if lines:
-                    writer.write(b"".join(lines))
+                data, last = _after(items, last)
+                if data:
+                    writer.write(data)
                     await writer.drain()
                 if overflowed:  # this client fell behind: what it missed comes from the store
                     self.catch_ups += 1
