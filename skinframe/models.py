@@ -44,6 +44,14 @@ class ThermalModel:
     cool: ModeParams
 
 
+WATER_J_PER_ML_K = 4.186
+
+
+def flow_capacity_w_k(flow_ml_min: float) -> float:
+    """Heat capacity rate (W/K) of a water flow given in mL/min: what it carries per degC."""
+    return flow_ml_min / 60.0 * WATER_J_PER_ML_K
+
+
 PARAM_NAMES: tuple[str, ...] = tuple(f.name for f in fields(ModeParams))
 
 # Table 1 of the prototype, experiment 1 (cover temperature controlled).

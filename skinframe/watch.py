@@ -33,7 +33,7 @@ import math
 import numpy as np
 
 from .layout import LoopSpec, WatchSpec
-from .models import for_role
+from .models import flow_capacity_w_k, for_role
 from .types import ActuatorStatus, LoopCommand
 from .wiring import LoopReadings, LoopWiring
 
@@ -52,8 +52,9 @@ FAST_FACTOR = 4.0
 UNKNOWN_TAU_S = 60.0
 """What a runaway check looks back over where the model gives no time constant."""
 MIN_FLOW_GAIN = 0.8
-"""A pipe's flow check runs only where its model passes this much of the tank's rise on: with
-less, where it settles depends on the unknown ambient more than on the tank."""
+"""A pipe's flow check runs only where it keeps this much of the tank's rise (of its settling
+point's, with a cover reading): with less, where it settles depends on the unknown ambient
+(or cover) more than on the tank."""
 STANDING_TAU_FACTOR = 2.0
 """Standing water is allowed twice its model's time to settle towards its cover."""
 MIN_FLOW_DUTY_PCT = 20.0
@@ -94,14 +95,18 @@ class FollowCheck:
         self.last_t = math.nan
 
     def update(self, t: float, u: np.ndarray, y: np.ndarray, driven: np.ndarray,
-               scale: np.ndarray | float = 1.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Advance to ``t``; ``scale`` stretches tau and dead time (a slower flow).
+               scale: np.ndarray | float = 1.0, gain: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray,
+                                                                                        np.ndarray]:
+        """Advance to ``t``; ``scale`` stretches tau and dead time (a slower flow); ``gain``
+        replaces the one given at construction from now on (a share that changes with the flow).
 
         Returns, per item: whether a window ended now, the change the model predicted over
         it, and the change measured.
         """
         dt = 0.0 if math.isnan(self.last_t) else max(t - self.last_t, 0.0)
         self.last_t = t
+        if gain is not None:
+            self.gain = np.broadcast_to(np.asarray(gain, dtype=float), self.gain.shape).copy()
         ok = driven & np.isfinite(u) & np.isfinite(y)
         self.start[~ok] = np.nan
         new = ok & np.isnan(self.start)
@@ -226,6 +231,11 @@ class LoopWatch:
                                         watch.min_change_c)
         self.tank_follow = FollowCheck(1, tau_tank, 0.0, FOLLOW_WINDOW_TAUS * tau_tank, watch.fraction,
                                        watch.min_change_c)
+        # The flowing water draws heat from the tank too: through each flowing patch's R_w,
+        # but never more than the flow itself carries (C_co dT/dt = (plate - T)/R_co - G (T - pipes)).
+        self.r_tank = first.r_co_k_w
+        self.patch_g_w_k = np.array([1.0 / p.model.heat.r_w_k_w if p.model.heat.r_w_k_w > 0 else 0.0
+                                     for p in loop.patches])
         self.plate_range = RangeCheck(RANGE_SPAN_TAUS * tau_plate, watch.runaway_c)
         self.tank_range = RangeCheck(RANGE_SPAN_TAUS * tau_tank, watch.runaway_c)
         # Each branch's first patch: its pipe follows the tank while water flows.
@@ -233,11 +243,16 @@ class LoopWatch:
                               dtype=int)
         pipe_models = [for_role(loop.patches[j].model, True).heat for j in self.heads]
         tau_pipe = np.array([m.tau_s if m.tau_s > 0 else UNKNOWN_TAU_S for m in pipe_models])
-        # Of a rise of the tank, a pipe keeps what its path to ambient lets it (R_aw against R_w).
-        to_pipe = np.array([m.r_aw_k_w / (m.r_w_k_w + m.r_aw_k_w) for m in pipe_models])
+        # A flowing pipe settles between its water and its cover, by their conductances (less
+        # what it loses to ambient): the water's is its R_w, or what the branch's share of the
+        # flow carries if that is less (many branches open on one pump).
+        inv = (lambda r: 1.0 / r if r > 0 else 0.0)
+        self.head_g_water = np.array([inv(m.r_w_k_w) if m.r_w_k_w > 0 else np.inf for m in pipe_models])
+        self.head_g_cover = np.array([inv(m.r_c_k_w) for m in pipe_models])
+        self.head_g_amb = np.array([inv(m.r_aw_k_w) for m in pipe_models])
         self.flow_follow = FollowCheck(len(self.heads), tau_pipe, [m.dead_time_s for m in pipe_models],
-                                       FLOW_WINDOW_TAUS * tau_pipe, watch.fraction, watch.min_change_c, to_pipe)
-        self.flow_checked = (to_pipe >= MIN_FLOW_GAIN) & np.array([m.tau_s > 0 for m in pipe_models])
+                                       FLOW_WINDOW_TAUS * tau_pipe, watch.fraction, watch.min_change_c)
+        self.flow_checked = np.array([m.tau_s > 0 for m in pipe_models])
         # Behind a closed valve the pipe's water stands still and settles towards its cover
         # (C_w R_c), keeping what its path to ambient lets it (R_aw against R_c): it stays
         # within its cover's range plus what is left of where it started. Going past that
@@ -303,7 +318,7 @@ class LoopWatch:
         opened, self._opened = self._opened, np.zeros_like(self._opened)
         steady = flowing & ~self._shut
         self._shut = np.zeros_like(self._shut)
-        return (self._follow(plate, tank, drive, sent, t)
+        return (self._follow(plate, tank, drive, sent, status, flowing, readings, t)
                 or self._flow(status, tank, steady, known, opened, readings, t)
                 or self._stuck(plate, tank, steady, readings, wiring, t))
 
@@ -336,7 +351,24 @@ class LoopWatch:
                     f"{'stuck heating' if tank > beyond[1] else 'stuck cooling'}, or the tank sensor")
         return None
 
-    def _follow(self, plate: float, tank: float, drive: float, sent: LoopCommand, t: float) -> str | None:
+    def _water_load_c(self, tank: float, status: ActuatorStatus, flowing: np.ndarray,
+                      readings: LoopReadings) -> float:
+        """How far below the plate the flowing water holds the tank now: R_co G (T_tank - T_pipes),
+        G the conductance of the flowing patches' pipes, capped by what the flow carries."""
+        if status.pump_duty_pct <= 0 or not flowing.any() or not math.isfinite(tank):
+            return 0.0
+        pipe = readings.roles["pipe"]
+        on = flowing[self.branch_of] & pipe.has & np.isfinite(pipe.value)
+        if not on.any():
+            return 0.0
+        g = self.patch_g_w_k[on]
+        carried = flow_capacity_w_k(status.pump_duty_pct / 100.0 * self.loop.pump.flow_ml_min)
+        conductance = min(float(g.sum()), carried)
+        pipes = float(g @ pipe.value[on] / g.sum()) if g.sum() > 0 else tank
+        return self.r_tank * conductance * (tank - pipes)
+
+    def _follow(self, plate: float, tank: float, drive: float, sent: LoopCommand, status: ActuatorStatus,
+                flowing: np.ndarray, readings: LoopReadings, t: float) -> str | None:
         name = self.loop.name
         if math.isfinite(plate):
             due, expected, moved = self.plate_follow.update(t, np.array([drive]), np.array([plate]),
@@ -345,7 +377,9 @@ class LoopWatch:
                 return (f"heater watch: the Peltier plate of loop '{name}' does not follow its setpoint: its model "
                         f"expects {expected[0]:+.1f} degC over {self.plate_follow.window[0]:.0f} s, it moved "
                         f"{moved[0]:+.1f} (Peltier or its driver failed, or the plate sensor)")
-        due, expected, moved = self.tank_follow.update(t, np.array([plate]), np.array([tank]),
+        # the tank follows the plate less what the water draws: the same lag towards plate - load
+        towards = plate - self._water_load_c(tank, status, flowing, readings)
+        due, expected, moved = self.tank_follow.update(t, np.array([towards]), np.array([tank]),
                                                        np.array([math.isfinite(plate) and self.tank_known]))
         if self.tank_follow.lagging(due, expected, moved)[0]:
             return (f"heater watch: the tank of loop '{name}' does not follow the Peltier plate: the model expects "
@@ -373,11 +407,13 @@ class LoopWatch:
         pipe = readings.roles["pipe"]
         duty = status.pump_duty_pct
         scale = loop.pump.run_duty_pct / duty if duty > 0 else 1.0
-        usable = (duty >= MIN_FLOW_DUTY_PCT) & pipe.has[self.heads] & self.flow_checked
-        supply, heads = np.full(len(self.heads), tank), pipe.value[self.heads]
-        due, expected, moved = self.flow_follow.update(t, supply, heads, flowing & usable, max(scale, 1.0))
-        failed = self.flow_follow.lagging(due, expected, moved)
+        heads = pipe.value[self.heads]
         covers = readings.roles["surface"]
+        towards, share = self._pipe_settles(status, tank, flowing, covers.has[self.heads], covers.value[self.heads])
+        usable = (duty >= MIN_FLOW_DUTY_PCT) & pipe.has[self.heads] & self.flow_checked & (share >= MIN_FLOW_GAIN)
+        due, expected, moved = self.flow_follow.update(t, towards, heads, flowing & usable, max(scale, 1.0),
+                                                       gain=share)
+        failed = self.flow_follow.lagging(due, expected, moved)
         standing = (~opened if duty > 0 and known else self._no_flow) & pipe.has[self.heads] \
             & covers.has[self.heads] & self.standing_checked
         leak = self._leaking(standing, covers.value[self.heads], heads, tank, t)
@@ -395,6 +431,24 @@ class LoopWatch:
                     f"the tank: its model expects {expected[b]:+.1f} degC, it moved {moved[b]:+.1f} (no flow through "
                     f"valve {branch.valve}: pump stalled, valve stuck closed or tube blocked; or the pipe sensor)")
         return None
+
+    def _pipe_settles(self, status: ActuatorStatus, tank: float, flowing: np.ndarray, has_cover: np.ndarray,
+                      cover_c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per branch head: where its pipe settles from the water and its cover, and the share
+        of the way there it keeps against ambient.
+
+        With a cover reading that is (G_w T_tank + G_c T_cover) / (G_w + G_c); without one,
+        the tank, and the share counts the cover's pull as a loss (the check then runs only
+        where the water dominates, ``MIN_FLOW_GAIN``)."""
+        n_flowing = max(int(flowing.sum()), 1)
+        carried = flow_capacity_w_k(status.pump_duty_pct / 100.0 * self.loop.pump.flow_ml_min) / n_flowing
+        g_w = np.minimum(self.head_g_water, carried)
+        g_c, g_a = self.head_g_cover, self.head_g_amb
+        seen = has_cover & np.isfinite(cover_c)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            towards = np.where(seen, (g_w * tank + g_c * np.where(seen, cover_c, 0.0)) / (g_w + g_c), tank)
+            share = np.where(seen, (g_w + g_c) / (g_w + g_c + g_a), g_w / (g_w + g_c + g_a))
+        return np.nan_to_num(towards, nan=tank), np.nan_to_num(share)
 
     def _leaking(self, standing: np.ndarray, cover: np.ndarray, pipe: np.ndarray, tank: float,
                  t: float) -> tuple[int, float, float] | None:

@@ -11,7 +11,7 @@ from skinframe.config import parse_layout
 from skinframe.layout import FaultInjection
 from skinframe.session import Skin
 from skinframe.types import BoardCommand, ChannelStatus
-from skinframe_plugins.sim.network import flow_capacity_w_k
+from skinframe.models import flow_capacity_w_k
 from skinframe_plugins.sim.presets import PRESETS
 
 from conftest import CONFIGS, ONE_PATCH, dedent

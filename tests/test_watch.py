@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 
@@ -10,6 +11,7 @@ import pytest
 
 from skinframe.config import parse_layout
 from skinframe.errors import ConfigError
+from skinframe.models import MODEL_SETS
 from skinframe.safety import SafetyGuard
 from skinframe.types import ChannelStatus, LoopCommand
 from skinframe.watch import FollowCheck, RangeCheck, StuckCheck
@@ -130,6 +132,78 @@ def test_a_model_without_time_constants_turns_those_checks_off_rather_than_tripp
     text = ONE_PATCH.replace("    patches:", f"    model: {zeros}\n    observer: none\n    patches:")
     skin = Skin(parse_layout(text))
     assert skin.run(600.0).trips == {}
+
+
+def tank_under_load(tank_c: float, heat_reaches: bool, seconds: float = 1000.0) -> str | None:
+    """The forearm on the paper network (eight pipes at 25 degC drawing heat from a tank that
+    its plate, at 40 degC, heats through R_co = 0.09 K/W), the tank integrated from
+    ``tank_c``; the first problem the loop's watch finds, or None."""
+    from skinframe.config import load_layout
+    from skinframe.session import Skin
+    from skinframe.types import ActuatorStatus
+    from skinframe.watch import LoopWatch
+    from conftest import CONFIGS
+
+    skin = Skin(load_layout(CONFIGS / "forearm.yaml"))
+    runtime = skin.loops[0]
+    loop = dataclasses.replace(runtime.spec, patches=tuple(
+        dataclasses.replace(p, model=MODEL_SETS["sim-paper"]) for p in runtime.spec.patches))
+    watch = LoopWatch(loop, skin.layout.safety.watch)
+    heat = loop.patches[0].model.heat
+    n = len(loop.patches)
+    conductance = n / heat.r_w_k_w  # each flowing pipe through its R_w; the flow carries far more
+    rng = np.random.default_rng(5)
+
+    def role(value: float) -> RoleReadings:
+        return RoleReadings(np.ones(n, dtype=bool), value + rng.normal(0, 0.01, n),
+                            np.full(n, ChannelStatus.OK, dtype=np.int8), np.zeros(n))
+
+    sent = LoopCommand(40.0, True, 100.0, np.ones(len(loop.branches)))
+    for k in range(int(seconds / 0.5)):
+        readings = LoopReadings({"pipe": role(25.0), "surface": role(24.0), "inlet": role(25.0)},
+                                RoleReadings(np.ones(1, dtype=bool), np.array([tank_c + rng.normal(0, 0.01)]),
+                                             np.full(1, ChannelStatus.OK, dtype=np.int8), np.zeros(1)))
+        status = ActuatorStatus(40.0 + rng.normal(0, 0.01), 100.0, float("nan"), 0, k * 0.5)
+        problem = watch.check(readings, runtime.wiring, status, sent, np.ones(len(loop.branches), dtype=bool),
+                              k * 0.5)
+        if problem:
+            return problem
+        heating = (40.0 - tank_c) / heat.r_co_k_w if heat_reaches else 0.0
+        tank_c += 0.5 / heat.c_co_j_k * (heating - conductance * (tank_c - 25.0))
+    return None
+
+
+def test_a_tank_held_below_its_plate_by_the_water_it_heats_passes_the_heater_watch():
+    """At its equilibrium the tank stays 1.6 degC below a 40 degC plate: the watch expects that,
+    not a rise to 40 (which it once did, tripping a healthy loop on a weakly coupled tank)."""
+    heat = MODEL_SETS["sim-paper"].heat
+    g_r = 8 / heat.r_w_k_w * heat.r_co_k_w
+    equilibrium = (40.0 + g_r * 25.0) / (1.0 + g_r)
+    assert 40.0 - equilibrium > 1.5
+    assert tank_under_load(equilibrium, heat_reaches=True) is None
+    assert tank_under_load(25.0, heat_reaches=True) is None  # and on its way there from cold
+
+
+def test_a_tank_the_heat_does_not_reach_still_fails_the_heater_watch_under_that_load():
+    problem = tank_under_load(25.0, heat_reaches=False)
+    assert problem and "tank of loop 'arm' does not follow the Peltier plate" in problem
+
+
+def ten_branches(*faults) -> dict[str, str]:
+    """The trips of ten one-patch branches sharing one 300 mL/min pump (a tenth of it each:
+    the pipes settle well below the tank, between their water and their covers), 300 s."""
+    from skinframe.bench import scaled_layout
+    from skinframe.layout import Scenario
+    from skinframe.session import Skin
+    skin = Skin(parse_layout(scaled_layout(10), "<ten branches>"), scenario=Scenario(faults=tuple(faults)))
+    return skin.run(300.0).trips
+
+
+def test_many_branches_on_one_pump_do_not_fail_the_flow_watch_and_a_stuck_valve_still_does():
+    from skinframe.layout import FaultInjection
+    assert ten_branches() == {}
+    trips = ten_branches(FaultInjection("d", 0, "valve_stuck_closed", 60.0, None))
+    assert re.search(r"flow watch: the pipe of patch 'p0\.0'.*does not follow the tank", trips.get("l", "")), trips
 
 
 # --- contact limits ------------------------------------------------------------------------------

@@ -20,9 +20,10 @@ import time
 from typing import Any
 
 import numpy as np
+import yaml
 
 from skinframe.bench import CONFIGS, machine
-from skinframe.config import load_layout
+from skinframe.config import load_layout, parse_layout
 from skinframe.layout import Layout, Scenario
 from skinframe.plot import PlotUnavailable, pyplot
 from skinframe.scenario import load_scenario
@@ -44,16 +45,17 @@ def recorded(layout: Layout, scenario: Scenario, duration_s: float) -> Recording
 
 
 def forearm(preset: str, noise_c: float = 0.01) -> Layout:
-    """``configs/forearm.yaml`` on a simulator preset (the paper network needs a wider Peltier
-    range), its sensors' noise and resolution both ``noise_c``."""
-    layout = load_layout(CONFIGS / "forearm.yaml")
-    dev = layout.devices["board1"]
-    devices = {"board1": dataclasses.replace(dev, options={**dev.options, "preset": preset, "noise_c": noise_c,
-                                                          "quantum_c": noise_c})}
-    loop = next(iter(layout.loops.values()))
+    """``configs/forearm.yaml`` on a simulator preset, its sensors' noise and resolution both
+    ``noise_c``. On the ``paper`` preset the patches get the model a step test identifies there
+    (``sim-paper``, as ``configs/paper.yaml``) and the Peltier the wider range that network needs."""
+    path = CONFIGS / "forearm.yaml"
+    raw = yaml.safe_load(path.read_text())
+    raw["devices"]["board1"].update(preset=preset, noise_c=noise_c, quantum_c=noise_c)
     if preset == "paper":
-        loop = dataclasses.replace(loop, peltier=dataclasses.replace(loop.peltier, min_c=0, max_c=55))
-    return dataclasses.replace(layout, devices=devices, loops={loop.name: loop})
+        for loop in raw["loops"].values():
+            loop["model"] = "sim-paper"
+            loop["peltier"].update(min_c=0, max_c=55)
+    return parse_layout(yaml.safe_dump(raw, sort_keys=False), f"{path} (preset {preset})")
 
 
 def targets_for(preset: str) -> tuple[float, float]:
@@ -158,7 +160,6 @@ def bench_noise(registry: Any, quick: bool) -> None:
 def bench_update_time(registry: Any) -> None:
     """Median observer update against patches (cover model, every patch with a surface sensor)."""
     from skinframe.bench import scaled_layout
-    from skinframe.config import parse_layout
     settled_s = 30.0 + 3 * 120.0  # warm-up, then the baseline's settling: both filters at their steady gains
     print(f"\nobserver update (heatflow, 60 s after the first {settled_s:.0f} s):")
     for n in (10, 100, 500):

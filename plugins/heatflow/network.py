@@ -20,7 +20,7 @@ import numpy as np
 
 from skinframe.layout import LoopSpec, PatchSpec
 from skinframe.types import LoopState
-from skinframe_plugins.sim.network import flow_capacity_w_k
+from skinframe.models import flow_capacity_w_k
 from skinframe_plugins.sim.presets import OVERRIDABLE, PRESETS, SimParams, params_for
 
 __all__ = ["PRESETS", "OVERRIDABLE", "PatchNetwork", "WaterFeed", "heating", "network_params"]

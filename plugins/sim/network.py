@@ -19,16 +19,12 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from skinframe.models import flow_capacity_w_k
+
 from .presets import SimParams
 
-WATER_J_PER_ML_K = 4.186
 PLATE_MIN_C = -10.0
 PLATE_MAX_C = 60.0
-
-
-def flow_capacity_w_k(flow_ml_min: float) -> float:
-    """Heat capacity rate (W/K) of a water flow given in mL/min."""
-    return flow_ml_min / 60.0 * WATER_J_PER_ML_K
 
 
 @dataclass
