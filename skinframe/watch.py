@@ -234,6 +234,8 @@ class LoopWatch:
         # The flowing water draws heat from the tank too: through each flowing patch's R_w,
         # but never more than the flow itself carries (C_co dT/dt = (plate - T)/R_co - G (T - pipes)).
         self.r_tank = first.r_co_k_w
+        self.branch_members = [np.array([next(p.index for p in loop.patches if p.name == name) for name in b.patches],
+                                        dtype=int) for b in loop.branches]  # in flow order
         self.patch_g_w_k = np.array([1.0 / p.model.heat.r_w_k_w if p.model.heat.r_w_k_w > 0 else 0.0
                                      for p in loop.patches])
         self.plate_range = RangeCheck(RANGE_SPAN_TAUS * tau_plate, watch.runaway_c)
@@ -353,19 +355,25 @@ class LoopWatch:
 
     def _water_load_c(self, tank: float, status: ActuatorStatus, flowing: np.ndarray,
                       readings: LoopReadings) -> float:
-        """How far below the plate the flowing water holds the tank now: R_co G (T_tank - T_pipes),
-        G the conductance of the flowing patches' pipes, capped by what the flow carries."""
+        """How far below the plate the flowing water holds the tank now: R_co times the heat it
+        draws per degC of plate. Each flowing branch draws through its patches' R_w, but no more
+        than its share of the flow carries; then the water leaves at its last pipe's temperature."""
         if status.pump_duty_pct <= 0 or not flowing.any() or not math.isfinite(tank):
             return 0.0
         pipe = readings.roles["pipe"]
-        on = flowing[self.branch_of] & pipe.has & np.isfinite(pipe.value)
-        if not on.any():
-            return 0.0
-        g = self.patch_g_w_k[on]
-        carried = flow_capacity_w_k(status.pump_duty_pct / 100.0 * self.loop.pump.flow_ml_min)
-        conductance = min(float(g.sum()), carried)
-        pipes = float(g @ pipe.value[on] / g.sum()) if g.sum() > 0 else tank
-        return self.r_tank * conductance * (tank - pipes)
+        seen = pipe.has & np.isfinite(pipe.value)
+        carried = flow_capacity_w_k(status.pump_duty_pct / 100.0 * self.loop.pump.flow_ml_min) / int(flowing.sum())
+        drawn = 0.0
+        for b in np.flatnonzero(flowing):
+            members = self.branch_members[b]
+            g = self.patch_g_w_k[members]
+            if carried < g.sum():  # the flow is the limit: it returns at the tail's temperature
+                tail = members[-1]
+                drawn += carried * (tank - pipe.value[tail]) if seen[tail] else 0.0
+            else:
+                ok = seen[members]
+                drawn += float(g[ok] @ (tank - pipe.value[members][ok]))
+        return self.r_tank * drawn
 
     def _follow(self, plate: float, tank: float, drive: float, sent: LoopCommand, status: ActuatorStatus,
                 flowing: np.ndarray, readings: LoopReadings, t: float) -> str | None:

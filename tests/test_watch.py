@@ -189,20 +189,23 @@ def test_a_tank_the_heat_does_not_reach_still_fails_the_heater_watch_under_that_
     assert problem and "tank of loop 'arm' does not follow the Peltier plate" in problem
 
 
-def ten_branches(*faults) -> dict[str, str]:
-    """The trips of ten one-patch branches sharing one 300 mL/min pump (a tenth of it each:
-    the pipes settle well below the tank, between their water and their covers), 300 s."""
+def branches_on_one_pump(patches: int, *faults) -> dict[str, str]:
+    """The trips of ``patches`` patches in up to 16 branches sharing one 300 mL/min pump, 300 s.
+    Ten one-patch branches get a tenth of the flow each: their pipes settle well below the
+    tank, between their water and their covers. A hundred patches sit six or seven in series
+    per branch: their water comes back to the tank far colder than the branch's first pipe."""
     from skinframe.bench import scaled_layout
     from skinframe.layout import Scenario
     from skinframe.session import Skin
-    skin = Skin(parse_layout(scaled_layout(10), "<ten branches>"), scenario=Scenario(faults=tuple(faults)))
+    skin = Skin(parse_layout(scaled_layout(patches), f"<{patches} patches>"), scenario=Scenario(faults=tuple(faults)))
     return skin.run(300.0).trips
 
 
-def test_many_branches_on_one_pump_do_not_fail_the_flow_watch_and_a_stuck_valve_still_does():
+def test_many_branches_on_one_pump_do_not_fail_the_watches_and_a_stuck_valve_still_does():
     from skinframe.layout import FaultInjection
-    assert ten_branches() == {}
-    trips = ten_branches(FaultInjection("d", 0, "valve_stuck_closed", 60.0, None))
+    assert branches_on_one_pump(10) == {}
+    assert branches_on_one_pump(100) == {}
+    trips = branches_on_one_pump(10, FaultInjection("d", 0, "valve_stuck_closed", 60.0, None))
     assert re.search(r"flow watch: the pipe of patch 'p0\.0'.*does not follow the tank", trips.get("l", "")), trips
 
 
