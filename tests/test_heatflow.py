@@ -110,7 +110,7 @@ def test_heat_flow_estimate_follows_a_known_step_in_amplitude_and_delay():
 
 
 def test_no_contact_on_the_analytic_model_gives_no_event():
-    obs = one_patch_observer()
+    obs = one_patch_observer(false_alarms_per_h=0.01)  # random alarms made negligible: what is left is the model's
     events = [e for s in one_patch_states(0.0, 1e9, 600.0, noise_c=0.01, seed=4) for e in obs.update(s).events]
     assert events == []
 
@@ -156,7 +156,7 @@ def test_a_long_contact_is_not_absorbed_into_the_baseline():
 
 def test_a_touch_upstream_is_not_reported_downstream():
     rec = forearm_run((touch("arm.upper.front", 300.0, 20.0),), 600.0)
-    _, r = observe(rec)
+    _, r = observe(rec, false_alarms_per_h=0.01)  # so that a start downstream is an echo, not a random alarm
     assert len(starts(r.events, "arm.upper.front")) == 1
     assert starts(r.events, "arm.upper.side") == [] and starts(r.events, "arm.upper.back") == []
 
@@ -186,9 +186,9 @@ def test_false_alarm_rate_follows_its_setting_on_a_no_contact_run():
     _, r = observe(rec, false_alarms_per_h=setting)
     patch_hours = (rec.hours - 30 / 3600) * len(rec.loop.patches)  # detection is off for the 30 s warm-up
     rate = len(starts(r.events)) / patch_hours
-    # the test's own rate is the setting; steps of the wrong sign for skin warmer than the
-    # cover are then set aside as no contact, which removes about half of them
-    assert setting / 4 <= rate <= setting * 1.5
+    # steps of the wrong sign for skin warmer than the cover are set aside as no contact; the
+    # test's threshold for those patches is set for that, so the rate is still the setting
+    assert setting / 2 <= rate <= setting * 1.5
 
 
 def test_a_sensor_fault_during_a_contact_ends_it_without_confidence():

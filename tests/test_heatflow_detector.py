@@ -35,6 +35,27 @@ def test_threshold_gives_the_false_alarm_rate_it_was_set_for_on_white_noise():
     assert calibrate_threshold(tuple(np.round(signature, 12)), tuple(int(j) for j in lags), 2, 0.1, DT) > h
 
 
+def test_a_test_that_takes_steps_of_one_sign_only_keeps_the_rate_it_was_set_for():
+    """Where the skin's side is known a step of the other sign is set aside, so the test runs
+    at a lower threshold (set for twice the rate) and still gives the rate it was set for."""
+    signature, _ = twin_signatures()
+    lags = onset_lags(150)
+    setting, channels, ticks = 20.0, 100, 20000
+    key = (tuple(np.round(signature, 12)), tuple(int(j) for j in lags), 2)
+    h, h_signed = calibrate_threshold(*key, setting, DT), calibrate_threshold(*key, 2 * setting, DT)
+    assert h_signed < h
+    det = GlrDetector(signature, lags, h, 2, channels, h_signed)
+    rng = np.random.default_rng(7)
+    everyone = np.ones(channels, dtype=bool)
+    alarms = 0
+    for _ in range(ticks):
+        alarm = det.update(rng.standard_normal(channels), everyone, signed=everyone)
+        alarms += int((alarm.fired & (alarm.theta_w > 0)).sum())
+        det.clear(alarm.fired)
+    rate = alarms / (channels * ticks * DT / 3600)
+    assert setting / 1.5 < rate < setting * 1.5
+
+
 def test_the_test_finds_a_step_its_size_and_its_onset():
     signature, _ = twin_signatures()
     lags = onset_lags(150)

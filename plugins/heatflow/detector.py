@@ -15,7 +15,9 @@ light touch over seconds.
 
 ``h`` is set for a false-alarm rate: :func:`calibrate_threshold` runs the test on white
 noise, which is what it sees at rest when the model holds; the rate a layout sets is
-what the design gives.
+what the design gives. Where the sign of a contact is known (skin warmer than the
+cover), only steps of that sign are alarms, which by symmetry halves the rate at any
+threshold: those patches are tested against ``h_signed``, set for twice the rate.
 """
 
 from __future__ import annotations
@@ -58,7 +60,8 @@ class Alarm:
 class GlrDetector:
     """The windowed GLR over a set of patches sharing one signature."""
 
-    def __init__(self, signature: np.ndarray, lags: np.ndarray, threshold: float, min_on: int, count: int) -> None:
+    def __init__(self, signature: np.ndarray, lags: np.ndarray, threshold: float, min_on: int, count: int,
+                 signed_threshold: float | None = None) -> None:
         self.lags = lags
         self.signature = signature
         self._dense_filters: tuple[np.ndarray, np.ndarray] | None = None
@@ -69,15 +72,18 @@ class GlrDetector:
         self.w = w.astype(np.float32)
         self.m = m = int(lags.max())
         self.h = threshold
+        self.h_signed = threshold if signed_threshold is None else signed_threshold
         self.min_on = min_on
         self.buffer = np.zeros((count, 2 * m), dtype=np.float32)  # each innovation written twice: a contiguous window
         self.pos = 0
         self.above = np.zeros(count, dtype=int)
         self.llr = np.zeros(count)
 
-    def update(self, e: np.ndarray, enabled: np.ndarray, stricter: np.ndarray | None = None) -> Alarm:
-        """Take this tick's innovations; which patches fire (``enabled`` ones only; those in
-        ``stricter`` need twice the threshold)."""
+    def update(self, e: np.ndarray, enabled: np.ndarray, stricter: np.ndarray | None = None,
+               signed: np.ndarray | None = None) -> Alarm:
+        """Take this tick's innovations; which patches fire (``enabled`` ones only). Those in
+        ``signed`` take only one sign of step as an alarm (the caller sets the others aside),
+        and are tested against ``h_signed``; those in ``stricter`` need twice their threshold."""
         m = self.m
         self.buffer[:, self.pos] = e
         self.buffer[:, self.pos + m] = e
@@ -87,7 +93,9 @@ class GlrDetector:
         best = np.argmax(llr, axis=1)
         rows = np.arange(len(e))
         self.llr = llr[rows, best]
-        h = self.h if stricter is None else np.where(stricter, 2.0 * self.h, self.h)
+        h = self.h if signed is None else np.where(signed, self.h_signed, self.h)
+        if stricter is not None:
+            h = np.where(stricter, 2.0 * h, h)
         self.above = np.where(enabled & (self.llr > h), self.above + 1, 0)
         fired = self.above >= self.min_on
         theta, lag = a[rows, best] / self.energy[best], self.lags[best]

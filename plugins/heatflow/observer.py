@@ -142,10 +142,12 @@ class HeatFlowObserver(Observer):
             end_lags = onset_lags(max(2, int(round(max(window, END_WINDOW_S) / dt))), count=24)
             filters, twin = bank(omegas[model]), bank(1.0 / o["baseline_tau_s"])
             nominal = twin.discrete(True, self._nominal_coupling())
-            h = calibrate_threshold(tuple(np.round(nominal.signature, 12)), tuple(int(j) for j in lags), self.min_on,
-                                    o["false_alarms_per_h"], dt)
+            signature, lag_key = tuple(np.round(nominal.signature, 12)), tuple(int(j) for j in lags)
+            h = calibrate_threshold(signature, lag_key, self.min_on, o["false_alarms_per_h"], dt)
+            # where the skin's side is known only steps of one sign count: half the alarms at any h
+            h_signed = calibrate_threshold(signature, lag_key, self.min_on, 2.0 * o["false_alarms_per_h"], dt)
             self.banks.append(Bank(members, filters, twin, GlrDetector(nominal.signature, lags, h, self.min_on,
-                                                                       len(members)),
+                                                                       len(members), h_signed),
                                    ContactSegments(nominal.frozen_signature, end_lags, h, self.min_on, len(members),
                                                    o["end_sigma"])))
         n = len(patches)
@@ -180,9 +182,10 @@ class HeatFlowObserver(Observer):
         return self.net.g_water[0]
 
     @property
-    def thresholds(self) -> dict[str, float]:
-        """The GLR threshold of each model in use, as the false-alarm setting gave it."""
-        return {b.filters.model: b.test.h for b in self.banks}
+    def thresholds(self) -> dict[str, tuple[float, float]]:
+        """The GLR thresholds of each model in use, as the false-alarm setting gave them: for
+        steps of either sign, and for steps of the one sign a known skin side allows."""
+        return {b.filters.model: (b.test.h, b.test.h_signed) for b in self.banks}
 
     def update(self, state: LoopState) -> ObserverOutput:
         first = not self._started
@@ -268,14 +271,16 @@ class HeatFlowObserver(Observer):
         self.spread[m] = np.where(calm, self.spread[m] + rate * (bank.twin.innovation ** 2 - self.spread[m]),
                                   self.spread[m])
         innovation = bank.twin.innovation / np.sqrt(np.maximum(self.spread[m], 1.0))
-        alarm = bank.test.update(innovation, enabled, stricter=(t < self.hold_until[m]) & ~self.pending[m])
+        across = self.o["skin_c"] - cover[m]
+        signed = np.abs(across) > SIGN_MARGIN_C  # a step of the other sign will be set aside
+        alarm = bank.test.update(innovation, enabled, stricter=(t < self.hold_until[m]) & ~self.pending[m],
+                                 signed=signed)
         seg.record(innovation)
         points = seg.update(k, innovation)
         if alarm.fired.any():
             # heat flows from the warmer side: a step of the wrong sign for the skin and the
             # cover is what is left of an earlier contact, not a new one; nor is a step of
             # less heat than the lightest touch gives
-            across = self.o["skin_c"] - cover[m]
             wrong = alarm.fired & (np.sign(alarm.theta_w) != np.sign(across)) & (np.abs(across) > SIGN_MARGIN_C)
             wrong |= alarm.fired & (np.abs(alarm.theta_w) < self.o["min_contact_w"])  # too little heat for skin
             bank.test.clear(wrong)
