@@ -115,6 +115,20 @@ def test_no_contact_on_the_analytic_model_gives_no_event():
     assert events == []
 
 
+def test_a_reading_that_jumps_is_not_a_contact_but_a_grasp_after_it_is():
+    """A jump of 0.3 degC within a tick (water changing at a switch, a reading knocked off)
+    would take hundreds of watts: no skin gives that, so it is no contact. The twin restarts
+    from the fast filter and finds the grasp that follows."""
+    states = one_patch_states(3.0, 120.0, 180.0, noise_c=0.01)
+    for s in states:
+        if s.t >= 60.0:
+            s.surface_c[0] += 0.3
+    obs = one_patch_observer(false_alarms_per_h=0.01)
+    events = [e for s in states for e in obs.update(s).events]
+    (start,) = starts(events)
+    assert 120.0 < start.t < 123.0 and 0.5 * 3.0 < start.peak_w < 2.0 * 3.0
+
+
 # --- simulated runs ---------------------------------------------------------------------
 
 

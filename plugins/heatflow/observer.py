@@ -80,6 +80,9 @@ SCHEMA = {
                        doc="an end is told this long after it, unless the contact resumes (then it was none)"),
     "min_contact_w": Field(float, 0.05, min=0, max=100,
                            doc="the least heat flow (W) that counts as contact (a light touch gives about 0.2)"),
+    "max_contact_w": Field(float, 20.0, min=0.1, max=10000,
+                           doc="the most heat flow (W) a contact gives (a firm grasp of 45 degC skin on a 15 degC "
+                               "cover of the prototype's size: 20); a step beyond is the model losing the plant"),
     "skin_c": Field(float, 34.0, min=20, max=45, doc="skin temperature assumed for the label and the sign check"),
     "grasp_w_k": Field(float, 0.25, min=1e-4, max=100,
                        doc="contact conductance (W/K) from which a contact is a grasp, not a touch"),
@@ -297,6 +300,15 @@ class HeatFlowObserver(Observer):
             if fired.any():
                 seg.start(fired, k, alarm.lag)
                 theta = seg.theta_w
+                # the contact's level, fitted from its onset, must agree with the step the test
+                # found and be heat a skin can give; otherwise the twin has lost the plant (a
+                # jump of the water at a switch, a reading off): it restarts from the fast filter
+                lost = fired & ((np.sign(theta) != np.sign(alarm.theta_w)) | (np.abs(theta) > self.o["max_contact_w"]))
+                if lost.any():
+                    seg.stop(lost)
+                    bank.twin.take_over(lost, bank.filters)
+                    bank.test.clear(lost)
+                    fired &= ~lost
                 for j in np.flatnonzero(fired):
                     i = m[j]
                     self.active[i] = True
