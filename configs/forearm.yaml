@@ -10,7 +10,7 @@ loops:
   arm:
     actuator: board1
     peltier: {min_c: 10, max_c: 40, rate_c_s: 0.5}
-    pump: {flow_ml_min: 600}     # about 75 mL/min per patch: series patches stay within 0.1 degC
+    pump: {flow_ml_min: 900}     # 110 mL/min per patch: water cools less along a branch of three (at 600 the first patch sat 0.4 degC above the last)
     controller: {kind: bangbang, period_s: 1.0}
     sensors: {tank: board1/ch0}
     branches:

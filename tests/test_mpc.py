@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -169,6 +171,43 @@ def test_single_patch_plan_of_the_shared_loop_controller_equals_the_single_patch
     assert np.allclose(plan.setpoints, ref.z, atol=0.15), (plan.setpoints, ref.z)
     assert ref.z.max() - ref.z.min() > 3.0  # a real trajectory, not a bound
     assert cmd.valve_duty[0] == pytest.approx(1.0, abs=0.02)
+
+
+def mpc_one_patch(options: str = "") -> MultiPatchMPC:
+    return controller(ONE_PATCH.replace("kind: bangbang, period_s: 1.0", f"kind: mpc, period_s: 1.0{options}")
+                      .replace("max_c: 40}", "max_c: 40, rate_c_s: 0.5}"))
+
+
+def test_a_closed_branch_that_needs_cooling_pulls_the_supply_across_at_once():
+    """Cooling from a step down, the tank still hotter than the cover: the valve stays shut
+    (its water would heat the patch) and the patch gains nothing until the supply has
+    crossed, so the plan sends the Peltier down at its rate limit. (With the pull as weak
+    as the throttle it sat a degree below the cover, and the tank took minutes to cross.)"""
+    last = LoopCommand(40.0, True, 0.0, np.zeros(1))
+
+    def first_blocks(options: str = "") -> tuple[float, np.ndarray]:
+        ctrl = mpc_one_patch(options)
+        cmd = ctrl.plan(state_for(ctrl, [27.0], [21.5], last, peltier_c=40.0))
+        assert not ctrl.heating and cmd.valve_duty[0] == 0.0
+        return cmd.peltier_setpoint_c, ctrl.fallback.plan.setpoints[:3]
+
+    setpoint, blocks = first_blocks()
+    assert setpoint == pytest.approx(40.0 - 0.5, abs=0.05) and blocks.max() < 40.0 and blocks[-1] < 30.0
+    _, weak = first_blocks(", crossing_weight: 0")
+    assert weak.mean() > blocks.mean() + 3.0
+
+
+def test_the_heat_a_pipe_still_holds_after_its_valve_closed_is_predicted():
+    """A patch 0.2 degC under its target whose valve has just closed on 38 degC water: that
+    water goes on heating the cover (it would carry it past the target), so the valve stays
+    shut; without it the patch coasts down, and the plan opens the valve."""
+    def duty(pipe_c: float) -> float:
+        ctrl = mpc_one_patch()
+        state = state_for(ctrl, [26.8], [27.0], LoopCommand(36.0, True, 100.0, np.zeros(1)), peltier_c=36.0)
+        return float(ctrl.plan(dataclasses.replace(state, pipe_c=np.array([pipe_c]))).valve_duty[0])
+
+    assert duty(38.0) < 0.01
+    assert duty(26.8) > 0.2
 
 
 def test_in_place_clarabel_matches_the_qpsolvers_oracle_over_a_run():

@@ -49,14 +49,18 @@ SOLVER_SCHEMA = {
 
 SCHEMA = {
     **SOLVER_SCHEMA,
-    "move_weight": Field(float, 0.2, min=0, max=1e6, doc="cost of Peltier setpoint changes, per degC^2"),
+    "move_weight": Field(float, 0.1, min=0, max=1e6, doc="cost of Peltier setpoint changes, per degC^2"),
     "throttle_weight": Field(float, 1e-4, min=0, max=1e6,
                              doc="cost of water hotter (colder) than a branch needs, per degC^2 and period"),
     "ambient_c": Field(float, 22.0, min=-10, max=45, doc="ambient temperature the patches lose heat to"),
     "mode_hysteresis_c": Field(float, 0.1, min=0, max=5,
                                doc="mean error that switches heating/cooling (and the heat/cool model sets)"),
-    "crossing_c": Field(float, 1.0, min=0, max=20,
-                        doc="how far past a closed branch's patches the supply is pulled when the mode changes"),
+    "crossing_c": Field(float, 5.0, min=0, max=20,
+                        doc="how far past a closed branch's patches the supply is pulled when the mode changes "
+                            "(far enough that the valve opens on a real drive, not a trickle)"),
+    "crossing_weight": Field(float, 1.0, min=0, max=1e6,
+                             doc="cost, per degC^2 and period, of a supply short of that for a closed branch "
+                                 "whose patches need the mode's direction (they gain nothing until it crosses)"),
 }
 
 
@@ -109,11 +113,20 @@ def models_per_mode(context: ControllerContext,
     return [make(p.model.heat) for p in patches], [make(p.model.cool) for p in patches]
 
 
+def pipe_time_constant_s(mode: ModeParams) -> float:
+    """How fast standing water in the pipe settles towards its cover (and ambient)."""
+    return mode.c_w_j_k / (1.0 / mode.r_c_k_w + 1.0 / mode.r_aw_k_w)
+
+
+def fast_node_is_pipe(mode: ModeParams) -> bool:
+    """Whether a patch's fast node is its pipe's water (thin pipe), not its cover (thin cover)."""
+    return pipe_time_constant_s(mode) <= mode.c_c_j_k * mode.r_c_k_w
+
+
 def drive_model(mode: ModeParams, ts: float) -> DiscreteFOPDT:
     """A patch driven by duty x (supply - patch) (see cover_drive_model), from its parameters."""
     # the fast node: the pipe's water (thin pipe) or the cover (thin cover), whichever is quicker
-    pipe_s = mode.c_w_j_k / (1.0 / mode.r_c_k_w + 1.0 / mode.r_aw_k_w)
-    fast_s = min(pipe_s, mode.c_c_j_k * mode.r_c_k_w)
+    fast_s = min(pipe_time_constant_s(mode), mode.c_c_j_k * mode.r_c_k_w)
     return cover_drive_model(mode.tau_s, mode.dead_time_s, mode.gain, mode.c_co_j_k * mode.r_co_k_w, fast_s, ts)
 
 
@@ -131,6 +144,12 @@ class MultiPatchMPC(Controller):
         self.weights = np.array([p.weight for p in loop.patches])
         heat, cool = models_per_mode(context, lambda mode: drive_model(mode, ts))
         self.predictor = PatchPredictor(heat, cool, self.branch_of, self.n_branches, o["disturbance_gain"])
+        # Where the fast node is the pipe's water and the patch, alone on its branch, is
+        # controlled on its cover, the node's state is measured: the pipe less the cover, the
+        # drive model's own units. (In series the drive is the branch's mean: each pipe differs.)
+        alone = np.bincount(self.branch_of, minlength=self.n_branches)[self.branch_of] == 1
+        self.pipe_measures_fast = alone & np.array([p.surface is not None and fast_node_is_pipe(p.model.heat)
+                                                    for p in loop.patches], dtype=bool)
         blocking = block_matrix(self.lengths)
         tank_tau = float(np.mean([p.model.heat.c_co_j_k * p.model.heat.r_co_k_w for p in loop.patches]))
         self.tank = tank_model(tank_tau, ts)
@@ -191,7 +210,8 @@ class MultiPatchMPC(Controller):
             self.heat_set = self.heating = mean_error > 0
         else:  # near the targets: hold them against the losses
             self.heating = float(w @ r / w.sum()) > amb
-        self.predictor.update(y - amb, valid, applied, self.heat_set)
+        fast = np.where(self.pipe_measures_fast & valid, state.pipe_c - state.surface_c, np.nan)
+        self.predictor.update(y - amb, valid, applied, self.heat_set, fast_measured=fast)
         sign = 1.0 if self.heating else -1.0
         active = (wb > 0) & (sign * (supply - reference) >= 0)
         previous = cmd.peltier_setpoint_c if cmd.peltier_enable else state.peltier_c
@@ -200,9 +220,16 @@ class MultiPatchMPC(Controller):
         previous = min(max(previous, loop.peltier.min_c), loop.peltier.max_c)
         tank_free = self.tank_decay * supply
         # Every branch with patches feels the throttle: an inactive one (closed this period)
-        # pulls the supply past its patches, so that it can take part again.
+        # pulls the supply past its patches, so that it can take part again. While no branch
+        # can take part, those whose patches need the mode's direction gain nothing from their
+        # tracking costs until the supply has crossed (their valves stay shut), so their pull
+        # is strong: the supply crosses at once. (With a branch active, its own tracking
+        # already drives the supply the mode's way.)
         pull = np.where(active, reference, reference + sign * o["crossing_c"])
-        P, q = self._objective(w, r - amb, previous, wb > 0, pull)
+        branch_error = np.bincount(self.branch_of, w * (r - y), self.n_branches) / np.maximum(wb, 1e-12)
+        waiting = ~active & (wb > 0) & (sign * branch_error > h) & ~(active & (wb > 0)).any()
+        throttle = np.where(waiting, o["crossing_weight"] * wb, o["throttle_weight"])
+        P, q = self._objective(w, r - amb, previous, wb > 0, pull, throttle)
         A, b = self.qp.constraints(self.heating, active, tank_free, reference, loop.peltier.min_c,
                                    loop.peltier.max_c, loop.peltier.rate_c_s, previous)
         pump = loop.pump.run_duty_pct
@@ -219,7 +246,7 @@ class MultiPatchMPC(Controller):
         return LoopCommand(float(plan.setpoints[0]), True, pump if duty.max() > 0.02 else 0.0, duty)
 
     def _objective(self, w: np.ndarray, r: np.ndarray, previous: float, throttled: np.ndarray,
-                   pull: np.ndarray):
+                   pull: np.ndarray, throttle: np.ndarray):
         o = self.context.options
         key = self.heat_set
         free = self.predictor.free(key, self.horizon)  # (patches, H), deviations from ambient
@@ -233,8 +260,8 @@ class MultiPatchMPC(Controller):
         wsum = np.zeros((self.n_branches, n_models))
         np.add.at(wsum, (self.branch_of, models), w)
         blocks = np.einsum("bk,kij->bij", wsum, self.gram[key])
-        P = self.qp.hessian(blocks, throttled, o["move_weight"], o["throttle_weight"])
-        q = self.qp.gradient(linear, throttled, o["move_weight"], o["throttle_weight"], pull, previous)
+        P = self.qp.hessian(blocks, throttled, o["move_weight"], throttle)
+        q = self.qp.gradient(linear, throttled, o["move_weight"], throttle, pull, previous)
         return P, q
 
     def _decode(self, t: float, z: np.ndarray, reference: np.ndarray) -> Plan:

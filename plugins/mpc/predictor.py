@@ -34,12 +34,14 @@ class PatchPredictor:
         self.started = False
 
     def update(self, measured: np.ndarray, valid: np.ndarray, applied: np.ndarray, heating_set: bool,
-               initial_input: float | None = None) -> None:
+               initial_input: float | None = None, fast_measured: np.ndarray | None = None) -> None:
         """Advance one period with the inputs ``applied`` over the last one, then correct.
 
         The first call starts the models at equilibrium: with ``initial_input`` (the input
         known to have been applied for long), at that input's steady state with the rest of
         the measurement taken as disturbance; without it, at the measurements.
+        ``fast_measured``: the fast nodes' states where a sensor gives them (NaN elsewhere),
+        which then replace the models' (the heat a pipe still holds after its valve closed).
         """
         a, b, d = self.params[heating_set]
         lag = self.lags[heating_set]
@@ -63,6 +65,8 @@ class PatchPredictor:
         hist = self.history.values
         arriving = hist[self.channel_of, hist.shape[1] - 1 - d]
         self.p = lag * self.p + (1.0 - lag) * arriving
+        if fast_measured is not None:
+            self.p = np.where(np.isfinite(fast_measured), fast_measured, self.p)
         self.x = a * self.x + b * self.p
         error = measured - self.x - self.disturbance
         self.disturbance = np.where(valid, self.disturbance + self.alpha * error, self.disturbance)

@@ -111,38 +111,42 @@ class LoopQP:
 
     # --- values --------------------------------------------------------------------
 
-    def hessian(self, branch_blocks: np.ndarray, throttled: np.ndarray, move_weight: float, throttle_weight: float,
-                regularisation: float = 1e-8) -> sp.csc_matrix:
+    def _throttle(self, throttled: np.ndarray, throttle_weight: float | np.ndarray) -> np.ndarray:
+        """Each branch's throttle weight (0 where it does not count)."""
+        return np.where(throttled, np.broadcast_to(np.asarray(throttle_weight, dtype=float), (self.branches,)), 0.0)
+
+    def hessian(self, branch_blocks: np.ndarray, throttled: np.ndarray, move_weight: float,
+                throttle_weight: float | np.ndarray, regularisation: float = 1e-8) -> sp.csc_matrix:
         """Upper triangle of P from each branch's tracking block ``(B, nb, nb)``, the branches
-        whose throttle counts, and the weights."""
+        whose throttle counts, and the weights (the throttle's: one for all, or per branch)."""
         nb, lengths = self.nb, self.lengths.astype(float)
-        lam, mu = move_weight, throttle_weight
+        lam, mu = move_weight, self._throttle(throttled, throttle_weight)
         d_diag = np.full(nb, 2.0)
         d_diag[-1] = 1.0  # D'D of the first differences T_0 - T_prev, T_1 - T_0, ...
         values = [2 * lam * d_diag + regularisation, np.full(nb - 1, -2 * lam),
-                  2 * mu * int(throttled.sum()) * lengths + regularisation]
+                  2 * float(mu.sum()) * lengths + regularisation]
         ur, uc = np.triu_indices(nb)
         for b in range(self.branches):
-            mu_b = mu if throttled[b] else 0.0
+            mu_b = mu[b]
             values.append(-2 * mu_b * lengths)
             block = 2 * branch_blocks[b] + np.diag(2 * mu_b * lengths + regularisation)
             values.append(block[ur, uc])
         return self._csc(self._p_order, np.concatenate(values))
 
-    def gradient(self, branch_linear: np.ndarray, throttled: np.ndarray, move_weight: float, throttle_weight: float,
-                 pull: np.ndarray, previous_setpoint_c: float) -> np.ndarray:
+    def gradient(self, branch_linear: np.ndarray, throttled: np.ndarray, move_weight: float,
+                 throttle_weight: float | np.ndarray, pull: np.ndarray, previous_setpoint_c: float) -> np.ndarray:
         """q from each branch's tracking gradient ``(B, nb)`` (already times 2), moves and throttle.
 
-        The throttle of a branch is ``mu sum len (S - pull_b - v_b)^2``.
+        The throttle of a branch is ``mu_b sum len (S - pull_b - v_b)^2``.
         """
-        nb, lengths, mu = self.nb, self.lengths.astype(float), throttle_weight
+        nb, lengths, mu = self.nb, self.lengths.astype(float), self._throttle(throttled, throttle_weight)
         q = np.zeros(self.n)
         q[0] = -2 * move_weight * previous_setpoint_c
         for b in range(self.branches):
             q[self.v_slice(b)] = branch_linear[b]
             if throttled[b]:
-                q[nb: 2 * nb] += -2 * mu * lengths * pull[b]
-                q[self.v_slice(b)] += 2 * mu * lengths * pull[b]
+                q[nb: 2 * nb] += -2 * mu[b] * lengths * pull[b]
+                q[self.v_slice(b)] += 2 * mu[b] * lengths * pull[b]
         return q
 
     def constraints(self, heating: bool, active: np.ndarray, tank_free: np.ndarray, reference: np.ndarray,
