@@ -178,7 +178,8 @@ def test_a_touch_upstream_is_not_reported_downstream():
 def test_event_fields_match_the_simulated_truth():
     grasp, soft = touch("arm.lower.front", 300.0, 5.0), touch("arm.lower.side", 400.0, 12.0, "touch")
     rec = forearm_run((grasp, soft), 600.0)
-    _, r = observe(rec)
+    # a random alarm on these patches (one an hour each at the default) is not what is asked here
+    _, r = observe(rec, false_alarms_per_h=0.1)
     index = {p.name: p.index for p in rec.loop.patches}
     # a light touch gives a tenth of a grasp's heat: its change points are found later and
     # less sharply (documented tolerances of the README)
