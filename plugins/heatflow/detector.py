@@ -111,8 +111,6 @@ class GlrDetector:
         w, energy = self._dense()
         a = self.buffer[f, self.pos:self.pos + self.m].astype(np.float64) @ w
         llr = a * a / energy
-        # no onset more recent than the test's shortest lag: one outlying reading is not a step
-        llr[:, : int(self.lags.min()) - 1] = -np.inf
         if longest is not None:
             llr = np.where(np.arange(1, self.m + 1)[None, :] <= longest[f][:, None], llr, -np.inf)
         best = np.argmax(llr, axis=1)
