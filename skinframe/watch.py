@@ -236,8 +236,8 @@ class LoopWatch:
         self.r_tank = first.r_co_k_w
         self.branch_members = [np.array([next(p.index for p in loop.patches if p.name == name) for name in b.patches],
                                         dtype=int) for b in loop.branches]  # in flow order
-        self.patch_g_w_k = np.array([1.0 / p.model.heat.r_w_k_w if p.model.heat.r_w_k_w > 0 else 0.0
-                                     for p in loop.patches])
+        self.patch_g_w_k = np.array([1.0 / p.model.heat.r_w_k_w if p.model.heat.r_w_k_w > 0 else np.inf
+                                     for p in loop.patches])  # 0 K/W: the flow is the limit
         self.plate_range = RangeCheck(RANGE_SPAN_TAUS * tau_plate, watch.runaway_c)
         self.tank_range = RangeCheck(RANGE_SPAN_TAUS * tau_tank, watch.runaway_c)
         # Each branch's first patch: its pipe follows the tank while water flows.
@@ -248,10 +248,12 @@ class LoopWatch:
         # A flowing pipe settles between its water and its cover, by their conductances (less
         # what it loses to ambient): the water's is its R_w, or what the branch's share of the
         # flow carries if that is less (many branches open on one pump).
-        inv = (lambda r: 1.0 / r if r > 0 else 0.0)
-        self.head_g_water = np.array([inv(m.r_w_k_w) if m.r_w_k_w > 0 else np.inf for m in pipe_models])
-        self.head_g_cover = np.array([inv(m.r_c_k_w) for m in pipe_models])
-        self.head_g_amb = np.array([inv(m.r_aw_k_w) for m in pipe_models])
+        def conductance(r_k_w: float, none: float = 0.0) -> float:
+            return 1.0 / r_k_w if r_k_w > 0 else none
+
+        self.head_g_water = np.array([conductance(m.r_w_k_w, np.inf) for m in pipe_models])  # 0 K/W: the flow limits
+        self.head_g_cover = np.array([conductance(m.r_c_k_w) for m in pipe_models])
+        self.head_g_amb = np.array([conductance(m.r_aw_k_w) for m in pipe_models])
         self.flow_follow = FollowCheck(len(self.heads), tau_pipe, [m.dead_time_s for m in pipe_models],
                                        FLOW_WINDOW_TAUS * tau_pipe, watch.fraction, watch.min_change_c)
         self.flow_checked = np.array([m.tau_s > 0 for m in pipe_models])
