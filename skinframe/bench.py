@@ -104,6 +104,8 @@ def run_bench(what: str, quick: bool = False) -> int:
         totals: list[float] = []
         summary = skin.run(duration, clock=SimulatedClock(skin.layout.tick_s),
                            on_tick=lambda info: totals.append(sum(info.timings.values())))
+        if summary.trips:  # a tripped loop only sends its safe command: its ticks say nothing
+            raise RuntimeError(f"tick benchmark with {n} patches tripped: {summary.trips}")
         arr = np.array(totals) * 1e3
         stages = " ".join(f"{summary.stage_stats[s].percentile(50) * 1e3:>9.3f}"
                           for s in ("read", "estimate", "control", "guard", "write", "publish"))
