@@ -234,10 +234,11 @@ class LoopWatch:
         # The flowing water draws heat from the tank too: through each flowing patch's R_w,
         # but never more than the flow itself carries (C_co dT/dt = (plate - T)/R_co - G (T - pipes)).
         self.r_tank = first.r_co_k_w
-        self.branch_members = [np.array([next(p.index for p in loop.patches if p.name == name) for name in b.patches],
-                                        dtype=int) for b in loop.branches]  # in flow order
+        index = {p.name: p.index for p in loop.patches}
+        self.tails = np.array([index[b.patches[-1]] for b in loop.branches], dtype=int)  # each branch's last patch
         self.patch_g_w_k = np.array([1.0 / p.model.heat.r_w_k_w if p.model.heat.r_w_k_w > 0 else np.inf
                                      for p in loop.patches])  # 0 K/W: the flow is the limit
+        self.branch_g_w_k = np.bincount([p.branch for p in loop.patches], self.patch_g_w_k, len(loop.branches))
         self.plate_range = RangeCheck(RANGE_SPAN_TAUS * tau_plate, watch.runaway_c)
         self.tank_range = RangeCheck(RANGE_SPAN_TAUS * tau_tank, watch.runaway_c)
         # Each branch's first patch: its pipe follows the tank while water flows.
@@ -364,18 +365,13 @@ class LoopWatch:
             return 0.0
         pipe = readings.roles["pipe"]
         seen = pipe.has & np.isfinite(pipe.value)
+        gap = np.where(seen, tank - pipe.value, 0.0)
         carried = flow_capacity_w_k(status.pump_duty_pct / 100.0 * self.loop.pump.flow_ml_min) / int(flowing.sum())
-        drawn = 0.0
-        for b in np.flatnonzero(flowing):
-            members = self.branch_members[b]
-            g = self.patch_g_w_k[members]
-            if carried < g.sum():  # the flow is the limit: it returns at the tail's temperature
-                tail = members[-1]
-                drawn += carried * (tank - pipe.value[tail]) if seen[tail] else 0.0
-            else:
-                ok = seen[members]
-                drawn += float(g[ok] @ (tank - pipe.value[members][ok]))
-        return self.r_tank * drawn
+        limited = carried < self.branch_g_w_k  # the flow is the limit: it returns at the tail's temperature
+        through = np.bincount(self.branch_of, np.where(seen & np.isfinite(self.patch_g_w_k), self.patch_g_w_k * gap,
+                                                       0.0), len(flowing))
+        drawn = np.where(limited, carried * gap[self.tails], through)
+        return self.r_tank * float(drawn[flowing].sum())
 
     def _follow(self, plate: float, tank: float, drive: float, sent: LoopCommand, status: ActuatorStatus,
                 flowing: np.ndarray, readings: LoopReadings, t: float) -> str | None:

@@ -227,7 +227,7 @@ class MultiPatchMPC(Controller):
         # already drives the supply the mode's way.)
         pull = np.where(active, reference, reference + sign * o["crossing_c"])
         branch_error = np.bincount(self.branch_of, w * (r - y), self.n_branches) / np.maximum(wb, 1e-12)
-        waiting = ~active & (wb > 0) & (sign * branch_error > h) & ~(active & (wb > 0)).any()
+        waiting = ~active & (wb > 0) & (sign * branch_error > h) & ~active.any()
         throttle = np.where(waiting, o["crossing_weight"] * wb, o["throttle_weight"])
         P, q = self._objective(w, r - amb, previous, wb > 0, pull, throttle)
         A, b = self.qp.constraints(self.heating, active, tank_free, reference, loop.peltier.min_c,
