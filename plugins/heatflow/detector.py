@@ -50,7 +50,8 @@ def signature_matrix(signature: np.ndarray, lags: np.ndarray) -> np.ndarray:
 
 @dataclass
 class Alarm:
-    """Patches whose test fired this tick: the estimated step (W) and how many ticks ago it began."""
+    """Patches whose test fired this tick; for those, the estimated step (W) and how many
+    ticks ago it began (0 for the others)."""
 
     fired: np.ndarray
     theta_w: np.ndarray
@@ -70,6 +71,7 @@ class GlrDetector:
         # single precision for the matched filters: half the time, and sums of a few hundred
         # unit-variance innovations lose nothing a threshold of about 10 would notice
         self.w = w.astype(np.float32)
+        self._half_inverse_energy = (0.5 / self.energy).astype(np.float32)
         self.m = m = int(lags.max())
         self.h = threshold
         self.h_signed = threshold if signed_threshold is None else signed_threshold
@@ -88,17 +90,16 @@ class GlrDetector:
         self.buffer[:, self.pos] = e
         self.buffer[:, self.pos + m] = e
         self.pos = (self.pos + 1) % m
-        a = (self.buffer[:, self.pos:self.pos + m] @ self.w).astype(np.float64)
-        llr = a * a / (2.0 * self.energy)
-        best = np.argmax(llr, axis=1)
-        rows = np.arange(len(e))
-        self.llr = llr[rows, best]
+        a = self.buffer[:, self.pos:self.pos + m] @ self.w
+        # the largest over lags; reduced along the first axis of a contiguous copy, which
+        # numpy does several times faster than along a short last axis
+        self.llr = np.ascontiguousarray((a * a * self._half_inverse_energy).T).max(axis=0).astype(np.float64)
         h = self.h if signed is None else np.where(signed, self.h_signed, self.h)
         if stricter is not None:
             h = np.where(stricter, 2.0 * h, h)
         self.above = np.where(enabled & (self.llr > h), self.above + 1, 0)
         fired = self.above >= self.min_on
-        theta, lag = a[rows, best] / self.energy[best], self.lags[best]
+        theta, lag = np.zeros(len(e)), np.zeros(len(e), dtype=int)
         if fired.any():  # the onset on every tick, not just the test's lags
             f = np.flatnonzero(fired)
             lag[f], theta[f] = self.locate(fired)

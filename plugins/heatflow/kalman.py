@@ -114,6 +114,7 @@ class KalmanBank:
         self.innovation = np.zeros(count)  # last normalised innovation per patch (0: no reading)
         self._last_feed = np.full(count, np.nan)
         self._cache: dict[tuple[bool, float], Discrete] = {}
+        self._per_patch: tuple[bool, np.ndarray, tuple[np.ndarray, ...]] | None = None
 
     @property
     def q(self) -> np.ndarray:
@@ -181,6 +182,26 @@ class KalmanBank:
         self.P[mask, : n - 1, : n - 1] = other.P[mask, : n - 1, : n - 1]
         self.P[mask, n - 1, n - 1] = np.maximum(self.P[mask, n - 1, n - 1], other.P[mask, n - 1, n - 1])
 
+    def _models(self, heating: bool, coupling: np.ndarray | None
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Per patch: phi, [phi | gamma], the steady-state gain and innovation variance at
+        this tick's water couplings. Kept while the couplings do not change (they change
+        only when the pump or a valve switches)."""
+        count, n = len(self.x), self.n
+        if self.model != "pipe" or coupling is None:
+            coupling = np.zeros(count)
+        last = self._per_patch
+        if last is not None and last[0] == heating and np.array_equal(last[1], coupling):
+            return last[2]
+        keys, inverse = np.unique(np.round(coupling, 6), return_inverse=True)
+        models = [self.discrete(heating, float(m)) for m in keys]
+        transition = np.stack([np.concatenate([d.phi, d.gamma], axis=1) for d in models])[inverse]
+        gains = np.stack([d.gain[:, 0] for d in models])[inverse]
+        s_steady = np.array([d.innovation_var for d in models])[inverse]
+        got = (np.ascontiguousarray(transition[:, :, :n]), transition, gains, s_steady)
+        self._per_patch = (heating, np.array(coupling, dtype=float), got)
+        return got
+
     def step(self, feed_c: np.ndarray, ambient_c: float, measured_c: np.ndarray, heating: bool,
              coupling: np.ndarray | None = None, extra_q_w: np.ndarray | None = None,
              frozen: np.ndarray | None = None, steady: bool = False) -> None:
@@ -192,27 +213,15 @@ class KalmanBank:
         normalised innovation in :attr:`innovation`.
         """
         count, n = len(self.x), self.n
-        keys, inverse = (np.unique(np.round(coupling, 6), return_inverse=True) if self.model == "pipe"
-                         and coupling is not None else (np.zeros(1), None))
-        if len(keys) > 1:  # patches of this bank see different water couplings (valves, branches)
-            models = [self.discrete(heating, float(m)) for m in keys]
-            phi = np.stack([d.phi for d in models])[inverse]
-            gamma = np.stack([d.gamma for d in models])[inverse]
-            gains = np.stack([d.gain[:, 0] for d in models])[inverse]
-            s_steady = np.array([d.innovation_var for d in models])[inverse]
-        else:
-            d = self.discrete(heating, float(keys[0]))
-            phi = np.broadcast_to(d.phi, (count, n, n))
-            gamma = np.broadcast_to(d.gamma, (count, n, 2))
-            gains = np.broadcast_to(d.gain[:, 0], (count, n))
-            s_steady = np.full(count, d.innovation_var)
+        phi, transition, gains, s_steady = self._models(heating, coupling)
+        gamma = transition[:, :, n:]
         u = np.empty((count, 2))
         # the feed over the tick: the mean of its readings at both ends (a valve opening
         # changes the water within a tick; holding one end's value would read as heat)
         u[:, 0] = np.where(np.isfinite(self._last_feed), 0.5 * (feed_c + self._last_feed), feed_c)
         u[:, 1] = ambient_c
         self._last_feed = np.asarray(feed_c, dtype=float).copy()
-        x = (phi @ self.x[:, :, None])[:, :, 0] + (gamma @ u[:, :, None])[:, :, 0]
+        x = np.einsum("pij,pj->pi", transition, np.concatenate([self.x, u], axis=1))
         if extra_q_w is not None:
             x[:, : n - 1] += phi[:, : n - 1, n - 1] * extra_q_w[:, None]
         ok = np.isfinite(measured_c) & np.isfinite(x[:, 0])
@@ -239,8 +248,8 @@ class KalmanBank:
                 i_kh[:, :, 0] -= kf
                 optimal[frozen] = i_kh @ pf @ np.swapaxes(i_kh, 1, 2) + self.R * kf[:, :, None] * kf[:, None, :]
             P = optimal
-        stale = ~np.isfinite(x).all(axis=1)
-        if stale.any():  # no feed reading: hold the estimate rather than carry NaN
+        stale = ~np.isfinite(x).all(axis=1) if not np.isfinite(x).all() else None
+        if stale is not None:  # no feed reading: hold the estimate rather than carry NaN
             x[stale] = self.x[stale]
             P[stale] = self.P[stale]
         self.x, self.P = x, P

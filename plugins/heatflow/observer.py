@@ -352,6 +352,8 @@ class HeatFlowObserver(Observer):
     def _confirm_end(self, mask: np.ndarray, cover: np.ndarray, t: float | None = None,
                      certain: bool = True) -> list[ContactEvent]:
         """End events of the pending ends in ``mask`` (all due ones if ``t`` is given)."""
+        if not self.pending.any():
+            return []
         due = mask & self.pending
         if t is not None:
             due &= t >= self.pending_until

@@ -87,7 +87,7 @@ class ContactSegments:
         return self.buffer[rows, self.pos:self.pos + self.m].astype(np.float64)
 
     def _rho_at(self, ages: np.ndarray) -> np.ndarray:
-        return np.where(ages >= 0, self.rho[np.clip(ages, 0, len(self.rho) - 1)], 0.0)
+        return np.where(ages >= 0, np.take(self.rho, ages, mode="clip"), 0.0)
 
     def _ages(self, k: int, rows: np.ndarray) -> np.ndarray:
         """Age (ticks since the segment began) of every sample of the window, oldest first."""
