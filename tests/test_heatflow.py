@@ -134,7 +134,13 @@ def test_a_reading_that_jumps_is_not_a_contact_but_a_grasp_after_it_is():
 
 def test_pump_and_valve_switching_without_contact_gives_no_event():
     rec = forearm_run((), 1200.0)
-    assert len(rec.switch_times()) >= 5  # bang-bang with setpoint changes: the pump and the valves switch
+    switches = rec.switch_times()
+    assert len(switches) >= 5  # bang-bang with setpoint changes: the pump and the valves switch
+    water = rec.water_switch_times()  # what bench detect blames a patch's false alarm on
+    for branch in rec.loop.branches:
+        times = water[branch.patches[0]]
+        assert all(np.array_equal(water[p], times) for p in branch.patches) and set(times) <= set(switches)
+    assert any(len(times) < len(switches) for times in water.values())  # a closed branch's water stays still
     _, r = observe(rec, false_alarms_per_h=0.01)  # random false alarms made negligible: what is left is the model's
     assert starts(r.events) == []
 

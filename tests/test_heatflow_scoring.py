@@ -19,10 +19,11 @@ def test_starts_match_touches_on_their_patch_and_the_rest_are_false_alarms():
         ContactEvent("d", "start", 300.0, 299.9),  # right after a switch at 299.0
     ]
     s = score(events, Scenario(touches), hours=1.0, patches=4, switches=np.array([299.0]),
-              true_energy=lambda touch: 8.0)
+              true_energy=lambda touch: 8.0, water_switches={"c": np.array([299.0]), "d": np.array([10.0])})
     assert s.detected == [True, False]
     assert s.delays_s == [1.5] and abs(s.onset_errors_s[0] - 0.2) < 1e-9
     assert s.energy_ratio == [1.25] and s.labels_right == [True]
     assert s.false_alarms == 3 and s.false_after_switch == 1
+    assert s.false_after_water_switch == 0  # the switch at 299 did not change the water of "d"
     assert s.recall(3.0, 5.1, "grasp") == (1.0, 1) and s.recall(0.5, 2.0, "touch") == (0.0, 1)
     assert s.shortest_detected("grasp") == 5.0 and s.shortest_detected("touch") == float("inf")

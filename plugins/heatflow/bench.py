@@ -5,8 +5,8 @@ bang-bang control (so the pump and the valves switch): one run with generated to
 (0.5-20 s, grasp or soft touch, random patches, setpoint changes, sensor noise 0.01 degC,
 fixed seeds) and one hour-long run with setpoint changes and no contact. Each run is
 simulated once and replayed into every observer, so all see the same run. Reported per
-observer: recall per touch duration, false alarms per hour (and those right after a pump
-or valve switch), median detection delay from onset, onset-time error, energy against
+observer: recall per touch duration, false alarms per hour (and those right after a switch
+that changed the patch's water, and after any pump or valve switch), median detection delay from onset, onset-time error, energy against
 the truth, the label, and the shortest touch found with 90 % recall. ``heatflow-paper``
 gets its fixed threshold from a third, no-contact calibration run: the lowest giving at
 most one false alarm per patch and hour. Then: what sensor noise a 1 s touch needs,
@@ -87,7 +87,8 @@ def evaluate(registry: Any, kind: str, options: dict, patches: tuple, contact: R
         index = {p.name: p.index for p in rec.loop.patches}
         out.append(score(r.events, rec.scenario, rec.hours, len(patches), rec.switch_times(),
                          lambda touch, rec=rec: rec.touch_energy_j(index[touch.patch], touch.onset_s,
-                                                                   touch.onset_s + touch.duration_s + 1.0)))
+                                                                   touch.onset_s + touch.duration_s + 1.0),
+                         rec.water_switch_times()))
     return out[0], out[1], update_ms
 
 
@@ -112,8 +113,9 @@ def report(name: str, contact: Score, quiet: Score, update_ms: float) -> None:
           f"{np.percentile(energy, 75):.2f}); label right {labels:.0%}")
     for what, s in (("contact run", contact), ("no-contact run", quiet)):
         print(f"    false alarms, {what}: {s.false_alarms} in {s.hours:.2f} h = {s.false_per_h:.1f}/h for the "
-              f"skin, {s.false_per_h / s.patches:.2f}/h per patch ({s.false_after_switch} within "
-              f"{SWITCH_WINDOW_S:g} s after a pump or valve switch)")
+              f"skin, {s.false_per_h / s.patches:.2f}/h per patch; within {SWITCH_WINDOW_S:g} s after a "
+              f"switch that changed that patch's water: {s.false_after_water_switch} (after any pump or "
+              f"valve switch: {s.false_after_switch})")
     print(f"    observer update: median {update_ms:.3f} ms per tick for {contact.patches} patches")
 
 

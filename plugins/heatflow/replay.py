@@ -64,6 +64,20 @@ class Recording:
         changed = (pump[1:] != pump[:-1]) | (valves[1:] != valves[:-1]).any(axis=1)
         return self.t[1:][changed]
 
+    def water_switch_times(self) -> dict[str, np.ndarray]:
+        """Per patch, the times a switch changed the water through it: the pump's duty while
+        its branch's valve is open, its valve while the pump runs, and, while both are on,
+        another valve (the pump's flow splits anew)."""
+        duty = np.array([s.pump_duty_pct for s in self.states], dtype=float)
+        valves = np.array([s.valve_open for s in self.states], dtype=bool)
+        open_count = np.maximum(valves.sum(axis=1), 1)
+        out = {}
+        for branch in self.loop.branches:
+            water = np.where(valves[:, branch.valve], duty / open_count, 0.0)  # its share of the pump's flow
+            times = self.t[1:][water[1:] != water[:-1]]
+            out.update({name: times for name in branch.patches})
+        return out
+
     def touch_energy_j(self, patch_index: int, start_s: float, end_s: float) -> float:
         """The true contact energy into a patch between two times."""
         t = self.t

@@ -54,7 +54,8 @@ class Score:
     energy_ratio: list[float] = field(default_factory=list)  # estimated / true, detected ones with an end
     labels_right: list[bool] = field(default_factory=list)
     false_alarms: int = 0
-    false_after_switch: int = 0
+    false_after_switch: int = 0  # with the onset within SWITCH_WINDOW_S after any pump or valve switch
+    false_after_water_switch: int = 0  # ... after one that changed the water through that patch
     hours: float = 0.0
     patches: int = 1
 
@@ -90,10 +91,18 @@ class Score:
         return float(np.median(sel)) if sel else float("nan")
 
 
+def after_switch(onset_s: float, switches: np.ndarray) -> bool:
+    """Whether an onset falls within SWITCH_WINDOW_S after one of ``switches`` (or half a second before)."""
+    return bool(len(switches) and np.any((switches <= onset_s + 0.5) & (switches >= onset_s - SWITCH_WINDOW_S)))
+
+
 def score(events: list[ContactEvent], scenario: Scenario, hours: float, patches: int,
-          switches: np.ndarray, true_energy: "callable | None" = None) -> Score:
+          switches: np.ndarray, true_energy: "callable | None" = None,
+          water_switches: "dict[str, np.ndarray] | None" = None) -> Score:
     """Match start events to the scenario's touches (same patch, from onset until 30 s after
-    the end); every other start is a false alarm (on another patch: an echo or a misplaced one)."""
+    the end); every other start is a false alarm (on another patch: an echo or a misplaced one).
+    False alarms are counted against ``switches`` (any pump or valve switch) and, per patch,
+    against ``water_switches`` (those that changed its water), where given."""
     starts = sorted((e for e in events if e.phase == "start"), key=lambda e: e.t)
     ends = {(e.patch, e.onset_s): e for e in events if e.phase == "end"}
     used: set[int] = set()
@@ -122,6 +131,7 @@ def score(events: list[ContactEvent], scenario: Scenario, hours: float, patches:
         if k in used:
             continue
         s.false_alarms += 1
-        if len(switches) and np.any((switches <= e.onset_s + 0.5) & (switches >= e.onset_s - SWITCH_WINDOW_S)):
-            s.false_after_switch += 1
+        s.false_after_switch += after_switch(e.onset_s, switches)
+        if water_switches is not None:
+            s.false_after_water_switch += after_switch(e.onset_s, water_switches.get(e.patch, np.zeros(0)))
     return s
