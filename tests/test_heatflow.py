@@ -145,6 +145,16 @@ def test_pump_and_valve_switching_without_contact_gives_no_event():
     assert starts(r.events) == []
 
 
+def test_valves_closing_for_minutes_give_no_event_with_the_pipe_sensor_alone():
+    """Behind a closed valve the pipe relaxes to a cover the twin could not see while water
+    flowed, and what the model misses differs from when it flows: neither is a contact."""
+    rec = forearm_run((), 1200.0)
+    closed = ~np.array([s.valve_open for s in rec.states], dtype=bool)
+    assert closed.any(axis=0).all() and closed.mean() > 0.3  # every branch stands still a while
+    _, r = observe(rec, without_surface(rec.loop), false_alarms_per_h=0.01)
+    assert starts(r.events) == []
+
+
 def test_pump_switching_with_the_pipe_sensor_alone_gives_no_event():
     layout = load_layout(CONFIGS / "paper-pipe.yaml")
     loop = next(iter(layout.loops.values()))

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from skinframe_plugins.heatflow.detector import (GlrDetector, alarm_count, calibrate_threshold, glr_statistic,
+from skinframe_plugins.heatflow.detector import (GlrDetector, Nuisance, alarm_count, calibrate_threshold, glr_statistic,
                                                  onset_lags, signature_matrix)
 from skinframe_plugins.heatflow.kalman import FilterDesign, KalmanBank
 from skinframe_plugins.heatflow.network import PatchNetwork
@@ -71,6 +71,35 @@ def test_the_test_finds_a_step_its_size_and_its_onset():
     assert onset < k < onset + 30
     assert abs((k - alarm.lag[0] + 1) - onset) <= 5
     assert alarm.theta_w[0] == np.clip(alarm.theta_w[0], 0.5 * theta, 2.0 * theta)
+
+
+def test_a_nuisance_of_unknown_size_is_projected_out_and_a_step_on_it_still_found():
+    """The pipe model's cover error at a valve closing leaves a known shape of unknown size in
+    the innovations for a minute or more: projected out, it is no contact; a grasp then is."""
+    signature, _ = twin_signatures()
+    lags = onset_lags(150)
+    m = int(lags.max())
+    nu = np.exp(-np.arange(3000) / 400.0) * 3.0  # a slow decay, like a pipe relaxing to its cover
+    windows = np.lib.stride_tricks.sliding_window_view(np.concatenate([np.zeros(m), nu, np.zeros(m)]), m)
+    rng = np.random.default_rng(8)
+    h, channels, onset = 12.0, 2, 400
+
+    def first_alarm(with_step: bool, projected: bool) -> int | None:
+        det = GlrDetector(signature, lags, h, 2, channels)
+        for k in range(900):
+            e = rng.standard_normal(channels) + 0.5 * nu[k]  # the nuisance from tick 0, on both channels
+            if with_step and k >= onset:
+                e += 2.0 * signature[k - onset]
+            rows = np.arange(channels)
+            nuisance = Nuisance(rows, windows[np.full(channels, k) + 1]) if projected else None
+            if det.update(e, np.ones(channels, dtype=bool), nuisance=nuisance).fired.any():
+                return k
+        return None
+
+    assert first_alarm(False, projected=False) is not None  # read as a contact when not projected
+    assert first_alarm(False, projected=True) is None
+    found = first_alarm(True, projected=True)
+    assert found is not None and onset < found < onset + 40
 
 
 def run_segments(level_w: list[tuple[int, float]], ticks: int, seed: int = 4):

@@ -49,6 +49,34 @@ def signature_matrix(signature: np.ndarray, lags: np.ndarray) -> np.ndarray:
 
 
 @dataclass
+class Nuisance:
+    """A signature of unknown size in the windows of some patches (``rows``, sorted): its
+    values on each row's window (oldest first), which the test projects out.
+
+    What is left of a step's signature after the projection is what can be told from the
+    nuisance; a lag where little is left (under ``MIN_LEFT`` of its energy) is not tested."""
+
+    rows: np.ndarray
+    window: np.ndarray  # len(rows) x window ticks
+
+    MIN_LEFT = 0.1
+
+    def project(self, data: np.ndarray, a: np.ndarray, w: np.ndarray, energy: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:
+        """The matched filters' outputs ``a`` (rows x lags) of ``data`` (rows x window) and
+        their energies, after the nuisance is fitted and taken out of data and filters."""
+        nu = self.window
+        f = (nu * nu).sum(axis=1)
+        inverse = np.where(f > 1e-9, 1.0 / np.maximum(f, 1e-300), 0.0)
+        b = (nu * data).sum(axis=1)
+        c = nu @ w
+        a_p = a - c * (b * inverse)[:, None]
+        e_p = energy[None, :] - c * c * inverse[:, None]
+        testable = e_p > self.MIN_LEFT * energy[None, :]
+        return np.where(testable, a_p, 0.0), np.where(testable, e_p, energy[None, :])
+
+
+@dataclass
 class Alarm:
     """Patches whose test fired this tick; for those, the estimated step (W) and how many
     ticks ago it began (0 for the others)."""
@@ -80,12 +108,15 @@ class GlrDetector:
         self.pos = 0
         self.above = np.zeros(count, dtype=int)
         self.llr = np.zeros(count)
+        self._nuisance: Nuisance | None = None  # this tick's, for locating an onset
 
     def update(self, e: np.ndarray, enabled: np.ndarray, stricter: np.ndarray | None = None,
-               signed: np.ndarray | None = None) -> Alarm:
+               signed: np.ndarray | None = None, nuisance: "Nuisance | None" = None) -> Alarm:
         """Take this tick's innovations; which patches fire (``enabled`` ones only). Those in
         ``signed`` take only one sign of step as an alarm (the caller sets the others aside),
-        and are tested against ``h_signed``; those in ``stricter`` need twice their threshold."""
+        and are tested against ``h_signed``; those in ``stricter`` need twice their threshold.
+        A ``nuisance`` signature of unknown size in some patches' window is projected out
+        of their test first."""
         m = self.m
         self.buffer[:, self.pos] = e
         self.buffer[:, self.pos + m] = e
@@ -94,6 +125,11 @@ class GlrDetector:
         # the largest over lags; reduced along the first axis of a contiguous copy, which
         # numpy does several times faster than along a short last axis
         self.llr = np.ascontiguousarray((a * a * self._half_inverse_energy).T).max(axis=0).astype(np.float64)
+        self._nuisance = nuisance
+        if nuisance is not None and len(nuisance.rows):
+            a_p, e_p = nuisance.project(self.buffer[nuisance.rows, self.pos:self.pos + m], a[nuisance.rows],
+                                        self.w, self.energy)
+            self.llr[nuisance.rows] = (a_p * a_p / (2.0 * e_p)).max(axis=1)
         h = self.h if signed is None else np.where(signed, self.h_signed, self.h)
         if stricter is not None:
             h = np.where(stricter, 2.0 * h, h)
@@ -110,12 +146,23 @@ class GlrDetector:
         window or ``longest``) of a step in the window, and the step (W)."""
         f = np.flatnonzero(mask)
         w, energy = self._dense()
-        a = self.buffer[f, self.pos:self.pos + self.m].astype(np.float64) @ w
-        llr = a * a / energy
+        window = self.buffer[f, self.pos:self.pos + self.m].astype(np.float64)
+        a = window @ w
+        e_f = np.broadcast_to(energy, a.shape)
+        nuisance = self._nuisance
+        if nuisance is not None and len(nuisance.rows):
+            hit = np.isin(f, nuisance.rows)
+            if hit.any():
+                pick = np.searchsorted(nuisance.rows, f[hit])
+                sub = Nuisance(nuisance.rows[pick], nuisance.window[pick])
+                a, e_f = a.copy(), e_f.copy()
+                a[hit], e_f[hit] = sub.project(window[hit], a[hit], w, energy)
+        llr = a * a / e_f
         if longest is not None:
             llr = np.where(np.arange(1, self.m + 1)[None, :] <= longest[f][:, None], llr, -np.inf)
         best = np.argmax(llr, axis=1)
-        return best + 1, a[np.arange(len(f)), best] / energy[best]
+        rows = np.arange(len(f))
+        return best + 1, a[rows, best] / e_f[rows, best]
 
     def _dense(self) -> tuple[np.ndarray, np.ndarray]:
         """Matched filters for every lag up to the window (built on first use)."""

@@ -49,6 +49,19 @@ def step_response(phi: np.ndarray, gain: np.ndarray, ticks: int) -> tuple[np.nda
     return rho, error
 
 
+def initial_error_response(phi: np.ndarray, gain: np.ndarray, error: np.ndarray, ticks: int,
+                           blind: int = 0) -> np.ndarray:
+    """Innovations of a filter with fixed ``gain`` whose estimate starts ``error`` off the
+    true state (true - estimated), nobody touching; the first ``blind`` ticks it only predicts."""
+    rho = np.zeros(ticks)
+    for j in range(ticks):
+        error = phi @ error
+        if j >= blind:
+            rho[j] = error[0]
+            error = error - gain * rho[j]
+    return rho
+
+
 @dataclass(frozen=True)
 class Discrete:
     """One discretised model, x+ = phi x + gamma u, and what its steady-state filter does."""
@@ -114,6 +127,7 @@ class KalmanBank:
         self.innovation = np.zeros(count)  # last normalised innovation per patch (0: no reading)
         self._last_feed = np.full(count, np.nan)
         self._cache: dict[tuple[bool, float], Discrete] = {}
+        self._cover_error: dict[tuple[bool, float, int], np.ndarray] = {}
         self._per_patch: tuple[bool, np.ndarray, tuple[np.ndarray, ...]] | None = None
 
     @property
@@ -132,6 +146,26 @@ class KalmanBank:
             if len(self._cache) > 512:
                 self._cache.clear()
             self._cache[key] = got
+        return got
+
+    def cover_error_signature(self, heating: bool, m: float, blind: int) -> np.ndarray:
+        """Pipe model: the normalised innovations, ticks 1..FROZEN_TICKS, of the steady-state
+        filter at (heating, m) whose cover estimate is 1 K off at a switch to that coupling,
+        readings ignored for the first ``blind`` ticks (cached).
+
+        While water flows the cover is barely observable and its estimate drifts; once a
+        valve closes, the pipe relaxes towards the true cover and this is what the drift
+        leaves in the innovations, of unknown size."""
+        key = (heating, round(m, 6), blind)
+        got = self._cover_error.get(key)
+        if got is None:
+            d = self.discrete(heating, m)
+            error = np.zeros(self.n)
+            error[1] = 1.0
+            got = initial_error_response(d.phi, d.gain[:, 0], error, FROZEN_TICKS, blind) / np.sqrt(d.innovation_var)
+            if len(self._cover_error) > 512:
+                self._cover_error.clear()
+            self._cover_error[key] = got
         return got
 
     def _steady_state(self, phi: np.ndarray) -> tuple[np.ndarray, float, np.ndarray, np.ndarray, np.ndarray]:

@@ -34,9 +34,9 @@ from skinframe.interfaces import Observer, ObserverContext
 from skinframe.schema import Field
 from skinframe.types import LoopState, ObserverOutput
 
-from .detector import GlrDetector, calibrate_threshold, onset_lags
+from .detector import GlrDetector, Nuisance, calibrate_threshold, onset_lags
 from .events import contact_event
-from .kalman import FilterDesign, KalmanBank
+from .kalman import FROZEN_TICKS, FilterDesign, KalmanBank
 from .segments import ContactSegments
 from .network import OVERRIDABLE, PRESETS, WaterFeed, heating, network_params
 
@@ -74,6 +74,9 @@ SCHEMA = {
                     doc="after a contact (or half its length if longer): baseline frozen, onsets need "
                         "twice the threshold"),
     "warmup_s": Field(float, 30.0, min=0, max=3600, doc="no detection while the filters settle at start"),
+    "pipe_warmup_s": Field(float, 60.0, min=0, max=3600,
+                           doc="the same for pipe-only patches (the water warming from ambient at start is "
+                               "a transient their model follows more slowly)"),
     "switch_settle_s": Field(float, 2.0, min=0, max=60,
                              doc="pipe-only patches: readings ignored this long after a pump or valve switch"),
     "confirm_s": Field(float, 1.5, min=0, max=60,
@@ -161,7 +164,8 @@ class HeatFlowObserver(Observer):
         self.onset = np.zeros(n)
         self.active = np.zeros(n, dtype=bool)
         self.flow = np.zeros(n)
-        self.quiet_until = np.full(n, o["warmup_s"])
+        self.quiet_until = np.where(self.has_surface, float(o["warmup_s"]), float(o["pipe_warmup_s"]))
+        self.warmed = np.zeros(n, dtype=bool)  # past the warm-up (at the last tick)
         self.hold_until = np.zeros(n)
         self.tick = 0
         self.t_now = 0.0
@@ -175,6 +179,9 @@ class HeatFlowObserver(Observer):
         self.spread = np.ones(n)  # variance of the twin's normalised innovations at rest (1 if the model holds)
         self.coupling = np.full(n, np.nan)  # water coupling of each patch at the last tick (pipe model)
         self.settle_until = np.zeros(n)
+        self.switch_tick = np.full(n, -10 ** 9)  # pipe model: the tick of each patch's last water switch
+        self._nuisance_windows: dict[tuple[bool, float, int, int], np.ndarray] = {}
+        self.mode_baseline = np.full((n, 2), np.nan)  # pipe model: the twin's baseline, water still / flowing
         self.heating = True
         self._started = False
 
@@ -231,26 +238,33 @@ class HeatFlowObserver(Observer):
                 for b in (bank.filters, bank.twin):
                     b.start_at(measured, pipe[m])
             settling = np.zeros(len(m), dtype=bool)
+            nuisance = None
             if bank.filters.model == "cover":
                 args: tuple = (state.pipe_c[li[m]], self.net.ambient_c, measured, self.heating)
             else:
                 coupling = self.feed.coupling(state, self.heating)[m]
-                self.settle_until[m] = np.where(coupling != self.coupling[m], t + self.o["switch_settle_s"],
-                                                self.settle_until[m])
+                switched = coupling != self.coupling[m]
+                self.settle_until[m] = np.where(switched, t + self.o["switch_settle_s"], self.settle_until[m])
+                self.switch_tick[m] = np.where(switched, k, self.switch_tick[m])
+                self._swap_baseline(bank, self.coupling[m] > 0, coupling > 0)
                 self.coupling[m] = coupling
+                nuisance = self._cover_error_nuisance(bank, k)
                 # just after a pump or valve switch the pipe's water changes within a tick,
                 # faster than a lumped model times it: the readings then say little
                 settling = t < self.settle_until[m]
                 measured = np.where(settling, np.nan, measured)
                 args = (self.feed.inlet(state)[m], self.net.ambient_c, measured, self.heating, coupling)
             # the fast filter settles within seconds: after the warm-up its steady-state gain will do
-            bank.filters.step(*args, steady=t >= self.quiet_until[0])
+            bank.filters.step(*args, steady=t >= self.quiet_until[m[0]])
             # once its baseline has settled, the twin too runs at its steady-state gain: the one
             # its signatures were computed for
-            bank.twin.step(*args, frozen=held[m], steady=t >= self.quiet_until[0] + 3 * o["baseline_tau_s"])
+            bank.twin.step(*args, frozen=held[m], steady=t >= self.quiet_until[m[0]] + 3 * o["baseline_tau_s"])
             self.baseline[m] = bank.twin.q
             self.flow[m] = bank.filters.q - self.baseline[m]
-            events += self._detect(bank, k, t, warm[m] & ~self.active[m] & ~settling, cover)
+            # the test starts on an empty window once the warm-up is over: what the filters
+            # did while they settled is no evidence of contact
+            bank.test.clear(~self.warmed[m] & (t >= self.quiet_until[m]))
+            events += self._detect(bank, k, t, warm[m] & ~self.active[m] & ~settling, cover, nuisance)
             # innovations far out for seconds with no contact found: the twin no longer
             # follows the plant (e.g. a contact accounted badly); restart it from the fast filter
             off = ~self.active[m] & (np.abs(bank.twin.innovation) > LOST_SIGMA)
@@ -260,9 +274,48 @@ class HeatFlowObserver(Observer):
                 bank.twin.take_over(lost, bank.filters)
                 bank.test.clear(lost)
                 self.off_ticks[m[lost]] = 0
+        self.warmed |= t >= self.quiet_until
         return ObserverOutput(self.flow.copy(), self.active | self.pending, events)
 
-    def _detect(self, bank: Bank, k: int, t: float, enabled: np.ndarray, cover: np.ndarray) -> list[ContactEvent]:
+    def _swap_baseline(self, bank: Bank, was_flowing: np.ndarray, flowing: np.ndarray) -> None:
+        """Pipe model: the twin keeps one baseline while water flows and one while it stands
+        still (what the model misses differs: the water's heat, or the pipe's own losses),
+        and takes up the other's where a switch starts or stops the water."""
+        change = (was_flowing != flowing) & ~np.isnan(self.coupling[bank.members])  # NaN: the first tick
+        if not change.any():
+            return
+        rows = np.flatnonzero(change)
+        i = bank.members[rows]
+        self.mode_baseline[i, was_flowing[rows].astype(int)] = bank.twin.q[rows]
+        stored = self.mode_baseline[i, flowing[rows].astype(int)]
+        bank.twin.x[rows, -1] = np.where(np.isfinite(stored), stored, bank.twin.q[rows])
+
+    def _cover_error_nuisance(self, bank: Bank, k: int) -> Nuisance:
+        """Pipe model: what the twin's cover error at each patch's last water switch leaves
+        in the test's window (see :meth:`KalmanBank.cover_error_signature`), for the
+        patches whose window it still reaches."""
+        m, window = bank.members, bank.test.m
+        age = k - self.switch_tick[m]
+        rows = np.flatnonzero((age >= 0) & (age - window + 1 < FROZEN_TICKS))
+        values = np.zeros((len(rows), window))
+        blind = int(round(self.o["switch_settle_s"] / self.dt))
+        couplings = np.round(self.coupling[m[rows]], 6)
+        for coupling in np.unique(couplings):
+            key = (self.heating, float(coupling), blind, window)
+            windows = self._nuisance_windows.get(key)
+            if windows is None:  # every window of the signature, by age: zeros before the switch and after its end
+                nu = bank.twin.cover_error_signature(self.heating, float(coupling), blind)
+                windows = np.lib.stride_tricks.sliding_window_view(
+                    np.concatenate([np.zeros(window), nu, np.zeros(window)]), window)
+                if len(self._nuisance_windows) > 64:
+                    self._nuisance_windows.clear()
+                self._nuisance_windows[key] = windows
+            same = couplings == coupling
+            values[same] = windows[age[rows[same]] + 1]
+        return Nuisance(rows, values)
+
+    def _detect(self, bank: Bank, k: int, t: float, enabled: np.ndarray, cover: np.ndarray,
+                nuisance: Nuisance | None = None) -> list[ContactEvent]:
         """Onsets, level changes and ends on one bank's patches this tick, as events."""
         events: list[ContactEvent] = []
         dt, m, seg = self.dt, bank.members, bank.segments
@@ -277,7 +330,7 @@ class HeatFlowObserver(Observer):
         across = self.o["skin_c"] - cover[m]
         signed = np.abs(across) > SIGN_MARGIN_C  # a step of the other sign will be set aside
         alarm = bank.test.update(innovation, enabled, stricter=(t < self.hold_until[m]) & ~self.pending[m],
-                                 signed=signed)
+                                 signed=signed, nuisance=nuisance)
         seg.record(innovation)
         points = seg.update(k, innovation)
         if alarm.fired.any():
