@@ -18,7 +18,10 @@ Patches with a surface sensor use the ``cover`` model (pump and valves do not en
 patches with the pipe sensor alone use the ``pipe`` model, fed with the water entering
 the patch: the inlet sensor if the patch has one, else the water of the patch upstream
 on its branch, else the tank's after the supply tube. So warm water from a touch
-upstream is explained by the model downstream, and is not reported there again.
+upstream is explained by the model downstream, and is not reported there again. Their twin
+keeps a baseline per water state (flowing, still), and their test projects out what the
+twin's cover error at the last switch leaves in its window (the cover is barely
+observable while water flows; once it stops, the pipe shows it).
 """
 
 from __future__ import annotations
