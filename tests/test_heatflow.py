@@ -147,11 +147,12 @@ def test_pump_and_valve_switching_without_contact_gives_no_event():
 
 def test_valves_closing_for_minutes_give_no_event_with_the_pipe_sensor_alone():
     """Behind a closed valve the pipe relaxes to a cover the twin could not see while water
-    flowed, and what the model misses differs from when it flows: neither is a contact."""
+    flowed, and what the model misses differs from when it flows: neither is a contact (after
+    a minute's warm-up: the water warming from ambient at start is a transient of its own)."""
     rec = forearm_run((), 1200.0)
     closed = ~np.array([s.valve_open for s in rec.states], dtype=bool)
     assert closed.any(axis=0).all() and closed.mean() > 0.3  # every branch stands still a while
-    _, r = observe(rec, without_surface(rec.loop), false_alarms_per_h=0.01)
+    _, r = observe(rec, without_surface(rec.loop), false_alarms_per_h=0.01, pipe_warmup_s=60.0)
     assert starts(r.events) == []
 
 

@@ -77,9 +77,9 @@ SCHEMA = {
                     doc="after a contact (or half its length if longer): baseline frozen, onsets need "
                         "twice the threshold"),
     "warmup_s": Field(float, 30.0, min=0, max=3600, doc="no detection while the filters settle at start"),
-    "pipe_warmup_s": Field(float, 60.0, min=0, max=3600,
-                           doc="the same for pipe-only patches (the water warming from ambient at start is "
-                               "a transient their model follows more slowly)"),
+    "pipe_warmup_s": Field(float, 30.0, min=0, max=3600,
+                           doc="the same for pipe-only patches (longer where the water warms far from "
+                               "ambient at start: their model follows that transient slowly)"),
     "switch_settle_s": Field(float, 2.0, min=0, max=60,
                              doc="pipe-only patches: readings ignored this long after a pump or valve switch"),
     "confirm_s": Field(float, 1.5, min=0, max=60,
@@ -183,6 +183,12 @@ class HeatFlowObserver(Observer):
         self.coupling = np.full(n, np.nan)  # water coupling of each patch at the last tick (pipe model)
         self.settle_until = np.zeros(n)
         self.switch_tick = np.full(n, -10 ** 9)  # pipe model: the tick of each patch's last water switch
+        # a cover slower than its pipe: its error hides while water flows and shows once it
+        # stops (the default network); where the cover follows its pipe (the paper's) it does
+        # not, and projecting the shape out would only take contact heat with it
+        g_c = self.net.g_cover[0]
+        self.hidden_cover = (self.net.c_cover / (g_c + self.net.g_cover_amb)
+                             > self.net.c_pipe / (g_c + self.net.g_pipe_amb))
         self._nuisance_windows: dict[tuple[bool, float, int, int], np.ndarray] = {}
         self.mode_baseline = np.full((n, 2), np.nan)  # pipe model: the twin's baseline, water still / flowing
         self.heating = True
@@ -251,7 +257,7 @@ class HeatFlowObserver(Observer):
                 self.switch_tick[m] = np.where(switched, k, self.switch_tick[m])
                 self._swap_baseline(bank, self.coupling[m] > 0, coupling > 0)
                 self.coupling[m] = coupling
-                nuisance = self._cover_error_nuisance(bank, k)
+                nuisance = self._cover_error_nuisance(bank, k) if self.hidden_cover else None
                 # just after a pump or valve switch the pipe's water changes within a tick,
                 # faster than a lumped model times it: the readings then say little
                 settling = t < self.settle_until[m]
