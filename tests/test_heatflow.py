@@ -14,7 +14,7 @@ from conftest import CONFIGS, ONE_PATCH
 from skinframe.bus import ContactEvent
 from skinframe.config import load_layout, parse_layout
 from skinframe.layout import FaultInjection, Scenario, TargetChange, Touch
-from skinframe.scenario import TOUCH_RESISTANCE_K_W
+from skinframe.scenario import TOUCH_RESISTANCE_K_W, load_scenario
 from skinframe.session import Skin
 from skinframe.types import LoopCommand, LoopState
 from skinframe_plugins.heatflow.network import PatchNetwork
@@ -240,6 +240,21 @@ def test_the_pipe_sensor_alone_finds_a_grasp_on_the_paper_network():
                          layout.tick_s)
     found = starts(replay(rec, obs).events)
     assert len(found) == 1 and 60.0 < found[0].t < 100.0
+
+
+def test_experiment_2_both_contacts_are_found_with_the_pipe_sensor_alone():
+    """The prototype's Experiment 2: a 5 s grasp and a 5 s soft touch while the pipe is
+    stepped 23, 24, 25 degC and the pump switches; the paper's observer missed both."""
+    layout = load_layout(CONFIGS / "paper-pipe.yaml")
+    scenario = load_scenario(CONFIGS / "scenarios" / "experiment2.yaml", layout)
+    loop = next(iter(layout.loops.values()))
+    rec = record(layout, scenario, 330.0)
+    obs = build_observer(Skin(layout).plugins.registry, "heatflow", loop, loop.patches, {"params": "paper"},
+                         layout.tick_s)
+    found = starts(replay(rec, obs).events)
+    assert len(found) == len(scenario.touches) == 2
+    for start, truth in zip(found, scenario.touches):
+        assert truth.onset_s < start.t < truth.onset_s + 60.0 and abs(start.onset_s - truth.onset_s) < 10.0
 
 
 def test_contact_events_reach_subscribers_and_hooks_in_a_run():

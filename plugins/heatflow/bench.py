@@ -160,18 +160,27 @@ def bench_noise(registry: Any, quick: bool) -> None:
 
 
 def bench_update_time(registry: Any) -> None:
-    """Median observer update against patches (cover model, every patch with a surface sensor)."""
+    """Median observer update against patches, once both filters run at their steady gains.
+
+    The pipe-only twin reaches them after three of its baseline's time constants (30 min at
+    the default): it is measured with ``pipe_baseline_tau_s`` 120 s, as the surface one, which
+    changes what the filters learn, not what a steady update costs. Before, while the twins'
+    covariances are still propagated, the update is measured over the same minute with the
+    default."""
     from skinframe.bench import scaled_layout
     settled_s = 30.0 + 3 * 120.0  # warm-up, then the baseline's settling: both filters at their steady gains
     print(f"\nobserver update (heatflow, 60 s after the first {settled_s:.0f} s):")
+    runs = (("surface", False, {}), ("pipe only", True, {"pipe_baseline_tau_s": 120.0}),
+            ("pipe only, first 30 min", True, {}))
     for n in (10, 100, 500):
         layout = parse_layout(scaled_layout(n), f"<{n} patches>")
         loop = next(iter(layout.loops.values()))
         rec = recorded(layout, Scenario(), settled_s + 60.0)
-        for label, patches in (("surface", loop.patches), ("pipe only", without_surface(loop))):
-            obs = build_observer(registry, "heatflow", loop, patches, {}, layout.tick_s)
+        for label, pipe_only, options in runs:
+            obs = build_observer(registry, "heatflow", loop, without_surface(loop) if pipe_only else loop.patches,
+                                 options, layout.tick_s)
             times = replay(rec, obs).update_s[int(settled_s / layout.tick_s):]
-            print(f"  {n:>4} patches, {label:<9}: median {np.median(times) * 1e3:.3f} ms, "
+            print(f"  {n:>4} patches, {label:<23}: median {np.median(times) * 1e3:.3f} ms, "
                   f"p99 {np.percentile(times, 99) * 1e3:.3f} ms")
 
 

@@ -73,6 +73,9 @@ SCHEMA = {
     "end_sigma": Field(float, 2.0, min=0, max=10,
                        doc="a contact also ends once its level is within this many std of zero"),
     "baseline_tau_s": Field(float, 120.0, min=1, max=86400, doc="time scale of the no-contact baseline's drift"),
+    "pipe_baseline_tau_s": Field(float, 600.0, min=1, max=86400,
+                                 doc="the same for pipe-only patches (a contact takes tens of seconds to show "
+                                     "in the pipe: a faster baseline would take up part of it first)"),
     "hold_s": Field(float, 20.0, min=0, max=3600,
                     doc="after a contact (or half its length if longer): baseline frozen, onsets need "
                         "twice the threshold"),
@@ -149,7 +152,7 @@ class HeatFlowObserver(Observer):
             window = o["window_s"] if model == "cover" else o["pipe_window_s"]
             lags = onset_lags(max(2, int(round(window / dt))))
             end_lags = onset_lags(max(2, int(round(max(window, END_WINDOW_S) / dt))), count=24)
-            filters, twin = bank(omegas[model]), bank(1.0 / o["baseline_tau_s"])
+            filters, twin = bank(omegas[model]), bank(1.0 / self._baseline_tau_s(model))
             nominal = twin.discrete(True, self._nominal_coupling())
             signature, lag_key = tuple(np.round(nominal.signature, 12)), tuple(int(j) for j in lags)
             h = calibrate_threshold(signature, lag_key, self.min_on, o["false_alarms_per_h"], dt)
@@ -194,6 +197,10 @@ class HeatFlowObserver(Observer):
         self.heating = True
         self._started = False
 
+    def _baseline_tau_s(self, model: str) -> float:
+        """Time scale of the twin's baseline for patches of ``model``."""
+        return float(self.o["baseline_tau_s"] if model == "cover" else self.o["pipe_baseline_tau_s"])
+
     def _nominal_coupling(self) -> float:
         """Water coupling with the pump at full duty and every branch open (for the signature)."""
         if self.net.advective:
@@ -212,7 +219,7 @@ class HeatFlowObserver(Observer):
             self._started = True
             self.quiet_until += state.t
         self.heating = heating(state, self.heating)
-        t, o = state.t, self.o
+        t = state.t
         li = self.loop_index
         pipe, surface = state.pipe_c[li], state.surface_c[li]
         valid = state.valid[li] & np.isfinite(pipe)
@@ -267,7 +274,8 @@ class HeatFlowObserver(Observer):
             bank.filters.step(*args, steady=t >= self.quiet_until[m[0]])
             # once its baseline has settled, the twin too runs at its steady-state gain: the one
             # its signatures were computed for
-            bank.twin.step(*args, frozen=held[m], steady=t >= self.quiet_until[m[0]] + 3 * o["baseline_tau_s"])
+            bank.twin.step(*args, frozen=held[m],
+                           steady=t >= self.quiet_until[m[0]] + 3 * self._baseline_tau_s(bank.filters.model))
             self.baseline[m] = bank.twin.q
             self.flow[m] = bank.filters.q - self.baseline[m]
             # the test starts on an empty window once the warm-up is over: what the filters
@@ -332,7 +340,7 @@ class HeatFlowObserver(Observer):
         # feed it only estimates, sensors noisier than stated) widens it, and the tests
         # then ask for more rather than fire more often
         calm = enabled & ~self.active[m] & (bank.test.llr < 0.5 * bank.test.h)
-        rate = dt / self.o["baseline_tau_s"]
+        rate = dt / self._baseline_tau_s(bank.filters.model)
         self.spread[m] = np.where(calm, self.spread[m] + rate * (bank.twin.innovation ** 2 - self.spread[m]),
                                   self.spread[m])
         innovation = bank.twin.innovation / np.sqrt(np.maximum(self.spread[m], 1.0))
