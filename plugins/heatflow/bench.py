@@ -141,22 +141,29 @@ def bench_presets(registry: Any, quick: bool) -> None:
 
 
 def bench_noise(registry: Any, quick: bool) -> None:
-    """Recall of 1 s touches against sensor noise (default preset, surface sensors)."""
-    print("\nwhat a 1 s contact needs (default preset, 1 s touches only; sensor noise and resolution both")
-    print("the value, and the observer told so):")
-    print(f"  {'noise degC':>10} {'1 s grasps':>11} {'1 s touches':>12} {'false/h/patch':>14}")
+    """Recall of 1 s touches, and the delay for grasps of 3 s or more, against sensor noise
+    (default preset, surface sensors)."""
+    print("\nwhat a 1 s contact needs, and what sets the delay (default preset; sensor noise and resolution")
+    print("both the value, and the observer told so; 1 s touches only, then the generated durations):")
+    print(f"  {'noise degC':>10} {'1 s grasps':>11} {'1 s touches':>12} {'false/h/patch':>14} "
+          f"{'grasp >= 3 s, median delay':>28}")
     duration = 900.0 if quick else 1800.0
     for noise in (0.01, 0.005, 0.002, 0.001):
         layout = forearm("default", noise)
         loop = next(iter(layout.loops.values()))
         base = generate(loop, 21, duration)
         touches = tuple(dataclasses.replace(t, duration_s=1.0) for t in base.touches)
-        rec = recorded(layout, dataclasses.replace(base, touches=touches), duration)
-        obs = build_observer(registry, "heatflow", loop, loop.patches, {"noise_c": noise, "quantum_c": noise},
-                             layout.tick_s)
-        s = score(replay(rec, obs).events, rec.scenario, rec.hours, len(loop.patches), rec.switch_times())
-        grasp, touch = s.recall(0.9, 1.1, "grasp")[0], s.recall(0.9, 1.1, "touch")[0]
-        print(f"  {noise:>10g} {grasp:>11.0%} {touch:>12.0%} {s.false_per_h / s.patches:>14.2f}")
+        scores = []
+        for scenario in (dataclasses.replace(base, touches=touches), base):
+            rec = recorded(layout, scenario, duration)
+            obs = build_observer(registry, "heatflow", loop, loop.patches, {"noise_c": noise, "quantum_c": noise},
+                                 layout.tick_s)
+            scores.append(score(replay(rec, obs).events, rec.scenario, rec.hours, len(loop.patches),
+                                rec.switch_times()))
+        short, mixed = scores
+        grasp, touch = short.recall(0.9, 1.1, "grasp")[0], short.recall(0.9, 1.1, "touch")[0]
+        print(f"  {noise:>10g} {grasp:>11.0%} {touch:>12.0%} {short.false_per_h / short.patches:>14.2f} "
+              f"{mixed.median_delay('grasp', 3.0):>26.2f} s")
 
 
 def bench_update_time(registry: Any) -> None:
