@@ -56,6 +56,36 @@ def test_a_test_that_takes_steps_of_one_sign_only_keeps_the_rate_it_was_set_for(
     assert setting / 1.5 < rate < setting * 1.5
 
 
+def test_learnt_scales_bring_a_slow_misfit_back_to_the_rate_set():
+    """Innovations of unit variance whose power sits at low frequencies (a model misfit that
+    is slow, as the pipe model's water) make the test fire far more often than set; once it
+    has learnt each lag's output variance at rest, it gives about the rate set again."""
+    signature, _ = twin_signatures()
+    lags = onset_lags(150)
+    setting, channels, ticks = 20.0, 100, 40000
+    h = calibrate_threshold(tuple(np.round(signature, 12)), tuple(int(j) for j in lags), 2, setting, DT)
+    rng = np.random.default_rng(11)
+    white = rng.standard_normal((ticks, channels))
+    slow = np.zeros_like(white)
+    for k in range(1, ticks):  # AR(1), 0.9: unit variance, a fifth of it within the test's lags
+        slow[k] = 0.9 * slow[k - 1] + np.sqrt(1 - 0.81) * white[k]
+
+    def rate(learn: bool) -> float:
+        det = GlrDetector(signature, lags, h, 2, channels)
+        alarms = 0
+        for k in range(ticks):
+            alarm = det.update(slow[k], np.ones(channels, dtype=bool))
+            if learn:
+                det.learn_scale(np.ones(channels, dtype=bool), DT / 300.0)
+            if k >= ticks // 2:  # the second half: the scales learnt
+                alarms += int(alarm.fired.sum())
+            det.clear(alarm.fired)
+        return alarms / (channels * ticks / 2 * DT / 3600)
+
+    assert rate(False) > 5 * setting
+    assert setting / 3 < rate(True) < 2 * setting
+
+
 def test_the_test_finds_a_step_its_size_and_its_onset():
     signature, _ = twin_signatures()
     lags = onset_lags(150)

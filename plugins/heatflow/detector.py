@@ -99,7 +99,7 @@ class GlrDetector:
         # single precision for the matched filters: half the time, and sums of a few hundred
         # unit-variance innovations lose nothing a threshold of about 10 would notice
         self.w = w.astype(np.float32)
-        self._half_inverse_energy = (0.5 / self.energy).astype(np.float32)
+        self._inverse_energy = (1.0 / self.energy).astype(np.float32)
         self.m = m = int(lags.max())
         self.h = threshold
         self.h_signed = threshold if signed_threshold is None else signed_threshold
@@ -109,6 +109,18 @@ class GlrDetector:
         self.above = np.zeros(count, dtype=int)
         self.llr = np.zeros(count)
         self._nuisance: Nuisance | None = None  # this tick's, for locating an onset
+        self.z2 = np.zeros((count, len(lags)), dtype=np.float32)
+        self.scale = np.ones((count, len(lags)), dtype=np.float32)  # each lag's output variance at rest (>= 1)
+
+    def learn_scale(self, mask: np.ndarray, rate: float) -> None:
+        """Learn, for the patches in ``mask`` (at rest), each lag's output variance: 1 on white
+        innovations; more where a misfit the model leaves is slow (its power sits at the long
+        lags, which the innovations' own spread does not show). The test then asks that much
+        more at those lags rather than fire more often."""
+        rows = np.flatnonzero(mask)
+        if len(rows):
+            learnt = self.scale[rows] + np.float32(rate) * (self.z2[rows] - self.scale[rows])
+            self.scale[rows] = np.maximum(learnt, 1.0)
 
     def update(self, e: np.ndarray, enabled: np.ndarray, stricter: np.ndarray | None = None,
                signed: np.ndarray | None = None, nuisance: "Nuisance | None" = None) -> Alarm:
@@ -122,14 +134,15 @@ class GlrDetector:
         self.buffer[:, self.pos + m] = e
         self.pos = (self.pos + 1) % m
         a = self.buffer[:, self.pos:self.pos + m] @ self.w
-        # the largest over lags; reduced along the first axis of a contiguous copy, which
-        # numpy does several times faster than along a short last axis
-        self.llr = np.ascontiguousarray((a * a * self._half_inverse_energy).T).max(axis=0).astype(np.float64)
+        self.z2 = a * a * self._inverse_energy  # each lag's filter output, squared, in its own std
         self._nuisance = nuisance
         if nuisance is not None and len(nuisance.rows):
             a_p, e_p = nuisance.project(self.buffer[nuisance.rows, self.pos:self.pos + m], a[nuisance.rows],
                                         self.w, self.energy)
-            self.llr[nuisance.rows] = (a_p * a_p / (2.0 * e_p)).max(axis=1)
+            self.z2[nuisance.rows] = a_p * a_p / e_p
+        # the largest over lags; reduced along the first axis of a contiguous copy, which
+        # numpy does several times faster than along a short last axis
+        self.llr = 0.5 * np.ascontiguousarray((self.z2 / self.scale).T).max(axis=0).astype(np.float64)
         h = self.h if signed is None else np.where(signed, self.h_signed, self.h)
         if stricter is not None:
             h = np.where(stricter, 2.0 * h, h)
@@ -176,6 +189,7 @@ class GlrDetector:
         self.buffer[mask] = 0.0
         self.above[mask] = 0
         self.llr[mask] = 0.0
+        self.z2[mask] = 0.0
 
 
 def glr_statistic(e: np.ndarray, w: np.ndarray, energy: np.ndarray) -> np.ndarray:

@@ -102,6 +102,7 @@ LOST_SIGMA = 25.0  # innovations this large for LOST_AFTER_S with no contact on:
 LOST_AFTER_S = 3.0
 SIGN_MARGIN_C = 1.5  # skin this much warmer than the cover: contact heat flows into the cover
 END_WINDOW_S = 60.0  # how far back a contact's end is looked for
+SCALE_TAUS = 5.0  # the test's scales are learnt over this many baseline time constants (long lags vary slowly)
 TEMPERATURE_WALK_C = 1e-4  # unmodelled temperature change the filters allow, per sqrt(s)
 
 
@@ -348,6 +349,13 @@ class HeatFlowObserver(Observer):
         signed = np.abs(across) > SIGN_MARGIN_C  # a step of the other sign will be set aside
         alarm = bank.test.update(innovation, enabled, stricter=(t < self.hold_until[m]) & ~self.pending[m],
                                  signed=signed, nuisance=nuisance)
+        if bank.filters.model == "pipe":  # the cover model's innovations are white at rest: its scales stay 1
+            # at rest (not during a contact or the hold after it, when what the twin was told of
+            # it is still settling), but not only when the test is calm: a misfit that keeps it
+            # leaning would never be learnt (a contact's first seconds weigh little over this time)
+            rest = enabled & ~self.active[m] & ~alarm.fired & (t >= self.hold_until[m])
+            rest &= t >= self.quiet_until[m] + 3 * self._baseline_tau_s("pipe")  # the twin at its steady gain
+            bank.test.learn_scale(rest, dt / (SCALE_TAUS * self._baseline_tau_s("pipe")))
         seg.record(innovation)
         points = seg.update(k, innovation)
         if alarm.fired.any():
