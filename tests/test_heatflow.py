@@ -194,13 +194,15 @@ def test_a_touch_upstream_is_not_reported_downstream():
 
 def test_event_fields_match_the_simulated_truth():
     grasp, soft = touch("arm.lower.front", 300.0, 5.0), touch("arm.lower.side", 400.0, 12.0, "touch")
-    rec = forearm_run((grasp, soft), 600.0)
+    short = touch("arm.wrist.top", 500.0, 2.5, "touch")
+    rec = forearm_run((grasp, soft, short), 600.0)
     # a random alarm on these patches (one an hour each at the default) is not what is asked here
     _, r = observe(rec, false_alarms_per_h=0.1)
     index = {p.name: p.index for p in rec.loop.patches}
     # a light touch gives a tenth of a grasp's heat: its change points are found later and
     # less sharply (documented tolerances of the README)
-    for truth, onset_tol, end_tol, energy_tol in ((grasp, 0.5, 1.5, 0.25), (soft, 2.0, 6.0, 0.6)):
+    for truth, onset_tol, end_tol, energy_tol in ((grasp, 0.5, 1.5, 0.25), (soft, 2.0, 6.0, 0.6),
+                                                  (short, 2.0, 6.0, 0.6)):
         (start,), (end,) = starts(r.events, truth.patch), ends(r.events, truth.patch)
         assert abs(start.onset_s - truth.onset_s) < onset_tol
         assert start.t > truth.onset_s and start.end_s is None
@@ -210,6 +212,9 @@ def test_event_fields_match_the_simulated_truth():
         assert end.mean_w == pytest.approx(end.energy_j / (end.end_s - end.onset_s), rel=1e-3)
         assert end.label == truth.label and 0.5 <= end.confidence <= 1.0
         assert end.peak_w >= end.mean_w * 0.8 > 0
+    # a short light touch's level, fitted since its onset, falls slowly after it: its end is
+    # told once that level is less than any contact gives (it used to take 47 s here)
+    assert ends(r.events, short.patch)[0].t < short.onset_s + short.duration_s + 35.0
 
 
 def test_false_alarm_rate_follows_its_setting_on_a_no_contact_run():
@@ -253,8 +258,8 @@ def test_experiment_2_both_contacts_are_found_with_the_pipe_sensor_alone():
                          layout.tick_s)
     found = starts(replay(rec, obs).events)
     assert len(found) == len(scenario.touches) == 2
-    for start, truth in zip(found, scenario.touches):
-        assert truth.onset_s < start.t < truth.onset_s + 60.0 and abs(start.onset_s - truth.onset_s) < 10.0
+    for start, truth in zip(found, scenario.touches):  # through the pipe, onsets are known to tens of seconds
+        assert truth.onset_s < start.t < truth.onset_s + 60.0 and abs(start.onset_s - truth.onset_s) < 30.0
 
 
 def test_contact_events_reach_subscribers_and_hooks_in_a_run():

@@ -162,7 +162,7 @@ class HeatFlowObserver(Observer):
             self.banks.append(Bank(members, filters, twin, GlrDetector(nominal.signature, lags, h, self.min_on,
                                                                        len(members), h_signed),
                                    ContactSegments(nominal.frozen_signature, end_lags, h, self.min_on, len(members),
-                                                   o["end_sigma"])))
+                                                   o["end_sigma"], o["min_contact_w"])))
         n = len(patches)
         self.baseline = np.zeros(n)
         self.peak = np.zeros(n)

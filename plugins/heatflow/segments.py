@@ -16,8 +16,10 @@ contact there. A change needs twice the threshold (a ramp-like signature lets a 
 early step mimic a late large one); the segment then ends and a new one begins at the
 new level (the caller tells the filter about the old one, and the innovations kept are
 corrected to match), unless the new level is within ``fade_sigma`` std of zero or of
-the other sign: an end. A contact whose level fades to within ``fade_sigma`` std of zero
-ends too. Either change point is then located on every tick of the window.
+the other sign: an end. A contact whose level fades to within ``fade_sigma`` std of zero,
+or below ``least_w`` (less than any contact gives), ends too: after a short contact the
+level fitted since the onset falls only slowly. Every change point, and where such a
+contact ended, is then located on every tick of the window.
 """
 
 from __future__ import annotations
@@ -53,14 +55,14 @@ class ContactSegments:
     """Per patch of one bank: the current segment's start, level fit and change test."""
 
     def __init__(self, frozen_signature: np.ndarray, lags: np.ndarray, threshold: float, min_on: int,
-                 count: int, fade_sigma: float = 2.0) -> None:
+                 count: int, fade_sigma: float = 2.0, least_w: float = 0.0) -> None:
         self.rho = frozen_signature
         self.lags = lags
         self.m = m = int(lags.max())
         self.w = signature_matrix(frozen_signature, lags)  # a change's own signature, per lag
         self.energy = (self.w ** 2).sum(axis=0)
         self.last = signature_matrix(np.ones(m), lags)  # sums over the last j samples
-        self.h, self.min_on, self.fade_sigma = threshold, min_on, fade_sigma
+        self.h, self.min_on, self.fade_sigma, self.least_w = threshold, min_on, fade_sigma, least_w
         self.buffer = np.zeros((count, 2 * m), dtype=np.float32)  # the last m innovations, twice (see GlrDetector)
         self.pos = 0
         self.active = np.zeros(count, dtype=bool)
@@ -142,8 +144,15 @@ class ContactSegments:
         lag = np.ones(len(rows), dtype=int)
         before_b = theta_on.copy()
         after_b = np.zeros(len(rows))
-        if fired.any():  # the change point on every tick, not just the test's lags
-            f = np.flatnonzero(fired)
+        # a level within fade_sigma std of zero, or below what any contact gives, is a contact
+        # that has ended: where, the end test says (its level fitted since the onset falls
+        # only slowly after a short contact, so it is reached long after the end)
+        faded = ~fired & ((np.abs(theta_on) * np.sqrt(self.b[rows]) < self.fade_sigma)
+                          | (np.abs(theta_on) < self.least_w))
+        ending |= faded
+        located = fired | faded
+        if located.any():  # the change point on every tick, not just the test's lags
+            f = np.flatnonzero(located)
             w, last, energy = self._dense()
             dense = np.arange(1, self.m + 1)
             change_d, end_d, before_d, step_d = self._llr(k, rows[f], age[f], theta_on[f], dense, w, last, energy)
@@ -156,8 +165,7 @@ class ContactSegments:
             gone = (np.abs(after_b[f]) < self.fade_sigma * after_std) | (np.sign(after_b[f]) != np.sign(before_b[f]))
             ending[f] |= changing[f] & gone
             changing[f] &= ~gone
-        faded = ~fired & (np.abs(theta_on) * np.sqrt(self.b[rows]) < self.fade_sigma)
-        out.ended[rows] = ending | faded
+        out.ended[rows] = ending
         out.changed[rows] = changing
         out.lag[rows] = lag
         out.before_w[rows] = before_b
