@@ -18,10 +18,8 @@ Patches with a surface sensor use the ``cover`` model (pump and valves do not en
 patches with the pipe sensor alone use the ``pipe`` model, fed with the water entering
 the patch: the inlet sensor if the patch has one, else the water of the patch upstream
 on its branch, else the tank's after the supply tube. So warm water from a touch
-upstream is explained by the model downstream, and is not reported there again. Their twin
-keeps a baseline per water state (flowing, still), and their test projects out what the
-twin's cover error at the last switch leaves in its window (the cover is barely
-observable while water flows; once it stops, the pipe shows it).
+upstream is explained by the model downstream, and is not reported there again. What the
+water's switches do to their twin and test is in :mod:`.switches`.
 """
 
 from __future__ import annotations
@@ -39,8 +37,9 @@ from skinframe.types import LoopState, ObserverOutput
 
 from .detector import GlrDetector, Nuisance, calibrate_threshold, onset_lags
 from .events import contact_event
-from .kalman import FROZEN_TICKS, FilterDesign, KalmanBank
+from .kalman import FilterDesign, KalmanBank
 from .segments import ContactSegments
+from .switches import WaterSwitches
 from .network import OVERRIDABLE, PRESETS, WaterFeed, heating, network_params
 
 NOT_OBSERVED = ("peltier_tau_s", "peltier_rate_c_s", "c_tank_j_k", "r_plate_tank_k_w", "r_tank_amb_k_w")
@@ -184,17 +183,8 @@ class HeatFlowObserver(Observer):
         self.off_ticks = np.zeros(n, dtype=int)
         self.lost_ticks = max(1, int(round(LOST_AFTER_S / dt)))
         self.spread = np.ones(n)  # variance of the twin's normalised innovations at rest (1 if the model holds)
-        self.coupling = np.full(n, np.nan)  # water coupling of each patch at the last tick (pipe model)
-        self.settle_until = np.zeros(n)
-        self.switch_tick = np.full(n, -10 ** 9)  # pipe model: the tick of each patch's last water switch
-        # a cover slower than its pipe: its error hides while water flows and shows once it
-        # stops (the default network); where the cover follows its pipe (the paper's) it does
-        # not, and projecting the shape out would only take contact heat with it
-        g_c = self.net.g_cover[0]
-        self.hidden_cover = (self.net.c_cover / (g_c + self.net.g_cover_amb)
-                             > self.net.c_pipe / (g_c + self.net.g_pipe_amb))
-        self._nuisance_windows: dict[tuple[bool, float, int, int], np.ndarray] = {}
-        self.mode_baseline = np.full((n, 2), np.nan)  # pipe model: the twin's baseline, water still / flowing
+        # the pump's and valves' switches, for the pipe-only patches
+        self.switches = WaterSwitches(self.net, int((~self.has_surface).sum()), dt, o["switch_settle_s"])
         self.heating = True
         self._started = False
 
@@ -260,15 +250,8 @@ class HeatFlowObserver(Observer):
                 args: tuple = (state.pipe_c[li[m]], self.net.ambient_c, measured, self.heating)
             else:
                 coupling = self.feed.coupling(state, self.heating)[m]
-                switched = coupling != self.coupling[m]
-                self.settle_until[m] = np.where(switched, t + self.o["switch_settle_s"], self.settle_until[m])
-                self.switch_tick[m] = np.where(switched, k, self.switch_tick[m])
-                self._swap_baseline(bank, self.coupling[m] > 0, coupling > 0)
-                self.coupling[m] = coupling
-                nuisance = self._cover_error_nuisance(bank, k) if self.hidden_cover else None
-                # just after a pump or valve switch the pipe's water changes within a tick,
-                # faster than a lumped model times it: the readings then say little
-                settling = t < self.settle_until[m]
+                settling = self.switches.update(k, t, coupling, bank.twin)
+                nuisance = self.switches.nuisance(k, bank.twin, self.heating, bank.test.m)
                 measured = np.where(settling, np.nan, measured)
                 args = (self.feed.inlet(state)[m], self.net.ambient_c, measured, self.heating, coupling)
             # the fast filter settles within seconds: after the warm-up its steady-state gain will do
@@ -294,43 +277,6 @@ class HeatFlowObserver(Observer):
                 self.off_ticks[m[lost]] = 0
         self.warmed |= t >= self.quiet_until
         return ObserverOutput(self.flow.copy(), self.active | self.pending, events)
-
-    def _swap_baseline(self, bank: Bank, was_flowing: np.ndarray, flowing: np.ndarray) -> None:
-        """Pipe model: the twin keeps one baseline while water flows and one while it stands
-        still (what the model misses differs: the water's heat, or the pipe's own losses),
-        and takes up the other's where a switch starts or stops the water."""
-        change = (was_flowing != flowing) & ~np.isnan(self.coupling[bank.members])  # NaN: the first tick
-        if not change.any():
-            return
-        rows = np.flatnonzero(change)
-        i = bank.members[rows]
-        self.mode_baseline[i, was_flowing[rows].astype(int)] = bank.twin.q[rows]
-        stored = self.mode_baseline[i, flowing[rows].astype(int)]
-        bank.twin.x[rows, -1] = np.where(np.isfinite(stored), stored, bank.twin.q[rows])
-
-    def _cover_error_nuisance(self, bank: Bank, k: int) -> Nuisance:
-        """Pipe model: what the twin's cover error at each patch's last water switch leaves
-        in the test's window (see :meth:`KalmanBank.cover_error_signature`), for the
-        patches whose window it still reaches."""
-        m, window = bank.members, bank.test.m
-        age = k - self.switch_tick[m]
-        rows = np.flatnonzero((age >= 0) & (age - window + 1 < FROZEN_TICKS))
-        values = np.zeros((len(rows), window))
-        blind = int(round(self.o["switch_settle_s"] / self.dt))
-        couplings = np.round(self.coupling[m[rows]], 6)
-        for coupling in np.unique(couplings):
-            key = (self.heating, float(coupling), blind, window)
-            windows = self._nuisance_windows.get(key)
-            if windows is None:  # every window of the signature, by age: zeros before the switch and after its end
-                nu = bank.twin.cover_error_signature(self.heating, float(coupling), blind)
-                windows = np.lib.stride_tricks.sliding_window_view(
-                    np.concatenate([np.zeros(window), nu, np.zeros(window)]), window)
-                if len(self._nuisance_windows) > 64:
-                    self._nuisance_windows.clear()
-                self._nuisance_windows[key] = windows
-            same = couplings == coupling
-            values[same] = windows[age[rows[same]] + 1]
-        return Nuisance(rows, values)
 
     def _detect(self, bank: Bank, k: int, t: float, enabled: np.ndarray, cover: np.ndarray,
                 nuisance: Nuisance | None = None) -> list[ContactEvent]:
