@@ -6,10 +6,11 @@ bang-bang control (so the pump and the valves switch): one run with generated to
 fixed seeds) and one hour-long run with setpoint changes and no contact. Each run is
 simulated once and replayed into every observer, so all see the same run. Reported per
 observer: recall per touch duration, false alarms per hour (and those right after a switch
-that changed the patch's water, and after any pump or valve switch), median detection delay from onset, onset-time error, energy against
-the truth, the label, and the shortest touch found with 90 % recall. ``heatflow-paper``
-gets its fixed threshold from a third, no-contact calibration run: the lowest giving at
-most one false alarm per patch and hour. Then: what sensor noise a 1 s touch needs,
+that changed the patch's water, and after any pump or valve switch), median detection
+delay from onset, onset-time error, energy against the truth, the label, and the shortest
+touch found with 90 % recall. ``heatflow-paper`` gets its fixed threshold from a third,
+no-contact calibration run: the lowest giving at most one false alarm per patch and hour.
+Then: what sensor noise a 1 s touch needs, and the grasp delay at each noise,
 the observer's update time against patches, and the prototype's Experiment 2.
 """
 

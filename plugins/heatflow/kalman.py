@@ -34,32 +34,28 @@ SIGNATURE_TICKS = 1200  # the longest onset window, in ticks
 FROZEN_TICKS = 3000  # beyond, a frozen filter's response to a step has settled
 
 
-def step_response(phi: np.ndarray, gain: np.ndarray, ticks: int) -> tuple[np.ndarray, np.ndarray]:
-    """Innovations, and the state error after each correction, of a filter with fixed
-    ``gain`` when the true q steps by 1 W over the first tick (from rest)."""
-    n = phi.shape[0]
-    true, est = np.zeros(n), np.zeros(n)
-    true[-1] = 1.0
-    rho, error = np.zeros(ticks), np.zeros((ticks, n))
-    for j in range(ticks):
-        true, est = phi @ true, phi @ est
-        rho[j] = true[0] - est[0]
-        est = est + gain * rho[j]
-        error[j] = true - est
-    return rho, error
-
-
 def initial_error_response(phi: np.ndarray, gain: np.ndarray, error: np.ndarray, ticks: int,
-                           blind: int = 0) -> np.ndarray:
-    """Innovations of a filter with fixed ``gain`` whose estimate starts ``error`` off the
-    true state (true - estimated), nobody touching; the first ``blind`` ticks it only predicts."""
-    rho = np.zeros(ticks)
+                           blind: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Innovations, and the state error (true - estimated) after each correction, of a
+    filter with fixed ``gain`` whose estimate starts ``error`` off the true state, nobody
+    touching; the first ``blind`` ticks it only predicts."""
+    rho, errors = np.zeros(ticks), np.zeros((ticks, len(error)))
     for j in range(ticks):
         error = phi @ error
         if j >= blind:
             rho[j] = error[0]
             error = error - gain * rho[j]
-    return rho
+        errors[j] = error
+    return rho, errors
+
+
+def step_response(phi: np.ndarray, gain: np.ndarray, ticks: int) -> tuple[np.ndarray, np.ndarray]:
+    """Innovations, and the state error after each correction, of a filter with fixed
+    ``gain`` when the true q steps by 1 W over the first tick (from rest): a q estimate
+    1 W off."""
+    error = np.zeros(phi.shape[0])
+    error[-1] = 1.0
+    return initial_error_response(phi, gain, error, ticks)
 
 
 @dataclass(frozen=True)
@@ -162,7 +158,7 @@ class KalmanBank:
             d = self.discrete(heating, m)
             error = np.zeros(self.n)
             error[1] = 1.0
-            got = initial_error_response(d.phi, d.gain[:, 0], error, FROZEN_TICKS, blind) / np.sqrt(d.innovation_var)
+            got = initial_error_response(d.phi, d.gain[:, 0], error, FROZEN_TICKS, blind)[0] / np.sqrt(d.innovation_var)
             if len(self._cover_error) > 512:
                 self._cover_error.clear()
             self._cover_error[key] = got
@@ -282,8 +278,9 @@ class KalmanBank:
                 i_kh[:, :, 0] -= kf
                 optimal[frozen] = i_kh @ pf @ np.swapaxes(i_kh, 1, 2) + self.R * kf[:, :, None] * kf[:, None, :]
             P = optimal
-        stale = ~np.isfinite(x).all(axis=1) if not np.isfinite(x).all() else None
-        if stale is not None:  # no feed reading: hold the estimate rather than carry NaN
+        finite = np.isfinite(x)
+        if not finite.all():  # no feed reading: hold the estimate rather than carry NaN
+            stale = ~finite.all(axis=1)
             x[stale] = self.x[stale]
             P[stale] = self.P[stale]
         self.x, self.P = x, P

@@ -192,6 +192,11 @@ class HeatFlowObserver(Observer):
         """Time scale of the twin's baseline for patches of ``model``."""
         return float(self.o["baseline_tau_s"] if model == "cover" else self.o["pipe_baseline_tau_s"])
 
+    def _twin_steady(self, bank: Bank, t: float) -> np.ndarray:
+        """Per patch of ``bank``: its twin's baseline has settled (three time constants after
+        the warm-up), so it runs at the steady-state gain its signatures were computed for."""
+        return t >= self.quiet_until[bank.members] + 3 * self._baseline_tau_s(bank.filters.model)
+
     def _nominal_coupling(self) -> float:
         """Water coupling with the pump at full duty and every branch open (for the signature)."""
         if self.net.advective:
@@ -258,8 +263,7 @@ class HeatFlowObserver(Observer):
             bank.filters.step(*args, steady=t >= self.quiet_until[m[0]])
             # once its baseline has settled, the twin too runs at its steady-state gain: the one
             # its signatures were computed for
-            bank.twin.step(*args, frozen=held[m],
-                           steady=t >= self.quiet_until[m[0]] + 3 * self._baseline_tau_s(bank.filters.model))
+            bank.twin.step(*args, frozen=held[m], steady=bool(self._twin_steady(bank, t)[0]))
             self.baseline[m] = bank.twin.q
             self.flow[m] = bank.filters.q - self.baseline[m]
             # the test starts on an empty window once the warm-up is over: what the filters
@@ -300,7 +304,7 @@ class HeatFlowObserver(Observer):
             # it is still settling), but not only when the test is calm: a misfit that keeps it
             # leaning would never be learnt (a contact's first seconds weigh little over this time)
             rest = enabled & ~self.active[m] & ~alarm.fired & (t >= self.hold_until[m])
-            rest &= t >= self.quiet_until[m] + 3 * self._baseline_tau_s("pipe")  # the twin at its steady gain
+            rest &= self._twin_steady(bank, t)
             bank.test.learn_scale(rest, dt / (SCALE_TAUS * self._baseline_tau_s("pipe")))
         seg.record(innovation)
         points = seg.update(k, innovation)
