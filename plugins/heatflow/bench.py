@@ -8,7 +8,8 @@ simulated once and replayed into every observer, so all see the same run. Report
 observer: recall per touch duration, false alarms per hour (and those right after a switch
 that changed the patch's water, and after any pump or valve switch), median detection
 delay from onset, onset-time error, energy against the truth, the label, and the shortest
-touch found with 90 % recall. ``heatflow-paper`` gets its fixed threshold from a third,
+touch found with 90 % recall; then the least delay possible on the run's grasps (an oracle's,
+:mod:`.bound`), and heatflow's test on the same noise. ``heatflow-paper`` gets its fixed threshold from a third,
 no-contact calibration run: the lowest giving at most one false alarm per patch and hour.
 Then: what sensor noise a 1 s touch needs, and the grasp delay at each noise,
 the observer's update time against patches, and the prototype's Experiment 2.
@@ -30,6 +31,10 @@ from skinframe.plot import PlotUnavailable, pyplot
 from skinframe.scenario import load_scenario
 from skinframe.session import Skin
 
+from .bound import cover_response, glr_delays, noisy_contacts, oracle_delays, oracle_threshold
+from .detector import calibrate_threshold
+from .network import heating as network_heating
+from .observer import reading_noise
 from .replay import Recording, build_observer, record, replay, without_surface
 from .scoring import DURATION_BINS_S, SWITCH_WINDOW_S, Score, generate, score
 
@@ -139,6 +144,49 @@ def bench_presets(registry: Any, quick: bool) -> None:
                  loop.patches)]
         for name, kind, options, patches in runs:
             report(name, *evaluate(registry, kind, options, patches, contact, quiet))
+        delay_bound(registry, contact, preset)
+
+
+def delay_bound(registry: Any, rec: Recording, preset: str, draws: int = 200, min_duration_s: float = 3.0) -> None:
+    """The least delay any detector could give on the run's grasps of ``min_duration_s`` or
+    more (surface sensors): the oracle's (:mod:`.bound`) at the false-alarm rate heatflow is
+    set for, and heatflow's test on the same ``draws`` draws of the noise, told the
+    no-contact temperature too (what learning it costs is left out)."""
+    loop, dt = rec.loop, rec.layout.tick_s
+    obs = build_observer(registry, "heatflow", loop, loop.patches, {"params": preset}, dt)
+    per_h, sigma, test = obs.o["false_alarms_per_h"], reading_noise(obs.o), obs.banks[0].test
+    window = int(test.lags.max())
+    names = [p.name for p in loop.patches]
+    t, contact_w = rec.t, np.array(rec.contact_w)
+    rng = np.random.default_rng(31)
+    oracle, glr = [], []
+    for touch in rec.scenario.touches:
+        if touch.label != "grasp" or touch.duration_s < min_duration_s:
+            continue
+        p, i0 = names.index(touch.patch), int(np.searchsorted(t, touch.onset_s))
+        if i0 < 1 or i0 + window >= len(t):
+            continue
+        heats = network_heating(rec.states[i0], True)
+        q = contact_w[i0 - 1:i0 + window, p]
+        held = 0.5 * (q[1:] + q[:-1])  # over the tick ending at each reading from the onset on
+        mu = cover_response(held, obs.net, heats, dt, sigma)
+        step = cover_response(np.ones(window), obs.net, heats, dt, sigma)
+        # steps of the skin's sign only: the rate set for both signs, doubled (as heatflow does)
+        h = calibrate_threshold(tuple(np.round(step, 12)), tuple(int(j) for j in test.lags), test.min_on,
+                                2.0 * per_h, dt)
+        data = noisy_contacts(mu, draws, rng)
+        for out, ticks in ((oracle, oracle_delays(mu, oracle_threshold(mu, per_h, dt), data)),
+                           (glr, glr_delays(step, test.lags, h, test.min_on, data))):
+            out.append(t[np.minimum(i0 + ticks, len(t) - 1)] - touch.onset_s)
+    if not oracle:
+        return
+    print(f"    least delay possible on the {len(oracle)} grasps >= {min_duration_s:g} s (surface; {draws} draws of "
+          f"the noise, {per_h:g} false alarm per patch-hour; the median over the grasps, draw by draw):")
+    for name, delays in (("an oracle told the no-contact cover temperature and each grasp's heat flow", oracle),
+                         ("heatflow's test told the no-contact temperature (size and onset unknown)", glr)):
+        medians = np.median(np.array(delays), axis=0)
+        print(f"      {name}: {np.mean(medians):.2f} s on average (quartiles {np.percentile(medians, 25):.2f}-"
+              f"{np.percentile(medians, 75):.2f} s), under 1.5 s in {np.mean(medians < 1.5 - 1e-9):.0%} of draws")
 
 
 def bench_noise(registry: Any, quick: bool) -> None:

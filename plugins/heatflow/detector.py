@@ -225,9 +225,7 @@ def calibrate_threshold(signature: tuple[float, ...], lags: tuple[int, ...], min
     """The threshold ``h`` giving ``false_alarms_per_h`` per patch when nobody touches.
 
     Runs the test on 33 h of white noise (100 channels of 20 minutes; about a second,
-    cached); alarm rates are counted over a grid of thresholds, and below the rates that
-    can be counted extrapolated on the last points: the log of the rate falls linearly
-    with ``h`` (the tail of a likelihood ratio).
+    cached), then :func:`threshold_for_rate`.
     """
     rho, lag_arr = np.array(signature), np.array(lags)
     w = signature_matrix(rho, lag_arr)
@@ -235,14 +233,22 @@ def calibrate_threshold(signature: tuple[float, ...], lags: tuple[int, ...], min
     rng = np.random.default_rng(seed)
     channels, steps = 100, int(round(1200.0 / dt))
     stat = glr_statistic(rng.standard_normal((steps + w.shape[0] - 1, channels)), w, energy)
-    hours = stat.size * dt / 3600.0
+    return threshold_for_rate(stat, stat.size * dt / 3600.0, false_alarms_per_h, min_on, w.shape[0])
+
+
+def threshold_for_rate(stat: np.ndarray, hours: float, per_h: float, min_on: int, dead: int) -> float:
+    """The threshold at which ``stat`` (ticks x channels, ``hours`` of them in all, nobody
+    touching) raises ``per_h`` alarms an hour (:func:`alarm_count`). Rates are counted over
+    a grid of thresholds, and below the rates that can be counted extrapolated on the last
+    points: the log of the rate falls linearly with the threshold (the tail of a likelihood
+    ratio)."""
     grid = np.linspace(4.0, 20.0, 17)
-    rates = np.array([alarm_count(stat, h, min_on, w.shape[0]) for h in grid]) / hours
+    rates = np.array([alarm_count(stat, h, min_on, dead) for h in grid]) / hours
     usable = rates * hours >= 10
-    if false_alarms_per_h >= rates[0]:
+    if per_h >= rates[0]:
         return float(grid[0])
     hs, logr = grid[usable], np.log(rates[usable])
-    if len(hs) >= 2 and false_alarms_per_h >= rates[usable][-1]:
-        return float(np.interp(-np.log(false_alarms_per_h), -logr, hs))
+    if len(hs) >= 2 and per_h >= rates[usable][-1]:
+        return float(np.interp(-np.log(per_h), -logr, hs))
     slope, icept = np.polyfit(hs[-4:], logr[-4:], 1)
-    return float((np.log(false_alarms_per_h) - icept) / slope)
+    return float((np.log(per_h) - icept) / slope)

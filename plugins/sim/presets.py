@@ -1,7 +1,7 @@
 """Physical parameters of the simulated loop, and the named presets.
 
 ``default`` is a plausible water loop (300 mL/min class pump, short tubes, a gel cover
-of a few tens of J/K) calibrated so that a step test from Peltier setpoint to cover
+of 200 J/K, some 50 g of gel) calibrated so that a step test from Peltier setpoint to cover
 temperature identifies a first-order-plus-dead-time model inside Table 1's range
 (``skinframe bench sim`` prints the identification). ``paper`` uses the prototype's
 Table 1 network directly: tank coupled to each pipe through R_w while the pump runs
