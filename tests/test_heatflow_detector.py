@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from skinframe_plugins.heatflow.detector import (GlrDetector, Nuisance, alarm_count, calibrate_threshold, glr_statistic,
-                                                 onset_lags, signature_matrix)
+                                                 lag_blocks, onset_lags, signature_matrix)
 from skinframe_plugins.heatflow.kalman import FilterDesign, KalmanBank
 from skinframe_plugins.heatflow.network import PatchNetwork
 from skinframe_plugins.heatflow.segments import ContactSegments
@@ -187,3 +187,21 @@ def test_segments_follow_a_grip_that_tightens_then_find_its_end():
 def test_onset_lags_start_at_three_ticks_and_reach_the_window():
     lags = onset_lags(150)
     assert lags[0] == 3 and lags[-1] == 150 and np.all(np.diff(lags) > 0)
+
+
+def test_the_test_in_blocks_of_lags_gives_what_the_full_filters_give():
+    """The matched filters are applied in blocks of lags, each on the rows it needs: the
+    statistic must be the full filters' (to float32 precision)."""
+    signature, _ = twin_signatures()
+    lags = onset_lags(450)
+    blocks = lag_blocks(signature_matrix(signature, lags), lags)
+    assert blocks[0][0] < 10 and blocks[-1][0] == 450 and sum(b[2] - b[1] for b in blocks) == len(lags)
+    test = GlrDetector(signature, lags, 9.0, 1, 30)
+    full = GlrDetector(signature, lags, 9.0, 1, 30)
+    full._blocks = [(450, 0, len(lags), full.w)]
+    rng = np.random.default_rng(8)
+    for _ in range(600):
+        e = rng.standard_normal(30).astype(np.float32)
+        got, want = test.update(e, np.ones(30, bool)), full.update(e, np.ones(30, bool))
+        np.testing.assert_allclose(test.llr, full.llr, rtol=1e-4, atol=1e-5)
+        np.testing.assert_array_equal(got.fired, want.fired)

@@ -101,6 +101,7 @@ LOST_SIGMA = 25.0  # innovations this large for LOST_AFTER_S with no contact on:
 LOST_AFTER_S = 3.0
 SIGN_MARGIN_C = 1.5  # skin this much warmer than the cover: contact heat flows into the cover
 END_WINDOW_S = 60.0  # how far back a contact's end is looked for
+SCALE_EVERY = 10  # ticks between the samples the test's scales are learnt from
 SCALE_TAUS = 5.0  # the test's scales are learnt over this many baseline time constants (long lags vary slowly)
 TEMPERATURE_WALK_C = 1e-4  # unmodelled temperature change the filters allow, per sqrt(s)
 
@@ -299,13 +300,14 @@ class HeatFlowObserver(Observer):
         signed = np.abs(across) > SIGN_MARGIN_C  # a step of the other sign will be set aside
         alarm = bank.test.update(innovation, enabled, stricter=(t < self.hold_until[m]) & ~self.pending[m],
                                  signed=signed, nuisance=nuisance)
-        if bank.filters.model == "pipe":  # the cover model's innovations are white at rest: its scales stay 1
+        # the cover model's innovations are white at rest: its scales stay 1. A slow average: a
+        # sample a second is as good as every tick's, for a tenth of the work
+        if bank.filters.model == "pipe" and k % SCALE_EVERY == 0:
             # at rest (not during a contact or the hold after it, when what the twin was told of
             # it is still settling), but not only when the test is calm: a misfit that keeps it
             # leaning would never be learnt (a contact's first seconds weigh little over this time)
-            rest = enabled & ~self.active[m] & ~alarm.fired & (t >= self.hold_until[m])
-            rest &= self._twin_steady(bank, t)
-            bank.test.learn_scale(rest, dt / (SCALE_TAUS * self._baseline_tau_s("pipe")))
+            rest = enabled & ~self.active[m] & ~alarm.fired & (t >= self.hold_until[m]) & self._twin_steady(bank, t)
+            bank.test.learn_scale(rest, SCALE_EVERY * dt / (SCALE_TAUS * self._baseline_tau_s("pipe")))
         seg.record(innovation)
         points = seg.update(k, innovation)
         if alarm.fired.any():
