@@ -376,8 +376,8 @@ class StatusLine:
     def event(self, event: Any) -> None:
         self.events += 1
         if isinstance(event, ContactEvent):
-            line = (f"[{event.t:9.1f} s] #{event.seq} contact {event.phase} {event.patch} ({event.label}, "
-                    f"peak {event.peak_w:.2f} W, {event.energy_j:.1f} J)")
+            line = (f"[{event.t:9.1f} s] #{event.seq} contact {event.phase} {event.patch} ({event.label} "
+                    f"{event.confidence:.0%}, peak {event.peak_w:.2f} W, {event.energy_j:.1f} J)")
         elif isinstance(event, FaultEvent):
             where = f" loop {event.loop}" if event.loop else ""
             line = f"[{event.t:9.1f} s] #{event.seq} fault{where}: {event.reason} ({event.source})"

@@ -20,9 +20,12 @@ def test_forearm_demo_runs_drives_patches_toward_targets_and_ends_safe(tmp_path,
     record = tmp_path / "forearm.csv"
     code = main(["run", str(CONFIGS / "forearm.yaml"), "--duration", "20m", "--speed", "max",
                  "--record", str(record)])
-    out = capsys.readouterr().out
+    captured = capsys.readouterr()
+    out = captured.out
     assert code == 0
     assert "1200.0 s simulated" in out and "loop arm: ran without trips" in out
+    # the scenario's 5 s grasp, told with its label, how sure that is, and its heat
+    assert re.search(r"contact end arm\.upper\.front \(grasp \d+%, peak \d+\.\d\d W, \d+\.\d J\)", captured.err)
     assert "left in its safe state" in out
     data = np.genfromtxt(record, delimiter=",", names=True, deletechars="")
     assert len(data) == 12001

@@ -132,9 +132,10 @@ def test_a_nuisance_of_unknown_size_is_projected_out_and_a_step_on_it_still_foun
     assert found is not None and onset < found < onset + 40
 
 
-def run_segments(level_w: list[tuple[int, float]], ticks: int, seed: int = 4):
+def run_segments(level_w: list[tuple[int, float]], ticks: int, seed: int = 4, across_k: float | None = None):
     """Innovations of a frozen twin for a piecewise-constant contact level starting at tick 100
-    (the test is told of the onset there), through ContactSegments."""
+    (the test is told of the onset there), through ContactSegments. With ``across_k`` (skin
+    less cover), the odds of a grasp when the contact ends too."""
     _, frozen = twin_signatures()
     lags = onset_lags(600, count=24)
     seg = ContactSegments(frozen, lags, 12.0, 2, 1)
@@ -154,6 +155,8 @@ def run_segments(level_w: list[tuple[int, float]], ticks: int, seed: int = 4):
         p = seg.update(k, np.array([e]))
         if p.changed[0] or p.ended[0]:
             out.append(("end" if p.ended[0] else "change", k - p.lag[0], p.before_w[0], p.after_w[0]))
+            if p.ended[0] and across_k is not None:
+                out.append(("odds", seg.grasp_probability(0, k, int(p.lag[0]), 150, 600, across_k, 0.25)))
             if p.ended[0]:
                 seg.stop(p.ended)
                 break
@@ -182,6 +185,30 @@ def test_segments_follow_a_grip_that_tightens_then_find_its_end():
     assert abs(change[1] - 350) <= 15 and abs(change[2] - 3.0) < 0.3 and change[3] > 4.0  # later changes refine it
     end = next(o for o in out if o[0] == "end")
     assert abs(end[1] - 600) <= 10 and abs(end[2] - 6.0) < 0.5
+
+
+def test_the_odds_of_a_grasp_are_right_mostly_and_unsure_when_wrong():
+    """Contacts of 0.1-5 W and 0.5-15 s, 4 K across them, the boundary at 0.25 W/K (1 W):
+    the odds give the right label most of the time, and are less sure when they are wrong
+    (through a 200 J/K cover a short firm grasp and a long light touch of the same energy
+    fit nearly alike). A long firm grasp is sure."""
+    def odds(levels: list[tuple[int, float]], seed: int) -> float:
+        got = [o[1] for o in run_segments(levels, 1500, seed, across_k=4.0) if o[0] == "odds"]
+        assert len(got) == 1
+        return got[0]
+
+    assert min(odds([(100, 3.0), (200, 0.0)], seed) for seed in range(3)) > 0.9
+    rng = np.random.default_rng(1)
+    right, confidence = [], []
+    for seed in range(60):
+        level = float(np.exp(rng.uniform(np.log(0.1), np.log(5.0))))
+        ticks = int(np.exp(rng.uniform(np.log(5), np.log(150))))
+        p = odds([(100, level), (100 + ticks, 0.0)], seed)
+        right.append((p >= 0.5) == (level >= 1.0))
+        confidence.append(max(p, 1.0 - p))
+    right_, confidence_ = np.array(right), np.array(confidence)
+    assert right_.mean() >= 0.7
+    assert confidence_[~right_].mean() < confidence_[right_].mean() - 0.1
 
 
 def test_onset_lags_start_at_three_ticks_and_reach_the_window():

@@ -115,8 +115,11 @@ def report(name: str, contact: Score, quiet: Score, update_ms: float) -> None:
     print(f"    median delay from onset: grasp {contact.median_delay('grasp'):.2f} s (>= 3 s: "
           f"{contact.median_delay('grasp', 3.0):.2f} s), touch {contact.median_delay('touch'):.2f} s; "
           f"onset error median {np.median(onset):+.2f} s (|err| {np.median(np.abs(onset)):.2f} s)")
+    right, confidence = np.array(contact.labels_right, dtype=bool), np.array(contact.label_confidence)
+    trust = "".join(f", mean confidence {np.mean(confidence[sel]):.2f} when {name}"
+                    for name, sel in (("right", right), ("wrong", ~right)) if sel.any())
     print(f"    energy estimated/true median {np.median(energy):.2f} (IQR {np.percentile(energy, 25):.2f}-"
-          f"{np.percentile(energy, 75):.2f}); label right {labels:.0%}")
+          f"{np.percentile(energy, 75):.2f}); label right {labels:.0%}{trust}")
     for what, s in (("contact run", contact), ("no-contact run", quiet)):
         print(f"    false alarms, {what}: {s.false_alarms} in {s.hours:.2f} h = {s.false_per_h:.1f}/h for the "
               f"skin, {s.false_per_h / s.patches:.2f}/h per patch; within {SWITCH_WINDOW_S:g} s after a "

@@ -6,6 +6,10 @@ skin and cover. It is estimated as ``|mean heat flow| / |skin_c - cover temperat
 (energy over duration, so a short contact is not judged by a filtered peak); at or above
 ``grasp_w_k`` the contact is a ``grasp``. The confidence grows with the distance of that
 conductance from the boundary on a log scale: 0.5 at the boundary, 0.9 at a factor 3.
+Where the observer has weighed the odds of a grasp against a touch over the contact's
+possible timings (a contact of one level, with a surface sensor), the end event's label and
+confidence are those odds instead: a short firm grasp and a long light touch of the same
+energy look nearly alike through a thick cover, and the confidence then says so.
 """
 
 from __future__ import annotations
@@ -28,10 +32,16 @@ def label_of(mean_w: float, cover_c: float, skin_c: float, grasp_w_k: float) -> 
 
 def contact_event(patch: str, phase: str, t: float, onset_s: float, end_s: float | None, peak_w: float,
                   energy_j: float, cover_c: float, skin_c: float, grasp_w_k: float,
-                  certain: bool = True) -> ContactEvent:
-    """A contact event with its mean heat flow, label and confidence (0 when not ``certain``)."""
+                  certain: bool = True, grasp_probability: float | None = None) -> ContactEvent:
+    """A contact event with its mean heat flow, label and confidence (0 when not ``certain``).
+    Where the observer weighed how likely the contact is a grasp (``grasp_probability``), the
+    label and confidence are that; otherwise from the mean heat flow (:func:`label_of`)."""
     duration = max((end_s if end_s is not None else t) - onset_s, 1e-3)
     mean = energy_j / duration
-    label, confidence = label_of(mean, cover_c, skin_c, grasp_w_k)
+    if grasp_probability is not None and math.isfinite(grasp_probability):
+        label = "grasp" if grasp_probability >= 0.5 else "touch"
+        confidence = round(max(grasp_probability, 1.0 - grasp_probability), 3)
+    else:
+        label, confidence = label_of(mean, cover_c, skin_c, grasp_w_k)
     return ContactEvent(patch, phase, round(t, 3), round(onset_s, 3), None if end_s is None else round(end_s, 3),
                         round(peak_w, 4), round(mean, 4), round(energy_j, 4), label, confidence if certain else 0.0)

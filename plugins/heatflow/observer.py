@@ -38,7 +38,7 @@ from skinframe.types import LoopState, ObserverOutput
 from .detector import GlrDetector, Nuisance, calibrate_threshold, onset_lags
 from .events import contact_event
 from .kalman import FilterDesign, KalmanBank
-from .segments import ContactSegments
+from .segments import ChangePoints, ContactSegments
 from .switches import WaterSwitches
 from .network import OVERRIDABLE, PRESETS, WaterFeed, heating, network_params
 
@@ -181,6 +181,7 @@ class HeatFlowObserver(Observer):
         self.pending_end = np.zeros(n)
         self.last_end = np.full(n, -np.inf)  # the end of each patch's last contact told
         self.last_sign = np.zeros(n)
+        self.p_grasp = np.full(n, np.nan)  # of the contact that ended, where its one segment was weighed
         self.off_ticks = np.zeros(n, dtype=int)
         self.lost_ticks = max(1, int(round(LOST_AFTER_S / dt)))
         self.spread = np.ones(n)  # variance of the twin's normalised innovations at rest (1 if the model holds)
@@ -349,11 +350,17 @@ class HeatFlowObserver(Observer):
                         continue
                     events += self._confirm_end(np.arange(len(self.active)) == i, cover)
                     self.onset[i] = self.segment_start[i] = changed_at
+                    self.p_grasp[i] = np.nan
                     self.closed_j[i] = 0.0
                     self.peak[i] = theta[j]
                     events.append(self._event(i, "start", t, None, cover[i], energy_j=theta[j] * (t - self.onset[i])))
         since_onset = k - seg.onset_tick + 1
         closing = points.ended | points.changed
+        # the odds of a grasp, where the model's likelihoods are to be trusted: with a surface
+        # sensor (through the pipe alone the water model's misfit outweighs a contact's timing)
+        if bank.filters.model == "cover":
+            for j in np.flatnonzero(points.ended & (self.closed_j[m] == 0)):
+                self._label_odds(bank, j, k, t, points, cover)
         if closing.any():  # the closed segments become known to the twin
             bank.twin.account_contact(closing, points.before_w, since_onset, points.lag, self.heating,
                                       self._nominal_coupling())
@@ -379,6 +386,19 @@ class HeatFlowObserver(Observer):
         self.peak[m[grows]] = level[grows]
         return events
 
+    def _label_odds(self, bank: Bank, j: int, k: int, t: float, points: ChangePoints, cover: np.ndarray) -> None:
+        """A contact of one segment has ended on a patch with a surface sensor: how likely it is
+        a grasp, over every onset and end within the test's window of the current ones, not
+        before the patch's warm-up ended or its last contact did
+        (:meth:`ContactSegments.grasp_probability`)."""
+        i, dt = bank.members[j], self.dt
+        reach = int(round(self.o["window_s"] / dt))
+        since = max(self.quiet_until[i], self.last_end[i])
+        earliest = int((t - since) / dt) if np.isfinite(since) else bank.segments.m
+        difference = max(abs(self.o["skin_c"] - cover[i]), 1.0) if np.isfinite(cover[i]) else 10.0
+        self.p_grasp[i] = bank.segments.grasp_probability(j, k, int(points.lag[j]), reach, max(earliest, 1),
+                                                          difference, self.o["grasp_w_k"])
+
     def _confirm_end(self, mask: np.ndarray, cover: np.ndarray, t: float | None = None,
                      certain: bool = True) -> list[ContactEvent]:
         """End events of the pending ends in ``mask`` (all due ones if ``t`` is given)."""
@@ -396,8 +416,10 @@ class HeatFlowObserver(Observer):
 
     def _event(self, i: int, phase: str, t: float, end_s: float | None, cover_c: float, *, energy_j: float,
                certain: bool = True) -> ContactEvent:
+        odds = float(self.p_grasp[i]) if phase == "end" else None
         return contact_event(self.names[i], phase, t, float(self.onset[i]), end_s, float(self.peak[i]),
-                             float(energy_j), float(cover_c), self.o["skin_c"], self.o["grasp_w_k"], certain)
+                             float(energy_j), float(cover_c), self.o["skin_c"], self.o["grasp_w_k"], certain,
+                             grasp_probability=odds)
 
     def _finish(self, mask: np.ndarray, t: float) -> None:
         """Contacts in ``mask`` are over: back to the baseline, held for ``hold_s`` or half the

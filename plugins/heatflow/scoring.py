@@ -53,6 +53,7 @@ class Score:
     onset_errors_s: list[float] = field(default_factory=list)
     energy_ratio: list[float] = field(default_factory=list)  # estimated / true, detected ones with an end
     labels_right: list[bool] = field(default_factory=list)
+    label_confidence: list[float] = field(default_factory=list)  # of each label judged in labels_right
     false_alarms: int = 0
     false_after_switch: int = 0  # with the onset within SWITCH_WINDOW_S after any pump or valve switch
     false_after_water_switch: int = 0  # ... after one that changed the water through that patch
@@ -123,6 +124,7 @@ def score(events: list[ContactEvent], scenario: Scenario, hours: float, patches:
         end = ends.get((e.patch, e.onset_s))
         if end is not None:
             s.labels_right.append(end.label == touch.label)
+            s.label_confidence.append(end.confidence)
             if true_energy is not None:
                 truth = true_energy(touch)
                 if abs(truth) > 1e-9:

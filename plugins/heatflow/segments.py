@@ -19,7 +19,9 @@ corrected to match), unless the new level is within ``fade_sigma`` std of zero o
 the other sign: an end. A contact whose level fades to within ``fade_sigma`` std of zero,
 or below ``least_w`` (less than any contact gives), ends too: after a short contact the
 level fitted since the onset falls only slowly. Every change point, and where such a
-contact ended, is then located on every tick of the window.
+contact ended, is then located on every tick of the window. Once a contact of one
+segment is over, how likely it is a grasp is weighed over every onset and end near the
+ones found (:meth:`ContactSegments.grasp_probability`).
 """
 
 from __future__ import annotations
@@ -73,6 +75,7 @@ class ContactSegments:
         self.b_hist = np.zeros((count, m))
         self.above = np.zeros(count, dtype=int)
         self._dense_filters: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._overlaps: np.ndarray | None = None
 
     @property
     def theta_w(self) -> np.ndarray:
@@ -171,6 +174,48 @@ class ContactSegments:
         out.before_w[rows] = before_b
         out.after_w[rows] = after_b
         return out
+
+    def grasp_probability(self, row: int, k: int, end_lag: int, reach: int, earliest_lag: int,
+                          difference_k: float, grasp_w_k: float) -> float:
+        """A contact of one segment, found over and ended ``end_lag`` ticks ago: how likely it
+        is a grasp (contact conductance at least ``grasp_w_k`` across ``difference_k``), given
+        the window, over every onset and end within ``reach`` ticks of the current ones (the
+        onset at most ``earliest_lag`` ticks ago), each with its best level, a priori even
+        in the logarithm of the duration (no scale of contact favoured).
+
+        At a surface sensor's noise a light contact's energy is known well but not how it was
+        spread over time: a long light touch and a short firm grasp of the same energy fit
+        nearly alike, and the label is then a guess, which this says."""
+        w, _, energy = self._dense()
+        m = self.m
+        a = self._window(np.array([row]))[0] @ w  # per lag j: sum of rho * e over the last j ticks
+        on_lag = k - int(self.onset_tick[row]) + 1
+        ons = np.arange(max(on_lag - reach, end_lag + 1), min(on_lag + reach, earliest_lag, m) + 1)
+        ends = np.arange(max(end_lag - reach, 1), min(end_lag + reach, m - 1) + 1)
+        on, end = np.meshgrid(ons, ends, indexing="ij")
+        valid = end < on
+        cross = self._overlap()[np.where(valid, on - end, 0), np.minimum(end, m)]
+        num = a[on - 1] - a[end - 1]
+        den = energy[on - 1] + energy[end - 1] - 2.0 * cross
+        ok = valid & (den > 1e-12)
+        theta = np.where(ok, num / np.where(ok, den, 1.0), 0.0)
+        llr = np.where(ok & (np.sign(theta) == np.sign(self.theta_w[row])), 0.5 * theta * num, -np.inf)
+        if not np.isfinite(llr).any():
+            return float("nan")
+        weight = np.exp(llr - llr.max()) / np.maximum(on - end, 1)  # a prior even in log duration
+        grasp = np.abs(theta) >= grasp_w_k * difference_k
+        return float(weight[grasp].sum() / weight.sum())
+
+    def _overlap(self) -> np.ndarray:
+        """``[d, n]``: sum over u < n of rho[u + d] rho[u], a step's signature against one d
+        ticks older (built on first use)."""
+        if self._overlaps is None:
+            m = self.m
+            d = np.arange(m + 1)[:, None]
+            u = np.arange(m)[None, :]
+            products = np.take(self.rho, d + u, mode="clip") * self.rho[:m][None, :]
+            self._overlaps = np.concatenate([np.zeros((m + 1, 1)), np.cumsum(products, axis=1)], axis=1)
+        return self._overlaps
 
     def _dense(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Matched filters for every lag up to the window (built on first use)."""
