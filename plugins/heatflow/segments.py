@@ -32,6 +32,18 @@ import numpy as np
 
 from .detector import signature_matrix
 
+ODDS_DURATIONS = 48  # candidate durations when weighing the odds of a grasp
+
+
+def log_durations(longest: int) -> tuple[np.ndarray, np.ndarray]:
+    """Durations (ticks) from 1 to ``longest`` spread evenly in their logarithm (every tick
+    where that is finer), and each one's share of the logarithm's range: a prior that
+    favours no scale of contact."""
+    durations = np.unique(np.round(np.geomspace(1, longest, ODDS_DURATIONS)).astype(int))
+    edges = np.concatenate([[0.5], np.sqrt(durations[1:] * durations[:-1]), [longest + 0.5]])
+    share = np.diff(np.log(edges))
+    return durations, share / share.sum()
+
 
 @dataclass
 class ChangePoints:
@@ -179,9 +191,10 @@ class ContactSegments:
                           difference_k: float, grasp_w_k: float) -> float:
         """A contact of one segment, found over and ended ``end_lag`` ticks ago: how likely it
         is a grasp (contact conductance at least ``grasp_w_k`` across ``difference_k``), given
-        the window, over every onset and end within ``reach`` ticks of the current ones (the
-        onset at most ``earliest_lag`` ticks ago), each with its best level, a priori even
-        in the logarithm of the duration (no scale of contact favoured).
+        the window: over every end within ``reach`` ticks of the one found and durations
+        spread evenly in their logarithm (:func:`log_durations`: no scale of contact
+        favoured), the onset within ``reach`` of the one found and at most ``earliest_lag``
+        ticks ago, each with its best level. About half a millisecond, once per contact.
 
         At a surface sensor's noise a light contact's energy is known well but not how it was
         spread over time: a long light touch and a short firm grasp of the same energy fit
@@ -190,11 +203,15 @@ class ContactSegments:
         m = self.m
         a = self._window(np.array([row]))[0] @ w  # per lag j: sum of rho * e over the last j ticks
         on_lag = k - int(self.onset_tick[row]) + 1
-        ons = np.arange(max(on_lag - reach, end_lag + 1), min(on_lag + reach, earliest_lag, m) + 1)
+        # every end near the fit, and durations spread evenly in their logarithm (every tick
+        # for the shortest), each weighed by its share of that logarithm
+        durations, prior = log_durations(m - 1)
         ends = np.arange(max(end_lag - reach, 1), min(end_lag + reach, m - 1) + 1)
-        on, end = np.meshgrid(ons, ends, indexing="ij")
-        valid = end < on
-        cross = self._overlap()[np.where(valid, on - end, 0), np.minimum(end, m)]
+        end, duration = np.meshgrid(ends, durations, indexing="ij")
+        on = end + duration
+        valid = (on <= min(earliest_lag, m)) & (np.abs(on - on_lag) <= reach)
+        cross = self._overlap()[duration, end]
+        on = np.minimum(on, m)
         num = a[on - 1] - a[end - 1]
         den = energy[on - 1] + energy[end - 1] - 2.0 * cross
         ok = valid & (den > 1e-12)
@@ -202,7 +219,7 @@ class ContactSegments:
         llr = np.where(ok & (np.sign(theta) == np.sign(self.theta_w[row])), 0.5 * theta * num, -np.inf)
         if not np.isfinite(llr).any():
             return float("nan")
-        weight = np.exp(llr - llr.max()) / np.maximum(on - end, 1)  # a prior even in log duration
+        weight = np.exp(llr - llr.max()) * prior[None, :]
         grasp = np.abs(theta) >= grasp_w_k * difference_k
         return float(weight[grasp].sum() / weight.sum())
 
