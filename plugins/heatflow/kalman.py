@@ -213,10 +213,11 @@ class KalmanBank:
         self.P[mask, n - 1, n - 1] = np.maximum(self.P[mask, n - 1, n - 1], other.P[mask, n - 1, n - 1])
 
     def _models(self, heating: bool, coupling: np.ndarray | None
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Per patch: phi, [phi | gamma], the steady-state gain and innovation variance at
-        this tick's water couplings. Kept while the couplings do not change (they change
-        only when the pump or a valve switches)."""
+        this tick's water couplings, and kron(phi, phi) (phi P phi' on the flattened P, one
+        small product instead of two batched ones). Kept while the couplings do not change
+        (they change only when the pump or a valve switches)."""
         count, n = len(self.x), self.n
         if self.model != "pipe" or coupling is None:
             coupling = np.zeros(count)
@@ -228,7 +229,8 @@ class KalmanBank:
         transition = np.stack([np.concatenate([d.phi, d.gamma], axis=1) for d in models])[inverse]
         gains = np.stack([d.gain[:, 0] for d in models])[inverse]
         s_steady = np.array([d.innovation_var for d in models])[inverse]
-        got = (np.ascontiguousarray(transition[:, :, :n]), transition, gains, s_steady)
+        kron = np.stack([np.kron(d.phi, d.phi) for d in models])[inverse]
+        got = (np.ascontiguousarray(transition[:, :, :n]), transition, gains, s_steady, kron)
         self._per_patch = (heating, np.array(coupling, dtype=float), got)
         return got
 
@@ -243,7 +245,7 @@ class KalmanBank:
         normalised innovation in :attr:`innovation`.
         """
         count, n = len(self.x), self.n
-        phi, transition, gains, s_steady = self._models(heating, coupling)
+        phi, transition, gains, s_steady, kron = self._models(heating, coupling)
         gamma = transition[:, :, n:]
         u = np.empty((count, 2))
         # the feed over the tick: the mean of its readings at both ends (a valve opening
@@ -260,7 +262,7 @@ class KalmanBank:
             k = np.where(ok[:, None], gains, 0.0)
         else:
             feed = gamma[:, :, 0]  # the feed reading's noise enters like process noise (its mean of two: var / 2)
-            P = (phi @ self.P @ np.swapaxes(phi, 1, 2) + self.Qd
+            P = (np.einsum("pab,pb->pa", kron, self.P.reshape(count, n * n)).reshape(count, n, n) + self.Qd
                  + 0.5 * self.R * feed[:, :, None] * feed[:, None, :])
             if frozen is not None and frozen.any():  # a frozen q neither learns nor wanders
                 P[frozen, n - 1, n - 1] -= self.Qd[n - 1, n - 1]
@@ -273,10 +275,12 @@ class KalmanBank:
         if not steady:
             optimal = P - k[:, :, None] * P[:, None, 0, :]
             if frozen is not None and frozen.any():  # a gain that is not the optimal one: Joseph form
+                # (I - k h') P (I - k h')' + R k k' with h = e0, written out: P - k P0' - P0 k' + (P00 + R) k k'
                 kf, pf = k[frozen], P[frozen]
-                i_kh = np.repeat(np.eye(n)[None], len(kf), axis=0)
-                i_kh[:, :, 0] -= kf
-                optimal[frozen] = i_kh @ pf @ np.swapaxes(i_kh, 1, 2) + self.R * kf[:, :, None] * kf[:, None, :]
+                p0 = pf[:, :, 0]
+                outer = kf[:, :, None] * p0[:, None, :]
+                optimal[frozen] = (pf - outer - np.swapaxes(outer, 1, 2)
+                                   + (pf[:, 0, 0] + self.R)[:, None, None] * kf[:, :, None] * kf[:, None, :])
             P = optimal
         finite = np.isfinite(x)
         if not finite.all():  # no feed reading: hold the estimate rather than carry NaN
