@@ -156,7 +156,8 @@ def run_segments(level_w: list[tuple[int, float]], ticks: int, seed: int = 4, ac
         if p.changed[0] or p.ended[0]:
             out.append(("end" if p.ended[0] else "change", k - p.lag[0], p.before_w[0], p.after_w[0]))
             if p.ended[0] and across_k is not None:
-                out.append(("odds", seg.grasp_probability(0, k, int(p.lag[0]), 150, 600, across_k, 0.25)))
+                sign = float(np.sign(p.before_w[0]))
+                out.append(("odds", seg.grasp_probability(0, k, int(p.lag[0]), sign, 150, 600, across_k, 0.25)))
             if p.ended[0]:
                 seg.stop(p.ended)
                 break

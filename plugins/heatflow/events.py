@@ -21,9 +21,16 @@ from skinframe.bus import ContactEvent
 LABEL_SPREAD = math.log(3.0) / math.log(9.0)  # logistic scale: a factor 3 from the boundary gives 0.9
 
 
+def across_contact_k(cover_c: float, skin_c: float) -> float:
+    """The temperature difference across a contact that the label divides by: at least 1 K
+    (a cover near skin temperature would make any heat flow a grasp), 10 K if the cover's
+    temperature is unknown."""
+    return max(abs(skin_c - cover_c), 1.0) if math.isfinite(cover_c) else 10.0
+
+
 def label_of(mean_w: float, cover_c: float, skin_c: float, grasp_w_k: float) -> tuple[str, float]:
     """(label, confidence) from the mean heat flow and the temperature difference across the contact."""
-    difference = max(abs(skin_c - cover_c), 1.0) if math.isfinite(cover_c) else 10.0
+    difference = across_contact_k(cover_c, skin_c)
     conductance = max(abs(mean_w) / difference, 1e-9)
     distance = math.log(conductance / grasp_w_k)
     confidence = 1.0 / (1.0 + math.exp(-abs(distance) / LABEL_SPREAD))

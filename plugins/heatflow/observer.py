@@ -36,7 +36,7 @@ from skinframe.schema import Field
 from skinframe.types import LoopState, ObserverOutput
 
 from .detector import GlrDetector, Nuisance, calibrate_threshold, onset_lags
-from .events import contact_event
+from .events import across_contact_k, contact_event
 from .kalman import FilterDesign, KalmanBank
 from .segments import ChangePoints, ContactSegments
 from .switches import WaterSwitches
@@ -346,6 +346,7 @@ class HeatFlowObserver(Observer):
                     changed_at = t - (alarm.lag[j] - 0.5) * dt
                     if self.pending[i] and np.sign(theta[j]) == np.sign(self.peak[i]):
                         self.pending[i] = False  # the contact went on: its end was not one
+                        self.p_grasp[i] = np.nan  # nor were the odds weighed at it the whole contact's
                         self.segment_start[i] = changed_at
                         continue
                     events += self._confirm_end(np.arange(len(self.active)) == i, cover)
@@ -388,16 +389,16 @@ class HeatFlowObserver(Observer):
 
     def _label_odds(self, bank: Bank, j: int, k: int, t: float, points: ChangePoints, cover: np.ndarray) -> None:
         """A contact of one segment has ended on a patch with a surface sensor: how likely it is
-        a grasp, over every onset and end within the test's window of the current ones, not
-        before the patch's warm-up ended or its last contact did
-        (:meth:`ContactSegments.grasp_probability`)."""
+        a grasp (:meth:`ContactSegments.grasp_probability`), over ends within the test's window
+        of the one found, the onset too, and not before the patch's warm-up ended or its last
+        contact did."""
         i, dt = bank.members[j], self.dt
         reach = int(round(self.o["window_s"] / dt))
         since = max(self.quiet_until[i], self.last_end[i])
         earliest = int((t - since) / dt) if np.isfinite(since) else bank.segments.m
-        difference = max(abs(self.o["skin_c"] - cover[i]), 1.0) if np.isfinite(cover[i]) else 10.0
-        self.p_grasp[i] = bank.segments.grasp_probability(j, k, int(points.lag[j]), reach, max(earliest, 1),
-                                                          difference, self.o["grasp_w_k"])
+        self.p_grasp[i] = bank.segments.grasp_probability(
+            j, k, int(points.lag[j]), float(np.sign(points.before_w[j])), reach, max(earliest, 1),
+            across_contact_k(float(cover[i]), self.o["skin_c"]), self.o["grasp_w_k"])
 
     def _confirm_end(self, mask: np.ndarray, cover: np.ndarray, t: float | None = None,
                      certain: bool = True) -> list[ContactEvent]:

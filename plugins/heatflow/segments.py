@@ -187,10 +187,10 @@ class ContactSegments:
         out.after_w[rows] = after_b
         return out
 
-    def grasp_probability(self, row: int, k: int, end_lag: int, reach: int, earliest_lag: int,
+    def grasp_probability(self, row: int, k: int, end_lag: int, sign: float, reach: int, earliest_lag: int,
                           difference_k: float, grasp_w_k: float) -> float:
-        """A contact of one segment, found over and ended ``end_lag`` ticks ago: how likely it
-        is a grasp (contact conductance at least ``grasp_w_k`` across ``difference_k``), given
+        """A contact of one segment and of ``sign``, found over and ended ``end_lag`` ticks ago:
+        how likely it is a grasp (contact conductance at least ``grasp_w_k`` across ``difference_k``), given
         the window: over every end within ``reach`` ticks of the one found and durations
         spread evenly in their logarithm (:func:`log_durations`: no scale of contact
         favoured), the onset within ``reach`` of the one found and at most ``earliest_lag``
@@ -216,7 +216,7 @@ class ContactSegments:
         den = energy[on - 1] + energy[end - 1] - 2.0 * cross
         ok = valid & (den > 1e-12)
         theta = np.where(ok, num / np.where(ok, den, 1.0), 0.0)
-        llr = np.where(ok & (np.sign(theta) == np.sign(self.theta_w[row])), 0.5 * theta * num, -np.inf)
+        llr = np.where(ok & (np.sign(theta) == sign), 0.5 * theta * num, -np.inf)
         if not np.isfinite(llr).any():
             return float("nan")
         weight = np.exp(llr - llr.max()) * prior[None, :]
