@@ -157,7 +157,8 @@ def delay_bound(registry: Any, rec: Recording, preset: str, draws: int = 200, mi
     no-contact temperature too (what learning it costs is left out)."""
     loop, dt = rec.loop, rec.layout.tick_s
     obs = build_observer(registry, "heatflow", loop, loop.patches, {"params": preset}, dt)
-    per_h, sigma, test = obs.o["false_alarms_per_h"], reading_noise(obs.o), obs.banks[0].test
+    test = next(bank.test for bank in obs.banks if bank.filters.model == "cover")
+    per_h, sigma = obs.o["false_alarms_per_h"], reading_noise(obs.o)
     window = int(test.lags.max())
     names = [p.name for p in loop.patches]
     t, contact_w = rec.t, np.array(rec.contact_w)

@@ -190,8 +190,9 @@ class ContactSegments:
     def grasp_probability(self, row: int, k: int, end_lag: int, sign: float, reach: int, earliest_lag: int,
                           difference_k: float, grasp_w_k: float) -> float:
         """A contact of one segment and of ``sign``, found over and ended ``end_lag`` ticks ago:
-        how likely it is a grasp (contact conductance at least ``grasp_w_k`` across ``difference_k``), given
-        the window: over every end within ``reach`` ticks of the one found and durations
+        how likely it is a grasp (contact conductance at least ``grasp_w_k`` across
+        ``difference_k``), given the window: over every end within ``reach`` ticks of the one
+        found and durations
         spread evenly in their logarithm (:func:`log_durations`: no scale of contact
         favoured), the onset within ``reach`` of the one found and at most ``earliest_lag``
         ticks ago, each with its best level. About half a millisecond, once per contact.
