@@ -217,6 +217,22 @@ def test_event_fields_match_the_simulated_truth():
     assert ends(r.events, short.patch)[0].t < short.onset_s + short.duration_s + 35.0
 
 
+def test_bench_bounds_the_delay_of_a_runs_grasps_by_an_oracles(capsys):
+    """bench detect's least delay possible, on the 5 s grasp of the event-field run: the
+    oracle, told everything but the onset, is quicker than heatflow's test on the same noise,
+    and both see a 4 W class grasp through the 200 J/K cover within a few seconds."""
+    from skinframe_plugins.heatflow.bench import delay_bound
+
+    grasp, soft = touch("arm.lower.front", 300.0, 5.0), touch("arm.lower.side", 400.0, 12.0, "touch")
+    short = touch("arm.wrist.top", 500.0, 2.5, "touch")
+    _, _, registry = forearm()
+    got = delay_bound(registry, forearm_run((grasp, soft, short), 600.0), "default", draws=40)
+    assert "least delay possible on the 1 grasps >= 3 s" in capsys.readouterr().out
+    oracle, heatflow = got["oracle"], got["heatflow"]
+    assert len(oracle) == len(heatflow) == 40
+    assert 0.3 < oracle.mean() < heatflow.mean() < 1.1 * oracle.mean() < 4.0
+
+
 def test_false_alarm_rate_follows_its_setting_on_a_no_contact_run():
     rec = forearm_run((), 1200.0)
     setting = 30.0

@@ -150,11 +150,14 @@ def bench_presets(registry: Any, quick: bool) -> None:
         delay_bound(registry, contact, preset)
 
 
-def delay_bound(registry: Any, rec: Recording, preset: str, draws: int = 200, min_duration_s: float = 3.0) -> None:
+def delay_bound(registry: Any, rec: Recording, preset: str, draws: int = 200,
+                min_duration_s: float = 3.0) -> dict[str, np.ndarray]:
     """The least delay any detector could give on the run's grasps of ``min_duration_s`` or
     more (surface sensors): the oracle's (:mod:`.bound`) at the false-alarm rate heatflow is
     set for, and heatflow's test on the same ``draws`` draws of the noise, told the
-    no-contact temperature too (what learning it costs is left out)."""
+    no-contact temperature too (what learning it costs is left out). Printed, and returned:
+    per test (``oracle``, ``heatflow``), the median delay over the grasps for each draw (s);
+    empty if the run has no such grasp."""
     loop, dt = rec.loop, rec.layout.tick_s
     obs = build_observer(registry, "heatflow", loop, loop.patches, {"params": preset}, dt)
     test = next(bank.test for bank in obs.banks if bank.filters.model == "cover")
@@ -183,14 +186,17 @@ def delay_bound(registry: Any, rec: Recording, preset: str, draws: int = 200, mi
                            (glr, glr_delays(step, test.lags, h, test.min_on, data))):
             out.append(t[np.minimum(i0 + ticks, len(t) - 1)] - touch.onset_s)
     if not oracle:
-        return
+        return {}
     print(f"    least delay possible on the {len(oracle)} grasps >= {min_duration_s:g} s (surface; {draws} draws of "
           f"the noise, {per_h:g} false alarm per patch-hour; the median over the grasps, draw by draw):")
-    for name, delays in (("an oracle told the no-contact cover temperature and each grasp's heat flow", oracle),
-                         ("heatflow's test told the no-contact temperature (size and onset unknown)", glr)):
-        medians = np.median(np.array(delays), axis=0)
+    out = {}
+    for key, name, delays in (
+            ("oracle", "an oracle told the no-contact cover temperature and each grasp's heat flow", oracle),
+            ("heatflow", "heatflow's test told the no-contact temperature (size and onset unknown)", glr)):
+        out[key] = medians = np.median(np.array(delays), axis=0)
         print(f"      {name}: {np.mean(medians):.2f} s on average (quartiles {np.percentile(medians, 25):.2f}-"
               f"{np.percentile(medians, 75):.2f} s), under 1.5 s in {np.mean(medians < 1.5 - 1e-9):.0%} of draws")
+    return out
 
 
 def bench_noise(registry: Any, quick: bool) -> None:
