@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.signal as ss
 
-from .detector import GlrDetector, signature_matrix, threshold_for_rate
+from .detector import GlrDetector, every_lag_filters, lag_maximum, threshold_for_rate
 from .kalman import continuous, zoh
 from .network import PatchNetwork
 
@@ -34,18 +34,14 @@ def cover_response(heat_flow_w: np.ndarray, net: PatchNetwork, heating: bool, dt
     the pipe's temperature as it was (the water carries away what reaches it)."""
     a, b = continuous("cover", net, heating, 0.0)
     phi, _ = zoh(a, b, dt)
-    rise, out = 0.0, np.zeros(len(heat_flow_w))
-    for k, q in enumerate(heat_flow_w):
-        rise = phi[0, 0] * rise + phi[0, 1] * q  # q enters as the model's disturbance state
-        out[k] = rise / sigma_c
-    return out
+    # rise[k] = phi00 rise[k - 1] + phi01 q[k]: q enters as the model's disturbance state
+    return ss.lfilter([phi[0, 1]], [1.0, -phi[0, 0]], np.asarray(heat_flow_w, dtype=float)) / sigma_c
 
 
 def _known_shape_filters(mu: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Matched filters of every onset up to ``len(mu)`` ticks ago, and half their energies."""
-    lags = np.arange(1, len(mu) + 1)
-    w = signature_matrix(mu, lags)
-    return w, 0.5 * (w ** 2).sum(axis=0)
+    w, energy = every_lag_filters(mu, len(mu))
+    return w, 0.5 * energy
 
 
 def oracle_threshold(mu: np.ndarray, false_alarms_per_h: float, dt: float, seed: int = 2025) -> float:
@@ -55,10 +51,7 @@ def oracle_threshold(mu: np.ndarray, false_alarms_per_h: float, dt: float, seed:
     channels = 12
     steps = int(round(CALIBRATION_H * 3600.0 / dt / channels))
     noise = np.random.default_rng(seed).standard_normal((steps + w.shape[0] - 1, channels))
-    stat = np.full((steps, channels), -np.inf)
-    for c in range(w.shape[1]):
-        llr = ss.fftconvolve(noise, w[::-1, c][:, None], mode="valid", axes=0) - half_energy[c]
-        np.maximum(stat, llr, out=stat)
+    stat = lag_maximum(noise, w, lambda a, c: a - half_energy[c])  # the size known: linear in the output
     return threshold_for_rate(stat, steps * channels * dt / 3600.0, false_alarms_per_h, 1, w.shape[0])
 
 

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import Callable
 
 import numpy as np
 import scipy.signal as ss
@@ -46,6 +47,13 @@ def signature_matrix(signature: np.ndarray, lags: np.ndarray) -> np.ndarray:
     for c, j in enumerate(lags):
         w[m - j:, c] = signature[:j]
     return w
+
+
+def every_lag_filters(signature: np.ndarray, window: int) -> tuple[np.ndarray, np.ndarray]:
+    """Matched filters for every onset from 1 to ``window`` ticks ago (:func:`signature_matrix`),
+    and their energies (sums of squares)."""
+    w = signature_matrix(signature, np.arange(1, window + 1))
+    return w, (w ** 2).sum(axis=0)
 
 
 def lag_blocks(w: np.ndarray, lags: np.ndarray, spread: float = 3.0) -> list[tuple[int, int, int, np.ndarray]]:
@@ -200,8 +208,7 @@ class GlrDetector:
     def _dense(self) -> tuple[np.ndarray, np.ndarray]:
         """Matched filters for every lag up to the window (built on first use)."""
         if self._dense_filters is None:
-            w = signature_matrix(self.signature, np.arange(1, self.m + 1))
-            self._dense_filters = (w, (w ** 2).sum(axis=0))
+            self._dense_filters = every_lag_filters(self.signature, self.m)
         return self._dense_filters
 
     def clear(self, mask: np.ndarray) -> None:
@@ -212,13 +219,19 @@ class GlrDetector:
         self.z2[mask] = 0.0
 
 
-def glr_statistic(e: np.ndarray, w: np.ndarray, energy: np.ndarray) -> np.ndarray:
-    """The largest llr over lags at every tick of ``e`` (ticks x channels), by FFT correlation."""
-    out = np.zeros((e.shape[0] - w.shape[0] + 1, e.shape[1]))
+def lag_maximum(e: np.ndarray, w: np.ndarray, llr: Callable[[np.ndarray, int], np.ndarray]) -> np.ndarray:
+    """At every tick of ``e`` (ticks x channels, the window's worth before the first), the
+    largest over the lags of ``llr(output, lag's column)``, the outputs of each matched
+    filter of ``w`` by FFT correlation."""
+    out = np.full((e.shape[0] - w.shape[0] + 1, e.shape[1]), -np.inf)
     for c in range(w.shape[1]):
-        a = ss.fftconvolve(e, w[::-1, c][:, None], mode="valid", axes=0)
-        np.maximum(out, a * a / (2.0 * energy[c]), out=out)
+        np.maximum(out, llr(ss.fftconvolve(e, w[::-1, c][:, None], mode="valid", axes=0), c), out=out)
     return out
+
+
+def glr_statistic(e: np.ndarray, w: np.ndarray, energy: np.ndarray) -> np.ndarray:
+    """The largest llr over lags at every tick of ``e`` (ticks x channels), the step's size unknown."""
+    return lag_maximum(e, w, lambda a, c: a * a / (2.0 * energy[c]))
 
 
 def alarm_count(stat: np.ndarray, threshold: float, min_on: int, dead: int) -> int:

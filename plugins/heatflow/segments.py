@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .detector import signature_matrix
+from .detector import every_lag_filters, signature_matrix
 
 ODDS_DURATIONS = 48  # candidate durations when weighing the odds of a grasp
 
@@ -238,9 +238,8 @@ class ContactSegments:
     def _dense(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Matched filters for every lag up to the window (built on first use)."""
         if self._dense_filters is None:
-            lags = np.arange(1, self.m + 1)
-            w = signature_matrix(self.rho, lags)
-            self._dense_filters = (w, signature_matrix(np.ones(self.m), lags), (w ** 2).sum(axis=0))
+            w, energy = every_lag_filters(self.rho, self.m)
+            self._dense_filters = (w, every_lag_filters(np.ones(self.m), self.m)[0], energy)
         return self._dense_filters
 
     def _llr(self, k: int, rows: np.ndarray, age: np.ndarray, theta_on: np.ndarray, lags: np.ndarray,
