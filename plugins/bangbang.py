@@ -13,10 +13,10 @@ from __future__ import annotations
 import numpy as np
 
 from skinframe import hookimpl
-from skinframe.interfaces import Controller, ControllerContext
-from skinframe.registry import KindRegistry
-from skinframe.schema import Field
-from skinframe.types import LoopCommand, LoopState
+from skinframe.plugin.interfaces import Controller, ControllerContext
+from skinframe.plugin.registry import KindRegistry
+from skinframe.plugin.schema import Field
+from skinframe.records import LoopCommand, LoopState
 
 SCHEMA = {
     "kp": Field(float, 3.0, min=0, max=100, doc="Peltier setpoint degC per degC of mean error"),

@@ -7,10 +7,10 @@ from pathlib import Path
 from typing import IO, Any
 
 from skinframe import hookimpl
-from skinframe.bus import event_to_dict
-from skinframe.interfaces import Sink, SinkContext
-from skinframe.registry import KindRegistry
-from skinframe.schema import Field
+from skinframe.events.wire import event_to_dict
+from skinframe.plugin.interfaces import Sink, SinkContext
+from skinframe.plugin.registry import KindRegistry
+from skinframe.plugin.schema import Field
 
 SCHEMA = {
     "path": Field(str, doc="file to append events to"),

@@ -1,4 +1,4 @@
-"""The ``sqlite`` sink: the durable event store (see :mod:`skinframe.store`).
+"""The ``sqlite`` sink: the durable event store (see :mod:`skinframe.events.store`).
 
 ``{kind: sqlite, path: events.db}`` keeps every event under its sequence number. The
 daemon resumes numbering after the last stored event, serves reconnecting subscribers from
@@ -13,10 +13,11 @@ from pathlib import Path
 from typing import Any
 
 from skinframe import hookimpl
-from skinframe.interfaces import SinkContext
-from skinframe.registry import KindRegistry
-from skinframe.schema import Field
-from skinframe.store import SYNC_LEVELS, DurableSink, EventStore
+from skinframe.events.store import SYNC_LEVELS, EventStore
+from skinframe.plugin.durable import DurableSink
+from skinframe.plugin.interfaces import SinkContext
+from skinframe.plugin.registry import KindRegistry
+from skinframe.plugin.schema import Field
 
 SCHEMA = {
     "path": Field(str, doc="the database file (relative to the layout)"),

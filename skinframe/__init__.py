@@ -1,17 +1,85 @@
 """skinframe: a framework for soft thermal robot skins.
 
 Layouts declared in YAML (:func:`load_layout`), run by a :class:`Skin` under a
-simulated or real-time clock, contact and fault events on an :class:`EventBus`, and
-pluggy plugins (:data:`hookimpl`) for every device, controller, observer and sink.
+simulated or real-time clock, contact and fault events on its bus (``skin.subscribe``) or
+from a daemon (:class:`Client`), and pluggy plugins (:data:`hookimpl`) for every device,
+controller, observer and sink. Plugin authors find their API in :mod:`skinframe.plugin`.
+
+Everything here is imported on first use, so ``import skinframe`` stays cheap.
 """
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+from .errors import (
+    AlreadyRunning,
+    BoardError,
+    BoardTimeout,
+    ClientError,
+    ConfigError,
+    ConfigIssue,
+    FrameError,
+    LineError,
+    MappingError,
+    PlotUnavailable,
+    PluginError,
+    SafetyTrip,
+    SkinframeError,
+)
 
 __version__ = "0.1.0"
 
-from .errors import (BoardError, BoardTimeout, ConfigError, ConfigIssue, PluginError,  # noqa: E402
-                     SafetyTrip, SkinframeError)
-from .hookspecs import hookimpl  # noqa: E402
+if TYPE_CHECKING:
+    from .config import load_layout, parse_layout
+    from .config.scenario import load_scenario
+    from .engine.clocks import Clock, RealTimeClock, SimulatedClock
+    from .engine.skin import Skin
+    from .events.bus import EventBus, EventFilter, Subscription
+    from .plugin.hookspecs import hookimpl
+    from .records import ContactEvent, EventsLost, FaultEvent, LoopState, RunSummary, TickInfo
+    from .service.client import Client
+    from .service.daemon import Daemon
+
+_LAZY = {
+    "load_layout": "skinframe.config", "parse_layout": "skinframe.config",
+    "load_scenario": "skinframe.config.scenario",
+    "Skin": "skinframe.engine.skin",
+    "Clock": "skinframe.engine.clocks", "SimulatedClock": "skinframe.engine.clocks",
+    "RealTimeClock": "skinframe.engine.clocks",
+    "EventBus": "skinframe.events.bus", "EventFilter": "skinframe.events.bus", "Subscription": "skinframe.events.bus",
+    "ContactEvent": "skinframe.records", "FaultEvent": "skinframe.records", "EventsLost": "skinframe.records",
+    "LoopState": "skinframe.records", "RunSummary": "skinframe.records", "TickInfo": "skinframe.records",
+    "Client": "skinframe.service.client", "Daemon": "skinframe.service.daemon",
+    "hookimpl": "skinframe.plugin.hookspecs",
+}
 
 __all__ = [
-    "__version__", "hookimpl", "SkinframeError", "ConfigError", "ConfigIssue", "PluginError",
-    "BoardError", "BoardTimeout", "SafetyTrip",
+    "__version__",
+    # layouts and runs
+    "load_layout", "parse_layout", "load_scenario", "Skin", "RunSummary", "TickInfo", "LoopState",
+    "Clock", "SimulatedClock", "RealTimeClock",
+    # events
+    "ContactEvent", "FaultEvent", "EventsLost", "EventBus", "EventFilter", "Subscription",
+    # the service
+    "Daemon", "Client",
+    # plugins
+    "hookimpl",
+    # errors
+    "SkinframeError", "ConfigError", "ConfigIssue", "MappingError", "PluginError", "BoardError", "BoardTimeout",
+    "FrameError", "LineError", "SafetyTrip", "AlreadyRunning", "ClientError", "PlotUnavailable",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'skinframe' has no attribute '{name}'")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(__all__)

@@ -2,7 +2,20 @@
 
 Every error that skinframe raises on purpose derives from :class:`SkinframeError`, so a
 program embedding skinframe can catch everything of ours with one ``except`` clause and
-let genuine bugs (``TypeError`` and friends) surface.
+let genuine bugs (``TypeError`` and friends) surface::
+
+    SkinframeError
+    +-- ConfigError          a layout or scenario file is wrong (every issue, located)
+    +-- MappingError         a CAN signal mapping that does not fit its DBC
+    +-- PluginError          a plugin failed to load, register or run
+    +-- BoardError           a device reported or suffered a failure
+    |   +-- BoardTimeout     ... did not answer within its deadline
+    |   +-- FrameError       ... sent a CAN frame that cannot be taken
+    |   +-- LineError        ... sent a serial line that cannot be taken
+    +-- SafetyTrip           the guard refused a request, or put a loop safe
+    +-- AlreadyRunning       another process holds this skin's or a board's lock
+    +-- ClientError          the daemon refused a request, or could not be reached
+    +-- PlotUnavailable      matplotlib is not installed
 """
 
 from __future__ import annotations
@@ -74,6 +87,49 @@ class SafetyTrip(SkinframeError):
     Not raised into the tick (the guard handles it there); raised by API calls that the
     guard refuses, e.g. a target outside the safety limits.
     """
+
+
+class MappingError(SkinframeError):
+    """A CAN mapping that does not fit its DBC file, e.g. a role naming a message or signal
+    the DBC does not have. ``path`` is where in the mapping (e.g. ``command.pump_duty``)."""
+
+    def __init__(self, path: str, message: str) -> None:
+        super().__init__(message)
+        self.path = path
+
+
+class FrameError(BoardError):
+    """A CAN frame that cannot be taken: malformed, or a value outside its signal's range.
+
+    ``kind`` is ``'malformed'`` or ``'out of range'`` (how link problems are counted).
+    """
+
+    def __init__(self, kind: str, message: str) -> None:
+        super().__init__(message)
+        self.kind = kind
+
+
+class LineError(BoardError):
+    """A serial line that cannot be taken. ``kind`` counts it (``'checksum'``, ``'garbled'``,
+    ``'out of range'``); ``code`` is the board's error code for it (1 checksum, 2 unknown
+    command, 3 bad argument, 4 out of range, 5 not allowed now)."""
+
+    def __init__(self, kind: str, code: int, message: str) -> None:
+        super().__init__(message)
+        self.kind = kind
+        self.code = code
+
+
+class AlreadyRunning(SkinframeError):
+    """Another daemon holds the lock of this skin or of one of its boards."""
+
+
+class ClientError(SkinframeError):
+    """The daemon refused a request (its message says why), or could not be reached."""
+
+
+class PlotUnavailable(SkinframeError):
+    """matplotlib is not installed (``pip install 'skinframe[plot]'``)."""
 
 
 def plugin_context(plugin: str, kind: str | None = None, device: str | None = None) -> str:

@@ -10,8 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .layout import ChannelRef, LoopSpec
-from .types import ChannelFrame, ChannelStatus
+from .records import ChannelFrame, ChannelStatus
+from .spec import ChannelRef, LoopSpec
 
 ROLES = ("pipe", "surface", "inlet")
 

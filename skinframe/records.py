@@ -1,4 +1,4 @@
-"""The records passed between the stages of a tick.
+"""The records passed between the stages of a tick, the events, and what a tick and a run report.
 
 Readings travel as arrays indexed by channel, states and estimates as arrays indexed by
 a loop's patch order, so that a loop with hundreds of patches is handled with numpy
@@ -7,10 +7,16 @@ operations rather than per-patch Python calls.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from enum import IntEnum
+from typing import Union
 
 import numpy as np
+
+__all__ = ["ChannelStatus", "NO_SAMPLE", "ChannelFrame", "ActuatorStatus", "FAULT_FLAG_NAMES", "describe_fault_flags",
+           "LoopCommand", "BoardCommand", "LoopState", "ObserverOutput", "ContactEvent", "FaultEvent", "EventsLost",
+           "Event", "Delivered", "StageStats", "TickInfo", "RunSummary"]
 
 
 class ChannelStatus(IntEnum):
@@ -165,3 +171,127 @@ class ObserverOutput:
     heat_flow_w: np.ndarray
     contact: np.ndarray
     events: list = field(default_factory=list)
+
+
+# --- events ---------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class ContactEvent:
+    """A contact starting or ending on a patch.
+
+    ``t`` is when the event was decided (run clock, s); ``onset_s`` the estimated start
+    of the contact, ``end_s`` its end (``None`` on ``start``). Heat flows in W (positive
+    into the cover), ``energy_j`` so far. ``label`` is the observer's (``touch``,
+    ``grasp``, ...), ``confidence`` in 0..1. ``seq`` is set by the bus.
+    """
+
+    patch: str
+    phase: str
+    t: float
+    onset_s: float
+    end_s: float | None = None
+    peak_w: float = 0.0
+    mean_w: float = 0.0
+    energy_j: float = 0.0
+    label: str = "touch"
+    confidence: float = 1.0
+    seq: int = 0
+    kind: str = field(default="contact", init=False)
+
+
+@dataclass(frozen=True)
+class FaultEvent:
+    """Something went wrong: a trip, a sensor or plugin failure, a board fault.
+
+    ``loop`` and ``patches`` say what it affects (empty when it is skin-wide, e.g. a sink
+    failure); ``source`` who noticed (``safety``, ``plugin 'x' (...)``); ``latched``
+    whether the loop stays in its safe state until reset.
+    """
+
+    t: float
+    source: str
+    reason: str
+    loop: str | None = None
+    patches: tuple[str, ...] = ()
+    latched: bool = False
+    seq: int = 0
+    kind: str = field(default="fault", init=False)
+
+
+@dataclass(frozen=True)
+class EventsLost:
+    """Delivered to a subscriber in place of events its full queue could not take."""
+
+    count: int
+    first_seq: int
+    last_seq: int
+    kind: str = field(default="lost", init=False)
+
+
+Event = Union[ContactEvent, FaultEvent]
+Delivered = Union[ContactEvent, FaultEvent, EventsLost]
+
+
+# --- ticks and runs ------------------------------------------------------------------
+
+@dataclass
+class StageStats:
+    """Wall time of one stage over a run (seconds); keeps the last samples for percentiles."""
+
+    count: int = 0
+    total_s: float = 0.0
+    max_s: float = 0.0
+    samples: list[float] = field(default_factory=list)
+    keep: int = 20000
+
+    def add(self, dt: float) -> None:
+        self.count += 1
+        self.total_s += dt
+        self.max_s = max(self.max_s, dt)
+        if len(self.samples) < self.keep:
+            self.samples.append(dt)
+        else:
+            self.samples[self.count % self.keep] = dt
+
+    def percentile(self, q: float) -> float:
+        return float(np.percentile(self.samples, q)) if self.samples else 0.0
+
+    @property
+    def mean_s(self) -> float:
+        return self.total_s / self.count if self.count else 0.0
+
+
+@dataclass
+class TickInfo:
+    """One tick, as a ``skinframe_tick`` wrapper sees it. ``states`` and ``timings`` are
+    filled by the stages (``timings`` in wall seconds per stage)."""
+
+    index: int
+    t: float
+    lateness_s: float = 0.0
+    states: dict[str, LoopState] = field(default_factory=dict)
+    timings: dict[str, float] = field(default_factory=dict)
+    events: list[Event] = field(default_factory=list)
+
+
+@dataclass
+class RunSummary:
+    """What a run did: time, speed, ticks, overruns, events, each loop's end state."""
+
+    reason: str
+    sim_s: float
+    wall_s: float
+    ticks: int
+    overruns: int
+    missed_ticks: int
+    overruns_by_stage: dict[str, int]
+    stage_stats: dict[str, StageStats]
+    jitter: StageStats
+    events: int
+    trips: dict[str, str]
+    final: dict[str, dict[str, float]]
+
+    @property
+    def speed(self) -> float:
+        """Simulated seconds per wall second."""
+        return self.sim_s / self.wall_s if self.wall_s > 0 else math.inf

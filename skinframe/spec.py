@@ -1,4 +1,4 @@
-"""Typed, immutable layout objects (what :func:`skinframe.config.load_layout` returns)."""
+"""Typed, immutable layout objects (what :func:`skinframe.config.reader.load_layout` returns)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any, Iterator, Mapping
 
-from .models import ThermalModel
+from .thermal import ThermalModel
 
 NAME_PATTERN = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.\-]*$")
 CHANNEL_PATTERN = re.compile(r"^([A-Za-z0-9_][A-Za-z0-9_.\-]*)/ch(\d{1,4})$")
@@ -181,7 +181,7 @@ DEFAULT_CONTACT_LIMITS = (
 
 @dataclass(frozen=True)
 class WatchSpec:
-    """The guard's plant watches (see :mod:`skinframe.watch`).
+    """The guard's plant watches (see :mod:`skinframe.safety.watch`).
 
     A temperature driven towards another must make at least ``fraction`` of the change the
     loop's model expects over its window, if that change is ``min_change_c`` or more; a

@@ -4,50 +4,13 @@ machine cannot change what the tests see (tests that need it turn it on explicit
 from __future__ import annotations
 
 import os
-import textwrap
 from pathlib import Path
 
 import pytest
 
+from tests.helpers.common import dedent
+
 os.environ["SKINFRAME_DISABLE_PLUGIN_AUTOLOAD"] = "1"
-
-REPO = Path(__file__).resolve().parent.parent
-CONFIGS = REPO / "configs"
-
-
-def fuzz_cases(ci_default: int) -> int:
-    """How many cases a fuzz test runs: a few hundred in CI; ``SKINFRAME_FUZZ_CASES=10000
-    pytest -m fuzz`` is the long target."""
-    return int(os.environ.get("SKINFRAME_FUZZ_CASES", ci_default))
-
-
-FUZZ_DERANDOMIZE = "SKINFRAME_FUZZ_CASES" not in os.environ
-"""CI's fuzz cases are the same every run (a landing does not hang on a random find); the
-long target draws new ones each time."""
-
-
-ONE_PATCH = """\
-skin: test
-tick_s: 0.1
-devices:
-  board1: {kind: sim, seed: 3}
-loops:
-  arm:
-    actuator: board1
-    peltier: {min_c: 10, max_c: 40}
-    pump: {flow_ml_min: 300}
-    controller: {kind: bangbang, period_s: 1.0}
-    sensors: {tank: board1/ch0}
-    patches:
-      - name: arm.front
-        valve: 0
-        sensors: {pipe: board1/ch1, surface: board1/ch2}
-        target_c: 30
-"""
-
-
-def dedent(text: str) -> str:
-    return textwrap.dedent(text).lstrip("\n")
 
 
 @pytest.fixture
@@ -60,13 +23,10 @@ def write_layout(tmp_path: Path):
     return write
 
 
-def wait_until(condition, timeout_s: float = 10.0) -> bool:
-    """Poll ``condition`` until it holds or ``timeout_s`` passes (events arrive on the
-    bus's delivery thread, later on a loaded machine); return whether it held."""
-    import time
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.01)
-    return True
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Real-time tests share one xdist group (``--dist loadgroup``): one worker runs them one
+    after the other while the others take the simulated runs, so their deadlines are not
+    fought over by the suite itself. They must still pass on a busy machine."""
+    for item in items:
+        if item.get_closest_marker("realtime") is not None:
+            item.add_marker(pytest.mark.xdist_group("realtime"))

@@ -3,7 +3,7 @@ enough for its heartbeat."""
 
 from __future__ import annotations
 
-from skinframe.layout import Layout
+from skinframe.spec import Layout
 
 Problem = tuple[str, str]
 

@@ -8,8 +8,8 @@ import math
 import threading
 
 from skinframe.errors import BoardTimeout
-from skinframe.interfaces import Device, DeviceContext, LoopActuator, SensorSource
-from skinframe.types import ActuatorStatus, ChannelFrame
+from skinframe.plugin.interfaces import Device, DeviceContext, LoopActuator, SensorSource
+from skinframe.records import ActuatorStatus, ChannelFrame
 
 from .checks import channel_uses
 from .mirror import BoardMirror

@@ -9,7 +9,7 @@ from typing import Callable
 
 import numpy as np
 
-from skinframe.types import NO_SAMPLE, ActuatorStatus, ChannelFrame
+from skinframe.records import NO_SAMPLE, ActuatorStatus, ChannelFrame
 
 
 class BoardMirror:

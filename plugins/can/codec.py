@@ -7,20 +7,9 @@ from typing import Any, Mapping
 import can
 from cantools.database.can import Database
 
-from skinframe.errors import BoardError
+from skinframe.errors import FrameError
 
 from .mapping import bind
-
-
-class FrameError(BoardError):
-    """A frame that cannot be taken: malformed, or a value outside its signal's range.
-
-    ``kind`` is ``'malformed'`` or ``'out of range'`` (how link problems are counted).
-    """
-
-    def __init__(self, kind: str, message: str) -> None:
-        super().__init__(message)
-        self.kind = kind
 
 
 def describe_frame(msg: can.Message) -> str:

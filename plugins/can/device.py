@@ -14,38 +14,25 @@ from __future__ import annotations
 import logging
 import math
 import threading
-from pathlib import Path
 from typing import Any
 
 import can
 
 from skinframe.errors import BoardError
-from skinframe.interfaces import DeviceContext
-from skinframe.layout import Layout
-from skinframe.types import BoardCommand
-
-from skinframe_plugins.board.device import BoardDevice, describe_fault
+from skinframe.plugin.interfaces import DeviceContext
+from skinframe.records import BoardCommand
+from skinframe_plugins._boards.device import BoardDevice, describe_fault
 
 from .codec import CanCodec, FrameError, describe_frame
-from .mapping import HOST_SENDS, REFERENCE_DBC, load_dbc
+from .mapping import dbc_path, load_dbc
+from .options import HOST_SENDS
+from .options import CHANNELS
 
 log = logging.getLogger("skinframe.can")
 
-CHANNELS = 256  # the widest channel index a one-byte signal can carry; the DBC narrows it
-VALVES = 64
 HOST_RUNNING, HOST_SAFE = 1, 2
 RECV_POLL_S = 0.05
 SEND_TIMEOUT_S = 0.02
-def dbc_path(layout: Layout, option: str | None) -> Path:
-    """The DBC file a device option names (relative to the layout's folder), or the reference board's."""
-    if option is None:
-        return REFERENCE_DBC
-    path = Path(option).expanduser()
-    if not path.is_absolute() and layout.source and Path(layout.source).is_file():
-        path = Path(layout.source).resolve().parent / path
-    return path
-
-
 class CanDevice(BoardDevice):
     """A loop's board on a CAN bus (python-can), its messages described by a DBC."""
 

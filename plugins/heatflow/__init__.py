@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-from skinframe import hookimpl
-from skinframe.registry import KindRegistry
+from skinframe.plugin import KindRegistry, hookimpl
 
-from . import observer, paper
+from .options import PAPER_SCHEMA, SCHEMA
 
 
 @hookimpl
 def skinframe_register_kinds(registry: KindRegistry) -> None:
-    registry.add_observer("heatflow", observer.HeatFlowObserver, observer.SCHEMA)
-    registry.add_observer("heatflow-paper", paper.PaperHeatFlowObserver, paper.SCHEMA)
+    registry.add_observer("heatflow", "skinframe_plugins.heatflow.observer:HeatFlowObserver", SCHEMA,
+                          "Contact heat flow and contact events for the patches of one loop (the default observer).")
+    registry.add_observer("heatflow-paper", "skinframe_plugins.heatflow.paper:PaperHeatFlowObserver", PAPER_SCHEMA,
+                          "The prototype's observer for the patches of one loop (arrays over patches).")

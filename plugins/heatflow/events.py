@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 
-from skinframe.bus import ContactEvent
+from skinframe.events.bus import ContactEvent
 
 LABEL_SPREAD = math.log(3.0) / math.log(9.0)  # logistic scale: a factor 3 from the boundary gives 0.9
 

@@ -18,9 +18,9 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from skinframe.layout import LoopSpec, PatchSpec
-from skinframe.types import LoopState
-from skinframe.models import flow_capacity_w_k
+from skinframe.records import LoopState
+from skinframe.spec import LoopSpec, PatchSpec
+from skinframe.thermal import flow_capacity_w_k
 from skinframe_plugins.sim.presets import OVERRIDABLE, PRESETS, SimParams, params_for
 
 __all__ = ["PRESETS", "OVERRIDABLE", "PatchNetwork", "WaterFeed", "heating", "network_params"]

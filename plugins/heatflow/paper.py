@@ -21,34 +21,12 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.signal as ss
 
-from skinframe.bus import ContactEvent
-from skinframe.interfaces import Observer, ObserverContext
-from skinframe.schema import Field
-from skinframe.types import LoopState, ObserverOutput
+from skinframe.events.bus import ContactEvent
+from skinframe.plugin.interfaces import Observer, ObserverContext
+from skinframe.records import LoopState, ObserverOutput
 
 from .events import contact_event
 from .network import heating
-
-TABLE1 = {  # heat, cool
-    "c_w_j_k": (197.41, 182.79),
-    "c_c_j_k": (0.40, 0.10),
-    "r_w_k_w": (6.00, 5.56),
-    "r_c_k_w": (120.12, 30.03),
-}
-
-SCHEMA = {
-    **{name: Field(float, heat, min=0, min_exclusive=True, doc="Table 1, heating")
-       for name, (heat, _) in TABLE1.items()},
-    **{name.replace("_j_k", "_cool_j_k").replace("_k_w", "_cool_k_w"): Field(float, cool, min=0, min_exclusive=True,
-                                                                             doc="Table 1, cooling")
-       for name, (_, cool) in TABLE1.items()},
-    "r_aw_k_w": Field(float, 2.1, min=0, min_exclusive=True, doc="Table 1: pipe to ambient"),
-    "ambient_c": Field(float, 22.0, min=0, max=45, doc="ambient temperature used for q_aw"),
-    "threshold_w": Field(float, 2e-4, min=0, min_exclusive=True,
-                         doc="|q_i| above which there is contact (set it from a no-contact run)"),
-    "skin_c": Field(float, 34.0, min=20, max=45, doc="skin temperature assumed for the label"),
-    "grasp_w_k": Field(float, 0.25, min=1e-4, max=100, doc="contact conductance from which a contact is a grasp"),
-}
 
 
 @dataclass(frozen=True)

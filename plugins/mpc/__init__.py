@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-from skinframe import hookimpl
-from skinframe.registry import KindRegistry
+from skinframe.plugin import KindRegistry, hookimpl
 
-from . import multi, paper
+from .options import MULTI_SCHEMA, PAPER_SCHEMA
 
 
 @hookimpl
 def skinframe_register_kinds(registry: KindRegistry) -> None:
-    registry.add_controller("mpc", multi.MultiPatchMPC, multi.SCHEMA)
-    registry.add_controller("paper-mpc", paper.PaperMPC, paper.SCHEMA)
+    registry.add_controller("mpc", "skinframe_plugins.mpc.multi:MultiPatchMPC", MULTI_SCHEMA,
+                            "Peltier trajectory and branch drives for every patch of a shared loop (see module doc).")
+    registry.add_controller("paper-mpc", "skinframe_plugins.mpc.paper:PaperMPC", PAPER_SCHEMA,
+                            "The prototype's MPC (see module doc).")

@@ -25,43 +25,13 @@ from typing import Any, Callable
 
 import numpy as np
 
-from skinframe.interfaces import Controller, ControllerContext
-from skinframe.models import ModeParams
-from skinframe.schema import Field
-from skinframe.types import LoopCommand, LoopState
+from skinframe.plugin.interfaces import Controller, ControllerContext
+from skinframe.records import LoopCommand, LoopState
+from skinframe.thermal import ModeParams
 
-from .model import (DiscreteFOPDT, block_matrix, cover_drive_model, forced_matrix, horizon_and_blocks,
-                    tank_model)
+from .model import DiscreteFOPDT, block_matrix, cover_drive_model, forced_matrix, horizon_and_blocks, tank_model
 from .predictor import PatchPredictor
 from .qp import LoopQP, make_backend
-
-SOLVER_SCHEMA = {
-    "horizon_s": Field(float, 600.0, min=1, max=7200, doc="prediction horizon"),
-    "blocks": Field(int, 10, min=1, max=500, doc="move blocks over the horizon (short ones first)"),
-    "disturbance_gain": Field(float, 0.3, min=0.001, max=1, doc="filter gain of the offset estimate, per period"),
-    "solver": Field(str, "clarabel", doc="clarabel, or any qpsolvers backend by name (piqp, ...)"),
-    "in_place": Field(bool, True, doc="clarabel: one persistent solver updated in place"),
-    "max_iter": Field(int, 50, min=1, max=1000, doc="solver iteration limit"),
-    "iterative_refinement": Field(bool, False,
-                                  doc="clarabel's iterative refinement of each linear solve (on: slower; the oracle tests pass off)"),
-    "fallback_s": Field(float, 10.0, min=0, max=3600, doc="follow the last good plan this long after a failed solve"),
-}
-
-SCHEMA = {
-    **SOLVER_SCHEMA,
-    "move_weight": Field(float, 0.1, min=0, max=1e6, doc="cost of Peltier setpoint changes, per degC^2"),
-    "throttle_weight": Field(float, 1e-4, min=0, max=1e6,
-                             doc="cost of water hotter (colder) than a branch needs, per degC^2 and period"),
-    "ambient_c": Field(float, 22.0, min=-10, max=45, doc="ambient temperature the patches lose heat to"),
-    "mode_hysteresis_c": Field(float, 0.1, min=0, max=5,
-                               doc="mean error that switches heating/cooling (and the heat/cool model sets)"),
-    "crossing_c": Field(float, 5.0, min=0, max=20,
-                        doc="how far past a closed branch's patches the supply is pulled when the mode changes "
-                            "(far enough that the valve opens on a real drive, not a trickle)"),
-    "crossing_weight": Field(float, 1.0, min=0, max=1e6,
-                             doc="cost, per degC^2 and period, of a supply short of that for a closed branch "
-                                 "whose patches need the mode's direction (they gain nothing until it crosses)"),
-}
 
 
 @dataclass

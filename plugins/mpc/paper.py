@@ -17,22 +17,13 @@ import math
 import numpy as np
 import scipy.sparse as sp
 
-from skinframe.interfaces import Controller, ControllerContext
-from skinframe.schema import Field
-from skinframe.types import LoopCommand, LoopState
+from skinframe.plugin.interfaces import Controller, ControllerContext
+from skinframe.records import LoopCommand, LoopState
 
 from .model import block_matrix, discretise, forced_matrix, horizon_and_blocks
-from .multi import SOLVER_SCHEMA, Plan, PlanFallback, backend_settings, models_per_mode
+from .multi import Plan, PlanFallback, backend_settings, models_per_mode
 from .predictor import PatchPredictor
 from .qp import Solution, make_backend
-
-SCHEMA = {
-    **{k: f for k, f in SOLVER_SCHEMA.items() if k != "in_place"},
-    "blocks": Field(int, 20, min=1, max=2000, doc="move blocks over the horizon"),
-    "w1": Field(float, 1.0, min=0, min_exclusive=True, max=1e6, doc="weight of the tracking error (eq. 6 W1)"),
-    "w2": Field(float, 1e-4, min=0, max=1e6, doc="weight of the Peltier temperature squared (eq. 6 W2)"),
-    "hysteresis_c": Field(float, 0.1, min=0, max=5, doc="the pump restarts this far from the command"),
-}
 
 
 class PaperMPC(Controller):

@@ -19,17 +19,15 @@ from typing import Any
 import serial
 
 from skinframe.errors import BoardError
-from skinframe.interfaces import DeviceContext
-from skinframe.types import BoardCommand
-
-from skinframe_plugins.board.device import BoardDevice, describe_fault
+from skinframe.plugin.interfaces import DeviceContext
+from skinframe.records import BoardCommand
+from skinframe_plugins._boards.device import BoardDevice, describe_fault
 
 from . import lines as wire
+from .options import CHANNELS
 
 log = logging.getLogger("skinframe.serial")
 
-CHANNELS = 64
-VALVES = 16
 READ_TIMEOUT_S = 0.05
 WRITE_TIMEOUT_S = 0.05
 

@@ -10,20 +10,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from skinframe.errors import LineError
+
 MAX_LINE = 256
 ERR_CHECKSUM, ERR_UNKNOWN, ERR_ARGUMENT, ERR_RANGE, ERR_NOT_NOW = 1, 2, 3, 4, 5
 ERROR_WORDS = {ERR_CHECKSUM: "checksum", ERR_UNKNOWN: "unknown command", ERR_ARGUMENT: "bad argument",
                ERR_RANGE: "out of range", ERR_NOT_NOW: "not allowed now"}
-
-
-class LineError(ValueError):
-    """A line that cannot be taken. ``kind`` counts it (``'checksum'``, ``'garbled'``,
-    ``'out of range'``); ``code`` is the board's error code for it."""
-
-    def __init__(self, kind: str, code: int, message: str) -> None:
-        super().__init__(message)
-        self.kind = kind
-        self.code = code
 
 
 def checksum(body: str | bytes) -> str:

@@ -16,20 +16,18 @@ them do.
 from __future__ import annotations
 
 import math
-from typing import Any
 
 import numpy as np
 
-from skinframe.interfaces import Device, DeviceContext, LoopActuator, ScenarioTarget, SensorSource
-from skinframe.layout import SENSOR_FAULTS, FaultInjection, Layout, Scenario
-from skinframe.types import ActuatorStatus, BoardCommand, ChannelFrame
+from skinframe.plugin.interfaces import Device, DeviceContext, LoopActuator, ScenarioTarget, SensorSource
+from skinframe.records import ActuatorStatus, BoardCommand, ChannelFrame
+from skinframe.spec import SENSOR_FAULTS, FaultInjection, Scenario
 
 from .network import PLATE_MAX_C, PLATE_MIN_C, LoopNetwork
+from .options import CHANNELS, VALVES
 from .presets import params_for
 from .sensors import SensorSettings, SimulatedChannels
 
-CHANNELS = 2048  # a simulated loop may have more channels than one reference board
-VALVES = 1024  # a simulated loop may have more branches than one reference board
 HEARTBEAT_TIMEOUT_S = 0.5
 FLAG_HEARTBEAT_LOST = 0x01
 FLAG_PUMP = 0x04
@@ -253,28 +251,3 @@ class SimDevice(Device, SensorSource, LoopActuator, ScenarioTarget):
         """Per patch (loop order): the heat flowing from skin into the cover now (W) and
         the contact energy since the start (J), from the network itself."""
         return {"heat_flow_w": self.net.contact_q_w.copy(), "energy_j": self.net.contact_energy_j.copy()}
-
-
-def check_layout(layout: Layout, name: str) -> list[tuple[str, str]]:
-    """A sim device simulates exactly the loop it actuates; no other loop may read it."""
-    loop = layout.loop_of_actuator(name)
-    if loop is None:
-        return [(f"devices.{name}", "a sim device simulates one loop, but no loop names it as its actuator "
-                                    "(got no loop with actuator: " + name + ")")]
-    problems = []
-    sample_hz = layout.devices[name].options["sample_hz"]
-    stale_s = layout.safety.stale_ticks * layout.tick_s
-    if 1.0 / sample_hz > stale_s:
-        problems.append((f"devices.{name}.sample_hz", f"samples every {1 / sample_hz:g} s, but readings older "
-                                                      f"than {stale_s:g} s (safety.stale_ticks x tick_s) are stale "
-                                                      f"(got {sample_hz:g}; expected >= {1 / stale_s:g})"))
-    for other in layout.loops.values():
-        if other.name == loop.name:
-            continue
-        refs: list[tuple[str, Any]] = [("tank", other.tank)] if other.tank else []
-        refs += [(f"{role} of patch '{p.name}'", ref) for p in other.patches for role, ref in p.sensor_refs()]
-        for what, ref in refs:
-            if ref.device == name:
-                problems.append((f"devices.{name}", f"loop '{other.name}' reads {ref} ({what}), but sim device "
-                                                    f"'{name}' simulates loop '{loop.name}' only"))
-    return problems

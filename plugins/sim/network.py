@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from skinframe.models import flow_capacity_w_k
+from skinframe.thermal import flow_capacity_w_k
 
 from .presets import SimParams
 

@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from skinframe.layout import FaultInjection
-from skinframe.types import ChannelFrame, ChannelStatus
+from skinframe.records import ChannelFrame, ChannelStatus
+from skinframe.spec import FaultInjection
 
 _FAULT_STATUS = {"open": ChannelStatus.OPEN_CIRCUIT, "short": ChannelStatus.SHORT,
                  "out_of_range": ChannelStatus.OUT_OF_RANGE}

@@ -8,8 +8,9 @@ import math
 import sys
 from typing import Any
 
-from .bus import ContactEvent, EventFilter, EventsLost, FaultEvent, event_to_dict
-from .client import Client, ClientError
+from skinframe.events.bus import ContactEvent, EventFilter, EventsLost, FaultEvent
+from skinframe.events.wire import event_to_dict
+from skinframe.service.client import Client, ClientError
 
 EXIT_OK, EXIT_FAILURE = 0, 1
 
@@ -45,7 +46,7 @@ def _events(args: argparse.Namespace) -> int:
     labels = frozenset(args.label) if args.label else None
     kinds = frozenset(args.kind) if args.kind else None
     if args.db:
-        from .store import EventStore
+        from skinframe.events.store import EventStore
         store = EventStore(args.db, readonly=True)
         after = args.since or 0
         flt = EventFilter(args.patch, phases, labels, kinds)

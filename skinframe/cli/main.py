@@ -16,15 +16,15 @@ import sys
 import time
 from typing import Any, Sequence
 
-from . import __version__
-from .bus import ContactEvent, EventsLost, FaultEvent
-from .clocks import Clock, RealTimeClock, SimulatedClock
-from .config import load_layout, summarize
-from .errors import ConfigError, PluginError, SkinframeError
-from .layout import Layout
-from .plugins import Plugins, load_plugins
-from .scenario import load_scenario
-from .schema import describe
+from skinframe import __version__
+from skinframe.config.reader import load_layout, summarize
+from skinframe.config.scenario import load_scenario
+from skinframe.engine.clocks import Clock, RealTimeClock, SimulatedClock
+from skinframe.errors import ConfigError, PluginError, SkinframeError
+from skinframe.events.bus import ContactEvent, EventsLost, FaultEvent
+from skinframe.plugin.manager import Plugins, load_plugins
+from skinframe.plugin.schema import describe
+from skinframe.spec import Layout
 
 EXIT_OK, EXIT_FAILURE, EXIT_CONFIG = 0, 1, 2
 _DURATION = re.compile(r"^\s*(\d+(?:\.\d*)?)\s*(ms|s|m|min|h)?\s*$")
@@ -190,7 +190,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``skinframe`` command; returns the exit code."""
     args = build_parser().parse_args(argv)
-    from . import logs
+    from skinframe.service import logs
     logs.configure([logging.WARNING, logging.INFO, logging.DEBUG][min(args.verbose, 2)], args.log_format)
     try:
         if args.command == "check":
@@ -198,35 +198,35 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "plugins":
             return _plugins(args)
         if args.command == "emulate":
-            from skinframe_plugins.emulator.command import run as run_emulator
+            from skinframe.lab.emulator.command import run as run_emulator
             return run_emulator(args)
         if args.command == "dbc":
             from skinframe_plugins.can.mapping import reference_dbc_text
             sys.stdout.write(reference_dbc_text(args.node))
             return EXIT_OK
         if args.command in ("events", "status", "set", "pause", "resume", "clear"):
-            from .control_cli import run_client_command
+            from .control import run_client_command
             return run_client_command(args)
         if args.command == "plot":
             from .plot import run_plot
             return run_plot(args)
         if args.command == "bench":
             if args.what == "mpc":
-                from skinframe_plugins.mpc.bench import run as run_mpc_bench
+                from skinframe.lab.bench.mpc import run as run_mpc_bench
                 return run_mpc_bench(quick=args.quick, plot=args.plot)
             if args.what == "soak":
-                from .soak import run as run_soak
+                from skinframe.lab.soak import run as run_soak
                 return run_soak(quick=args.quick)
             if args.what == "faults":
-                from .faultsuite import run as run_faults
+                from skinframe.lab.faults import run as run_faults
                 return run_faults()
             if args.what == "events":
-                from .eventbench import run as run_events_bench
+                from skinframe.lab.bench.events import run as run_events_bench
                 return run_events_bench(quick=args.quick)
             if args.what == "detect":
-                from skinframe_plugins.heatflow.bench import run as run_detect_bench
+                from skinframe.lab.bench.detect import run as run_detect_bench
                 return run_detect_bench(quick=args.quick, plot=args.plot)
-            from .bench import run_bench
+            from skinframe.lab.bench.sim import run_bench
             return run_bench(args.what, quick=args.quick)
         return _run(args)
     except ConfigError as exc:
@@ -289,7 +289,7 @@ def _clock_for(layout: Layout, speed: float, plugins: Plugins, emulated: set[str
 
 
 def _cli_issue(message: str) -> Any:
-    from .errors import ConfigIssue
+    from skinframe.errors import ConfigIssue
     return ConfigIssue("<command line>", 1, 1, "", message)
 
 
@@ -313,8 +313,8 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _run_daemon(layout: Layout, plugins: Plugins, scenario: Any, clock: Clock, args: argparse.Namespace) -> int:
-    from .daemon import Daemon
-    from .telemetry import TelemetryRecorder
+    from skinframe.engine.telemetry import TelemetryRecorder
+    from skinframe.service.daemon import Daemon
     serve = args.serve if args.serve is not None else clock.realtime
     token = None
     if args.tcp:
@@ -350,8 +350,8 @@ def _read_token(path: str) -> str:
 
 def _emulated(layout: Layout, args: argparse.Namespace, scenario: Any) -> tuple[Layout, dict[str, Any]]:
     """Emulated boards for the layout's can and serial boards, playing its scenario."""
-    from skinframe_plugins.emulator import emulate_layout
-    from .scenario import merge
+    from skinframe.config.scenario import merge
+    from skinframe.lab.emulator import emulate_layout
     if math.isinf(args.speed):
         raise ConfigError([_cli_issue("--emulate: emulated boards run against the wall clock (use --speed 1 or a "
                                       "factor like 10, not max)")])

@@ -17,12 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from .errors import SkinframeError
-from .telemetry import LOOP_COLUMNS, PATCH_COLUMNS
-
-
-class PlotUnavailable(SkinframeError):
-    """matplotlib is not installed."""
+from skinframe.engine.telemetry import LOOP_COLUMNS, PATCH_COLUMNS
+from skinframe.errors import PlotUnavailable, SkinframeError
 
 
 def pyplot() -> Any:

@@ -1,4 +1,4 @@
-"""YAML layouts -> typed, immutable :class:`~skinframe.layout.Layout` objects.
+"""YAML layouts -> typed, immutable :class:`~skinframe.spec.Layout` objects.
 
 Every option is read when the layout loads and anything nobody read is rejected.
 Every problem of a file is reported at once, each as
@@ -10,16 +10,39 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from .errors import ConfigError, ConfigIssue, PluginError
-from .layout import (BOARD_PELTIER_MAX_C, BOARD_PELTIER_MIN_C, HARD_TARGET_MAX_C, HARD_TARGET_MIN_C,
-                     HARD_TRIP_MAX_C, HARD_TRIP_MIN_C, NAME_PATTERN, BranchSpec, ChannelRef,
-                     ControllerSpec, DeviceSpec, KindSpec, Layout, LoopSpec, PatchSpec, PeltierSpec,
-                     PumpSpec, SafetySpec, Scenario, SinkSpec, WatchSpec, ContactLimit, frozen_map)
-from .models import MODEL_SETS, PARAM_NAMES, ThermalModel, build_model, for_role
-from .plugins import Plugins, load_plugins
-from .registry import Kind
+from skinframe.errors import ConfigError, ConfigIssue, PluginError
+from skinframe.plugin.manager import Plugins, load_plugins
+from skinframe.plugin.registry import Kind
+from skinframe.plugin.schema import Field, Schema, defaults, suggest
+from skinframe.spec import (
+    BOARD_PELTIER_MAX_C,
+    BOARD_PELTIER_MIN_C,
+    HARD_TARGET_MAX_C,
+    HARD_TARGET_MIN_C,
+    HARD_TRIP_MAX_C,
+    HARD_TRIP_MIN_C,
+    NAME_PATTERN,
+    BranchSpec,
+    ChannelRef,
+    ContactLimit,
+    ControllerSpec,
+    DeviceSpec,
+    KindSpec,
+    Layout,
+    LoopSpec,
+    PatchSpec,
+    PeltierSpec,
+    PumpSpec,
+    SafetySpec,
+    Scenario,
+    SinkSpec,
+    WatchSpec,
+    frozen_map,
+)
+from skinframe.thermal import MODEL_SETS, PARAM_NAMES, ThermalModel, build_model, for_role
+
 from .scenario import read_scenario
-from .schema import Field, Schema, Validator, defaults, suggest
+from .validate import Validator
 from .yamlsrc import LMap, LNode, LScalar, LSeq, load_located
 
 
@@ -535,10 +558,12 @@ class _LayoutReader:
                                                      f"{branch.valve} (expected 0..{kind.valves - 1})")
         for name, spec in layout.devices.items():
             kind = self.registry.get("device", spec.kind)
-            if kind.check is None:
+            if kind.check_target is None:
                 continue
             try:
-                problems = kind.check(layout, name)
+                check = kind.check
+                assert check is not None
+                problems = check(layout, name)
             except Exception as exc:  # a plugin's check must not crash `skinframe check`
                 v.error(v.mark_of(f"devices.{name}"), f"devices.{name}",
                         f"plugin '{kind.plugin}' (kind '{kind.name}'): layout check failed: {exc}")

@@ -11,10 +11,21 @@ import fnmatch
 from pathlib import Path
 from typing import Any
 
-from .errors import ConfigError
-from .layout import (ACTUATOR_FAULTS, SENSOR_FAULTS, VALVE_FAULTS, ChannelRef, FaultInjection, Layout, Scenario,
-                     TargetChange, Touch)
-from .schema import Field, Validator
+from skinframe.errors import ConfigError
+from skinframe.plugin.schema import Field
+from skinframe.spec import (
+    ACTUATOR_FAULTS,
+    SENSOR_FAULTS,
+    VALVE_FAULTS,
+    ChannelRef,
+    FaultInjection,
+    Layout,
+    Scenario,
+    TargetChange,
+    Touch,
+)
+
+from .validate import Validator
 from .yamlsrc import LNode, load_located
 
 TOUCH_RESISTANCE_K_W = {"grasp": 1.5, "touch": 12.0}
@@ -124,7 +135,7 @@ def _join(path: str, key: str) -> str:
 
 
 def _unknown(v: Validator, path: str, name: str, known: dict[str, Any], what: str) -> None:
-    from .schema import suggest
+    from skinframe.plugin.schema import suggest
     hint = suggest(name, list(known))
     v.error(v.mark_of(path), path, f"no {what} named '{name}'{' (' + hint + ')' if hint else ''} "
                                    f"(expected one of: {', '.join(known) or 'none'})")
@@ -136,7 +147,7 @@ def load_scenario(path: str | Path, layout: Layout) -> Scenario:
     try:
         text = Path(path).read_text(encoding="utf-8")
     except OSError as exc:
-        from .errors import ConfigIssue
+        from skinframe.errors import ConfigIssue
         raise ConfigError(ConfigIssue(file, 1, 1, "", f"cannot read scenario: {exc.strerror}")) from None
     node = load_located(text, file)
     v = Validator(file)

@@ -13,7 +13,7 @@ from typing import Any, Union
 
 import yaml
 
-from .errors import ConfigError, ConfigIssue
+from skinframe.errors import ConfigError, ConfigIssue
 
 _MERGE_TAG = "tag:yaml.org,2002:merge"
 _BOOL_TAG = "tag:yaml.org,2002:bool"

@@ -1,9 +1,13 @@
 """A running skin: devices, loops, controllers, observers, the guard, the bus and the sinks.
 
 Lifecycle: build (from a validated layout) -> :meth:`Skin.open` (devices in layout
-order) -> ticks (:mod:`skinframe.scheduler`) -> :meth:`Skin.close` (every loop to its safe
-state, stop hooks each isolated, devices closed in reverse order, each isolated). Use it
-as a context manager, or call :meth:`Skin.run`.
+order) -> ticks (:meth:`Skin.tick`, driven by :mod:`skinframe.engine.scheduler`) ->
+:meth:`Skin.close` (every loop to its safe state, stop hooks each isolated, devices closed
+in reverse order, each isolated). Use it as a context manager, or call :meth:`Skin.run`.
+
+The skin owns the run's state: its loops (:class:`LoopRuntime`), the latest frame of
+every sensor device, the guard, the bus. The tick's stages (:mod:`skinframe.engine.stages`)
+change it through the methods here.
 """
 
 from __future__ import annotations
@@ -13,25 +17,49 @@ import logging
 import math
 import threading
 from dataclasses import dataclass, field
-from typing import Any, Callable, Collection
+from typing import Any, Callable, Collection, Protocol, Sequence
 
 import numpy as np
 
-from .bus import EventBus, FaultEvent, Subscription
-from .clocks import Clock, SimulatedClock
-from .errors import PluginError, SafetyTrip, plugin_context
-from .interfaces import (Controller, ControllerContext, Device, DeviceContext, LoopActuator, Observer,
-                         ObserverContext, ScenarioTarget, SensorSource, Sink, SinkContext)
-from .layout import Layout, LoopSpec, Scenario
-from .plugins import Plugins, load_plugins
-from .safety import SafetyGuard
-from .scenario import merge
-from .store import DurableSink
-from .types import BoardCommand, ChannelFrame, LoopCommand, LoopState
-from .valves import ValveModulator
-from .wiring import LoopReadings, LoopWiring, SensorLayout
+from skinframe.config.scenario import merge
+from skinframe.errors import PluginError, SafetyTrip, plugin_context
+from skinframe.events.bus import EventBus, FaultEvent, Subscription
+from skinframe.plugin.durable import DurableSink
+from skinframe.plugin.interfaces import (
+    Controller,
+    ControllerContext,
+    Device,
+    DeviceContext,
+    LoopActuator,
+    Observer,
+    ObserverContext,
+    ScenarioTarget,
+    SensorSource,
+    Sink,
+    SinkContext,
+)
+from skinframe.plugin.manager import Plugins, load_plugins
+from skinframe.readings import LoopReadings, LoopWiring, SensorLayout
+from skinframe.records import (
+    BoardCommand,
+    ChannelFrame,
+    ContactEvent,
+    Event,
+    LoopCommand,
+    LoopState,
+    RunSummary,
+    TickInfo,
+)
+from skinframe.safety.guard import SafetyGuard
+from skinframe.spec import Layout, LoopSpec, Scenario
 
-log = logging.getLogger("skinframe.session")
+from .clocks import Clock, SimulatedClock
+from .scheduler import Scheduler
+from .valves import ValveModulator
+
+__all__ = ["Skin", "LoopRuntime", "ObserverGroup", "DrivenSink", "Recorder", "SINK_QUEUE"]
+
+log = logging.getLogger("skinframe.engine.skin")
 
 SINK_QUEUE = 10000
 """Events a sink may fall behind by before it is told how many it lost."""
@@ -94,6 +122,44 @@ class LoopRuntime:
     safe_write_failed: bool = False  # the last attempt to write the safe command raised
     devices: frozenset[str] = frozenset()
 
+    def observe(self, readings: LoopReadings, state: LoopState) -> None:
+        """This tick's readings and the state built from them."""
+        self.readings = readings
+        self.state = state
+
+    def apply_guarded(self, command: LoopCommand, tripped: bool) -> None:
+        """The command the guard lets through this tick, and whether the loop is tripped."""
+        self.command = command
+        self.tripped = tripped
+        if self.state is not None:
+            self.state.tripped = tripped
+
+    def board_command_for(self, t: float, *, clear_fault: bool) -> BoardCommand:
+        """The board command of this tick's guarded command: valve duties become on/off
+        states at ``t``; ``clear_fault`` asks the board to leave its safe state."""
+        c = self.command
+        self.valve_open = self.modulator.open_branches(c.valve_duty, t)
+        self.board_command = BoardCommand(c.peltier_setpoint_c if c.peltier_enable else 0.0, c.peltier_enable,
+                                          c.pump_duty_pct, self.modulator.mask_of(self.valve_open),
+                                          clear_fault=clear_fault)
+        return self.board_command
+
+    def go_safe(self) -> None:
+        """Command the safe state: Peltier off, pump off, valves closed (sent by the caller)."""
+        self.command = self.proposed = LoopCommand.safe(len(self.spec.branches))
+        self.board_command = BoardCommand.safe()
+        self.valve_open = np.zeros(len(self.spec.branches), dtype=bool)
+
+
+class Recorder(Protocol):
+    """Where the publish stage sends telemetry (:class:`~skinframe.engine.telemetry.TelemetryRecorder`)."""
+
+    def record(self, t: float, loops: Sequence[LoopRuntime]) -> None:
+        """One tick's state of every loop."""
+
+    def close(self) -> None:
+        """No more ticks: flush and close."""
+
 
 class Skin:
     """A skin built from a layout, ready to open and tick."""
@@ -123,15 +189,17 @@ class Skin:
             kind = self.plugins.registry.get("sink", sink_spec.kind)
             self.sinks[name] = self._build(kind.plugin, kind.name, None, "build",
                                            lambda: kind.factory(SinkContext(name, sink_spec.options, layout)))
-        durable = [s for s in self.sinks.values() if isinstance(s, DurableSink)]
-        if durable:  # numbers are never reused: go on after the last stored event
-            self.bus = EventBus(start_seq=max(s.store.last_seq() for s in durable) + 1)
+        kept = [seq for seq in (s.last_seq() for s in self.sinks.values()) if seq is not None]
+        if kept:  # numbers are never reused: go on after the last stored event
+            self.bus = EventBus(start_seq=max(kept) + 1)
         self._sink_subs: list[Subscription] = []
         self.driven: dict[str, DrivenSink] = {}
         self.clock: Clock = SimulatedClock(layout.tick_s)
         self.opened: list[str] = []
         self.closed = False
         self.start_t = 0.0
+        self.recorder: Recorder | None = None
+        self.published = 0
 
     # --- building ---------------------------------------------------------------------
 
@@ -246,9 +314,7 @@ class Skin:
     def safe_all(self, t: float) -> None:
         """Send every loop's safe command and a host-safe heartbeat (errors logged, never raised)."""
         for lr in self.loops:
-            lr.command = lr.proposed = LoopCommand.safe(len(lr.spec.branches))
-            lr.board_command = BoardCommand.safe()
-            lr.valve_open = np.zeros(len(lr.spec.branches), dtype=bool)
+            lr.go_safe()
             name = lr.spec.actuator
             if name not in self.opened:
                 continue
@@ -256,8 +322,79 @@ class Skin:
                 lr.actuator.write(lr.board_command, t)
                 lr.actuator.heartbeat(t, False)
             except Exception as exc:
-                log.error("%s: safe-state write failed: %s",
-                          plugin_context(self.device_plugin[name], self.layout.devices[name].kind, name), exc)
+                log.error("%s: safe-state write failed: %s", self.device_context(name), exc)
+
+    # --- the tick -----------------------------------------------------------------------
+
+    def tick(self, info: TickInfo) -> None:
+        """Run one tick: the ``skinframe_tick`` hook, the core's stages inside every wrapper.
+
+        A wrapper that raises leaves nothing of the tick to trust: every loop trips and is
+        sent its safe command at once.
+        """
+        try:
+            self.pm.hook.skinframe_tick(skin=self, tick=info)
+        except Exception as exc:
+            name = self.plugins.raised_in("skinframe_tick", exc)
+            reason = f"plugin '{name}': skinframe_tick raised {type(exc).__name__}: {exc}"
+            log.error(reason)
+            self.guard.trip_all(info.t, f"plugin '{name}'", reason)
+            self.safe_all(info.t)
+            for lr in self.loops:
+                lr.tripped = True
+            self.publish(self.guard.take_events(), info.t)
+
+    def trip_all(self, t: float, source: str, reason: str) -> None:
+        """Latch every loop in its safe state (its commands go safe from the next guard stage)."""
+        self.guard.trip_all(t, source, reason)
+
+    def take_frame(self, device: str, frame: ChannelFrame) -> None:
+        """The frame ``device`` delivered this tick; refused unless its shape is the device's."""
+        expected = self.frames[device].values.shape
+        if frame.values.shape != expected or frame.status.shape != expected or frame.stamp.shape != expected:
+            raise ValueError(f"frame of shape {frame.values.shape}, expected {expected}")
+        self.frames[device] = frame
+
+    def device_context(self, device: str) -> str:
+        """How failures of ``device`` are attributed: ``plugin 'x' (kind 'k', device 'd')``."""
+        return plugin_context(self.device_plugin[device], self.layout.devices[device].kind, device)
+
+    def device_faults(self, t: float) -> list[FaultEvent]:
+        """What devices reported about their links since the last call, as fault events."""
+        events = []
+        for name, dev in self.devices.items():
+            if not dev.pending_faults:
+                continue
+            loop = self.layout.loop_of_actuator(name)
+            source = self.device_context(name)
+            while dev.pending_faults:
+                events.append(FaultEvent(t, source, dev.pending_faults.popleft(), loop.name if loop else None,
+                                         loop.patch_names() if loop else ()))
+        return events
+
+    def publish(self, events: Sequence[Event], t: float) -> None:
+        """Number ``events`` on the bus and call the event hooks; a hook that raises trips every loop."""
+        for numbered in self.bus.publish_many(list(events)):
+            self.published += 1
+            hook = "skinframe_contact" if isinstance(numbered, ContactEvent) else "skinframe_fault"
+            for plugin, error in self.plugins.call_isolated(hook, event=numbered):
+                self.guard.trip_all(t, f"plugin '{plugin}'", f"{error} (event {numbered.seq})")
+
+    def outcome(self) -> tuple[int, dict[str, str], dict[str, dict[str, float]]]:
+        """Events published, trips by loop, and each patch's last controlled and target temperature."""
+        final: dict[str, dict[str, float]] = {}
+        for lr in self.loops:
+            if lr.state is None:
+                continue
+            for p in lr.spec.patches:
+                final[p.name] = {"controlled_c": float(lr.state.controlled_c[p.index]),
+                                 "target_c": float(lr.target[p.index])}
+        return self.published, {name: trip.reason for name, trip in self.guard.trips.items()}, final
+
+    def scheduler(self, clock: Clock | None = None) -> Scheduler:
+        """A scheduler for this skin under ``clock`` (default: the skin's), with the layout's
+        overrun limit."""
+        return Scheduler(self, clock or self.clock, overrun_ticks=self.layout.safety.overrun_ticks)
 
     def close(self, reason: str = "stopped") -> None:
         """Every loop to its safe state, stop hooks (isolated), devices closed in reverse order."""
@@ -266,14 +403,12 @@ class Skin:
         self.closed = True
         t = self.clock.now()
         self.safe_all(t)
-        from .scheduler import call_isolated
-        call_isolated(self.plugins, "skinframe_stop", skin=self, reason=reason)
+        self.plugins.call_isolated("skinframe_stop", skin=self, reason=reason)
         for name in reversed(self.opened):
             try:
                 self.devices[name].close()
             except Exception as exc:
-                log.error("%s: close failed: %s",
-                          plugin_context(self.device_plugin[name], self.layout.devices[name].kind, name), exc)
+                log.error("%s: close failed: %s", self.device_context(name), exc)
         self.bus.close()
         for name, driven in self.driven.items():
             try:  # what its driver has not delivered yet
@@ -372,16 +507,16 @@ class Skin:
         return {"skin": self.layout.skin, "t": self.clock.now(), "last_seq": self.bus.last_seq, "loops": loops}
 
     def subscribe(self, callback: Callable[[Any], Any] | None = None, **filters: Any) -> Subscription:
-        """Subscribe to the skin's events (see :meth:`skinframe.bus.EventBus.subscribe`)."""
+        """Subscribe to the skin's events (see :meth:`skinframe.events.bus.EventBus.subscribe`)."""
         return self.bus.subscribe(callback, **filters)
 
-    def run(self, duration_s: float, *, clock: Clock | None = None, recorder: Any = None,
-            on_tick: Callable[[Any], None] | None = None) -> "RunSummary":
+    def run(self, duration_s: float, *, clock: Clock | None = None, recorder: Recorder | None = None,
+            on_tick: Callable[[TickInfo], None] | None = None) -> RunSummary:
         """Open, tick for ``duration_s`` of run time, close; returns the run's summary."""
-        from .scheduler import Scheduler
         clock = clock or SimulatedClock(self.layout.tick_s)
         self.open(clock)
-        scheduler = Scheduler(self, clock, recorder=recorder)
+        self.recorder = recorder
+        scheduler = self.scheduler(clock)
         reason = "duration reached"
         try:
             scheduler.run(duration_s, on_tick=on_tick)
@@ -396,5 +531,3 @@ class Skin:
             self.close(reason)
         return scheduler.summary(reason)
 
-
-from .scheduler import RunSummary  # noqa: E402  (type used in annotations above)

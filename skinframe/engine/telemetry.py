@@ -13,7 +13,7 @@ from typing import IO, TYPE_CHECKING, Sequence
 import numpy as np
 
 if TYPE_CHECKING:
-    from .session import LoopRuntime
+    from .skin import LoopRuntime
 
 LOOP_COLUMNS = ("peltier_setpoint_c", "peltier_enable", "pump_duty_pct", "valve_mask", "peltier_c", "tank_c",
                 "flow_ml_min", "fault_flags", "tripped")

@@ -10,150 +10,21 @@ or breaks the tick. Other subscribers iterate (blocking, or ``async for``).
 from __future__ import annotations
 
 import asyncio
-import dataclasses
 import fnmatch
-import json
 import logging
-import math
 import threading
 from collections import deque
-from dataclasses import dataclass, field
-from typing import Any, AsyncIterator, Callable, Iterator, Union
+from dataclasses import dataclass
+from typing import Any, AsyncIterator, Callable, Iterator
 
-log = logging.getLogger("skinframe.bus")
+from skinframe.records import ContactEvent, Delivered, Event, EventsLost, FaultEvent
+
+__all__ = ["ContactEvent", "FaultEvent", "EventsLost", "Event", "Delivered", "PHASES", "EventFilter", "Subscription",
+           "EventBus"]
+
+log = logging.getLogger("skinframe.events.bus")
 
 PHASES = ("start", "end")
-
-
-@dataclass(frozen=True)
-class ContactEvent:
-    """A contact starting or ending on a patch.
-
-    ``t`` is when the event was decided (run clock, s); ``onset_s`` the estimated start
-    of the contact, ``end_s`` its end (``None`` on ``start``). Heat flows in W (positive
-    into the cover), ``energy_j`` so far. ``label`` is the observer's (``touch``,
-    ``grasp``, ...), ``confidence`` in 0..1. ``seq`` is set by the bus.
-    """
-
-    patch: str
-    phase: str
-    t: float
-    onset_s: float
-    end_s: float | None = None
-    peak_w: float = 0.0
-    mean_w: float = 0.0
-    energy_j: float = 0.0
-    label: str = "touch"
-    confidence: float = 1.0
-    seq: int = 0
-    kind: str = field(default="contact", init=False)
-
-
-@dataclass(frozen=True)
-class FaultEvent:
-    """Something went wrong: a trip, a sensor or plugin failure, a board fault.
-
-    ``loop`` and ``patches`` say what it affects (empty when it is skin-wide, e.g. a sink
-    failure); ``source`` who noticed (``safety``, ``plugin 'x' (...)``); ``latched``
-    whether the loop stays in its safe state until reset.
-    """
-
-    t: float
-    source: str
-    reason: str
-    loop: str | None = None
-    patches: tuple[str, ...] = ()
-    latched: bool = False
-    seq: int = 0
-    kind: str = field(default="fault", init=False)
-
-
-@dataclass(frozen=True)
-class EventsLost:
-    """Delivered to a subscriber in place of events its full queue could not take."""
-
-    count: int
-    first_seq: int
-    last_seq: int
-    kind: str = field(default="lost", init=False)
-
-
-Event = Union[ContactEvent, FaultEvent]
-Delivered = Union[ContactEvent, FaultEvent, EventsLost]
-
-
-_KINDS: dict[str, type] = {"contact": ContactEvent, "fault": FaultEvent, "lost": EventsLost}
-_FIELDS: dict[type, tuple[str, ...]] = {}
-
-
-def event_to_dict(event: Delivered) -> dict[str, Any]:
-    """A JSON-ready dict of an event, ``kind`` first."""
-    names = _FIELDS.get(type(event))
-    if names is None:
-        names = _FIELDS[type(event)] = tuple(f.name for f in dataclasses.fields(event) if f.name != "kind")
-    d: dict[str, Any] = {"kind": event.kind}
-    for name in names:
-        d[name] = getattr(event, name)
-    if "patches" in d:
-        d["patches"] = list(d["patches"])
-    return d
-
-
-_ENCODER = json.JSONEncoder(separators=(",", ":"), ensure_ascii=False)
-
-
-_string = json.encoder.encode_basestring  # the C escaper json.dumps itself uses (ensure_ascii=False)
-
-
-def _number(x: float | None) -> str:
-    """A number as json.dumps writes it (NaN and Infinity included), or null."""
-    if x is None:
-        return "null"
-    if isinstance(x, int) and not isinstance(x, bool):
-        return int.__repr__(x)
-    if x != x:
-        return "NaN"
-    if x == math.inf:
-        return "Infinity"
-    if x == -math.inf:
-        return "-Infinity"
-    return float.__repr__(float(x))
-
-
-_float_repr = float.__repr__
-_STRINGS: dict[str, str] = {}
-
-
-def _quoted(text: str) -> str:
-    """``text`` as a JSON string (cached: patch names, phases and labels repeat)."""
-    quoted = _STRINGS.get(text)
-    if quoted is None:
-        quoted = _string(text)
-        if len(_STRINGS) < 10000:
-            _STRINGS[text] = quoted
-    return quoted
-
-
-def event_line(event: Delivered) -> bytes:
-    """An event as one JSON line (what the daemon streams and the store keeps).
-
-    Contact events, the hot kind, are written by hand, byte for byte what
-    ``json.dumps(event_to_dict(event), separators=(",", ":"), ensure_ascii=False)`` gives,
-    in a third of its time; the other kinds go through ``json``.
-    """
-    if type(event) is ContactEvent:
-        d = event.__dict__
-        # finite floats (nearly every value) take the short way; the rest as json writes them
-        t, o, en, pk, mn, ej, cf = [_float_repr(x) if x.__class__ is float and x - x == 0.0 else _number(x)
-                                    for x in (d["t"], d["onset_s"], d["end_s"], d["peak_w"], d["mean_w"],
-                                              d["energy_j"], d["confidence"])]
-        return (f'{{"kind":"contact","patch":{_quoted(d["patch"])},"phase":{_quoted(d["phase"])},"t":{t},'
-                f'"onset_s":{o},"end_s":{en},"peak_w":{pk},"mean_w":{mn},"energy_j":{ej},'
-                f'"label":{_quoted(d["label"])},"confidence":{cf},"seq":{int(d["seq"])}}}\n').encode()
-    return (_ENCODER.encode(event_to_dict(event)) + "\n").encode()
-
-
-_TEMPLATES: dict[type, tuple[dict[str, Any], frozenset[str], frozenset[str]]] = {}
 
 
 def _numbered(event: Event, seq: int) -> Event:
@@ -163,36 +34,6 @@ def _numbered(event: Event, seq: int) -> Event:
     copy.__dict__.update(event.__dict__)
     copy.__dict__["seq"] = seq
     return copy
-
-
-def event_from_dict(d: dict[str, Any]) -> Delivered:
-    """The event an :func:`event_to_dict` dict describes (unknown keys are ignored, so a
-    newer daemon's extra fields do not break an older client)."""
-    cls = _KINDS.get(d.get("kind", ""))
-    if cls is None:
-        raise ValueError(f"not an event: kind {d.get('kind')!r}")
-    template = _TEMPLATES.get(cls)
-    if template is None:
-        fields = dataclasses.fields(cls)
-        required = frozenset(f.name for f in fields if f.init and f.default is dataclasses.MISSING)
-        template = _TEMPLATES[cls] = ({f.name: f.default for f in fields if f.default is not dataclasses.MISSING},
-                                      frozenset(f.name for f in fields if f.init) | {"kind"}, required)
-    defaults, names, required = template
-    keys = d.keys()
-    if not required <= keys:
-        raise ValueError(f"{d['kind']} event without {', '.join(sorted(required - keys))}")
-    # Built without __init__ (a frozen dataclass sets each field through object.__setattr__):
-    # a client decodes thousands of these a second.
-    event = object.__new__(cls)
-    values = event.__dict__
-    values.update(defaults)
-    if keys <= names:  # the usual case: exactly the fields this version knows ('kind' is its own)
-        values.update(d)
-    else:
-        values.update((k, v) for k, v in d.items() if k in names)
-    if "patches" in values:
-        values["patches"] = tuple(values["patches"])
-    return event
 
 
 @dataclass(frozen=True)

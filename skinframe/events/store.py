@@ -9,7 +9,7 @@ follows SQLite's ``synchronous`` level:
 - ``full``: a commit survives a power loss too. It costs an fsync per commit.
 - ``off``: no fsync at all (tests, RAM disks).
 
-A :class:`DurableSink` is a sink that owns such a store. The session resumes numbering
+A :class:`~skinframe.plugin.durable.DurableSink` is a sink that owns such a store. The skin resumes numbering
 after the store's last event, so numbers are never reused across restarts. The daemon
 streams an event to other processes only once it is stored, and a subscriber that
 reconnects with ``since`` is served from the store.
@@ -23,12 +23,12 @@ import sqlite3
 import threading
 import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
-from .bus import Delivered, Event, EventFilter, EventsLost, event_from_dict, event_line
-from .interfaces import Sink
+from .bus import Delivered, Event, EventFilter
+from .wire import event_from_dict, event_line
 
-log = logging.getLogger("skinframe.store")
+log = logging.getLogger("skinframe.events.store")
 
 SYNC_LEVELS = ("off", "normal", "full")
 CHUNK = 50
@@ -108,7 +108,7 @@ class EventStore:
 
     def append(self, events: list[Event], lines: list[bytes] | None = None) -> None:
         """Store numbered events in one transaction (committed before this returns);
-        ``lines`` are their :func:`~skinframe.bus.event_line` if already made."""
+        ``lines`` are their :func:`~skinframe.events.bus.event_line` if already made."""
         lines = lines if lines is not None else [event_line(e) for e in events]
         now = time.time()
         values: list[Any] = []
@@ -213,55 +213,3 @@ class EventStore:
 
 Stored = list[tuple[Delivered, bytes]]
 """Events as stored, each with its JSON line (an :class:`EventsLost` notice too)."""
-
-
-class DurableSink(Sink):
-    """A sink that keeps every event under its number in :attr:`store`.
-
-    Listeners added with :meth:`add_listener` are called with each chunk once it is
-    stored (from the thread that delivers the sink's events): this is how the daemon
-    streams only what is durable.
-    """
-
-    store: EventStore
-
-    def __init__(self, context: Any) -> None:
-        super().__init__(context)
-        self._listeners: list[Callable[[Stored], None]] = []
-
-    def add_listener(self, listener: Callable[[Stored], None]) -> None:
-        self._listeners.append(listener)
-
-    def remove_listener(self, listener: Callable[[Stored], None]) -> None:
-        if listener in self._listeners:
-            self._listeners.remove(listener)
-
-    def handle(self, event: Any) -> None:
-        self.handle_batch([event])
-
-    def handle_batch(self, events: list[Any]) -> None:
-        # A burst is stored and passed on in chunks: the first events of a burst of hundreds
-        # reach subscribers while the rest is still being written.
-        for start in range(0, len(events), CHUNK):
-            self._store_chunk(events[start:start + CHUNK])
-
-    def _store_chunk(self, events: list[Any]) -> None:
-        stored = []
-        real: list[Any] = []
-        lines = []
-        for e in events:
-            line = event_line(e)
-            stored.append((e, line))
-            if type(e) is EventsLost:
-                log.error("event store %s missed events %d..%d (its queue was full)", self.store.path,
-                          e.first_seq, e.last_seq)
-            else:
-                real.append(e)
-                lines.append(line)
-        if real:
-            self.store.append(real, lines)
-        for listener in list(self._listeners):
-            try:
-                listener(stored)
-            except Exception:
-                log.exception("store listener failed on events %s..", getattr(events[0], "seq", "?"))

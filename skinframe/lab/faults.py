@@ -23,10 +23,10 @@ from typing import Any
 
 import numpy as np
 
-from .bus import FaultEvent
-from .config import parse_layout
-from .layout import FaultInjection, Scenario, TargetChange
-from .session import Skin
+from skinframe.config.reader import parse_layout
+from skinframe.engine.skin import Skin
+from skinframe.events.bus import FaultEvent
+from skinframe.spec import FaultInjection, Scenario, TargetChange
 
 FAULT_AT_S = 120.0
 """When the fault comes: the left loop's targets step up at the same moment."""
@@ -214,8 +214,8 @@ def run_emulated_case(transport: str, kind: str, at_s: float, seconds: float,
                       speed: float = EMULATED_SPEED) -> EmulatedResult:
     """A one-patch loop on an emulated board over ``transport`` (``can`` or ``serial``),
     with the fault ``kind`` injected in the board's physics at ``at_s``."""
-    from skinframe_plugins.emulator import emulate_layout
-    from .clocks import RealTimeClock
+    from skinframe.engine.clocks import RealTimeClock
+    from skinframe.lab.emulator import emulate_layout
     layout = parse_layout(EMULATED_LAYOUT.replace("BOARD", EMULATED_BOARDS[transport]), "<emulated>")
     fault = FaultInjection("board1", 0, kind, at_s, None)
     layout, links = emulate_layout(layout, speed=speed, options={"seed": 3}, scenario=Scenario((), (fault,)))

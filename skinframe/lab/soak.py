@@ -22,12 +22,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .bench import CONFIGS, machine
-from .config import parse_layout
-from .layout import Layout, Scenario, TargetChange, Touch
-from .scenario import TOUCH_RESISTANCE_K_W
-from .session import Skin
-from .store import EventStore
+from skinframe.config.reader import parse_layout
+from skinframe.config.scenario import TOUCH_RESISTANCE_K_W
+from skinframe.engine.skin import Skin
+from skinframe.events.store import EventStore
+from skinframe.lab.bench.sim import CONFIGS, machine
+from skinframe.spec import Layout, Scenario, TargetChange, Touch
 
 TOUCH_EVERY_S = 240.0
 TARGET_EVERY_S = 1800.0

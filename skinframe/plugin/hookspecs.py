@@ -14,11 +14,11 @@ from typing import TYPE_CHECKING, Any
 import pluggy
 
 if TYPE_CHECKING:
-    from .bus import ContactEvent, FaultEvent
-    from .layout import Layout
+    from skinframe.records import ContactEvent, FaultEvent, TickInfo
+    from skinframe.spec import Layout
+
+    from .interfaces import SkinView
     from .registry import KindRegistry
-    from .scheduler import TickInfo
-    from .session import Skin
 
 PROJECT = "skinframe"
 hookspec = pluggy.HookspecMarker(PROJECT)
@@ -55,10 +55,10 @@ def skinframe_configure(layout: "Layout") -> None:
 # --- start --------------------------------------------------------------------------
 
 @hookspec
-def skinframe_start(skin: "Skin") -> None:
+def skinframe_start(skin: "SkinView") -> None:
     """Every device is open and the first tick is about to run.
 
-    :param skin: the running skin (loops, devices, bus, safety guard).
+    :param skin: the running skin (its layout, loops, status, subscriptions to its events).
     :returns: nothing.
     """
 
@@ -66,14 +66,16 @@ def skinframe_start(skin: "Skin") -> None:
 # --- tick ---------------------------------------------------------------------------
 
 @hookspec
-def skinframe_tick(tick: "TickInfo") -> Any:
+def skinframe_tick(skin: "SkinView", tick: "TickInfo") -> Any:
     """One tick: read, estimate, control, guard, write, publish.
 
-    The core implements this hook itself to run the stages; plugins implement it as a
-    wrapper (``@hookimpl(wrapper=True)``, ``yield`` once) to run code around every tick,
-    e.g. to time it or to inspect ``tick.states`` after the stages have run. Keep it fast:
-    it runs in the tick.
+    The core implements this hook itself to run the stages (``skinframe.engine.stages``,
+    registered once as an essential plugin); plugins implement it as a wrapper
+    (``@hookimpl(wrapper=True)``, ``yield`` once) to run code around every tick, e.g. to
+    time it or to inspect ``tick.states`` after the stages have run. An implementation may
+    take only ``tick``. Keep it fast: it runs in the tick.
 
+    :param skin: the skin being ticked.
     :param tick: the tick's index and time; after the stages, its states and timings.
     :returns: whatever the inner call returns (wrappers must return the ``yield`` result).
     """
@@ -107,7 +109,7 @@ def skinframe_fault(event: "FaultEvent") -> None:
 # --- stop ---------------------------------------------------------------------------
 
 @hookspec
-def skinframe_stop(skin: "Skin", reason: str) -> None:
+def skinframe_stop(skin: "SkinView", reason: str) -> None:
     """The run is ending; every loop has been put into its safe state, devices not yet closed.
 
     Each implementation runs isolated: one that raises does not keep the others from

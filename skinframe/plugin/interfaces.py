@@ -2,7 +2,8 @@
 
 A *device* is one connection (a simulated loop, a board on CAN or serial, a DAQ). Its
 class derives from :class:`Device` and from :class:`SensorSource`, :class:`LoopActuator`
-or both; the registry reads which from the class. Controllers, observers and sinks derive
+or both; the registry reads which from the class (or, for a kind registered by its
+dotted name, from what the registration says it provides). Controllers, observers and sinks derive
 from :class:`Controller`, :class:`Observer` and :class:`Sink`.
 
 Everything here is called from the tick thread; nothing may block past the tick.
@@ -13,10 +14,25 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Any, Callable, Mapping
+from typing import TYPE_CHECKING, Any, Callable, Mapping, Protocol, Sequence
 
-from .layout import Layout, LoopSpec, PatchSpec, Scenario
-from .types import ActuatorStatus, BoardCommand, ChannelFrame, LoopCommand, LoopState, ObserverOutput
+from skinframe.records import (
+    ActuatorStatus,
+    BoardCommand,
+    ChannelFrame,
+    Delivered,
+    LoopCommand,
+    LoopState,
+    ObserverOutput,
+)
+from skinframe.spec import Layout, LoopSpec, PatchSpec, Scenario
+
+if TYPE_CHECKING:
+    from skinframe.events.bus import Subscription
+
+
+__all__ = ["DeviceContext", "Device", "SensorSource", "LoopActuator", "ScenarioTarget", "ControllerContext",
+           "Controller", "ObserverContext", "Observer", "SinkContext", "Sink", "LoopView", "SkinView"]
 
 
 @dataclass
@@ -184,10 +200,10 @@ class Sink(ABC):
         self.context = context
 
     @abstractmethod
-    def handle(self, event: Any) -> None:
+    def handle(self, event: Delivered) -> None:
         """Store or forward one event (a contact or fault event, or an EventsLost notice)."""
 
-    def handle_batch(self, events: list[Any]) -> None:
+    def handle_batch(self, events: list[Delivered]) -> None:
         """Every event queued since the last call, in order (the session calls this; a sink
         that can store many at once, in one transaction say, overrides it)."""
         for event in events:
@@ -196,5 +212,47 @@ class Sink(ABC):
     def flush(self) -> None:
         """Make everything handled so far durable."""
 
+    def last_seq(self) -> int | None:
+        """The highest event number this sink has kept from earlier runs, or ``None`` for a
+        sink that keeps nothing. The skin numbers its events after the highest of these, so
+        that numbers are never reused across restarts."""
+        return None
+
     def close(self) -> None:
         """Flush and release; safe to call more than once."""
+
+
+class LoopView(Protocol):
+    """What a plugin sees of one running loop."""
+
+    @property
+    def spec(self) -> LoopSpec:
+        """The loop as the layout declares it."""
+
+    @property
+    def state(self) -> LoopState | None:
+        """Its state at the last tick (``None`` before the first)."""
+
+
+class SkinView(Protocol):
+    """What the ``skinframe_start``, ``skinframe_tick`` and ``skinframe_stop`` hooks see of
+    the running skin (a :class:`skinframe.Skin`): enough to watch a run and to steer it the
+    way the control API does, through the safety guard."""
+
+    @property
+    def layout(self) -> Layout:
+        """The validated layout the skin was built from."""
+
+    @property
+    def loops(self) -> Sequence[LoopView]:
+        """Its loops, in layout order."""
+
+    def status(self) -> dict[str, Any]:
+        """Per loop and patch what the skin knows now (plain Python values)."""
+
+    def subscribe(self, callback: Callable[[Any], Any] | None = None, **filters: Any) -> Subscription:
+        """Subscribe to the skin's events (see :meth:`skinframe.events.EventBus.subscribe`)."""
+
+    def set_target(self, patch: str, target_c: float) -> None:
+        """Set a patch's (or a glob's) target; refused outside the safety limits."""
+

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import importlib
 import importlib.metadata
+import logging
 import os
 import traceback
 from dataclasses import dataclass, field
@@ -19,9 +20,13 @@ from typing import Any, Iterable
 
 import pluggy
 
-from . import __version__, hookspecs
-from .errors import PluginError
+from skinframe import __version__
+from skinframe.errors import PluginError
+
+from . import hookspecs
 from .registry import KindRegistry
+
+log = logging.getLogger("skinframe.plugin.manager")
 
 BUILTIN_PLUGINS: tuple[str, ...] = (
     "skinframe_plugins.sim",
@@ -33,6 +38,9 @@ BUILTIN_PLUGINS: tuple[str, ...] = (
     "skinframe_plugins.can",
     "skinframe_plugins.serial",
 )
+ESSENTIAL_PLUGINS: tuple[str, ...] = ("skinframe.engine.stages:CoreStages",)
+"""The core's own hook implementations (the tick's stages), registered before anything else
+and always: ``"module:Class"`` names, so this layer does not import the engine."""
 ENTRY_POINT_GROUP = "skinframe"
 DISABLE_AUTOLOAD_ENV = "SKINFRAME_DISABLE_PLUGIN_AUTOLOAD"
 
@@ -55,7 +63,38 @@ class Plugins:
     info: dict[str, PluginInfo] = field(default_factory=dict)
 
     def name_of(self, plugin: object) -> str:
+        """The name a plugin object was registered under."""
         return self.pm.get_name(plugin) or repr(plugin)
+
+    def call_isolated(self, hook: str, **kwargs: Any) -> list[tuple[str, str]]:
+        """Call every (non-wrapper) implementation of ``hook`` on its own.
+
+        Failures are logged and returned as ``(plugin name, message)``; they never stop the
+        other implementations from being called.
+        """
+        errors = []
+        for impl in reversed(getattr(self.pm.hook, hook).get_hookimpls()):
+            if impl.hookwrapper or impl.wrapper:
+                continue
+            try:
+                impl.function(**{k: v for k, v in kwargs.items() if k in impl.argnames})
+            except Exception as exc:
+                msg = f"plugin '{impl.plugin_name}': {hook} raised {type(exc).__name__}: {exc}"
+                log.error(msg)
+                errors.append((impl.plugin_name, msg))
+        return errors
+
+    def raised_in(self, hook: str, exc: BaseException) -> str:
+        """The name of the plugin whose implementation of ``hook`` is deepest in the traceback
+        of ``exc`` (``?`` if none is): who to blame when a hook call as a whole raised."""
+        codes = {impl.function.__code__: impl.plugin_name for impl in getattr(self.pm.hook, hook).get_hookimpls()
+                 if hasattr(impl.function, "__code__")}
+        tb = exc.__traceback__
+        found = "?"
+        while tb is not None:
+            found = codes.get(tb.tb_frame.f_code, found)
+            tb = tb.tb_next
+        return found
 
 
 def new_manager() -> pluggy.PluginManager:
@@ -101,6 +140,9 @@ def load_plugins(layout_modules: Iterable[str] = (), *, extra: Iterable[tuple[st
     :raises PluginError: naming the plugin that failed to import, validate or register.
     """
     plugins = Plugins(new_manager(), KindRegistry())
+    for name in ESSENTIAL_PLUGINS:
+        module, _, attr = name.partition(":")
+        _register(plugins, getattr(_import(module, "essential"), attr)(), PluginInfo(name, "essential", __version__))
     for dotted in BUILTIN_PLUGINS:
         _register(plugins, _import(dotted, "builtin"), PluginInfo(dotted, "builtin", __version__))
     if autoload_enabled() if autoload is None else autoload:

@@ -4,7 +4,7 @@ Every tick, for every loop, the guard checks the readings (sensor status, stalen
 temperatures against the trip limits, the board's own fault flags) and then the
 controller's command (setpoint within the Peltier range and slew limit, no further
 heating above ``cover_max_c`` nor cooling below ``cover_min_c``, duties within 0..1 and
-0..100 %). The plant watches of :mod:`skinframe.watch` check that each loop responds as
+0..100 %). The plant watches of :mod:`skinframe.safety.watch` check that each loop responds as
 its model says (heater, flow, stuck sensors), and covers in long contact are held to the
 narrower ``contact_limits``. A trip latches the loop in its safe state (Peltier disabled,
 pump off, valves closed) with a fault event naming the reason, until
@@ -18,12 +18,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .bus import FaultEvent
-from .errors import SafetyTrip
-from .layout import Layout, LoopSpec, PatchSpec
-from .types import ActuatorStatus, ChannelStatus, LoopCommand, describe_fault_flags
+from skinframe.errors import SafetyTrip
+from skinframe.events.bus import FaultEvent
+from skinframe.readings import LoopReadings, LoopWiring
+from skinframe.records import ActuatorStatus, ChannelStatus, LoopCommand, describe_fault_flags
+from skinframe.spec import Layout, LoopSpec, PatchSpec
+
 from .watch import LoopWatch
-from .wiring import LoopReadings, LoopWiring
 
 CLEAR_GRACE_S = 1.0
 """After a reset, how long the board may take to clear its fault flags."""
@@ -70,8 +71,24 @@ class SafetyGuard:
         self.events.append(FaultEvent(t, source, reason, loop, patches, latched=True))
 
     def trip_all(self, t: float, source: str, reason: str) -> None:
+        """Latch every loop in its safe state (see :meth:`trip`)."""
         for name in self.layout.loops:
             self.trip(name, t, source, reason)
+
+    def take_events(self) -> list[FaultEvent]:
+        """The fault events the guard raised since the last call (trips, resets, pauses)."""
+        events, self.events = self.events, []
+        return events
+
+    def is_clearing(self, loop: str) -> bool:
+        """Whether ``loop`` was reset and its board has not yet reported its faults cleared:
+        its commands then carry the protocol's clear-fault flag."""
+        return loop in self.clearing
+
+    def board_reported(self, loop: str, fault_flags: int) -> None:
+        """The board of ``loop`` reported ``fault_flags``: a reset is complete once they are 0."""
+        if fault_flags == 0:
+            self.clearing.pop(loop, None)
 
     def reset(self, loop: str, readings: LoopReadings | None, wiring: LoopWiring | None, t: float) -> None:
         """Clear a latched trip if the readings are healthy now; raises :class:`SafetyTrip` if not."""

@@ -32,10 +32,10 @@ import math
 
 import numpy as np
 
-from .layout import LoopSpec, WatchSpec
-from .models import flow_capacity_w_k, for_role
-from .types import ActuatorStatus, LoopCommand
-from .wiring import LoopReadings, LoopWiring
+from skinframe.readings import LoopReadings, LoopWiring
+from skinframe.records import ActuatorStatus, LoopCommand
+from skinframe.spec import LoopSpec, WatchSpec
+from skinframe.thermal import flow_capacity_w_k, for_role
 
 FOLLOW_WINDOW_TAUS = 3.0
 """Window of the plate and tank follow checks, in time constants (95 % of a step)."""

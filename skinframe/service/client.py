@@ -1,10 +1,10 @@
 """Talk to a running skinframe daemon from another program.
 
-Events come as :class:`~skinframe.bus.ContactEvent`, :class:`~skinframe.bus.FaultEvent`
-and :class:`~skinframe.bus.EventsLost`, from a blocking iterator (:meth:`Client.events`)
+Events come as :class:`~skinframe.events.bus.ContactEvent`, :class:`~skinframe.events.bus.FaultEvent`
+and :class:`~skinframe.events.bus.EventsLost`, from a blocking iterator (:meth:`Client.events`)
 or an async one (:meth:`AsyncClient.events`); the control API is methods::
 
-    from skinframe.client import Client
+    from skinframe.service.client import Client
     client = Client()                      # the only daemon running, or Client(skin="forearm")
     for event in client.events(since=last_seen, patch="arm.*", follow=True):
         print(event.seq, event.kind, getattr(event, "patch", ""))
@@ -22,13 +22,11 @@ import socket
 from pathlib import Path
 from typing import Any, AsyncIterator, Iterator
 
-from .bus import Delivered, event_from_dict
-from .errors import SkinframeError
-from .runtime import find_socket
+from skinframe.errors import ClientError
+from skinframe.events.bus import Delivered
+from skinframe.events.wire import event_from_dict
 
-
-class ClientError(SkinframeError):
-    """The daemon refused a request (its message says why), or could not be reached."""
+from .paths import find_socket
 
 
 def _events_request(since: int | None, patch: str, phase: Any, label: Any, kinds: Any, follow: bool) -> dict:

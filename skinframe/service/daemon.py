@@ -29,21 +29,18 @@ import threading
 from pathlib import Path
 from typing import IO, Any, Callable
 
-from .clocks import Clock
-from .errors import SkinframeError
-from .layout import Layout, Scenario
-from .plugins import Plugins
-from .runtime import ensure_runtime_dir, safe_name, socket_path
-from .scheduler import RunSummary, Scheduler
-from .session import Skin
+from skinframe.engine.clocks import Clock
+from skinframe.engine.scheduler import RunSummary, Scheduler
+from skinframe.engine.skin import Skin
+from skinframe.errors import AlreadyRunning
+from skinframe.plugin.manager import Plugins
+from skinframe.spec import Layout, Scenario
 
-log = logging.getLogger("skinframe.daemon")
+from .paths import ensure_runtime_dir, safe_name, socket_path
+
+log = logging.getLogger("skinframe.service.daemon")
 EXIT_FORCED = 130
 GIL_SWITCH_S = 0.0005
-
-
-class AlreadyRunning(SkinframeError):
-    """Another daemon holds the lock of this skin or of one of its boards."""
 
 
 class Lock:
@@ -170,9 +167,10 @@ class Daemon:
             self._lock_all()
             # the endpoint stores and streams the event store's events on its own loop
             skin.open(self.clock, driven_sinks=[skin.durable_sink] if self.serve and skin.durable_sink else [])
-            self.scheduler = Scheduler(skin, self.clock, recorder=self.recorder)
+            skin.recorder = self.recorder
+            self.scheduler = skin.scheduler(self.clock)
             if self.serve:
-                from .server import Endpoint
+                from .endpoint import Endpoint
                 self.endpoint = Endpoint(skin, self.scheduler.submit, socket_path=self.socket,
                                          **self.endpoint_options)
                 self.endpoint.start()

@@ -38,11 +38,13 @@ from concurrent.futures import Future
 from pathlib import Path
 from typing import Any, Callable, NamedTuple
 
-from .bus import Delivered, EventFilter, EventsLost, event_line
-from .errors import SafetyTrip, SkinframeError
-from .store import DurableSink, Stored
+from skinframe.errors import SafetyTrip, SkinframeError
+from skinframe.events.bus import Delivered, EventFilter, EventsLost
+from skinframe.events.store import Stored
+from skinframe.events.wire import event_line
+from skinframe.plugin.durable import DurableSink
 
-log = logging.getLogger("skinframe.server")
+log = logging.getLogger("skinframe.service.endpoint")
 
 MAX_REQUEST = 64 * 1024
 STREAM_QUEUE = 10000

@@ -1,5 +1,5 @@
 """Logging as the daemon writes it: the standard ``logging`` module, one logger per component
-(``skinframe.session``, ``skinframe.scheduler``, ``skinframe.can``, ``skinframe.server``, ...),
+(``skinframe.engine.skin``, ``skinframe.engine.scheduler``, ``skinframe.can``, ``skinframe.service.endpoint``, ...),
 as text lines or as JSON objects (one per line, for journald or a log shipper)."""
 
 from __future__ import annotations

@@ -10,12 +10,12 @@ import sys
 import numpy as np
 import pytest
 
-from skinframe import hookspecs
-from skinframe.cli import main, parse_duration
+from skinframe.cli.main import main, parse_duration
+from skinframe.plugin import hookspecs
+from tests.helpers.common import CONFIGS, ONE_PATCH, REPO
 
-from conftest import CONFIGS, ONE_PATCH, REPO
 
-
+@pytest.mark.slow
 def test_forearm_demo_runs_drives_patches_toward_targets_and_ends_safe(tmp_path, capsys):
     record = tmp_path / "forearm.csv"
     code = main(["run", str(CONFIGS / "forearm.yaml"), "--duration", "20m", "--speed", "max",
@@ -36,11 +36,13 @@ def test_forearm_demo_runs_drives_patches_toward_targets_and_ends_safe(tmp_path,
     assert data["arm.peltier_enable"].max() == 1.0 and data["arm.tripped"].max() == 0.0
 
 
+@pytest.mark.slow
 def test_paper_runs_30_minutes(capsys):
     assert main(["run", str(CONFIGS / "paper.yaml"), "--duration", "30m", "--speed", "max", "--quiet"]) == 0
     assert "1800.0 s simulated" in capsys.readouterr().out
 
 
+@pytest.mark.realtime
 def test_check_prints_a_summary_or_located_errors_without_traceback(tmp_path):
     ok = subprocess.run([sys.executable, "-m", "skinframe.cli", "check", str(CONFIGS / "forearm.yaml")],
                         capture_output=True, text=True)
@@ -114,8 +116,8 @@ def test_readme_plugin_example_runs(tmp_path, monkeypatch):
     layout = tmp_path / "l.yaml"
     layout.write_text(ONE_PATCH.replace("tick_s: 0.1\n", "tick_s: 0.1\nplugins: [readme_lab]\n").replace(
         "kind: bangbang, period_s: 1.0", "kind: hold, setpoint_c: 32"))
-    from skinframe.config import load_layout
-    from skinframe.session import Skin
+    from skinframe.config.reader import load_layout
+    from skinframe.engine.skin import Skin
     skin = Skin(load_layout(layout))
     setpoints = []
     skin.run(300.0, on_tick=lambda info: setpoints.append(skin.loops[0].command.peltier_setpoint_c))
@@ -134,11 +136,11 @@ def test_every_hook_is_documented_with_its_signature():
 
 
 def test_status_line_shows_time_temperatures_targets_and_events(capsys):
-    from skinframe.bus import FaultEvent
-    from skinframe.cli import StatusLine
-    from skinframe.scheduler import TickInfo
-    from skinframe.config import parse_layout
-    from skinframe.session import Skin
+    from skinframe.cli.main import StatusLine
+    from skinframe.config.reader import parse_layout
+    from skinframe.engine.scheduler import TickInfo
+    from skinframe.engine.skin import Skin
+    from skinframe.events.bus import FaultEvent
     skin = Skin(parse_layout(ONE_PATCH))
     skin.run(1.0)
     line = StatusLine(skin, enabled=True)

@@ -8,12 +8,11 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from skinframe.config import load_layout, parse_layout, summarize
+from skinframe.config.reader import load_layout, parse_layout, summarize
 from skinframe.errors import ConfigError
-from skinframe.models import MODEL_SETS
-
-from conftest import CONFIGS, FUZZ_DERANDOMIZE, ONE_PATCH, dedent, fuzz_cases
-from kinds import plugins_with
+from skinframe.thermal import MODEL_SETS
+from tests.helpers.common import CONFIGS, FUZZ_DERANDOMIZE, ONE_PATCH, dedent, fuzz_cases
+from tests.helpers.kinds import plugins_with
 
 
 def issues(text: str, plugins=None) -> list:
@@ -275,7 +274,7 @@ def test_sim_sampling_slower_than_the_stale_limit_is_refused():
 
 
 def test_shipped_scenarios_are_valid_for_their_layout():
-    from skinframe.scenario import load_scenario
+    from skinframe.config.scenario import load_scenario
     scenario = load_scenario(CONFIGS / "scenarios" / "experiment1.yaml", load_layout(CONFIGS / "paper.yaml"))
     assert [t.target_c for t in scenario.targets] == [23, 25, 27, 21.5, 21, 20, 21.5, 23, 24]
     two = load_scenario(CONFIGS / "scenarios" / "experiment2.yaml", load_layout(CONFIGS / "paper-pipe.yaml"))
@@ -283,7 +282,7 @@ def test_shipped_scenarios_are_valid_for_their_layout():
 
 
 def test_a_touch_with_a_bad_kind_is_a_located_error(write_layout):
-    from conftest import ONE_PATCH
+    from tests.helpers.common import ONE_PATCH
     path = write_layout(ONE_PATCH + "scenario:\n  touches:\n    - {patch: arm.front, onset_s: 1, duration_s: 2, kind: }\n")
     with pytest.raises(ConfigError) as err:
         load_layout(path)

@@ -2,20 +2,21 @@
 
 from __future__ import annotations
 
+import pytest
+
 import time
 
 import numpy as np
 
 from skinframe import hookimpl
-from skinframe.clocks import RealTimeClock, SimulatedClock
-from skinframe.config import load_layout, parse_layout
-from skinframe.interfaces import Controller, Observer
-from skinframe.scheduler import STAGES
-from skinframe.session import Skin
-from skinframe.types import LoopCommand, ObserverOutput
-
-from conftest import CONFIGS, ONE_PATCH
-from kinds import plugins_with
+from skinframe.config.reader import load_layout, parse_layout
+from skinframe.engine.clocks import RealTimeClock, SimulatedClock
+from skinframe.engine.scheduler import STAGES
+from skinframe.engine.skin import Skin
+from skinframe.plugin.interfaces import Controller, Observer
+from skinframe.records import LoopCommand, ObserverOutput
+from tests.helpers.common import CONFIGS, ONE_PATCH
+from tests.helpers.kinds import plugins_with
 
 
 def commands(clock) -> list[tuple]:
@@ -28,6 +29,7 @@ def commands(clock) -> list[tuple]:
     return sent
 
 
+@pytest.mark.realtime
 def test_simulated_and_real_time_clocks_give_the_same_commands():
     simulated = commands(SimulatedClock(0.1))
     # A real-time clock skips ticks it is late for by a whole period; on a loaded machine
@@ -41,6 +43,7 @@ def test_simulated_and_real_time_clocks_give_the_same_commands():
     assert any(c[1] > 0 for c in simulated)  # the commands did something
 
 
+@pytest.mark.realtime
 def test_real_time_clock_keeps_time():
     layout = parse_layout(ONE_PATCH)
     skin = Skin(layout)
@@ -82,7 +85,7 @@ class Slow(Observer):
 class Kinds:
     @hookimpl
     def skinframe_register_kinds(self, registry):
-        from skinframe.schema import Field
+        from skinframe.plugin.schema import Field
         registry.add_controller("counting", Counting, {})
         registry.add_observer("slow", Slow, {"slow_ticks": Field(int, 3)})
 
@@ -96,6 +99,7 @@ def test_controller_runs_at_its_own_period():
     assert np.allclose(Counting.calls, [0.0, 2.5, 5.0, 7.5, 10.0])
 
 
+@pytest.mark.realtime
 def test_overrunning_stage_is_counted_and_a_run_of_overruns_trips():
     plugins = plugins_with(("k", Kinds()))
     text = ONE_PATCH.replace("tick_s: 0.1", "tick_s: 0.02").replace("seed: 3}", "seed: 3, sample_hz: 100}").replace(
@@ -129,9 +133,10 @@ def test_run_ends_with_every_loop_in_its_safe_state():
 
 
 def test_device_open_failure_closes_those_already_open():
-    from skinframe.interfaces import Device, SensorSource
     import pytest
+
     from skinframe.errors import PluginError
+    from skinframe.plugin.interfaces import Device, SensorSource
     closed = []
 
     class Broken(Device, SensorSource):
@@ -158,10 +163,9 @@ def test_device_open_failure_closes_those_already_open():
 
 
 def test_stop_ends_the_run_after_the_current_tick_and_leaves_it_safe():
-    from skinframe.scheduler import Scheduler
     skin = Skin(parse_layout(ONE_PATCH))
     skin.open(SimulatedClock(0.1))
-    scheduler = Scheduler(skin, skin.clock)
+    scheduler = skin.scheduler()
     scheduler.run(3600.0, on_tick=lambda info: scheduler.stop() if info.index == 5 else None)
     assert scheduler.ticks == 6
     skin.close("stopped")

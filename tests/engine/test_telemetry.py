@@ -5,11 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from skinframe.config import parse_layout
-from skinframe.session import Skin
-from skinframe.telemetry import TelemetryRecorder
-
-from conftest import ONE_PATCH
+from skinframe.config.reader import parse_layout
+from skinframe.engine.skin import Skin
+from skinframe.engine.telemetry import TelemetryRecorder
+from tests.helpers.common import ONE_PATCH
 
 
 def test_telemetry_loads_in_one_line(tmp_path):

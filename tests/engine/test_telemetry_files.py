@@ -7,12 +7,11 @@ import builtins
 import numpy as np
 import pytest
 
-from skinframe.cli import main
-from skinframe.config import parse_layout
-from skinframe.session import Skin
-from skinframe.telemetry import TelemetryRecorder
-
-from conftest import ONE_PATCH
+from skinframe.cli.main import main
+from skinframe.config.reader import parse_layout
+from skinframe.engine.skin import Skin
+from skinframe.engine.telemetry import TelemetryRecorder
+from tests.helpers.common import ONE_PATCH
 
 SCENARIO = "scenario:\n  touches: [{patch: arm.front, onset_s: 100, duration_s: 20, kind: grasp}]\n"
 
@@ -39,6 +38,7 @@ def test_a_rotated_telemetry_file_keeps_its_newest_files_each_with_its_header(tm
     assert np.allclose(np.diff(joined), 0.1) and joined[-1] == pytest.approx(300.0)  # the newest rows, in order
 
 
+@pytest.mark.slow
 def test_skinframe_plot_draws_temperatures_drive_and_contacts(tmp_path, capsys):
     pytest.importorskip("matplotlib")
     record(tmp_path / "run.csv", 150.0)

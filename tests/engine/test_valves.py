@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from skinframe.valves import ValveModulator
+from skinframe.engine.valves import ValveModulator
 
 
 def test_valve_duty_becomes_on_off_timing():

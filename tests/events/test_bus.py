@@ -8,7 +8,8 @@ import time
 
 import pytest
 
-from skinframe.bus import ContactEvent, EventBus, EventsLost, FaultEvent, event_to_dict
+from skinframe.events.bus import ContactEvent, EventBus, EventsLost, FaultEvent
+from skinframe.events.wire import event_to_dict
 
 
 def contact(patch: str, phase: str = "start", label: str = "touch") -> ContactEvent:
@@ -150,7 +151,7 @@ def test_an_event_line_is_exactly_what_json_writes_and_reads_back_as_the_event()
 
     import numpy as np
 
-    from skinframe.bus import event_from_dict, event_line
+    from skinframe.events.wire import event_from_dict, event_line
     events = [ContactEvent("arm.front", "start", 1.0, 0.5, seq=3),
               ContactEvent('ärm "x"\n', "end", np.float64(2.5), 0.1, 3.0, math.nan, -math.inf, 1e-300, "grasp",
                            0.123456789, seq=10**12),
@@ -165,7 +166,7 @@ def test_an_event_line_is_exactly_what_json_writes_and_reads_back_as_the_event()
 
 
 def test_a_client_reads_the_events_of_a_newer_daemon_that_adds_fields():
-    from skinframe.bus import event_from_dict
+    from skinframe.events.wire import event_from_dict
     line = {"kind": "contact", "patch": "arm.a", "phase": "start", "t": 1.0, "onset_s": 0.5, "seq": 4,
             "skin_region": "forearm"}
     event = event_from_dict(line)

@@ -8,13 +8,12 @@ import time
 
 import pytest
 
-from skinframe.bus import ContactEvent, EventFilter, FaultEvent
-from skinframe.cli import main
-from skinframe.config import parse_layout
-from skinframe.session import Skin
-from skinframe.store import EventStore
-
-from daemons import burst_layout
+from skinframe.cli.main import main
+from skinframe.config.reader import parse_layout
+from skinframe.engine.skin import Skin
+from skinframe.events.bus import ContactEvent, EventFilter, FaultEvent
+from skinframe.events.store import EventStore
+from tests.helpers.daemons import burst_layout
 
 
 def numbered(events):
@@ -39,7 +38,7 @@ def test_events_come_back_in_order_whole_and_filtered(tmp_path):
     assert [e.seq for e in store.query(flt=EventFilter("arm.*"))] == [1, 2, 4]  # the fault names arm.a
     assert [e.seq for e in store.query(flt=EventFilter(phases=frozenset({"end"})))] == [2, 4]  # faults too
     assert [e.seq for e in store.query(flt=EventFilter(kinds=frozenset({"contact"})), limit=2)] == [1, 3]
-    from skinframe.bus import event_line  # what a catching-up subscriber is sent: the lines as stored
+    from skinframe.events.wire import event_line  # what a catching-up subscriber is sent: the lines as stored
     assert store.lines(since=1, limit=2) == [(2, event_line(events[1])), (3, event_line(events[2]))]
     assert store.lines(flt=EventFilter("leg.*")) == [(3, event_line(events[2]))]
     assert store.integrity() == "ok"
@@ -93,7 +92,7 @@ def test_a_store_of_the_first_layout_moves_over_and_sql_readers_keep_their_colum
     db = sqlite3.connect(path)  # the layout before this one: a column per field beside the line
     db.execute("CREATE TABLE events (seq INTEGER PRIMARY KEY, t REAL NOT NULL, kind TEXT NOT NULL, patch TEXT, "
                "loop TEXT, phase TEXT, label TEXT, stored_at REAL NOT NULL, body BLOB NOT NULL)")
-    from skinframe.bus import event_line
+    from skinframe.events.wire import event_line
     for e in sample_events():
         db.execute("INSERT INTO events VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
                    (e.seq, e.t, e.kind, getattr(e, "patch", None), getattr(e, "loop", None),
@@ -113,7 +112,7 @@ def test_a_store_of_the_first_layout_moves_over_and_sql_readers_keep_their_colum
 
 
 def test_a_burst_bigger_than_one_insert_is_stored_whole_or_not_at_all(tmp_path, monkeypatch):
-    from skinframe import store as store_module
+    from skinframe.events import store as store_module
     monkeypatch.setattr(store_module, "ROWS_PER_INSERT", 7)
     store = EventStore(tmp_path / "e.db")
     store.append(numbered([ContactEvent("p", "start", float(i), 0.0) for i in range(30)]))
@@ -130,12 +129,11 @@ def test_a_sink_handed_over_to_a_driver_gets_what_the_driver_left_when_the_skin_
     skin = Skin(layout)
     with pytest.raises(ValueError, match="no sink named nope"):
         skin.open(driven_sinks=["nope"])
-    from skinframe.scheduler import Scheduler
     skin = Skin(layout)
     skin.open(driven_sinks=["store"])
-    Scheduler(skin, skin.clock).run(1.0)
+    skin.scheduler().run(1.0)
     assert skin.driven["store"].deliver_pending() > 0  # a driver's delivery, on its own schedule
-    Scheduler(skin, skin.clock).run(1.0)
+    skin.scheduler().run(1.0)
     skin.close()  # nobody drove the rest: the skin stores it on its way out
     store = EventStore(tmp_path / "e.db", readonly=True)
     assert [e.seq for e in store.query()] == list(range(1, 71))

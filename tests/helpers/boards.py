@@ -9,10 +9,10 @@ from typing import TYPE_CHECKING
 
 import can
 
-from conftest import ONE_PATCH
+from tests.helpers.common import ONE_PATCH
 
 if TYPE_CHECKING:
-    from skinframe_plugins.emulator.serial_link import SerialBoardLink
+    from skinframe.lab.emulator.serial_link import SerialBoardLink
 
 _names = itertools.count(1)
 SIM_DEVICE = "board1: {kind: sim, seed: 3}"
@@ -37,8 +37,8 @@ def serial_patch(port: str, extra: str = "") -> str:
 def serial_board(tmp_path) -> tuple[Path, "SerialBoardLink"]:
     """A layout file whose board is on a serial port, and the emulated board serving that port
     (a pty named by a link in ``tmp_path``), for a host running in another process."""
-    from skinframe.config import parse_layout
-    from skinframe_plugins.emulator import emulate_serial
+    from skinframe.config.reader import parse_layout
+    from skinframe.lab.emulator import emulate_serial
     link = tmp_path / "board"
     layout = tmp_path / "layout.yaml"
     layout.write_text(serial_patch(str(link)))

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 
 from skinframe import hookimpl
-from skinframe.interfaces import Controller, Device, LoopActuator, SensorSource
-from skinframe.plugins import load_plugins
-from skinframe.schema import Field
-from skinframe.types import ActuatorStatus, BoardCommand, ChannelFrame, LoopCommand, LoopState
+from skinframe.plugin.interfaces import Controller, Device, LoopActuator, SensorSource
+from skinframe.plugin.manager import load_plugins
+from skinframe.plugin.schema import Field
+from skinframe.records import ActuatorStatus, BoardCommand, ChannelFrame, LoopCommand, LoopState
 
 
 class FixedDaq(Device, SensorSource):

@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import pytest
+
 import numpy as np
 
-from skinframe_plugins.heatflow.bound import (cover_response, glr_delays, noisy_contacts, oracle_delays,
-                                              oracle_threshold)
+from skinframe.lab.bench.bound import cover_response, glr_delays, noisy_contacts, oracle_delays, oracle_threshold
 from skinframe_plugins.heatflow.detector import alarm_count, calibrate_threshold, onset_lags, signature_matrix
 from skinframe_plugins.heatflow.network import PatchNetwork
 from skinframe_plugins.sim.presets import PRESETS
@@ -29,6 +30,7 @@ def test_the_cover_response_is_the_first_order_rise_of_the_cover_node():
     assert abs(rise[9] - 2.0 * 1.0 / net.c_cover) < 0.01 * rise[9]
 
 
+@pytest.mark.slow
 def test_the_oracle_keeps_the_false_alarm_rate_it_was_set_for():
     mu = cover_response(np.full(60, 2.5), default_net(), True, DT, SIGMA_C)
     setting = 30.0

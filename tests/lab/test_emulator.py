@@ -12,17 +12,15 @@ import time
 import numpy as np
 import pytest
 
-from skinframe.clocks import RealTimeClock, SimulatedClock
-from skinframe.config import parse_layout
-from skinframe.scheduler import Scheduler
-from skinframe.session import Skin
-from skinframe.types import BoardCommand
-from skinframe_plugins.emulator import emulate_layout, emulate_serial
-from skinframe_plugins.emulator.board import EmulatedBoard
-
-from boards import bus_name, can_patch, serial_patch
-from conftest import ONE_PATCH, REPO, wait_until
-from daemons import host_on_serial_board
+from skinframe.config.reader import parse_layout
+from skinframe.engine.clocks import RealTimeClock, SimulatedClock
+from skinframe.engine.skin import Skin
+from skinframe.lab.emulator import emulate_layout, emulate_serial
+from skinframe.lab.emulator.board import EmulatedBoard
+from skinframe.records import BoardCommand
+from tests.helpers.boards import bus_name, can_patch, serial_patch
+from tests.helpers.common import ONE_PATCH, REPO, wait_until
+from tests.helpers.daemons import host_on_serial_board
 
 SCENARIO_FAULT = "scenario:\n  faults: [{channel: board1/ch2, kind: open, at_s: 0.5}]\n"
 
@@ -35,6 +33,7 @@ def board(text: str = ONE_PATCH) -> EmulatedBoard:
 # --- the board's own rules ------------------------------------------------------------------
 
 
+@pytest.mark.realtime
 def test_an_out_of_range_command_is_ignored_and_raises_its_fault_once():
     b = board()
     b.heartbeat(1)
@@ -46,6 +45,7 @@ def test_an_out_of_range_command_is_ignored_and_raises_its_fault_once():
     assert b.step().new_faults == ()  # reported once, not every period
 
 
+@pytest.mark.realtime
 def test_the_watchdog_takes_the_board_safe_and_only_heartbeats_plus_clear_bring_it_back():
     b = board()
     b.heartbeat(1)
@@ -64,6 +64,7 @@ def test_the_watchdog_takes_the_board_safe_and_only_heartbeats_plus_clear_bring_
     assert b.clear() and b.step().fault_flags == 0 and not b.in_safe_state
 
 
+@pytest.mark.realtime
 def test_a_channel_fault_is_flagged_with_its_channel_and_reported_again_after_a_clear():
     b = board(ONE_PATCH + SCENARIO_FAULT)
     b.heartbeat(1)
@@ -78,6 +79,7 @@ def test_a_channel_fault_is_flagged_with_its_channel_and_reported_again_after_a_
     assert (0x08, 2) in b.step().new_faults  # still open after the clear: a new report
 
 
+@pytest.mark.realtime
 def test_a_peltier_over_temperature_latches_the_safe_state():
     b = board()
     b.heartbeat(1)
@@ -119,6 +121,7 @@ def simulated_trace():
     return trace(ONE_PATCH, emulate=False)[0]
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize("kind", ["can", "serial"])
 def test_the_same_layout_behaves_the_same_on_sim_and_on_an_emulated_board(kind, simulated_trace):
     text = can_patch(bus_name()) if kind == "can" else serial_patch("/dev/null")
@@ -147,6 +150,7 @@ def assert_safe_within_500_ms(b: EmulatedBoard) -> None:
     assert seen - last <= 0.5 + 0.1
 
 
+@pytest.mark.realtime
 @pytest.mark.faults
 def test_a_host_that_stops_ticking_leaves_the_can_board_safe_within_500_ms():
     layout, links = emulate_layout(parse_layout(can_patch(bus_name())), options={"seed": 3})
@@ -154,7 +158,7 @@ def test_a_host_that_stops_ticking_leaves_the_can_board_safe_within_500_ms():
     skin = Skin(layout)
     try:
         skin.open(RealTimeClock(0.1))
-        Scheduler(skin, skin.clock).run(2.0)  # then no more ticks, no close: as if the process hung or died
+        skin.scheduler().run(2.0)  # then no more ticks, no close: as if the process hung or died
         assert not b.in_safe_state and b.applied.pump_duty_pct > 0
         assert_safe_within_500_ms(b)
         assert wait_until(lambda: any("heartbeat lost (0x0001)" in f for f in skin.devices["board1"].pending_faults))
@@ -163,6 +167,7 @@ def test_a_host_that_stops_ticking_leaves_the_can_board_safe_within_500_ms():
         skin.close()
 
 
+@pytest.mark.realtime
 @pytest.mark.faults
 def test_a_killed_host_process_leaves_the_serial_board_safe_within_500_ms(tmp_path):
     with host_on_serial_board(tmp_path) as (host, b, _):
@@ -172,6 +177,7 @@ def test_a_killed_host_process_leaves_the_serial_board_safe_within_500_ms(tmp_pa
         assert b.step().fault_flags & 0x01
 
 
+@pytest.mark.realtime
 @pytest.mark.faults
 @pytest.mark.parametrize("kind", ["can", "serial"])
 def test_a_silent_board_takes_its_loop_safe_within_3_ticks(kind):
@@ -200,6 +206,7 @@ def test_a_silent_board_takes_its_loop_safe_within_3_ticks(kind):
     assert "silent" in skin.guard.trips["arm"].reason or "stale" in skin.guard.trips["arm"].reason
 
 
+@pytest.mark.realtime
 @pytest.mark.faults
 def test_a_serial_port_pulled_out_and_back_reconnects_and_the_loop_can_be_reset(tmp_path):
     link_path = tmp_path / "board"
@@ -246,6 +253,7 @@ def run_cli(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
                           timeout=timeout, cwd=REPO)
 
 
+@pytest.mark.realtime
 def test_run_emulate_drives_the_example_layouts_without_hardware():
     for layout in ("configs/forearm-can.yaml", "configs/forearm-serial.yaml"):
         done = run_cli("run", layout, "--emulate", "--duration", "6", "--speed", "3", "--quiet")
@@ -254,6 +262,7 @@ def test_run_emulate_drives_the_example_layouts_without_hardware():
         assert "loop arm: ran without trips" in done.stdout
 
 
+@pytest.mark.realtime
 def test_skinframe_emulate_serves_a_serial_board_to_another_process(tmp_path):
     link = tmp_path / "board"
     emulator = subprocess.Popen([sys.executable, "-m", "skinframe.cli", "emulate", "configs/forearm-serial.yaml",
@@ -273,12 +282,14 @@ def test_skinframe_emulate_serves_a_serial_board_to_another_process(tmp_path):
     assert emulator.returncode == 0 and "outputs safe" in out
 
 
+@pytest.mark.realtime
 def test_skinframe_emulate_refuses_a_virtual_bus_with_the_way_that_works():
     done = run_cli("emulate", "configs/forearm-can.yaml", "--can", "virtual:x")
     assert done.returncode == 2
     assert "reaches only this process" in done.stderr and "skinframe run LAYOUT --emulate" in done.stderr
 
 
+@pytest.mark.realtime
 def test_skinframe_dbc_writes_a_node_s_dbc_that_cantools_decodes(tmp_path):
     import cantools
     done = run_cli("dbc", "--node", "5")
@@ -305,6 +316,7 @@ BAD_SERIAL = [
 ]
 
 
+@pytest.mark.realtime
 @pytest.mark.faults
 @pytest.mark.parametrize("kind", ["can", "serial"])
 def test_line_noise_during_a_run_is_counted_and_never_reaches_a_command(kind):

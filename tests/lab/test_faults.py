@@ -1,6 +1,6 @@
 """The fault-injection suite: every injected fault ends safe, judged on the plant's side.
 
-Run on its own with ``pytest -m faults``. The simulator cases are skinframe.faultsuite's
+Run on its own with ``pytest -m faults``. The simulator cases are skinframe.lab.faults's
 (``skinframe bench faults`` prints their figures); the emulated-board cases inject the
 same faults behind the CAN and serial transports; the host stall is a real process
 stopped with SIGSTOP. The link faults (silent board, garbage frames, an unplugged port,
@@ -16,24 +16,25 @@ import signal
 
 import pytest
 
-from skinframe import faultsuite, hookimpl
-from skinframe.client import Client
-from skinframe.config import parse_layout
-from skinframe.interfaces import Controller, Observer
-from skinframe.layout import Scenario, TargetChange
-from skinframe.schema import Field
-from skinframe.session import Skin
-from skinframe.types import LoopCommand, ObserverOutput
+from skinframe import hookimpl
+from skinframe.config.reader import parse_layout
+from skinframe.engine.skin import Skin
+from skinframe.lab import faults as faultsuite
+from skinframe.plugin.interfaces import Controller, Observer
+from skinframe.plugin.schema import Field
+from skinframe.records import LoopCommand, ObserverOutput
+from skinframe.service.client import Client
+from skinframe.spec import Scenario, TargetChange
 from skinframe_plugins.sim import SCHEMA as SIM_SCHEMA
 from skinframe_plugins.sim.device import CHANNELS, VALVES, SimDevice
-
-from conftest import ONE_PATCH, wait_until
-from daemons import host_on_serial_board
-from kinds import plugins_with
+from tests.helpers.common import ONE_PATCH, wait_until
+from tests.helpers.daemons import host_on_serial_board
+from tests.helpers.kinds import plugins_with
 
 pytestmark = pytest.mark.faults
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", faultsuite.CASES, ids=[c.name for c in faultsuite.CASES])
 def test_an_injected_fault_ends_safe_within_its_bound(case):
     r = faultsuite.run_case(case)
@@ -48,6 +49,7 @@ def test_an_injected_fault_ends_safe_within_its_bound(case):
     assert not r.other_loop_tripped and r.other_loop_error_c < 0.5, r
 
 
+@pytest.mark.slow
 def test_a_run_without_faults_never_trips_a_watch():
     """The watches' expectations come from the models: driving the loops hard (the same
     target steps, heating one branch while cooling the other) trips nothing."""
@@ -148,6 +150,7 @@ def test_a_plugin_raising_in_a_stage_trips_its_loop_and_the_plant_goes_safe(stag
 # --- the emulated board, behind each transport --------------------------------------------------
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize("transport", list(faultsuite.EMULATED_BOARDS))
 @pytest.mark.parametrize("name, kind, at_s, seconds, bound", faultsuite.EMULATED_CASES,
                          ids=[c[0] for c in faultsuite.EMULATED_CASES])
@@ -163,6 +166,7 @@ def test_an_actuator_fault_on_an_emulated_board_trips_the_loop_and_its_outputs_g
     assert r.hottest_c <= faultsuite.PLANT_MAX_C, r
 
 
+@pytest.mark.realtime
 def test_a_host_stopped_with_sigstop_leaves_the_board_safe_within_500_ms_and_latched(tmp_path):
     with host_on_serial_board(tmp_path) as (host, board, socket):
         os.kill(host.pid, signal.SIGSTOP)

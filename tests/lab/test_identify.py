@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from skinframe.identify import fit_fopdt, fopdt_response
+from skinframe.lab.bench.identify import fit_fopdt, fopdt_response
 
 
 def test_fopdt_fit_recovers_known_parameters():

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from skinframe.bus import ContactEvent
-from skinframe.layout import Scenario, Touch
-from skinframe_plugins.heatflow.scoring import score
+from skinframe.events.bus import ContactEvent
+from skinframe.lab.bench.scoring import score
+from skinframe.spec import Scenario, Touch
 
 
 def test_starts_match_touches_on_their_patch_and_the_rest_are_false_alarms():

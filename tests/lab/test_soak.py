@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-from skinframe.config import load_layout
-from skinframe.session import Skin
-from skinframe.soak import random_scenario, resident_bytes
-
-from conftest import CONFIGS
+from skinframe.config.reader import load_layout
+from skinframe.engine.skin import Skin
+from skinframe.lab.soak import random_scenario, resident_bytes
+from tests.helpers.common import CONFIGS
 
 
 def test_the_soak_scenario_spreads_touches_and_safe_targets_over_the_run():

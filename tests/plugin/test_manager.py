@@ -11,23 +11,22 @@ from pathlib import Path
 import pytest
 
 from skinframe import hookimpl
-from skinframe.bus import FaultEvent
-from skinframe.config import parse_layout
+from skinframe.config.reader import parse_layout
+from skinframe.engine.skin import Skin
 from skinframe.errors import ConfigError, PluginError
-from skinframe.interfaces import Controller
-from skinframe.plugins import BUILTIN_PLUGINS, load_plugins
-from skinframe.session import Skin
-from skinframe.types import BoardCommand
-
-from conftest import ONE_PATCH, wait_until
-from kinds import plugins_with
+from skinframe.events.bus import FaultEvent
+from skinframe.plugin.interfaces import Controller
+from skinframe.plugin.manager import BUILTIN_PLUGINS, load_plugins
+from skinframe.records import BoardCommand
+from tests.helpers.common import ONE_PATCH, wait_until
+from tests.helpers.kinds import plugins_with
 
 EXTERNAL_PLUGIN = '''
 """A lab's own controller, shipped as a package with an entry point."""
 from skinframe import hookimpl
-from skinframe.interfaces import Controller
-from skinframe.schema import Field
-from skinframe.types import LoopCommand
+from skinframe.plugin.interfaces import Controller
+from skinframe.plugin.schema import Field
+from skinframe.records import LoopCommand
 import numpy as np
 
 class Hold(Controller):
@@ -74,6 +73,7 @@ def _cli(args: list[str], site: Path, autoload: bool = True) -> subprocess.Compl
                           timeout=120)
 
 
+@pytest.mark.realtime
 def test_installed_plugin_is_listed_and_usable_from_a_layout(installed_plugin, tmp_path):
     out = _cli(["plugins"], installed_plugin)
     assert out.returncode == 0, out.stderr
@@ -133,7 +133,7 @@ def test_two_plugins_registering_one_kind_are_both_named():
     class Again:
         @hookimpl
         def skinframe_register_kinds(self, registry):
-            from kinds import FullHeat
+            from tests.helpers.kinds import FullHeat
             registry.add_controller("bangbang", FullHeat, {})
 
     with pytest.raises(PluginError, match=r"plugin 'again': controller kind 'bangbang' is already registered by "
@@ -152,7 +152,7 @@ class Exploding(Controller):
         self.calls += 1
         if self.calls == 3:
             raise ZeroDivisionError("gain / 0")
-        from kinds import FullHeat
+        from tests.helpers.kinds import FullHeat
         return FullHeat.plan(self, state)
 
 
@@ -272,7 +272,7 @@ def test_raising_event_hook_is_attributed_and_trips_every_loop():
 
 @pytest.mark.faults
 def test_failing_sink_gets_one_fault_event_and_the_tick_goes_on():
-    from skinframe.interfaces import Sink
+    from skinframe.plugin.interfaces import Sink
 
     class Broken(Sink):
         def handle(self, event):
@@ -290,8 +290,7 @@ def test_failing_sink_gets_one_fault_event_and_the_tick_goes_on():
     events: list = []
     skin.open()
     skin.subscribe(events.append)
-    from skinframe.scheduler import Scheduler
-    summary_sched = Scheduler(skin, skin.clock)
+    summary_sched = skin.scheduler()
     summary_sched.run(3.0)
     wait_until(lambda: any(isinstance(e, FaultEvent) and "sink 'store' failed" in e.reason for e in events))
     skin.close()

@@ -4,14 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from skinframe.config import parse_layout
-from skinframe.session import Skin
-
-from conftest import ONE_PATCH
+from skinframe.config.reader import parse_layout
+from skinframe.engine.skin import Skin
+from tests.helpers.common import ONE_PATCH
 
 
 def test_bangbang_opens_valves_of_branches_short_of_target_only():
-    from skinframe.types import LoopCommand, LoopState
+    from skinframe.records import LoopCommand, LoopState
     text = ONE_PATCH.replace(
         "      - name: arm.front\n        valve: 0\n        sensors: {pipe: board1/ch1, surface: board1/ch2}\n        target_c: 30\n",
         "      - {name: a, valve: 0, sensors: {pipe: board1/ch1, surface: board1/ch2}, target_c: 30}\n"

@@ -11,16 +11,15 @@ from typing import Iterator
 import can
 import pytest
 
-from skinframe.config import parse_layout
+from skinframe.config.reader import parse_layout
 from skinframe.errors import BoardError, BoardTimeout, ConfigError
-from skinframe.interfaces import DeviceContext
-from skinframe.types import BoardCommand
+from skinframe.plugin.interfaces import DeviceContext
+from skinframe.records import BoardCommand
 from skinframe_plugins.can.codec import CanCodec
 from skinframe_plugins.can.device import CanDevice
 from skinframe_plugins.can.mapping import REFERENCE_DBC, load_dbc
-
-from boards import bus_name, can_patch, frames, listener
-from conftest import wait_until
+from tests.helpers.boards import bus_name, can_patch, frames, listener
+from tests.helpers.common import wait_until
 
 # Every message of PROTOCOL.md, with bytes computed by hand from its table
 # (little-endian, scaled value = raw * scale): (role, node, values, identifier, bytes).
@@ -87,6 +86,7 @@ def linked(tick_s: float = 0.1) -> Iterator[tuple[CanDevice, can.BusABC]]:
         board_side.shutdown()
 
 
+@pytest.mark.realtime
 def test_the_host_sends_heartbeats_and_commands_as_the_protocol_says():
     with linked(tick_s=0.05) as (device, board_side):
         cmd = BoardCommand(25.5, True, 80.0, 0b101)
@@ -105,6 +105,7 @@ def test_the_host_sends_heartbeats_and_commands_as_the_protocol_says():
     assert shown[6] == (0x000, "02 02")
 
 
+@pytest.mark.realtime
 def test_frames_from_the_board_fill_channels_status_and_fault_reports():
     with linked() as (device, board_side):
         device.clock["t"] = 7.5
@@ -128,6 +129,7 @@ def test_frames_from_the_board_fill_channels_status_and_fault_reports():
     assert not any("HostHeartbeat" in f for f in faults)  # bus-wide: every host's devices send one
 
 
+@pytest.mark.realtime
 def test_garbled_unknown_and_out_of_range_frames_are_counted_reported_and_dropped():
     with linked() as (device, board_side):
         bad = [
@@ -155,6 +157,7 @@ def test_garbled_unknown_and_out_of_range_frames_are_counted_reported_and_droppe
     assert not math.isfinite(device.read(0).values[12])
 
 
+@pytest.mark.realtime
 @pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")  # the thread dies on purpose
 def test_a_dead_receive_thread_is_reported_and_restarted():
     with linked() as (device, board_side):
@@ -181,6 +184,7 @@ def test_a_dead_receive_thread_is_reported_and_restarted():
         assert wait_until(lambda: device.read(1.0).values[12] == pytest.approx(29.1234))
 
 
+@pytest.mark.realtime
 def test_bus_errors_are_counted_and_reported_and_reception_goes_on():
     with linked() as (device, board_side):
         real_recv = device.bus.recv
@@ -211,6 +215,7 @@ def test_any_python_can_option_reaches_the_bus():
         device.close()
 
 
+@pytest.mark.realtime
 def test_a_command_outside_the_dbc_range_is_not_sent():
     with linked() as (device, board_side):
         with pytest.raises(BoardError, match="peltier_setpoint"):
@@ -281,8 +286,9 @@ def other_board_layout(tmp_path, mapping: str = OTHER_MAPPING, channel: str = "x
     return str(path)
 
 
+@pytest.mark.realtime
 def test_another_boards_dbc_and_mapping_work_without_code(tmp_path):
-    from skinframe.config import load_layout
+    from skinframe.config.reader import load_layout
     channel = bus_name()
     layout = load_layout(other_board_layout(tmp_path, channel=channel))
     device = CanDevice(DeviceContext("board1", "can", {**layout.devices["board1"].options, "connect_timeout_s": 0},
@@ -307,7 +313,7 @@ def test_another_boards_dbc_and_mapping_work_without_code(tmp_path):
 
 
 def layout_error(tmp_path, mapping: str) -> str:
-    from skinframe.config import load_layout
+    from skinframe.config.reader import load_layout
     path = other_board_layout(tmp_path, mapping)
     with pytest.raises(ConfigError) as err:
         load_layout(path)
@@ -344,7 +350,7 @@ def test_mapping_errors_name_file_line_and_column(tmp_path):
 
 
 def test_a_missing_dbc_and_channels_the_dbc_cannot_carry_are_layout_errors(tmp_path):
-    from skinframe.config import load_layout
+    from skinframe.config.reader import load_layout
     path = other_board_layout(tmp_path)
     (tmp_path / "other.dbc").unlink()
     with pytest.raises(ConfigError, match=r"layout.yaml:\d+:\d+: .*DBC file .*other.dbc does not exist"):
@@ -373,8 +379,8 @@ def test_a_tick_slower_than_the_heartbeat_is_a_layout_error():
 def test_the_readme_mapping_example_loads_against_its_dbc(tmp_path):
     import re
 
-    from skinframe.config import load_layout
-    from conftest import REPO
+    from skinframe.config.reader import load_layout
+    from tests.helpers.common import REPO
     readme = (REPO / "README.md").read_text()
     block = re.search(r"\*\*Another board over CAN.*?```yaml\n(.*?)```", readme, re.S).group(1)
     (tmp_path / "my_board.dbc").write_text(OTHER_DBC)
@@ -384,13 +390,14 @@ def test_the_readme_mapping_example_loads_against_its_dbc(tmp_path):
     assert layout.devices["board1"].options["mapping"]["status"]["message"] == "State"
 
 
+@pytest.mark.realtime
 def test_a_recording_made_with_python_cans_logger_decodes_with_cantools_and_the_shipped_dbc(tmp_path):
     import subprocess
     import sys
 
-    from skinframe_plugins.emulator import emulate_layout
-    from skinframe.session import Skin
-    from skinframe.clocks import RealTimeClock
+    from skinframe.engine.clocks import RealTimeClock
+    from skinframe.engine.skin import Skin
+    from skinframe.lab.emulator import emulate_layout
     channel = bus_name()
     layout, links = emulate_layout(parse_layout(can_patch(channel)), options={"seed": 3})
     recorder_bus = listener(layout.devices["board1"].options["channel"])

@@ -14,19 +14,18 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from skinframe.config import parse_layout
-from skinframe.interfaces import DeviceContext
-from skinframe.types import ChannelStatus
+from skinframe.config.reader import parse_layout
+from skinframe.lab.emulator.board import EmulatedBoard
+from skinframe.lab.emulator.can_link import CanBoardLink
+from skinframe.lab.emulator.serial_link import SerialBoardLink
+from skinframe.plugin.interfaces import DeviceContext
+from skinframe.records import ChannelStatus
 from skinframe_plugins.can.device import CanDevice
-from skinframe_plugins.emulator.board import EmulatedBoard
-from skinframe_plugins.emulator.can_link import CanBoardLink
-from skinframe_plugins.emulator.serial_link import SerialBoardLink
 from skinframe_plugins.serial import lines as wire
 from skinframe_plugins.serial.device import SerialDevice
-
-from boards import bus_name, can_patch, serial_patch
-from conftest import FUZZ_DERANDOMIZE, ONE_PATCH, fuzz_cases
-from daemons import daemon_thread
+from tests.helpers.boards import bus_name, can_patch, serial_patch
+from tests.helpers.common import FUZZ_DERANDOMIZE, ONE_PATCH, fuzz_cases
+from tests.helpers.daemons import daemon_thread
 
 pytestmark = pytest.mark.fuzz
 
@@ -67,6 +66,7 @@ def test_fuzzed_board_lines_never_raise_nor_give_readings_out_of_range():
     assert sum(device.problems.counts.values()) > 0  # the fuzz did reach the checks
 
 
+@pytest.mark.realtime
 def test_fuzzed_can_frames_never_raise_nor_give_readings_out_of_range():
     layout = parse_layout(can_patch(bus_name(), ", connect_timeout_s: 0"))
     device = CanDevice(DeviceContext("board1", "can", layout.devices["board1"].options, layout))
@@ -92,6 +92,7 @@ def command_in_range(board: EmulatedBoard) -> bool:
         and 0 <= a.valve_mask <= 0xFFFF
 
 
+@pytest.mark.realtime
 def test_fuzzed_host_lines_never_drive_the_emulated_board_out_of_range():
     board = EmulatedBoard(parse_layout(ONE_PATCH), "board1", {"seed": 1})
     link = SerialBoardLink(board)
@@ -113,6 +114,7 @@ def test_fuzzed_host_lines_never_drive_the_emulated_board_out_of_range():
     assert board.commands > 0  # some fuzzed SETs were valid, and taken
 
 
+@pytest.mark.realtime
 def test_fuzzed_can_frames_never_drive_the_emulated_board_out_of_range():
     board = EmulatedBoard(parse_layout(ONE_PATCH), "board1", {"seed": 1})
     channel = bus_name()
@@ -140,6 +142,7 @@ def test_fuzzed_can_frames_never_drive_the_emulated_board_out_of_range():
     assert board.commands > 0 and board.heartbeats > 0
 
 
+@pytest.mark.realtime
 def test_fuzzed_requests_never_disturb_the_daemon(tmp_path):
     sock = tmp_path / "skin.sock"
     keys = st.sampled_from(["op", "patch", "target_c", "loop", "since", "follow", "phase", "kinds", "token"])

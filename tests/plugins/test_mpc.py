@@ -10,15 +10,14 @@ import scipy.sparse as sp
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from skinframe.bus import FaultEvent
-from skinframe.config import parse_layout
-from skinframe.session import Skin
-from skinframe.types import LoopCommand, LoopState
-from skinframe_plugins.mpc.model import (block_lengths, block_matrix, discretise, forced_matrix, free_response)
+from skinframe.config.reader import parse_layout
+from skinframe.engine.skin import Skin
+from skinframe.events.bus import FaultEvent
+from skinframe.records import LoopCommand, LoopState
+from skinframe_plugins.mpc.model import block_lengths, block_matrix, discretise, forced_matrix, free_response
 from skinframe_plugins.mpc.multi import MultiPatchMPC
 from skinframe_plugins.mpc.qp import QpsolversBackend
-
-from conftest import ONE_PATCH, wait_until
+from tests.helpers.common import ONE_PATCH, wait_until
 
 THREE_BRANCHES = """\
 skin: three
@@ -86,6 +85,7 @@ def test_block_lengths_cover_the_horizon():
         assert block_matrix(lengths).sum(axis=1).tolist() == [1.0] * horizon
 
 
+@pytest.mark.slow
 @settings(max_examples=40, deadline=None)
 @given(measured=st.lists(st.floats(15, 40), min_size=4, max_size=4),
        targets=st.lists(st.floats(15, 41), min_size=4, max_size=4),
@@ -210,6 +210,7 @@ def test_the_heat_a_pipe_still_holds_after_its_valve_closed_is_predicted():
     assert duty(26.8) > 0.2
 
 
+@pytest.mark.slow
 def test_in_place_clarabel_matches_the_qpsolvers_oracle_over_a_run():
     def setpoints(extra: str) -> list[float]:
         text = THREE_BRANCHES.replace("horizon_s: 300, blocks: 8", f"horizon_s: 300, blocks: 8{extra}")
@@ -224,6 +225,7 @@ def test_in_place_clarabel_matches_the_qpsolvers_oracle_over_a_run():
     assert max(in_place) > 30.0  # it did plan a heating trajectory
 
 
+@pytest.mark.slow
 def test_closed_loop_tracking_of_one_patch():
     text = ONE_PATCH.replace("kind: bangbang, period_s: 1.0", "kind: mpc, period_s: 1.0")
     skin = Skin(parse_layout(text))
@@ -234,6 +236,7 @@ def test_closed_loop_tracking_of_one_patch():
     assert np.all(np.abs(y[-3000:] - 30.0) < 0.2)  # within 0.2 degC over the last 5 minutes
 
 
+@pytest.mark.slow
 def test_paper_mpc_tracks_one_patch():
     text = ONE_PATCH.replace("kind: bangbang, period_s: 1.0", "kind: paper-mpc, period_s: 1.0")
     skin = Skin(parse_layout(text))

@@ -6,15 +6,14 @@ import math
 
 import pytest
 
-from skinframe.config import parse_layout
+from skinframe.config.reader import parse_layout
 from skinframe.errors import BoardTimeout
-from skinframe.interfaces import DeviceContext
-from skinframe.types import BoardCommand
+from skinframe.plugin.interfaces import DeviceContext
+from skinframe.records import BoardCommand
 from skinframe_plugins.serial import lines as wire
 from skinframe_plugins.serial.device import SerialDevice
-
-from boards import serial_patch
-from conftest import wait_until
+from tests.helpers.boards import serial_patch
+from tests.helpers.common import wait_until
 
 # Checksums computed by hand (XOR of the bytes before '*'), e.g. "HB 5": 0x48^0x42^0x20^0x35 = 0x1F.
 HOST_LINES = [

@@ -6,17 +6,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from skinframe.clocks import SimulatedClock
-from skinframe.config import parse_layout
-from skinframe.layout import FaultInjection
-from skinframe.session import Skin
-from skinframe.types import BoardCommand, ChannelStatus
-from skinframe.models import flow_capacity_w_k
+from skinframe.config.reader import load_layout, parse_layout
+from skinframe.engine.clocks import SimulatedClock
+from skinframe.engine.skin import Skin
+from skinframe.records import BoardCommand, ChannelStatus
+from skinframe.spec import FaultInjection
+from skinframe.thermal import flow_capacity_w_k
 from skinframe_plugins.sim.presets import PRESETS
-
-from conftest import CONFIGS, ONE_PATCH, dedent
-
-from skinframe.config import load_layout
+from tests.helpers.common import CONFIGS, ONE_PATCH, dedent
 
 
 def device(text: str = ONE_PATCH, name: str = "board1"):
@@ -38,6 +35,7 @@ def drive(dev, until_s: float, command: BoardCommand, start_s: float = 0.0, tick
 HEAT = BoardCommand(35.0, True, 100.0, 0b1)
 
 
+@pytest.mark.slow
 def test_energy_balances_over_an_hour_with_contacts():
     layout = load_layout(CONFIGS / "forearm.yaml")
     skin = Skin(layout)
@@ -47,9 +45,9 @@ def test_energy_balances_over_an_hour_with_contacts():
           - {patch: arm.lower.side, onset_s: 1500, duration_s: 120, kind: grasp, skin_c: 35}
           - {patch: arm.wrist.top, onset_s: 2500, duration_s: 30, kind: touch}
     """)
-    from skinframe.scenario import read_scenario
-    from skinframe.schema import Validator
-    from skinframe.yamlsrc import load_located
+    from skinframe.config.scenario import read_scenario
+    from skinframe.config.validate import Validator
+    from skinframe.config.yamlsrc import load_located
     v = Validator("<t>")
     extra = read_scenario(load_located(touches, "<t>"), v, "", {p.name: p for p in layout.patches()},
                           dict(layout.devices), (15, 41), "<t>")
@@ -63,6 +61,7 @@ def test_energy_balances_over_an_hour_with_contacts():
     assert balance.relative_error < 1e-9  # the accounting is exact, not merely within 1 %
 
 
+@pytest.mark.slow
 def test_paper_steady_state_matches_the_analytic_network():
     dev = device(ONE_PATCH.replace("{kind: sim, seed: 3}", "{kind: sim, seed: 3, preset: paper, noise_c: 0}"))
     drive(dev, 8000.0, BoardCommand(40.0, True, 100.0, 1), tick_s=0.4)
@@ -118,7 +117,7 @@ def test_default_steady_state_matches_the_analytic_loop():
 
 def _telemetry(seed: int) -> np.ndarray:
     layout = load_layout(CONFIGS / "forearm.yaml")
-    from skinframe.cli import with_seed
+    from skinframe.cli.main import with_seed
     skin = Skin(layout)
     skin = Skin(with_seed(layout, seed, skin.plugins), skin.plugins)
     rows = []
@@ -127,6 +126,7 @@ def _telemetry(seed: int) -> np.ndarray:
     return np.array(rows)
 
 
+@pytest.mark.slow
 def test_deterministic_for_a_seed():
     a, b, c = _telemetry(11), _telemetry(11), _telemetry(12)
     assert np.array_equal(a, b)
@@ -134,7 +134,7 @@ def test_deterministic_for_a_seed():
 
 
 def test_step_test_identifies_table1_range():
-    from skinframe.bench import step_test
+    from skinframe.lab.bench.sim import step_test
     cover, _ = step_test("default", duration_s=2500.0)
     assert 300.0 <= cover.tau_s <= 700.0
     assert 20.0 <= cover.dead_time_s <= 60.0
@@ -148,6 +148,7 @@ def test_paper_preset_uses_table1():
             p.r_pipe_amb_k_w) == (0.09, 6.00, 5.56, 120.12, 30.03, 2.1)
 
 
+@pytest.mark.slow
 def test_closed_valve_takes_its_branch_out_of_the_flow():
     layout = dedent("""
         skin: two

@@ -5,16 +5,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from skinframe.bus import FaultEvent
-from skinframe.clocks import SimulatedClock
-from skinframe.config import parse_layout
+from skinframe.config.reader import parse_layout
+from skinframe.engine.clocks import SimulatedClock
+from skinframe.engine.scheduler import TickInfo
+from skinframe.engine.skin import Skin
 from skinframe.errors import SafetyTrip
-from skinframe.scheduler import Scheduler, TickInfo
-from skinframe.session import Skin
-from skinframe.types import BoardCommand
+from skinframe.events.bus import FaultEvent
+from skinframe.records import BoardCommand
+from tests.helpers.common import ONE_PATCH, dedent, wait_until
+from tests.helpers.kinds import plugins_with
 
-from conftest import ONE_PATCH, dedent, wait_until
-from kinds import plugins_with
 
 def two_loops() -> str:
     return ONE_PATCH.replace("  board1: {kind: sim, seed: 3}",
@@ -34,7 +34,7 @@ def run_skin(text: str, seconds: float, plugins=None, watch=None):
     events: list = []
     skin.open(SimulatedClock(layout.tick_s))
     skin.subscribe(events.append)
-    scheduler = Scheduler(skin, skin.clock)
+    scheduler = skin.scheduler()
     scheduler.run(seconds, on_tick=watch)
     return skin, events, scheduler
 
@@ -44,6 +44,7 @@ def wait_for(events: list, n: int = 1) -> list:
     return events
 
 
+@pytest.mark.slow
 @pytest.mark.faults
 def test_a_reckless_controller_cannot_drive_the_plant_past_the_limits():
     text = ONE_PATCH.replace("kind: bangbang, period_s: 1.0", "kind: full-heat, period_s: 1.0").replace(
@@ -72,6 +73,7 @@ def test_reading_above_the_trip_limit_latches_the_safe_state_with_a_reason():
     skin.close()
 
 
+@pytest.mark.slow
 def test_cover_max_stops_further_heating_before_any_trip():
     text = ONE_PATCH.replace("kind: bangbang, period_s: 1.0", "kind: full-heat, period_s: 1.0").replace(
         "max_c: 40", "max_c: 60") + "safety: {cover_max_c: 33}\n"
@@ -103,7 +105,7 @@ def test_open_sensor_trips_its_loop_within_a_tick_and_names_patch_and_channel():
     events: list = []
     skin.open(SimulatedClock(layout.tick_s))
     skin.subscribe(events.append)
-    Scheduler(skin, skin.clock).run(40.0, on_tick=watch)
+    skin.scheduler().run(40.0, on_tick=watch)
     assert tripped_at and 30.0 <= tripped_at[0] <= 30.1 + 1e-9
     fault = wait_for(events)[0]
     assert "surface sensor board1/ch2 of patch 'arm.front': open circuit" in fault.reason
@@ -125,6 +127,7 @@ def test_dropout_trips_after_the_stale_limit():
     assert "stale" in skin.guard.trips["arm"].reason
 
 
+@pytest.mark.slow
 @pytest.mark.faults
 def test_one_loop_trips_the_other_goes_on():
     text = two_loops() + dedent("""
@@ -156,7 +159,7 @@ def test_reset_rechecks_the_readings_and_clears_the_board_fault():
     layout = parse_layout(dedent(text))
     skin = Skin(layout)
     skin.open(SimulatedClock(layout.tick_s))
-    sched = Scheduler(skin, skin.clock)
+    sched = skin.scheduler()
     sched.run(7.0)
     assert skin.guard.is_tripped("arm")
     with pytest.raises(SafetyTrip, match="cannot be reset: pipe sensor board1/ch1"):
@@ -173,14 +176,14 @@ def test_reset_rechecks_the_readings_and_clears_the_board_fault():
 def run_ticks(skin, sched, first: int, last: int) -> None:
     for k in range(first, last):
         skin.clock.tick = k
-        sched.run_stages(TickInfo(k, k * skin.layout.tick_s))
+        skin.tick(TickInfo(k, k * skin.layout.tick_s))
 
 
 @pytest.mark.faults
 def test_nan_setpoint_from_a_controller_goes_safe():
-    from skinframe.interfaces import Controller
-    from skinframe.types import LoopCommand
     from skinframe import hookimpl
+    from skinframe.plugin.interfaces import Controller
+    from skinframe.records import LoopCommand
 
     class NanController(Controller):
         def plan(self, state):

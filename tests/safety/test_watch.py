@@ -9,15 +9,14 @@ import re
 import numpy as np
 import pytest
 
-from skinframe.config import parse_layout
+from skinframe.config.reader import parse_layout
 from skinframe.errors import ConfigError
-from skinframe.models import MODEL_SETS
-from skinframe.safety import SafetyGuard
-from skinframe.types import ChannelStatus, LoopCommand
-from skinframe.watch import FollowCheck, RangeCheck, StuckCheck
-from skinframe.wiring import LoopReadings, RoleReadings
-
-from conftest import ONE_PATCH
+from skinframe.readings import LoopReadings, RoleReadings
+from skinframe.records import ChannelStatus, LoopCommand
+from skinframe.safety.guard import SafetyGuard
+from skinframe.safety.watch import FollowCheck, RangeCheck, StuckCheck
+from skinframe.thermal import MODEL_SETS
+from tests.helpers.common import ONE_PATCH
 
 
 def lag(y: float, u: float, dt: float, tau: float) -> float:
@@ -126,8 +125,9 @@ def test_a_noisy_reading_is_never_stuck():
         assert not check.update(t, value, np.array([30.0 + 0.1 * t]), np.array([True]))[0]
 
 
+@pytest.mark.slow
 def test_a_model_without_time_constants_turns_those_checks_off_rather_than_tripping():
-    from skinframe.session import Skin
+    from skinframe.engine.skin import Skin
     zeros = "{base: default, heat: {c_co_j_k: 0, tau_s: 0, c_w_j_k: 0, c_c_j_k: 0}}"
     text = ONE_PATCH.replace("    patches:", f"    model: {zeros}\n    observer: none\n    patches:")
     skin = Skin(parse_layout(text))
@@ -138,11 +138,11 @@ def tank_under_load(tank_c: float, heat_reaches: bool, seconds: float = 1000.0) 
     """The forearm on the paper network (eight pipes at 25 degC drawing heat from a tank that
     its plate, at 40 degC, heats through R_co = 0.09 K/W), the tank integrated from
     ``tank_c``; the first problem the loop's watch finds, or None."""
-    from skinframe.config import load_layout
-    from skinframe.session import Skin
-    from skinframe.types import ActuatorStatus
-    from skinframe.watch import LoopWatch
-    from conftest import CONFIGS
+    from skinframe.config.reader import load_layout
+    from skinframe.engine.skin import Skin
+    from skinframe.records import ActuatorStatus
+    from skinframe.safety.watch import LoopWatch
+    from tests.helpers.common import CONFIGS
 
     skin = Skin(load_layout(CONFIGS / "forearm.yaml"))
     runtime = skin.loops[0]
@@ -173,6 +173,7 @@ def tank_under_load(tank_c: float, heat_reaches: bool, seconds: float = 1000.0) 
     return None
 
 
+@pytest.mark.slow
 def test_a_tank_held_below_its_plate_by_the_water_it_heats_passes_the_heater_watch():
     """At its equilibrium the tank stays 1.6 degC below a 40 degC plate: the watch expects that,
     not a rise to 40 (which it once did, tripping a healthy loop on a weakly coupled tank)."""
@@ -194,15 +195,16 @@ def branches_on_one_pump(patches: int, *faults) -> dict[str, str]:
     Ten one-patch branches get a tenth of the flow each: their pipes settle well below the
     tank, between their water and their covers. A hundred patches sit six or seven in series
     per branch: their water comes back to the tank far colder than the branch's first pipe."""
-    from skinframe.bench import scaled_layout
-    from skinframe.layout import Scenario
-    from skinframe.session import Skin
+    from skinframe.engine.skin import Skin
+    from skinframe.lab.bench.sim import scaled_layout
+    from skinframe.spec import Scenario
     skin = Skin(parse_layout(scaled_layout(patches), f"<{patches} patches>"), scenario=Scenario(faults=tuple(faults)))
     return skin.run(300.0).trips
 
 
+@pytest.mark.slow
 def test_many_branches_on_one_pump_do_not_fail_the_watches_and_a_stuck_valve_still_does():
-    from skinframe.layout import FaultInjection
+    from skinframe.spec import FaultInjection
     assert branches_on_one_pump(10) == {}
     assert branches_on_one_pump(100) == {}
     trips = branches_on_one_pump(10, FaultInjection("d", 0, "valve_stuck_closed", 60.0, None))

@@ -14,13 +14,12 @@ import time
 
 import pytest
 
-from skinframe import server
-from skinframe.client import AsyncClient, Client, ClientError
-from skinframe.store import EventStore
-
-from boards import serial_patch
-from conftest import ONE_PATCH, REPO, wait_until
-from daemons import burst_layout, daemon_thread, host_on_serial_board, start_daemon
+from skinframe.events.store import EventStore
+from skinframe.service import endpoint as server
+from skinframe.service.client import AsyncClient, Client, ClientError
+from tests.helpers.boards import serial_patch
+from tests.helpers.common import ONE_PATCH, REPO, wait_until
+from tests.helpers.daemons import burst_layout, daemon_thread, host_on_serial_board, start_daemon
 
 
 def raw(path, *requests: bytes, timeout: float = 5.0) -> list[dict]:
@@ -42,6 +41,7 @@ def raw(path, *requests: bytes, timeout: float = 5.0) -> list[dict]:
 # --- control --------------------------------------------------------------------------------
 
 
+@pytest.mark.realtime
 def test_status_set_pause_resume_and_clear_through_the_socket(tmp_path):
     sock = tmp_path / "skin.sock"
     with daemon_thread(ONE_PATCH, sock) as daemon:
@@ -70,6 +70,7 @@ def test_status_set_pause_resume_and_clear_through_the_socket(tmp_path):
         assert [e.reason for e in events] == ["paused: held in its safe state", "resumed"]
 
 
+@pytest.mark.realtime
 def test_malformed_and_oversized_requests_get_an_error_and_disturb_no_one(tmp_path):
     sock = tmp_path / "skin.sock"
     with daemon_thread(burst_layout(None, per_tick=2), sock):
@@ -91,6 +92,7 @@ def test_malformed_and_oversized_requests_get_an_error_and_disturb_no_one(tmp_pa
 # --- events ---------------------------------------------------------------------------------
 
 
+@pytest.mark.realtime
 def test_a_subscriber_that_reconnects_with_since_gets_exactly_what_it_missed(tmp_path):
     sock = tmp_path / "skin.sock"
     with daemon_thread(burst_layout(tmp_path / "e.db", per_tick=5), sock):
@@ -110,17 +112,17 @@ def test_a_subscriber_that_reconnects_with_since_gets_exactly_what_it_missed(tmp
     assert got == list(range(1, 121))  # no gap, no duplicate, stored ones then live ones
 
 
+@pytest.mark.realtime
 def test_an_endpoint_beside_a_store_on_its_own_thread_streams_the_same(tmp_path):
     """A program that opens the skin itself, without handing the store to the endpoint."""
     import threading
 
-    from skinframe.clocks import RealTimeClock
-    from skinframe.config import parse_layout
-    from skinframe.scheduler import Scheduler
-    from skinframe.session import Skin
+    from skinframe.config.reader import parse_layout
+    from skinframe.engine.clocks import RealTimeClock
+    from skinframe.engine.skin import Skin
     skin = Skin(parse_layout(burst_layout(tmp_path / "e.db", per_tick=5, total=100)))
     skin.open(RealTimeClock(0.1))
-    scheduler = Scheduler(skin, skin.clock)
+    scheduler = skin.scheduler()
     endpoint = server.Endpoint(skin, scheduler.submit, socket_path=tmp_path / "skin.sock")
     endpoint.start()
     ticking = threading.Thread(target=scheduler.run, args=(3.0,), daemon=True)
@@ -139,6 +141,7 @@ def test_an_endpoint_beside_a_store_on_its_own_thread_streams_the_same(tmp_path)
     assert seqs == list(range(1, 101)) and not skin.driven
 
 
+@pytest.mark.realtime
 def test_the_daemon_keeps_its_start_up_objects_out_of_the_collector_while_it_runs(tmp_path):
     import gc
     assert gc.get_freeze_count() == 0
@@ -147,6 +150,7 @@ def test_the_daemon_keeps_its_start_up_objects_out_of_the_collector_while_it_run
     assert gc.get_freeze_count() == 0  # and the program that ran it gets its collector back
 
 
+@pytest.mark.realtime
 def test_async_client_follows_and_controls(tmp_path):
     import asyncio
     sock = tmp_path / "skin.sock"
@@ -170,8 +174,9 @@ def test_async_client_follows_and_controls(tmp_path):
     assert seqs == list(range(1, 11)) and status["loops"]["arm"]["paused"] is True
 
 
+@pytest.mark.realtime
 def test_the_status_set_and_pause_commands(tmp_path, capsys):
-    from skinframe.cli import main
+    from skinframe.cli.main import main
     sock = str(tmp_path / "skin.sock")
     with daemon_thread(ONE_PATCH, tmp_path / "skin.sock"):
         assert main(["status", "--socket", sock]) == 0
@@ -189,6 +194,7 @@ def test_the_status_set_and_pause_commands(tmp_path, capsys):
         assert status["loops"]["arm"]["paused"] and status["loops"]["arm"]["patches"]["arm.front"]["target_c"] == 31
 
 
+@pytest.mark.realtime
 @pytest.mark.faults
 def test_a_stalled_subscriber_catches_up_from_the_store_and_the_others_go_on(tmp_path, monkeypatch):
     monkeypatch.setattr(server, "STREAM_QUEUE", 200)
@@ -216,6 +222,7 @@ def test_a_stalled_subscriber_catches_up_from_the_store_and_the_others_go_on(tmp
     assert seqs == list(range(1, 12001))  # every event, although its queue overflowed
 
 
+@pytest.mark.realtime
 def test_a_live_subscriber_that_stops_reading_is_caught_up_from_the_store(tmp_path, monkeypatch):
     monkeypatch.setattr(server, "STREAM_BUFFER", 20_000)
     sock = tmp_path / "skin.sock"
@@ -234,6 +241,7 @@ def test_a_live_subscriber_that_stops_reading_is_caught_up_from_the_store(tmp_pa
     assert seqs == list(range(seqs[0], 6001))
 
 
+@pytest.mark.realtime
 def test_without_a_store_a_stream_that_falls_too_far_behind_is_told_what_it_lost(tmp_path, monkeypatch):
     monkeypatch.setattr(server, "RING", 500)
     monkeypatch.setattr(server, "STREAM_QUEUE", 100)
@@ -261,6 +269,7 @@ def test_without_a_store_a_stream_that_falls_too_far_behind_is_told_what_it_lost
 # --- the endpoint's doors ---------------------------------------------------------------------
 
 
+@pytest.mark.realtime
 def test_the_socket_is_private_or_shared_with_one_group(tmp_path):
     sock = tmp_path / "skin.sock"
     with daemon_thread(ONE_PATCH, sock):
@@ -272,6 +281,7 @@ def test_the_socket_is_private_or_shared_with_one_group(tmp_path):
     assert not sock.exists()  # removed on stop
 
 
+@pytest.mark.realtime
 def test_a_socket_group_that_does_not_exist_is_one_clear_error(tmp_path):
     from skinframe.errors import SkinframeError
     with pytest.raises(SkinframeError, match="socket group 'no-such-group-here' does not exist"):
@@ -279,6 +289,7 @@ def test_a_socket_group_that_does_not_exist_is_one_clear_error(tmp_path):
             pass
 
 
+@pytest.mark.realtime
 def test_tcp_needs_the_token_and_listens_on_loopback(tmp_path):
     token = "correct horse battery staple"
     sock = tmp_path / "skin.sock"
@@ -296,6 +307,7 @@ def test_tcp_needs_the_token_and_listens_on_loopback(tmp_path):
 # --- the daemon as a process ------------------------------------------------------------------
 
 
+@pytest.mark.realtime
 def test_sigterm_leaves_every_loop_safe_on_the_board_and_exits_0(tmp_path):
     with host_on_serial_board(tmp_path) as (host, board, socket):
         host.send_signal(signal.SIGTERM)
@@ -305,6 +317,7 @@ def test_sigterm_leaves_every_loop_safe_on_the_board_and_exits_0(tmp_path):
         assert not socket.exists()
 
 
+@pytest.mark.realtime
 def test_a_second_signal_exits_at_once(tmp_path):
     # a board that never answers: the daemon waits in its startup, where one signal cannot stop it
     layout = tmp_path / "layout.yaml"
@@ -328,6 +341,7 @@ def test_a_second_signal_exits_at_once(tmp_path):
             host.kill()
 
 
+@pytest.mark.realtime
 def test_a_second_daemon_on_the_same_skin_is_refused(tmp_path):
     layout = tmp_path / "layout.yaml"
     layout.write_text(ONE_PATCH.replace("skin: test", f"skin: lock-test-{os.getpid()}"))
@@ -344,10 +358,11 @@ def test_a_second_daemon_on_the_same_skin_is_refused(tmp_path):
 
 
 def _runtime():
-    from skinframe.runtime import runtime_dir
+    from skinframe.service.paths import runtime_dir
     return runtime_dir()
 
 
+@pytest.mark.realtime
 def test_systemd_is_told_ready_then_stopping(tmp_path):
     notify = tmp_path / "notify"
     listener = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
@@ -368,6 +383,7 @@ def test_systemd_is_told_ready_then_stopping(tmp_path):
             host.kill()
 
 
+@pytest.mark.realtime
 @pytest.mark.faults
 def test_sigkill_in_a_burst_loses_no_event_a_subscriber_saw_and_numbering_goes_on(tmp_path):
     db = tmp_path / "events.db"
@@ -403,6 +419,7 @@ def test_sigkill_in_a_burst_loses_no_event_a_subscriber_saw_and_numbering_goes_o
     assert [e.seq for e in store.query(since=last - 1)] == list(range(last, last + 11))  # numbering goes on
 
 
+@pytest.mark.realtime
 def test_logs_can_be_json_lines_with_a_logger_per_component(tmp_path):
     layout = tmp_path / "layout.yaml"
     layout.write_text(ONE_PATCH)
@@ -412,12 +429,12 @@ def test_logs_can_be_json_lines_with_a_logger_per_component(tmp_path):
     assert done.returncode == 0
     records = [json.loads(line) for line in done.stderr.splitlines()]
     assert {"ts", "level", "logger", "msg"} <= set(records[0])
-    assert any(r["logger"] == "skinframe.daemon" and "serving events and control on" in r["msg"] for r in records)
+    assert any(r["logger"] == "skinframe.service.daemon" and "serving events and control on" in r["msg"] for r in records)
 
 
 def test_clients_find_the_one_live_daemon_and_skip_sockets_left_by_a_killed_one(tmp_path, monkeypatch):
-    from skinframe.daemon import Lock
-    from skinframe.runtime import find_socket, runtime_dir
+    from skinframe.service.daemon import Lock
+    from skinframe.service.paths import find_socket, runtime_dir
     monkeypatch.setenv("XDG_RUNTIME_DIR", str(tmp_path))
     folder = runtime_dir()
     folder.mkdir(mode=0o700)

@@ -20,9 +20,9 @@ from __future__ import annotations
 import numpy as np
 import scipy.signal as ss
 
-from .detector import GlrDetector, every_lag_filters, lag_maximum, threshold_for_rate
-from .kalman import continuous, zoh
-from .network import PatchNetwork
+from skinframe_plugins.heatflow.detector import GlrDetector, every_lag_filters, lag_maximum, threshold_for_rate
+from skinframe_plugins.heatflow.kalman import continuous, zoh
+from skinframe_plugins.heatflow.network import PatchNetwork
 
 CALIBRATION_H = 6.0  # hours of white noise the oracle's threshold is set on
 

@@ -24,17 +24,17 @@ from typing import Any
 import numpy as np
 import yaml
 
-from skinframe.bench import CONFIGS, machine
-from skinframe.config import load_layout, parse_layout
-from skinframe.layout import Layout, Scenario
-from skinframe.plot import PlotUnavailable, pyplot
-from skinframe.scenario import load_scenario
-from skinframe.session import Skin
+from skinframe.cli.plot import PlotUnavailable, pyplot
+from skinframe.config.reader import load_layout, parse_layout
+from skinframe.config.scenario import load_scenario
+from skinframe.engine.skin import Skin
+from skinframe.lab.bench.sim import CONFIGS, machine
+from skinframe.spec import Layout, Scenario
+from skinframe_plugins.heatflow.detector import calibrate_threshold
+from skinframe_plugins.heatflow.network import heating as network_heating
+from skinframe_plugins.heatflow.observer import reading_noise
 
 from .bound import cover_response, glr_delays, noisy_contacts, oracle_delays, oracle_threshold
-from .detector import calibrate_threshold
-from .network import heating as network_heating
-from .observer import reading_noise
 from .replay import Recording, build_observer, record, replay, without_surface
 from .scoring import DURATION_BINS_S, SWITCH_WINDOW_S, Score, generate, score
 
@@ -233,7 +233,7 @@ def bench_update_time(registry: Any) -> None:
     changes what the filters learn, not what a steady update costs. Before, while the twins'
     covariances are still propagated, the update is measured over the same minute with the
     default."""
-    from skinframe.bench import scaled_layout
+    from skinframe.lab.bench.sim import scaled_layout
     settled_s = 30.0 + 3 * 120.0  # warm-up, then the baseline's settling: both filters at their steady gains
     print(f"\nobserver update (heatflow, 60 s after the first {settled_s:.0f} s):")
     runs = (("surface", False, {}), ("pipe only", True, {"pipe_baseline_tau_s": 120.0}),

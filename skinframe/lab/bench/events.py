@@ -3,7 +3,7 @@
 A skin whose observer is :class:`BurstObserver` publishes ``rate`` contact events per
 second, in one burst per tick. The plugin notes the wall clock time at which each event
 leaves the bus (its ``skinframe_contact`` hook). The events then go through the durable
-store and the endpoint to subscriber processes (``python -m skinframe.eventbench
+store and the endpoint to subscriber processes (``python -m skinframe.lab.bench.events
 subscribe``), which note when each one arrives. The latency of an event is its arrival
 minus its publication. Four runs, for ticks of 0.1 s (bursts of 100) and 0.01 s (bursts of 10):
 
@@ -15,7 +15,7 @@ minus its publication. Four runs, for ticks of 0.1 s (bursts of 100) and 0.01 s 
    the nine must keep the latency they had without it.
 
 This module is also the plugin that registers the ``event-burst`` observer kind, so that
-tests and the benchmark can load it from a layout (``plugins: [skinframe.eventbench]``).
+tests and the benchmark can load it from a layout (``plugins: [skinframe.lab.bench.events]``).
 """
 
 from __future__ import annotations
@@ -31,13 +31,14 @@ from typing import Any
 
 import numpy as np
 
-from .bench import machine
-from .bus import ContactEvent
-from .hookspecs import hookimpl
-from .interfaces import Observer, ObserverContext
-from .registry import KindRegistry
-from .schema import Field
-from .types import LoopState, ObserverOutput
+from skinframe.events.bus import ContactEvent
+from skinframe.plugin.hookspecs import hookimpl
+from skinframe.plugin.interfaces import Observer, ObserverContext
+from skinframe.plugin.registry import KindRegistry
+from skinframe.plugin.schema import Field
+from skinframe.records import LoopState, ObserverOutput
+
+from .sim import machine
 
 
 class BurstObserver(Observer):
@@ -84,7 +85,7 @@ def skinframe_contact(event: ContactEvent) -> None:
 LAYOUT = """\
 skin: bench-events
 tick_s: {tick_s}
-plugins: [skinframe.eventbench]
+plugins: [skinframe.lab.bench.events]
 devices:
   board1: {{kind: sim, seed: 1, sample_hz: {sample_hz}}}
 loops:
@@ -105,7 +106,7 @@ sinks:
 def subscribe(socket_path: str, expect: int, stall_s: float) -> dict[str, Any]:
     """A subscriber: follow new events until ``expect`` arrived, noting when each came.
     With ``stall_s``, read nothing for that long after asking (a stalled client)."""
-    from .client import Client
+    from skinframe.service.client import Client
     client = Client(socket_path, timeout_s=30)
     stream = client.events(follow=True)
     first = next(stream)  # the request is out and the first event in; now stall, if asked to
@@ -132,10 +133,10 @@ def _figures(arrivals: list[list[float]]) -> dict[str, Any]:
 
 def _run(tmp: Path, name: str, subscribers: int, stall_one: bool, rate: int, seconds: float,
          tick_s: float) -> dict[str, Any]:
-    from .clocks import RealTimeClock
-    from .config import parse_layout
-    from .daemon import Daemon
-    from .plugins import load_plugins
+    from skinframe.config.reader import parse_layout
+    from skinframe.engine.clocks import RealTimeClock
+    from skinframe.plugin.manager import load_plugins
+    from skinframe.service.daemon import Daemon
     per_tick = max(1, int(round(rate * tick_s)))
     start_s = 3.0  # subscribers connect first
     total = int(rate * seconds)
@@ -153,7 +154,7 @@ def _run(tmp: Path, name: str, subscribers: int, stall_one: bool, rate: int, sec
             stall = seconds + 1.0 if stall_one and i == subscribers - 1 else 0.0
             # subscribers are other programs: they run below the daemon's priority, as they
             # would on a robot's computer (the daemon's unit file raises its own)
-            procs.append(subprocess.Popen([sys.executable, "-m", "skinframe.eventbench", "subscribe",
+            procs.append(subprocess.Popen([sys.executable, "-m", "skinframe.lab.bench.events", "subscribe",
                                            str(socket_path), str(total), str(stall)], stdout=subprocess.PIPE,
                                           text=True, preexec_fn=lambda: os.nice(SUBSCRIBER_NICE)))
 

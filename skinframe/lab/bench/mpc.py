@@ -15,13 +15,13 @@ from typing import Any
 
 import numpy as np
 
-from skinframe.bench import CONFIGS, machine
-from skinframe.config import load_layout, parse_layout
-from skinframe.layout import Layout
-from skinframe.plot import PlotUnavailable, pyplot
-from skinframe.scenario import load_scenario
-from skinframe.schema import defaults as schema_defaults
-from skinframe.session import Skin
+from skinframe.cli.plot import PlotUnavailable, pyplot
+from skinframe.config.reader import load_layout, parse_layout
+from skinframe.config.scenario import load_scenario
+from skinframe.engine.skin import Skin
+from skinframe.lab.bench.sim import CONFIGS, machine
+from skinframe.plugin.schema import defaults as schema_defaults
+from skinframe.spec import Layout
 
 CONTROLLERS = ("bangbang", "paper-mpc", "mpc")
 
@@ -193,7 +193,7 @@ def run(quick: bool = False, plot: str | None = None) -> int:
     print(f"machine: {machine()}")
     print("solve time, mpc, each patch on its own branch, H = 120 steps of 1 s, 10 move blocks, in-place clarabel:")
     bench_solve(quick)
-    from skinframe.bench import memory_per_patch
+    from skinframe.lab.bench.sim import memory_per_patch
     slopes = memory_per_patch(one_valve_each)
     print("memory with mpc: " + ", ".join(f"{b / 1024:.1f} KiB per patch from {lo} to {hi}" for lo, hi, b in slopes)
           + " (each patch on its own branch; equal slopes mean linear growth)")

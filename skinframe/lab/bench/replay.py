@@ -15,12 +15,12 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
-from skinframe.bus import ContactEvent
-from skinframe.interfaces import ObserverContext
-from skinframe.layout import KindSpec, Layout, LoopSpec, PatchSpec, Scenario
-from skinframe.schema import defaults
-from skinframe.session import Skin
-from skinframe.types import LoopState
+from skinframe.engine.skin import Skin
+from skinframe.events.bus import ContactEvent
+from skinframe.plugin.interfaces import ObserverContext
+from skinframe.plugin.schema import defaults
+from skinframe.records import LoopState
+from skinframe.spec import KindSpec, Layout, LoopSpec, PatchSpec, Scenario
 
 
 def with_observer(layout: Layout, observer: KindSpec | None) -> Layout:

@@ -6,9 +6,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from skinframe.bus import ContactEvent
-from skinframe.layout import LoopSpec, Scenario, TargetChange, Touch
-from skinframe.scenario import TOUCH_RESISTANCE_K_W
+from skinframe.config.scenario import TOUCH_RESISTANCE_K_W
+from skinframe.events.bus import ContactEvent
+from skinframe.spec import LoopSpec, Scenario, TargetChange, Touch
 
 DURATION_BINS_S = (0.5, 1.0, 2.0, 3.0, 5.0, 10.0, 20.0)
 MATCH_AFTER_END_S = 30.0  # a start this long after a touch ended still counts as its detection

@@ -14,13 +14,13 @@ from typing import Callable
 
 import numpy as np
 
-from .clocks import SimulatedClock
-from .config import load_layout, parse_layout
-from .identify import FOPDT, fit_fopdt
-from .session import Skin
-from .types import BoardCommand
+from skinframe.config.reader import load_layout, parse_layout
+from skinframe.engine.clocks import SimulatedClock
+from skinframe.engine.skin import Skin
+from skinframe.lab.examples import CONFIGS
+from skinframe.records import BoardCommand
 
-CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+from .identify import FOPDT, fit_fopdt
 
 
 def machine() -> str:

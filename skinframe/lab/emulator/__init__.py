@@ -14,7 +14,7 @@ from typing import Any, Mapping
 
 import can
 
-from skinframe.layout import Layout, Scenario
+from skinframe.spec import Layout, Scenario
 
 from .board import EmulatedBoard
 from .can_link import CanBoardLink

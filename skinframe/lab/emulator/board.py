@@ -18,11 +18,10 @@ import time
 from dataclasses import dataclass
 from typing import Any, Mapping
 
-from skinframe.interfaces import DeviceContext
-from skinframe.layout import DeviceSpec, Layout, Scenario, frozen_map
-from skinframe.schema import defaults
-from skinframe.types import BoardCommand, ChannelStatus
-
+from skinframe.plugin.interfaces import DeviceContext
+from skinframe.plugin.schema import defaults
+from skinframe.records import BoardCommand, ChannelStatus
+from skinframe.spec import DeviceSpec, Layout, Scenario, frozen_map
 from skinframe_plugins.sim import SCHEMA as SIM_SCHEMA
 from skinframe_plugins.sim.device import HEARTBEAT_TIMEOUT_S, SETPOINT_RANGE_C, SimDevice
 

@@ -9,7 +9,7 @@ import threading
 import time
 from typing import Any
 
-from skinframe.config import load_layout
+from skinframe.config.reader import load_layout
 from skinframe.errors import ConfigError, ConfigIssue
 
 from . import EMULATED_KINDS, emulate_can, emulate_serial

@@ -2,10 +2,20 @@
 
 from __future__ import annotations
 
+import pytest
+
 import numpy as np
 
-from skinframe_plugins.heatflow.detector import (GlrDetector, Nuisance, alarm_count, calibrate_threshold, glr_statistic,
-                                                 lag_blocks, onset_lags, signature_matrix)
+from skinframe_plugins.heatflow.detector import (
+    GlrDetector,
+    Nuisance,
+    alarm_count,
+    calibrate_threshold,
+    glr_statistic,
+    lag_blocks,
+    onset_lags,
+    signature_matrix,
+)
 from skinframe_plugins.heatflow.kalman import FilterDesign, KalmanBank
 from skinframe_plugins.heatflow.network import PatchNetwork
 from skinframe_plugins.heatflow.segments import ContactSegments
@@ -21,6 +31,7 @@ def twin_signatures():
     return d.signature, d.frozen_signature
 
 
+@pytest.mark.slow
 def test_threshold_gives_the_false_alarm_rate_it_was_set_for_on_white_noise():
     signature, _ = twin_signatures()
     lags = onset_lags(150)
@@ -56,6 +67,7 @@ def test_a_test_that_takes_steps_of_one_sign_only_keeps_the_rate_it_was_set_for(
     assert setting / 1.5 < rate < setting * 1.5
 
 
+@pytest.mark.slow
 def test_learnt_scales_bring_a_slow_misfit_back_to_the_rate_set():
     """Innovations of unit variance whose power sits at low frequencies (a model misfit that
     is slow, as the pipe model's water) make the test fire far more often than set; once it

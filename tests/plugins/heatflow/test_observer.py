@@ -10,17 +10,17 @@ from functools import lru_cache
 import numpy as np
 import pytest
 
-from conftest import CONFIGS, ONE_PATCH
-from skinframe.bus import ContactEvent
-from skinframe.config import load_layout, parse_layout
-from skinframe.layout import FaultInjection, Scenario, TargetChange, Touch
-from skinframe.scenario import TOUCH_RESISTANCE_K_W, load_scenario
-from skinframe.session import Skin
-from skinframe.types import LoopCommand, LoopState
+from skinframe.config.reader import load_layout, parse_layout
+from skinframe.config.scenario import TOUCH_RESISTANCE_K_W, load_scenario
+from skinframe.engine.skin import Skin
+from skinframe.events.bus import ContactEvent
+from skinframe.lab.bench.replay import Recording, build_observer, record, replay, without_surface
+from skinframe.lab.bench.scoring import generate
+from skinframe.records import LoopCommand, LoopState
+from skinframe.spec import FaultInjection, Scenario, TargetChange, Touch
 from skinframe_plugins.heatflow.network import PatchNetwork
-from skinframe_plugins.heatflow.replay import Recording, build_observer, record, replay, without_surface
-from skinframe_plugins.heatflow.scoring import generate
 from skinframe_plugins.sim.presets import PRESETS
+from tests.helpers.common import CONFIGS, ONE_PATCH
 
 
 @lru_cache(maxsize=None)
@@ -109,6 +109,7 @@ def test_heat_flow_estimate_follows_a_known_step_in_amplitude_and_delay():
     assert len(start) == 1 and start[0].t - onset < 2.0 and abs(start[0].onset_s - onset) < 0.5
 
 
+@pytest.mark.slow
 def test_no_contact_on_the_analytic_model_gives_no_event():
     obs = one_patch_observer(false_alarms_per_h=0.01)  # random alarms made negligible: what is left is the model's
     events = [e for s in one_patch_states(0.0, 1e9, 600.0, noise_c=0.01, seed=4) for e in obs.update(s).events]
@@ -132,6 +133,7 @@ def test_a_reading_that_jumps_is_not_a_contact_but_a_grasp_after_it_is():
 # --- simulated runs ---------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_pump_and_valve_switching_without_contact_gives_no_event():
     rec = forearm_run((), 1200.0)
     switches = rec.switch_times()
@@ -145,6 +147,7 @@ def test_pump_and_valve_switching_without_contact_gives_no_event():
     assert starts(r.events) == []
 
 
+@pytest.mark.slow
 def test_valves_closing_for_minutes_give_no_event_with_the_pipe_sensor_alone():
     """Behind a closed valve the pipe relaxes to a cover the twin could not see while water
     flowed, and what the model misses differs from when it flows: neither is a contact (after
@@ -156,6 +159,7 @@ def test_valves_closing_for_minutes_give_no_event_with_the_pipe_sensor_alone():
     assert starts(r.events) == []
 
 
+@pytest.mark.slow
 def test_pump_switching_with_the_pipe_sensor_alone_gives_no_event():
     layout = load_layout(CONFIGS / "paper-pipe.yaml")
     loop = next(iter(layout.loops.values()))
@@ -168,6 +172,7 @@ def test_pump_switching_with_the_pipe_sensor_alone_gives_no_event():
     assert starts(replay(rec, obs).events) == []
 
 
+@pytest.mark.slow
 def test_a_long_contact_is_not_absorbed_into_the_baseline():
     onset, duration = 300.0, 120.0
     rec = forearm_run((touch("arm.wrist.top", onset, duration),), 600.0)
@@ -185,6 +190,7 @@ def test_a_long_contact_is_not_absorbed_into_the_baseline():
     assert abs(obs.baseline[i]) < 0.1  # the baseline did not take the contact in
 
 
+@pytest.mark.slow
 def test_a_touch_upstream_is_not_reported_downstream():
     rec = forearm_run((touch("arm.upper.front", 300.0, 20.0),), 600.0)
     _, r = observe(rec, false_alarms_per_h=0.01)  # so that a start downstream is an echo, not a random alarm
@@ -192,6 +198,7 @@ def test_a_touch_upstream_is_not_reported_downstream():
     assert starts(r.events, "arm.upper.side") == [] and starts(r.events, "arm.upper.back") == []
 
 
+@pytest.mark.slow
 def test_event_fields_match_the_simulated_truth():
     grasp, soft = touch("arm.lower.front", 300.0, 5.0), touch("arm.lower.side", 400.0, 12.0, "touch")
     short = touch("arm.wrist.top", 500.0, 2.5, "touch")
@@ -221,7 +228,7 @@ def test_bench_bounds_the_delay_of_a_runs_grasps_by_an_oracles(capsys):
     """bench detect's least delay possible, on the 5 s grasp of the event-field run: the
     oracle, told everything but the onset, is quicker than heatflow's test on the same noise,
     and both see a 4 W class grasp through the 200 J/K cover within a few seconds."""
-    from skinframe_plugins.heatflow.bench import delay_bound
+    from skinframe.lab.bench.detect import delay_bound
 
     grasp, soft = touch("arm.lower.front", 300.0, 5.0), touch("arm.lower.side", 400.0, 12.0, "touch")
     short = touch("arm.wrist.top", 500.0, 2.5, "touch")
@@ -233,6 +240,7 @@ def test_bench_bounds_the_delay_of_a_runs_grasps_by_an_oracles(capsys):
     assert 0.3 < oracle.mean() < heatflow.mean() < 1.1 * oracle.mean() < 4.0
 
 
+@pytest.mark.slow
 def test_false_alarm_rate_follows_its_setting_on_a_no_contact_run():
     rec = forearm_run((), 1200.0)
     setting = 30.0
@@ -244,6 +252,7 @@ def test_false_alarm_rate_follows_its_setting_on_a_no_contact_run():
     assert setting / 2 <= rate <= setting * 1.5
 
 
+@pytest.mark.slow
 def test_a_sensor_fault_during_a_contact_ends_it_without_confidence():
     layout, loop, _ = forearm()
     fault = FaultInjection("board1", 17, "open", 310.0, 30.0)  # arm.wrist.top's surface channel
@@ -253,6 +262,7 @@ def test_a_sensor_fault_during_a_contact_ends_it_without_confidence():
     assert end.confidence == 0.0 and 309.0 < end.t < 312.0
 
 
+@pytest.mark.slow
 def test_the_pipe_sensor_alone_finds_a_grasp_on_the_paper_network():
     layout = load_layout(CONFIGS / "paper-pipe.yaml")
     loop = next(iter(layout.loops.values()))
@@ -263,6 +273,7 @@ def test_the_pipe_sensor_alone_finds_a_grasp_on_the_paper_network():
     assert len(found) == 1 and 60.0 < found[0].t < 100.0
 
 
+@pytest.mark.slow
 def test_experiment_2_both_contacts_are_found_with_the_pipe_sensor_alone():
     """The prototype's Experiment 2: a 5 s grasp and a 5 s soft touch while the pipe is
     stepped 23, 24, 25 degC and the pump switches; the paper's observer missed both."""
@@ -297,6 +308,7 @@ def test_a_layout_names_no_observer_and_gets_heatflow_unless_it_says_none():
     assert next(off.patches()).observer is None
 
 
+@pytest.mark.slow
 def test_pipe_only_patches_use_the_pipe_model():
     rec = forearm_run((), 60.0)
     obs, _ = observe(rec, patches=without_surface(rec.loop))

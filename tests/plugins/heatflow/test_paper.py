@@ -6,12 +6,12 @@ from __future__ import annotations
 import numpy as np
 import scipy.signal as ss
 
-from conftest import ONE_PATCH
-from skinframe.config import parse_layout
-from skinframe.session import Skin
-from skinframe.types import LoopCommand, LoopState
-from skinframe_plugins.heatflow.paper import TABLE1
-from skinframe_plugins.heatflow.replay import build_observer
+from skinframe.config.reader import parse_layout
+from skinframe.engine.skin import Skin
+from skinframe.lab.bench.replay import build_observer
+from skinframe.records import LoopCommand, LoopState
+from skinframe_plugins.heatflow.options import TABLE1
+from tests.helpers.common import ONE_PATCH
 
 DT = 0.1
 

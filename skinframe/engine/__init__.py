@@ -1,0 +1,3 @@
+"""The engine: a running skin (:mod:`~skinframe.engine.skin`), the tick's stages
+(:mod:`~skinframe.engine.stages`), the scheduler and its clocks, valve modulation and
+telemetry."""

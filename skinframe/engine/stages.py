@@ -1,0 +1,196 @@
+"""The six stages of a tick: read -> estimate -> control -> guard -> write -> publish.
+
+:class:`CoreStages` is the core's own ``skinframe_tick`` implementation. The plugin
+manager registers it once, as an essential plugin, so plugin wrappers run around every
+tick. Every stage catches the failures of the plugins it calls and attributes them: the
+loops concerned go to their safe state with a fault event; the tick goes on for the
+others. Each stage's wall time lands in ``tick.timings``.
+
+The stages hold no state of their own. What a loop knows lives on its
+:class:`~skinframe.engine.skin.LoopRuntime`, what the guard knows on the
+:class:`~skinframe.safety.guard.SafetyGuard`; the stages change them through their methods.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from typing import TYPE_CHECKING, Callable
+
+import numpy as np
+
+from skinframe.errors import plugin_context
+from skinframe.plugin.hookspecs import hookimpl
+from skinframe.readings import LoopReadings
+from skinframe.records import ActuatorStatus, ChannelStatus, ContactEvent, FaultEvent, LoopCommand, LoopState, TickInfo
+
+if TYPE_CHECKING:
+    from .skin import LoopRuntime, Skin
+
+log = logging.getLogger("skinframe.engine.stages")
+
+STAGES = ("read", "estimate", "control", "guard", "write", "publish")
+
+
+class CoreStages:
+    """The core's ``skinframe_tick``: it runs the stages, in order, on the skin it is given."""
+
+    @hookimpl
+    def skinframe_tick(self, skin: Skin, tick: TickInfo) -> None:
+        for name, stage in _STAGE_FUNCTIONS:
+            start = time.perf_counter()
+            stage(skin, tick)
+            tick.timings[name] = time.perf_counter() - start
+
+
+def read(skin: Skin, tick: TickInfo) -> None:
+    """Scenario targets due; every sensor device's frame; each loop's readings, actuator
+    status, the guard's reading checks, and the loop state the later stages use."""
+    t = tick.t
+    skin.apply_due_targets(t)
+    failed: dict[str, str] = {}
+    for name, dev in skin.sensor_sources.items():
+        try:
+            skin.take_frame(name, dev.read(t))
+        except Exception as exc:
+            failed[name] = f"{skin.device_context(name)}: read failed: {type(exc).__name__}: {exc}"
+    tick.events.extend(skin.device_faults(t))
+    values, status, stamp = skin.sensor_layout.concat(skin.frames)
+    for name in failed:  # a device that failed to read has no valid channel this tick
+        off = skin.sensor_layout.offset[name]
+        status[off:off + skin.frames[name].values.size] = ChannelStatus.STALE
+    guard = skin.guard
+    for lr in skin.loops:
+        for name in lr.devices & failed.keys():
+            guard.trip(lr.spec.name, t, f"plugin '{skin.device_plugin[name]}'", failed[name])
+        readings = lr.wiring.gather(values, status, stamp, t, skin.start_t)
+        act_status: ActuatorStatus | None = None
+        try:
+            act_status = lr.actuator.status()
+        except Exception as exc:
+            name = lr.spec.actuator
+            guard.trip(lr.spec.name, t, f"plugin '{skin.device_plugin[name]}'",
+                       f"{skin.device_context(name)}: status failed: {type(exc).__name__}: {exc}")
+        guard.check_readings(lr.spec, readings, lr.wiring, act_status, t, lr.command, lr.valve_open)
+        if act_status is not None:
+            guard.board_reported(lr.spec.name, act_status.fault_flags)
+        lr.observe(readings, loop_state(lr, readings, t, act_status, guard.stale_after_s))
+        assert lr.state is not None
+        tick.states[lr.spec.name] = lr.state
+
+
+def loop_state(lr: LoopRuntime, r: LoopReadings, t: float, status: ActuatorStatus | None,
+               stale_s: float) -> LoopState:
+    """What the controller and observers see of a loop this tick: readings by role, their
+    validity, the board's status; heat flow and contact carried over from the last tick."""
+    ok = np.ones(len(lr.spec.patches), dtype=bool)
+    for role in r.roles.values():
+        ok &= ~role.has | ((role.status == ChannelStatus.OK) & (role.age_s <= stale_s))
+    surface, pipe = r.roles["surface"], r.roles["pipe"]
+    controlled = np.where(surface.has, surface.value, pipe.value)
+    n = len(lr.spec.patches)
+    prev = lr.state
+    tank_c = float(r.tank.value[0]) if len(r.tank.value) else (status.tank_c if status else math.nan)
+    return LoopState(
+        t=t, tank_c=tank_c,
+        peltier_c=status.peltier_c if status else math.nan,
+        pump_duty_pct=status.pump_duty_pct if status else math.nan,
+        flow_ml_min=status.flow_ml_min if status else math.nan,
+        fault_flags=status.fault_flags if status else 0,
+        pipe_c=pipe.value, surface_c=surface.value, inlet_c=r.roles["inlet"].value,
+        target_c=lr.target.copy(), controlled_c=controlled, valid=ok & np.isfinite(controlled),
+        heat_flow_w=prev.heat_flow_w if prev is not None else np.zeros(n),
+        contact=prev.contact if prev is not None else np.zeros(n, dtype=bool),
+        last_command=lr.command, tripped=lr.tripped, valve_open=lr.valve_open)
+
+
+def estimate(skin: Skin, tick: TickInfo) -> None:
+    """Every observer group of every loop updates; its heat flows and contacts go into the
+    loop's state, its events into the tick's."""
+    for lr in skin.loops:
+        state = lr.state
+        if state is None or not lr.observers:
+            continue
+        heat, contact = state.heat_flow_w.copy(), state.contact.copy()
+        for group in lr.observers:
+            try:
+                out = group.observer.update(state)
+                heat[group.index] = out.heat_flow_w
+                contact[group.index] = out.contact
+                tick.events.extend(e for e in out.events if isinstance(e, (ContactEvent, FaultEvent)))
+            except Exception as exc:
+                skin.guard.trip(lr.spec.name, tick.t, f"plugin '{group.plugin}'",
+                                f"{plugin_context(group.plugin, group.kind)}: observer of loop '{lr.spec.name}' "
+                                f"failed: {type(exc).__name__}: {exc}")
+        state.heat_flow_w, state.contact = heat, contact
+
+
+def control(skin: Skin, tick: TickInfo) -> None:
+    """Each loop's controller plans, at its own period, unless the loop is tripped or paused."""
+    t = tick.t
+    for lr in skin.loops:
+        if skin.guard.is_tripped(lr.spec.name) or lr.spec.name in skin.guard.paused or lr.state is None:
+            lr.next_control_t = t
+            continue
+        if t + 1e-9 < lr.next_control_t:
+            continue
+        lr.next_control_t = t + lr.spec.controller.period_s
+        source = plugin_context(lr.controller_plugin, lr.spec.controller.kind)
+        try:
+            cmd = lr.controller.plan(lr.state)
+            if not isinstance(cmd, LoopCommand):
+                raise TypeError(f"plan() returned {type(cmd).__name__}, expected LoopCommand")
+            lr.proposed = cmd
+            for reason in lr.controller.pending_faults:
+                tick.events.append(FaultEvent(t, source, reason, lr.spec.name, lr.spec.patch_names()))
+            lr.controller.pending_faults.clear()
+        except Exception as exc:
+            skin.guard.trip(lr.spec.name, t, f"plugin '{lr.controller_plugin}'",
+                            f"{source}: controller of loop '{lr.spec.name}' failed: {type(exc).__name__}: {exc}")
+
+
+def guard(skin: Skin, tick: TickInfo) -> None:
+    """The safety guard turns each loop's proposed command into the one that is sent."""
+    for lr in skin.loops:
+        assert lr.readings is not None
+        contact = lr.state.contact if lr.state is not None and lr.observers else None
+        command = skin.guard.guard_command(lr.spec, lr.proposed, lr.readings, tick.t, contact)
+        lr.apply_guarded(command, skin.guard.is_tripped(lr.spec.name))
+
+
+def write(skin: Skin, tick: TickInfo) -> None:
+    """Each loop's actuator gets its command and heartbeat; a failed write trips the loop
+    and sends the safe command instead."""
+    t = tick.t
+    for lr in skin.loops:
+        command = lr.board_command_for(t, clear_fault=skin.guard.is_clearing(lr.spec.name))
+        name = lr.spec.actuator
+        try:
+            lr.actuator.write(command, t)
+            lr.actuator.heartbeat(t, True)
+        except Exception as exc:
+            skin.guard.trip(lr.spec.name, t, f"plugin '{skin.device_plugin[name]}'",
+                            f"{skin.device_context(name)}: write failed: {type(exc).__name__}: {exc}")
+            lr.go_safe()
+            lr.tripped = True
+            try:
+                lr.actuator.write(lr.board_command, t)
+                lr.safe_write_failed = False
+            except Exception:
+                if not lr.safe_write_failed:  # once, not every tick; the board's watchdog is what is left
+                    log.error("loop '%s': safe command could not be written either; the board's heartbeat "
+                              "watchdog has to take it safe", lr.spec.name)
+                lr.safe_write_failed = True
+
+
+def publish(skin: Skin, tick: TickInfo) -> None:
+    """The tick's and the guard's events go to the bus; telemetry to the recorder."""
+    skin.publish(tick.events + skin.guard.take_events(), tick.t)
+    if skin.recorder is not None:
+        skin.recorder.record(tick.t, skin.loops)
+
+
+_STAGE_FUNCTIONS: tuple[tuple[str, Callable[[Skin, TickInfo], None]], ...] = (
+    ("read", read), ("estimate", estimate), ("control", control), ("guard", guard), ("write", write),
+    ("publish", publish))

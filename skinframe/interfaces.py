@@ -1,0 +1,12 @@
+"""Deprecated: import from ``skinframe.plugin.interfaces`` (or the facades ``skinframe`` and ``skinframe.plugin``).
+
+This module re-exports the old names for one release and warns when imported.
+"""
+
+import warnings
+
+from skinframe.plugin.interfaces import *  # noqa: F401,F403
+from skinframe.plugin.interfaces import __all__  # noqa: F401
+
+warnings.warn("skinframe.interfaces is deprecated; import from skinframe.plugin.interfaces (or the skinframe and skinframe.plugin "
+              "facades)", DeprecationWarning, stacklevel=2)

@@ -1,0 +1,1 @@
+"""Benchmarks: simulator speed and tick time, MPC solve time, contact detection, event delivery."""

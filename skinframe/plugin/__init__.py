@@ -1,0 +1,53 @@
+"""The plugin API: everything a plugin author needs, in one place.
+
+A plugin is a module (or object) with hook implementations (:data:`hookimpl`); most
+register kinds from ``skinframe_register_kinds(registry)``: devices (:class:`Device` with
+:class:`SensorSource`, :class:`LoopActuator` or both), :class:`Controller`,
+:class:`Observer` and :class:`Sink` subclasses, each with a schema of :class:`Field`.
+See ``docs/guide/writing-a-plugin.md``.
+"""
+
+from skinframe.errors import BoardError, BoardTimeout, PluginError
+from skinframe.records import (
+                               ActuatorStatus,
+                               BoardCommand,
+                               ChannelFrame,
+                               ChannelStatus,
+                               ContactEvent,
+                               EventsLost,
+                               FaultEvent,
+                               LoopCommand,
+                               LoopState,
+                               ObserverOutput,
+                               TickInfo,
+)
+
+from .durable import DurableSink
+from .hookspecs import hookimpl
+from .interfaces import (
+                               Controller,
+                               ControllerContext,
+                               Device,
+                               DeviceContext,
+                               LoopActuator,
+                               LoopView,
+                               Observer,
+                               ObserverContext,
+                               ScenarioTarget,
+                               SensorSource,
+                               Sink,
+                               SinkContext,
+                               SkinView,
+)
+from .registry import KindRegistry
+from .schema import REQUIRED, Field, Schema, defaults
+
+__all__ = [
+    "hookimpl", "KindRegistry", "Field", "REQUIRED", "Schema", "defaults",
+    "Device", "DeviceContext", "SensorSource", "LoopActuator", "ScenarioTarget",
+    "Controller", "ControllerContext", "Observer", "ObserverContext", "Sink", "SinkContext", "DurableSink",
+    "SkinView", "LoopView",
+    "ActuatorStatus", "BoardCommand", "ChannelFrame", "ChannelStatus", "LoopCommand", "LoopState", "ObserverOutput",
+    "ContactEvent", "FaultEvent", "EventsLost", "TickInfo",
+    "PluginError", "BoardError", "BoardTimeout",
+]

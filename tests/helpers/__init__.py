@@ -1,0 +1,1 @@
+"""Helpers shared by the tests: layouts, fake kinds, board links and daemons."""
