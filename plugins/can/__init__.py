@@ -4,6 +4,10 @@ board of PROTOCOL.md is the default: ``{kind: can, channel: can0, node: 1}``."""
 
 from __future__ import annotations
 
+import argparse
+import sys
+from typing import Any
+
 from skinframe.plugin import KindRegistry, hookimpl
 
 from .options import CHANNELS, SCHEMA, VALVES
@@ -15,3 +19,17 @@ def skinframe_register_kinds(registry: KindRegistry) -> None:
                         "A loop's board on a CAN bus (python-can), its messages described by a DBC.",
                         provides=("actuator", "sensors"), channels=CHANNELS, valves=VALVES,
                         check="skinframe_plugins.can.checks:check_layout")
+
+
+@hookimpl
+def skinframe_add_commands(subparsers: Any) -> None:
+    dbc = subparsers.add_parser("dbc", help="print the reference board's DBC for a node id")
+    dbc.add_argument("--node", type=int, default=1, choices=range(1, 16), metavar="N", help="node id 1..15")
+    dbc.set_defaults(handler=_print_dbc)
+
+
+def _print_dbc(args: argparse.Namespace) -> int:
+    from .mapping import reference_dbc_text
+    sys.stdout.write(reference_dbc_text(args.node))
+    return 0
+

@@ -25,8 +25,7 @@ from skinframe_plugins._boards.device import BoardDevice, describe_fault
 
 from .codec import CanCodec, FrameError, describe_frame
 from .mapping import dbc_path, load_dbc
-from .options import HOST_SENDS
-from .options import CHANNELS
+from .options import CHANNELS, HOST_SENDS
 
 log = logging.getLogger("skinframe.can")
 

@@ -5,42 +5,61 @@ register kinds from ``skinframe_register_kinds(registry)``: devices (:class:`Dev
 :class:`SensorSource`, :class:`LoopActuator` or both), :class:`Controller`,
 :class:`Observer` and :class:`Sink` subclasses, each with a schema of :class:`Field`.
 See ``docs/guide/writing-a-plugin.md``.
+
+Names are imported on first use, so that registering kinds stays cheap.
 """
 
-from skinframe.errors import BoardError, BoardTimeout, PluginError
-from skinframe.records import (
-                               ActuatorStatus,
-                               BoardCommand,
-                               ChannelFrame,
-                               ChannelStatus,
-                               ContactEvent,
-                               EventsLost,
-                               FaultEvent,
-                               LoopCommand,
-                               LoopState,
-                               ObserverOutput,
-                               TickInfo,
-)
+import importlib
+from typing import TYPE_CHECKING, Any
 
-from .durable import DurableSink
-from .hookspecs import hookimpl
-from .interfaces import (
-                               Controller,
-                               ControllerContext,
-                               Device,
-                               DeviceContext,
-                               LoopActuator,
-                               LoopView,
-                               Observer,
-                               ObserverContext,
-                               ScenarioTarget,
-                               SensorSource,
-                               Sink,
-                               SinkContext,
-                               SkinView,
-)
-from .registry import KindRegistry
-from .schema import REQUIRED, Field, Schema, defaults
+if TYPE_CHECKING:
+    from skinframe.errors import BoardError, BoardTimeout, PluginError
+    from skinframe.records import (
+                                   ActuatorStatus,
+                                   BoardCommand,
+                                   ChannelFrame,
+                                   ChannelStatus,
+                                   ContactEvent,
+                                   EventsLost,
+                                   FaultEvent,
+                                   LoopCommand,
+                                   LoopState,
+                                   ObserverOutput,
+                                   TickInfo,
+    )
+
+    from .durable import DurableSink
+    from .hookspecs import hookimpl
+    from .interfaces import (
+                                   Controller,
+                                   ControllerContext,
+                                   Device,
+                                   DeviceContext,
+                                   LoopActuator,
+                                   LoopView,
+                                   Observer,
+                                   ObserverContext,
+                                   ScenarioTarget,
+                                   SensorSource,
+                                   Sink,
+                                   SinkContext,
+                                   SkinView,
+    )
+    from .registry import KindRegistry
+    from .schema import REQUIRED, Field, Schema, defaults
+
+_HOME = {
+    **dict.fromkeys(("BoardError", "BoardTimeout", "PluginError"), "skinframe.errors"),
+    **dict.fromkeys(("ActuatorStatus", "BoardCommand", "ChannelFrame", "ChannelStatus", "ContactEvent", "EventsLost",
+                     "FaultEvent", "LoopCommand", "LoopState", "ObserverOutput", "TickInfo"), "skinframe.records"),
+    "DurableSink": "skinframe.plugin.durable",
+    "hookimpl": "skinframe.plugin.hookspecs",
+    **dict.fromkeys(("Controller", "ControllerContext", "Device", "DeviceContext", "LoopActuator", "LoopView",
+                     "Observer", "ObserverContext", "ScenarioTarget", "SensorSource", "Sink", "SinkContext",
+                     "SkinView"), "skinframe.plugin.interfaces"),
+    "KindRegistry": "skinframe.plugin.registry",
+    **dict.fromkeys(("REQUIRED", "Field", "Schema", "defaults"), "skinframe.plugin.schema"),
+}
 
 __all__ = [
     "hookimpl", "KindRegistry", "Field", "REQUIRED", "Schema", "defaults",
@@ -51,3 +70,16 @@ __all__ = [
     "ContactEvent", "FaultEvent", "EventsLost", "TickInfo",
     "PluginError", "BoardError", "BoardTimeout",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    module = _HOME.get(name)
+    if module is None:
+        raise AttributeError(f"module 'skinframe.plugin' has no attribute '{name}'")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(__all__)

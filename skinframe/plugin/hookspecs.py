@@ -1,6 +1,7 @@
 """Every extension point of skinframe, one documented hook each (pluggy project ``skinframe``).
 
-Hooks are grouped by phase: registration, configure, start, tick, events, stop. A plugin
+Hooks are grouped by phase: registration (kinds, commands), configure (and emulate),
+start, tick, events, stop. A plugin
 implements any of them with ``@skinframe.hookimpl``. Kinds (devices, controllers,
 observers, sinks) are what most plugins provide; the lifecycle hooks let a plugin watch
 or wrap a run. A hook implementation that raises is attributed to its plugin by name;
@@ -15,7 +16,7 @@ import pluggy
 
 if TYPE_CHECKING:
     from skinframe.records import ContactEvent, FaultEvent, TickInfo
-    from skinframe.spec import Layout
+    from skinframe.spec import Layout, Scenario
 
     from .interfaces import SkinView
     from .registry import KindRegistry
@@ -39,6 +40,22 @@ def skinframe_register_kinds(registry: "KindRegistry") -> None:
     """
 
 
+@hookspec
+def skinframe_add_commands(subparsers: Any) -> None:
+    """Add subcommands to the ``skinframe`` command.
+
+    Called once when the command line is parsed, after the core's own commands are added
+    (the lab's ``bench`` and ``emulate``, the ``can`` plugin's ``dbc`` come this way).
+    Import what a command needs when it runs, not here: every ``skinframe`` call pays for
+    this hook.
+
+    :param subparsers: the ``argparse`` subparsers action: call ``subparsers.add_parser(...)``
+        and give each parser ``set_defaults(handler=fn)``, where ``fn(args) -> int`` runs
+        the command and returns its exit code.
+    :returns: nothing.
+    """
+
+
 # --- configure ----------------------------------------------------------------------
 
 @hookspec
@@ -49,6 +66,23 @@ def skinframe_configure(layout: "Layout") -> None:
 
     :param layout: the validated, immutable layout.
     :returns: nothing.
+    """
+
+
+@hookspec(firstresult=True)
+def skinframe_emulate(layout: "Layout", speed: float, options: dict[str, Any],
+                      scenario: "Scenario") -> tuple["Layout", dict[str, Any]] | None:
+    """Stand in for a layout's boards with emulated ones (``skinframe run --emulate``).
+
+    The first implementation that returns something wins (the lab's emulated reference
+    board is the built-in one).
+
+    :param layout: the validated layout, naming real boards.
+    :param speed: times real time the emulated boards run at.
+    :param options: options of the emulated boards (``seed``).
+    :param scenario: what the emulated boards play (touches, faults).
+    :returns: the layout rewritten to reach the emulated boards, and per device name its
+        running link (with ``description`` and ``stop()``); ``None`` to leave it to others.
     """
 
 

@@ -37,6 +37,7 @@ BUILTIN_PLUGINS: tuple[str, ...] = (
     "skinframe_plugins.sqlite",
     "skinframe_plugins.can",
     "skinframe_plugins.serial",
+    "skinframe.lab.commands",
 )
 ESSENTIAL_PLUGINS: tuple[str, ...] = ("skinframe.engine.stages:CoreStages",)
 """The core's own hook implementations (the tick's stages), registered before anything else

@@ -17,7 +17,6 @@ from typing import Any, Callable, Iterable, Iterator, Union
 
 from skinframe.errors import PluginError
 
-from .interfaces import Controller, Device, LoopActuator, Observer, SensorSource, Sink
 from .schema import Schema
 
 CATEGORIES = ("device", "controller", "observer", "sink")
@@ -93,7 +92,11 @@ class Kind:
         return self.target.partition(":")[0] if isinstance(self.target, str) else self.target.__module__
 
 
-_BASES = {"device": Device, "controller": Controller, "observer": Observer, "sink": Sink}
+def _base(category: str) -> type:
+    # imported here: the interfaces pull in numpy, and registering kinds by name must not
+    from . import interfaces
+    return {"device": interfaces.Device, "controller": interfaces.Controller, "observer": interfaces.Observer,
+            "sink": interfaces.Sink}[category]
 
 
 @dataclass
@@ -194,13 +197,14 @@ def _resolve(target: Any, plugin: str, what: str) -> Any:
 
 
 def _check_class(cls: Any, category: str, name: str, plugin: str) -> None:
-    base = _BASES[category]
+    base = _base(category)
     if not (inspect.isclass(cls) and issubclass(cls, base)):
         raise PluginError(f"plugin '{plugin}': {category} kind '{name}' must be a subclass of "
                           f"skinframe.plugin.{base.__name__}")
 
 
 def _provides(cls: type) -> frozenset[str]:
+    from .interfaces import LoopActuator, SensorSource
     found = set()
     if issubclass(cls, SensorSource):
         found.add("sensors")

@@ -136,7 +136,7 @@ def test_every_hook_is_documented_with_its_signature():
 
 
 def test_status_line_shows_time_temperatures_targets_and_events(capsys):
-    from skinframe.cli.main import StatusLine
+    from skinframe.cli.run import StatusLine
     from skinframe.config.reader import parse_layout
     from skinframe.engine.scheduler import TickInfo
     from skinframe.engine.skin import Skin

@@ -8,7 +8,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from skinframe.config.reader import load_layout, parse_layout, summarize
+from skinframe.cli.check import summarize
+from skinframe.config.reader import load_layout, parse_layout
 from skinframe.errors import ConfigError
 from skinframe.thermal import MODEL_SETS
 from tests.helpers.common import CONFIGS, FUZZ_DERANDOMIZE, ONE_PATCH, dedent, fuzz_cases

@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import pytest
-
 import time
 
 import numpy as np
+import pytest
 
 from skinframe import hookimpl
 from skinframe.config.reader import load_layout, parse_layout

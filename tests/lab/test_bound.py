@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-import pytest
-
 import numpy as np
+import pytest
 
 from skinframe.lab.bench.bound import cover_response, glr_delays, noisy_contacts, oracle_delays, oracle_threshold
 from skinframe_plugins.heatflow.detector import alarm_count, calibrate_threshold, onset_lags, signature_matrix

@@ -117,7 +117,7 @@ def test_default_steady_state_matches_the_analytic_loop():
 
 def _telemetry(seed: int) -> np.ndarray:
     layout = load_layout(CONFIGS / "forearm.yaml")
-    from skinframe.cli.main import with_seed
+    from skinframe.cli.run import with_seed
     skin = Skin(layout)
     skin = Skin(with_seed(layout, seed, skin.plugins), skin.plugins)
     rows = []

@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-import pytest
-
 import numpy as np
+import pytest
 
 from skinframe_plugins.heatflow.detector import (
     GlrDetector,

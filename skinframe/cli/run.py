@@ -1,0 +1,201 @@
+"""``skinframe run``: a layout run by the daemon, with its status line and end summary."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import shutil
+import sys
+import time
+from typing import Any
+
+from skinframe.config.reader import load_layout
+from skinframe.config.scenario import load_scenario
+from skinframe.engine.clocks import Clock, RealTimeClock, SimulatedClock
+from skinframe.errors import ConfigError, ConfigIssue
+from skinframe.events.bus import ContactEvent, EventsLost, FaultEvent
+from skinframe.plugin.manager import Plugins, load_plugins
+from skinframe.spec import Layout
+
+from .main import EXIT_OK
+
+
+def with_seed(layout: Layout, seed: int, plugins: Plugins) -> Layout:
+    """The layout with ``seed`` given to every device kind that has a ``seed`` option."""
+    devices = {}
+    for name, spec in layout.devices.items():
+        if "seed" in plugins.registry.get("device", spec.kind).schema:
+            spec = dataclasses.replace(spec, options={**spec.options, "seed": seed})
+        devices[name] = spec
+    return dataclasses.replace(layout, devices=devices)
+
+
+def _clock_for(layout: Layout, speed: float, plugins: Plugins, emulated: set[str] = frozenset()) -> Clock:
+    """The run's clock; hardware runs in real time only (an emulated board follows any factor)."""
+    if speed != 1.0:
+        hardware = [n for n, d in layout.devices.items()
+                    if not plugins.registry.get("device", d.kind).simulated and n not in emulated]
+        if hardware:
+            raise ConfigError([_cli_issue(f"--speed {speed:g}: device '{hardware[0]}' is hardware and runs in real "
+                                          "time only (use --speed 1)")])
+    return SimulatedClock(layout.tick_s) if math.isinf(speed) else RealTimeClock(layout.tick_s, speed)
+
+
+def _cli_issue(message: str) -> Any:
+    return ConfigIssue("<command line>", 1, 1, "", message)
+
+
+def run(args: argparse.Namespace) -> int:
+    layout = load_layout(args.layout)
+    plugins = load_plugins(layout.plugins)
+    if args.seed is not None:
+        layout = with_seed(layout, args.seed, plugins)
+    scenario = load_scenario(args.scenario, layout) if args.scenario else None
+    if args.duration is None and math.isinf(args.speed):
+        raise ConfigError([_cli_issue("--speed max needs --duration (a simulated run would never end)")])
+    emulated: dict[str, Any] = {}
+    if args.emulate:
+        layout, emulated = _emulated(layout, plugins, args, scenario)
+    try:
+        clock = _clock_for(layout, args.speed, plugins, emulated=set(emulated))
+        return _run_daemon(layout, plugins, scenario, clock, args)
+    finally:
+        for link in emulated.values():
+            link.stop()
+
+
+def _run_daemon(layout: Layout, plugins: Plugins, scenario: Any, clock: Clock, args: argparse.Namespace) -> int:
+    from skinframe.engine.telemetry import TelemetryRecorder
+    from skinframe.service.daemon import Daemon
+    serve = args.serve if args.serve is not None else clock.realtime
+    token = None
+    if args.tcp:
+        if not args.token_file:
+            raise ConfigError([_cli_issue("--tcp needs --token-file (TCP clients authenticate with its token)")])
+        token = _read_token(args.token_file)
+    daemon = Daemon(layout, plugins, clock, scenario=scenario, serve=serve, socket=args.socket,
+                    socket_mode=args.socket_mode,
+                    socket_group=args.socket_group, tcp=args.tcp if serve else None, token=token)
+    skin = daemon.skin
+    if args.record:
+        daemon.recorder = TelemetryRecorder(args.record, skin.loops, max_bytes=int(args.record_max_mb * 1e6)
+                                            if args.record_max_mb else None, keep=args.record_keep)
+    status = StatusLine(skin, enabled=not args.quiet and sys.stderr.isatty())
+    if not args.quiet:
+        skin.subscribe(status.event, name="cli")
+    duration = args.duration if args.duration is not None else math.inf
+    summary = daemon.run(duration, on_tick=status.tick)
+    status.clear()
+    print(format_summary(skin, summary, args.record))
+    return EXIT_OK
+
+
+def _read_token(path: str) -> str:
+    try:
+        token = open(path, encoding="utf-8").read().strip()
+    except OSError as exc:
+        raise ConfigError([_cli_issue(f"--token-file {path}: {exc.strerror or exc}")]) from None
+    if len(token) < 16:
+        raise ConfigError([_cli_issue(f"--token-file {path}: the token must be at least 16 characters")])
+    return token
+
+
+def _emulated(layout: Layout, plugins: Plugins, args: argparse.Namespace,
+              scenario: Any) -> tuple[Layout, dict[str, Any]]:
+    """Emulated boards for the layout's can and serial boards, playing its scenario."""
+    from skinframe.config.scenario import merge
+    if math.isinf(args.speed):
+        raise ConfigError([_cli_issue("--emulate: emulated boards run against the wall clock (use --speed 1 or a "
+                                      "factor like 10, not max)")])
+    played = merge(layout.scenario, scenario) if scenario else layout.scenario
+    emulated = plugins.pm.hook.skinframe_emulate(layout=layout, speed=args.speed, options={"seed": args.seed or 0},
+                                                 scenario=played)
+    if emulated is None:
+        raise ConfigError([_cli_issue("--emulate: no plugin provides emulated boards (the lab's, "
+                                      "skinframe.lab.commands, is a built-in: is it disabled?)")])
+    layout, links = emulated
+    if not links:
+        raise ConfigError([_cli_issue(f"--emulate: {layout.source} has no can or serial board driving a loop")])
+    for name, link in links.items():
+        print(f"emulated board '{name}' on {link.description}", file=sys.stderr)
+    return layout, links
+
+
+class StatusLine:
+    """A live one-line status on a terminal: run time, temperatures vs targets, events."""
+
+    def __init__(self, skin: Any, enabled: bool) -> None:
+        self.skin = skin
+        self.enabled = enabled
+        self.events = 0
+        self._last = 0.0
+
+    def event(self, event: Any) -> None:
+        self.events += 1
+        if isinstance(event, ContactEvent):
+            line = (f"[{event.t:9.1f} s] #{event.seq} contact {event.phase} {event.patch} ({event.label} "
+                    f"{event.confidence:.0%}, peak {event.peak_w:.2f} W, {event.energy_j:.1f} J)")
+        elif isinstance(event, FaultEvent):
+            where = f" loop {event.loop}" if event.loop else ""
+            line = f"[{event.t:9.1f} s] #{event.seq} fault{where}: {event.reason} ({event.source})"
+        elif isinstance(event, EventsLost):
+            line = f"{event.count} events lost (#{event.first_seq}..#{event.last_seq})"
+        else:
+            return
+        self.clear()
+        print(line, file=sys.stderr, flush=True)
+
+    def tick(self, info: Any) -> None:
+        if not self.enabled:
+            return
+        now = time.monotonic()
+        if now - self._last < 0.25:
+            return
+        self._last = now
+        parts = [f"t {info.t:8.1f} s"]
+        for lr in self.skin.loops:
+            s = lr.state
+            if s is None:
+                continue
+            parts.append(f"{lr.spec.name}: {'SAFE' if lr.tripped else 'ok'} P {s.peltier_c:5.1f}")
+            for p in lr.spec.patches:
+                parts.append(f"{p.name} {s.controlled_c[p.index]:5.2f}/{lr.target[p.index]:g}")
+        parts.append(f"events {self.events}")
+        width = shutil.get_terminal_size((120, 20)).columns - 1
+        text = "  ".join(parts)
+        sys.stderr.write("\r" + (text[: width - 3] + "..." if len(text) > width else text.ljust(width)))
+        sys.stderr.flush()
+
+    def clear(self) -> None:
+        if self.enabled:
+            width = shutil.get_terminal_size((120, 20)).columns - 1
+            sys.stderr.write("\r" + " " * width + "\r")
+            sys.stderr.flush()
+
+
+def format_summary(skin: Any, summary: Any, record: str | None) -> str:
+    """The end-of-run summary printed by ``skinframe run``."""
+    lines = [f"run ended ({summary.reason}): {summary.sim_s:.1f} s simulated in {summary.wall_s:.2f} s wall "
+             f"({summary.speed:.0f}x), {summary.ticks} ticks, {summary.events} events"]
+    if summary.overruns or summary.missed_ticks:
+        lines.append(f"  deadline overruns {summary.overruns} (by stage: "
+                     + ", ".join(f"{k} {v}" for k, v in summary.overruns_by_stage.items() if v)
+                     + f"), missed ticks {summary.missed_ticks}")
+    if summary.jitter.count:
+        lines.append(f"  tick start jitter: p50 {summary.jitter.percentile(50) * 1e3:.2f} ms, "
+                     f"p99 {summary.jitter.percentile(99) * 1e3:.2f} ms, max {summary.jitter.max_s * 1e3:.2f} ms")
+    stage = ", ".join(f"{k} {v.mean_s * 1e6:.0f}" for k, v in summary.stage_stats.items())
+    lines.append(f"  mean stage time (us): {stage}")
+    for lr in skin.loops:
+        trip = summary.trips.get(lr.spec.name)
+        lines.append(f"  loop {lr.spec.name}: " + (f"TRIPPED: {trip}" if trip else "ran without trips")
+                     + "; left in its safe state (Peltier off, pump off, valves closed)")
+        for p in lr.spec.patches:
+            f = summary.final.get(p.name)
+            if f:
+                lines.append(f"    {p.name}: {f['controlled_c']:.2f} degC (target {f['target_c']:g})")
+    if record:
+        lines.append(f"  telemetry: {record}")
+    return "\n".join(lines)
+

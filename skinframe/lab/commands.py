@@ -1,0 +1,83 @@
+"""The lab as a built-in plugin: the ``bench`` and ``emulate`` commands, and the emulated
+boards behind ``skinframe run --emulate``.
+
+Nothing is imported here beyond argparse: each command imports its benchmark or the
+emulator when it runs, so every other ``skinframe`` call stays light.
+"""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+from skinframe.cli.main import factor, parse_duration
+from skinframe.plugin import hookimpl
+from skinframe.spec import Layout, Scenario
+
+BENCHMARKS = {
+    "sim": "simulator speed and step-test identification",
+    "tick": "whole-tick time against patches",
+    "mpc": "controller tracking and solve time",
+    "detect": "contact detection",
+    "events": "delivery to subscriber processes",
+    "soak": "24 simulated hours of the forearm",
+    "faults": "injected faults, time to safe and worst temperatures",
+}
+
+
+@hookimpl
+def skinframe_add_commands(subparsers: Any) -> None:
+    emulate = subparsers.add_parser("emulate", help="emulate the reference board of a layout's can or serial device")
+    emulate.add_argument("layout")
+    emulate.add_argument("--device", help="which board (default: the layout's only can/serial board)")
+    where = emulate.add_mutually_exclusive_group(required=True)
+    where.add_argument("--can", metavar="INTERFACE:CHANNEL", help="a python-can bus, e.g. socketcan:vcan0")
+    where.add_argument("--serial", metavar="LINK", help="a new pseudo-terminal, named by the symbolic link LINK")
+    emulate.add_argument("--node", type=int, default=None, help="CAN node id (default: the layout's)")
+    emulate.add_argument("--speed", type=factor, default=1.0, help="times real time (default 1)")
+    emulate.add_argument("--seed", type=int, default=0, help="seed of the simulated sensors' noise")
+    emulate.add_argument("--preset", default=None, help="simulator parameter set (default: default)")
+    emulate.add_argument("--duration", type=parse_duration, default=None, help="board time to run (default: "
+                                                                               "until stopped)")
+    emulate.set_defaults(handler=_emulate)
+
+    bench = subparsers.add_parser("bench", help="benchmarks (figures for notes, not tests)")
+    bench.add_argument("what", choices=tuple(BENCHMARKS),
+                       help="; ".join(f"{name}: {what}" for name, what in BENCHMARKS.items()))
+    bench.add_argument("--quick", action="store_true", help="shorter runs")
+    bench.add_argument("--plot", metavar="FILE",
+                       help="mpc: also draw Experiment 1; detect: Experiment 2 (PNG or PDF; needs matplotlib)")
+    bench.set_defaults(handler=_bench)
+
+
+@hookimpl
+def skinframe_emulate(layout: Layout, speed: float, options: dict[str, Any],
+                      scenario: Scenario) -> tuple[Layout, dict[str, Any]]:
+    from .emulator import emulate_layout
+    rewired, links = emulate_layout(layout, speed=speed, options=options, scenario=scenario)
+    return rewired, dict(links)
+
+
+def _emulate(args: argparse.Namespace) -> int:
+    from .emulator.command import run
+    return run(args)
+
+
+def _bench(args: argparse.Namespace) -> int:
+    if args.what == "mpc":
+        from .bench.mpc import run as run_mpc
+        return run_mpc(quick=args.quick, plot=args.plot)
+    if args.what == "soak":
+        from .soak import run as run_soak
+        return run_soak(quick=args.quick)
+    if args.what == "faults":
+        from .faults import run as run_faults
+        return run_faults()
+    if args.what == "events":
+        from .bench.events import run as run_events
+        return run_events(quick=args.quick)
+    if args.what == "detect":
+        from .bench.detect import run as run_detect
+        return run_detect(quick=args.quick, plot=args.plot)
+    from .bench.sim import run_bench
+    return run_bench(args.what, quick=args.quick)
