@@ -1,5 +1,5 @@
 # The forearm cover of forearm.yaml on the reference board over CAN (socketcan can0,
-# 500 kbit/s, node 1; PROTOCOL.md). Everything but the device is the same layout.
+# 500 kbit/s, node 1; docs/protocol.md). Everything but the device is the same layout.
 # Without hardware: `skinframe run configs/forearm-can.yaml --emulate` (an emulated board on
 # python-can's virtual bus, in the same process), or against a virtual socketcan bus:
 #   sudo ip link add dev vcan0 type vcan && sudo ip link set up vcan0

@@ -1,5 +1,5 @@
 # The forearm cover of forearm.yaml on the reference board over a serial line (USB CDC,
-# 115200 8N1; PROTOCOL.md). Everything but the device is the same layout.
+# 115200 8N1; docs/protocol.md). Everything but the device is the same layout.
 # Without hardware: `skinframe run configs/forearm-serial.yaml --emulate` (an emulated board
 # on a pseudo-terminal, in the same process), or in two terminals:
 #   skinframe emulate configs/forearm-serial.yaml --serial /tmp/skinboard

@@ -1,6 +1,6 @@
 # The published prototype: one 3 x 6 cm gel-on-foam patch with a water pipe inside, fed
 # from a Peltier-controlled copper tank. The simulator's `paper` preset uses the
-# prototype's identified network (Table 1 of DESIGN.md) directly, and the patch's model
+# prototype's identified network (Table 1 of the paper, docs/explanation/control.md) directly, and the patch's model
 # is the same parameter set.
 skin: paper
 tick_s: 0.1

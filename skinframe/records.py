@@ -20,7 +20,7 @@ __all__ = ["ChannelStatus", "NO_SAMPLE", "ChannelFrame", "ActuatorStatus", "FAUL
 
 
 class ChannelStatus(IntEnum):
-    """Per-channel status codes, as on the reference board's wire (PROTOCOL.md)."""
+    """Per-channel status codes, as on the reference board's wire (docs/protocol.md)."""
 
     OK = 0
     OPEN_CIRCUIT = 1
@@ -56,7 +56,7 @@ class ChannelFrame:
 class ActuatorStatus:
     """What a loop's actuator reports about itself (LoopStatus on the reference board).
 
-    ``fault_flags`` uses the bits of PROTOCOL.md (bit 0 heartbeat lost, ...); ``stamp``
+    ``fault_flags`` uses the bits of docs/protocol.md (bit 0 heartbeat lost, ...); ``stamp``
     is when the report was made, in the run's clock. ``tank_c`` is the board's own tank
     reading (NaN if it has none); a loop without a tank sensor uses it.
     """

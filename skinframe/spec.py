@@ -12,7 +12,7 @@ from .thermal import ThermalModel
 NAME_PATTERN = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.\-]*$")
 CHANNEL_PATTERN = re.compile(r"^([A-Za-z0-9_][A-Za-z0-9_.\-]*)/ch(\d{1,4})$")
 
-# Hard limits (DESIGN.md section 4). A layout may narrow them, never widen them.
+# Hard limits (docs/explanation/safety.md). A layout may narrow them, never widen them.
 HARD_TARGET_MIN_C = 15.0
 HARD_TARGET_MAX_C = 41.0
 HARD_TRIP_MIN_C = 10.0
@@ -202,7 +202,7 @@ class WatchSpec:
 
 @dataclass(frozen=True)
 class SafetySpec:
-    """Safety limits (degC). Layouts may only narrow the hard limits of DESIGN.md section 4.
+    """Safety limits (degC). Layouts may only narrow the hard limits of docs/explanation/safety.md.
 
     Targets must lie in ``target_min_c..target_max_c``. Above ``cover_max_c`` (below
     ``cover_min_c``) the guard stops the Peltier from heating (cooling) the loop further.

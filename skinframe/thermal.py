@@ -2,7 +2,7 @@
 
 A patch's ``model`` in the layout is either the name of a set below or a mapping with
 an optional ``base`` set and ``heat``/``cool`` overrides. Heating and cooling have
-separate parameters, as identified on the prototype (DESIGN.md, Table 1).
+separate parameters, as identified on the prototype (docs/explanation/control.md, the prototype's table).
 """
 
 from __future__ import annotations

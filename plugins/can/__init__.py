@@ -1,6 +1,6 @@
 """The built-in ``can`` device kind: a board on a CAN bus through python-can, its frames
 described by a DBC file (cantools) and a mapping of roles to signals. The reference
-board of PROTOCOL.md is the default: ``{kind: can, channel: can0, node: 1}``."""
+board of docs/protocol.md is the default: ``{kind: can, channel: can0, node: 1}``."""
 
 from __future__ import annotations
 

@@ -5,7 +5,7 @@ setpoint per block (degC), ``S`` the supply (tank) temperature per block, tied t
 by the tank's lag through equality rows, and ``v_b`` branch b's drive: the valve duty
 times the difference between the supply and the branch's patches. Once the sign is fixed
 for the horizon the problem is convex: heating ``0 <= v_b <= S - T_branch``, cooling
-``S - T_branch <= v_b <= 0`` (DESIGN.md section 3). A branch whose patches are on the
+``S - T_branch <= v_b <= 0`` (docs/explanation/control.md). A branch whose patches are on the
 wrong side of the supply for the mode keeps its valve closed this period.
 
 Each patch is condensed: its predicted temperatures are an affine function of its

@@ -1,4 +1,4 @@
-"""The built-in ``serial`` device kind: the reference board's line protocol (PROTOCOL.md)
+"""The built-in ``serial`` device kind: the reference board's line protocol (docs/protocol.md)
 over a serial port or any pyserial URL: ``{kind: serial, port: /dev/ttyACM0}``."""
 
 from __future__ import annotations

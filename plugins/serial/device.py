@@ -33,7 +33,7 @@ WRITE_TIMEOUT_S = 0.05
 
 
 class SerialDevice(BoardDevice):
-    """A loop's board on a serial port, speaking the line protocol of PROTOCOL.md."""
+    """A loop's board on a serial port, speaking the line protocol of docs/protocol.md."""
 
     def __init__(self, context: DeviceContext) -> None:
         super().__init__(context, CHANNELS, log)

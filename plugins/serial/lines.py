@@ -1,4 +1,4 @@
-"""The reference board's serial line protocol (PROTOCOL.md): checksummed ASCII lines.
+"""The reference board's serial line protocol (docs/protocol.md): checksummed ASCII lines.
 
 Every line is ``BODY*HH\\n``, HH the XOR of the body's bytes as two upper-case hex
 digits (as in NMEA 0183). Both sides use this module: the host to frame its commands and

@@ -1,6 +1,6 @@
 """The ``sim`` device: one simulated loop behind the same interfaces a board implements.
 
-It behaves like the reference board of PROTOCOL.md: a command out of range is ignored
+It behaves like the reference board of docs/protocol.md: a command out of range is ignored
 and flagged (0x10); no heartbeat for 500 ms puts it into its safe state (Peltier off,
 pump off, valves closed) with flag 0x01, which it leaves only when heartbeats arrive
 again and a command carries ``clear_fault``; its flow meter raises 0x04 when the flow
@@ -32,7 +32,7 @@ HEARTBEAT_TIMEOUT_S = 0.5
 FLAG_HEARTBEAT_LOST = 0x01
 FLAG_PUMP = 0x04
 FLAG_OUT_OF_RANGE = 0x10
-LOW_FLOW_FRACTION = 0.1  # PROTOCOL.md: flow below 10 % of the duty's expected flow
+LOW_FLOW_FRACTION = 0.1  # docs/protocol.md: flow below 10 % of the duty's expected flow
 LOW_FLOW_S = 1.0  # for this long before the board raises 0x04
 SETPOINT_RANGE_C = (-10.0, 60.0)
 

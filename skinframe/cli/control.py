@@ -56,7 +56,8 @@ def _events(args: argparse.Namespace) -> int:
                 _print_event(event, args.text)
             if len(batch) < 5000:
                 break
-            after = batch[-1].seq
+            last_event = batch[-1]
+            after = last_event.last_seq if isinstance(last_event, EventsLost) else last_event.seq
         store.close()
         return EXIT_OK
     client = _client(args)

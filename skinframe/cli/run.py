@@ -31,7 +31,7 @@ def with_seed(layout: Layout, seed: int, plugins: Plugins) -> Layout:
     return dataclasses.replace(layout, devices=devices)
 
 
-def _clock_for(layout: Layout, speed: float, plugins: Plugins, emulated: set[str] = frozenset()) -> Clock:
+def _clock_for(layout: Layout, speed: float, plugins: Plugins, emulated: frozenset[str] = frozenset()) -> Clock:
     """The run's clock; hardware runs in real time only (an emulated board follows any factor)."""
     if speed != 1.0:
         hardware = [n for n, d in layout.devices.items()
@@ -58,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
     if args.emulate:
         layout, emulated = _emulated(layout, plugins, args, scenario)
     try:
-        clock = _clock_for(layout, args.speed, plugins, emulated=set(emulated))
+        clock = _clock_for(layout, args.speed, plugins, emulated=frozenset(emulated))
         return _run_daemon(layout, plugins, scenario, clock, args)
     finally:
         for link in emulated.values():

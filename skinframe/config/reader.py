@@ -225,7 +225,7 @@ class _LayoutReader:
                                   patch_seen, channel_seen)
         pump = raw.get("pump") or {}
         needed = (actuator, peltier.get("min_c"), peltier.get("max_c"), pump.get("flow_ml_min"))
-        if branches is None or controller is None or None in needed:
+        if branches is None or controller is None or actuator is None or None in needed:
             return None
         specs, patches = branches
         return LoopSpec(name, actuator, PeltierSpec(peltier["min_c"], peltier["max_c"], peltier["rate_c_s"],
@@ -242,10 +242,10 @@ class _LayoutReader:
         branches_node = self.node("loops", loop, "branches")
         patches_node = self.node("loops", loop, "patches")
         if (branches_node is None) == (patches_node is None):
-            where = branches_node or patches_node
-            v.error(where.mark if where else self.node("loops", loop).mark, f"{path}.branches",
+            where = branches_node or patches_node or self.node("loops", loop)
+            v.error(where.mark if where else None, f"{path}.branches",
                     "give either 'branches' (each a valve and patches in series) or 'patches' "
-                    "(each patch with its own valve), not both" if where else
+                    "(each patch with its own valve), not both" if branches_node or patches_node else
                     "missing (expected 'branches' or 'patches')")
             return None
         groups: list[tuple[str, int | None, str, list[LNode], bool]] = []
@@ -266,7 +266,8 @@ class _LayoutReader:
                 groups.append((b.get("name") or f"b{i}", b.get("valve"), f"{b_path}.patches", p_node.items, False))
         else:
             if not isinstance(patches_node, LSeq) or not patches_node.items:
-                v.error(patches_node.mark, f"{path}.patches", "must be a non-empty list of patches")
+                v.error(patches_node.mark if patches_node else None, f"{path}.patches",
+                        "must be a non-empty list of patches")
                 return None
             for i, p_node in enumerate(patches_node.items):
                 groups.append(("", None, f"{path}.patches", [p_node], True))
@@ -333,9 +334,10 @@ class _LayoutReader:
             model = for_role(model, sensors.get("surface") is None)
         observer_node = node.items.get("observer") if isinstance(node, LMap) else None
         observer = self._observer(observer_node, f"{path}.observer") if observer_node is not None else default_observer
-        if None in (name, target, sensors.get("pipe"), model) or (own_valve and valve is None):
+        valve_index = valve if own_valve else branch_valve
+        if name is None or target is None or sensors.get("pipe") is None or model is None or valve_index is None:
             return None
-        return PatchSpec(name, loop, index, branch, position, valve if own_valve else branch_valve,
+        return PatchSpec(name, loop, index, branch, position, valve_index,
                          sensors["pipe"], sensors.get("surface"), sensors.get("inlet"), target,
                          raw["weight"], model, observer)
 

@@ -216,7 +216,7 @@ class EventBus:
     def last_seq(self) -> int:
         return self._next_seq - 1
 
-    def subscribe(self, callback: Callable[[Delivered], Any] | None = None, *, patch: str = "*",
+    def subscribe(self, callback: Callable[[Any], Any] | None = None, *, patch: str = "*",
                   phase: str | tuple[str, ...] | None = None, label: str | tuple[str, ...] | None = None,
                   kinds: tuple[str, ...] | None = None, maxsize: int = 1000, name: str = "",
                   batch: bool = False) -> Subscription:

@@ -151,12 +151,12 @@ class EventStore:
     def query(self, since: int = 0, flt: EventFilter | None = None, limit: int = 10000) -> list[Delivered]:
         """Stored events after ``since`` matching ``flt``, in order, at most ``limit`` of them
         (read on from the last one's ``seq`` for more)."""
-        return [event for event, _ in self._matching(since, flt, limit, decode=True)]  # type: ignore[misc]
+        return [event for event, _ in self._matching(since, flt, limit, decode=True)]
 
     def lines(self, since: int = 0, flt: EventFilter | None = None, limit: int = 10000) -> list[tuple[int, bytes]]:
         """As :meth:`query`, the events' numbers and JSON lines as stored (decoded only when
         ``flt`` has to look at them). Reads do not wait for the writer (WAL)."""
-        return [(seq, line) for seq, line in self._matching(since, flt, limit, decode=False)]  # type: ignore[misc]
+        return [(seq, line) for seq, line in self._matching(since, flt, limit, decode=False)]
 
     def _matching(self, since: int, flt: EventFilter | None, limit: int, decode: bool) -> list[tuple[Any, bytes]]:
         flt = None if flt is None or flt.everything else flt

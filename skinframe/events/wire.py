@@ -104,7 +104,7 @@ def event_from_dict(d: dict[str, Any]) -> Delivered:
         raise ValueError(f"{d['kind']} event without {', '.join(sorted(required - keys))}")
     # Built without __init__ (a frozen dataclass sets each field through object.__setattr__):
     # a client decodes thousands of these a second.
-    event = object.__new__(cls)
+    event: Delivered = object.__new__(cls)
     values = event.__dict__
     values.update(defaults)
     if keys <= names:  # the usual case: exactly the fields this version knows ('kind' is its own)

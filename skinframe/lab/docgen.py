@@ -58,11 +58,15 @@ def _type(field: Field) -> str:
     return str(field.type)
 
 
+def _number(x: float) -> str:
+    return str(int(x)) if float(x).is_integer() and abs(x) < 1e12 else f"{x:g}"
+
+
 def _range(field: Field) -> str:
     if field.choices:
         return ", ".join(f"`{c}`" for c in field.choices)
-    low = "" if field.min is None else f"{'>' if field.min_exclusive else '>='} {field.min:g}"
-    high = "" if field.max is None else f"<= {field.max:g}"
+    low = "" if field.min is None else f"{'>' if field.min_exclusive else '>='} {_number(field.min)}"
+    high = "" if field.max is None else f"<= {_number(field.max)}"
     return " and ".join(x for x in (low, high) if x) or "-"
 
 

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -27,13 +27,14 @@ from skinframe.config.reader import parse_layout
 from skinframe.engine.skin import Skin
 from skinframe.events.bus import FaultEvent
 from skinframe.spec import FaultInjection, Scenario, TargetChange
+from skinframe_plugins.sim.device import SimDevice
 
 FAULT_AT_S = 120.0
 """When the fault comes: the left loop's targets step up at the same moment."""
 SETTLE_S = 30.0
 """How long each case runs past its bound (a late trip, and the temperatures after it)."""
 PLANT_MIN_C, PLANT_MAX_C = 10.0, 43.0
-"""Every true cover and pipe temperature must stay inside these (DESIGN.md section 4)."""
+"""Every true cover and pipe temperature must stay inside these (docs/explanation/safety.md)."""
 
 LAYOUT = """
 skin: faults
@@ -145,7 +146,7 @@ def run_case(case: FaultCase) -> FaultResult:
     skin = Skin(layout, scenario=Scenario((), (fault,), targets, "<faults>"))
     events: list[FaultEvent] = []
     skin.subscribe(lambda e: events.append(e) if isinstance(e, FaultEvent) else None)
-    left, right = skin.devices["L"], skin.devices["R"]
+    left, right = (cast(SimDevice, skin.devices[name]) for name in ("L", "R"))
     state: dict[str, Any] = {"safe_t": None, "hot": -np.inf, "cold": np.inf, "hot_after": -np.inf,
                              "cold_after": np.inf, "right_err": 0.0}
     right_target = layout.loops["right"].patches[0].target_c

@@ -78,8 +78,9 @@ class Kind:
         """The kind's extra layout check, imported now if it was registered by name."""
         if self.check_target is None:
             return None
-        fn = _resolve(self.check_target, self.plugin, f"the layout check of {self.category} kind '{self.name}'")
-        return fn  # type: ignore[no-any-return]
+        fn: CheckFn = _resolve(self.check_target, self.plugin,
+                               f"the layout check of {self.category} kind '{self.name}'")
+        return fn
 
     @property
     def doc(self) -> str:

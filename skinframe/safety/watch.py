@@ -255,7 +255,7 @@ class LoopWatch:
         self.head_g_water = np.array([conductance(m.r_w_k_w, np.inf) for m in pipe_models])  # 0 K/W: the flow limits
         self.head_g_cover = np.array([conductance(m.r_c_k_w) for m in pipe_models])
         self.head_g_amb = np.array([conductance(m.r_aw_k_w) for m in pipe_models])
-        self.flow_follow = FollowCheck(len(self.heads), tau_pipe, [m.dead_time_s for m in pipe_models],
+        self.flow_follow = FollowCheck(len(self.heads), tau_pipe, np.array([m.dead_time_s for m in pipe_models]),
                                        FLOW_WINDOW_TAUS * tau_pipe, watch.fraction, watch.min_change_c)
         self.flow_checked = np.array([m.tau_s > 0 for m in pipe_models])
         # Behind a closed valve the pipe's water stands still and settles towards its cover
@@ -290,8 +290,10 @@ class LoopWatch:
         self.standing_t0[:] = np.nan
         self._opened[:] = False
         self._shut[:] = False
-        for check in (self.plate_follow, self.tank_follow, self.flow_follow, self.plate_range, self.tank_range,
-                      self.tank_stuck, *self.stuck.values()):
+        checks: list[FollowCheck | RangeCheck | StuckCheck] = [
+            self.plate_follow, self.tank_follow, self.flow_follow, self.plate_range, self.tank_range, self.tank_stuck,
+            *self.stuck.values()]
+        for check in checks:
             check.reset()
         self.low_flow_since = None
         self.next_check_t = -math.inf

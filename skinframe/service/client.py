@@ -20,7 +20,7 @@ import asyncio
 import json
 import socket
 from pathlib import Path
-from typing import Any, AsyncIterator, Iterator
+from typing import Any, AsyncIterator, Generator
 
 from skinframe.errors import ClientError
 from skinframe.events.bus import Delivered
@@ -114,7 +114,7 @@ class Client:
         self.request("clear", loop=loop)
 
     def events(self, since: int | None = None, patch: str = "*", phase: Any = None, label: Any = None,
-               kinds: Any = None, follow: bool = False) -> Iterator[Delivered]:
+               kinds: Any = None, follow: bool = False) -> Generator[Delivered, None, None]:
         """Events after ``since`` (none: only new ones), then with ``follow`` the live ones
         until the daemon stops or the iterator is closed."""
         sock = self._connect()

@@ -109,8 +109,8 @@ class Daemon:
         self.recorder = recorder
         self.skin = Skin(layout, plugins, scenario=scenario)
         self.socket = Path(socket) if socket else (socket_path(layout.skin) if serve else None)
-        self.endpoint_options = {"socket_mode": socket_mode, "socket_group": socket_group, "tcp": tcp,
-                                 "token": token}
+        self.endpoint_options: dict[str, Any] = {"socket_mode": socket_mode, "socket_group": socket_group,
+                                                 "tcp": tcp, "token": token}
         self.endpoint: Any = None
         self.scheduler: Scheduler | None = None
         self.signals = 0

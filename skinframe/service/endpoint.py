@@ -78,7 +78,7 @@ def _after(items: Stored, last: int) -> tuple[bytes, int]:
     and the last event number among them."""
     lines = []
     for event, line in items:
-        if type(event) is EventsLost:
+        if isinstance(event, EventsLost):
             lines.append(line)
         elif event.seq > last:
             lines.append(line)
@@ -140,7 +140,7 @@ class Stream:
         wanted = matching.get(self.filter)
         if wanted is None:
             wanted = matching[self.filter] = Matching(
-                [(e, line) for e, line in batch if type(e) is EventsLost or self.filter.matches(e)])
+                [(e, line) for e, line in batch if isinstance(e, EventsLost) or self.filter.matches(e)])
         if not wanted.items:
             return
         writer = self.writer

@@ -1,8 +1,7 @@
-"""The skinframe command, end to end; and the README's promises (commands, plugin example, hooks)."""
+"""The skinframe command, end to end; and the README's two commands (the rest of the docs: tests/test_docs.py)."""
 
 from __future__ import annotations
 
-import inspect
 import re
 import subprocess
 import sys
@@ -11,7 +10,6 @@ import numpy as np
 import pytest
 
 from skinframe.cli.main import main, parse_duration
-from skinframe.plugin import hookspecs
 from tests.helpers.common import CONFIGS, ONE_PATCH, REPO
 
 
@@ -106,33 +104,6 @@ def test_readme_has_the_two_commands_and_ci_runs_the_test_command():
     assert "skinframe run configs/forearm.yaml" in blocks[0] and "pip install -e ." in blocks[0]
     assert "pytest" in blocks[1]
     assert blocks[1] in (REPO / ".ci" / "run").read_text()
-
-
-def test_readme_plugin_example_runs(tmp_path, monkeypatch):
-    code = re.search(r"## Writing a plugin.*?```python\n(.*?)```", _readme(), re.S).group(1)
-    assert len(code.strip().splitlines()) <= 22
-    (tmp_path / "readme_lab.py").write_text(code)
-    monkeypatch.syspath_prepend(str(tmp_path))
-    layout = tmp_path / "l.yaml"
-    layout.write_text(ONE_PATCH.replace("tick_s: 0.1\n", "tick_s: 0.1\nplugins: [readme_lab]\n").replace(
-        "kind: bangbang, period_s: 1.0", "kind: hold, setpoint_c: 32"))
-    from skinframe.config.reader import load_layout
-    from skinframe.engine.skin import Skin
-    skin = Skin(load_layout(layout))
-    setpoints = []
-    skin.run(300.0, on_tick=lambda info: setpoints.append(skin.loops[0].command.peltier_setpoint_c))
-    assert setpoints[-1] == 32.0 and not skin.guard.trips
-    assert skin.loops[0].state.controlled_c[0] > 24.0
-
-
-def test_every_hook_is_documented_with_its_signature():
-    readme = _readme()
-    hooks = [(n, f) for n, f in vars(hookspecs).items() if n.startswith("skinframe_") and callable(f)]
-    assert len(hooks) == 7
-    for name, func in hooks:
-        params = ", ".join(inspect.signature(func).parameters)
-        assert f"`{name}({params})`" in readme, name
-        assert func.__doc__ and "param" in func.__doc__ or "returns" in func.__doc__
 
 
 def test_status_line_shows_time_temperatures_targets_and_events(capsys):

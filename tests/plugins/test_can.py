@@ -21,7 +21,7 @@ from skinframe_plugins.can.mapping import REFERENCE_DBC, load_dbc
 from tests.helpers.boards import bus_name, can_patch, frames, listener
 from tests.helpers.common import wait_until
 
-# Every message of PROTOCOL.md, with bytes computed by hand from its table
+# Every message of docs/protocol.md, with bytes computed by hand from its table
 # (little-endian, scaled value = raw * scale): (role, node, values, identifier, bytes).
 REFERENCE_FRAMES = [
     ("heartbeat", 1, {"counter": 0x2A, "state": 1}, 0x000, "2A 01"),

@@ -1,4 +1,4 @@
-"""The serial device kind: PROTOCOL.md's lines to the byte, and a line that misbehaves."""
+"""The serial device kind: docs/protocol.md's lines to the byte, and a line that misbehaves."""
 
 from __future__ import annotations
 

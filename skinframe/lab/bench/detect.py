@@ -81,7 +81,7 @@ def paper_threshold(registry: Any, rec: Recording, patches: tuple, per_h: float)
     return float(q.max() * 1.01)
 
 
-def evaluate(registry: Any, kind: str, options: dict, patches: tuple, contact: Recording,
+def evaluate(registry: Any, kind: str, options: dict[str, Any], patches: tuple[Any, ...], contact: Recording,
              quiet: Recording) -> tuple[Score, Score, float]:
     """Scores of one observer on the contact and the no-contact run, and its median update (ms)."""
     out = []
@@ -141,7 +141,7 @@ def bench_presets(registry: Any, quick: bool) -> None:
               f"{duration / 60:.0f} min without contact ({len(quiet.switch_times())} pump/valve switches); "
               f"simulated in {time.perf_counter() - start:.0f} s")
         threshold = paper_threshold(registry, calib, loop.patches, PAPER_FALSE_ALARMS_PER_H)
-        runs = [("heatflow (surface sensors)", "heatflow", {"params": preset}, loop.patches),
+        runs: list[tuple[str, str, dict[str, Any], tuple[Any, ...]]] = [("heatflow (surface sensors)", "heatflow", {"params": preset}, loop.patches),
                 ("heatflow (pipe sensor only)", "heatflow", {"params": preset}, without_surface(loop)),
                 (f"heatflow-paper (threshold {threshold:.3g} W)", "heatflow-paper", {"threshold_w": threshold},
                  loop.patches)]
@@ -166,7 +166,8 @@ def delay_bound(registry: Any, rec: Recording, preset: str, draws: int = 200,
     names = [p.name for p in loop.patches]
     t, contact_w = rec.t, np.array(rec.contact_w)
     rng = np.random.default_rng(31)
-    oracle, glr = [], []
+    oracle: list[np.ndarray] = []
+    glr: list[np.ndarray] = []
     for touch in rec.scenario.touches:
         if touch.label != "grasp" or touch.duration_s < min_duration_s:
             continue
@@ -182,18 +183,18 @@ def delay_bound(registry: Any, rec: Recording, preset: str, draws: int = 200,
         h = calibrate_threshold(tuple(np.round(step, 12)), tuple(int(j) for j in test.lags), test.min_on,
                                 2.0 * per_h, dt)
         data = noisy_contacts(mu, draws, rng)
-        for out, ticks in ((oracle, oracle_delays(mu, oracle_threshold(mu, per_h, dt), data)),
-                           (glr, glr_delays(step, test.lags, h, test.min_on, data))):
-            out.append(t[np.minimum(i0 + ticks, len(t) - 1)] - touch.onset_s)
+        for delays, ticks in ((oracle, oracle_delays(mu, oracle_threshold(mu, per_h, dt), data)),
+                              (glr, glr_delays(step, test.lags, h, test.min_on, data))):
+            delays.append(t[np.minimum(i0 + ticks, len(t) - 1)] - touch.onset_s)
     if not oracle:
         return {}
     print(f"    least delay possible on the {len(oracle)} grasps >= {min_duration_s:g} s (surface; {draws} draws of "
           f"the noise, {per_h:g} false alarm per patch-hour; the median over the grasps, draw by draw):")
-    out = {}
-    for key, name, delays in (
+    out: dict[str, np.ndarray] = {}
+    for key, name, per_grasp in (
             ("oracle", "an oracle told the no-contact cover temperature and each grasp's heat flow", oracle),
             ("heatflow", "heatflow's test told the no-contact temperature (size and onset unknown)", glr)):
-        out[key] = medians = np.median(np.array(delays), axis=0)
+        out[key] = medians = np.median(np.array(per_grasp), axis=0)
         print(f"      {name}: {np.mean(medians):.2f} s on average (quartiles {np.percentile(medians, 25):.2f}-"
               f"{np.percentile(medians, 75):.2f} s), under 1.5 s in {np.mean(medians < 1.5 - 1e-9):.0%} of draws")
     return out
@@ -236,8 +237,8 @@ def bench_update_time(registry: Any) -> None:
     from skinframe.lab.bench.sim import scaled_layout
     settled_s = 30.0 + 3 * 120.0  # warm-up, then the baseline's settling: both filters at their steady gains
     print(f"\nobserver update (heatflow, 60 s after the first {settled_s:.0f} s):")
-    runs = (("surface", False, {}), ("pipe only", True, {"pipe_baseline_tau_s": 120.0}),
-            ("pipe only, first 30 min", True, {}))
+    runs: tuple[tuple[str, bool, dict[str, Any]], ...] = (
+        ("surface", False, {}), ("pipe only", True, {"pipe_baseline_tau_s": 120.0}), ("pipe only, first 30 min", True, {}))
     for n in (10, 100, 500):
         layout = parse_layout(scaled_layout(n), f"<{n} patches>")
         loop = next(iter(layout.loops.values()))

@@ -110,13 +110,13 @@ def subscribe(socket_path: str, expect: int, stall_s: float) -> dict[str, Any]:
     client = Client(socket_path, timeout_s=30)
     stream = client.events(follow=True)
     first = next(stream)  # the request is out and the first event in; now stall, if asked to
-    arrivals = [(first.seq, time.time())]
+    arrivals: list[tuple[int, float]] = [(getattr(first, "seq", 0), time.time())]
     if stall_s:
         time.sleep(stall_s)
     for event in stream:
         if getattr(event, "kind", "") != "contact":
             continue
-        arrivals.append((event.seq, time.time()))
+        arrivals.append((getattr(event, "seq", 0), time.time()))
         if len(arrivals) >= expect:
             break
     stream.close()
@@ -125,7 +125,7 @@ def subscribe(socket_path: str, expect: int, stall_s: float) -> dict[str, Any]:
 
 def _figures(arrivals: list[list[float]]) -> dict[str, Any]:
     seqs = [int(a[0]) for a in arrivals]
-    lat = np.array([(t - PUBLISHED[seq]) * 1e3 for seq, t in arrivals if seq in PUBLISHED])
+    lat = np.array([(t - PUBLISHED[int(seq)]) * 1e3 for seq, t in arrivals if int(seq) in PUBLISHED])
     return {"received": len(seqs), "gaps": int(np.sum(np.diff(seqs) != 1)) if len(seqs) > 1 else 0,
             "first_seq": seqs[0], "last_seq": seqs[-1], "p50_ms": float(np.percentile(lat, 50)),
             "p99_ms": float(np.percentile(lat, 99)), "max_ms": float(lat.max())}

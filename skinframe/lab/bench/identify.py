@@ -1,7 +1,7 @@
 """Step-test identification: fit a first-order-plus-dead-time model to a step response.
 
 ``y(t) = y0 + K * du * (1 - exp(-(t - t_step - L) / tau))`` for ``t > t_step + L``, the
-model of the prototype's MPC (DESIGN.md eq. 5-7), fitted by nonlinear least squares.
+model of the prototype's MPC (docs/explanation/control.md, eq. 5-7), fitted by nonlinear least squares.
 """
 
 from __future__ import annotations

@@ -79,6 +79,7 @@ def run_tracking(layout: Layout, duration_s: float, scenario: Any = None) -> tup
             return
         rows["t"].append(info.t)
         lr = skin.loops[0]
+        assert lr.state is not None
         rows["peltier"].append(lr.state.peltier_c)
         for p in lr.spec.patches:
             rows[p.name].append(lr.state.controlled_c[p.index])
@@ -161,7 +162,7 @@ def bench_solve(quick: bool) -> None:
         start = time.perf_counter()
         skin = Skin(layout)
         build_ms = (time.perf_counter() - start) * 1e3
-        ctrl = skin.loops[0].controller
+        ctrl: Any = skin.loops[0].controller  # an mpc controller: its solver is timed below
         solve_times: list[float] = []
         plan_times: list[float] = []
         iterations: list[int] = []

@@ -101,7 +101,7 @@ def record(layout: Layout, scenario: Scenario, duration_s: float,
     skin = Skin(layout, scenario=scenario)
     loop = next(iter(layout.loops.values()))
     rec = Recording(layout, loop, scenario)
-    device = None
+    device: Any = None  # a sim device (true_contact)
 
     def on_tick(info: Any) -> None:
         nonlocal device

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any, Callable
 
 import numpy as np
 
@@ -98,7 +99,7 @@ def after_switch(onset_s: float, switches: np.ndarray) -> bool:
 
 
 def score(events: list[ContactEvent], scenario: Scenario, hours: float, patches: int,
-          switches: np.ndarray, true_energy: "callable | None" = None,
+          switches: np.ndarray, true_energy: Callable[..., Any] | None = None,
           water_switches: "dict[str, np.ndarray] | None" = None) -> Score:
     """Match start events to the scenario's touches (same patch, from onset until 30 s after
     the end); every other start is a false alarm (on another patch: an echo or a misplaced one).

@@ -1,4 +1,4 @@
-"""The emulated reference board: PROTOCOL.md's board side over python-can (any interface,
+"""The emulated reference board: docs/protocol.md's board side over python-can (any interface,
 the virtual bus included) or a pseudo-terminal, its loop's physics simulated.
 
 It is not a device kind: it is the other end of a ``can`` or ``serial`` device, for tests

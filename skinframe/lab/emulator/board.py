@@ -1,4 +1,4 @@
-"""The board side of PROTOCOL.md on top of the simulator's physics, independent of the wire.
+"""The board side of docs/protocol.md on top of the simulator's physics, independent of the wire.
 
 :class:`EmulatedBoard` holds one simulated loop (the loop a layout's device actuates) and
 behaves like the reference board: range checks (an out-of-range command is ignored and

@@ -14,6 +14,7 @@ from skinframe.errors import ConfigError, ConfigIssue
 
 from . import EMULATED_KINDS, emulate_can, emulate_serial
 from .link import BoardLink
+from .serial_link import SerialBoardLink
 
 
 def _issue(message: str) -> ConfigError:
@@ -59,8 +60,9 @@ def run(args: Any) -> int:
     else:
         link = emulate_serial(layout, device, link=args.serial, speed=args.speed, options=options)
     loop = layout.loop_of_actuator(device)
+    assert loop is not None  # pick_device takes only boards that drive a loop
     print(f"emulating board '{device}' of loop '{loop.name}' ({len(loop.patches)} patches) on {link.description}"
-          + (f" (pty {link.port})" if args.serial else "") + f", {args.speed:g}x real time; Ctrl-C stops",
+          + (f" (pty {link.port})" if isinstance(link, SerialBoardLink) else "") + f", {args.speed:g}x real time; Ctrl-C stops",
           flush=True)
     done = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
