@@ -21,7 +21,7 @@ from tests.helpers.common import ONE_PATCH, REPO, wait_until
 def burst_layout(db: Path | None, per_tick: int = 5, total: int = 0, start_s: float = 0.0, skin: str = "test") -> str:
     """ONE_PATCH whose observer publishes ``per_tick`` events a tick, with a sqlite store at ``db``."""
     text = ONE_PATCH.replace("skin: test", f"skin: {skin}").replace(
-        "tick_s: 0.1\n", "tick_s: 0.1\nplugins: [skinframe.lab.bench.events]\n").replace(
+        "tick_s: 0.1\n", "tick_s: 0.1\nplugins: [skinframe.lab.bench.burst]\n").replace(
         "controller: {kind: bangbang, period_s: 1.0}",
         "controller: {kind: bangbang, period_s: 1.0}\n"
         f"    observer: {{kind: event-burst, per_tick: {per_tick}, total: {total}, start_s: {start_s}}}")

@@ -376,13 +376,13 @@ def test_a_tick_slower_than_the_heartbeat_is_a_layout_error():
         parse_layout(textwrap.dedent(text))
 
 
-def test_the_readme_mapping_example_loads_against_its_dbc(tmp_path):
+def test_the_guides_mapping_example_loads_against_its_dbc(tmp_path):
     import re
 
     from skinframe.config.reader import load_layout
     from tests.helpers.common import REPO
-    readme = (REPO / "README.md").read_text()
-    block = re.search(r"\*\*Another board over CAN.*?```yaml\n(.*?)```", readme, re.S).group(1)
+    guide = (REPO / "docs" / "guide" / "real-boards.md").read_text()
+    block = re.search(r"\*\*Another board over CAN.*?```yaml\n(.*?)```", guide, re.S).group(1)
     (tmp_path / "my_board.dbc").write_text(OTHER_DBC)
     rest = can_patch("x").split("loops:", 1)[1]
     (tmp_path / "layout.yaml").write_text("skin: test\ntick_s: 0.1\n" + block + "loops:" + rest)

@@ -14,8 +14,8 @@ minus its publication. Four runs, for ticks of 0.1 s (bursts of 100) and 0.01 s 
    until the run is over. It must end with every event (caught up from the store), and
    the nine must keep the latency they had without it.
 
-This module is also the plugin that registers the ``event-burst`` observer kind, so that
-tests and the benchmark can load it from a layout (``plugins: [skinframe.lab.bench.events]``).
+The ``event-burst`` observer is the plugin :mod:`skinframe.lab.bench.burst`, which tests
+and the benchmark load from a layout (``plugins: [skinframe.lab.bench.burst]``).
 """
 
 from __future__ import annotations
@@ -31,61 +31,13 @@ from typing import Any
 
 import numpy as np
 
-from skinframe.events.bus import ContactEvent
-from skinframe.plugin.hookspecs import hookimpl
-from skinframe.plugin.interfaces import Observer, ObserverContext
-from skinframe.plugin.registry import KindRegistry
-from skinframe.plugin.schema import Field
-from skinframe.records import LoopState, ObserverOutput
-
+from .burst import PUBLISHED
 from .sim import machine
-
-
-class BurstObserver(Observer):
-    """Publishes ``per_tick`` contact events each tick from ``start_s`` on (a load, not physics)."""
-
-    def __init__(self, context: ObserverContext) -> None:
-        super().__init__(context)
-        self.made = 0
-
-    def update(self, state: LoopState) -> ObserverOutput:
-        o = self.context.options
-        n = len(self.context.patches)
-        events = []
-        if state.t >= o["start_s"] and (o["total"] == 0 or self.made < o["total"]):
-            count = o["per_tick"] if o["total"] == 0 else min(o["per_tick"], o["total"] - self.made)
-            patch = self.context.patches[0].name
-            events = [ContactEvent(patch, "start", state.t, state.t, label="burst") for _ in range(count)]
-            self.made += count
-        return ObserverOutput(np.zeros(n), np.zeros(n, dtype=bool), events)
-
-
-BURST_SCHEMA = {
-    "per_tick": Field(int, 100, min=1, max=100000, doc="events per tick"),
-    "start_s": Field(float, 0.0, min=0, doc="run time of the first burst"),
-    "total": Field(int, 0, min=0, doc="stop after this many events (0: never)"),
-}
-
-
-PUBLISHED: dict[int, float] = {}
-"""Wall clock time at which each burst event left the bus (by sequence number)."""
-
-
-@hookimpl
-def skinframe_register_kinds(registry: KindRegistry) -> None:
-    registry.add_observer("event-burst", BurstObserver, BURST_SCHEMA)
-
-
-@hookimpl
-def skinframe_contact(event: ContactEvent) -> None:
-    if event.label == "burst":
-        PUBLISHED[event.seq] = time.time()
-
 
 LAYOUT = """\
 skin: bench-events
 tick_s: {tick_s}
-plugins: [skinframe.lab.bench.events]
+plugins: [skinframe.lab.bench.burst]
 devices:
   board1: {{kind: sim, seed: 1, sample_hz: {sample_hz}}}
 loops:

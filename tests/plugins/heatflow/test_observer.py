@@ -134,6 +134,7 @@ def test_a_reading_that_jumps_is_not_a_contact_but_a_grasp_after_it_is():
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("forearm-quiet-20min")  # one worker records the run once
 def test_pump_and_valve_switching_without_contact_gives_no_event():
     rec = forearm_run((), 1200.0)
     switches = rec.switch_times()
@@ -148,6 +149,7 @@ def test_pump_and_valve_switching_without_contact_gives_no_event():
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("forearm-quiet-20min")  # one worker records the run once
 def test_valves_closing_for_minutes_give_no_event_with_the_pipe_sensor_alone():
     """Behind a closed valve the pipe relaxes to a cover the twin could not see while water
     flowed, and what the model misses differs from when it flows: neither is a contact (after
@@ -199,6 +201,7 @@ def test_a_touch_upstream_is_not_reported_downstream():
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("forearm-three-touches")  # one worker records the run once
 def test_event_fields_match_the_simulated_truth():
     grasp, soft = touch("arm.lower.front", 300.0, 5.0), touch("arm.lower.side", 400.0, 12.0, "touch")
     short = touch("arm.wrist.top", 500.0, 2.5, "touch")
@@ -224,6 +227,7 @@ def test_event_fields_match_the_simulated_truth():
     assert ends(r.events, short.patch)[0].t < short.onset_s + short.duration_s + 35.0
 
 
+@pytest.mark.xdist_group("forearm-three-touches")  # one worker records the run once
 def test_bench_bounds_the_delay_of_a_runs_grasps_by_an_oracles(capsys):
     """bench detect's least delay possible, on the 5 s grasp of the event-field run: the
     oracle, told everything but the onset, is quicker than heatflow's test on the same noise,
@@ -241,6 +245,7 @@ def test_bench_bounds_the_delay_of_a_runs_grasps_by_an_oracles(capsys):
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("forearm-quiet-20min")  # one worker records the run once
 def test_false_alarm_rate_follows_its_setting_on_a_no_contact_run():
     rec = forearm_run((), 1200.0)
     setting = 30.0
