@@ -9,8 +9,9 @@ See ``docs/guide/writing-a-plugin.md``.
 Names are imported on first use, so that registering kinds stays cheap.
 """
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from skinframe._lazy import lazy_exports
 
 if TYPE_CHECKING:
     from skinframe.errors import BoardError, BoardTimeout, PluginError
@@ -72,14 +73,4 @@ __all__ = [
 ]
 
 
-def __getattr__(name: str) -> Any:
-    module = _HOME.get(name)
-    if module is None:
-        raise AttributeError(f"module 'skinframe.plugin' has no attribute '{name}'")
-    value = getattr(importlib.import_module(module), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(__all__)
+__getattr__, __dir__ = lazy_exports("skinframe.plugin", globals(), _HOME, __all__)
