@@ -188,9 +188,15 @@ def test_the_status_set_and_pause_commands(tmp_path, capsys):
         assert main(["pause", "arm", "--socket", sock]) == 0
         assert main(["status", "--socket", sock, "--json"]) == 0
         status = json.loads(capsys.readouterr().out.split("\n", 2)[2])
-        assert main(["events", "--socket", sock, "--text"]) == 0  # no --follow: every event there is
-        assert capsys.readouterr().out.splitlines()[-1].endswith("fault loop arm: paused: held in its safe state "
-                                                                 "(control)")
+        # the pause is done when the command returns; its event is published in the next tick's
+        # publish stage, which a busy machine may hold back a while: it comes, and it is the last
+        paused = "fault loop arm: paused: held in its safe state (control)"
+
+        def last_event_is_the_pause() -> bool:
+            assert main(["events", "--socket", sock, "--text"]) == 0  # no --follow: every event there is
+            lines = capsys.readouterr().out.splitlines()
+            return bool(lines) and lines[-1].endswith(paused)
+        assert wait_until(last_event_is_the_pause, timeout_s=10.0)
         assert status["loops"]["arm"]["paused"] and status["loops"]["arm"]["patches"]["arm.front"]["target_c"] == 31
 
 
