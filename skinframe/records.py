@@ -14,7 +14,7 @@ from typing import Union
 
 import numpy as np
 
-__all__ = ["ChannelStatus", "NO_SAMPLE", "ChannelFrame", "ActuatorStatus", "FAULT_FLAG_NAMES", "describe_fault_flags",
+__all__ = ["ChannelStatus", "NO_SAMPLE", "ChannelFrame", "ActuatorStatus", "FAULT_FLAG_NAMES", "describe_fault_flags", "shown_c",
            "LoopCommand", "BoardCommand", "LoopState", "ObserverOutput", "ContactEvent", "FaultEvent", "EventsLost",
            "Event", "Delivered", "StageStats", "TickInfo", "RunSummary"]
 
@@ -76,6 +76,12 @@ FAULT_FLAG_NAMES = {
     0x08: "temperature channel fault",
     0x10: "command out of range",
 }
+
+
+def shown_c(value: float) -> str:
+    """A temperature for a message: two decimals, or three significant digits for a value no
+    sensor reads (``1e+308``, not a 309-digit number)."""
+    return f"{value:.2f}" if abs(value) < 1e5 or not math.isfinite(value) else f"{value:.3g}"
 
 
 def describe_fault_flags(flags: int) -> str:

@@ -19,6 +19,9 @@ HARD_TRIP_MIN_C = 10.0
 HARD_TRIP_MAX_C = 43.0
 BOARD_PELTIER_MIN_C = -10.0
 BOARD_PELTIER_MAX_C = 60.0
+PLAUSIBLE_READING_C = 200.0
+"""A reading beyond this magnitude is no temperature a water-cooled skin can have: its patch
+is invalid for controllers and observers (the guard trips the loop on it anyway)."""
 
 
 def frozen_map(d: Mapping[str, Any] | None = None) -> Mapping[str, Any]:

@@ -71,6 +71,7 @@ class BoardDevice(Device, SensorSource, LoopActuator):
 
     def read(self, now: float) -> ChannelFrame:
         self.upkeep()
+        self.problems.flush()
         return self.mirror.frame()
 
     def status(self) -> ActuatorStatus:

@@ -13,8 +13,10 @@ from .mapping import bind
 
 
 def describe_frame(msg: can.Message) -> str:
-    """``0x181 [8] 10 27 ...`` as a candump-like line for messages."""
-    return f"0x{msg.arbitration_id:03X} [{msg.dlc}] {msg.data.hex(' ').upper()}"
+    """``0x181 [8] 10 27 ...`` as a candump-like line for messages; an extended (29-bit)
+    identifier is written with eight digits and says so: ``0x00000181 (extended) [8] ...``."""
+    ident = f"0x{msg.arbitration_id:08X} (extended)" if msg.is_extended_id else f"0x{msg.arbitration_id:03X}"
+    return f"{ident} [{msg.dlc}] {msg.data.hex(' ').upper()}"
 
 
 class CanCodec:

@@ -39,6 +39,7 @@ class CanDevice(BoardDevice):
         super().__init__(context, CHANNELS, log)
         o = context.options
         self.where = f"{o['interface']} {o['channel']} node {o['node']}"
+        self.problems.link = self.where
         self.codec = CanCodec(load_dbc(dbc_path(context.layout, o["dbc"])), o["mapping"], o["node"])
         self.bus: can.BusABC | None = None
         self.sequence = 0

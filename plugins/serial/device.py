@@ -1,9 +1,11 @@
 """The ``serial`` device: the reference board over a serial line (USB CDC or UART), pyserial.
 
 A background thread reads every line, verifies its checksum and keeps the latest status
-and channel readings, so the tick's ``read`` never waits for the port. Replies (``OK``,
-``ERR``) are matched to the requests that asked for them in order; a request without a
-reply in time is reported. When the port disappears the thread reconnects with backoff;
+and channel readings, so the tick's ``read`` never waits for the port. Replies are matched
+to the requests that asked for them: ``OK <seq>`` by the board's sequence number (each
+accepted ``SET`` counts it up by one, ``CLR`` leaves it), ``ERR`` and ``ID`` in order; a
+reply that fits no request is counted and reported, and a request without a reply in
+time is reported. When the port disappears the thread reconnects with backoff;
 meanwhile readings go stale (the loop goes safe) and writes raise, so the loop trips with
 the reason. Garbled, truncated and bad-checksum lines are counted and reported, never raised.
 """
@@ -38,11 +40,13 @@ class SerialDevice(BoardDevice):
     def __init__(self, context: DeviceContext) -> None:
         super().__init__(context, CHANNELS, log)
         self.port_name: str = context.options["port"]
+        self.problems.link = self.port_name
         self.identity: wire.Identity | None = None
         self.reconnects = 0
         self._port: serial.SerialBase | None = None
         self._write_lock = threading.Lock()
         self._pending: collections.deque[tuple[str, float]] = collections.deque()
+        self.board_seq: int | None = None  # the sequence number of the board's last OK (None: not known)
         self._pending_lock = threading.Lock()
         self._connected = threading.Event()
 
@@ -171,13 +175,21 @@ class SerialDevice(BoardDevice):
 
     def _reply(self, item: wire.Reply | wire.Identity) -> None:
         with self._pending_lock:
-            request = self._pending.popleft()[0] if self._pending else None
+            index = self._match(item)
+            skipped = [self._pending.popleft()[0] for _ in range(index)] if index is not None else []
+            request = self._pending.popleft()[0] if index is not None else None
+            if isinstance(item, wire.Reply) and item.code == 0 and request is not None:
+                self.board_seq = item.seq
+        for body in skipped:  # asked before the one answered: their replies were lost on the way
+            self.problems.add("missing replies", f"no reply from the board on {self.port_name} to {body} "
+                                                 f"(a later request's reply came first)")
         if request is None:
             if isinstance(item, wire.Reply) and item.code == wire.ERR_CHECKSUM:
                 self.problems.add("lines corrupted on the way", f"board on {self.port_name} received a corrupted "
                                                                 f"line (ERR 1 {item.text})")
             else:
-                self.problems.add("unexpected replies", f"reply {item} from {self.port_name} to no request")
+                self.problems.add("unexpected replies", f"reply {_shown(item)} from {self.port_name} fits no "
+                                                        f"request{self._expected()}")
             return
         if isinstance(item, wire.Identity):
             self.identity = item
@@ -186,11 +198,41 @@ class SerialDevice(BoardDevice):
         elif item.code:
             self.report_fault(f"board on {self.port_name} refused {request}: ERR {item.code} {item.text}")
 
+    def _match(self, item: wire.Reply | wire.Identity) -> int | None:
+        """Where in the pending requests the one ``item`` answers is (call with the lock held)."""
+        pending = [body for body, _ in self._pending]
+        if isinstance(item, wire.Identity):
+            return next((i for i, body in enumerate(pending) if body == "ID?"), None)
+        commands = [i for i, body in enumerate(pending) if body != "ID?"]
+        if item.code:  # ERR carries no sequence number: the oldest command asked
+            return commands[0] if commands else None
+        if self.board_seq is None:
+            return commands[0] if commands else None
+        sets = 0
+        for i in commands:
+            if pending[i] == "CLR":
+                if item.seq == (self.board_seq + sets) & 0xFF:
+                    return i
+            else:
+                sets += 1
+                if item.seq == (self.board_seq + sets) & 0xFF:
+                    return i
+        return None
+
+    def _expected(self) -> str:
+        with self._pending_lock:
+            waiting = [body for body, _ in self._pending]
+        if not waiting:
+            return ""
+        seq = "" if self.board_seq is None else f", the board's last OK was {self.board_seq}"
+        return f" (waiting for replies to {', '.join(waiting)}{seq})"
+
     def _expire_requests(self, now: float) -> None:
         timeout = self.context.options["reply_timeout_s"]
         with self._pending_lock:
             while self._pending and now - self._pending[0][1] > timeout:
                 request, _ = self._pending.popleft()
+                self.board_seq = None  # a reply was lost: the next OK tells where the board counts
                 self.problems.add("missing replies", f"no reply from the board on {self.port_name} to {request} "
                                                      f"within {timeout:g} s")
 
@@ -242,3 +284,9 @@ class SerialDevice(BoardDevice):
         except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
             self._lost(f"write failed: {type(exc).__name__}: {exc}")
             raise BoardError(f"serial port {self.port_name}: write failed: {exc}") from exc
+
+
+def _shown(item: wire.Reply | wire.Identity) -> str:
+    if isinstance(item, wire.Identity):
+        return wire.identity_line(item)
+    return wire.reply_line(item)

@@ -185,7 +185,7 @@ def parse_board_line(line: str) -> BoardLine:
         return Fault(_integer(w[1], "code", line, 16, 0, 0xFFFF), _integer(w[2], "index", line, 10, 0, 0xFF))
     if head == "OK":
         w = _words(line, 2)
-        return Reply(0, _integer(w[1], "seq", line))
+        return Reply(0, _integer(w[1], "seq", line, 10, 0, 255))
     if head == "ERR":
         w = line.split(" ", 2)
         if len(w) < 2:

@@ -24,6 +24,7 @@ from skinframe.errors import plugin_context
 from skinframe.plugin.hookspecs import hookimpl
 from skinframe.readings import LoopReadings
 from skinframe.records import ActuatorStatus, ChannelStatus, ContactEvent, FaultEvent, LoopCommand, LoopState, TickInfo
+from skinframe.spec import PLAUSIBLE_READING_C
 
 if TYPE_CHECKING:
     from .skin import LoopRuntime, Skin
@@ -86,7 +87,8 @@ def loop_state(lr: LoopRuntime, r: LoopReadings, t: float, status: ActuatorStatu
     validity, the board's status; heat flow and contact carried over from the last tick."""
     ok = np.ones(len(lr.spec.patches), dtype=bool)
     for role in r.roles.values():
-        ok &= ~role.has | ((role.status == ChannelStatus.OK) & (role.age_s <= stale_s))
+        ok &= ~role.has | ((role.status == ChannelStatus.OK) & (role.age_s <= stale_s)
+                           & (np.abs(role.value) <= PLAUSIBLE_READING_C))
     surface, pipe = r.roles["surface"], r.roles["pipe"]
     controlled = np.where(surface.has, surface.value, pipe.value)
     n = len(lr.spec.patches)

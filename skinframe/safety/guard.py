@@ -21,7 +21,7 @@ import numpy as np
 from skinframe.errors import SafetyTrip
 from skinframe.events.bus import FaultEvent
 from skinframe.readings import LoopReadings, LoopWiring
-from skinframe.records import ActuatorStatus, ChannelStatus, LoopCommand, describe_fault_flags
+from skinframe.records import ActuatorStatus, ChannelStatus, LoopCommand, describe_fault_flags, shown_c
 from skinframe.spec import Layout, LoopSpec, PatchSpec
 
 from .watch import LoopWatch
@@ -170,7 +170,7 @@ class SafetyGuard:
             for mask, word, limit in ((hot, "above", lim.trip_max_c), (cold, "below", lim.trip_min_c)):
                 if mask.any():
                     j = int(np.flatnonzero(mask)[0])
-                    return (f"{self._what(loop, role, j, wiring)} reads {r.value[j]:.2f} degC, {word} the trip "
+                    return (f"{self._what(loop, role, j, wiring)} reads {shown_c(r.value[j])} degC, {word} the trip "
                             f"limit {limit:g} degC")
         return None
 
@@ -226,7 +226,7 @@ class SafetyGuard:
                 j = int(np.flatnonzero(bad)[0])
                 held = t - self.contact_since[loop.name][j]
                 return (f"contact limit: patch '{loop.patches[j].name}' has been in contact for {held / 60:.1f} min "
-                        f"and reads {cover[j]:.2f} degC, {word} the {limit[j]:g} degC limit for a contact that long "
+                        f"and reads {shown_c(cover[j])} degC, {word} the {limit[j]:g} degC limit for a contact that long "
                         f"(tolerance {tol:g})")
         return None
 

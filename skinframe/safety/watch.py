@@ -33,7 +33,7 @@ import math
 import numpy as np
 
 from skinframe.readings import LoopReadings, LoopWiring
-from skinframe.records import ActuatorStatus, LoopCommand
+from skinframe.records import ActuatorStatus, LoopCommand, shown_c
 from skinframe.spec import LoopSpec, WatchSpec
 from skinframe.thermal import flow_capacity_w_k, for_role
 
@@ -482,7 +482,7 @@ class LoopWatch:
         if math.isfinite(plate):
             stuck = self.tank_stuck.update(t, np.array([tank]), np.array([plate]), np.array([True]))
             if stuck[0]:
-                return (f"sensor watch: the tank sensor of loop '{self.loop.name}' repeated {tank:.2f} degC for "
+                return (f"sensor watch: the tank sensor of loop '{self.loop.name}' repeated {shown_c(tank)} degC for "
                         f"{self.w.stuck_s:g} s while the Peltier plate moved {self.w.stuck_span_c:g} degC or more: "
                         f"stuck")
         patch_flowing = flowing[self.branch_of]
@@ -500,6 +500,6 @@ class LoopWatch:
                 j = int(np.flatnonzero(stuck)[0])
                 by = "its pipe moved, or pulled it," if role == "surface" else "the tank moved"
                 return (f"sensor watch: {role} sensor {wiring.refs[role][j]} of patch '{self.loop.patches[j].name}' "
-                        f"repeated {r.value[j]:.2f} degC for {self.stuck[role].stuck_s[j]:g} s while {by} "
+                        f"repeated {shown_c(r.value[j])} degC for {self.stuck[role].stuck_s[j]:g} s while {by} "
                         f"{self.w.stuck_span_c:g} degC or more: stuck")
         return None

@@ -131,7 +131,11 @@ def test_the_same_layout_behaves_the_same_on_sim_and_on_an_emulated_board(kind, 
     rows = np.searchsorted(got[:, 0], sim[at, 0] - 1e-9)
     assert np.all(np.abs(got[rows, 0] - sim[at, 0]) < 0.11)  # ticks of the same times (a late one may be skipped)
     assert sim[-1, 2] - sim[0, 2] > 0.2 and sim[at, 1].max() > 30  # the plant moved: the comparison means something
-    assert np.abs(got[rows, 1] - sim[at, 1]).max() < 0.5  # Peltier plate within 0.5 degC
+    # Peltier plate within 0.5 degC of where the simulated one was at most a second earlier: the
+    # emulated board follows the same physics, behind by the link and by whatever a busy machine
+    # holds the ticks back (the plate ramps at about 1 degC/s, so lag shows here first)
+    window = [sim[(sim[:, 0] >= t - 1.0) & (sim[:, 0] <= t + 1e-9), 1] for t in sim[at, 0]]
+    assert max(np.abs(w - plate).min() for w, plate in zip(window, got[rows, 1])) < 0.5
     assert np.abs(got[rows, 2] - sim[at, 2]).max() < 0.08  # cover within sensor noise and sample timing
     device = skin.devices["board1"]
     assert sum(device.problems.counts.values()) == 0  # a clean link: nothing counted

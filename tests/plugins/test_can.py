@@ -417,3 +417,10 @@ def test_a_recording_made_with_python_cans_logger_decodes_with_cantools_and_the_
     out = decoded.stdout
     assert "LoopStatus(" in out and "ThermoData(" in out and "HostHeartbeat(" in out and "LoopCommand(" in out
     assert "host_state: running" in out and "channel: 2" in out
+
+
+def test_an_extended_frame_says_it_is_one():
+    from skinframe_plugins.can.codec import describe_frame
+    assert describe_frame(can.Message(arbitration_id=0x181, data=b"\x01\x02", is_extended_id=True)) == \
+        "0x00000181 (extended) [2] 01 02"
+    assert describe_frame(can.Message(arbitration_id=0x181, data=b"\x01\x02", is_extended_id=False)) == "0x181 [2] 01 02"

@@ -144,6 +144,62 @@ def test_replies_are_matched_to_requests_and_refusals_and_silence_reported():
         device.close()
 
 
+def _reply(port, body: str) -> None:
+    port.write(wire.frame(body))
+
+
+def test_an_unsolicited_ok_is_not_taken_for_a_pending_request():
+    """An OK that the board's sequence number does not fit is reported and left unmatched, so
+    a later ERR is still attributed to the request it answers."""
+    device = loop_device(reply_timeout_s=5.0)
+    device.open()
+    try:
+        port = device._port
+        assert wait_until(lambda: device.problems.counts["garbled lines"] == 1)  # the ID? echo
+        with device._pending_lock:
+            device._pending.clear()
+        device.board_seq = 5
+        device._pending.append(("SET 30.00 1 80 0001", 0.0))
+        _reply(port, "OK 999")  # not a sequence number at all (0..255)
+        _reply(port, "OK 9")  # one the board cannot have given to that SET (5 + 1 expected)
+        assert wait_until(lambda: device.problems.counts["unexpected replies"] == 1)
+        assert device.problems.counts["out of range lines"] == 1
+        assert list(device._pending) == [("SET 30.00 1 80 0001", 0.0)]
+        assert any("reply OK 9 from loop:// fits no request (waiting for replies to SET 30.00 1 80 0001, the "
+                   "board's last OK was 5)" in f for f in device.pending_faults)
+        device.pending_faults.clear()
+        _reply(port, "ERR 4 out of range")
+        assert wait_until(lambda: device.pending_faults)
+        assert device.pending_faults[0] == "board on loop:// refused SET 30.00 1 80 0001: ERR 4 out of range"
+        assert not device._pending
+    finally:
+        device.close()
+
+
+def test_replies_are_matched_by_the_boards_sequence_number_and_a_lost_one_is_reported():
+    device = loop_device(reply_timeout_s=5.0)
+    device.open()
+    try:
+        port = device._port
+        assert wait_until(lambda: device.problems.counts["garbled lines"] == 1)
+        with device._pending_lock:
+            device._pending.clear()
+        device.board_seq = 254
+        for body in ("SET 30.00 1 80 0001", "CLR", "SET 31.00 1 80 0001"):
+            device._pending.append((body, 0.0))
+        _reply(port, "OK 0")  # the second SET's (254 + 2, wrapped): the first SET's and CLR's were lost
+        assert wait_until(lambda: device.problems.counts["missing replies"] == 2)
+        assert not device._pending and device.board_seq == 0
+        assert device.problems.counts["unexpected replies"] == 0
+        device._pending.extend([("CLR", 0.0), ("SET 32.00 1 80 0001", 0.0)])
+        _reply(port, "OK 0")  # a CLR leaves the count
+        _reply(port, "OK 1")
+        assert wait_until(lambda: not device._pending)
+        assert device.board_seq == 1 and device.problems.counts["missing replies"] == 2
+    finally:
+        device.close()
+
+
 def test_the_host_writes_commands_on_change_and_every_period_and_clears_with_clr():
     device = loop_device()
     device.open()

@@ -62,6 +62,19 @@ def test_a_reckless_controller_cannot_drive_the_plant_past_the_limits():
     assert 40.0 < max(highest) < 42.0
 
 
+@pytest.mark.filterwarnings("error::RuntimeWarning")  # no numpy overflow either: the observer is not fed it
+def test_an_absurd_reading_is_shown_short_in_the_trip_reason():
+    """A sensor reading 1e308 trips its loop, and the reason says so in a few characters."""
+    text = ONE_PATCH.replace("  board1: {kind: sim, seed: 3}", "  board1: {kind: sim, seed: 3}\n"
+                             "  daq: {kind: fixed-daq, value_c: 1.0e+308}").replace("surface: board1/ch2", "surface: daq/ch0")
+    skin, events, _ = run_skin(text, 1.0, plugins=plugins_with())
+    trip = [e for e in wait_for(events) if isinstance(e, FaultEvent) and e.latched]
+    assert trip and "surface sensor daq/ch0 of patch 'arm.front' reads 1e+308 degC, above the trip limit 43" in \
+        trip[0].reason, trip[0].reason
+    assert len(trip[0].reason) < 200
+    skin.close()
+
+
 def test_reading_above_the_trip_limit_latches_the_safe_state_with_a_reason():
     text = ONE_PATCH.replace("{kind: sim, seed: 3}", "{kind: sim, seed: 3, initial_c: 44}")
     skin, events, _ = run_skin(text, 5.0)
