@@ -47,6 +47,7 @@ class BoardDevice(Device, SensorSource, LoopActuator):
         self.mirror = BoardMirror(channels, lambda: self.context.now())
         self.problems = LinkProblems(self.report_fault, lambda: self.context.now(), log)
         self.heartbeat_counter = 0
+        self.late_writes = 0
         self._stop = threading.Event()
         self._reader: threading.Thread | None = None
         self._closed = False
@@ -65,6 +66,13 @@ class BoardDevice(Device, SensorSource, LoopActuator):
         raise BoardTimeout(f"the board on {where} reported no reading of channel(s) "
                            f"{', '.join(map(str, self.mirror.missing(used)))} within {wait_s:g} s (the layout "
                            "reads them)")
+
+    def note_late_write(self, took_s: float, what: str) -> None:
+        """A write that completed, late: counted (``late_writes``) and reported at the
+        throttled rate; not a link failure."""
+        self.late_writes += 1
+        self.problems.add("late writes", f"a write to the board ({what}) took {took_s * 1e3:.0f} ms; it completed, "
+                                         "so the link is fine")
 
     def upkeep(self) -> None:
         """Per-tick work of the link, before the readings are copied (none by default)."""

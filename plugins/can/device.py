@@ -5,8 +5,15 @@ board's status, so the tick's ``read`` never waits for the bus. Commands go out 
 change and at least every ``command_period_s``; heartbeats every ``heartbeat_period_s``,
 both from the tick, so a host that stops ticking stops the heartbeat and the board's own
 watchdog takes it to its safe state. Anything odd on the bus (unknown or malformed
-frames, values out of range, another host commanding this board, bus errors, a receive
-thread that died) is counted and reported as a fault event; none of it raises into the tick.
+frames, values out of range, another host commanding this board, bus errors, whatever the
+bus library raises, a receive thread that died) is counted and reported as a fault event;
+none of it raises into the tick.
+
+When the bus stops working (the bus library raised something other than a ``CanError``, so
+its state cannot be trusted, or ``RECV_FAILURES_TO_REOPEN`` receives in a row failed: an
+adapter unplugged), the device closes it and reopens it with backoff, as the serial device
+does; meanwhile readings go stale (the loop goes safe) and writes raise. ``interface: slcan``
+uses skinframe's own SLCAN reader (:mod:`.slcan`), which reads in blocks.
 """
 
 from __future__ import annotations
@@ -14,6 +21,7 @@ from __future__ import annotations
 import logging
 import math
 import threading
+import time
 from typing import Any
 
 import can
@@ -26,12 +34,14 @@ from skinframe_plugins._boards.device import BoardDevice, describe_fault
 from .codec import CanCodec, FrameError, describe_frame
 from .mapping import dbc_path, load_dbc
 from .options import CHANNELS, HOST_SENDS
+from .slcan import SlcanBus
 
 log = logging.getLogger("skinframe.can")
 
 HOST_RUNNING, HOST_SAFE = 1, 2
 RECV_POLL_S = 0.05
-SEND_TIMEOUT_S = 0.02
+LATE_WRITE_S = 0.02  # a send that took longer completed, but is counted as late
+RECV_FAILURES_TO_REOPEN = 5
 class CanDevice(BoardDevice):
     """A loop's board on a CAN bus (python-can), its messages described by a DBC."""
 
@@ -43,7 +53,9 @@ class CanDevice(BoardDevice):
         self.codec = CanCodec(load_dbc(dbc_path(context.layout, o["dbc"])), o["mapping"], o["node"])
         self.bus: can.BusABC | None = None
         self.sequence = 0
+        self.reconnects = 0
         self._reader_restarts = 0
+        self._connected = threading.Event()
 
     # --- connection -------------------------------------------------------------------
 
@@ -51,14 +63,21 @@ class CanDevice(BoardDevice):
         o = self.context.options
         return [f"can-{o['interface']}-{o['channel']}-node{o['node']}"]
 
+    def _open_bus(self) -> can.BusABC:
+        o = self.context.options
+        options = dict(o["bus_options"] or {})
+        if o["interface"] == "slcan":
+            return SlcanBus(o["channel"], bitrate=o["bitrate"], **options)
+        return can.Bus(interface=o["interface"], channel=o["channel"], bitrate=o["bitrate"], **options)
+
     def open(self) -> None:
         o = self.context.options
         try:
-            self.bus = can.Bus(interface=o["interface"], channel=o["channel"], bitrate=o["bitrate"],
-                               **dict(o["bus_options"] or {}))
+            self.bus = self._open_bus()
         except Exception as exc:
             raise BoardError(f"cannot open CAN bus {o['interface']} {o['channel']}: "
-                                  f"{type(exc).__name__}: {exc}") from exc
+                             f"{type(exc).__name__}: {exc}") from exc
+        self._connected.set()
         self._start_reader()
         status = self.codec.roles["status"]
         self.wait_first_report(self.where, f"no {status.message.name} (0x{status.frame_id:03X}) from the board on "
@@ -79,12 +98,41 @@ class CanDevice(BoardDevice):
         self._stop.set()
         if self._reader is not None:
             self._reader.join(timeout=1.0)
-        if self.bus is not None:
+        self._drop_bus()
+
+    def _drop_bus(self) -> None:
+        self._connected.clear()
+        bus, self.bus = self.bus, None
+        if bus is not None:
             try:
-                self.bus.shutdown()
+                bus.shutdown()
             except Exception as exc:
                 log.warning("%s: bus shutdown failed: %s", self.where, exc)
-            self.bus = None
+
+    def _lost(self, why: str) -> None:
+        self._drop_bus()
+        self.report_fault(f"CAN bus {self.where} lost ({why}); reopening")
+        log.error("%s lost (%s); reopening", self.where, why)
+
+    def _reconnect(self) -> None:
+        """Reopen the bus with exponential backoff until it works or the device closes."""
+        o = self.context.options
+        delay = o["reconnect_min_s"]
+        while not self._stop.wait(delay):
+            try:
+                bus = self._open_bus()
+            except Exception as exc:
+                log.debug("%s: reopen failed: %s", self.where, exc)
+                delay = min(2 * delay, o["reconnect_max_s"])
+                continue
+            self.bus = bus
+            self.reconnects += 1
+            self.command_pacer.forget()
+            self.heartbeat_pacer.forget()
+            self._connected.set()
+            self.report_fault(f"CAN bus {self.where} reopened (reconnect {self.reconnects})")
+            log.warning("%s reopened", self.where)
+            return
 
     # --- receiving ----------------------------------------------------------------------
 
@@ -93,22 +141,40 @@ class CanDevice(BoardDevice):
         self._reader.start()
 
     def _receive(self) -> None:
-        bus = self.bus
-        assert bus is not None
+        failures = 0
         while not self._stop.is_set():
+            bus = self.bus
+            if bus is None or not self._connected.is_set():
+                self._reconnect()
+                failures = 0
+                continue
             try:
                 msg = bus.recv(timeout=RECV_POLL_S)
-            except can.CanError as exc:
-                self.problems.add("bus errors", f"CAN bus {self.where}: receive failed: {exc}")
+            except Exception as exc:  # python-can's backends raise more than CanError on bad input
+                failures += 1
+                trusted = isinstance(exc, can.CanError)
+                self.problems.add("bus errors" if trusted else "receive errors",
+                                  f"CAN bus {self.where}: receive failed: {type(exc).__name__}: {exc}"
+                                  if not trusted else f"CAN bus {self.where}: receive failed: {exc}")
+                if not trusted or failures >= RECV_FAILURES_TO_REOPEN:
+                    self._lost(f"{failures} receive(s) failed, the last with {type(exc).__name__}: {exc}")
+                    continue
                 self._stop.wait(RECV_POLL_S)
                 continue
+            self._take_dropped(bus)
             if msg is None:
                 continue
+            failures = 0
             try:
                 self.take(msg)
             except Exception as exc:  # a bug in handling one frame must not end reception
                 self.problems.add("handler errors", f"frame {describe_frame(msg)} on {self.where} could not be "
                                                     f"handled: {type(exc).__name__}: {exc}")
+
+    def _take_dropped(self, bus: can.BusABC) -> None:
+        dropped = getattr(bus, "dropped", None)  # lines the SLCAN reader could not take
+        while dropped:
+            self.problems.add("malformed SLCAN lines", f"{dropped.popleft()} on {self.where} (dropped)")
 
     def take(self, msg: can.Message) -> None:
         """Handle one received frame (the receive thread calls this)."""
@@ -192,9 +258,15 @@ class CanDevice(BoardDevice):
         self.heartbeat_pacer.sent(state, now)
 
     def _send(self, msg: can.Message) -> None:
-        if self.bus is None:
-            raise BoardError(f"CAN bus {self.where} is not open")
+        bus = self.bus
+        if bus is None or not self._connected.is_set():
+            raise BoardError(f"CAN bus {self.where} is not open (reopening)" if not self._closed
+                             else f"CAN bus {self.where} is not open")
+        started = time.monotonic()
         try:
-            self.bus.send(msg, timeout=SEND_TIMEOUT_S)
+            bus.send(msg, timeout=self.context.options["write_timeout_s"])
         except can.CanError as exc:
             raise BoardError(f"CAN bus {self.where}: send of {describe_frame(msg)} failed: {exc}") from exc
+        took = time.monotonic() - started
+        if took > LATE_WRITE_S:
+            self.note_late_write(took, describe_frame(msg))

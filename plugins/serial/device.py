@@ -24,6 +24,7 @@ from skinframe.errors import BoardError
 from skinframe.plugin.interfaces import DeviceContext
 from skinframe.records import BoardCommand
 from skinframe_plugins._boards.device import BoardDevice, describe_fault
+from skinframe_plugins._boards.writes import WriteIncomplete, write_all, write_timeout_for
 
 from . import lines as wire
 from .options import CHANNELS
@@ -31,7 +32,7 @@ from .options import CHANNELS
 log = logging.getLogger("skinframe.serial")
 
 READ_TIMEOUT_S = 0.05
-WRITE_TIMEOUT_S = 0.05
+LATE_WRITE_S = 0.02  # a write that took longer completed, but is counted as late
 
 
 class SerialDevice(BoardDevice):
@@ -58,7 +59,7 @@ class SerialDevice(BoardDevice):
     def _open_port(self) -> serial.SerialBase:
         o = self.context.options
         port = serial.serial_for_url(self.port_name, baudrate=o["baudrate"], timeout=READ_TIMEOUT_S,
-                                     write_timeout=WRITE_TIMEOUT_S, do_not_open=True)
+                                     write_timeout=write_timeout_for(self.port_name), do_not_open=True)
         if o["exclusive"] and hasattr(port, "exclusive"):
             port.exclusive = True  # no second program may open the board's port (POSIX ports)
         port.open()
@@ -280,10 +281,14 @@ class SerialDevice(BoardDevice):
             raise BoardError(f"serial port {self.port_name} is not connected (reconnecting)")
         try:
             with self._write_lock:
-                port.write(wire.frame(body))
+                took = write_all(port, wire.frame(body), self.context.options["write_timeout_s"])
+        except WriteIncomplete as exc:  # the port is slow to take it, not gone: staleness judges the link
+            raise BoardError(f"serial port {self.port_name}: write of {body!r} not done: {exc}") from exc
         except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
             self._lost(f"write failed: {type(exc).__name__}: {exc}")
             raise BoardError(f"serial port {self.port_name}: write failed: {exc}") from exc
+        if took > LATE_WRITE_S:
+            self.note_late_write(took, body)
 
 
 def _shown(item: wire.Reply | wire.Identity) -> str:

@@ -18,6 +18,9 @@ SCHEMA = {
     "heartbeat_period_s": Field(float, 0.1, min=0.01, max=0.4, doc="heartbeat period (the board times out "
                                                                      "after 0.5 s)"),
     "reply_timeout_s": Field(float, 0.5, min=0.01, max=10, doc="a request without a reply this long is reported"),
+    "write_timeout_s": Field(float, 0.25, min=0.001, max=10,
+                             doc="a line the port has not taken this long is a failed write (a slower one that "
+                                 "completes is only counted as late)"),
     "reconnect_min_s": Field(float, 0.1, min=0.01, max=10, doc="first wait before reopening a lost port"),
     "reconnect_max_s": Field(float, 2.0, min=0.01, max=60, doc="longest wait between reopen attempts"),
     "connect_timeout_s": Field(float, 2.0, min=0, max=60, doc="open waits this long for the board's first "

@@ -33,6 +33,8 @@ def skinframe_add_commands(subparsers: Any) -> None:
     where = emulate.add_mutually_exclusive_group(required=True)
     where.add_argument("--can", metavar="INTERFACE:CHANNEL", help="a python-can bus, e.g. socketcan:vcan0")
     where.add_argument("--serial", metavar="LINK", help="a new pseudo-terminal, named by the symbolic link LINK")
+    where.add_argument("--slcan", metavar="LINK", help="a CAN board behind an emulated SLCAN adapter: a new "
+                                                      "pseudo-terminal named by LINK (open it with interface: slcan)")
     emulate.add_argument("--node", type=int, default=None, help="CAN node id (default: the layout's)")
     emulate.add_argument("--speed", type=factor, default=1.0, help="times real time (default 1)")
     emulate.add_argument("--seed", type=int, default=0, help="seed of the simulated sensors' noise")

@@ -20,6 +20,7 @@ from .board import EmulatedBoard
 from .can_link import CanBoardLink
 from .link import BoardLink
 from .serial_link import SerialBoardLink
+from .slcan_link import PtySlcanBus
 
 EMULATED_KINDS = ("can", "serial")
 _names = itertools.count(1)
@@ -34,6 +35,19 @@ def emulate_can(layout: Layout, device: str, *, interface: str = "virtual", chan
     link = CanBoardLink(board, bus, node)
     link.start()
     return link
+
+
+def emulate_slcan(layout: Layout, device: str, *, link: str | Path | None = None, node: int = 1,
+                  speed: float = 1.0, options: Mapping[str, Any] | None = None,
+                  scenario: Scenario | None = None) -> CanBoardLink:
+    """A started emulated board for ``device`` of ``layout`` behind an SLCAN adapter: a new
+    pseudo-terminal (``link``: a symbolic link to name it by) that a host opens with
+    ``interface: slcan``. Its bus (:attr:`CanBoardLink.bus`, a :class:`PtySlcanBus`) can be
+    unplugged and replugged, and can inject line noise."""
+    board = EmulatedBoard(layout, device, options, speed, scenario)
+    can_link = CanBoardLink(board, PtySlcanBus(link), node)
+    can_link.start()
+    return can_link
 
 
 def emulate_serial(layout: Layout, device: str, *, link: str | Path | None = None, speed: float = 1.0,

@@ -12,7 +12,7 @@ from typing import Any
 from skinframe.config.reader import load_layout
 from skinframe.errors import ConfigError, ConfigIssue
 
-from . import EMULATED_KINDS, emulate_can, emulate_serial
+from . import EMULATED_KINDS, emulate_can, emulate_serial, emulate_slcan
 from .link import BoardLink
 from .serial_link import SerialBoardLink
 
@@ -57,6 +57,9 @@ def run(args: Any) -> int:
         except Exception as exc:
             print(f"error: cannot open CAN bus {args.can}: {type(exc).__name__}: {exc}", file=sys.stderr)
             return 1
+    elif getattr(args, "slcan", None):
+        node = args.node if args.node is not None else layout.devices[device].options.get("node", 1)
+        link = emulate_slcan(layout, device, link=args.slcan, node=node, speed=args.speed, options=options)
     else:
         link = emulate_serial(layout, device, link=args.serial, speed=args.speed, options=options)
     loop = layout.loop_of_actuator(device)
