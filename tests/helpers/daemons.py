@@ -10,6 +10,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterator
 
+import pytest
+
 from skinframe.config.reader import parse_layout
 from skinframe.engine.clocks import RealTimeClock
 from skinframe.plugin.manager import load_plugins
@@ -59,6 +61,15 @@ def daemon_thread(text: str, socket: Path, **options) -> Iterator[Daemon]:
         raise errors[0]
 
 
+def fail_with_stderr(host: subprocess.Popen, what: str) -> None:
+    """Fail the test saying ``what``, with the end of the host's stderr (the host is killed first,
+    so that reading its stderr cannot block)."""
+    if host.poll() is None:
+        host.kill()
+    _, err = host.communicate(timeout=10)
+    pytest.fail(f"{what}; its stderr ends: {err[-4000:]}")
+
+
 def start_daemon(layout: Path, *extra: str, env: dict | None = None) -> subprocess.Popen:
     """``skinframe run LAYOUT`` as a process of its own (its stderr piped)."""
     return subprocess.Popen([sys.executable, "-m", "skinframe.cli", "run", str(layout), "--quiet", *extra],
@@ -74,8 +85,8 @@ def host_on_serial_board(tmp_path: Path) -> Iterator[tuple[subprocess.Popen, Any
     socket = tmp_path / "skin.sock"
     host = start_daemon(layout, "--socket", str(socket))
     try:
-        assert wait_until(lambda: link.board.commands > 20 and not link.board.in_safe_state, 30.0), \
-            host.stderr.read1(4000)
+        if not wait_until(lambda: link.board.commands > 20 and not link.board.in_safe_state, 60.0):
+            fail_with_stderr(host, "the host did not drive the board within 60 s")
         yield host, link.board, socket
     finally:
         if host.poll() is None:

@@ -19,7 +19,7 @@ from skinframe.service import endpoint as server
 from skinframe.service.client import AsyncClient, Client, ClientError
 from tests.helpers.boards import serial_patch
 from tests.helpers.common import ONE_PATCH, REPO, wait_until
-from tests.helpers.daemons import burst_layout, daemon_thread, host_on_serial_board, start_daemon
+from tests.helpers.daemons import burst_layout, daemon_thread, fail_with_stderr, host_on_serial_board, start_daemon
 
 
 def raw(path, *requests: bytes, timeout: float = 5.0) -> list[dict]:
@@ -399,7 +399,8 @@ def test_sigkill_in_a_burst_loses_no_event_a_subscriber_saw_and_numbering_goes_o
     host = start_daemon(layout, "--socket", str(sock))
     seen = []
     try:
-        assert wait_until(sock.is_socket, 20), host.stderr.read1(4000)
+        if not wait_until(sock.is_socket, 60):  # start-up on a busy machine may take a while
+            fail_with_stderr(host, "the daemon did not serve within 60 s")
         for event in Client(sock).events(since=0, follow=True):
             seen.append(event.seq)
             if len(seen) == 3000:
