@@ -316,10 +316,15 @@ def test_tcp_needs_the_token_and_listens_on_loopback(tmp_path):
 @pytest.mark.realtime
 def test_sigterm_leaves_every_loop_safe_on_the_board_and_exits_0(tmp_path):
     with host_on_serial_board(tmp_path) as (host, board, socket):
+        term_at = board.now()
         host.send_signal(signal.SIGTERM)
         assert host.wait(10) == 0
         assert wait_until(lambda: board.in_safe_state, 0.4)
-        assert board.sim.watchdog_fired_s is None  # commanded safe by the host, not left to the watchdog
+        # the host ran its loop up to the signal and then commanded the board safe itself (on a busy
+        # machine its last heartbeat may come late enough for the watchdog to say so too, after it)
+        assert board.sim.watchdog_fired_s is None or board.sim.watchdog_fired_s >= term_at
+        last = board.sim.command
+        assert not last.peltier_enable and last.pump_duty_pct == 0 and last.valve_mask == 0
         assert not socket.exists()
 
 
