@@ -6,6 +6,7 @@ from __future__ import annotations
 import logging
 import math
 import threading
+import time
 
 from skinframe.errors import BoardTimeout
 from skinframe.plugin.interfaces import Device, DeviceContext, LoopActuator, SensorSource
@@ -15,6 +16,9 @@ from .checks import channel_uses
 from .mirror import BoardMirror
 from .pacing import Pacer
 from .problems import LinkProblems
+
+HEARTBEAT_LOST = 0x0001
+STARTUP_CLEAR_S = 1.0  # how long open() keeps asking a board to clear a heartbeat loss it found latched
 
 FAULT_CODES = {0x0001: "heartbeat lost", 0x0002: "Peltier over-temperature", 0x0004: "pump stalled or flow too low",
                0x0008: "temperature channel fault", 0x0010: "command out of range"}
@@ -66,6 +70,34 @@ class BoardDevice(Device, SensorSource, LoopActuator):
         raise BoardTimeout(f"the board on {where} reported no reading of channel(s) "
                            f"{', '.join(map(str, self.mirror.missing(used)))} within {wait_s:g} s (the layout "
                            "reads them)")
+
+    def clear_stale_heartbeat_loss(self, where: str) -> None:
+        """At open: a board whose only latched fault is *heartbeat lost* latched it before this
+        host ran (the previous host stopped, cleanly or not). Heartbeats now arrive, so ask it
+        to clear (:meth:`send_startup_clear`) until it reports no fault, for up to
+        :data:`STARTUP_CLEAR_S`; a fault event says it was done. Any other latched fault is left
+        as it is: the guard trips the loop on it, and a person clears it."""
+        flags = self.mirror.status().fault_flags
+        if flags != HEARTBEAT_LOST:
+            return
+        deadline = time.monotonic() + STARTUP_CLEAR_S
+        while time.monotonic() < deadline and not self._closed:
+            self.send_startup_clear()
+            if self._stop.wait(0.1):
+                return
+            if self.mirror.status().fault_flags == 0:
+                self.log.warning("%s: the board had latched 'heartbeat lost' before this host started; cleared",
+                                 where)
+                self.report_fault(f"board on {where} had latched heartbeat lost (0x0001) before this host "
+                                  "started; cleared at start-up")
+                return
+        self.report_fault(f"board on {where} had latched heartbeat lost (0x0001) before this host started, and "
+                          f"did not clear it within {STARTUP_CLEAR_S:g} s")
+
+    def send_startup_clear(self) -> None:
+        """A heartbeat and a request to clear latched faults, with the safe command (the board
+        clears only while heartbeats arrive)."""
+        raise NotImplementedError
 
     def note_late_write(self, took_s: float, what: str) -> None:
         """A write that completed, late: counted (``late_writes``) and reported at the

@@ -83,6 +83,14 @@ class CanDevice(BoardDevice):
         self.wait_first_report(self.where, f"no {status.message.name} (0x{status.frame_id:03X}) from the board on "
                                            f"{self.where}", f"is it powered, on this bus, and is its node id "
                                                             f"{o['node']}?")
+        self.clear_stale_heartbeat_loss(self.where)
+
+    def send_startup_clear(self) -> None:
+        self._send(self.codec.encode("heartbeat", {"counter": self.heartbeat_counter, "state": HOST_RUNNING}))
+        self.heartbeat_counter = (self.heartbeat_counter + 1) & 0xFF
+        self._send(self.codec.encode("command", {**self._command_values(BoardCommand(0.0, False, 0.0, 0, True)),
+                                                 "sequence": self.sequence}))
+        self.sequence = (self.sequence + 1) & 0xFF
 
     def close(self) -> None:
         if self._closed:

@@ -76,6 +76,12 @@ class SerialDevice(BoardDevice):
         self._request("ID?")
         self.wait_first_report(self.port_name, f"no status line (ST) from the board on {self.port_name}",
                                "is it powered, and is this its port and baud rate?")
+        self.clear_stale_heartbeat_loss(self.port_name)
+
+    def send_startup_clear(self) -> None:
+        self._write(wire.heartbeat_line(wire.Heartbeat(self.heartbeat_counter)))
+        self.heartbeat_counter = (self.heartbeat_counter + 1) & 0xFF
+        self._request("CLR")
 
     def close(self) -> None:
         if self._closed:
