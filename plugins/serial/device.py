@@ -89,7 +89,7 @@ class SerialDevice(BoardDevice):
         self._closed = True
         if self._connected.is_set():
             try:  # the session sent the safe state already; say it once more on the way out
-                self._write(wire.set_line(wire.SetCommand(0.0, False, 0.0, 0)))
+                self._request(wire.set_line(wire.SetCommand(0.0, False, 0.0, 0)))  # its OK is expected
             except Exception as exc:
                 log.warning("%s: final safe command not sent: %s", self.port_name, exc)
         self._stop.set()
