@@ -161,9 +161,9 @@ class CanDevice(BoardDevice):
             except Exception as exc:  # python-can's backends raise more than CanError on bad input
                 failures += 1
                 trusted = isinstance(exc, can.CanError)
+                detail = f"{exc}" if trusted else f"{type(exc).__name__}: {exc}"
                 self.problems.add("bus errors" if trusted else "receive errors",
-                                  f"CAN bus {self.where}: receive failed: {type(exc).__name__}: {exc}"
-                                  if not trusted else f"CAN bus {self.where}: receive failed: {exc}")
+                                  f"CAN bus {self.where}: receive failed: {detail}")
                 if not trusted or failures >= RECV_FAILURES_TO_REOPEN:
                     self._lost(f"{failures} receive(s) failed, the last with {type(exc).__name__}: {exc}")
                     continue

@@ -8,16 +8,13 @@ one back under the same link, as a USB board does when its cable is pulled and p
 from __future__ import annotations
 
 import logging
-import os
-import select
-import threading
-import tty
 from pathlib import Path
 
 from skinframe_plugins.serial import lines as wire
 
 from .board import BoardReport, EmulatedBoard
 from .link import BoardLink
+from .pty_port import PtyPort
 
 log = logging.getLogger("skinframe.emulator")
 ID = wire.Identity("SKB-1", "emu-1.0", 64)
@@ -29,13 +26,16 @@ class SerialBoardLink(BoardLink):
 
     def __init__(self, board: EmulatedBoard, link: str | Path | None = None) -> None:
         super().__init__(board)
-        self.link = Path(link) if link is not None else None
-        self._io = threading.Lock()
-        self._master = -1
-        self._slave = -1
-        self.port = ""
+        self.pty = PtyPort(link)
         self._splitter = wire.LineSplitter()
-        self.replug()
+
+    @property
+    def link(self) -> Path | None:
+        return self.pty.link
+
+    @property
+    def port(self) -> str:
+        return self.pty.port
 
     @property
     def description(self) -> str:
@@ -43,45 +43,20 @@ class SerialBoardLink(BoardLink):
 
     @property
     def plugged(self) -> bool:
-        return self._master >= 0
+        return self.pty.plugged
 
     def replug(self) -> None:
         """Open a new pty as the board's port (and point the link at it)."""
-        with self._io:
-            if self._master >= 0:
-                return
-            master, slave = os.openpty()
-            tty.setraw(slave)
-            os.set_blocking(master, False)
-            self._master, self._slave = master, slave
-            self.port = os.ttyname(slave)
+        if self.pty.replug():
             self._splitter.reset()
-            if self.link is not None:
-                tmp = self.link.with_name(self.link.name + ".new")
-                tmp.unlink(missing_ok=True)
-                tmp.symlink_to(self.port)
-                tmp.replace(self.link)
 
     def unplug(self) -> None:
         """Take the port away: the host's reads and writes fail until :meth:`replug`."""
-        with self._io:
-            if self._master < 0:
-                return
-            if self.link is not None:
-                self.link.unlink(missing_ok=True)
-            for fd in (self._master, self._slave):
-                os.close(fd)
-            self._master = self._slave = -1
+        self.pty.unplug()
 
     def receive(self, timeout_s: float) -> None:
-        master = self._master
-        if master < 0:
-            self._stop.wait(timeout_s)
-            return
-        try:
-            ready, _, _ = select.select([master], [], [], timeout_s)
-            data = os.read(master, 4096) if ready else b""
-        except (OSError, ValueError):  # unplugged under us, or nobody has the port open
+        data = self.pty.read(timeout_s)
+        if data is None:
             self._stop.wait(timeout_s)
             return
         for raw in self._splitter.feed(data):
@@ -106,20 +81,12 @@ class SerialBoardLink(BoardLink):
             self._send(wire.identity_line(ID))
 
     def _send(self, body: str) -> None:
-        data = wire.frame(body)
-        with self._io:
-            if self._master < 0 or self.silent.is_set():
-                return
-            try:
-                os.write(self._master, data)
-            except OSError:  # the host is not reading (a real UART drops bytes too), or is gone
-                pass
+        if not self.silent.is_set():
+            self.pty.write(wire.frame(body))
 
     def inject(self, raw: bytes) -> None:
         """Write ``raw`` to the host as it is, checksum or not: line noise, for fault injection."""
-        with self._io:
-            if self._master >= 0:
-                os.write(self._master, raw)
+        self.pty.write(raw, drop=False)
 
     def send_status(self, r: BoardReport) -> None:
         self._send(wire.status_line(wire.Status(r.peltier_c, r.tank_c, r.pump_duty_pct, r.flow_ml_min,
