@@ -22,6 +22,7 @@ BENCHMARKS = {
     "events": "delivery to subscriber processes",
     "soak": "24 simulated hours of the forearm",
     "faults": "injected faults, time to safe and worst temperatures",
+    "links": "the CPU of a board's receive path, per transport",
 }
 
 
@@ -78,6 +79,9 @@ def _bench(args: argparse.Namespace) -> int:
     if args.what == "events":
         from .bench.events import run as run_events
         return run_events(quick=args.quick)
+    if args.what == "links":
+        from .bench.links import run as run_links
+        return run_links(quick=args.quick)
     if args.what == "detect":
         from .bench.detect import run as run_detect
         return run_detect(quick=args.quick, plot=args.plot)

@@ -117,6 +117,8 @@ class Daemon:
         self.reason = "duration reached"
         self._locks: list[Lock] = []
         self._stop_requested = threading.Event()
+        self.ready = threading.Event()
+        """Set once the skin is open and every endpoint listens (when systemd is told READY=1)."""
 
     # --- signals -------------------------------------------------------------------------
 
@@ -177,6 +179,7 @@ class Daemon:
                 log.info("serving events and control on %s%s", self.socket,
                          f" and tcp {self.endpoint.tcp[0]}:{self.endpoint.tcp_port}" if self.endpoint.tcp else "")
             sd_notify("READY=1")
+            self.ready.set()
             log.info("skin '%s' ticking every %g s", self.layout.skin, self.layout.tick_s)
             if not self._stop_requested.is_set():
                 # What start-up made (modules, layout, models) lives as long as the daemon: out

@@ -48,7 +48,8 @@ def daemon_thread(text: str, socket: Path, **options) -> Iterator[Daemon]:
 
     thread = threading.Thread(target=run, daemon=True)
     thread.start()
-    assert wait_until(lambda: socket.is_socket() or bool(errors), 10), "the daemon never listened"
+    # ready: the socket file, and TCP too, listen (the TCP port is known only from then on)
+    assert wait_until(lambda: daemon.ready.is_set() or bool(errors), 10), "the daemon never listened"
     if errors:
         raise errors[0]
     try:

@@ -1,0 +1,147 @@
+"""``skinframe bench links``: the CPU a board's receive path costs, per transport.
+
+An emulated port (a pseudo-terminal) carries ``rate`` thermocouple reports a second to a
+reader in a process of its own, whose CPU time over the run is the figure:
+
+- ``serial``: the ``serial`` device reading the line protocol (``TC`` lines);
+- ``slcan``: the ``can`` device with ``interface: slcan`` (skinframe's block reader);
+- ``slcan (python-can)``: python-can's own ``slcan`` bus, received in the same loop the ``can``
+  device runs (it reads one byte per call).
+
+Run ``python -m skinframe.lab.bench.links read KIND PORT SECONDS`` for one reader alone.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from skinframe.lab.emulator.pty_port import PtyPort
+
+from .sim import machine
+
+KINDS = ("serial", "slcan", "slcan (python-can)")
+LAYOUT = """\
+skin: bench-links
+tick_s: 0.1
+devices:
+  board1: {device}
+loops:
+  arm:
+    actuator: board1
+    peltier: {{min_c: 10, max_c: 40}}
+    pump: {{flow_ml_min: 300}}
+    controller: {{kind: bangbang, period_s: 1.0}}
+    sensors: {{tank: board1/ch0}}
+    patches:
+      - {{name: arm.front, valve: 0, sensors: {{pipe: board1/ch1}}, target_c: 30}}
+"""
+
+
+def report_line(kind: str, k: int) -> bytes:
+    """The ``k``-th thermocouple report on the wire of ``kind``."""
+    channel, value = k % 16, 25.0 + (k % 100) / 100
+    if kind == "serial":
+        from skinframe_plugins.serial import lines as wire
+        return wire.frame(wire.channel_line(wire.Channel(channel, 0, value)))
+    import can
+
+    from skinframe_plugins.can.slcan import LineCodec
+    raw = int(round(value * 10000))
+    data = bytes([channel, 0]) + raw.to_bytes(4, "little", signed=True) + (k & 0xFFFF).to_bytes(2, "little")
+    return LineCodec.encode(can.Message(arbitration_id=0x201, data=data, is_extended_id=False))
+
+
+def read(kind: str, port: str, seconds: float) -> dict[str, Any]:
+    """Receive for ``seconds`` as the host would; the process's CPU time meanwhile."""
+    from skinframe.config import parse_layout
+    from skinframe.plugin import DeviceContext
+    start_cpu = time.process_time()
+    if kind == "slcan (python-can)":
+        import can
+        bus = can.Bus(interface="slcan", channel=port, bitrate=500000, sleep_after_open=0)
+        frames, deadline = 0, time.monotonic() + seconds
+        start_cpu = time.process_time()
+        while time.monotonic() < deadline:
+            try:
+                if bus.recv(timeout=0.05) is not None:
+                    frames += 1
+            except Exception:  # what python-can's parser raises on a bad line: counted as nothing here
+                pass
+        cpu = time.process_time() - start_cpu
+        bus.shutdown()
+        return {"cpu_s": cpu, "frames": frames}
+    if kind == "serial":
+        from skinframe_plugins.serial.device import SerialDevice as Device
+        device_text = "{kind: serial, port: '" + port + "', exclusive: false, connect_timeout_s: 0}"
+    else:
+        from skinframe_plugins.can.device import CanDevice as Device
+        device_text = "{kind: can, interface: slcan, channel: '" + port + "', node: 1, connect_timeout_s: 0}"
+    layout = parse_layout(LAYOUT.format(device=device_text))
+    device = Device(DeviceContext("board1", layout.devices["board1"].kind, layout.devices["board1"].options,
+                                  layout, now=time.monotonic))
+    device.open()
+    start_cpu = time.process_time()
+    time.sleep(seconds)
+    cpu = time.process_time() - start_cpu
+    device.close()
+    return {"cpu_s": cpu}
+
+
+def run_one(kind: str, rate: int, seconds: float) -> dict[str, Any]:
+    """Feed ``rate`` reports a second for ``seconds`` to a reader process of ``kind``."""
+    with tempfile.TemporaryDirectory() as folder:
+        pty = PtyPort(Path(folder) / "port")
+        reader = subprocess.Popen([sys.executable, "-m", "skinframe.lab.bench.links", "read", kind,
+                                   str(pty.link), str(seconds)], stdout=subprocess.PIPE, text=True)
+        stop = threading.Event()
+        sent = 0
+
+        def feed() -> None:
+            nonlocal sent
+            period, batch = 0.01, max(1, rate // 100)  # bursts every 10 ms, as reports come in
+            next_t = time.monotonic()
+            while not stop.is_set():
+                pty.write(b"".join(report_line(kind, sent + i) for i in range(batch)))
+                sent += batch
+                next_t += period
+                stop.wait(max(0.0, next_t - time.monotonic()))
+
+        feeder = threading.Thread(target=feed, daemon=True)
+        feeder.start()  # the reader counts its CPU from when its port is open: start-up is not its receive path
+        out, _ = reader.communicate(timeout=seconds + 60)
+        stop.set()
+        feeder.join(1.0)
+        pty.unplug()
+    result = json.loads(out.strip().splitlines()[-1])
+    result.update(kind=kind, rate=rate, seconds=seconds)
+    return result
+
+
+def run(quick: bool = False) -> int:
+    """Print each transport's receive CPU per 1000 reports a second."""
+    rate, seconds = 1000, 3.0 if quick else 10.0
+    print(f"receive path CPU at {rate} reports/s for {seconds:g} s ({machine()}):")
+    figures = {}
+    for kind in KINDS:
+        r = run_one(kind, rate, seconds)
+        share = r["cpu_s"] / r["seconds"]
+        figures[kind] = share
+        print(f"  {kind:20s} {share * 100:5.1f} % of a core ({r['cpu_s']:.2f} s CPU over {r['seconds']:g} s)")
+    base = figures["serial"]
+    for kind in KINDS[1:]:
+        print(f"  {kind}: {figures[kind] / base:.1f}x serial's")
+    return 0
+
+
+if __name__ == "__main__":
+    if len(sys.argv) == 5 and sys.argv[1] == "read":
+        print(json.dumps(read(sys.argv[2], sys.argv[3], float(sys.argv[4]))))
+    else:
+        sys.exit(run(quick="--quick" in sys.argv))
