@@ -6,6 +6,7 @@ from __future__ import annotations
 from typing import Any
 
 from skinframe.plugin.schema import REQUIRED, Field
+from skinframe_plugins._boards.options import LINK_OPTIONS
 
 CHANNELS = 256  # the widest channel index a one-byte signal can carry; the DBC narrows it
 VALVES = 64
@@ -73,14 +74,5 @@ SCHEMA = {
                      doc="roles to DBC messages and signals (default: the reference board's)"),
     "bus_options": Field("map", {}, item=Field("any"), doc="any other python-can Bus option, e.g. fd, "
                                                            "receive_own_messages"),
-    "command_period_s": Field(float, 0.1, min=0.01, max=0.4, doc="resend an unchanged command this often"),
-    "write_timeout_s": Field(float, 0.25, min=0.001, max=10,
-                             doc="a frame the bus has not taken this long is a failed send (a slower one that "
-                                 "completes is only counted as late)"),
-    "reconnect_min_s": Field(float, 0.1, min=0.01, max=10, doc="first wait before reopening a bus that stopped working"),
-    "reconnect_max_s": Field(float, 2.0, min=0.01, max=60, doc="longest wait between reopen attempts"),
-    "heartbeat_period_s": Field(float, 0.1, min=0.01, max=0.4, doc="heartbeat period (the board times out "
-                                                                     "after 0.5 s)"),
-    "connect_timeout_s": Field(float, 2.0, min=0, max=60, doc="open waits this long for the board's first "
-                                                              "status (0: do not wait)"),
+    **LINK_OPTIONS,
 }

@@ -6,6 +6,7 @@ from __future__ import annotations
 from skinframe.plugin.schema import REQUIRED, Field
 from skinframe.spec import Layout
 from skinframe_plugins._boards.checks import check_board
+from skinframe_plugins._boards.options import LINK_OPTIONS
 
 CHANNELS = 64
 VALVES = 16
@@ -14,17 +15,8 @@ SCHEMA = {
     "port": Field(str, REQUIRED, doc="serial port (e.g. /dev/ttyACM0) or pyserial URL"),
     "baudrate": Field(int, 115200, min=300, max=4000000, doc="baud rate (the reference board: 115200, 8N1)"),
     "exclusive": Field(bool, True, doc="lock the port so no other program can open it"),
-    "command_period_s": Field(float, 0.1, min=0.01, max=0.4, doc="resend an unchanged SET this often"),
-    "heartbeat_period_s": Field(float, 0.1, min=0.01, max=0.4, doc="heartbeat period (the board times out "
-                                                                     "after 0.5 s)"),
     "reply_timeout_s": Field(float, 0.5, min=0.01, max=10, doc="a request without a reply this long is reported"),
-    "write_timeout_s": Field(float, 0.25, min=0.001, max=10,
-                             doc="a line the port has not taken this long is a failed write (a slower one that "
-                                 "completes is only counted as late)"),
-    "reconnect_min_s": Field(float, 0.1, min=0.01, max=10, doc="first wait before reopening a lost port"),
-    "reconnect_max_s": Field(float, 2.0, min=0.01, max=60, doc="longest wait between reopen attempts"),
-    "connect_timeout_s": Field(float, 2.0, min=0, max=60, doc="open waits this long for the board's first "
-                                                              "status (0: do not wait)"),
+    **LINK_OPTIONS,
 }
 
 
