@@ -9,6 +9,9 @@ from typing import TYPE_CHECKING
 
 import can
 
+from skinframe.config.reader import parse_layout
+from skinframe.plugin.interfaces import DeviceContext
+from skinframe_plugins.serial.device import SerialDevice
 from tests.helpers.common import ONE_PATCH
 
 if TYPE_CHECKING:
@@ -32,6 +35,12 @@ def can_patch(channel: str, extra: str = "") -> str:
 def serial_patch(port: str, extra: str = "") -> str:
     """ONE_PATCH on a reference board over a serial port."""
     return ONE_PATCH.replace(SIM_DEVICE, "board1: {kind: serial, port: '" + port + "', exclusive: false" + extra + "}")
+
+
+def slcan_patch(port: str, extra: str = "") -> str:
+    """ONE_PATCH on a reference board behind an SLCAN adapter on ``port`` (reopened quickly)."""
+    return ONE_PATCH.replace(SIM_DEVICE, "board1: {kind: can, interface: slcan, channel: '"
+                             + port + "', node: 1, reconnect_min_s: 0.05, reconnect_max_s: 0.2" + extra + "}")
 
 
 def serial_board(tmp_path) -> tuple[Path, "SerialBoardLink"]:
@@ -59,3 +68,14 @@ def frames(bus: can.BusABC, seconds: float) -> list[can.Message]:
         if msg is not None:
             out.append(msg)
     return out
+
+
+def loop_device(**extra) -> SerialDevice:
+    """A serial device on pyserial's loop:// (what it writes comes back, as if from a board)."""
+    options = "".join(f", {k}: {v}" for k, v in {"connect_timeout_s": 0, **extra}.items())
+    layout = parse_layout(serial_patch("loop://", options))
+    clock = {"t": 0.0}
+    device = SerialDevice(DeviceContext("board1", "serial", layout.devices["board1"].options, layout,
+                                        now=lambda: clock["t"]))
+    device.clock = clock  # type: ignore[attr-defined]
+    return device

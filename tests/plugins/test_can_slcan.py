@@ -18,12 +18,8 @@ from skinframe.records import BoardCommand
 from skinframe_plugins._boards.writes import WriteIncomplete, write_all
 from skinframe_plugins.can.device import CanDevice
 from skinframe_plugins.can.slcan import LineCodec
-from tests.helpers.common import ONE_PATCH, wait_until
-
-
-def slcan_patch(port: str, extra: str = "") -> str:
-    return ONE_PATCH.replace("board1: {kind: sim, seed: 3}", "board1: {kind: can, interface: slcan, channel: '"
-                             + port + "', node: 1, reconnect_min_s: 0.05, reconnect_max_s: 0.2" + extra + "}")
+from tests.helpers.boards import loop_device, slcan_patch
+from tests.helpers.common import wait_until
 
 
 @contextmanager
@@ -124,7 +120,6 @@ def test_a_slow_write_that_completes_is_not_a_failure_and_one_that_does_not_is()
 
 
 def test_a_slow_serial_write_is_counted_late_and_keeps_the_port():
-    from tests.plugins.test_serial import loop_device
     device = loop_device()
     device.open()
     try:

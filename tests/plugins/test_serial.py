@@ -12,7 +12,7 @@ from skinframe.plugin.interfaces import DeviceContext
 from skinframe.records import BoardCommand
 from skinframe_plugins.serial import lines as wire
 from skinframe_plugins.serial.device import SerialDevice
-from tests.helpers.boards import serial_patch
+from tests.helpers.boards import loop_device, serial_patch
 from tests.helpers.common import wait_until
 
 # Checksums computed by hand (XOR of the bytes before '*'), e.g. "HB 5": 0x48^0x42^0x20^0x35 = 0x1F.
@@ -79,17 +79,6 @@ def test_the_splitter_cuts_lines_across_reads_and_bounds_a_line_without_end():
     assert s.feed(b"ST 1 2") == [] and s.feed(b" 3\nTC 1") == [b"ST 1 2 3\n"]
     assert s.reset() == b"TC 1"
     assert s.feed(b"x" * 300) == [b"x" * 300]  # handed back (to be counted as garbled), not kept
-
-
-def loop_device(**extra) -> SerialDevice:
-    """A serial device on pyserial's loop:// (what it writes comes back, as if from a board)."""
-    options = "".join(f", {k}: {v}" for k, v in {"connect_timeout_s": 0, **extra}.items())
-    layout = parse_layout(serial_patch("loop://", options))
-    clock = {"t": 0.0}
-    device = SerialDevice(DeviceContext("board1", "serial", layout.devices["board1"].options, layout,
-                                        now=lambda: clock["t"]))
-    device.clock = clock  # type: ignore[attr-defined]
-    return device
 
 
 def test_board_lines_fill_channels_and_status_and_bad_ones_are_counted_not_taken():

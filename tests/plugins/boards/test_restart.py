@@ -12,9 +12,8 @@ from skinframe.lab.emulator import emulate_serial, emulate_slcan
 from skinframe.plugin import DeviceContext
 from skinframe_plugins.can.device import CanDevice
 from skinframe_plugins.serial.device import SerialDevice
-from tests.helpers.boards import serial_patch
+from tests.helpers.boards import serial_patch, slcan_patch
 from tests.helpers.common import wait_until
-from tests.plugins.test_can_slcan import slcan_patch
 
 HEARTBEAT_LOST, PUMP_STALLED = 0x01, 0x04
 
