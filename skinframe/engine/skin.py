@@ -355,6 +355,10 @@ class Skin:
             raise ValueError(f"frame of shape {frame.values.shape}, expected {expected}")
         self.frames[device] = frame
 
+    def device_source(self, device: str) -> str:
+        """Who a trip of ``device``'s failure is attributed to: ``plugin 'x'``."""
+        return f"plugin '{self.device_plugin[device]}'"
+
     def device_context(self, device: str) -> str:
         """How failures of ``device`` are attributed: ``plugin 'x' (kind 'k', device 'd')``."""
         return plugin_context(self.device_plugin[device], self.layout.devices[device].kind, device)

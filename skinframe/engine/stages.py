@@ -64,14 +64,14 @@ def read(skin: Skin, tick: TickInfo) -> None:
     guard = skin.guard
     for lr in skin.loops:
         for name in lr.devices & failed.keys():
-            guard.trip(lr.spec.name, t, f"plugin '{skin.device_plugin[name]}'", failed[name])
+            guard.trip(lr.spec.name, t, skin.device_source(name), failed[name])
         readings = lr.wiring.gather(values, status, stamp, t, skin.start_t)
         act_status: ActuatorStatus | None = None
         try:
             act_status = lr.actuator.status()
         except Exception as exc:
             name = lr.spec.actuator
-            guard.trip(lr.spec.name, t, f"plugin '{skin.device_plugin[name]}'",
+            guard.trip(lr.spec.name, t, skin.device_source(name),
                        f"{skin.device_context(name)}: status failed: {type(exc).__name__}: {exc}")
         guard.check_readings(lr.spec, readings, lr.wiring, act_status, t, lr.command, lr.valve_open)
         if act_status is not None:
@@ -172,7 +172,7 @@ def write(skin: Skin, tick: TickInfo) -> None:
             lr.actuator.write(command, t)
             lr.actuator.heartbeat(t, True)
         except Exception as exc:
-            skin.guard.trip(lr.spec.name, t, f"plugin '{skin.device_plugin[name]}'",
+            skin.guard.trip(lr.spec.name, t, skin.device_source(name),
                             f"{skin.device_context(name)}: write failed: {type(exc).__name__}: {exc}")
             lr.go_safe()
             lr.tripped = True
