@@ -296,6 +296,8 @@ class RunSummary:
     events: int
     trips: dict[str, str]
     final: dict[str, dict[str, float]]
+    links: dict[str, dict[str, int]] = field(default_factory=dict)
+    """Per device with a link, what it counted (late writes, reconnects, dropped frames)."""
 
     @property
     def speed(self) -> float:

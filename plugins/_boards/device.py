@@ -5,19 +5,24 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import threading
 import time
+from typing import Callable, TypeVar
 
 from skinframe.errors import BoardTimeout
 from skinframe.plugin.interfaces import Device, DeviceContext, LoopActuator, SensorSource
 from skinframe.records import ActuatorStatus, ChannelFrame
 
+from .backlog import ReceiveBacklog
 from .checks import channel_uses
 from .mirror import BoardMirror
 from .pacing import Pacer
 from .problems import LinkProblems
 
+Link = TypeVar("Link")
 HEARTBEAT_LOST = 0x0001
+PATH_POLL_S = 0.05  # how often a lost link's device path is looked for while waiting to reopen it
 STARTUP_CLEAR_S = 1.0  # how long open() keeps asking a board to clear a heartbeat loss it found latched
 
 FAULT_CODES = {0x0001: "heartbeat lost", 0x0002: "Peltier over-temperature", 0x0004: "pump stalled or flow too low",
@@ -36,12 +41,15 @@ def describe_fault(code: int, index: int | None) -> str:
 class BoardDevice(Device, SensorSource, LoopActuator):
     """A loop's board reached over a link; subclasses receive in ``_reader`` and send.
 
-    The tick's ``read`` and ``status`` return copies of the latest reports (never
-    waiting); :meth:`upkeep` is the per-tick work of a link (watching its thread,
-    expiring requests).
+    The tick's ``read`` and ``status`` return copies of the latest reports; ``read`` waits
+    only for a receive thread that fell behind (after a host stall, see
+    :mod:`.backlog`), at most :data:`~.backlog.CATCH_UP_S`. :meth:`upkeep` is the per-tick
+    work of a link (watching its thread, expiring requests). ``poll_s`` is the longest the
+    receive thread blocks in one read; it calls ``self.backlog.drained()`` whenever it has
+    taken everything queued.
     """
 
-    def __init__(self, context: DeviceContext, channels: int, log: logging.Logger) -> None:
+    def __init__(self, context: DeviceContext, channels: int, log: logging.Logger, poll_s: float) -> None:
         super().__init__(context)
         o = context.options
         tick_s = context.layout.tick_s
@@ -52,6 +60,9 @@ class BoardDevice(Device, SensorSource, LoopActuator):
         self.problems = LinkProblems(self.report_fault, lambda: self.context.now(), log)
         self.heartbeat_counter = 0
         self.late_writes = 0
+        self.reconnects = 0
+        self.backlog = ReceiveBacklog(poll_s)
+        self._connected = threading.Event()
         self._stop = threading.Event()
         self._reader: threading.Thread | None = None
         self._closed = False
@@ -94,6 +105,42 @@ class BoardDevice(Device, SensorSource, LoopActuator):
         self.report_fault(f"board on {where} had latched heartbeat lost (0x0001) before this host started, and "
                           f"did not clear it within {STARTUP_CLEAR_S:g} s")
 
+    def reopen(self, open_link: Callable[[], Link], path: str | None, what: str) -> Link | None:
+        """Reopen a lost link with exponential backoff (``reconnect_min_s`` doubling up to
+        ``reconnect_max_s``) until it opens or the device closes (then ``None``). When the
+        link is a device file (``path``: a serial port, an SLCAN adapter) that has gone, the
+        wait ends as soon as the file is back (an adapter plugged in again), so the reopen
+        does not wait out the backoff. On success the pacing restarts (the board hears a
+        command and a heartbeat at once), ``reconnects`` counts it, and a fault event says so."""
+        o = self.context.options
+        delay = o["reconnect_min_s"]
+        while not self._wait_to_reopen(delay, path):
+            try:
+                link = open_link()
+            except Exception as exc:
+                self.log.debug("%s: reopen failed: %s: %s", what, type(exc).__name__, exc)
+                delay = min(2 * delay, o["reconnect_max_s"])
+                continue
+            self.reconnects += 1
+            self.command_pacer.forget()
+            self.heartbeat_pacer.forget()
+            self.report_fault(f"{what} reopened (reconnect {self.reconnects})")
+            self.log.warning("%s reopened", what)
+            return link
+        return None
+
+    def _wait_to_reopen(self, delay_s: float, path: str | None) -> bool:
+        """Wait ``delay_s``, less if ``path`` was missing and appears; True if the device closed."""
+        if path is None or os.path.exists(path):
+            return self._stop.wait(delay_s)
+        deadline = time.monotonic() + delay_s
+        while (left := deadline - time.monotonic()) > 0:
+            if self._stop.wait(min(PATH_POLL_S, left)):
+                return True
+            if os.path.exists(path):
+                return self._stop.wait(PATH_POLL_S)  # a device file is not always ready the moment it appears
+        return self._stop.is_set()
+
     def send_startup_clear(self) -> None:
         """A heartbeat and a request to clear latched faults, with the safe command (the board
         clears only while heartbeats arrive)."""
@@ -112,7 +159,15 @@ class BoardDevice(Device, SensorSource, LoopActuator):
     def read(self, now: float) -> ChannelFrame:
         self.upkeep()
         self.problems.flush()
+        if self._connected.is_set():
+            self.backlog.catch_up()
         return self.mirror.frame()
+
+    def link_counts(self) -> dict[str, int]:
+        counts = {"late writes": self.late_writes, "reconnects": self.reconnects,
+                  "host stalls caught up": self.backlog.catch_ups}
+        counts.update(self.problems.totals())
+        return counts
 
     def status(self) -> ActuatorStatus:
         return self.mirror.status()

@@ -47,6 +47,11 @@ class LinkProblems:
         self.log.warning("%s%s", detail, more)
         self.report(detail + more)
 
+    def totals(self) -> dict[str, int]:
+        """A copy of :attr:`counts` (safe to take while receive threads count)."""
+        with self._lock:
+            return dict(self.counts)
+
     def flush(self) -> None:
         """Report the problems held back whose kind was last reported ``every_s`` ago or more."""
         t = self.now()

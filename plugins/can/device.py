@@ -46,16 +46,14 @@ class CanDevice(BoardDevice):
     """A loop's board on a CAN bus (python-can), its messages described by a DBC."""
 
     def __init__(self, context: DeviceContext) -> None:
-        super().__init__(context, CHANNELS, log)
+        super().__init__(context, CHANNELS, log, RECV_POLL_S)
         o = context.options
         self.where = f"{o['interface']} {o['channel']} node {o['node']}"
         self.problems.link = self.where
         self.codec = CanCodec(load_dbc(dbc_path(context.layout, o["dbc"])), o["mapping"], o["node"])
         self.bus: can.BusABC | None = None
         self.sequence = 0
-        self.reconnects = 0
         self._reader_restarts = 0
-        self._connected = threading.Event()
 
     # --- connection -------------------------------------------------------------------
 
@@ -123,24 +121,11 @@ class CanDevice(BoardDevice):
         log.error("%s lost (%s); reopening", self.where, why)
 
     def _reconnect(self) -> None:
-        """Reopen the bus with exponential backoff until it works or the device closes."""
-        o = self.context.options
-        delay = o["reconnect_min_s"]
-        while not self._stop.wait(delay):
-            try:
-                bus = self._open_bus()
-            except Exception as exc:
-                log.debug("%s: reopen failed: %s", self.where, exc)
-                delay = min(2 * delay, o["reconnect_max_s"])
-                continue
+        channel = str(self.context.options["channel"])
+        bus = self.reopen(self._open_bus, channel if channel.startswith("/") else None, f"CAN bus {self.where}")
+        if bus is not None:
             self.bus = bus
-            self.reconnects += 1
-            self.command_pacer.forget()
-            self.heartbeat_pacer.forget()
             self._connected.set()
-            self.report_fault(f"CAN bus {self.where} reopened (reconnect {self.reconnects})")
-            log.warning("%s reopened", self.where)
-            return
 
     # --- receiving ----------------------------------------------------------------------
 
@@ -150,6 +135,7 @@ class CanDevice(BoardDevice):
 
     def _receive(self) -> None:
         failures = 0
+        wait_s = RECV_POLL_S
         while not self._stop.is_set():
             bus = self.bus
             if bus is None or not self._connected.is_set():
@@ -157,7 +143,8 @@ class CanDevice(BoardDevice):
                 failures = 0
                 continue
             try:
-                msg = bus.recv(timeout=RECV_POLL_S)
+                # after a frame, look again without waiting: "nothing there" is when the queue is drained
+                msg = bus.recv(timeout=wait_s)
             except Exception as exc:  # python-can's backends raise more than CanError on bad input
                 failures += 1
                 trusted = isinstance(exc, can.CanError)
@@ -171,7 +158,10 @@ class CanDevice(BoardDevice):
                 continue
             self._take_dropped(bus)
             if msg is None:
+                self.backlog.drained()
+                wait_s = RECV_POLL_S
                 continue
+            wait_s = 0.0
             failures = 0
             try:
                 self.take(msg)

@@ -39,17 +39,15 @@ class SerialDevice(BoardDevice):
     """A loop's board on a serial port, speaking the line protocol of docs/protocol.md."""
 
     def __init__(self, context: DeviceContext) -> None:
-        super().__init__(context, CHANNELS, log)
+        super().__init__(context, CHANNELS, log, READ_TIMEOUT_S)
         self.port_name: str = context.options["port"]
         self.problems.link = self.port_name
         self.identity: wire.Identity | None = None
-        self.reconnects = 0
         self._port: serial.SerialBase | None = None
         self._write_lock = threading.Lock()
         self._pending: collections.deque[tuple[str, float]] = collections.deque()
         self.board_seq: int | None = None  # the sequence number of the board's last OK (None: not known)
         self._pending_lock = threading.Lock()
-        self._connected = threading.Event()
 
     # --- connection -------------------------------------------------------------------
 
@@ -116,23 +114,11 @@ class SerialDevice(BoardDevice):
         log.error("%s lost (%s); reconnecting", self.port_name, why)
 
     def _reconnect(self) -> None:
-        """Try to reopen the port with exponential backoff until it works or the device closes."""
-        delay = self.context.options["reconnect_min_s"]
-        while not self._stop.wait(delay):
-            try:
-                port = self._open_port()
-            except (serial.SerialException, OSError, ValueError) as exc:
-                log.debug("%s: reconnect failed: %s", self.port_name, exc)
-                delay = min(2 * delay, self.context.options["reconnect_max_s"])
-                continue
+        port = self.reopen(self._open_port, self.port_name if "://" not in self.port_name else None,
+                           f"serial port {self.port_name}")
+        if port is not None:
             self._port = port
-            self.reconnects += 1
-            self.command_pacer.forget()
-            self.heartbeat_pacer.forget()
             self._connected.set()
-            self.report_fault(f"serial port {self.port_name} reconnected (reconnect {self.reconnects})")
-            log.warning("%s reconnected", self.port_name)
-            return
 
     # --- receiving ----------------------------------------------------------------------
 
@@ -148,7 +134,10 @@ class SerialDevice(BoardDevice):
                 self._reconnect()
                 continue
             try:
-                data = port.read(max(1, port.in_waiting))
+                waiting = port.in_waiting
+                if not waiting:
+                    self.backlog.drained()
+                data = port.read(max(1, waiting))
             except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
                 # pyserial raises TypeError/AttributeError from a port closed under it
                 self._lost(f"{type(exc).__name__}: {exc}")

@@ -78,6 +78,11 @@ def _fmt(value: Any, digits: int = 2) -> str:
     return f"{value:.{digits}f}" if isinstance(value, float) else str(value)
 
 
+def link_line(device: str, counts: dict[str, int]) -> str:
+    """What a device's link counted, as one line: ``link of board1: late writes 2, reconnects 0``."""
+    return f"link of {device}: " + (", ".join(f"{kind} {n}" for kind, n in counts.items()) or "nothing counted")
+
+
 def format_status(status: dict[str, Any]) -> str:
     """``skinframe status`` as a table: per loop a line, per patch a row."""
     lines = [f"skin '{status['skin']}' at {status['t']:.1f} s, last event #{status['last_seq']}"]
@@ -91,6 +96,7 @@ def format_status(status: dict[str, Any]) -> str:
             lines.append(f"  {pname:24} {_fmt(p.get('surface_c')):>7} {_fmt(p.get('pipe_c')):>7} "
                          f"{_fmt(p['target_c'], 1):>7} {_fmt(p.get('heat_flow_w')):>7}  "
                          f"{'yes' if p['contact'] else 'no'}{'' if p['valid'] else ' (no valid reading)'}")
+    lines.extend(link_line(device, counts) for device, counts in status.get("links", {}).items())
     return "\n".join(lines)
 
 

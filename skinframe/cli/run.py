@@ -18,6 +18,7 @@ from skinframe.events.bus import ContactEvent, EventsLost, FaultEvent
 from skinframe.plugin.manager import Plugins, load_plugins
 from skinframe.spec import Layout
 
+from .control import link_line
 from .main import EXIT_OK
 
 
@@ -195,6 +196,7 @@ def format_summary(skin: Any, summary: Any, record: str | None) -> str:
             f = summary.final.get(p.name)
             if f:
                 lines.append(f"    {p.name}: {f['controlled_c']:.2f} degC (target {f['target_c']:g})")
+    lines.extend(f"  {link_line(device, counts)}" for device, counts in summary.links.items())
     if record:
         lines.append(f"  telemetry: {record}")
     return "\n".join(lines)

@@ -34,6 +34,9 @@ class Tickable(Protocol):
     def outcome(self) -> tuple[int, dict[str, str], dict[str, dict[str, float]]]:
         """Events published, trips by loop, and each patch's last controlled and target temperature."""
 
+    def link_counts(self) -> dict[str, dict[str, int]]:
+        """Per device with a link, what it has counted."""
+
 
 class Scheduler:
     """Runs a skin's ticks under a clock.
@@ -143,4 +146,5 @@ class Scheduler:
         """What the run did, ending for ``reason``."""
         events, trips, final = self.skin.outcome()
         return RunSummary(reason, self.t, self.wall_s, self.ticks, self.overruns, self.missed_ticks,
-                          dict(self.overruns_by_stage), self.stats, self.jitter, events, trips, final)
+                          dict(self.overruns_by_stage), self.stats, self.jitter, events, trips, final,
+                          self.skin.link_counts())

@@ -395,6 +395,20 @@ class Skin:
                                  "target_c": float(lr.target[p.index])}
         return self.published, {name: trip.reason for name, trip in self.guard.trips.items()}, final
 
+    def link_counts(self) -> dict[str, dict[str, int]]:
+        """Per device with a link, what it has counted (late writes, reconnects, dropped
+        frames by kind, ...); a device whose count fails is listed with no counts."""
+        counts: dict[str, dict[str, int]] = {}
+        for name, dev in self.devices.items():
+            try:
+                mine = dev.link_counts()
+            except Exception as exc:
+                log.warning("%s: link counts failed: %s: %s", self.device_context(name), type(exc).__name__, exc)
+                mine = {}
+            if mine or type(dev).link_counts is not Device.link_counts:
+                counts[name] = dict(mine)
+        return counts
+
     def scheduler(self, clock: Clock | None = None) -> Scheduler:
         """A scheduler for this skin under ``clock`` (default: the skin's), with the layout's
         overrun limit."""
@@ -508,7 +522,8 @@ class Skin:
                                                               "heat_flow_w")} if s else {}),
                     "contact": bool(s.contact[j]) if s else False, "valid": bool(s.valid[j]) if s else False}
             loops[lr.spec.name] = loop
-        return {"skin": self.layout.skin, "t": self.clock.now(), "last_seq": self.bus.last_seq, "loops": loops}
+        return {"skin": self.layout.skin, "t": self.clock.now(), "last_seq": self.bus.last_seq, "loops": loops,
+                "links": self.link_counts()}
 
     def subscribe(self, callback: Callable[[Any], Any] | None = None, **filters: Any) -> Subscription:
         """Subscribe to the skin's events (see :meth:`skinframe.events.bus.EventBus.subscribe`)."""

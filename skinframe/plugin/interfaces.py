@@ -78,6 +78,12 @@ class Device(ABC):
     def open(self) -> None:
         """Connect. Called once, in layout order, before the first tick."""
 
+    def link_counts(self) -> dict[str, int]:
+        """What the device's link has counted so far, by kind (late writes, reconnects,
+        dropped frames, ...), for status and the run's summary; none for a device without a
+        link (the simulator). Called from other threads than the tick's: return a copy."""
+        return {}
+
     def close(self) -> None:
         """Disconnect and release everything. Safe to call more than once."""
 

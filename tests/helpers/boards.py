@@ -5,7 +5,7 @@ from __future__ import annotations
 import itertools
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Callable
 
 import can
 
@@ -15,7 +15,8 @@ from skinframe_plugins.serial.device import SerialDevice
 from tests.helpers.common import ONE_PATCH
 
 if TYPE_CHECKING:
-    from skinframe.lab.emulator.serial_link import SerialBoardLink
+    from skinframe.lab.emulator.link import BoardLink
+    from skinframe_plugins._boards.device import BoardDevice
 
 _names = itertools.count(1)
 SIM_DEVICE = "board1: {kind: sim, seed: 3}"
@@ -43,15 +44,32 @@ def slcan_patch(port: str, extra: str = "") -> str:
                              + port + "', node: 1, reconnect_min_s: 0.05, reconnect_max_s: 0.2" + extra + "}")
 
 
-def serial_board(tmp_path) -> tuple[Path, "SerialBoardLink"]:
-    """A layout file whose board is on a serial port, and the emulated board serving that port
-    (a pty named by a link in ``tmp_path``), for a host running in another process."""
+def board_on_pty(tmp_path, kind: str = "serial") -> tuple[Path, "BoardLink"]:
+    """A layout file whose board is on a pseudo-terminal (``kind``: ``'serial'`` for the line
+    protocol, ``'can'`` for an SLCAN adapter), and the emulated board serving it (the pty is
+    named by a link in ``tmp_path``), for a host running in another process."""
     from skinframe.config.reader import parse_layout
-    from skinframe.lab.emulator import emulate_serial
+    from skinframe.lab.emulator import emulate_serial, emulate_slcan
     link = tmp_path / "board"
     layout = tmp_path / "layout.yaml"
-    layout.write_text(serial_patch(str(link)))
-    return layout, emulate_serial(parse_layout(layout.read_text()), "board1", link=link, options={"seed": 3})
+    layout.write_text(serial_patch(str(link)) if kind == "serial" else slcan_patch(str(link)))
+    emulate = emulate_serial if kind == "serial" else emulate_slcan
+    return layout, emulate(parse_layout(layout.read_text()), "board1", link=link, options={"seed": 3})
+
+
+def board_and_device(kind: str, tmp_path) -> tuple["BoardLink", Callable[[], "BoardDevice"]]:
+    """An emulated board on a pty in this process (``kind``: ``'serial'``, or ``'can'``
+    through SLCAN), and a function that makes a new device for it (not opened), whose clock
+    is ``time.monotonic``."""
+    from skinframe.lab.emulator import emulate_serial, emulate_slcan
+    from skinframe_plugins.can.device import CanDevice
+    link = tmp_path / "port"
+    layout = parse_layout(serial_patch(str(link)) if kind == "serial" else slcan_patch(str(link)))
+    emulate = emulate_serial if kind == "serial" else emulate_slcan
+    board = emulate(layout, "board1", link=link, options={"seed": 3})
+    make = SerialDevice if kind == "serial" else CanDevice
+    return board, lambda: make(DeviceContext("board1", kind, layout.devices["board1"].options, layout,
+                                             now=time.monotonic))
 
 
 def listener(channel: str) -> can.BusABC:

@@ -16,7 +16,7 @@ from skinframe.config.reader import parse_layout
 from skinframe.engine.clocks import RealTimeClock
 from skinframe.plugin.manager import load_plugins
 from skinframe.service.daemon import Daemon
-from tests.helpers.boards import serial_board
+from tests.helpers.boards import board_on_pty
 from tests.helpers.common import ONE_PATCH, REPO, wait_until
 
 
@@ -78,11 +78,12 @@ def start_daemon(layout: Path, *extra: str, env: dict | None = None) -> subproce
 
 
 @contextmanager
-def host_on_serial_board(tmp_path: Path) -> Iterator[tuple[subprocess.Popen, Any, Path]]:
-    """``skinframe run`` as a process of its own, driving an emulated serial board served from
-    this process: (host, board, socket), once the board runs on the host's commands. The
-    host is killed (if still running) and the board stopped afterwards."""
-    layout, link = serial_board(tmp_path)
+def host_on_board(tmp_path: Path, kind: str = "serial") -> Iterator[tuple[subprocess.Popen, Any, Path]]:
+    """``skinframe run`` as a process of its own, driving an emulated board served from this
+    process over a pty (``kind``: ``'serial'``, or ``'can'`` through SLCAN): (host, board,
+    socket), once the board runs on the host's commands. The host is killed (if still
+    running) and the board stopped afterwards."""
+    layout, link = board_on_pty(tmp_path, kind)
     socket = tmp_path / "skin.sock"
     host = start_daemon(layout, "--socket", str(socket))
     try:

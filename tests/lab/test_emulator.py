@@ -20,7 +20,7 @@ from skinframe.lab.emulator.board import EmulatedBoard
 from skinframe.records import BoardCommand
 from tests.helpers.boards import bus_name, can_patch, serial_patch
 from tests.helpers.common import ONE_PATCH, REPO, wait_until
-from tests.helpers.daemons import host_on_serial_board
+from tests.helpers.daemons import host_on_board
 
 SCENARIO_FAULT = "scenario:\n  faults: [{channel: board1/ch2, kind: open, at_s: 0.5}]\n"
 
@@ -174,7 +174,7 @@ def test_a_host_that_stops_ticking_leaves_the_can_board_safe_within_500_ms():
 @pytest.mark.realtime
 @pytest.mark.faults
 def test_a_killed_host_process_leaves_the_serial_board_safe_within_500_ms(tmp_path):
-    with host_on_serial_board(tmp_path) as (host, b, _):
+    with host_on_board(tmp_path) as (host, b, _):
         os.kill(host.pid, signal.SIGKILL)
         host.wait(5)
         assert_safe_within_500_ms(b)
@@ -244,7 +244,7 @@ def test_a_serial_port_pulled_out_and_back_reconnects_and_the_loop_can_be_reset(
     assert device.reconnects == 1
     reasons = [e.reason for e in events if hasattr(e, "reason")]
     assert any("serial port" in r and "lost" in r for r in reasons)
-    assert any("reconnected (reconnect 1)" in r for r in reasons)
+    assert any("reopened (reconnect 1)" in r for r in reasons)
     assert marks["flags_before_reset"] & 0x01  # the board lost the host's heartbeat while unplugged
     assert marks["board_safe_after_reset"] is False and not skin.guard.trips
 

@@ -28,7 +28,7 @@ from skinframe.spec import Scenario, TargetChange
 from skinframe_plugins.sim import SCHEMA as SIM_SCHEMA
 from skinframe_plugins.sim.device import CHANNELS, VALVES, SimDevice
 from tests.helpers.common import ONE_PATCH, wait_until
-from tests.helpers.daemons import host_on_serial_board
+from tests.helpers.daemons import host_on_board
 from tests.helpers.kinds import plugins_with
 
 pytestmark = pytest.mark.faults
@@ -168,7 +168,7 @@ def test_an_actuator_fault_on_an_emulated_board_trips_the_loop_and_its_outputs_g
 
 @pytest.mark.realtime
 def test_a_host_stopped_with_sigstop_leaves_the_board_safe_within_500_ms_and_latched(tmp_path):
-    with host_on_serial_board(tmp_path) as (host, board, socket):
+    with host_on_board(tmp_path) as (host, board, socket):
         os.kill(host.pid, signal.SIGSTOP)
         assert wait_until(lambda: board.in_safe_state, 2.0)
         last = board.sim.last_heartbeat

@@ -424,3 +424,36 @@ def test_an_extended_frame_says_it_is_one():
     assert describe_frame(can.Message(arbitration_id=0x181, data=b"\x01\x02", is_extended_id=True)) == \
         "0x00000181 (extended) [2] 01 02"
     assert describe_frame(can.Message(arbitration_id=0x181, data=b"\x01\x02", is_extended_id=False)) == "0x181 [2] 01 02"
+
+
+@pytest.mark.realtime
+def test_late_writes_are_shown_in_status_and_in_the_run_summary():
+    import time
+
+    from skinframe.cli.run import format_summary
+    from skinframe.engine.clocks import RealTimeClock
+    from skinframe.engine.skin import Skin
+    from skinframe.lab.emulator import emulate_layout
+    layout, links = emulate_layout(parse_layout(can_patch(bus_name())), options={"seed": 3})
+    skin = Skin(layout)
+    seen = {}
+
+    def slow_once(info):
+        device = skin.devices["board1"]
+        if info.index == 3:
+            send = device.bus.send
+
+            def slow(msg, timeout=None):
+                time.sleep(0.03)  # completes, after the late threshold
+                device.bus.send = send
+                return send(msg, timeout)
+            device.bus.send = slow
+        if info.index == 8:
+            seen.update(skin.status()["links"])
+    try:
+        summary = skin.run(1.0, clock=RealTimeClock(0.1), on_tick=slow_once)
+    finally:
+        links["board1"].stop()
+    assert seen["board1"]["late writes"] == 1 and seen["board1"]["reconnects"] == 0
+    assert summary.links["board1"]["late writes"] == 1 and not summary.trips
+    assert "link of board1: late writes 1, reconnects 0" in format_summary(skin, summary, None)

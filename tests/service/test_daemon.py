@@ -17,9 +17,9 @@ import pytest
 from skinframe.events.store import EventStore
 from skinframe.service import endpoint as server
 from skinframe.service.client import AsyncClient, Client, ClientError
-from tests.helpers.boards import serial_patch
+from tests.helpers.boards import board_on_pty, serial_patch
 from tests.helpers.common import ONE_PATCH, REPO, wait_until
-from tests.helpers.daemons import burst_layout, daemon_thread, fail_with_stderr, host_on_serial_board, start_daemon
+from tests.helpers.daemons import burst_layout, daemon_thread, fail_with_stderr, host_on_board, start_daemon
 
 
 def raw(path, *requests: bytes, timeout: float = 5.0) -> list[dict]:
@@ -315,7 +315,7 @@ def test_tcp_needs_the_token_and_listens_on_loopback(tmp_path):
 
 @pytest.mark.realtime
 def test_sigterm_leaves_every_loop_safe_on_the_board_and_exits_0(tmp_path):
-    with host_on_serial_board(tmp_path) as (host, board, socket):
+    with host_on_board(tmp_path) as (host, board, socket):
         term_at = board.now()
         host.send_signal(signal.SIGTERM)
         assert host.wait(10) == 0
@@ -465,3 +465,24 @@ def test_clients_find_the_one_live_daemon_and_skip_sockets_left_by_a_killed_one(
         lock.release()
     with pytest.raises(FileNotFoundError, match="no skinframe daemon is running"):
         find_socket()
+
+
+@pytest.mark.realtime
+def test_status_shows_what_each_boards_link_counted(tmp_path, capsys):
+    from skinframe.cli.main import main
+    layout, link = board_on_pty(tmp_path, "can")
+    socket = tmp_path / "skin.sock"
+    host = start_daemon(layout, "--socket", str(socket))
+    try:
+        if not wait_until(lambda: link.board.commands > 5, 60.0):
+            fail_with_stderr(host, "the host did not drive the board within 60 s")
+        link.bus.inject(b"Tzz\r")  # one line the adapter garbled
+        assert wait_until(lambda: Client(socket).status()["links"]["board1"].get("malformed SLCAN lines") == 1)
+        assert main(["status", "--socket", str(socket)]) == 0
+        out = capsys.readouterr().out
+        line = next(line for line in out.splitlines() if line.startswith("link of board1: late writes "))
+        assert ", reconnects 0, host stalls caught up " in line and "malformed SLCAN lines 1" in line
+    finally:
+        host.kill()
+        host.wait(10)
+        link.stop()

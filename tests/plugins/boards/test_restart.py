@@ -7,29 +7,10 @@ import time
 
 import pytest
 
-from skinframe.config import parse_layout
-from skinframe.lab.emulator import emulate_serial, emulate_slcan
-from skinframe.plugin import DeviceContext
-from skinframe_plugins.can.device import CanDevice
-from skinframe_plugins.serial.device import SerialDevice
-from tests.helpers.boards import serial_patch, slcan_patch
+from tests.helpers.boards import board_and_device
 from tests.helpers.common import wait_until
 
 HEARTBEAT_LOST, PUMP_STALLED = 0x01, 0x04
-
-
-def board_and_device(kind: str, tmp_path):
-    link = tmp_path / "port"
-    if kind == "serial":
-        layout = parse_layout(serial_patch(str(link)))
-        board = emulate_serial(layout, "board1", link=link, options={"seed": 3})
-        make = SerialDevice
-    else:
-        layout = parse_layout(slcan_patch(str(link)))
-        board = emulate_slcan(layout, "board1", link=link, options={"seed": 3})
-        make = CanDevice
-    return board, lambda: make(DeviceContext("board1", kind, layout.devices["board1"].options, layout,
-                                             now=time.monotonic))
 
 
 def left_by_a_previous_host(new_device) -> None:
