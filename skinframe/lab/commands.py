@@ -22,7 +22,8 @@ BENCHMARKS = {
     "events": "delivery to subscriber processes",
     "soak": "24 simulated hours of the forearm",
     "faults": "injected faults, time to safe and worst temperatures",
-    "links": "the CPU of a board's receive path, per transport",
+    "links": "the CPU of a board's receive path and its reconnect time, per transport",
+    "load": "the forearm in real time over each link with busy loops beside it: trips",
 }
 
 
@@ -50,6 +51,16 @@ def skinframe_add_commands(subparsers: Any) -> None:
     bench.add_argument("--quick", action="store_true", help="shorter runs")
     bench.add_argument("--plot", metavar="FILE",
                        help="mpc: also draw Experiment 1; detect: Experiment 2 (PNG or PDF; needs matplotlib)")
+    load = bench.add_argument_group("load")
+    load.add_argument("--minutes", type=float, default=None, help="load: minutes per transport (default 10; "
+                                                                  "--quick 1)")
+    load.add_argument("--busy", type=int, default=2, help="load: busy loops beside the host (default 2)")
+    load.add_argument("--stall-every", type=float, default=0.0, metavar="S",
+                      help="load: stop the host for 0.3 s every S seconds (default: never)")
+    load.add_argument("--transport", choices=("serial", "slcan"), action="append",
+                      help="load: only this transport (repeatable; default both)")
+    load.add_argument("--host-python", metavar="PYTHON",
+                      help="load: run the host with this Python (another checkout's environment)")
     bench.set_defaults(handler=_bench)
 
 
@@ -79,6 +90,11 @@ def _bench(args: argparse.Namespace) -> int:
     if args.what == "events":
         from .bench.events import run as run_events
         return run_events(quick=args.quick)
+    if args.what == "load":
+        from .bench.load import TRANSPORTS
+        from .bench.load import run as run_load
+        return run_load(quick=args.quick, minutes=args.minutes, busy=args.busy, stall_every_s=args.stall_every,
+                        host_python=args.host_python, transports=tuple(args.transport or TRANSPORTS))
     if args.what == "links":
         from .bench.links import run as run_links
         return run_links(quick=args.quick)

@@ -9,6 +9,11 @@ reader in a process of its own, whose CPU time over the run is the figure:
   device runs (it reads one byte per call).
 
 Run ``python -m skinframe.lab.bench.links read KIND PORT SECONDS`` for one reader alone.
+
+Then, per transport, the time from a port coming back (a pulled-out adapter plugged back
+in after ``AWAY_S``) to the first report the host's device takes from it, with the default
+reconnect options (the device retries with backoff, so the figure is at most
+``reconnect_max_s`` plus the board's next report).
 """
 
 from __future__ import annotations
@@ -124,8 +129,51 @@ def run_one(kind: str, rate: int, seconds: float) -> dict[str, Any]:
     return result
 
 
+AWAY_S = (1.0, 2.0, 3.0)
+
+
+def reconnect_times(kind: str, away_s: tuple[float, ...] = AWAY_S) -> list[float]:
+    """For each of ``away_s``: unplug the port of an emulated board (``kind`` ``serial`` or
+    ``slcan``) for that long, plug it back in, and time until the device has a fresh report."""
+    from skinframe.config import parse_layout
+    from skinframe.lab.emulator import emulate_serial, emulate_slcan
+    from skinframe.plugin import DeviceContext
+    from skinframe_plugins.can.device import CanDevice
+    from skinframe_plugins.serial.device import SerialDevice
+    times = []
+    with tempfile.TemporaryDirectory() as folder:
+        link = Path(folder) / "port"
+        if kind == "serial":
+            text = "{kind: serial, port: '" + str(link) + "', exclusive: false}"
+        else:
+            text = "{kind: can, interface: slcan, channel: '" + str(link) + "', node: 1}"
+        layout = parse_layout(LAYOUT.format(device=text))
+        board: Any = (emulate_serial if kind == "serial" else emulate_slcan)(layout, "board1", link=link,
+                                                                             options={"seed": 3})
+        port = board if kind == "serial" else board.bus  # what unplugs: the serial port, the adapter
+        make = SerialDevice if kind == "serial" else CanDevice
+        device = make(DeviceContext("board1", kind, layout.devices["board1"].options, layout, now=time.monotonic))
+        try:
+            device.open()
+            for away in away_s:
+                before = device.reconnects
+                port.unplug()
+                time.sleep(away)
+                port.replug()
+                back = time.monotonic()
+                while not (device.reconnects > before and device.status().stamp > back):
+                    if time.monotonic() - back > 30:
+                        raise RuntimeError(f"{kind}: no report within 30 s of the port coming back")
+                    time.sleep(0.005)
+                times.append(device.status().stamp - back)
+        finally:
+            device.close()
+            board.stop()
+    return times
+
+
 def run(quick: bool = False) -> int:
-    """Print each transport's receive CPU per 1000 reports a second."""
+    """Print each transport's receive CPU per 1000 reports a second, and its reconnect time."""
     rate, seconds = 1000, 3.0 if quick else 10.0
     print(f"receive path CPU at {rate} reports/s for {seconds:g} s ({machine()}):")
     figures = {}
@@ -137,6 +185,12 @@ def run(quick: bool = False) -> int:
     base = figures["serial"]
     for kind in KINDS[1:]:
         print(f"  {kind}: {figures[kind] / base:.1f}x serial's")
+    away = AWAY_S[:1] if quick else AWAY_S
+    print(f"reconnect: from the port coming back (after {', '.join(f'{a:g}' for a in away)} s away) to the "
+          "device's first report, default reconnect options:")
+    for kind in ("serial", "slcan"):
+        took = reconnect_times(kind, away)
+        print(f"  {kind:20s} " + ", ".join(f"{t:.2f} s" for t in took))
     return 0
 
 
