@@ -344,11 +344,16 @@ class Endpoint:
         self._loop.run_forever()
 
     async def _listen(self) -> None:
+        if self.socket_path is not None:
+            path = self.socket_path
+            if not path.is_socket() and (path.exists() or path.is_symlink()):
+                raise SkinframeError(f"--socket {path}: there is a {_file_kind(path)} at that path, not a "
+                                     "socket a daemon left; not removing it (choose another path)")
         self.feed.start()
         if self.socket_path is not None:
             path = self.socket_path
             path.parent.mkdir(parents=True, exist_ok=True)
-            if path.exists() or path.is_symlink():
+            if path.is_socket():
                 path.unlink()  # left by a daemon that died (the caller holds the skin's lock)
             old = os.umask(0o177)  # the socket is born 0600: no moment where others may connect
             try:
@@ -550,3 +555,12 @@ class Endpoint:
         if op == "status":
             reply["status"] = _jsonable(result)
         return reply
+
+
+def _file_kind(path: Path) -> str:
+    """What is at ``path``, in words (for refusing to remove it)."""
+    if path.is_symlink():
+        return "symbolic link"
+    if path.is_dir():
+        return "directory"
+    return "regular file" if path.is_file() else "file"

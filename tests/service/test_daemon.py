@@ -14,6 +14,7 @@ import time
 
 import pytest
 
+from skinframe.errors import SkinframeError
 from skinframe.events.store import EventStore
 from skinframe.service import endpoint as server
 from skinframe.service.client import AsyncClient, Client, ClientError
@@ -486,3 +487,12 @@ def test_status_shows_what_each_boards_link_counted(tmp_path, capsys):
         host.kill()
         host.wait(10)
         link.stop()
+
+
+def test_a_regular_file_at_the_socket_path_is_refused_and_kept(tmp_path):
+    precious = tmp_path / "notes.txt"
+    precious.write_text("not a socket")
+    with pytest.raises(SkinframeError, match="there is a regular file at that path, not a socket a daemon left"):
+        with daemon_thread(ONE_PATCH, precious):
+            pass
+    assert precious.read_text() == "not a socket"
