@@ -10,13 +10,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from enum import IntEnum
-from typing import Union
+from typing import Any, Union
 
 import numpy as np
 
 __all__ = ["ChannelStatus", "NO_SAMPLE", "ChannelFrame", "ActuatorStatus", "FAULT_FLAG_NAMES", "describe_fault_flags", "shown_c",
            "LoopCommand", "BoardCommand", "LoopState", "ObserverOutput", "ContactEvent", "FaultEvent", "EventsLost",
-           "Event", "Delivered", "StageStats", "TickInfo", "RunSummary"]
+           "Event", "Delivered", "StageStats", "TickInfo", "RunOutcome", "RunSummary"]
 
 
 class ChannelStatus(IntEnum):
@@ -281,6 +281,20 @@ class TickInfo:
 
 
 @dataclass
+class RunOutcome:
+    """What a skin says of its run at the end (the scheduler adds its timing to make a
+    :class:`RunSummary`)."""
+
+    events: int
+    last_seq: int
+    trips: dict[str, str]
+    final: dict[str, dict[str, float]]
+    links: dict[str, dict[str, int]]
+    trip_history: list[dict[str, Any]]
+    failures: list[str]
+
+
+@dataclass
 class RunSummary:
     """What a run did: time, speed, ticks, overruns, events, each loop's end state."""
 
@@ -298,6 +312,17 @@ class RunSummary:
     final: dict[str, dict[str, float]]
     links: dict[str, dict[str, int]] = field(default_factory=dict)
     """Per device with a link, what it counted (late writes, reconnects, dropped frames)."""
+    trip_history: list[dict[str, Any]] = field(default_factory=list)
+    """Every trip of the run, cleared or not: ``loop``, ``t``, ``source``, ``reason``, ``cleared_t``."""
+    failures: list[str] = field(default_factory=list)
+    """Plugin failures that tripped nothing (a sink that raised, a device that did not close)."""
+    last_seq: int = 0
+    """The number of the run's last event (its first is ``last_seq - events + 1``)."""
+
+    @property
+    def failed(self) -> bool:
+        """Whether a loop tripped or a plugin failed during the run (``skinframe run`` exits 1)."""
+        return bool(self.trip_history or self.failures)
 
     @property
     def speed(self) -> float:

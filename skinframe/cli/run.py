@@ -19,7 +19,7 @@ from skinframe.plugin.manager import Plugins, load_plugins
 from skinframe.spec import Layout
 
 from .control import link_line
-from .main import EXIT_OK
+from .main import EXIT_FAILURE, EXIT_OK
 
 
 def with_seed(layout: Layout, seed: int, plugins: Plugins) -> Layout:
@@ -89,7 +89,7 @@ def _run_daemon(layout: Layout, plugins: Plugins, scenario: Any, clock: Clock, a
     summary = daemon.run(duration, on_tick=status.tick)
     status.clear()
     print(format_summary(skin, summary, args.record))
-    return EXIT_OK
+    return EXIT_FAILURE if summary.failed else EXIT_OK
 
 
 def _read_token(path: str) -> str:
@@ -177,8 +177,9 @@ class StatusLine:
 
 def format_summary(skin: Any, summary: Any, record: str | None) -> str:
     """The end-of-run summary printed by ``skinframe run``."""
+    numbered = f" (#{summary.last_seq - summary.events + 1} to #{summary.last_seq})" if summary.events else ""
     lines = [f"run ended ({summary.reason}): {summary.sim_s:.1f} s simulated in {summary.wall_s:.2f} s wall "
-             f"({summary.speed:.0f}x), {summary.ticks} ticks, {summary.events} events"]
+             f"({summary.speed:.0f}x), {summary.ticks} ticks, {summary.events} events{numbered}"]
     if summary.overruns or summary.missed_ticks:
         lines.append(f"  deadline overruns {summary.overruns} (by stage: "
                      + ", ".join(f"{k} {v}" for k, v in summary.overruns_by_stage.items() if v)
@@ -190,13 +191,18 @@ def format_summary(skin: Any, summary: Any, record: str | None) -> str:
     lines.append(f"  mean stage time (us): {stage}")
     for lr in skin.loops:
         trip = summary.trips.get(lr.spec.name)
-        lines.append(f"  loop {lr.spec.name}: " + (f"TRIPPED: {trip}" if trip else "ran without trips")
-                     + "; left in its safe state (Peltier off, pump off, valves closed)")
+        past = [h for h in summary.trip_history if h["loop"] == lr.spec.name]
+        state = f"TRIPPED: {trip}" if trip else f"tripped {len(past)} time(s), cleared" if past else "ran without trips"
+        lines.append(f"  loop {lr.spec.name}: {state}; left in its safe state (Peltier off, pump off, valves closed)")
+        for h in past:
+            cleared = f"; cleared at {h['cleared_t']:.1f} s" if h["cleared_t"] is not None else "; still latched"
+            lines.append(f"    trip at {h['t']:.1f} s ({h['source']}): {h['reason']}{cleared}")
         for p in lr.spec.patches:
             f = summary.final.get(p.name)
             if f:
                 lines.append(f"    {p.name}: {f['controlled_c']:.2f} degC (target {f['target_c']:g})")
     lines.extend(f"  {link_line(device, counts)}" for device, counts in summary.links.items())
+    lines.extend(f"  FAILED: {failure}" for failure in summary.failures)
     if record:
         lines.append(f"  telemetry: {record}")
     return "\n".join(lines)

@@ -16,7 +16,7 @@ import time
 from concurrent.futures import Future
 from typing import Any, Callable, Protocol
 
-from skinframe.records import RunSummary, StageStats, TickInfo
+from skinframe.records import RunOutcome, RunSummary, StageStats, TickInfo
 
 from .clocks import Clock
 from .stages import STAGES
@@ -31,11 +31,8 @@ class Tickable(Protocol):
     def trip_all(self, t: float, source: str, reason: str) -> None:
         """Latch every loop in its safe state."""
 
-    def outcome(self) -> tuple[int, dict[str, str], dict[str, dict[str, float]]]:
-        """Events published, trips by loop, and each patch's last controlled and target temperature."""
-
-    def link_counts(self) -> dict[str, dict[str, int]]:
-        """Per device with a link, what it has counted."""
+    def outcome(self) -> RunOutcome:
+        """Events, trips (latched and all), each patch's last temperatures, link counts, failures."""
 
 
 class Scheduler:
@@ -144,7 +141,7 @@ class Scheduler:
 
     def summary(self, reason: str) -> RunSummary:
         """What the run did, ending for ``reason``."""
-        events, trips, final = self.skin.outcome()
+        o = self.skin.outcome()
         return RunSummary(reason, self.t, self.wall_s, self.ticks, self.overruns, self.missed_ticks,
-                          dict(self.overruns_by_stage), self.stats, self.jitter, events, trips, final,
-                          self.skin.link_counts())
+                          dict(self.overruns_by_stage), self.stats, self.jitter, o.events, o.trips, o.final,
+                          o.links, o.trip_history, o.failures, o.last_seq)

@@ -47,6 +47,7 @@ from skinframe.records import (
     Event,
     LoopCommand,
     LoopState,
+    RunOutcome,
     RunSummary,
     TickInfo,
 )
@@ -200,6 +201,8 @@ class Skin:
         self.start_t = 0.0
         self.recorder: Recorder | None = None
         self.published = 0
+        self.failures: list[str] = []
+        """Plugin failures that tripped no loop (a sink or a stop hook that raised, a close that failed)."""
 
     # --- building ---------------------------------------------------------------------
 
@@ -307,6 +310,8 @@ class Skin:
                     log.error("%s: sink '%s' failed: %s", plugin_context(plugin, kind), name, exc)
                     if not failed:  # one fault event per sink, not one per event it fails on
                         failed = True
+                        self.failures.append(f"{plugin_context(plugin, kind)}: sink '{name}' failed: "
+                                             f"{type(exc).__name__}: {exc}")
                         self.bus.publish(FaultEvent(self.clock.now(), plugin_context(plugin, kind),
                                                     f"sink '{name}' failed: {type(exc).__name__}: {exc}"))
         return deliver
@@ -384,8 +389,9 @@ class Skin:
             for plugin, error in self.plugins.call_isolated(hook, event=numbered):
                 self.guard.trip_all(t, f"plugin '{plugin}'", f"{error} (event {numbered.seq})")
 
-    def outcome(self) -> tuple[int, dict[str, str], dict[str, dict[str, float]]]:
-        """Events published, trips by loop, and each patch's last controlled and target temperature."""
+    def outcome(self) -> RunOutcome:
+        """What the run did: events numbered, trips (latched now, and every one of the run),
+        each patch's last controlled and target temperature, link counts, plugin failures."""
         final: dict[str, dict[str, float]] = {}
         for lr in self.loops:
             if lr.state is None:
@@ -393,7 +399,11 @@ class Skin:
             for p in lr.spec.patches:
                 final[p.name] = {"controlled_c": float(lr.state.controlled_c[p.index]),
                                  "target_c": float(lr.target[p.index])}
-        return self.published, {name: trip.reason for name, trip in self.guard.trips.items()}, final
+        history = [{"loop": trip.loop, "t": trip.t, "source": trip.source, "reason": trip.reason,
+                    "cleared_t": trip.cleared_t} for trip in self.guard.history]
+        return RunOutcome(self.bus.published, self.bus.last_seq,
+                          {name: trip.reason for name, trip in self.guard.trips.items()}, final,
+                          self.link_counts(), history, list(self.failures))
 
     def link_counts(self) -> dict[str, dict[str, int]]:
         """Per device with a link, what it has counted (late writes, reconnects, dropped
@@ -421,23 +431,27 @@ class Skin:
         self.closed = True
         t = self.clock.now()
         self.safe_all(t)
-        self.plugins.call_isolated("skinframe_stop", skin=self, reason=reason)
+        for plugin, error in self.plugins.call_isolated("skinframe_stop", skin=self, reason=reason):
+            self.failures.append(f"plugin '{plugin}': {error}")
         for name in reversed(self.opened):
             try:
                 self.devices[name].close()
             except Exception as exc:
                 log.error("%s: close failed: %s", self.device_context(name), exc)
+                self.failures.append(f"{self.device_context(name)}: close failed: {type(exc).__name__}: {exc}")
         self.bus.close()
         for name, driven in self.driven.items():
             try:  # what its driver has not delivered yet
                 driven.deliver_pending()
             except Exception as exc:
                 log.error("sink '%s': last events not delivered: %s", name, exc)
+                self.failures.append(f"sink '{name}': last events not delivered: {type(exc).__name__}: {exc}")
         for name, sink in self.sinks.items():
             try:
                 sink.close()
             except Exception as exc:
                 log.error("sink '%s': close failed: %s", name, exc)
+                self.failures.append(f"sink '{name}': close failed: {type(exc).__name__}: {exc}")
 
     def __enter__(self) -> "Skin":
         self.open()

@@ -33,11 +33,14 @@ STATUS_WORDS = {int(s): s.name.lower().replace("_", " ") for s in ChannelStatus}
 
 @dataclass
 class LoopTrip:
-    """A latched trip: when, who noticed, why."""
+    """A latched trip: when, who noticed, why; ``cleared_t`` when a reset cleared it (None
+    while it holds)."""
 
     t: float
     source: str
     reason: str
+    loop: str = ""
+    cleared_t: float | None = None
 
 
 class SafetyGuard:
@@ -48,6 +51,8 @@ class SafetyGuard:
         self.limits = layout.safety
         self.stale_after_s = layout.safety.stale_ticks * layout.tick_s + 1e-6
         self.trips: dict[str, LoopTrip] = {}
+        self.history: list[LoopTrip] = []
+        """Every trip of the run in order, the cleared ones too (a run's outcome counts them all)."""
         self.events: list[FaultEvent] = []
         self.clearing: dict[str, float] = {}  # loop -> until when board fault flags may still show
         self._last_setpoint: dict[str, float] = {}
@@ -65,7 +70,8 @@ class SafetyGuard:
         """Latch ``loop`` in its safe state; the first trip of a latch emits a fault event."""
         if loop in self.trips:
             return
-        self.trips[loop] = LoopTrip(t, source, reason)
+        self.trips[loop] = trip = LoopTrip(t, source, reason, loop)
+        self.history.append(trip)
         self.clearing.pop(loop, None)
         patches = self.layout.loops[loop].patch_names()
         self.events.append(FaultEvent(t, source, reason, loop, patches, latched=True))
@@ -98,7 +104,7 @@ class SafetyGuard:
             problem = self._reading_problem(self.layout.loops[loop], readings, wiring)
             if problem:
                 raise SafetyTrip(f"loop '{loop}' cannot be reset: {problem}")
-        del self.trips[loop]
+        self.trips.pop(loop).cleared_t = t
         self.watches[loop].reset()
         self.clearing[loop] = t + CLEAR_GRACE_S
         self._last_setpoint.pop(loop, None)

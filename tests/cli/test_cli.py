@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from skinframe.cli.main import main, parse_duration
+from skinframe.config.reader import parse_layout
 from tests.helpers.common import CONFIGS, ONE_PATCH, REPO
 
 
@@ -81,7 +82,7 @@ def test_scenario_file_and_seed(tmp_path, capsys):
     layout = tmp_path / "p.yaml"
     layout.write_text((CONFIGS / "paper.yaml").read_text() + f"sinks:\n  log: {{kind: jsonl, path: {events}}}\n")
     assert main(["run", str(layout), "--duration", "10s", "--speed", "max", "--seed", "5",
-                 "--scenario", str(scenario)]) == 0
+                 "--scenario", str(scenario)]) == 1  # a loop tripped: the run failed
     out = capsys.readouterr()
     assert "TRIPPED: pipe sensor proto/ch1 of patch 'cover': open circuit" in out.out
     assert "fault loop main: pipe sensor proto/ch1" in out.err
@@ -121,3 +122,45 @@ def test_status_line_shows_time_temperatures_targets_and_events(capsys):
     err = capsys.readouterr().err
     assert "#7 fault loop arm: pipe sensor board1/ch1 of patch 'arm.front': open circuit (safety)" in err
     assert "t      1.0 s" in err and "arm.front 22.0" in err and "/30" in err and "events 1" in err
+
+
+FAILING_TICK_PLUGIN = '''
+from skinframe import hookimpl
+
+@hookimpl(wrapper=True)
+def skinframe_tick(skin, tick):
+    result = yield
+    if tick.index == 10:
+        raise RuntimeError("the plugin's own bug")
+    return result
+'''
+
+
+def test_a_run_where_a_plugin_failed_and_tripped_exits_1_and_says_so(tmp_path, capsys, monkeypatch):
+    (tmp_path / "buggy_tick_plugin.py").write_text(FAILING_TICK_PLUGIN)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    layout = tmp_path / "layout.yaml"
+    layout.write_text(ONE_PATCH.replace("tick_s: 0.1\n", "tick_s: 0.1\nplugins: [buggy_tick_plugin]\n"))
+    assert main(["run", str(layout), "--speed", "max", "--duration", "5s", "--quiet"]) == 1
+    out = capsys.readouterr().out
+    assert "loop arm: TRIPPED: plugin 'buggy_tick_plugin': skinframe_tick raised RuntimeError: the plugin's own bug" in out
+    assert "trip at 1.0 s (plugin 'buggy_tick_plugin')" in out and "still latched" in out
+
+
+def test_the_summary_lists_a_trip_that_was_cleared_and_the_run_still_failed():
+    from skinframe.cli.run import format_summary
+    from skinframe.engine.skin import Skin
+    skin = Skin(parse_layout(ONE_PATCH))
+
+    def operator(info):
+        if info.index == 20:
+            skin.guard.trip("arm", info.t, "safety", "a trip for the test")
+        if info.index == 40:
+            skin.reset("arm")
+    summary = skin.run(10.0, on_tick=operator)
+    assert summary.trips == {} and summary.failed
+    assert [(h["loop"], h["t"], h["cleared_t"]) for h in summary.trip_history] == [("arm", 2.0, 4.0)]
+    text = format_summary(skin, summary, None)
+    assert "loop arm: tripped 1 time(s), cleared" in text
+    assert "trip at 2.0 s (safety): a trip for the test; cleared at 4.0 s" in text
+    assert f"{summary.events} events (#1 to #{summary.events})" in text
