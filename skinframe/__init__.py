@@ -20,6 +20,8 @@ from .errors import (
     ClientError,
     ConfigError,
     ConfigIssue,
+    DaemonLost,
+    DaemonUnreachable,
     FrameError,
     LineError,
     MappingError,
@@ -68,7 +70,8 @@ __all__ = [
     "hookimpl",
     # errors
     "SkinframeError", "ConfigError", "ConfigIssue", "MappingError", "PluginError", "BoardError", "BoardTimeout",
-    "FrameError", "LineError", "SafetyTrip", "AlreadyRunning", "ClientError", "PlotUnavailable",
+    "FrameError", "LineError", "SafetyTrip", "AlreadyRunning", "ClientError", "DaemonUnreachable",
+    "DaemonLost", "PlotUnavailable",
 ]
 
 

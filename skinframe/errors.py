@@ -15,6 +15,8 @@ let genuine bugs (``TypeError`` and friends) surface::
     +-- SafetyTrip           the guard refused a request, or put a loop safe
     +-- AlreadyRunning       another process holds this skin's or a board's lock
     +-- ClientError          the daemon refused a request, or could not be reached
+    |   +-- DaemonUnreachable ... no daemon answers (not running, or not yet)
+    |   +-- DaemonLost       ... a followed stream's daemon went away
     +-- PlotUnavailable      matplotlib is not installed
 """
 
@@ -126,6 +128,21 @@ class AlreadyRunning(SkinframeError):
 
 class ClientError(SkinframeError):
     """The daemon refused a request (its message says why), or could not be reached."""
+
+
+class DaemonUnreachable(ClientError):
+    """No daemon answers at the socket or address (not running, or not yet)."""
+
+
+class DaemonLost(ClientError):
+    """A followed event stream ended because its daemon went away: ``stopped`` says why when
+    the daemon stopped cleanly (``None``: it died, or the connection broke); ``last_seq`` is
+    the number of the last event the stream had reached (reconnect with ``since=`` it)."""
+
+    def __init__(self, message: str, last_seq: int | None, stopped: str | None) -> None:
+        super().__init__(message)
+        self.last_seq = last_seq
+        self.stopped = stopped
 
 
 class PlotUnavailable(SkinframeError):

@@ -188,7 +188,9 @@ class ContactEvent:
     ``t`` is when the event was decided (run clock, s); ``onset_s`` the estimated start
     of the contact, ``end_s`` its end (``None`` on ``start``). Heat flows in W (positive
     into the cover), ``energy_j`` so far. ``label`` is the observer's (``touch``,
-    ``grasp``, ...), ``confidence`` in 0..1. ``seq`` is set by the bus.
+    ``grasp``, ...), ``confidence`` in 0..1. The bus sets ``seq`` (never reused for a
+    skin), ``run`` (the id of the daemon run that made it) and ``wall_t`` (Unix time when it
+    was numbered).
     """
 
     patch: str
@@ -202,6 +204,8 @@ class ContactEvent:
     label: str = "touch"
     confidence: float = 1.0
     seq: int = 0
+    run: str = ""
+    wall_t: float = 0.0
     kind: str = field(default="contact", init=False)
 
 
@@ -211,7 +215,8 @@ class FaultEvent:
 
     ``loop`` and ``patches`` say what it affects (empty when it is skin-wide, e.g. a sink
     failure); ``source`` who noticed (``safety``, ``plugin 'x' (...)``); ``latched``
-    whether the loop stays in its safe state until reset.
+    whether the loop stays in its safe state until reset. ``seq``, ``run`` and ``wall_t``
+    as for :class:`ContactEvent`.
     """
 
     t: float
@@ -221,12 +226,17 @@ class FaultEvent:
     patches: tuple[str, ...] = ()
     latched: bool = False
     seq: int = 0
+    run: str = ""
+    wall_t: float = 0.0
     kind: str = field(default="fault", init=False)
 
 
 @dataclass(frozen=True)
 class EventsLost:
-    """Delivered to a subscriber in place of events its full queue could not take."""
+    """Delivered to a subscriber in place of events it cannot have: ones its full queue could
+    not take, or, without an event store, ones before what the daemon still holds (an earlier
+    run's). ``count`` is how many numbers are missing: after a daemon was killed some of them
+    may never have been used (a restarted daemon numbers after every number reserved)."""
 
     count: int
     first_seq: int

@@ -13,6 +13,16 @@ from tests.helpers.common import dedent
 os.environ["SKINFRAME_DISABLE_PLUGIN_AUTOLOAD"] = "1"
 
 
+@pytest.fixture(autouse=True)
+def private_state_dir(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """Daemons started by a test (in this process or another) keep their state, such as event
+    numbers, in a folder of the test's own, never in the user's."""
+    folder = tmp_path_factory.mktemp("state")
+    monkeypatch.delenv("STATE_DIRECTORY", raising=False)
+    monkeypatch.setenv("XDG_STATE_HOME", str(folder))
+    return folder / "skinframe"
+
+
 @pytest.fixture
 def write_layout(tmp_path: Path):
     """Write layout text to a file and return its path."""

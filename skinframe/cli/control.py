@@ -8,11 +8,12 @@ import math
 import sys
 from typing import Any
 
+from skinframe.errors import DaemonLost
 from skinframe.events.bus import ContactEvent, EventFilter, EventsLost, FaultEvent
 from skinframe.events.wire import event_to_dict
 from skinframe.service.client import Client, ClientError
 
-EXIT_OK, EXIT_FAILURE = 0, 1
+EXIT_OK, EXIT_FAILURE, EXIT_USAGE = 0, 1, 2
 
 
 def _client(args: argparse.Namespace) -> Client:
@@ -62,14 +63,25 @@ def _events(args: argparse.Namespace) -> int:
         return EXIT_OK
     client = _client(args)
     since = args.since if args.since is not None else (None if args.follow else 0)  # no --follow: all there is
+    if args.reconnect and not args.follow:
+        print("error: --reconnect needs --follow", file=sys.stderr)
+        return EXIT_USAGE
     try:
         for event in client.events(since, args.patch, sorted(phases) if phases else None,
                                    sorted(labels) if labels else None, sorted(kinds) if kinds else None,
-                                   follow=args.follow):
+                                   follow=args.follow, reconnect=args.reconnect, notify=_say):
             _print_event(event, args.text)
     except KeyboardInterrupt:
         pass
+    except DaemonLost as exc:
+        print(f"error: {exc}" + (f" (go on with --since {exc.last_seq})" if exc.last_seq is not None else ""),
+              file=sys.stderr)
+        return EXIT_FAILURE
     return EXIT_OK
+
+
+def _say(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)
 
 
 def _fmt(value: Any, digits: int = 2) -> str:

@@ -126,7 +126,11 @@ def build_parser(plugins: Plugins | None = None) -> argparse.ArgumentParser:
     events.add_argument("--phase", choices=("start", "end"), action="append", help="only these contact phases")
     events.add_argument("--label", action="append", help="only these contact labels")
     events.add_argument("--kind", choices=("contact", "fault"), action="append", help="only these kinds")
-    events.add_argument("--follow", action="store_true", help="then wait for new events (until Ctrl-C)")
+    events.add_argument("--follow", action="store_true",
+                        help="then wait for new events (until Ctrl-C); exit 1 if the daemon goes away")
+    events.add_argument("--reconnect", action="store_true",
+                        help="with --follow: when the daemon goes away, wait for it and go on after the last "
+                             "event shown (nothing stored is lost or shown twice)")
     events.add_argument("--text", action="store_true", help="one readable line per event instead of JSON")
 
     status = sub.add_parser("status", help="a running daemon's loops and patches")

@@ -12,7 +12,10 @@ from __future__ import annotations
 import asyncio
 import fnmatch
 import logging
+import math
+import secrets
 import threading
+import time
 from collections import deque
 from dataclasses import dataclass
 from typing import Any, AsyncIterator, Callable, Iterator
@@ -27,13 +30,21 @@ log = logging.getLogger("skinframe.events.bus")
 PHASES = ("start", "end")
 
 
-def _numbered(event: Event, seq: int) -> Event:
-    """A copy of ``event`` with ``seq`` (as ``dataclasses.replace``, which costs ten times more:
-    a tick may publish hundreds of events)."""
+def _numbered(event: Event, seq: int, run: str, wall_t: float) -> Event:
+    """A copy of ``event`` with ``seq``, ``run`` and ``wall_t`` (as ``dataclasses.replace``,
+    which costs ten times more: a tick may publish hundreds of events)."""
     copy = object.__new__(type(event))
-    copy.__dict__.update(event.__dict__)
-    copy.__dict__["seq"] = seq
+    values = copy.__dict__
+    values.update(event.__dict__)
+    values["seq"] = seq
+    values["run"] = run
+    values["wall_t"] = wall_t
     return copy
+
+
+def new_run_id() -> str:
+    """An id for one run of a skin: its start in UTC and a random tail, e.g. ``20261218T171500-3f9a``."""
+    return time.strftime("%Y%m%dT%H%M%S", time.gmtime()) + "-" + secrets.token_hex(2)
 
 
 @dataclass(frozen=True)
@@ -204,9 +215,19 @@ class Subscription:
 
 
 class EventBus:
-    """Numbers events (monotonic, never reused) and offers them to every matching subscriber."""
+    """Numbers events (monotonic, never reused) and offers them to every matching subscriber.
 
-    def __init__(self, start_seq: int = 1) -> None:
+    Each event is stamped with ``run`` (this bus's run id) and ``wall_t`` (Unix time). A
+    ``reserve`` callback, if given, is asked for more numbers whenever the bus is about to
+    go past ``limit_seq``: it returns the new limit (the daemon keeps the numbers it may hand
+    out in a state file, so that a restarted daemon never reuses one, store or not).
+    """
+
+    def __init__(self, start_seq: int = 1, *, run_id: str | None = None, limit_seq: float = math.inf,
+                 reserve: Callable[[int], int] | None = None) -> None:
+        self.run_id = run_id or new_run_id()
+        self._limit = limit_seq
+        self._reserve = reserve
         self._next_seq = start_seq
         self._lock = threading.Lock()
         self._subs: list[Subscription] = []
@@ -215,6 +236,14 @@ class EventBus:
     @property
     def last_seq(self) -> int:
         return self._next_seq - 1
+
+    def number_from(self, start_seq: int, limit_seq: float, reserve: Callable[[int], int] | None) -> None:
+        """Before the first event: number from ``start_seq`` on, asking ``reserve`` for more
+        past ``limit_seq`` (see the class)."""
+        with self._lock:
+            if self.published:
+                raise RuntimeError("the bus has numbered events already")
+            self._next_seq, self._limit, self._reserve = start_seq, limit_seq, reserve
 
     def subscribe(self, callback: Callable[[Any], Any] | None = None, *, patch: str = "*",
                   phase: str | tuple[str, ...] | None = None, label: str | tuple[str, ...] | None = None,
@@ -251,9 +280,16 @@ class EventBus:
         subscriber, waking each once; returns the numbered events."""
         if not events:
             return []
+        wall_t = time.time()
+        run = self.run_id
         with self._lock:
             first = self._next_seq
-            numbered = [_numbered(e, first + i) for i, e in enumerate(events)]
+            last = first + len(events) - 1
+            if last > self._limit:
+                if self._reserve is None:
+                    raise RuntimeError(f"event numbers exhausted at {self._limit}")
+                self._limit = self._reserve(last)
+            numbered = [_numbered(e, first + i, run, wall_t) for i, e in enumerate(events)]
             self._next_seq += len(events)
             self.published += len(events)
             subs = list(self._subs)

@@ -74,12 +74,13 @@ def event_line(event: Delivered) -> bytes:
     if type(event) is ContactEvent:
         d = event.__dict__
         # finite floats (nearly every value) take the short way; the rest as json writes them
-        t, o, en, pk, mn, ej, cf = [_float_repr(x) if x.__class__ is float and x - x == 0.0 else _number(x)
-                                    for x in (d["t"], d["onset_s"], d["end_s"], d["peak_w"], d["mean_w"],
-                                              d["energy_j"], d["confidence"])]
+        t, o, en, pk, mn, ej, cf, w = [_float_repr(x) if x.__class__ is float and x - x == 0.0 else _number(x)
+                                       for x in (d["t"], d["onset_s"], d["end_s"], d["peak_w"], d["mean_w"],
+                                                 d["energy_j"], d["confidence"], d["wall_t"])]
         return (f'{{"kind":"contact","patch":{_quoted(d["patch"])},"phase":{_quoted(d["phase"])},"t":{t},'
                 f'"onset_s":{o},"end_s":{en},"peak_w":{pk},"mean_w":{mn},"energy_j":{ej},'
-                f'"label":{_quoted(d["label"])},"confidence":{cf},"seq":{int(d["seq"])}}}\n').encode()
+                f'"label":{_quoted(d["label"])},"confidence":{cf},"seq":{int(d["seq"])},'
+                f'"run":{_quoted(d["run"])},"wall_t":{w}}}\n').encode()
     return (_ENCODER.encode(event_to_dict(event)) + "\n").encode()
 
 

@@ -11,7 +11,10 @@ or an async one (:meth:`AsyncClient.events`); the control API is methods::
     client.set_target("arm.wrist.top", 30.0)
 
 Reconnect with ``since`` = the last ``seq`` you handled, and you get every event you
-missed, then the live ones, with no gap and no duplicate.
+missed, then the live ones, with no gap and no duplicate. A followed stream whose daemon
+goes away raises :class:`~skinframe.errors.DaemonLost`; with ``reconnect=True`` the iterator
+reconnects by itself instead (with backoff, from the last event it gave you), so a program
+can follow a skin across daemon restarts.
 """
 
 from __future__ import annotations
@@ -19,11 +22,12 @@ from __future__ import annotations
 import asyncio
 import json
 import socket
+import time
 from pathlib import Path
-from typing import Any, AsyncIterator, Generator
+from typing import Any, AsyncIterator, Callable, Generator
 
-from skinframe.errors import ClientError
-from skinframe.events.bus import Delivered
+from skinframe.errors import ClientError, DaemonLost, DaemonUnreachable
+from skinframe.events.bus import ContactEvent, Delivered, EventsLost, FaultEvent
 from skinframe.events.wire import event_from_dict
 
 from .paths import find_socket
@@ -37,9 +41,12 @@ def _events_request(since: int | None, patch: str, phase: Any, label: Any, kinds
     return req
 
 
-def _decode(line: bytes) -> Delivered | None:
-    """An event, or ``None`` for the end of a stream (its last reply, or the connection
-    closed); raises :class:`ClientError` on a refusal."""
+RECONNECT_MIN_S, RECONNECT_MAX_S = 0.2, 5.0
+
+
+def _decode(line: bytes) -> Delivered | dict[str, Any] | None:
+    """An event; the stream's last reply (a dict); or ``None`` when the connection closed.
+    Raises :class:`ClientError` on a refusal."""
     if not line:
         return None
     msg = json.loads(line)
@@ -47,7 +54,20 @@ def _decode(line: bytes) -> Delivered | None:
         return event_from_dict(msg)
     if not msg.get("ok"):
         raise ClientError(msg.get("error", "the daemon refused the request"))
-    return None
+    return msg
+
+
+def _seq_of(event: Delivered) -> int:
+    return event.last_seq if event.kind == "lost" else event.seq  # type: ignore[union-attr]
+
+
+def _lost(end: dict[str, Any] | None, last: int | None) -> DaemonLost:
+    """What a followed stream's end (its last reply, or ``None``: the connection closed) says."""
+    after = f" after event #{last}" if last is not None else ""
+    if end is not None and "stopped" in end:
+        return DaemonLost(f"the daemon stopped ({end['stopped']}){after}", end.get("last_seq", last), end["stopped"])
+    return DaemonLost(f"lost the daemon{after}: the stream ended without its last line (the daemon was killed, or "
+                      "the connection broke)", last, None)
 
 
 class Client:
@@ -72,7 +92,7 @@ class Client:
                 sock.settimeout(self.timeout_s)
                 sock.connect(str(path))
         except (OSError, FileNotFoundError) as exc:
-            raise ClientError(f"cannot reach the daemon: {exc}") from exc
+            raise DaemonUnreachable(f"cannot reach the daemon: {exc}") from exc
         if self.tcp is not None:
             sock.sendall(json.dumps({"op": "auth", "token": self.token or ""}).encode() + b"\n")
             _decode(self._readline(sock.makefile("rb")))
@@ -114,17 +134,58 @@ class Client:
         self.request("clear", loop=loop)
 
     def events(self, since: int | None = None, patch: str = "*", phase: Any = None, label: Any = None,
-               kinds: Any = None, follow: bool = False) -> Generator[Delivered, None, None]:
+               kinds: Any = None, follow: bool = False, reconnect: bool = False,
+               notify: Callable[[str], None] | None = None) -> Generator[Delivered, None, None]:
         """Events after ``since`` (none: only new ones), then with ``follow`` the live ones
-        until the daemon stops or the iterator is closed."""
+        until the iterator is closed.
+
+        A followed stream whose daemon goes away raises :class:`~skinframe.errors.DaemonLost`
+        (its ``stopped`` says why, if the daemon stopped cleanly). With ``reconnect`` the
+        iterator reconnects instead, with backoff, asking for the events after the last one
+        it gave (so nothing stored is lost, and nothing comes twice); ``notify`` is told each
+        loss and reconnection, in words."""
+        last = since
+        delay = RECONNECT_MIN_S
+        while True:
+            try:
+                for event in self._stream(last, patch, phase, label, kinds, follow):
+                    last = _seq_of(event)
+                    delay = RECONNECT_MIN_S
+                    yield event
+                return
+            except DaemonLost as exc:
+                if not reconnect:
+                    raise
+                last = exc.last_seq if exc.last_seq is not None else last
+                if notify:
+                    notify(f"{exc}; reconnecting")
+            except DaemonUnreachable:  # not (yet) back: the daemon is restarting
+                if not reconnect or not follow:
+                    raise
+            time.sleep(delay)
+            delay = min(2 * delay, RECONNECT_MAX_S)
+
+    def _stream(self, since: int | None, patch: str, phase: Any, label: Any, kinds: Any,
+                follow: bool) -> Generator[Delivered, None, None]:
         sock = self._connect()
         if follow:
             sock.settimeout(None)
+        last = since
         try:
-            sock.sendall(json.dumps(_events_request(since, patch, phase, label, kinds, follow)).encode() + b"\n")
-            f = sock.makefile("rb")
-            while (event := _decode(f.readline())) is not None:
-                yield event
+            try:
+                sock.sendall(json.dumps(_events_request(since, patch, phase, label, kinds, follow)).encode() + b"\n")
+                f = sock.makefile("rb")
+                while isinstance(item := _decode(f.readline()), (ContactEvent, FaultEvent, EventsLost)):
+                    last = _seq_of(item)
+                    yield item
+            except (ConnectionError, OSError) as exc:
+                if not follow:
+                    raise ClientError(f"the daemon closed the connection: {exc}") from exc
+                item = None
+            if follow:
+                raise _lost(item if isinstance(item, dict) else None, last)
+            if item is None:
+                raise ClientError("the daemon closed the connection before the stream's end")
         finally:
             sock.close()
 
@@ -146,7 +207,7 @@ class AsyncClient:
             else:
                 reader, writer = await asyncio.open_unix_connection(str(self.socket_path or find_socket(self._skin)))
         except (OSError, FileNotFoundError) as exc:
-            raise ClientError(f"cannot reach the daemon: {exc}") from exc
+            raise DaemonUnreachable(f"cannot reach the daemon: {exc}") from exc
         if self.tcp is not None:
             writer.write(json.dumps({"op": "auth", "token": self.token or ""}).encode() + b"\n")
             _decode(await reader.readline() or b'{"ok": false, "error": "closed"}')
@@ -185,9 +246,15 @@ class AsyncClient:
                      kinds: Any = None, follow: bool = False) -> AsyncIterator[Delivered]:
         """``async for event in client.events(...)``: as :meth:`Client.events`."""
         reader, writer = await self._connect()
+        last = since
         try:
             writer.write(json.dumps(_events_request(since, patch, phase, label, kinds, follow)).encode() + b"\n")
-            while (event := _decode(await reader.readline())) is not None:
-                yield event
+            while isinstance(item := _decode(await reader.readline()), (ContactEvent, FaultEvent, EventsLost)):
+                last = _seq_of(item)
+                yield item
+            if follow:
+                raise _lost(item if isinstance(item, dict) else None, last)
+            if item is None:
+                raise ClientError("the daemon closed the connection before the stream's end")
         finally:
             writer.close()

@@ -36,7 +36,8 @@ from skinframe.errors import AlreadyRunning
 from skinframe.plugin.manager import Plugins
 from skinframe.spec import Layout, Scenario
 
-from .paths import ensure_runtime_dir, safe_name, socket_path
+from .numbering import Numbering
+from .paths import ensure_runtime_dir, safe_name, socket_path, state_dir
 
 log = logging.getLogger("skinframe.service.daemon")
 EXIT_FORCED = 130
@@ -165,8 +166,14 @@ class Daemon:
         skin = self.skin
         frozen_before = -1  # not frozen by this run (yet)
         log.info("starting skin '%s' (%d devices, %d loops)", self.layout.skin, len(skin.devices), len(skin.loops))
+        numbering: Numbering | None = None
         try:
             self._lock_all()
+            if self.serve:  # a served skin's clients reconnect with since=: its numbers must never repeat
+                numbering = Numbering(state_dir() / f"{safe_name(self.layout.skin)}.numbering.json")
+                first, limit = numbering.start(skin.bus.last_seq, skin.bus.run_id)
+                skin.bus.number_from(first, limit, numbering.reserve)
+                log.info("run %s: events numbered from #%d", skin.bus.run_id, first)
             # the endpoint stores and streams the event store's events on its own loop
             skin.open(self.clock, driven_sinks=[skin.durable_sink] if self.serve and skin.durable_sink else [])
             skin.recorder = self.recorder
@@ -198,8 +205,13 @@ class Daemon:
             if self.recorder is not None:
                 self.recorder.close()
             skin.close(self.reason)
+            if numbering is not None:
+                try:
+                    numbering.finish(skin.bus.last_seq)
+                except OSError as exc:  # the next run skips the rest of the block: a gap, not a repeat
+                    log.error("event numbering state not written: %s", exc)
             if self.endpoint is not None:
-                self.endpoint.stop()
+                self.endpoint.stop(self.reason)
             for lock in reversed(self._locks):
                 lock.release()
             for sig, handler in previous.items():

@@ -6,7 +6,9 @@ true, ...}`` or ``{"ok": false, "error": "..."}``. The ops:
 - ``{"op": "events", "since": N, "patch": GLOB, "phase": [...], "label": [...], "kinds": [...],
   "follow": true}`` streams events, one per line (their ``kind`` is ``contact``, ``fault`` or
   ``lost``). It sends the stored events after ``since`` first, then the live ones, with no gap
-  and no duplicate. Without ``follow`` it ends with ``{"ok": true, "end": true, "last_seq": N}``.
+  and no duplicate. Without ``follow`` it ends with ``{"ok": true, "end": true, "last_seq": N}``;
+  a followed stream ends so when the daemon stops, with ``"stopped": REASON`` (a stream that
+  ends without that line lost its daemon).
 - ``{"op": "status"}``: per loop and patch, temperatures, target, estimate, contact, faults.
 - ``{"op": "set", "patch": NAME_OR_GLOB, "target_c": T}``: refused outside the safety limits.
 - ``{"op": "pause", "loop": L}`` and ``{"op": "resume", "loop": L}``: hold a loop in its safe
@@ -54,6 +56,8 @@ RING = 100_000
 FEED_QUEUE = 100_000
 CONTROL_TIMEOUT_S = 5.0
 REPLAY_BATCH = 1000
+CLIENT_TASK = "skinframe-client"  # the name of each connection's task
+STOP_WAIT_S = 1.0  # how long a stopping endpoint waits for its followers to take their last line
 
 Submit = Callable[[Callable[[], Any]], Future]
 
@@ -246,6 +250,11 @@ class EventFeed:
             except Exception:
                 log.exception("event stream: push failed")
 
+    @property
+    def streams(self) -> set[Stream]:
+        """The streams being fed."""
+        return self._streams
+
     def register(self, stream: Stream) -> int:
         """Start offering events to ``stream`` (on the event loop); returns the last sequence
         number before them."""
@@ -324,6 +333,7 @@ class Endpoint:
         self._thread: threading.Thread | None = None
         self._servers: list[asyncio.AbstractServer] = []
         self._started: Future = Future()
+        self._stopping: str | None = None  # why the daemon stops, once it does
 
     # --- life -----------------------------------------------------------------------------
 
@@ -376,8 +386,9 @@ class Endpoint:
             self.tcp_port = server.sockets[0].getsockname()[1]
             self._servers.append(server)
 
-    def stop(self) -> None:
-        """Stop listening, end every stream, remove the socket file."""
+    def stop(self, reason: str = "stopped") -> None:
+        """Stop listening, end every stream (a follower's last line says the daemon stopped,
+        and why), remove the socket file."""
         self.feed.close()
         if self._thread is None:
             self._loop.close()
@@ -386,7 +397,14 @@ class Endpoint:
         async def shutdown() -> None:
             for server in self._servers:
                 server.close()
-            for task in [t for t in asyncio.all_tasks() if t is not asyncio.current_task()]:
+            self._stopping = reason
+            for stream in list(self.feed.streams):
+                stream.ready.set()
+            others = [t for t in asyncio.all_tasks() if t is not asyncio.current_task()]
+            clients = [t for t in others if t.get_name().startswith(CLIENT_TASK)]
+            if clients:  # followers write their last line; one that does not read is not waited for
+                await asyncio.wait(clients, timeout=STOP_WAIT_S)
+            for task in others:
                 task.cancel()
 
         if self._loop.is_running():
@@ -403,6 +421,9 @@ class Endpoint:
     # --- one client -------------------------------------------------------------------------
 
     async def _client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter, tcp: bool) -> None:
+        task = asyncio.current_task()
+        if task is not None:
+            task.set_name(CLIENT_TASK)
         authed = not tcp
         try:
             while True:
@@ -495,9 +516,13 @@ class Endpoint:
                     continue
                 if stream.queue:  # more came while this was written
                     continue
+                if self._stopping is not None:
+                    await self._send(writer, {"ok": True, "end": True, "last_seq": last, "stopped": self._stopping})
+                    return True
                 stream.go_live(writer, last)
-                await stream.ready.wait()  # it fell behind, or the client went away
+                await stream.ready.wait()  # it fell behind, the client went away, or the daemon stops
                 last = stream.last
+                stream.writer = None
                 if writer.transport.is_closing():
                     return True
         finally:

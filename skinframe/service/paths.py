@@ -1,9 +1,13 @@
-"""Where a running daemon keeps its socket and locks.
+"""Where a running daemon keeps its socket and locks, and what it keeps across restarts.
 
 ``$XDG_RUNTIME_DIR/skinframe`` when the session has one (systemd user sessions do),
 else ``/tmp/skinframe-<uid>``; created private (0700). A skin's socket is
 ``<dir>/<skin>.sock``, its lock ``<dir>/<skin>.lock`` (holding the daemon's pid), and
 each board's lock ``<dir>/boards/<board>.lock``.
+
+What outlives a reboot (the event numbers a skin has used) is under :func:`state_dir`:
+``$STATE_DIRECTORY`` (systemd's ``StateDirectory=``), else ``$XDG_STATE_HOME/skinframe``,
+else ``~/.local/state/skinframe``.
 """
 
 from __future__ import annotations
@@ -29,6 +33,15 @@ def ensure_runtime_dir() -> Path:
         raise PermissionError(f"{path} must belong to you and not be writable by others (it holds the "
                               "daemon's control socket)")
     return path
+
+
+def state_dir() -> Path:
+    """The folder for what a daemon keeps across restarts and reboots (not created)."""
+    systemd = os.environ.get("STATE_DIRECTORY")
+    if systemd:
+        return Path(systemd.split(":")[0])
+    base = os.environ.get("XDG_STATE_HOME")
+    return (Path(base) if base else Path.home() / ".local" / "state") / "skinframe"
 
 
 def safe_name(text: str) -> str:

@@ -139,10 +139,34 @@ def test_blocking_iteration_ends_when_closed():
 
 
 def test_events_serialise_to_json_ready_dicts():
-    bus = EventBus()
+    import time
+    bus = EventBus(run_id="run-1")
+    before = time.time()
     d = event_to_dict(bus.publish(FaultEvent(1.5, "safety", "stale", "arm", ("arm.a",), True)))
+    wall_t = d.pop("wall_t")
     assert d == {"kind": "fault", "t": 1.5, "source": "safety", "reason": "stale", "loop": "arm",
-                 "patches": ["arm.a"], "latched": True, "seq": 1}
+                 "patches": ["arm.a"], "latched": True, "seq": 1, "run": "run-1"}
+    assert before <= wall_t <= time.time()
+
+
+def test_every_event_says_which_run_made_it_and_when_on_the_wall_clock():
+    bus = EventBus()
+    a, b = bus.publish_many([FaultEvent(0.0, "x", "a"), ContactEvent("p", "start", 0.0, 0.0)])
+    assert a.run == b.run == bus.run_id and len(bus.run_id) >= 15 and a.wall_t > 1.7e9
+    assert EventBus().run_id != bus.run_id
+
+
+def test_the_bus_asks_for_more_numbers_before_it_goes_past_its_limit():
+    asked = []
+
+    def reserve(needed: int) -> int:
+        asked.append(needed)
+        return needed + 10
+    bus = EventBus(start_seq=5, limit_seq=6, reserve=reserve)
+    assert [e.seq for e in bus.publish_many([FaultEvent(0.0, "x", str(i)) for i in range(3)])] == [5, 6, 7]
+    assert asked == [7]
+    bus.publish(FaultEvent(0.0, "x", "within"))
+    assert asked == [7]
 
 
 def test_an_event_line_is_exactly_what_json_writes_and_reads_back_as_the_event():
@@ -156,6 +180,7 @@ def test_an_event_line_is_exactly_what_json_writes_and_reads_back_as_the_event()
               ContactEvent('ärm "x"\n', "end", np.float64(2.5), 0.1, 3.0, math.nan, -math.inf, 1e-300, "grasp",
                            0.123456789, seq=10**12),
               ContactEvent("p", "start", 1, 2, None, math.inf, 0, 5, "touch", 1, seq=1),
+              ContactEvent("q", "end", 1.0, 0.5, 2.0, seq=4, run="20261218T100000-ab12", wall_t=1797600000.25),
               FaultEvent(1.5, "safety", "stale", "arm", ("arm.a", "arm.b"), True, seq=7),
               EventsLost(3, 10, 12)]
     for event in events:

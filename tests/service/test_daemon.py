@@ -14,7 +14,8 @@ import time
 
 import pytest
 
-from skinframe.errors import SkinframeError
+from skinframe.errors import DaemonLost, SkinframeError
+from skinframe.events.bus import EventsLost
 from skinframe.events.store import EventStore
 from skinframe.service import endpoint as server
 from skinframe.service.client import AsyncClient, Client, ClientError
@@ -489,6 +490,7 @@ def test_status_shows_what_each_boards_link_counted(tmp_path, capsys):
         link.stop()
 
 
+@pytest.mark.realtime  # a daemon of skin 'test': it takes the skin's lock, as the real-time tests do
 def test_a_regular_file_at_the_socket_path_is_refused_and_kept(tmp_path):
     precious = tmp_path / "notes.txt"
     precious.write_text("not a socket")
@@ -496,3 +498,125 @@ def test_a_regular_file_at_the_socket_path_is_refused_and_kept(tmp_path):
         with daemon_thread(ONE_PATCH, precious):
             pass
     assert precious.read_text() == "not a socket"
+
+
+@pytest.mark.realtime
+def test_without_a_store_a_restarted_daemon_numbers_after_the_last_run(tmp_path):
+    sock = tmp_path / "skin.sock"
+    runs = []
+    for _ in range(2):
+        with daemon_thread(burst_layout(None, per_tick=5, total=20), sock):
+            events = []
+            for event in Client(sock).events(since=0, follow=True):
+                events.append(event)
+                if len([e for e in events if not isinstance(e, EventsLost)]) == 20:
+                    break
+        runs.append(events)
+    first, lost_second = runs
+    lost, *second = lost_second
+    assert [e.seq for e in first] == list(range(1, 21))
+    assert lost == EventsLost(20, 1, 20)  # the first run's: no store holds them
+    assert [e.seq for e in second] == list(range(21, 41))  # a client's since= from the first run still holds
+    assert len({e.run for e in first}) == len({e.run for e in second}) == 1 and first[0].run != second[0].run
+    assert all(e.wall_t > 1.7e9 for e in first + second)
+
+
+@pytest.mark.realtime
+@pytest.mark.faults
+def test_a_daemon_killed_without_a_store_never_has_its_numbers_reused(tmp_path):
+    layout = tmp_path / "layout.yaml"
+    layout.write_text(burst_layout(None, per_tick=5))
+    sock = tmp_path / "skin.sock"
+    seen = []
+    for _ in range(2):
+        host = start_daemon(layout, "--socket", str(sock))
+        try:
+            if not wait_until(lambda: serves(sock), 60):  # the killed one left its socket file behind
+                fail_with_stderr(host, "the daemon did not serve within 60 s")
+            run = []
+            for event in Client(sock).events(follow=True):
+                run.append(event.seq)
+                if len(run) == 50:
+                    break
+            os.kill(host.pid, signal.SIGKILL)
+        finally:
+            if host.poll() is None:
+                host.kill()
+            host.wait(10)
+        seen.append(run)
+    assert min(seen[1]) > max(seen[0])
+
+
+def serves(sock) -> bool:
+    try:
+        Client(sock, timeout_s=1).status()
+        return True
+    except ClientError:
+        return False
+
+
+@pytest.mark.realtime  # a daemon of skin 'test': it takes the skin's lock, as the real-time tests do
+def test_a_damaged_numbering_state_is_one_clear_error(tmp_path, private_state_dir):
+    private_state_dir.mkdir(parents=True)
+    (private_state_dir / "test.numbering.json").write_text("{not json")
+    with pytest.raises(SkinframeError, match="is not an event numbering state"):
+        with daemon_thread(ONE_PATCH, tmp_path / "skin.sock"):
+            pass
+
+
+@pytest.mark.realtime
+def test_a_follower_is_told_when_the_daemon_stops_and_why(tmp_path):
+    sock = tmp_path / "skin.sock"
+    follower = None
+    with daemon_thread(burst_layout(None, per_tick=2), sock):
+        follower = Client(sock).events(follow=True)
+        next(follower)
+    with pytest.raises(DaemonLost, match=r"the daemon stopped \(") as lost:
+        for _ in follower:
+            pass
+    assert lost.value.stopped is not None and lost.value.last_seq is not None
+
+
+@pytest.mark.realtime
+@pytest.mark.faults
+def test_a_follower_of_a_killed_daemon_exits_1_saying_so_or_reconnects_losing_nothing(tmp_path):
+    db = tmp_path / "events.db"
+    layout = tmp_path / "layout.yaml"
+    layout.write_text(burst_layout(db, per_tick=5))
+    sock = tmp_path / "skin.sock"
+    events = [sys.executable, "-m", "skinframe.cli", "events", "--socket", str(sock), "--follow", "--since", "0"]
+    host = start_daemon(layout, "--socket", str(sock))
+    plain = reconnecting = None
+    try:
+        if not wait_until(lambda: serves(sock), 60):
+            fail_with_stderr(host, "the daemon did not serve within 60 s")
+        plain = subprocess.Popen(events, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
+        reconnecting = subprocess.Popen([*events, "--reconnect"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                        text=True, cwd=REPO)
+        time.sleep(3.0)  # both follow (what they print is read at the end: communicate reads the pipe itself)
+        os.kill(host.pid, signal.SIGKILL)
+        host.wait(10)
+        out, err = plain.communicate(timeout=30)
+        assert plain.returncode == 1 and "lost the daemon after event #" in err and "go on with --since" in err
+        assert out  # it followed until then
+        host = start_daemon(layout, "--socket", str(sock))  # the same store: numbering goes on after it
+        if not wait_until(lambda: serves(sock), 60):
+            fail_with_stderr(host, "the restarted daemon did not serve within 60 s")
+        time.sleep(1.0)
+        host.send_signal(signal.SIGTERM)
+        assert host.wait(30) in (0, 1)
+        time.sleep(1.0)  # it took the last events, and waits for the daemon to come back once more
+        reconnecting.send_signal(signal.SIGINT)
+        out, err = reconnecting.communicate(timeout=30)
+    finally:
+        for process in (host, plain, reconnecting):
+            if process is not None and process.poll() is None:
+                process.kill()
+    assert "reconnecting" in err
+    lines = [json.loads(line) for line in out.splitlines()]
+    got = [line["seq"] for line in lines]
+    assert len({line["run"] for line in lines}) == 2  # it went on with the restarted daemon
+    store = EventStore(db, readonly=True)
+    stored = [e.seq for e in store.query(limit=10**6)]
+    store.close()
+    assert got == stored  # every stored event of both runs, once, in order
