@@ -25,6 +25,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from skinframe.locks import FileLock
+
 from .bus import Delivered, Event, EventFilter
 from .wire import event_from_dict, event_line
 
@@ -62,6 +64,7 @@ class EventStore:
             raise ValueError(f"synchronous must be one of {', '.join(SYNC_LEVELS)} (got {synchronous!r})")
         self.path = Path(path)
         self._lock = threading.Lock()
+        self._writer_lock: FileLock | None = None
         if readonly:
             if not self.path.is_file():
                 raise FileNotFoundError(f"no event store at {self.path}")
@@ -70,11 +73,19 @@ class EventStore:
             self._table = TABLE if self._has_table(TABLE) or not self._has_table(_LEGACY) else _LEGACY
         else:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._db = sqlite3.connect(str(self.path), isolation_level=None, check_same_thread=False)
-            self._db.execute("PRAGMA busy_timeout=5000")
-            self._db.execute("PRAGMA journal_mode=WAL")
-            self._db.execute(f"PRAGMA synchronous={synchronous.upper()}")
-            self._migrate_and_create()
+            # one writer per store, whoever it is (a daemon, a --speed max run of the same layout)
+            self._writer_lock = FileLock(self.path.with_name(self.path.name + ".lock"), f"event store {self.path}",
+                                         taken="is written by another process already")
+            self._writer_lock.acquire()
+            try:
+                self._db = sqlite3.connect(str(self.path), isolation_level=None, check_same_thread=False)
+                self._db.execute("PRAGMA busy_timeout=5000")
+                self._db.execute("PRAGMA journal_mode=WAL")
+                self._db.execute(f"PRAGMA synchronous={synchronous.upper()}")
+                self._migrate_and_create()
+            except BaseException:
+                self._writer_lock.release()
+                raise
             self._table = TABLE
         self._db.execute("PRAGMA busy_timeout=5000")
         self._insert: dict[int, str] = {}
@@ -209,6 +220,8 @@ class EventStore:
             self._reader.close()
         with self._lock:
             self._db.close()
+        if self._writer_lock is not None:
+            self._writer_lock.release()
 
 
 Stored = list[tuple[Delivered, bytes]]

@@ -3,8 +3,9 @@
 Startup, in order, each failure one clear error before any tick:
 
 1. the layout is loaded and validated, and the plugins loaded (by the caller);
-2. the skin's lock is taken (two daemons never run one skin), and a lock for every
-   board it drives;
+2. the skin's lock is taken (two daemons never run one skin), and a machine-wide lock
+   for every board it drives (:mod:`skinframe.locks`); a served skin reserves its event
+   numbers (:mod:`.numbering`);
 3. the boards are opened, and each waits for its first complete report;
 4. the endpoint starts listening (socket, and TCP if asked for);
 5. systemd is told ``READY=1`` (``Type=notify``);
@@ -18,7 +19,6 @@ watchdogs then take them safe within 500 ms.
 
 from __future__ import annotations
 
-import fcntl
 import gc
 import logging
 import os
@@ -27,12 +27,12 @@ import socket
 import sys
 import threading
 from pathlib import Path
-from typing import IO, Any, Callable
+from typing import Any, Callable
 
 from skinframe.engine.clocks import Clock
 from skinframe.engine.scheduler import RunSummary, Scheduler
 from skinframe.engine.skin import Skin
-from skinframe.errors import AlreadyRunning
+from skinframe.locks import FileLock, machine_lock_dir
 from skinframe.plugin.manager import Plugins
 from skinframe.spec import Layout, Scenario
 
@@ -42,38 +42,7 @@ from .paths import ensure_runtime_dir, safe_name, socket_path, state_dir
 log = logging.getLogger("skinframe.service.daemon")
 EXIT_FORCED = 130
 GIL_SWITCH_S = 0.0005
-
-
-class Lock:
-    """An exclusive ``flock`` on a file holding the owner's pid; released by the kernel
-    when the process dies, so a crashed daemon never leaves a stale lock."""
-
-    def __init__(self, path: Path, what: str) -> None:
-        self.path = path
-        self.what = what
-        self._file: IO[str] | None = None
-
-    def acquire(self) -> None:
-        self.path.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
-        f = self.path.open("a+", encoding="utf-8")
-        try:
-            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            f.seek(0)
-            owner = f.read().strip() or "?"
-            f.close()
-            raise AlreadyRunning(f"{self.what} is driven by another daemon already (pid {owner}, lock "
-                                 f"{self.path})") from None
-        f.seek(0)
-        f.truncate()
-        f.write(f"{os.getpid()}\n")
-        f.flush()
-        self._file = f
-
-    def release(self) -> None:
-        if self._file is not None:
-            self._file.close()  # closing releases the flock
-            self._file = None
+DRIVEN = "is driven by another daemon already"
 
 
 def sd_notify(state: str) -> bool:
@@ -116,7 +85,7 @@ class Daemon:
         self.scheduler: Scheduler | None = None
         self.signals = 0
         self.reason = "duration reached"
-        self._locks: list[Lock] = []
+        self._locks: list[FileLock] = []
         self._stop_requested = threading.Event()
         self.ready = threading.Event()
         """Set once the skin is open and every endpoint listens (when systemd is told READY=1)."""
@@ -145,12 +114,14 @@ class Daemon:
     def _lock_all(self) -> None:
         locks = []
         if self.serve:
-            locks.append(Lock(ensure_runtime_dir() / f"{safe_name(self.layout.skin)}.lock",
-                              f"skin '{self.layout.skin}'"))
-        for name, device in self.skin.devices.items():
-            for claim in device.claims():
-                locks.append(Lock(ensure_runtime_dir() / "boards" / f"{safe_name(claim)}.lock",
-                                  f"board {claim} (device '{name}')"))
+            locks.append(FileLock(ensure_runtime_dir() / f"{safe_name(self.layout.skin)}.lock",
+                                  f"skin '{self.layout.skin}'", taken=DRIVEN))
+        claims = [(name, claim) for name, device in self.skin.devices.items() for claim in device.claims()]
+        if claims:
+            boards = machine_lock_dir("boards")
+            for name, claim in claims:
+                locks.append(FileLock(boards / f"{safe_name(claim)}.lock", f"board {claim} (device '{name}')",
+                                      taken=DRIVEN, shared_file=True))
         for lock in locks:
             lock.acquire()
             self._locks.append(lock)

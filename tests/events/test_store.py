@@ -129,6 +129,7 @@ def test_a_sink_handed_over_to_a_driver_gets_what_the_driver_left_when_the_skin_
     skin = Skin(layout)
     with pytest.raises(ValueError, match="no sink named nope"):
         skin.open(driven_sinks=["nope"])
+    skin.close()  # it holds the store (one writer at a time)
     skin = Skin(layout)
     skin.open(driven_sinks=["store"])
     skin.scheduler().run(1.0)
@@ -137,3 +138,29 @@ def test_a_sink_handed_over_to_a_driver_gets_what_the_driver_left_when_the_skin_
     skin.close()  # nobody drove the rest: the skin stores it on its way out
     store = EventStore(tmp_path / "e.db", readonly=True)
     assert [e.seq for e in store.query()] == list(range(1, 71))
+
+
+def test_a_second_writer_of_a_store_is_refused_with_the_first_ones_pid(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    from skinframe.errors import AlreadyRunning
+    db = tmp_path / "events.db"
+    first = EventStore(db)
+    try:
+        with pytest.raises(AlreadyRunning, match=rf"event store {db} is written by another process already "
+                                                 rf"\(pid {os.getpid()}"):
+            EventStore(db)
+        # a --speed max run of a layout with that store, while the daemon writes it
+        layout = tmp_path / "layout.yaml"
+        layout.write_text(burst_layout(db, per_tick=1, total=3))
+        run = subprocess.run([sys.executable, "-m", "skinframe.cli", "run", str(layout), "--speed", "max",
+                              "--duration", "1"], capture_output=True, text=True, timeout=60)
+        assert run.returncode == 1 and "is written by another process already" in run.stderr
+        reader = EventStore(db, readonly=True)  # readers are welcome
+        assert reader.query() == []  # the refused run wrote nothing
+        reader.close()
+    finally:
+        first.close()
+    EventStore(db).close()  # free again once the first one closed

@@ -447,7 +447,7 @@ def test_logs_can_be_json_lines_with_a_logger_per_component(tmp_path):
 
 
 def test_clients_find_the_one_live_daemon_and_skip_sockets_left_by_a_killed_one(tmp_path, monkeypatch):
-    from skinframe.service.daemon import Lock
+    from skinframe.locks import FileLock
     from skinframe.service.paths import find_socket, runtime_dir
     monkeypatch.setenv("XDG_RUNTIME_DIR", str(tmp_path))
     folder = runtime_dir()
@@ -457,7 +457,7 @@ def test_clients_find_the_one_live_daemon_and_skip_sockets_left_by_a_killed_one(
         s.bind(str(folder / f"{name}.sock"))
         s.close()
     (folder / "dead.lock").write_text("12345\n")  # its daemon died: nobody holds the lock
-    lock = Lock(folder / "alive.lock", "skin 'alive'")
+    lock = FileLock(folder / "alive.lock", "skin 'alive'")
     lock.acquire()
     try:
         assert find_socket() == folder / "alive.sock"
@@ -620,3 +620,26 @@ def test_a_follower_of_a_killed_daemon_exits_1_saying_so_or_reconnects_losing_no
     stored = [e.seq for e in store.query(limit=10**6)]
     store.close()
     assert got == stored  # every stored event of both runs, once, in order
+
+
+@pytest.mark.realtime
+def test_two_daemons_with_their_own_runtime_dirs_cannot_drive_one_board(tmp_path):
+    layout, link = board_on_pty(tmp_path, "serial")
+    other = tmp_path / "other.yaml"
+    other.write_text(layout.read_text().replace("skin: test", "skin: another-skin"))
+    first_env = {**os.environ, "XDG_RUNTIME_DIR": str(tmp_path / "run-a")}
+    second_env = {**os.environ, "XDG_RUNTIME_DIR": str(tmp_path / "run-b")}  # as two systemd instances have
+    (tmp_path / "run-a").mkdir(mode=0o700)
+    (tmp_path / "run-b").mkdir(mode=0o700)
+    host = start_daemon(layout, env=first_env)
+    try:
+        if not wait_until(lambda: link.board.commands > 5, 60.0):
+            fail_with_stderr(host, "the first daemon did not drive the board within 60 s")
+        second = subprocess.run([sys.executable, "-m", "skinframe.cli", "run", str(other), "--quiet"],
+                                capture_output=True, text=True, timeout=60, cwd=REPO, env=second_env)
+        assert second.returncode == 1
+        assert "(device 'board1') is driven by another daemon already (pid " + str(host.pid) in second.stderr
+    finally:
+        host.kill()
+        host.wait(10)
+        link.stop()
