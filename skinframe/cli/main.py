@@ -95,7 +95,9 @@ def build_parser(plugins: Plugins | None = None) -> argparse.ArgumentParser:
                      help="run time, e.g. 90s, 30m, 2h (default: until interrupted)")
     run.add_argument("--speed", type=parse_speed, default=1.0,
                      help="max (simulated clock, as fast as possible), 1 (real time, default) or a factor")
-    run.add_argument("--record", metavar="FILE", help="write telemetry (CSV, one row per tick)")
+    run.add_argument("--record", metavar="FILE", help="write telemetry (CSV, one row per tick; an existing FILE "
+                                                      "is rotated to FILE.1, not overwritten)")
+    run.add_argument("--force", action="store_true", help="with --record: overwrite an existing FILE")
     run.add_argument("--scenario", metavar="FILE", help="touches, faults and target changes to play")
     run.add_argument("--seed", type=int, default=None, help="seed of every simulated device")
     run.add_argument("--quiet", action="store_true", help="no status line and no event lines")

@@ -81,7 +81,8 @@ def _run_daemon(layout: Layout, plugins: Plugins, scenario: Any, clock: Clock, a
     skin = daemon.skin
     if args.record:
         daemon.recorder = TelemetryRecorder(args.record, skin.loops, max_bytes=int(args.record_max_mb * 1e6)
-                                            if args.record_max_mb else None, keep=args.record_keep)
+                                            if args.record_max_mb else None, keep=args.record_keep,
+                                            overwrite=args.force)
     status = StatusLine(skin, enabled=not args.quiet and sys.stderr.isatty())
     if not args.quiet:
         skin.subscribe(status.event, name="cli")

@@ -7,6 +7,7 @@ names=True)``. Columns are ``t_s``, then per loop ``<loop>.<quantity>``, then pe
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Sequence
 
@@ -25,18 +26,26 @@ def rotated(path: Path, index: int) -> Path:
     return path.with_name(f"{path.stem}.{index}{path.suffix}")
 
 
-class TelemetryRecorder:
-    """Writes one CSV row per tick; buffered, flushed every ``flush_rows`` rows and on close.
+FLUSH_S = 1.0
+"""Rows are written out at least this often (wall time): a crash loses at most this much."""
 
-    With ``max_bytes``, a file that grows past it is rotated: ``run.csv`` becomes
-    ``run.1.csv`` (``run.1.csv`` becomes ``run.2.csv``, ...), ``keep`` old files are kept,
-    and each file starts with the header, so each loads on its own.
+
+class TelemetryRecorder:
+    """Writes one CSV row per tick; buffered, written out every ``flush_rows`` rows, at least
+    every ``flush_s`` seconds of wall time, and on close.
+
+    A file already at ``path`` is never overwritten (unless ``overwrite``): it is rotated
+    out of the way first. With ``max_bytes``, a file that grows past it is rotated too:
+    ``run.csv`` becomes ``run.1.csv`` (``run.1.csv`` becomes ``run.2.csv``, ...), ``keep``
+    old files are kept, and each file starts with the header, so each loads on its own.
     """
 
     def __init__(self, path: str | Path, loops: Sequence["LoopRuntime"], flush_rows: int = 200,
-                 max_bytes: int | None = None, keep: int = 5) -> None:
+                 max_bytes: int | None = None, keep: int = 5, *, flush_s: float = FLUSH_S,
+                 overwrite: bool = False) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.flush_s = flush_s
         header = ["t_s"]
         for lr in loops:
             header += [f"{lr.spec.name}.{c}" for c in LOOP_COLUMNS]
@@ -46,23 +55,33 @@ class TelemetryRecorder:
         self.max_bytes = max_bytes
         self.keep = max(keep, 0)
         self.rotations = 0
+        if self.path.exists() and not overwrite:
+            self._shift_older()  # the file of an earlier run becomes run.1.csv
         self._file: IO[str] | None = self._open()
         self._rows: list[np.ndarray] = []
         self.flush_rows = flush_rows
         self.rows_written = 0
+        self._next_flush = time.monotonic() + flush_s
 
     def _open(self) -> IO[str]:
         f = self.path.open("w", encoding="utf-8", newline="")
         f.write(",".join(self.columns) + "\n")
         return f
 
-    def _rotate(self) -> None:
-        assert self._file is not None
-        self._file.close()
-        for i in range(self.keep, 0, -1):  # the oldest is overwritten, so `keep` old files remain
+    def _shift_older(self) -> None:
+        """``run.csv`` -> ``run.1.csv`` -> ``run.2.csv`` ...; beyond ``keep``, the oldest goes."""
+        if self.keep == 0:
+            self.path.unlink()
+            return
+        for i in range(self.keep, 0, -1):
             older = self.path if i == 1 else rotated(self.path, i - 1)
             if older.exists():
                 older.replace(rotated(self.path, i))
+
+    def _rotate(self) -> None:
+        assert self._file is not None
+        self._file.close()
+        self._shift_older()
         self.rotations += 1
         self._file = self._open()
 
@@ -86,10 +105,12 @@ class TelemetryRecorder:
                               s.contact.astype(float), s.valid.astype(float)], axis=1)
             parts.append(block.ravel())
         self._rows.append(np.concatenate(parts))
-        if len(self._rows) >= self.flush_rows:
+        if len(self._rows) >= self.flush_rows or time.monotonic() >= self._next_flush:
             self.flush()
 
     def flush(self) -> None:
+        """Write the buffered rows out to the file (the OS has them; a crash keeps them)."""
+        self._next_flush = time.monotonic() + self.flush_s
         if self._file is None or not self._rows:
             return
         block = np.vstack(self._rows)

@@ -69,3 +69,62 @@ def test_a_file_that_is_not_telemetry_is_refused_clearly(tmp_path, capsys):
     (tmp_path / "x.csv").write_text("a,b\n1,2\n")
     assert main(["plot", str(tmp_path / "x.csv")]) == 1
     assert "is not a skinframe telemetry file" in capsys.readouterr().err
+
+
+def test_an_existing_telemetry_file_is_rotated_not_overwritten_unless_forced(tmp_path, capsys):
+    layout = tmp_path / "layout.yaml"
+    layout.write_text(ONE_PATCH)
+    path = tmp_path / "run.csv"
+    path.write_text("t_s\n1\n")  # an earlier run's recording
+    assert main(["run", str(layout), "--speed", "max", "--duration", "2s", "--quiet", "--record", str(path)]) == 0
+    assert (tmp_path / "run.1.csv").read_text() == "t_s\n1\n"
+    assert path.read_text().startswith("t_s,arm.peltier_setpoint_c")
+    assert main(["run", str(layout), "--speed", "max", "--duration", "2s", "--quiet", "--record", str(path),
+                 "--force"]) == 0
+    assert (tmp_path / "run.1.csv").read_text() == "t_s\n1\n" and not (tmp_path / "run.2.csv").exists()
+
+
+def test_a_telemetry_file_whose_last_row_was_cut_reads_without_it(tmp_path, capsys):
+    from skinframe.cli.plot import read_telemetry
+    from skinframe.errors import SkinframeError
+    path = tmp_path / "run.csv"
+    record(path, 5.0)
+    whole = path.read_text()
+    path.write_text(whole[:-40])  # the writer was killed mid-row
+    columns = read_telemetry(path)
+    assert len(columns["t_s"]) == whole.count("\n") - 2 and "the last row is cut short" in capsys.readouterr().err
+    lines = whole.splitlines()
+    path.write_text("\n".join(lines[:3] + ["1.0,x"] + lines[3:]) + "\n")  # a bad row before the end is an error
+    with pytest.raises(SkinframeError, match=r"run.csv:4: not a telemetry row"):
+        read_telemetry(path)
+
+
+@pytest.mark.realtime
+def test_a_daemon_killed_mid_run_leaves_its_last_second_of_telemetry(tmp_path):
+    import os
+    import signal
+    import time
+
+    from skinframe.service.client import Client
+    from tests.helpers.daemons import serves, start_daemon
+    layout = tmp_path / "layout.yaml"
+    layout.write_text(ONE_PATCH)
+    path = tmp_path / "run.csv"
+    sock = tmp_path / "s.sock"
+    host = start_daemon(layout, "--socket", str(sock), "--record", str(path))
+    try:
+        deadline = time.monotonic() + 60
+        while not serves(sock):
+            assert time.monotonic() < deadline and host.poll() is None, "the daemon never served"
+            time.sleep(0.05)
+        time.sleep(3.0)
+        run_t = Client(sock).status()["t"]
+        os.kill(host.pid, signal.SIGKILL)
+    finally:
+        if host.poll() is None:
+            host.kill()
+        host.wait(10)
+    rows = np.genfromtxt(path, delimiter=",", names=True, deletechars="", invalid_raise=False)
+    recorded = np.atleast_1d(rows["t_s"]) if rows.size else np.zeros(0)
+    assert recorded.size and recorded[-1] >= run_t - 1.5, \
+        f"the file ends at {recorded[-1] if recorded.size else 'no row'}, the run was at {run_t:.1f} s"

@@ -71,6 +71,16 @@ def fail_with_stderr(host: subprocess.Popen, what: str) -> None:
     pytest.fail(f"{what}; its stderr ends: {err[-4000:]}")
 
 
+def serves(sock: Path) -> bool:
+    """Whether a daemon answers on ``sock`` now (a killed one may have left the file)."""
+    from skinframe.service.client import Client, ClientError
+    try:
+        Client(sock, timeout_s=1).status()
+        return True
+    except ClientError:
+        return False
+
+
 def start_daemon(layout: Path, *extra: str, env: dict | None = None) -> subprocess.Popen:
     """``skinframe run LAYOUT`` as a process of its own (its stderr piped)."""
     return subprocess.Popen([sys.executable, "-m", "skinframe.cli", "run", str(layout), "--quiet", *extra],

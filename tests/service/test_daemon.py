@@ -21,7 +21,7 @@ from skinframe.service import endpoint as server
 from skinframe.service.client import AsyncClient, Client, ClientError
 from tests.helpers.boards import board_on_pty, serial_patch
 from tests.helpers.common import ONE_PATCH, REPO, wait_until
-from tests.helpers.daemons import burst_layout, daemon_thread, fail_with_stderr, host_on_board, start_daemon
+from tests.helpers.daemons import burst_layout, daemon_thread, fail_with_stderr, host_on_board, serves, start_daemon
 
 
 def raw(path, *requests: bytes, timeout: float = 5.0) -> list[dict]:
@@ -545,14 +545,6 @@ def test_a_daemon_killed_without_a_store_never_has_its_numbers_reused(tmp_path):
             host.wait(10)
         seen.append(run)
     assert min(seen[1]) > max(seen[0])
-
-
-def serves(sock) -> bool:
-    try:
-        Client(sock, timeout_s=1).status()
-        return True
-    except ClientError:
-        return False
 
 
 @pytest.mark.realtime  # a daemon of skin 'test': it takes the skin's lock, as the real-time tests do
