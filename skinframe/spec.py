@@ -9,8 +9,8 @@ from typing import Any, Iterator, Mapping
 
 from .thermal import ThermalModel
 
-NAME_PATTERN = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.\-]*$")
-CHANNEL_PATTERN = re.compile(r"^([A-Za-z0-9_][A-Za-z0-9_.\-]*)/ch(\d{1,4})$")
+NAME_PATTERN = re.compile(r"\A[A-Za-z0-9_][A-Za-z0-9_.\-]*\Z")
+CHANNEL_PATTERN = re.compile(r"\A([A-Za-z0-9_][A-Za-z0-9_.\-]*)/ch(\d{1,4})\Z")
 
 # Hard limits (docs/explanation/safety.md). A layout may narrow them, never widen them.
 HARD_TARGET_MIN_C = 15.0

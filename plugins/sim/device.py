@@ -24,11 +24,10 @@ from skinframe.records import ActuatorStatus, BoardCommand, ChannelFrame
 from skinframe.spec import SENSOR_FAULTS, FaultInjection, Scenario
 
 from .network import PLATE_MAX_C, PLATE_MIN_C, LoopNetwork
-from .options import CHANNELS, VALVES
+from .options import CHANNELS, HEARTBEAT_TIMEOUT_S, VALVES
 from .presets import params_for
 from .sensors import SensorSettings, SimulatedChannels
 
-HEARTBEAT_TIMEOUT_S = 0.5
 FLAG_HEARTBEAT_LOST = 0x01
 FLAG_PUMP = 0x04
 FLAG_OUT_OF_RANGE = 0x10

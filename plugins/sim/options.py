@@ -35,6 +35,10 @@ SCHEMA = {
 }
 
 
+HEARTBEAT_TIMEOUT_S = 0.5
+"""The simulated board goes safe when no heartbeat came for this long, as the reference board does."""
+
+
 def check_layout(layout: Layout, name: str) -> list[tuple[str, str]]:
     """A sim device simulates exactly the loop it actuates; no other loop may read it."""
     loop = layout.loop_of_actuator(name)
@@ -42,6 +46,11 @@ def check_layout(layout: Layout, name: str) -> list[tuple[str, str]]:
         return [(f"devices.{name}", "a sim device simulates one loop, but no loop names it as its actuator "
                                     "(got no loop with actuator: " + name + ")")]
     problems = []
+    if layout.tick_s >= HEARTBEAT_TIMEOUT_S:
+        problems.append(("tick_s", f"sim device '{name}' has the board's {HEARTBEAT_TIMEOUT_S * 1e3:.0f} ms heartbeat "
+                                   f"watchdog, and the skin sends a heartbeat every tick: ticking every "
+                                   f"{layout.tick_s:g} s, loop '{loop.name}' would go safe at once (expected tick_s "
+                                   f"< {HEARTBEAT_TIMEOUT_S:g})"))
     sample_hz = layout.devices[name].options["sample_hz"]
     stale_s = layout.safety.stale_ticks * layout.tick_s
     if 1.0 / sample_hz > stale_s:

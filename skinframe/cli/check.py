@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from skinframe.config.reader import load_layout
+from skinframe.config.scenario import load_scenario
 from skinframe.plugin.manager import load_plugins
 from skinframe.plugin.schema import describe
 from skinframe.spec import Layout
@@ -14,8 +15,12 @@ from .main import EXIT_OK
 
 def check(args: argparse.Namespace) -> int:
     layout = load_layout(args.layout)
+    scenario = load_scenario(args.scenario, layout) if args.scenario else None
     print(summarize(layout))
-    print("layout OK")
+    if scenario is not None:
+        print(f"scenario {args.scenario}: {len(scenario.touches)} touch(es), {len(scenario.faults)} fault(s), "
+              f"{len(scenario.targets)} target change(s)")
+    print("layout OK" if scenario is None else "layout and scenario OK")
     return EXIT_OK
 
 

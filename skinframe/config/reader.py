@@ -7,6 +7,7 @@ Every problem of a file is reported at once, each as
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -38,7 +39,7 @@ from skinframe.thermal import MODEL_SETS, ThermalModel, build_model, for_role
 from .scenario import read_scenario
 from .sections import BRANCH, CONTROLLER_COMMON, DEFAULT_OBSERVER, LOOP, MODEL, PATCH, SAFETY, TOP
 from .validate import Validator
-from .yamlsrc import LMap, LNode, LScalar, LSeq, load_located
+from .yamlsrc import LMap, LNode, LScalar, LSeq, load_located, read_source
 
 
 def load_layout(path: str | Path, *, plugins: Plugins | None = None) -> Layout:
@@ -49,12 +50,7 @@ def load_layout(path: str | Path, *, plugins: Plugins | None = None) -> Layout:
     :raises ConfigError: with every problem found, each located.
     """
     file = str(path)
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError(ConfigIssue(file, 1, 1, "", f"cannot read layout: {exc.strerror or exc}")) from None
-    except UnicodeDecodeError as exc:
-        raise ConfigError(ConfigIssue(file, 1, 1, "", f"not UTF-8 text: {exc.reason}")) from None
+    text = read_source(path, "layout")
     return parse_layout(text, file, plugins=plugins)
 
 
@@ -119,8 +115,7 @@ class _LayoutReader:
                         frozen_map(devices), frozen_map(loops), safety, frozen_map(sinks), Scenario(),
                         v.file)
         if self.node("scenario") is not None:
-            scenario = read_scenario(self.node("scenario"), v, "scenario", {p.name: p for p in layout.patches()},
-                                     devices, (safety.target_min_c, safety.target_max_c), v.file)
+            scenario = read_scenario(self.node("scenario"), v, "scenario", layout, v.file)
             layout = Layout(layout.skin, layout.tick_s, layout.plugins, layout.devices, layout.loops,
                             layout.safety, layout.sinks, scenario, layout.source)
         if not v.issues:
@@ -415,7 +410,15 @@ class _LayoutReader:
                                             for row in limits if row and row.get("after_s") is not None)
         safety = SafetySpec(**given, watch=watch)
         self._check_safety(safety)
-        return safety
+        # A target the cover limits would never let the loop reach is no target: targets lie
+        # within the cover limits too (a layout's cover_max_c of 38 makes 38 the highest target).
+        low, high = max(safety.target_min_c, safety.cover_min_c), min(safety.target_max_c, safety.cover_max_c)
+        if low >= high:
+            self.v.error(self.v.mark_of("safety"), "safety", f"the target limits {safety.target_min_c:g}.."
+                         f"{safety.target_max_c:g} and the cover limits {safety.cover_min_c:g}..{safety.cover_max_c:g} "
+                         "leave no target")
+            return safety
+        return dataclasses.replace(safety, target_min_c=low, target_max_c=high)
 
     def _check_safety(self, s: SafetySpec) -> None:
         pairs = [("target_min_c", "target_max_c"), ("cover_min_c", "cover_max_c"), ("trip_min_c", "trip_max_c"),

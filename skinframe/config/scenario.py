@@ -26,7 +26,7 @@ from skinframe.spec import (
 )
 
 from .validate import Validator
-from .yamlsrc import LNode, load_located
+from .yamlsrc import LNode, load_located, read_source
 
 TOUCH_RESISTANCE_K_W = {"grasp": 1.5, "touch": 12.0}
 """Default skin-to-cover contact resistance by kind of contact (full contact)."""
@@ -63,9 +63,12 @@ SCENARIO = {
 }
 
 
-def read_scenario(node: LNode | None, v: Validator, path: str, layout_patches: dict[str, Any],
-                  devices: dict[str, Any], target_range: tuple[float, float], source: str) -> Scenario:
-    """Validate a scenario section against the layout's patches, devices and target limits."""
+def read_scenario(node: LNode | None, v: Validator, path: str, layout: Layout, source: str) -> Scenario:
+    """Validate a scenario section against the layout's patches, devices, target limits and
+    what its loops read and drive (a fault on a channel nothing reads tests nothing)."""
+    layout_patches = {p.name: p for p in layout.patches()}
+    devices = dict(layout.devices)
+    target_range = (layout.safety.target_min_c, layout.safety.target_max_c)
     raw = v.section(node, SCENARIO, path)
     if raw is None:
         return Scenario(source=source)
@@ -85,7 +88,7 @@ def read_scenario(node: LNode | None, v: Validator, path: str, layout_patches: d
     faults: list[FaultInjection] = []
     for i, f in enumerate(raw.get("faults") or ()):
         fault = _fault(v, _join(path, f"faults[{i}]"), f, devices)
-        if fault is not None:
+        if fault is not None and _fault_reaches(v, _join(path, f"faults[{i}]"), fault, layout):
             faults.append(fault)
     targets: list[TargetChange] = []
     low, high = target_range
@@ -130,6 +133,30 @@ def _fault(v: Validator, where: str, f: dict[str, Any] | None, devices: dict[str
     return FaultInjection(device, index, kind, f["at_s"], f["duration_s"])
 
 
+def _fault_reaches(v: Validator, where: str, fault: FaultInjection, layout: Layout) -> bool:
+    """Whether the layout reads the faulted channel, or drives the faulted valve or device;
+    an error at ``where`` if not."""
+    if fault.kind in SENSOR_FAULTS:
+        read = {(ref.device, ref.channel) for loop in layout.loops.values()
+                for ref in [*([loop.tank] if loop.tank else []), *(r for p in loop.patches for _, r in p.sensor_refs())]}
+        if (fault.device, fault.channel) not in read:
+            v.error(v.mark_of(f"{where}.channel"), f"{where}.channel",
+                    f"no loop reads {fault.device}/ch{fault.channel}: a fault there would test nothing")
+            return False
+        return True
+    loop = layout.loop_of_actuator(fault.device)
+    if loop is None:
+        v.error(v.mark_of(f"{where}.device"), f"{where}.device",
+                f"device '{fault.device}' drives no loop: a {fault.kind} fault there would test nothing")
+        return False
+    if fault.kind in VALVE_FAULTS and fault.channel not in {b.valve for b in loop.branches}:
+        v.error(v.mark_of(f"{where}.valve"), f"{where}.valve",
+                f"loop '{loop.name}' uses no valve {fault.channel} (its valves: "
+                f"{', '.join(str(b.valve) for b in loop.branches)}): a fault there would test nothing")
+        return False
+    return True
+
+
 def _join(path: str, key: str) -> str:
     return f"{path}.{key}" if path else key
 
@@ -144,15 +171,9 @@ def _unknown(v: Validator, path: str, name: str, known: dict[str, Any], what: st
 def load_scenario(path: str | Path, layout: Layout) -> Scenario:
     """Read a scenario file for ``layout``; raises :class:`ConfigError` with every problem."""
     file = str(path)
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except OSError as exc:
-        from skinframe.errors import ConfigIssue
-        raise ConfigError(ConfigIssue(file, 1, 1, "", f"cannot read scenario: {exc.strerror}")) from None
-    node = load_located(text, file)
+    node = load_located(read_source(path, "scenario"), file)
     v = Validator(file)
-    scenario = read_scenario(node, v, "", {p.name: p for p in layout.patches()}, dict(layout.devices),
-                             (layout.safety.target_min_c, layout.safety.target_max_c), file)
+    scenario = read_scenario(node, v, "", layout, file)
     if v.issues:
         raise ConfigError(v.issues)
     return scenario

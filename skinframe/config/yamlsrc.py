@@ -4,11 +4,18 @@ PyYAML's constructed objects forget where they came from. Layout errors must nam
 ``file:line:column``, so we compose the node graph and convert it into small located
 values ourselves: :class:`LMap`, :class:`LSeq` and :class:`LScalar`. Duplicate keys are
 reported here (PyYAML silently keeps the last one).
+
+Numbers are read as YAML 1.2 writes them: PyYAML follows YAML 1.1, where ``1e-3`` and
+``1.0e308`` (no dot, or no sign in the exponent) are strings. A document is converted
+within a budget of :data:`MAX_NODES` values, so that a few lines of aliases that expand
+into billions (an "alias bomb") are refused at once instead of eating the machine.
 """
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Union
 
 import yaml
@@ -17,6 +24,15 @@ from skinframe.errors import ConfigError, ConfigIssue
 
 _MERGE_TAG = "tag:yaml.org,2002:merge"
 _BOOL_TAG = "tag:yaml.org,2002:bool"
+_STR_TAG = "tag:yaml.org,2002:str"
+_INT_TAG = "tag:yaml.org,2002:int"
+_FLOAT_TAG = "tag:yaml.org,2002:float"
+# YAML 1.2's core schema numbers that YAML 1.1 (PyYAML) leaves as strings
+_YAML12_INT = re.compile(r"[-+]?[0-9]+|0o[0-7]+|0x[0-9a-fA-F]+")
+_YAML12_FLOAT = re.compile(r"[-+]?(\.[0-9]+|[0-9]+(\.[0-9]*)?)([eE][-+]?[0-9]+)?")
+
+MAX_NODES = 100_000
+"""The most values one document may expand into (a layout of 500 patches has about 10 000)."""
 
 
 @dataclass(frozen=True)
@@ -72,16 +88,32 @@ def _mark(node: yaml.Node, file: str) -> Mark:
     return Mark(file, m.line + 1, m.column + 1)
 
 
+def _yaml12_number(text: str) -> int | float | None:
+    """``text`` as YAML 1.2's core schema reads it, if it is a number there."""
+    if _YAML12_INT.fullmatch(text):
+        return int(text[2:], 8) if text.startswith("0o") else int(text, 16) if text.startswith("0x") else int(text)
+    if _YAML12_FLOAT.fullmatch(text):
+        return float(text)
+    return None
+
+
 class _Converter:
     def __init__(self, file: str) -> None:
         self.file = file
         self.issues: list[ConfigIssue] = []
+        self.nodes = 0
+        self.too_big: Mark | None = None  # where the document went over MAX_NODES
         self._constructor = yaml.SafeLoader("")
 
     def issue(self, mark: Mark, message: str) -> None:
         self.issues.append(ConfigIssue(mark.file, mark.line, mark.column, "", message))
 
     def convert(self, node: yaml.Node, depth: int = 0) -> LNode:
+        self.nodes += 1
+        if self.nodes > MAX_NODES:  # over budget: convert nothing more (the caller refuses the document)
+            if self.too_big is None:
+                self.too_big = _mark(node, self.file)
+            return LScalar(None, "", "tag:yaml.org,2002:null", self.too_big)
         if depth > 64:
             self.issue(_mark(node, self.file), "nesting deeper than 64 levels (a recursive alias?)")
             return LScalar(None, "", "tag:yaml.org,2002:null", _mark(node, self.file))
@@ -90,6 +122,11 @@ class _Converter:
         if isinstance(node, yaml.SequenceNode):
             return LSeq([self.convert(n, depth + 1) for n in node.value], _mark(node, self.file))
         assert isinstance(node, yaml.ScalarNode)
+        if node.tag == _STR_TAG and node.style is None:  # plain, resolved as a string by YAML 1.1
+            number = _yaml12_number(node.value)
+            if number is not None:
+                return LScalar(number, str(node.value), _INT_TAG if isinstance(number, int) else _FLOAT_TAG,
+                               _mark(node, self.file))
         try:
             value = self._constructor.construct_object(node, deep=True)
         except yaml.YAMLError as exc:
@@ -129,6 +166,23 @@ class _Converter:
         return result
 
 
+def read_source(path: str | Path, what: str) -> str:
+    """The text of a YAML file (``what``: ``'layout'``, ``'scenario'``), or :class:`ConfigError`
+    saying why it cannot be read: not there, not readable, not UTF-8 (with where)."""
+    file = str(path)
+    try:
+        data = Path(path).read_bytes()
+    except OSError as exc:
+        raise ConfigError(ConfigIssue(file, 1, 1, "", f"cannot read {what}: {exc.strerror or exc}")) from None
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = data.count(b"\n", 0, exc.start) + 1
+        column = exc.start - (data.rfind(b"\n", 0, exc.start) + 1) + 1
+        raise ConfigError(ConfigIssue(file, line, column, "", f"not UTF-8 text: byte 0x{data[exc.start]:02x} "
+                                                              f"({exc.reason})")) from None
+
+
 def load_located(text: str, file: str) -> LNode | None:
     """Parse YAML ``text`` into located nodes; ``None`` for an empty document.
 
@@ -155,6 +209,11 @@ def load_located(text: str, file: str) -> LNode | None:
         return None
     converter = _Converter(file)
     located = converter.convert(node)
+    if converter.too_big is not None:
+        big = converter.too_big
+        raise ConfigError(ConfigIssue(file, big.line, big.column, "", f"the document expands into more than "
+                                      f"{MAX_NODES} values (aliases that repeat each other: an alias bomb?); "
+                                      "refused"))
     if converter.issues:
         raise ConfigError(converter.issues)
     return located

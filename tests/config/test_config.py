@@ -288,3 +288,71 @@ def test_a_touch_with_a_bad_kind_is_a_located_error(write_layout):
     with pytest.raises(ConfigError) as err:
         load_layout(path)
     assert "scenario.touches[0].kind" in str(err.value)
+
+
+# --- layouts that cannot work, and YAML as YAML 1.2 reads it ------------------------------------
+
+def test_numbers_in_every_notation_yaml_1_2_allows():
+    layout = parse_layout(ONE_PATCH.replace("tick_s: 0.1", "tick_s: 1e-1").replace(
+        "pump: {flow_ml_min: 300}", "pump: {flow_ml_min: 3.0e2}").replace("valve: 0", "valve: 0x0"))
+    assert layout.tick_s == 0.1 and layout.loops["arm"].pump.flow_ml_min == 300.0
+    assert layout.loops["arm"].patches[0].branch == 0
+    issue = only(ONE_PATCH.replace("target_c: 30", "target_c: '3e1'"))  # quoted: a string, as YAML says
+    assert "target_c" in issue.path and "wrong type" in issue.message
+
+
+def test_an_alias_bomb_is_refused_without_expanding_it(tmp_path):
+    lines = ['a: &a ["x","x","x","x","x","x","x","x","x"]']
+    for prev, name in zip("abcdefgh", "bcdefghi"):
+        lines.append(f"{name}: &{name} [" + ",".join([f"*{prev}"] * 9) + "]")  # 9^9 values in 10 lines
+    issue = only("\n".join(lines) + "\nskin: bomb\n")
+    assert "expands into more than 100000 values" in issue.message and "alias bomb" in issue.message
+
+
+def test_a_name_ending_in_a_newline_is_refused():
+    issue = only(ONE_PATCH.replace("name: arm.front", 'name: "arm.front\\n"'))
+    assert issue.path == "loops.arm.patches[0].name" and "invalid" in issue.message
+
+
+def test_targets_lie_within_the_cover_limits_in_the_layout_and_at_run_time():
+    from skinframe.engine.skin import Skin
+    from skinframe.errors import SafetyTrip
+    narrowed = ONE_PATCH + "safety: {cover_max_c: 35}\n"
+    issue = only(narrowed.replace("target_c: 30", "target_c: 36"))
+    assert issue.path == "loops.arm.patches[0].target_c" and "expected 15..35 degC" in issue.message
+    skin = Skin(parse_layout(narrowed))
+    with pytest.raises(SafetyTrip, match="outside the safety limits 15..35 degC"):
+        skin.set_target("arm.front", 36.0)
+
+
+def test_a_tick_the_simulated_boards_watchdog_cannot_survive_is_refused():
+    issue = only(ONE_PATCH.replace("tick_s: 0.1", "tick_s: 0.5"))
+    assert issue.path == "tick_s" and "500 ms heartbeat watchdog" in issue.message
+
+
+def test_a_scenario_fault_on_what_no_loop_reads_or_drives_is_refused(tmp_path):
+    from skinframe.cli.main import main
+    from skinframe.config.scenario import load_scenario
+    layout_file = tmp_path / "layout.yaml"
+    layout_file.write_text(ONE_PATCH.replace("devices:\n", "devices:\n  spare: {kind: sim, seed: 9}\n")
+                           .replace("loops:\n", "loops:\n  other:\n    actuator: spare\n    peltier: {min_c: 10, "
+                                    "max_c: 40}\n    pump: {flow_ml_min: 300}\n    controller: {kind: bangbang}\n"
+                                    "    sensors: {tank: spare/ch0}\n    patches:\n      - {name: o.p, valve: 0, "
+                                    "sensors: {pipe: spare/ch1}, target_c: 30}\n"))
+    layout = load_layout(layout_file)
+    scenario = tmp_path / "s.yaml"
+    scenario.write_text("faults:\n  - {channel: board1/ch9, kind: open, at_s: 5}\n"
+                        "  - {device: board1, valve: 4, kind: valve_stuck_open, at_s: 5}\n"
+                        "  - {channel: board1/ch1, kind: open, at_s: 5}\n")
+    with pytest.raises(ConfigError) as info:
+        load_scenario(scenario, layout)
+    found = [(i.line, i.path, i.message) for i in info.value.issues]
+    assert found == [(2, "faults[0].channel", "no loop reads board1/ch9: a fault there would test nothing"),
+                     (3, "faults[1].valve", "loop 'arm' uses no valve 4 (its valves: 0): a fault there would "
+                                            "test nothing")]
+    assert main(["check", str(layout_file), "--scenario", str(scenario)]) == 2
+    scenario.write_text("faults: [{channel: board1/ch1, kind: open, at_s: 5}]\n")
+    assert main(["check", str(layout_file), "--scenario", str(scenario)]) == 0
+    scenario.write_bytes(b"faults: [\xff]\n")
+    with pytest.raises(ConfigError, match=r"s.yaml:1:10: not UTF-8 text: byte 0xff"):
+        load_scenario(scenario, layout)

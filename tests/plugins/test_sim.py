@@ -49,8 +49,7 @@ def test_energy_balances_over_an_hour_with_contacts():
     from skinframe.config.validate import Validator
     from skinframe.config.yamlsrc import load_located
     v = Validator("<t>")
-    extra = read_scenario(load_located(touches, "<t>"), v, "", {p.name: p for p in layout.patches()},
-                          dict(layout.devices), (15, 41), "<t>")
+    extra = read_scenario(load_located(touches, "<t>"), v, "", layout, "<t>")
     assert not v.issues
     skin = Skin(layout, scenario=extra)
     skin.run(3600.0, clock=SimulatedClock(layout.tick_s))
