@@ -328,6 +328,8 @@ class RunSummary:
     """Plugin failures that tripped nothing (a sink that raised, a device that did not close)."""
     last_seq: int = 0
     """The number of the run's last event (its first is ``last_seq - events + 1``)."""
+    tick_time: StageStats = field(default_factory=StageStats)
+    """Wall time of whole ticks (the first included)."""
 
     @property
     def failed(self) -> bool:

@@ -134,6 +134,22 @@ class HeatFlowObserver(Observer):
         self.heating = True
         self._started = False
 
+    def prepare(self) -> None:
+        """Discretise the models of every water coupling the loop has with the pump at full
+        duty (each number of open branches, and none), heating and cooling, for the filters
+        and the twins: the first ticks would otherwise build them one by one, at up to
+        15 ms each."""
+        branches = max(len(self.context.loop.branches), 1)
+        for heats in (True, False):
+            if self.net.advective:
+                couplings = [0.0] + [self.feed.m_nominal / k for k in range(1, branches + 1)]
+            else:
+                couplings = [0.0, self.net.g_water[0 if heats else 1]]
+            for bank in self.banks:
+                for kalman in (bank.filters, bank.twin):
+                    for m in couplings:
+                        kalman.discrete(heats, m)
+
     def _baseline_tau_s(self, model: str) -> float:
         """Time scale of the twin's baseline for patches of ``model``."""
         return float(self.o["baseline_tau_s"] if model == "cover" else self.o["pipe_baseline_tau_s"])

@@ -159,6 +159,9 @@ class MultiPatchMPC(Controller):
                 return float(value)
         return ambient
 
+    def prepare(self) -> None:
+        self.backend.prepare()
+
     def plan(self, state: LoopState) -> LoopCommand:
         o, loop = self.context.options, self.context.loop
         amb = o["ambient_c"]

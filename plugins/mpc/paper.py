@@ -51,6 +51,9 @@ class PaperMPC(Controller):
         self.fallback.plan = None
         self.pump_on = True
 
+    def prepare(self) -> None:
+        self.backend.prepare()
+
     def plan(self, state: LoopState) -> LoopCommand:
         o, loop = self.context.options, self.context.loop
         branches = len(loop.branches)

@@ -185,6 +185,9 @@ class InPlaceClarabel:
             setattr(self.settings, key, value)
         self.solver: Any = None
 
+    def prepare(self) -> None:
+        """Nothing: clarabel is imported when this is built."""
+
     def solve(self, P: sp.csc_matrix, q: np.ndarray, A: sp.csc_matrix, b: np.ndarray, n_eq: int = 0) -> Solution:
         """Solve ``min 1/2 z'Pz + q'z`` s.t. the first ``n_eq`` rows of ``A z = b``, the rest ``<=``."""
         if self.solver is None:
@@ -206,6 +209,13 @@ class QpsolversBackend:
     def __init__(self, solver: str, settings: dict[str, Any]) -> None:
         self.solver = solver
         self.settings = settings
+
+    def prepare(self) -> None:
+        """Import qpsolvers and its backend now (about 50 ms), not in the first solve."""
+        import qpsolvers
+        if self.solver not in qpsolvers.available_solvers:
+            raise ValueError(f"QP solver '{self.solver}' is not installed (available: "
+                             f"{', '.join(qpsolvers.available_solvers)})")
 
     def solve(self, P: sp.csc_matrix, q: np.ndarray, A: sp.csc_matrix, b: np.ndarray, n_eq: int = 0) -> Solution:
         """As :meth:`InPlaceClarabel.solve`, through qpsolvers."""

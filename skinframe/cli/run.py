@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
+import os
 import shutil
 import sys
 import time
@@ -87,9 +88,15 @@ def _run_daemon(layout: Layout, plugins: Plugins, scenario: Any, clock: Clock, a
     if not args.quiet:
         skin.subscribe(status.event, name="cli")
     duration = args.duration if args.duration is not None else math.inf
-    summary = daemon.run(duration, on_tick=status.tick)
+    first_tick: dict[str, float | None] = {}
+
+    def on_tick(info: Any) -> None:
+        if not first_tick:
+            first_tick["after_s"] = process_age_s()
+        status.tick(info)
+    summary = daemon.run(duration, on_tick=on_tick)
     status.clear()
-    print(format_summary(skin, summary, args.record))
+    print(format_summary(skin, summary, args.record, first_tick.get("after_s")))
     return EXIT_FAILURE if summary.failed else EXIT_OK
 
 
@@ -176,8 +183,22 @@ class StatusLine:
             sys.stderr.flush()
 
 
-def format_summary(skin: Any, summary: Any, record: str | None) -> str:
-    """The end-of-run summary printed by ``skinframe run``."""
+def process_age_s() -> float | None:
+    """Seconds since this process started (the interpreter's start-up included); None where
+    ``/proc`` does not say."""
+    try:
+        with open("/proc/self/stat", encoding="ascii") as f:
+            started_ticks = int(f.read().rsplit(")", 1)[1].split()[19])
+        with open("/proc/uptime", encoding="ascii") as f:
+            uptime_s = float(f.read().split()[0])
+    except (OSError, ValueError, IndexError):
+        return None
+    return uptime_s - started_ticks / os.sysconf("SC_CLK_TCK")
+
+
+def format_summary(skin: Any, summary: Any, record: str | None, first_tick_after_s: float | None = None) -> str:
+    """The end-of-run summary printed by ``skinframe run`` (``first_tick_after_s``: when the
+    first tick came, counted from the process's start)."""
     numbered = f" (#{summary.last_seq - summary.events + 1} to #{summary.last_seq})" if summary.events else ""
     lines = [f"run ended ({summary.reason}): {summary.sim_s:.1f} s simulated in {summary.wall_s:.2f} s wall "
              f"({summary.speed:.0f}x), {summary.ticks} ticks, {summary.events} events{numbered}"]
@@ -188,6 +209,13 @@ def format_summary(skin: Any, summary: Any, record: str | None) -> str:
     if summary.jitter.count:
         lines.append(f"  tick start jitter: p50 {summary.jitter.percentile(50) * 1e3:.2f} ms, "
                      f"p99 {summary.jitter.percentile(99) * 1e3:.2f} ms, max {summary.jitter.max_s * 1e3:.2f} ms")
+    if first_tick_after_s is not None:
+        lines.append(f"  start-up: first tick {first_tick_after_s:.2f} s after the process started (controllers "
+                     f"and observers prepared in {skin.prepare_s:.2f} s)")
+    tick = summary.tick_time
+    if tick.count:
+        lines.append(f"  tick time: p50 {tick.percentile(50) * 1e3:.2f} ms, p99 {tick.percentile(99) * 1e3:.2f} ms, "
+                     f"max {tick.max_s * 1e3:.2f} ms")
     stage = ", ".join(f"{k} {v.mean_s * 1e6:.0f}" for k, v in summary.stage_stats.items())
     lines.append(f"  mean stage time (us): {stage}")
     for lr in skin.loops:

@@ -50,6 +50,8 @@ class Scheduler:
         self.overrun_ticks = overrun_ticks
         self.stats = {s: StageStats() for s in STAGES}
         self.jitter = StageStats()
+        self.tick_time = StageStats()
+        self.first_tick_at: float | None = None  # perf_counter when the first tick started
         self.overruns = 0
         self.consecutive_overruns = 0
         self.missed_ticks = 0
@@ -99,6 +101,8 @@ class Scheduler:
                 lateness = clock.wait(k)
                 info = TickInfo(k, k * clock.tick_s, lateness)
                 start = time.perf_counter()
+                if self.first_tick_at is None:
+                    self.first_tick_at = start
                 self.skin.tick(info)
                 elapsed = time.perf_counter() - start
                 self.ticks += 1
@@ -123,6 +127,7 @@ class Scheduler:
     def _account(self, info: TickInfo, elapsed: float) -> None:
         for stage, dt in info.timings.items():  # a wrapper may time its own work beside the stages
             self.stats.setdefault(stage, StageStats()).add(dt)
+        self.tick_time.add(elapsed)
         if not self.clock.realtime:
             return
         self.jitter.add(info.lateness_s)
@@ -144,4 +149,4 @@ class Scheduler:
         o = self.skin.outcome()
         return RunSummary(reason, self.t, self.wall_s, self.ticks, self.overruns, self.missed_ticks,
                           dict(self.overruns_by_stage), self.stats, self.jitter, o.events, o.trips, o.final,
-                          o.links, o.trip_history, o.failures, o.last_seq)
+                          o.links, o.trip_history, o.failures, o.last_seq, self.tick_time)

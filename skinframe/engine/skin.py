@@ -16,6 +16,7 @@ import fnmatch
 import logging
 import math
 import threading
+import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Collection, Protocol, Sequence
 
@@ -202,6 +203,8 @@ class Skin:
         self.recorder: Recorder | None = None
         self.published = 0
         self.failures: list[str] = []
+        self.prepare_s = 0.0
+        """How long the controllers' and observers' preparation took (at open)."""
         """Plugin failures that tripped no loop (a sink or a stop hook that raised, a close that failed)."""
 
     # --- building ---------------------------------------------------------------------
@@ -266,6 +269,7 @@ class Skin:
             self.pm.hook.skinframe_configure(layout=self.layout)
         except Exception as exc:
             raise PluginError(f"skinframe_configure refused the layout: {type(exc).__name__}: {exc}") from exc
+        self.prepare()
         for name, device in self.devices.items():
             device.context.now = self.clock.now
             try:
@@ -289,6 +293,25 @@ class Skin:
         except Exception as exc:
             self.close("a start hook failed")
             raise PluginError(f"skinframe_start failed: {type(exc).__name__}: {exc}") from exc
+
+    def prepare(self) -> None:
+        """Every controller's and observer's one-time work (:meth:`Observer.prepare`), before
+        any device opens: a board starts its heartbeat watchdog with the first heartbeat, and
+        the first tick must then be as quick as any other. Raises :class:`PluginError` naming
+        the plugin whose preparation failed."""
+        started = time.perf_counter()
+        for lr in self.loops:
+            parts: list[tuple[str, str, Any]] = [(lr.controller_plugin, f"controller of loop '{lr.spec.name}'",
+                                                  lr.controller)]
+            parts += [(g.plugin, f"observer of loop '{lr.spec.name}'", g.observer) for g in lr.observers]
+            for plugin, what, part in parts:
+                try:
+                    part.prepare()
+                except Exception as exc:
+                    raise PluginError(f"plugin '{plugin}': {what}: prepare failed: {type(exc).__name__}: "
+                                      f"{exc}") from exc
+        self.prepare_s = time.perf_counter() - started
+        log.info("controllers and observers prepared in %.2f s", self.prepare_s)
 
     def _sink_callback(self, name: str, sink: Sink) -> Callable[[list[Any]], None]:
         kind = self.layout.sinks[name].kind

@@ -161,6 +161,13 @@ class Controller(ABC):
         """Forget internal state (integrators, plans); called when a tripped loop is reset."""
 
 
+    def prepare(self) -> None:
+        """Do the one-time work the first plan would do (build models and solvers, fill
+        caches), so that the first tick takes no longer than the others: the skin calls it
+        once, after the devices open and before the first tick (and so before the first
+        heartbeat a tick sends). It must not change what the plans compute. Default: nothing."""
+
+
 @dataclass
 class ObserverContext:
     """What an observer is built from: its loop, the patches it watches and its options.
@@ -188,6 +195,13 @@ class Observer(ABC):
     @abstractmethod
     def update(self, state: LoopState) -> ObserverOutput:
         """Estimates for ``context.patches`` (in that order) from the loop's state."""
+
+
+    def prepare(self) -> None:
+        """Do the one-time work the first update would do (build models and solvers, fill
+        caches), so that the first tick takes no longer than the others: the skin calls it
+        once, after the devices open and before the first tick (and so before the first
+        heartbeat a tick sends). It must not change what the updates compute. Default: nothing."""
 
 
 @dataclass

@@ -173,3 +173,66 @@ def test_stop_ends_the_run_after_the_current_tick_and_leaves_it_safe():
     assert scheduler.ticks == 6
     skin.close("stopped")
     assert skin.devices["board1"].applied.pump_duty_pct == 0 and not skin.devices["board1"].applied.peltier_enable
+
+
+# --- start-up: the heavy work before the first heartbeat ------------------------------------------
+
+def test_controllers_and_observers_are_prepared_before_any_device_opens():
+    order: list[str] = []
+
+    class Prepared(Controller):
+        def prepare(self) -> None:
+            order.append("controller prepared")
+
+        def plan(self, state):
+            return LoopCommand(20.0, False, 0.0, np.zeros(1))
+
+    class Prepares:
+        @hookimpl
+        def skinframe_register_kinds(self, registry) -> None:
+            registry.add_controller("prepared", Prepared, {})
+
+    plugins = plugins_with(("prepares", Prepares()))
+    skin = Skin(parse_layout(ONE_PATCH.replace("kind: bangbang", "kind: prepared"), plugins=plugins), plugins)
+    opened = skin.devices["board1"].open
+    skin.devices["board1"].open = lambda: (order.append("device opened"), opened())[1]
+    skin.open()
+    skin.close()
+    assert order == ["controller prepared", "device opened"]
+
+
+def test_a_preparation_that_fails_names_its_plugin_and_opens_nothing():
+    from skinframe.errors import PluginError
+
+    class Unprepared(Controller):
+        def prepare(self) -> None:
+            raise RuntimeError("no solver licence")
+
+        def plan(self, state):
+            return LoopCommand(20.0, False, 0.0, np.zeros(1))
+
+    class Registers:
+        @hookimpl
+        def skinframe_register_kinds(self, registry) -> None:
+            registry.add_controller("unprepared", Unprepared, {})
+
+    plugins = plugins_with(("registers", Registers()))
+    skin = Skin(parse_layout(ONE_PATCH.replace("kind: bangbang", "kind: unprepared"), plugins=plugins), plugins)
+    with pytest.raises(PluginError, match="plugin 'registers': controller of loop 'arm': prepare failed: "
+                                          "RuntimeError: no solver licence"):
+        skin.open()
+    assert skin.opened == []
+    skin.close()
+
+
+@pytest.mark.parametrize("config", ["forearm.yaml", "paper-pipe.yaml"])
+def test_the_first_ticks_build_no_model_the_preparation_did_not(config):
+    skin = Skin(load_layout(CONFIGS / config))
+    skin.open(SimulatedClock(skin.layout.tick_s))
+    banks = [k for lr in skin.loops for g in lr.observers for b in g.observer.banks for k in (b.filters, b.twin)]
+    prepared = [len(k._cache) for k in banks]
+    assert all(prepared)
+    scheduler = skin.scheduler()
+    scheduler.run(3.0)  # the pump and the valves switch, the Peltier heats and cools
+    skin.close()
+    assert [len(k._cache) for k in banks] == prepared
