@@ -158,3 +158,16 @@ def plugin_context(plugin: str, kind: str | None = None, device: str | None = No
         parts.append(f"device '{device}'")
     detail = f" ({', '.join(parts)})" if parts else ""
     return f"plugin '{plugin}'{detail}"
+
+
+def raised_at(exc: BaseException) -> str:
+    """Where ``exc`` was raised, as ``file:line``: the innermost frame outside skinframe's
+    core and pluggy (for a plugin's failure, the plugin's own line)."""
+    import os
+    import traceback
+    core = os.path.dirname(os.path.abspath(__file__))
+    frames = traceback.extract_tb(exc.__traceback__)
+    outside = [f for f in frames if not os.path.abspath(f.filename).startswith(core + os.sep)
+               and f"{os.sep}pluggy{os.sep}" not in f.filename]
+    chosen = outside or list(frames)
+    return f"{chosen[-1].filename}:{chosen[-1].lineno}" if chosen else "?"

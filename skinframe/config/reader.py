@@ -92,6 +92,7 @@ class _LayoutReader:
         self.root = root
         self.top = top
         self.registry = plugins.registry
+        self.failed_plugins = dict(plugins.failed)
         self.plugin_modules = tuple(m for m in (top.get("plugins") or ()) if m)
 
     def node(self, *keys: str | int) -> LNode | None:
@@ -146,7 +147,8 @@ class _LayoutReader:
             v.error(kind_node.mark, f"{path}.kind",
                     f"unknown {category} kind '{name}'{' (' + hint + ')' if hint else ''} "
                     f"(expected one of: {', '.join(known) or 'none registered'}; a plugin kind needs its "
-                    "plugin installed or listed under 'plugins:')")
+                    "plugin installed or listed under 'plugins:')"
+                    + "".join(f"; {reason}" for reason in self.failed_plugins.values()))
             return None
         kind = self.registry.get(category, name)
         schema = dict(kind.schema)

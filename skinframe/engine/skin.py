@@ -123,6 +123,7 @@ class LoopRuntime:
     tripped: bool = False
     safe_write_failed: bool = False  # the last attempt to write the safe command raised
     devices: frozenset[str] = frozenset()
+    last_complaint: str | None = None  # what was last out of range in the controller's command
 
     def observe(self, readings: LoopReadings, state: LoopState) -> None:
         """This tick's readings and the state built from them."""

@@ -20,11 +20,20 @@ from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
-from skinframe.errors import plugin_context
+from skinframe.errors import plugin_context, raised_at
 from skinframe.plugin.hookspecs import hookimpl
 from skinframe.readings import LoopReadings
-from skinframe.records import ActuatorStatus, ChannelStatus, ContactEvent, FaultEvent, LoopCommand, LoopState, TickInfo
-from skinframe.spec import PLAUSIBLE_READING_C
+from skinframe.records import (
+    ActuatorStatus,
+    ChannelStatus,
+    ContactEvent,
+    FaultEvent,
+    LoopCommand,
+    LoopState,
+    ObserverOutput,
+    TickInfo,
+)
+from skinframe.spec import PLAUSIBLE_READING_C, LoopSpec
 
 if TYPE_CHECKING:
     from .skin import LoopRuntime, Skin
@@ -117,14 +126,15 @@ def estimate(skin: Skin, tick: TickInfo) -> None:
         heat, contact = state.heat_flow_w.copy(), state.contact.copy()
         for group in lr.observers:
             try:
-                out = group.observer.update(state)
+                out = checked_output(group.observer.update(state), len(group.index))
                 heat[group.index] = out.heat_flow_w
                 contact[group.index] = out.contact
                 tick.events.extend(e for e in out.events if isinstance(e, (ContactEvent, FaultEvent)))
             except Exception as exc:
-                skin.guard.trip(lr.spec.name, tick.t, f"plugin '{group.plugin}'",
-                                f"{plugin_context(group.plugin, group.kind)}: observer of loop '{lr.spec.name}' "
-                                f"failed: {type(exc).__name__}: {exc}")
+                reason = (f"{plugin_context(group.plugin, group.kind)}: observer of loop '{lr.spec.name}' failed: "
+                          f"{type(exc).__name__}: {exc} (at {raised_at(exc)})")
+                log.info("%s", reason, exc_info=exc)  # the traceback with -v
+                skin.guard.trip(lr.spec.name, tick.t, f"plugin '{group.plugin}'", reason)
         state.heat_flow_w, state.contact = heat, contact
 
 
@@ -141,15 +151,58 @@ def control(skin: Skin, tick: TickInfo) -> None:
         source = plugin_context(lr.controller_plugin, lr.spec.controller.kind)
         try:
             cmd = lr.controller.plan(lr.state)
-            if not isinstance(cmd, LoopCommand):
-                raise TypeError(f"plan() returned {type(cmd).__name__}, expected LoopCommand")
+            complaint = command_problem(cmd, lr.spec)
+            if complaint not in (None, lr.last_complaint):  # each new one once: the guard clamps it
+                tick.events.append(FaultEvent(t, source, f"controller of loop '{lr.spec.name}' proposed {complaint}",
+                                              lr.spec.name, lr.spec.patch_names()))
+            lr.last_complaint = complaint
             lr.proposed = cmd
             for reason in lr.controller.pending_faults:
                 tick.events.append(FaultEvent(t, source, reason, lr.spec.name, lr.spec.patch_names()))
             lr.controller.pending_faults.clear()
         except Exception as exc:
-            skin.guard.trip(lr.spec.name, t, f"plugin '{lr.controller_plugin}'",
-                            f"{source}: controller of loop '{lr.spec.name}' failed: {type(exc).__name__}: {exc}")
+            reason = (f"{source}: controller of loop '{lr.spec.name}' failed: {type(exc).__name__}: {exc} "
+                      f"(at {raised_at(exc)})")
+            log.info("%s", reason, exc_info=exc)  # the traceback with -v
+            skin.guard.trip(lr.spec.name, t, f"plugin '{lr.controller_plugin}'", reason)
+
+
+def checked_output(out: object, n: int) -> ObserverOutput:
+    """An observer's output as the core takes it, or ``ValueError``/``TypeError`` saying what
+    is wrong with it: ``n`` finite heat flows and ``n`` contact flags."""
+    if not isinstance(out, ObserverOutput):
+        raise TypeError(f"update() returned {type(out).__name__}, expected ObserverOutput")
+    heat = np.asarray(out.heat_flow_w, dtype=float)
+    contact = np.asarray(out.contact)
+    if heat.shape != (n,) or contact.shape != (n,):
+        raise ValueError(f"update() gave {heat.shape} heat flows and {contact.shape} contacts for {n} patch(es)")
+    if not np.all(np.isfinite(heat)):
+        bad = int(np.flatnonzero(~np.isfinite(heat))[0])
+        raise ValueError(f"update() gave a heat flow of {heat[bad]} W (patch {bad} of its group)")
+    return ObserverOutput(heat, contact.astype(bool), out.events)
+
+
+def command_problem(cmd: object, loop: LoopSpec) -> str | None:
+    """What is out of range in a controller's command (the guard clamps it; the controller is
+    told through a fault event), or ``None``. Raises ``TypeError``/``ValueError`` for a
+    command that cannot be clamped: not a command, NaN, or valves that are not the loop's."""
+    if not isinstance(cmd, LoopCommand):
+        raise TypeError(f"plan() returned {type(cmd).__name__}, expected LoopCommand")
+    duty = np.asarray(cmd.valve_duty, dtype=float)
+    if duty.shape != (len(loop.branches),):
+        raise ValueError(f"plan() gave {duty.size} valve duties for {len(loop.branches)} branch(es)")
+    values = [cmd.pump_duty_pct, *duty] + ([cmd.peltier_setpoint_c] if cmd.peltier_enable else [])
+    if not all(math.isfinite(v) for v in values):
+        raise ValueError(f"plan() gave a value that is not a number: setpoint {cmd.peltier_setpoint_c}, pump "
+                         f"{cmd.pump_duty_pct}, valve duties {duty.tolist()}")
+    low, high = loop.peltier.min_c, loop.peltier.max_c
+    if cmd.peltier_enable and not low <= cmd.peltier_setpoint_c <= high:
+        return f"a Peltier setpoint of {cmd.peltier_setpoint_c:g} degC, outside {low:g}..{high:g} (clamped)"
+    if not 0.0 <= cmd.pump_duty_pct <= 100.0:
+        return f"a pump duty of {cmd.pump_duty_pct:g} %, outside 0..100 (clamped)"
+    if np.any((duty < 0.0) | (duty > 1.0)):
+        return f"valve duties {duty.tolist()}, outside 0..1 (clamped)"
+    return None
 
 
 def guard(skin: Skin, tick: TickInfo) -> None:

@@ -27,6 +27,7 @@ from . import hookspecs
 from .registry import KindRegistry
 
 log = logging.getLogger("skinframe.plugin.manager")
+_WARNED: set[str] = set()
 
 BUILTIN_PLUGINS: tuple[str, ...] = (
     "skinframe_plugins.sim",
@@ -62,6 +63,8 @@ class Plugins:
     pm: pluggy.PluginManager
     registry: KindRegistry
     info: dict[str, PluginInfo] = field(default_factory=dict)
+    failed: dict[str, str] = field(default_factory=dict)
+    """Installed plugins (entry points) that failed to import: name -> why (each one warning)."""
 
     def name_of(self, plugin: object) -> str:
         """The name a plugin object was registered under."""
@@ -152,9 +155,14 @@ def load_plugins(layout_modules: Iterable[str] = (), *, extra: Iterable[tuple[st
             version = ep.dist.version if ep.dist else ""
             try:
                 obj = ep.load()
-            except Exception as exc:
-                raise PluginError(f"plugin '{ep.name}' (entry point {ep.value} of {dist}): load failed: "
-                                  f"{type(exc).__name__}: {exc}") from exc
+            except Exception as exc:  # one broken installed plugin must not break every layout
+                reason = (f"plugin '{ep.name}' (entry point {ep.value} of the installed distribution {dist}) "
+                          f"failed to import: {type(exc).__name__}: {exc}; its kinds are not available")
+                if reason not in _WARNED:  # plugins are loaded more than once in a process (commands, layout)
+                    _WARNED.add(reason)
+                    log.warning("%s", reason)
+                plugins.failed[ep.name] = reason
+                continue
             _register(plugins, obj, PluginInfo(ep.name, f"entry point of {dist}", version))
     for dotted in layout_modules:
         _register(plugins, _import(dotted, "named in the layout"), PluginInfo(dotted, "layout", _version_of(dotted)))

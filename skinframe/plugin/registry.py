@@ -13,11 +13,11 @@ import importlib
 import inspect
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import Any, Callable, Iterable, Iterator, Union
+from typing import Any, Callable, Iterable, Iterator, Mapping, Union
 
 from skinframe.errors import PluginError
 
-from .schema import Schema
+from .schema import Field, Schema
 
 CATEGORIES = ("device", "controller", "observer", "sink")
 
@@ -152,6 +152,14 @@ class KindRegistry:
         self._add(Kind("sink", name, factory, schema, doc, *self._origin))
 
     def _add(self, kind: Kind) -> None:
+        where = f"plugin '{kind.plugin}': {kind.category} kind '{kind.name}'"
+        if not isinstance(kind.schema, Mapping):
+            raise PluginError(f"{where}: its schema is a {type(kind.schema).__name__}, expected a mapping of "
+                              "option names to Field(...)")
+        for option, spec in kind.schema.items():
+            if not isinstance(spec, Field):
+                raise PluginError(f"{where}: option '{option}' is {spec!r}, not a Field (write "
+                                  f"'{option}': Field(float, 1.0) for a number with its default, say)")
         if isinstance(kind.target, str):
             if kind.target.count(":") != 1 or not all(kind.target.partition(":")[::2]):
                 raise PluginError(f"plugin '{kind.plugin}': {kind.category} kind '{kind.name}': "

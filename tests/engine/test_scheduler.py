@@ -236,3 +236,74 @@ def test_the_first_ticks_build_no_model_the_preparation_did_not(config):
     scheduler.run(3.0)  # the pump and the valves switch, the Peltier heats and cools
     skin.close()
     assert [len(k._cache) for k in banks] == prepared
+
+
+# --- what plugins hand the core is checked where they hand it -------------------------------------
+
+def _skin_with(controller=None, observer=None):
+    class Registers:
+        @hookimpl
+        def skinframe_register_kinds(self, registry) -> None:
+            if controller is not None:
+                registry.add_controller("under-test", controller, {})
+            if observer is not None:
+                registry.add_observer("under-test", observer, {})
+
+    plugins = plugins_with(("lab", Registers()))
+    text = ONE_PATCH
+    if controller is not None:
+        text = text.replace("kind: bangbang", "kind: under-test")
+    if observer is not None:
+        text = text.replace("    controller:", "    observer: {kind: under-test}\n    controller:")
+    return Skin(parse_layout(text, plugins=plugins), plugins)
+
+
+def test_an_observer_that_gives_nan_trips_its_loop_naming_it_and_its_line():
+    class NanHeat(Observer):
+        def update(self, state):
+            return ObserverOutput(np.full(1, np.nan), np.zeros(1, dtype=bool))
+
+    summary = _skin_with(observer=NanHeat).run(2.0)
+    reason = summary.trips["arm"]
+    assert reason.startswith("plugin 'lab' (kind 'under-test'): observer of loop 'arm' failed: ValueError: "
+                             "update() gave a heat flow of nan W (patch 0 of its group) (at ")
+
+
+def test_a_controller_out_of_range_is_told_once_and_clamped_and_a_nan_one_trips():
+    class TooHot(Controller):
+        def plan(self, state):
+            return LoopCommand(99.0, True, 150.0, np.ones(1))
+
+    skin = _skin_with(controller=TooHot)
+    faults = []
+    skin.subscribe(faults.append, kinds=("fault",))
+    summary = skin.run(5.0)
+    assert not summary.trips
+    skin.bus.close()
+    told = [f.reason for f in faults if "proposed" in f.reason]
+    assert told == ["controller of loop 'arm' proposed a Peltier setpoint of 99 degC, outside 10..40 (clamped)"]
+    assert skin.loops[0].board_command.peltier_setpoint_c <= 40.0
+
+    class NotANumber(Controller):
+        def plan(self, state):
+            return LoopCommand(float("nan"), True, 50.0, np.ones(1))
+
+    summary = _skin_with(controller=NotANumber).run(2.0)
+    assert "controller of loop 'arm' failed: ValueError: plan() gave a value that is not a number" in \
+        summary.trips["arm"]
+
+
+def test_a_plugin_failure_shows_its_traceback_at_v(tmp_path, capsys, monkeypatch):
+    from skinframe.cli.main import main
+    (tmp_path / "lab_failing.py").write_text(
+        "from skinframe import hookimpl\nfrom skinframe.plugin.interfaces import Controller\n\n"
+        "class Failing(Controller):\n    def plan(self, state):\n        return 1 / 0\n\n"
+        "@hookimpl\ndef skinframe_register_kinds(registry):\n    registry.add_controller('failing', Failing, {})\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    layout = tmp_path / "layout.yaml"
+    layout.write_text(ONE_PATCH.replace("tick_s: 0.1\n", "tick_s: 0.1\nplugins: [lab_failing]\n")
+                      .replace("kind: bangbang", "kind: failing"))
+    assert main(["-v", "run", str(layout), "--speed", "max", "--duration", "2s", "--quiet"]) == 1
+    err = capsys.readouterr().err
+    assert "Traceback (most recent call last)" in err and "lab_failing.py\", line 6, in plan" in err
+    assert "ZeroDivisionError: division by zero (at " in err and "lab_failing.py:6)" in err

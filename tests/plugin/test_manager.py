@@ -298,3 +298,59 @@ def test_failing_sink_gets_one_fault_event_and_the_tick_goes_on():
     assert len(sink_faults) == 1 and "OSError: disk full" in sink_faults[0].reason
     assert sink_faults[0].source == "plugin 'lab.sinks' (kind 'broken')" and not sink_faults[0].latched
     assert summary_sched.ticks == 31
+
+
+BROKEN_PLUGIN = '''
+"""An installed plugin whose import fails (a missing dependency, say)."""
+import lab_driver_that_is_not_installed  # noqa: F401
+'''
+
+
+@pytest.fixture(scope="module")
+def broken_plugin(tmp_path_factory) -> Path:
+    """A pip-installed package whose entry point fails to import."""
+    src = tmp_path_factory.mktemp("broken_src")
+    (src / "lab_broken").mkdir()
+    (src / "lab_broken" / "__init__.py").write_text(BROKEN_PLUGIN)
+    (src / "pyproject.toml").write_text(textwrap.dedent("""
+        [build-system]
+        requires = ["setuptools>=64"]
+        build-backend = "setuptools.build_meta"
+        [project]
+        name = "lab-broken"
+        version = "0.1"
+        [project.entry-points.skinframe]
+        broken = "lab_broken"
+        [tool.setuptools]
+        packages = ["lab_broken"]
+    """))
+    target = tmp_path_factory.mktemp("broken_site")
+    subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-build-isolation",
+                    "--target", str(target), str(src)], check=True, capture_output=True)
+    return target
+
+
+@pytest.mark.realtime
+def test_an_installed_plugin_that_fails_to_import_is_one_warning_not_a_broken_layout(broken_plugin, tmp_path):
+    layout = tmp_path / "layout.yaml"
+    layout.write_text(ONE_PATCH)
+    out = _cli(["check", str(layout)], broken_plugin)
+    assert out.returncode == 0, out.stderr
+    assert out.stderr.count("failed to import") == 1 and "installed distribution lab-broken" in out.stderr
+    assert "No module named 'lab_driver_that_is_not_installed'" in out.stderr
+    layout.write_text(ONE_PATCH.replace("kind: bangbang", "kind: broken-hold"))  # a layout that wanted its kinds
+    out = _cli(["check", str(layout)], broken_plugin)
+    assert out.returncode == 2 and "unknown controller kind 'broken-hold'" in out.stderr
+    assert "plugin 'broken' (entry point lab_broken of the installed distribution lab-broken) failed to import" \
+        in out.stderr
+
+
+def test_a_schema_entry_that_is_not_a_field_is_refused_at_registration_naming_the_plugin():
+    class Sloppy:
+        @hookimpl
+        def skinframe_register_kinds(self, registry):
+            registry.add_controller("sloppy", "my_lab.sloppy:Sloppy", {"gain": 1.0})
+
+    with pytest.raises(PluginError, match=r"plugin 'sloppy': controller kind 'sloppy': option 'gain' is 1.0, "
+                                          r"not a Field"):
+        load_plugins(extra=[("sloppy", Sloppy())])
