@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-import json
-from pathlib import Path
 from typing import IO, Any
 
 from skinframe import hookimpl
-from skinframe.events.wire import event_to_dict
+from skinframe.events.wire import event_line
 from skinframe.plugin.interfaces import Sink, SinkContext
 from skinframe.plugin.registry import KindRegistry
 from skinframe.plugin.schema import Field
@@ -19,19 +17,24 @@ SCHEMA = {
 
 
 class JsonlSink(Sink):
-    """Appends events to a JSON-lines file (one object per line, ``type`` first)."""
+    """Appends events to a JSON-lines file (one object per line, ``kind`` first). The path is
+    relative to the layout file's folder; the file is opened when the sink is built, so a path
+    that cannot be written is an error before the run starts."""
 
     def __init__(self, context: SinkContext) -> None:
         super().__init__(context)
-        self.path = Path(context.options["path"])
-        self._file: IO[str] | None = None
+        self.path = context.path()
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._file: IO[str] | None = self.path.open("a", encoding="utf-8")
+        except OSError as exc:
+            raise OSError(f"cannot append events to {self.path}: {exc.strerror or exc}") from None
         self._pending = 0
 
     def handle(self, event: Any) -> None:
         if self._file is None:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._file = self.path.open("a", encoding="utf-8")
-        self._file.write(json.dumps(event_to_dict(event), separators=(",", ":")) + "\n")
+            return  # closed
+        self._file.write(event_line(event).decode())
         self._pending += 1
         if self._pending >= self.context.options["flush_every"]:
             self.flush()

@@ -9,7 +9,6 @@ it, and streams only what is stored. Retention by age (``max_age_s``) and count
 from __future__ import annotations
 
 import time
-from pathlib import Path
 from typing import Any
 
 from skinframe import hookimpl
@@ -29,22 +28,13 @@ SCHEMA = {
 }
 
 
-def store_path(context: SinkContext) -> Path:
-    """The database path, relative to the layout file's folder."""
-    path = Path(context.options["path"]).expanduser()
-    source = context.layout.source
-    if not path.is_absolute() and source and Path(source).is_file():
-        path = Path(source).resolve().parent / path
-    return path
-
-
 class SqliteSink(DurableSink):
     """Stores every event in a SQLite database (WAL), under its sequence number."""
 
     def __init__(self, context: SinkContext) -> None:
         super().__init__(context)
         o = context.options
-        self.store = EventStore(store_path(context), o["synchronous"])
+        self.store = EventStore(context.path(), o["synchronous"])
         self._next_prune = time.monotonic()
         self._prune()
 

@@ -40,7 +40,7 @@ if TYPE_CHECKING:
     from .engine.skin import Skin
     from .events.bus import EventBus, EventFilter, Subscription
     from .plugin.hookspecs import hookimpl
-    from .records import ContactEvent, EventsLost, FaultEvent, LoopState, RunSummary, TickInfo
+    from .records import ContactEvent, ControlEvent, EventsLost, FaultEvent, LoopState, RunSummary, TickInfo
     from .service.client import Client
     from .service.daemon import Daemon
 
@@ -51,7 +51,8 @@ _LAZY = {
     "Clock": "skinframe.engine.clocks", "SimulatedClock": "skinframe.engine.clocks",
     "RealTimeClock": "skinframe.engine.clocks",
     "EventBus": "skinframe.events.bus", "EventFilter": "skinframe.events.bus", "Subscription": "skinframe.events.bus",
-    "ContactEvent": "skinframe.records", "FaultEvent": "skinframe.records", "EventsLost": "skinframe.records",
+    "ContactEvent": "skinframe.records", "FaultEvent": "skinframe.records", "ControlEvent": "skinframe.records",
+    "EventsLost": "skinframe.records",
     "LoopState": "skinframe.records", "RunSummary": "skinframe.records", "TickInfo": "skinframe.records",
     "Client": "skinframe.service.client", "Daemon": "skinframe.service.daemon",
     "hookimpl": "skinframe.plugin.hookspecs",
@@ -63,7 +64,7 @@ __all__ = [
     "load_layout", "parse_layout", "load_scenario", "Skin", "RunSummary", "TickInfo", "LoopState",
     "Clock", "SimulatedClock", "RealTimeClock",
     # events
-    "ContactEvent", "FaultEvent", "EventsLost", "EventBus", "EventFilter", "Subscription",
+    "ContactEvent", "FaultEvent", "ControlEvent", "EventsLost", "EventBus", "EventFilter", "Subscription",
     # the service
     "Daemon", "Client",
     # plugins

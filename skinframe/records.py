@@ -15,7 +15,7 @@ from typing import Any, Union
 import numpy as np
 
 __all__ = ["ChannelStatus", "NO_SAMPLE", "ChannelFrame", "ActuatorStatus", "FAULT_FLAG_NAMES", "describe_fault_flags", "shown_c",
-           "LoopCommand", "BoardCommand", "LoopState", "ObserverOutput", "ContactEvent", "FaultEvent", "EventsLost",
+           "LoopCommand", "BoardCommand", "LoopState", "ObserverOutput", "ContactEvent", "FaultEvent", "ControlEvent", "EventsLost", "DELIVERED_TYPES",
            "Event", "Delivered", "StageStats", "TickInfo", "RunOutcome", "RunSummary"]
 
 
@@ -232,6 +232,25 @@ class FaultEvent:
 
 
 @dataclass(frozen=True)
+class ControlEvent:
+    """Somebody changed a running skin: ``action`` is ``pause``, ``resume`` or ``set`` (a
+    target), ``detail`` says what, ``source`` who (``control``: the control API, ``scenario``).
+    Not a fault: nothing went wrong. ``seq``, ``run`` and ``wall_t`` as for :class:`ContactEvent`.
+    """
+
+    t: float
+    source: str
+    action: str
+    detail: str
+    loop: str | None = None
+    patches: tuple[str, ...] = ()
+    seq: int = 0
+    run: str = ""
+    wall_t: float = 0.0
+    kind: str = field(default="control", init=False)
+
+
+@dataclass(frozen=True)
 class EventsLost:
     """Delivered to a subscriber in place of events it cannot have: ones its full queue could
     not take, or, without an event store, ones before what the daemon still holds (an earlier
@@ -244,8 +263,10 @@ class EventsLost:
     kind: str = field(default="lost", init=False)
 
 
-Event = Union[ContactEvent, FaultEvent]
-Delivered = Union[ContactEvent, FaultEvent, EventsLost]
+Event = Union[ContactEvent, FaultEvent, ControlEvent]
+Delivered = Union[ContactEvent, FaultEvent, ControlEvent, EventsLost]
+DELIVERED_TYPES = (ContactEvent, FaultEvent, ControlEvent, EventsLost)
+"""Every class a subscriber may receive (for ``isinstance``)."""
 
 
 # --- ticks and runs ------------------------------------------------------------------

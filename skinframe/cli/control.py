@@ -9,7 +9,7 @@ import sys
 from typing import Any
 
 from skinframe.errors import DaemonLost
-from skinframe.events.bus import ContactEvent, EventFilter, EventsLost, FaultEvent
+from skinframe.events.bus import ContactEvent, ControlEvent, EventFilter, EventsLost, FaultEvent
 from skinframe.events.wire import event_to_dict
 from skinframe.service.client import Client, ClientError
 
@@ -33,6 +33,9 @@ def describe_event(event: Any) -> str:
         where = f" loop {event.loop}" if event.loop else ""
         return f"#{event.seq} [{event.t:.1f} s] fault{where}: {event.reason} ({event.source})" \
                + (" LATCHED" if event.latched else "")
+    if isinstance(event, ControlEvent):
+        where = f" loop {event.loop}" if event.loop else ""
+        return f"#{event.seq} [{event.t:.1f} s] {event.action}{where}: {event.detail} ({event.source})"
     if isinstance(event, EventsLost):
         return f"{event.count} events lost (#{event.first_seq}..#{event.last_seq})"
     return str(event)

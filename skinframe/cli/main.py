@@ -27,7 +27,21 @@ def parse_duration(text: str) -> float:
     m = _DURATION.match(text)
     if not m:
         raise argparse.ArgumentTypeError(f"invalid duration {text!r} (expected e.g. 90s, 30m, 1.5h)")
-    return float(m.group(1)) * _UNIT_S[m.group(2)]
+    seconds = float(m.group(1)) * _UNIT_S[m.group(2)]
+    if not 0 < seconds < math.inf:
+        raise argparse.ArgumentTypeError(f"invalid duration {text!r} (expected more than 0, e.g. 90s)")
+    return seconds
+
+
+def positive(text: str) -> float:
+    """A number above 0 (``--record-max-mb``)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid number {text!r}") from None
+    if not 0 < value < math.inf:
+        raise argparse.ArgumentTypeError(f"expected a number above 0 (got {text})")
+    return value
 
 
 def parse_speed(text: str) -> float:
@@ -115,7 +129,7 @@ def build_parser(plugins: Plugins | None = None) -> argparse.ArgumentParser:
     run.add_argument("--tcp", metavar="[HOST:]PORT", type=_host_port,
                      help="also serve on TCP (host default 127.0.0.1), with the token of --token-file")
     run.add_argument("--token-file", metavar="FILE", help="a file holding the TCP clients' token")
-    run.add_argument("--record-max-mb", type=float, default=None, metavar="MB",
+    run.add_argument("--record-max-mb", type=positive, default=None, metavar="MB",
                      help="rotate the telemetry file at this size (FILE -> FILE.1 -> ...)")
     run.add_argument("--record-keep", type=int, default=5, metavar="N", help="rotated telemetry files kept (5)")
 

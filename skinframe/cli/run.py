@@ -15,7 +15,7 @@ from skinframe.config.reader import load_layout
 from skinframe.config.scenario import load_scenario
 from skinframe.engine.clocks import Clock, RealTimeClock, SimulatedClock
 from skinframe.errors import ConfigError, ConfigIssue
-from skinframe.events.bus import ContactEvent, EventsLost, FaultEvent
+from skinframe.events.bus import ContactEvent, ControlEvent, EventsLost, FaultEvent
 from skinframe.plugin.manager import Plugins, load_plugins
 from skinframe.spec import Layout
 
@@ -148,6 +148,9 @@ class StatusLine:
         elif isinstance(event, FaultEvent):
             where = f" loop {event.loop}" if event.loop else ""
             line = f"[{event.t:9.1f} s] #{event.seq} fault{where}: {event.reason} ({event.source})"
+        elif isinstance(event, ControlEvent):
+            where = f" loop {event.loop}" if event.loop else ""
+            line = f"[{event.t:9.1f} s] #{event.seq} {event.action}{where}: {event.detail} ({event.source})"
         elif isinstance(event, EventsLost):
             line = f"{event.count} events lost (#{event.first_seq}..#{event.last_seq})"
         else:

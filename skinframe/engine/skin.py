@@ -24,7 +24,7 @@ import numpy as np
 
 from skinframe.config.scenario import merge
 from skinframe.errors import PluginError, SafetyTrip, plugin_context
-from skinframe.events.bus import EventBus, FaultEvent, Subscription
+from skinframe.events.bus import ControlEvent, EventBus, FaultEvent, Subscription
 from skinframe.plugin.durable import DurableSink
 from skinframe.plugin.interfaces import (
     Controller,
@@ -190,7 +190,7 @@ class Skin:
         self.sinks: dict[str, Sink] = {}
         for name, sink_spec in layout.sinks.items():
             kind = self.plugins.registry.get("sink", sink_spec.kind)
-            self.sinks[name] = self._build(kind.plugin, kind.name, None, "build",
+            self.sinks[name] = self._build(kind.plugin, kind.name, None, f"sink '{name}': build",
                                            lambda: kind.factory(SinkContext(name, sink_spec.options, layout)))
         kept = [seq for seq in (s.last_seq() for s in self.sinks.values()) if seq is not None]
         if kept:  # numbers are never reused: go on after the last stored event
@@ -204,6 +204,7 @@ class Skin:
         self.recorder: Recorder | None = None
         self.published = 0
         self.failures: list[str] = []
+        self._control_events: list[ControlEvent] = []
         self.prepare_s = 0.0
         """How long the controllers' and observers' preparation took (at open)."""
         """Plugin failures that tripped no loop (a sink or a stop hook that raised, a close that failed)."""
@@ -493,16 +494,27 @@ class Skin:
                     return lr, p.index
         raise KeyError(f"no patch named '{patch}'")
 
-    def set_target(self, patch: str, target_c: float) -> None:
-        """Set the target of ``patch`` (or every patch matching a glob); refused outside the limits."""
+    def set_target(self, patch: str, target_c: float, who: str = "control") -> None:
+        """Set the target of ``patch`` (or every patch matching a glob); refused outside the
+        limits. A ``control`` event says who set what."""
         matched = [p for p in self.layout.patches() if fnmatch.fnmatchcase(p.name, patch)]
         if not matched:
             raise KeyError(f"no patch matches '{patch}'")
         for p in matched:
             self.guard.check_target(p, target_c)
+        by_loop: dict[str, list[str]] = {}
         for p in matched:
             lr, j = self.loop_of_patch(p.name)
             lr.target[j] = target_c
+            by_loop.setdefault(lr.spec.name, []).append(p.name)
+        for loop, names in by_loop.items():
+            self._control_events.append(ControlEvent(self.clock.now(), who, "set", f"target {target_c:g} degC for "
+                                                     f"{', '.join(names)}", loop, tuple(names)))
+
+    def take_control_events(self) -> list[ControlEvent]:
+        """The control events since the last call (the publish stage takes them)."""
+        events, self._control_events = self._control_events, []
+        return events
 
     def reset(self, loop: str) -> None:
         """Clear a latched trip of ``loop`` after re-checking its readings (raises SafetyTrip if unhealthy)."""
@@ -535,7 +547,7 @@ class Skin:
         while self._pending_targets and self._pending_targets[0].at_s <= t + 1e-9:
             change = self._pending_targets.pop(0)
             try:
-                self.set_target(change.patch, change.target_c)
+                self.set_target(change.patch, change.target_c, who="scenario")
             except (KeyError, SafetyTrip) as exc:
                 log.error("scenario target change at %.1f s refused: %s", change.at_s, exc)
 

@@ -241,7 +241,7 @@ def write(skin: Skin, tick: TickInfo) -> None:
 
 def publish(skin: Skin, tick: TickInfo) -> None:
     """The tick's and the guard's events go to the bus; telemetry to the recorder."""
-    skin.publish([*tick.events, *skin.guard.take_events()], tick.t)
+    skin.publish([*tick.events, *skin.guard.take_events(), *skin.take_control_events()], tick.t)
     if skin.recorder is not None:
         skin.recorder.record(tick.t, skin.loops)
 

@@ -20,9 +20,9 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Any, AsyncIterator, Callable, Iterator
 
-from skinframe.records import ContactEvent, Delivered, Event, EventsLost, FaultEvent
+from skinframe.records import ContactEvent, ControlEvent, Delivered, Event, EventsLost, FaultEvent
 
-__all__ = ["ContactEvent", "FaultEvent", "EventsLost", "Event", "Delivered", "PHASES", "EventFilter", "Subscription",
+__all__ = ["ContactEvent", "FaultEvent", "ControlEvent", "EventsLost", "Event", "Delivered", "PHASES", "EventFilter", "Subscription",
            "EventBus"]
 
 log = logging.getLogger("skinframe.events.bus")

@@ -25,6 +25,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from skinframe.errors import SkinframeError
 from skinframe.locks import FileLock
 
 from .bus import Delivered, Event, EventFilter
@@ -70,7 +71,16 @@ class EventStore:
                 raise FileNotFoundError(f"no event store at {self.path}")
             self._db = sqlite3.connect(f"file:{self.path}?mode=ro", uri=True, isolation_level=None,
                                        check_same_thread=False)
-            self._table = TABLE if self._has_table(TABLE) or not self._has_table(_LEGACY) else _LEGACY
+            try:
+                known = [name for name in (TABLE, _LEGACY) if self._has_table(name)]
+            except sqlite3.DatabaseError as exc:
+                self._db.close()
+                raise SkinframeError(f"{self.path} is not an event store: {exc}") from None
+            if not known:
+                self._db.close()
+                raise SkinframeError(f"{self.path} is not an event store (an SQLite file without skinframe's "
+                                     "events)")
+            self._table = known[0]
         else:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             # one writer per store, whoever it is (a daemon, a --speed max run of the same layout)

@@ -1,5 +1,5 @@
 """The JSON-line wire format of events, shared by the store, the endpoint, the client and the
-``jsonl`` sink: one JSON object per line, ``kind`` first (``contact``, ``fault``, ``lost``)."""
+``jsonl`` sink: one JSON object per line, ``kind`` first (``contact``, ``fault``, ``control``, ``lost``)."""
 
 from __future__ import annotations
 
@@ -8,11 +8,11 @@ import json
 import math
 from typing import Any
 
-from skinframe.records import ContactEvent, Delivered, EventsLost, FaultEvent
+from skinframe.records import ContactEvent, ControlEvent, Delivered, EventsLost, FaultEvent
 
 __all__ = ["event_to_dict", "event_line", "event_from_dict"]
 
-_KINDS: dict[str, type] = {"contact": ContactEvent, "fault": FaultEvent, "lost": EventsLost}
+_KINDS: dict[str, type] = {"contact": ContactEvent, "fault": FaultEvent, "control": ControlEvent, "lost": EventsLost}
 _FIELDS: dict[type, tuple[str, ...]] = {}
 
 

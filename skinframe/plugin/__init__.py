@@ -21,6 +21,7 @@ if TYPE_CHECKING:
                                    ChannelFrame,
                                    ChannelStatus,
                                    ContactEvent,
+                                   ControlEvent,
                                    EventsLost,
                                    FaultEvent,
                                    LoopCommand,
@@ -51,8 +52,8 @@ if TYPE_CHECKING:
 
 _HOME = {
     **dict.fromkeys(("BoardError", "BoardTimeout", "PluginError"), "skinframe.errors"),
-    **dict.fromkeys(("ActuatorStatus", "BoardCommand", "ChannelFrame", "ChannelStatus", "ContactEvent", "EventsLost",
-                     "FaultEvent", "LoopCommand", "LoopState", "ObserverOutput", "TickInfo"), "skinframe.records"),
+    **dict.fromkeys(("ActuatorStatus", "BoardCommand", "ChannelFrame", "ChannelStatus", "ContactEvent", "ControlEvent",
+                     "EventsLost", "FaultEvent", "LoopCommand", "LoopState", "ObserverOutput", "TickInfo"), "skinframe.records"),
     "DurableSink": "skinframe.plugin.durable",
     "hookimpl": "skinframe.plugin.hookspecs",
     **dict.fromkeys(("Controller", "ControllerContext", "Device", "DeviceContext", "LoopActuator", "LoopView",
@@ -68,7 +69,7 @@ __all__ = [
     "Controller", "ControllerContext", "Observer", "ObserverContext", "Sink", "SinkContext", "DurableSink",
     "SkinView", "LoopView",
     "ActuatorStatus", "BoardCommand", "ChannelFrame", "ChannelStatus", "LoopCommand", "LoopState", "ObserverOutput",
-    "ContactEvent", "FaultEvent", "EventsLost", "TickInfo",
+    "ContactEvent", "FaultEvent", "ControlEvent", "EventsLost", "TickInfo",
     "PluginError", "BoardError", "BoardTimeout",
 ]
 

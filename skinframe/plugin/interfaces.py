@@ -14,6 +14,7 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from collections import deque
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable, Mapping, Protocol, Sequence
 
 from skinframe.records import (
@@ -211,6 +212,15 @@ class SinkContext:
     name: str
     options: Mapping[str, Any]
     layout: Layout
+
+    def path(self, key: str = "path") -> Path:
+        """The file option ``key``, ``~`` expanded, relative to the layout file's folder (as
+        every path in a layout is), or to the working directory for a layout not from a file."""
+        path = Path(self.options[key]).expanduser()
+        source = self.layout.source
+        if not path.is_absolute() and source and Path(source).is_file():
+            path = Path(source).resolve().parent / path
+        return path
 
 
 class Sink(ABC):

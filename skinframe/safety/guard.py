@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from skinframe.errors import SafetyTrip
-from skinframe.events.bus import FaultEvent
+from skinframe.events.bus import ControlEvent, FaultEvent
 from skinframe.readings import LoopReadings, LoopWiring
 from skinframe.records import ActuatorStatus, ChannelStatus, LoopCommand, describe_fault_flags, shown_c
 from skinframe.spec import Layout, LoopSpec, PatchSpec
@@ -53,7 +53,7 @@ class SafetyGuard:
         self.trips: dict[str, LoopTrip] = {}
         self.history: list[LoopTrip] = []
         """Every trip of the run in order, the cleared ones too (a run's outcome counts them all)."""
-        self.events: list[FaultEvent] = []
+        self.events: list[FaultEvent | ControlEvent] = []
         self.clearing: dict[str, float] = {}  # loop -> until when board fault flags may still show
         self._last_setpoint: dict[str, float] = {}
         self._branches: dict[str, np.ndarray] = {}
@@ -81,7 +81,7 @@ class SafetyGuard:
         for name in self.layout.loops:
             self.trip(name, t, source, reason)
 
-    def take_events(self) -> list[FaultEvent]:
+    def take_events(self) -> list[FaultEvent | ControlEvent]:
         """The fault events the guard raised since the last call (trips, resets, pauses)."""
         events, self.events = self.events, []
         return events
@@ -117,16 +117,15 @@ class SafetyGuard:
             return
         self.paused[loop] = who
         self._last_setpoint.pop(loop, None)
-        self.events.append(FaultEvent(t, who, "paused: held in its safe state", loop,
-                                      self.layout.loops[loop].patch_names(), latched=False))
+        self.events.append(ControlEvent(t, who, "pause", "paused: held in its safe state", loop,
+                                        self.layout.loops[loop].patch_names()))
 
     def resume(self, loop: str, t: float, who: str) -> None:
         """End a pause (a latched trip, if any, stays until reset)."""
         if self.paused.pop(loop, None) is None:
             return
         self.watches[loop].reset()
-        self.events.append(FaultEvent(t, who, "resumed", loop, self.layout.loops[loop].patch_names(),
-                                      latched=False))
+        self.events.append(ControlEvent(t, who, "resume", "resumed", loop, self.layout.loops[loop].patch_names()))
 
     def check_target(self, patch: PatchSpec, target_c: float) -> None:
         """Raise :class:`SafetyTrip` if ``target_c`` is outside the layout's target limits."""

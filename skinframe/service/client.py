@@ -27,8 +27,9 @@ from pathlib import Path
 from typing import Any, AsyncIterator, Callable, Generator
 
 from skinframe.errors import ClientError, DaemonLost, DaemonUnreachable
-from skinframe.events.bus import ContactEvent, Delivered, EventsLost, FaultEvent
+from skinframe.events.bus import Delivered
 from skinframe.events.wire import event_from_dict
+from skinframe.records import DELIVERED_TYPES
 
 from .paths import find_socket
 
@@ -175,7 +176,7 @@ class Client:
             try:
                 sock.sendall(json.dumps(_events_request(since, patch, phase, label, kinds, follow)).encode() + b"\n")
                 f = sock.makefile("rb")
-                while isinstance(item := _decode(f.readline()), (ContactEvent, FaultEvent, EventsLost)):
+                while isinstance(item := _decode(f.readline()), DELIVERED_TYPES):
                     last = _seq_of(item)
                     yield item
             except (ConnectionError, OSError) as exc:
@@ -249,7 +250,7 @@ class AsyncClient:
         last = since
         try:
             writer.write(json.dumps(_events_request(since, patch, phase, label, kinds, follow)).encode() + b"\n")
-            while isinstance(item := _decode(await reader.readline()), (ContactEvent, FaultEvent, EventsLost)):
+            while isinstance(item := _decode(await reader.readline()), DELIVERED_TYPES):
                 last = _seq_of(item)
                 yield item
             if follow:

@@ -41,7 +41,7 @@ from pathlib import Path
 from typing import Any, Callable, NamedTuple
 
 from skinframe.errors import SafetyTrip, SkinframeError
-from skinframe.events.bus import Delivered, EventFilter, EventsLost
+from skinframe.events.bus import PHASES, Delivered, EventFilter, EventsLost
 from skinframe.events.store import Stored
 from skinframe.events.wire import event_line
 from skinframe.plugin.durable import DurableSink
@@ -292,8 +292,12 @@ class EventFeed:
                 pass
 
 
+EVENT_KINDS = ("contact", "fault", "control", "lost")
+
+
 def _filter(req: dict[str, Any]) -> EventFilter:
-    def names(key: str) -> frozenset[str] | None:
+    """The filter an ``events`` request asks for; ``ValueError`` naming what is wrong."""
+    def names(key: str, allowed: tuple[str, ...] | None = None) -> frozenset[str] | None:
         value = req.get(key)
         if value is None:
             return None
@@ -301,11 +305,16 @@ def _filter(req: dict[str, Any]) -> EventFilter:
             value = [value]
         if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
             raise ValueError(f"'{key}' must be a name or a list of names")
+        unknown = sorted(set(value) - set(allowed or value))
+        if unknown:
+            raise ValueError(f"'{key}': no {key} {', '.join(map(repr, unknown))} (expected {', '.join(allowed or ())})")
         return frozenset(value)
     patch = req.get("patch", "*")
     if not isinstance(patch, str):
         raise ValueError("'patch' must be a glob such as 'arm.*'")
-    return EventFilter(patch, names("phase"), names("label"), names("kinds"))
+    if not isinstance(req.get("follow", False), bool):
+        raise ValueError("'follow' must be true or false")
+    return EventFilter(patch, names("phase", PHASES), names("label"), names("kinds", EVENT_KINDS))
 
 
 class Endpoint:
@@ -442,8 +451,9 @@ class Endpoint:
                     req = json.loads(line)
                     if not isinstance(req, dict) or not isinstance(req.get("op"), str):
                         raise ValueError("expected an object with an 'op'")
-                except ValueError as exc:
-                    await self._send(writer, {"ok": False, "error": f"malformed request: {exc}"})
+                except (ValueError, RecursionError) as exc:
+                    why = "nested too deeply" if isinstance(exc, RecursionError) else str(exc)
+                    await self._send(writer, {"ok": False, "error": f"malformed request: {why}"})
                     continue
                 if not authed:
                     if req["op"] == "auth" and isinstance(req.get("token"), str) and \
@@ -487,8 +497,8 @@ class Endpoint:
         try:
             flt = _filter(req)
             since = req.get("since")
-            if since is not None and (isinstance(since, bool) or not isinstance(since, int) or since < 0):
-                raise ValueError("'since' must be a sequence number >= 0")
+            if since is not None and (isinstance(since, bool) or not isinstance(since, int) or not 0 <= since < 2 ** 63):
+                raise ValueError("'since' must be a sequence number, 0 up to 2^63 - 1")
         except ValueError as exc:
             await self._send(writer, {"ok": False, "error": str(exc)})
             return False

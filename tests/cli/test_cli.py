@@ -164,3 +164,33 @@ def test_the_summary_lists_a_trip_that_was_cleared_and_the_run_still_failed():
     assert "loop arm: tripped 1 time(s), cleared" in text
     assert "trip at 2.0 s (safety): a trip for the test; cleared at 4.0 s" in text
     assert f"{summary.events} events (#1 to #{summary.events})" in text
+
+
+def test_a_jsonl_path_is_relative_to_the_layout_and_a_bad_one_fails_before_the_run(tmp_path, capsys, monkeypatch):
+    folder = tmp_path / "lab"
+    folder.mkdir()
+    layout = folder / "layout.yaml"
+    layout.write_text(ONE_PATCH + "sinks:\n  log: {kind: jsonl, path: events.jsonl}\n"
+                      "scenario:\n  targets: [{at_s: 1, patch: arm.front, target_c: 31}]\n")
+    monkeypatch.chdir(tmp_path)  # not the layout's folder
+    assert main(["run", str(layout), "--speed", "max", "--duration", "3s", "--quiet"]) == 0
+    assert '"kind":"control","t":1.0,"source":"scenario","action":"set"' in (folder / "events.jsonl").read_text()
+    (folder / "blocked").write_text("a file, not a folder")
+    layout.write_text(ONE_PATCH + "sinks:\n  log: {kind: jsonl, path: blocked/events.jsonl}\n")
+    assert main(["run", str(layout), "--speed", "max", "--duration", "3s", "--quiet"]) == 1
+    err = capsys.readouterr().err
+    assert "sink" in err and f"cannot append events to {folder / 'blocked' / 'events.jsonl'}" in err
+
+
+def test_events_db_on_a_file_that_is_not_a_store_says_so(tmp_path, capsys):
+    (tmp_path / "notes.db").write_text("not sqlite")
+    assert main(["events", "--db", str(tmp_path / "notes.db")]) == 1
+    assert f"{tmp_path / 'notes.db'} is not an event store" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("args, message", [(["--duration", "0"], "expected more than 0"),
+                                           (["--duration", "10s", "--record-max-mb", "-5"], "above 0")])
+def test_durations_and_sizes_that_make_no_sense_are_refused(args, message, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["run", str(CONFIGS / "forearm.yaml"), "--speed", "max", *args])
+    assert exit_info.value.code == 2 and message in capsys.readouterr().err

@@ -68,8 +68,14 @@ def test_status_set_pause_resume_and_clear_through_the_socket(tmp_path):
         client.clear("arm")  # nothing latched: nothing to do, and no error
         with pytest.raises(ClientError, match="no loop named 'leg'"):
             client.pause("leg")
+        # operators' changes are control events (not faults), each saying who did what
+        assert wait_until(lambda: len(list(client.events(since=0))) == 3)
         events = list(client.events(since=0))
-        assert [e.reason for e in events] == ["paused: held in its safe state", "resumed"]
+        assert [(e.kind, e.action, e.detail, e.source) for e in events] == [
+            ("control", "set", "target 29.5 degC for arm.front", "control"),
+            ("control", "pause", "paused: held in its safe state", "control"),
+            ("control", "resume", "resumed", "control")]
+        assert list(client.events(since=0, kinds=["fault"])) == []
 
 
 @pytest.mark.realtime
@@ -192,7 +198,7 @@ def test_the_status_set_and_pause_commands(tmp_path, capsys):
         status = json.loads(capsys.readouterr().out.split("\n", 2)[2])
         # the pause is done when the command returns; its event is published in the next tick's
         # publish stage, which a busy machine may hold back a while: it comes, and it is the last
-        paused = "fault loop arm: paused: held in its safe state (control)"
+        paused = "pause loop arm: paused: held in its safe state (control)"
 
         def last_event_is_the_pause() -> bool:
             assert main(["events", "--socket", sock, "--text"]) == 0  # no --follow: every event there is
@@ -635,3 +641,20 @@ def test_two_daemons_with_their_own_runtime_dirs_cannot_drive_one_board(tmp_path
         host.kill()
         host.wait(10)
         link.stop()
+
+
+@pytest.mark.realtime
+def test_bad_filters_and_absurd_requests_get_an_error_reply_and_the_connection_goes_on(tmp_path):
+    sock = tmp_path / "skin.sock"
+    with daemon_thread(ONE_PATCH, sock):
+        requests = [b'{"op": "events", "since": 18446744073709551616}\n', b"[" * 30000 + b"]" * 30000 + b"\n",
+                    b'{"op": "events", "phase": "middle"}\n', b'{"op": "events", "kinds": ["zzz"]}\n',
+                    b'{"op": "events", "follow": "yes"}\n', b'{"op": "status"}\n']
+        replies = raw(sock, *requests)
+    errors = [r.get("error", "") for r in replies[:5]]
+    assert "'since' must be a sequence number, 0 up to 2^63 - 1" in errors[0]
+    assert "malformed request: nested too deeply" in errors[1]
+    assert "'phase': no phase 'middle' (expected start, end)" in errors[2]
+    assert "'kinds': no kinds 'zzz' (expected contact, fault, control, lost)" in errors[3]
+    assert "'follow' must be true or false" in errors[4]
+    assert replies[5]["ok"] is True and replies[5]["status"]["skin"] == "test"
