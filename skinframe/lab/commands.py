@@ -24,6 +24,7 @@ BENCHMARKS = {
     "faults": "injected faults, time to safe and worst temperatures",
     "links": "the CPU of a board's receive path and its reconnect time, per transport",
     "load": "the forearm in real time over each link with busy loops beside it: trips",
+    "restart": "a daemon killed in a burst and restarted: what a reconnecting follower lost",
 }
 
 
@@ -95,6 +96,9 @@ def _bench(args: argparse.Namespace) -> int:
         from .bench.load import run as run_load
         return run_load(quick=args.quick, minutes=args.minutes, busy=args.busy, stall_every_s=args.stall_every,
                         host_python=args.host_python, transports=tuple(args.transport or TRANSPORTS))
+    if args.what == "restart":
+        from .bench.restart import run as run_restart
+        return run_restart(quick=args.quick)
     if args.what == "links":
         from .bench.links import run as run_links
         return run_links(quick=args.quick)

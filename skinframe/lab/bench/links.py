@@ -19,6 +19,7 @@ reconnect options (the device retries with backoff, so the figure is at most
 from __future__ import annotations
 
 import json
+import logging
 import subprocess
 import sys
 import tempfile
@@ -135,6 +136,19 @@ AWAY_S = (1.0, 2.0, 3.0)
 def reconnect_times(kind: str, away_s: tuple[float, ...] = AWAY_S) -> list[float]:
     """For each of ``away_s``: unplug the port of an emulated board (``kind`` ``serial`` or
     ``slcan``) for that long, plug it back in, and time until the device has a fresh report."""
+    quiet = [logging.getLogger(name) for name in ("skinframe.serial", "skinframe.can")]
+    levels = [logger.level for logger in quiet]
+    for logger in quiet:  # the losses and reopenings are the point here, not news
+        logger.setLevel(logging.CRITICAL)
+    try:
+        times = _reconnect_times(kind, away_s)
+    finally:
+        for logger, level in zip(quiet, levels):
+            logger.setLevel(level)
+    return times
+
+
+def _reconnect_times(kind: str, away_s: tuple[float, ...]) -> list[float]:
     from skinframe.config import parse_layout
     from skinframe.lab.emulator import emulate_serial, emulate_slcan
     from skinframe.plugin import DeviceContext
