@@ -351,6 +351,8 @@ class RunSummary:
     """The number of the run's last event (its first is ``last_seq - events + 1``)."""
     tick_time: StageStats = field(default_factory=StageStats)
     """Wall time of whole ticks (the first included)."""
+    first_tick_s: float = math.nan
+    """Wall time of the first tick."""
 
     @property
     def failed(self) -> bool:

@@ -213,8 +213,8 @@ def format_summary(skin: Any, summary: Any, record: str | None, first_tick_after
         lines.append(f"  tick start jitter: p50 {summary.jitter.percentile(50) * 1e3:.2f} ms, "
                      f"p99 {summary.jitter.percentile(99) * 1e3:.2f} ms, max {summary.jitter.max_s * 1e3:.2f} ms")
     if first_tick_after_s is not None:
-        lines.append(f"  start-up: first tick {first_tick_after_s:.2f} s after the process started (controllers "
-                     f"and observers prepared in {skin.prepare_s:.2f} s)")
+        lines.append(f"  start-up: first tick {first_tick_after_s:.2f} s after the process started, taking "
+                     f"{summary.first_tick_s * 1e3:.1f} ms (controllers and observers prepared in {skin.prepare_s:.2f} s)")
     tick = summary.tick_time
     if tick.count:
         lines.append(f"  tick time: p50 {tick.percentile(50) * 1e3:.2f} ms, p99 {tick.percentile(99) * 1e3:.2f} ms, "

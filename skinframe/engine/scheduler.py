@@ -51,6 +51,7 @@ class Scheduler:
         self.stats = {s: StageStats() for s in STAGES}
         self.jitter = StageStats()
         self.tick_time = StageStats()
+        self.first_tick_s = math.nan
         self.first_tick_at: float | None = None  # perf_counter when the first tick started
         self.overruns = 0
         self.consecutive_overruns = 0
@@ -127,6 +128,8 @@ class Scheduler:
     def _account(self, info: TickInfo, elapsed: float) -> None:
         for stage, dt in info.timings.items():  # a wrapper may time its own work beside the stages
             self.stats.setdefault(stage, StageStats()).add(dt)
+        if not self.tick_time.count:
+            self.first_tick_s = elapsed
         self.tick_time.add(elapsed)
         if not self.clock.realtime:
             return
@@ -149,4 +152,4 @@ class Scheduler:
         o = self.skin.outcome()
         return RunSummary(reason, self.t, self.wall_s, self.ticks, self.overruns, self.missed_ticks,
                           dict(self.overruns_by_stage), self.stats, self.jitter, o.events, o.trips, o.final,
-                          o.links, o.trip_history, o.failures, o.last_seq, self.tick_time)
+                          o.links, o.trip_history, o.failures, o.last_seq, self.tick_time, self.first_tick_s)

@@ -160,7 +160,9 @@ def test_the_summary_lists_a_trip_that_was_cleared_and_the_run_still_failed():
     summary = skin.run(10.0, on_tick=operator)
     assert summary.trips == {} and summary.failed
     assert [(h["loop"], h["t"], h["cleared_t"]) for h in summary.trip_history] == [("arm", 2.0, 4.0)]
-    text = format_summary(skin, summary, None)
+    text = format_summary(skin, summary, None, first_tick_after_s=1.5)
+    assert "start-up: first tick 1.50 s after the process started, taking " in text
+    assert f"tick time: p50 {summary.tick_time.percentile(50) * 1e3:.2f} ms" in text
     assert "loop arm: tripped 1 time(s), cleared" in text
     assert "trip at 2.0 s (safety): a trip for the test; cleared at 4.0 s" in text
     assert f"{summary.events} events (#1 to #{summary.events})" in text

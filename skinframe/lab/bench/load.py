@@ -100,7 +100,8 @@ def run_transport(transport: str, seconds: float, *, busy: int = 2, stall_every_
         out, err = host.communicate(timeout=60)
         result.host_exit = host.returncode
         result.host_summary = [line.strip() for line in out.splitlines()
-                               if "overruns" in line or "TRIPPED" in line or "link of" in line or "run ended" in line]
+                               if any(word in line for word in ("overruns", "TRIPPED", "link of", "run ended", "tick time",
+                                                                 "start-up"))]
         if host.returncode != 0:
             result.host_summary.append(f"host exited {host.returncode}: {err.strip()[-500:]}")
     return result
