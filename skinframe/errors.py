@@ -8,6 +8,7 @@ let genuine bugs (``TypeError`` and friends) surface::
     +-- ConfigError          a layout or scenario file is wrong (every issue, located)
     +-- MappingError         a CAN signal mapping that does not fit its DBC
     +-- PluginError          a plugin failed to load, register or run
+    |   +-- PluginOutputError ... handed the core a value it cannot take
     +-- BoardError           a device reported or suffered a failure
     |   +-- BoardTimeout     ... did not answer within its deadline
     |   +-- FrameError       ... sent a CAN frame that cannot be taken
@@ -69,6 +70,11 @@ class PluginError(SkinframeError):
     that raises during a tick. The message names the plugin, and where it applies the
     kind and device: ``plugin 'x' (kind 'can', device 'board1'): <what failed>``.
     """
+
+
+class PluginOutputError(PluginError):
+    """A plugin handed the core a value it cannot take (a NaN heat flow, a command that is not
+    a number); the message says which and what it should have been."""
 
 
 class BoardError(SkinframeError):

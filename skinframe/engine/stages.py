@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
-from skinframe.errors import plugin_context, raised_at
+from skinframe.errors import PluginOutputError, plugin_context, raised_at
 from skinframe.plugin.hookspecs import hookimpl
 from skinframe.readings import LoopReadings
 from skinframe.records import (
@@ -131,8 +131,7 @@ def estimate(skin: Skin, tick: TickInfo) -> None:
                 contact[group.index] = out.contact
                 tick.events.extend(e for e in out.events if isinstance(e, (ContactEvent, FaultEvent)))
             except Exception as exc:
-                reason = (f"{plugin_context(group.plugin, group.kind)}: observer of loop '{lr.spec.name}' failed: "
-                          f"{type(exc).__name__}: {exc} (at {raised_at(exc)})")
+                reason = f"{plugin_context(group.plugin, group.kind)}: observer of loop '{lr.spec.name}' {failure(exc)}"
                 log.info("%s", reason, exc_info=exc)  # the traceback with -v
                 skin.guard.trip(lr.spec.name, tick.t, f"plugin '{group.plugin}'", reason)
         state.heat_flow_w, state.contact = heat, contact
@@ -161,39 +160,46 @@ def control(skin: Skin, tick: TickInfo) -> None:
                 tick.events.append(FaultEvent(t, source, reason, lr.spec.name, lr.spec.patch_names()))
             lr.controller.pending_faults.clear()
         except Exception as exc:
-            reason = (f"{source}: controller of loop '{lr.spec.name}' failed: {type(exc).__name__}: {exc} "
-                      f"(at {raised_at(exc)})")
+            reason = f"{source}: controller of loop '{lr.spec.name}' {failure(exc)}"
             log.info("%s", reason, exc_info=exc)  # the traceback with -v
             skin.guard.trip(lr.spec.name, t, f"plugin '{lr.controller_plugin}'", reason)
 
 
+def failure(exc: Exception) -> str:
+    """How a plugin's failure reads in a trip reason: what it handed over that the core cannot
+    take, or what it raised and where (the plugin's own file and line)."""
+    if isinstance(exc, PluginOutputError):
+        return f"gave what the core cannot take: {exc}"
+    return f"failed: {type(exc).__name__}: {exc} (at {raised_at(exc)})"
+
+
 def checked_output(out: object, n: int) -> ObserverOutput:
-    """An observer's output as the core takes it, or ``ValueError``/``TypeError`` saying what
-    is wrong with it: ``n`` finite heat flows and ``n`` contact flags."""
+    """An observer's output as the core takes it, or :class:`PluginOutputError` saying what is
+    wrong with it: ``n`` finite heat flows and ``n`` contact flags."""
     if not isinstance(out, ObserverOutput):
-        raise TypeError(f"update() returned {type(out).__name__}, expected ObserverOutput")
+        raise PluginOutputError(f"update() returned {type(out).__name__}, expected ObserverOutput")
     heat = np.asarray(out.heat_flow_w, dtype=float)
     contact = np.asarray(out.contact)
     if heat.shape != (n,) or contact.shape != (n,):
-        raise ValueError(f"update() gave {heat.shape} heat flows and {contact.shape} contacts for {n} patch(es)")
+        raise PluginOutputError(f"update() gave {heat.shape} heat flows and {contact.shape} contacts for {n} patch(es)")
     if not np.all(np.isfinite(heat)):
         bad = int(np.flatnonzero(~np.isfinite(heat))[0])
-        raise ValueError(f"update() gave a heat flow of {heat[bad]} W (patch {bad} of its group)")
+        raise PluginOutputError(f"update() gave a heat flow of {heat[bad]} W (patch {bad} of its group)")
     return ObserverOutput(heat, contact.astype(bool), out.events)
 
 
 def command_problem(cmd: object, loop: LoopSpec) -> str | None:
     """What is out of range in a controller's command (the guard clamps it; the controller is
-    told through a fault event), or ``None``. Raises ``TypeError``/``ValueError`` for a
-    command that cannot be clamped: not a command, NaN, or valves that are not the loop's."""
+    told through a fault event), or ``None``. Raises :class:`PluginOutputError` for a command
+    that cannot be clamped: not a command, NaN, or valves that are not the loop's."""
     if not isinstance(cmd, LoopCommand):
-        raise TypeError(f"plan() returned {type(cmd).__name__}, expected LoopCommand")
+        raise PluginOutputError(f"plan() returned {type(cmd).__name__}, expected LoopCommand")
     duty = np.asarray(cmd.valve_duty, dtype=float)
     if duty.shape != (len(loop.branches),):
-        raise ValueError(f"plan() gave {duty.size} valve duties for {len(loop.branches)} branch(es)")
+        raise PluginOutputError(f"plan() gave {duty.size} valve duties for {len(loop.branches)} branch(es)")
     values = [cmd.pump_duty_pct, *duty] + ([cmd.peltier_setpoint_c] if cmd.peltier_enable else [])
     if not all(math.isfinite(v) for v in values):
-        raise ValueError(f"plan() gave a value that is not a number: setpoint {cmd.peltier_setpoint_c}, pump "
+        raise PluginOutputError(f"plan() gave a value that is not a number: setpoint {cmd.peltier_setpoint_c}, pump "
                          f"{cmd.pump_duty_pct}, valve duties {duty.tolist()}")
     low, high = loop.peltier.min_c, loop.peltier.max_c
     if cmd.peltier_enable and not low <= cmd.peltier_setpoint_c <= high:

@@ -258,15 +258,15 @@ def _skin_with(controller=None, observer=None):
     return Skin(parse_layout(text, plugins=plugins), plugins)
 
 
-def test_an_observer_that_gives_nan_trips_its_loop_naming_it_and_its_line():
+def test_an_observer_that_gives_nan_trips_its_loop_naming_it():
     class NanHeat(Observer):
         def update(self, state):
             return ObserverOutput(np.full(1, np.nan), np.zeros(1, dtype=bool))
 
     summary = _skin_with(observer=NanHeat).run(2.0)
     reason = summary.trips["arm"]
-    assert reason.startswith("plugin 'lab' (kind 'under-test'): observer of loop 'arm' failed: ValueError: "
-                             "update() gave a heat flow of nan W (patch 0 of its group) (at ")
+    assert reason == ("plugin 'lab' (kind 'under-test'): observer of loop 'arm' gave what the core cannot take: "
+                      "update() gave a heat flow of nan W (patch 0 of its group)")
 
 
 def test_a_controller_out_of_range_is_told_once_and_clamped_and_a_nan_one_trips():
@@ -289,7 +289,7 @@ def test_a_controller_out_of_range_is_told_once_and_clamped_and_a_nan_one_trips(
             return LoopCommand(float("nan"), True, 50.0, np.ones(1))
 
     summary = _skin_with(controller=NotANumber).run(2.0)
-    assert "controller of loop 'arm' failed: ValueError: plan() gave a value that is not a number" in \
+    assert "controller of loop 'arm' gave what the core cannot take: plan() gave a value that is not a number" in \
         summary.trips["arm"]
 
 

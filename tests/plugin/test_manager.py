@@ -172,12 +172,13 @@ def test_plugin_raising_in_a_tick_is_attributed_and_its_loop_goes_safe():
     applied = []
     skin.run(10.0, on_tick=lambda info: applied.append(skin.devices["board1"].applied))
     assert skin.guard.trips["arm"].reason == ("plugin 'lab.exploding' (kind 'exploding'): controller of loop 'arm' "
-                                              "failed: ZeroDivisionError: gain / 0")
+                                              "failed: ZeroDivisionError: gain / 0 (at "
+                                              f"{__file__}:154)")  # the plugin's own line
     assert applied[15].pump_duty_pct == 100.0  # running before the failure (plans at 0 s and 1 s) ...
     assert all(a == BoardCommand.safe() for a in applied[21:])  # ... safe from the failing plan at 2 s on
-    wait_until(lambda: any(isinstance(e, FaultEvent) for e in events))
-    fault = [e for e in events if isinstance(e, FaultEvent)]
-    assert fault and fault[0].source == "plugin 'lab.exploding'" and fault[0].latched
+    wait_until(lambda: any(isinstance(e, FaultEvent) and e.latched for e in events))
+    fault = [e for e in events if isinstance(e, FaultEvent) and e.latched]  # FullHeat's 100 degC is also told
+    assert fault and fault[0].source == "plugin 'lab.exploding'"
 
 
 @pytest.mark.faults

@@ -211,4 +211,5 @@ def test_nan_setpoint_from_a_controller_goes_safe():
     layout = parse_layout(ONE_PATCH.replace("kind: bangbang", "kind: nan"), plugins=plugins)
     skin = Skin(layout, plugins)
     skin.run(2.0)
-    assert "Peltier setpoint nan" in skin.guard.trips["arm"].reason
+    assert "controller of loop 'arm' gave what the core cannot take: plan() gave a value that is not a number: " \
+        "setpoint nan" in skin.guard.trips["arm"].reason

@@ -91,7 +91,7 @@ def test_malformed_and_oversized_requests_get_an_error_and_disturb_no_one(tmp_pa
         assert replies[3]["ok"] is True  # the same connection still works
         big = raw(sock, b'{"op": "status", "pad": "' + b"x" * 70000 + b'"}\n', b'{"op": "status"}\n')
         assert "request longer than 65536 bytes (skipped)" in big[0]["error"] and big[1]["ok"] is True
-        assert raw(sock, b'{"op": "events", "since": -1}\n')[0]["error"] == "'since' must be a sequence number >= 0"
+        assert raw(sock, b'{"op": "events", "since": -1}\n')[0]["error"] == "'since' must be a sequence number, 0 up to 2^63 - 1"
         seqs = [next(follower).seq for _ in range(20)]  # the follower noticed nothing
         assert seqs == list(range(seqs[0], seqs[0] + 20))
         follower.close()
