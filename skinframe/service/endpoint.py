@@ -357,6 +357,11 @@ class Endpoint:
         try:
             self._loop.run_until_complete(self._listen())
         except Exception as exc:
+            pending = asyncio.all_tasks(self._loop)  # the event feed, if it started: end it cleanly
+            for task in pending:
+                task.cancel()
+            if pending:
+                self._loop.run_until_complete(asyncio.gather(*pending, return_exceptions=True))
             self._started.set_exception(exc)
             return
         self._started.set_result(None)

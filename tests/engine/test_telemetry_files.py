@@ -117,7 +117,7 @@ def test_a_daemon_killed_mid_run_leaves_its_last_second_of_telemetry(tmp_path):
         while not serves(sock):
             assert time.monotonic() < deadline and host.poll() is None, "the daemon never served"
             time.sleep(0.05)
-        time.sleep(3.0)
+        time.sleep(2.0)
         run_t = Client(sock).status()["t"]
         os.kill(host.pid, signal.SIGKILL)
     finally:

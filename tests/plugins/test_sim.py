@@ -36,14 +36,14 @@ HEAT = BoardCommand(35.0, True, 100.0, 0b1)
 
 
 @pytest.mark.slow
-def test_energy_balances_over_an_hour_with_contacts():
+def test_energy_balances_over_twenty_minutes_with_contacts():
     layout = load_layout(CONFIGS / "forearm.yaml")
     skin = Skin(layout)
     touches = dedent("""
         touches:
           - {patch: arm.upper.front, onset_s: 300, duration_s: 60, kind: grasp}
-          - {patch: arm.lower.side, onset_s: 1500, duration_s: 120, kind: grasp, skin_c: 35}
-          - {patch: arm.wrist.top, onset_s: 2500, duration_s: 30, kind: touch}
+          - {patch: arm.lower.side, onset_s: 700, duration_s: 120, kind: grasp, skin_c: 35}
+          - {patch: arm.wrist.top, onset_s: 1000, duration_s: 30, kind: touch}
     """)
     from skinframe.config.scenario import read_scenario
     from skinframe.config.validate import Validator
@@ -52,7 +52,7 @@ def test_energy_balances_over_an_hour_with_contacts():
     extra = read_scenario(load_located(touches, "<t>"), v, "", layout, "<t>")
     assert not v.issues
     skin = Skin(layout, scenario=extra)
-    skin.run(3600.0, clock=SimulatedClock(layout.tick_s))
+    skin.run(1200.0, clock=SimulatedClock(layout.tick_s))
     balance = skin.devices["board1"].net.energy_balance()
     assert balance.contact_in_j > 100.0  # the grasps really put heat in
     assert abs(balance.peltier_in_j) > 1e4

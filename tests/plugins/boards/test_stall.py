@@ -1,40 +1,18 @@
 """A host that stalls for less than the board's watchdog (the board stays on) does not trip:
-readings are judged on when the board sent them and on what the receive path has drained,
-not on how long the host was away."""
+readings are judged on what the receive path has drained, not on how long the host was away.
+(A daemon SIGSTOPped for 0.3 s over each real link, busy: tests/lab/test_load.py.)"""
 
 from __future__ import annotations
 
-import os
-import signal
 import threading
 import time
 
 import pytest
 
-from skinframe.service.client import Client
 from skinframe_plugins._boards.backlog import ReceiveBacklog
 from tests.helpers.boards import board_and_device
-from tests.helpers.daemons import fail_with_stderr, host_on_board
 
 STALL_S = 0.3  # well inside the board's 500 ms watchdog
-
-
-@pytest.mark.realtime
-@pytest.mark.parametrize("kind", ["serial", "can"])
-def test_a_host_stopped_for_0_3_s_does_not_trip_a_board_that_stayed_on(kind, tmp_path):
-    with host_on_board(tmp_path, kind) as (host, board, socket):
-        client = Client(socket)
-        time.sleep(1.0)
-        for _ in range(3):
-            os.kill(host.pid, signal.SIGSTOP)
-            time.sleep(STALL_S)
-            os.kill(host.pid, signal.SIGCONT)
-            time.sleep(1.0)
-        if board.sim.watchdog_fired_s is not None:
-            pytest.skip("the board's watchdog fired (this machine stalled the board too)")
-        loop = client.status()["loops"]["arm"]
-        if loop["tripped"] is not None:
-            fail_with_stderr(host, f"a {STALL_S} s host stall tripped the loop: {loop['tripped']}")
 
 
 def hold_the_reader(device) -> threading.Event:
