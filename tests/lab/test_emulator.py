@@ -112,7 +112,7 @@ def trace(text: str, emulate: bool, seconds: float = 30.0) -> tuple[np.ndarray, 
     finally:
         for link in links.values():
             link.stop()
-    assert summary.trips == {}
+    assert summary.trips == {}, summary.trip_history  # what tripped, and when
     return np.array(rows), skin
 
 
