@@ -8,13 +8,10 @@ import pytest
 from skinframe.lab.bench.restart import run_once
 
 
-@pytest.mark.realtime
+@pytest.mark.slow  # real time, but its own skin, socket and state: it needs no turn in the real-time group
 @pytest.mark.faults
-@pytest.mark.parametrize("with_store", [True, False])
-def test_a_reconnecting_follower_loses_nothing_stored_and_gets_nothing_twice(with_store):
-    r = run_once(with_store, 1.5)
+def test_a_reconnecting_follower_loses_nothing_stored_and_gets_nothing_twice():
+    # (without a store: tests/service/test_daemon.py, a killed daemon's numbers are never reused)
+    r = run_once(True, 1.5)
     assert r["runs"] == 2 and r["duplicates"] == 0 and r["in_order"]
-    if with_store:
-        assert r["stored_not_received"] == 0 and r["received"] == r["stored"] > 1000
-    else:
-        assert r["lost_notices"] > 0  # told, not skipped silently
+    assert r["stored_not_received"] == 0 and r["received"] == r["stored"] > 1000

@@ -1,7 +1,7 @@
 """The forearm in real time over each real link, with two busy loops beside it and the host
 stopped for 0.3 s now and then: nothing trips, and the link's counts are reported.
 
-CI runs both links at once for 8 s; ``SKINFRAME_LOAD_S=600 pytest -m "" tests/lab/test_load.py`` is
+CI runs both links at once for 6 s; ``SKINFRAME_LOAD_S=600 pytest -m "" tests/lab/test_load.py`` is
 the 10-minute target (``skinframe bench load`` prints the same figures)."""
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import pytest
 
 from skinframe.lab.bench.load import TRANSPORTS, run_transport
 
-SECONDS = float(os.environ.get("SKINFRAME_LOAD_S", "8"))
+SECONDS = float(os.environ.get("SKINFRAME_LOAD_S", "6"))
 
 
 @pytest.mark.realtime

@@ -22,7 +22,7 @@ from tests.helpers.common import wait_until
 AWAY_S = 3.3  # the default backoff (0.1 s doubling to 2 s) would next try 1.8 s after it comes back
 
 
-@pytest.mark.realtime
+@pytest.mark.slow  # real time, with a second of slack: it needs no turn in the real-time group
 @pytest.mark.parametrize("kind", ["serial", "slcan"])
 def test_a_port_that_comes_back_is_reopened_without_waiting_out_the_backoff(kind):
     (took,) = reconnect_times(kind, (AWAY_S,))
