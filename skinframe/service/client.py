@@ -191,6 +191,15 @@ class Client:
             sock.close()
 
 
+def answers(socket_path: str | Path, timeout_s: float = 1.0) -> bool:
+    """Whether a daemon answers on ``socket_path`` now (a killed one may have left the file)."""
+    try:
+        Client(socket_path, timeout_s=timeout_s).status()
+        return True
+    except ClientError:
+        return False
+
+
 class AsyncClient:
     """The same as :class:`Client`, for asyncio programs."""
 

@@ -177,6 +177,24 @@ def test_stop_ends_the_run_after_the_current_tick_and_leaves_it_safe():
 
 # --- start-up: the heavy work before the first heartbeat ------------------------------------------
 
+def _skin_with(controller=None, observer=None):
+    class Registers:
+        @hookimpl
+        def skinframe_register_kinds(self, registry) -> None:
+            if controller is not None:
+                registry.add_controller("under-test", controller, {})
+            if observer is not None:
+                registry.add_observer("under-test", observer, {})
+
+    plugins = plugins_with(("lab", Registers()))
+    text = ONE_PATCH
+    if controller is not None:
+        text = text.replace("kind: bangbang", "kind: under-test")
+    if observer is not None:
+        text = text.replace("    controller:", "    observer: {kind: under-test}\n    controller:")
+    return Skin(parse_layout(text, plugins=plugins), plugins)
+
+
 def test_controllers_and_observers_are_prepared_before_any_device_opens():
     order: list[str] = []
 
@@ -187,13 +205,7 @@ def test_controllers_and_observers_are_prepared_before_any_device_opens():
         def plan(self, state):
             return LoopCommand(20.0, False, 0.0, np.zeros(1))
 
-    class Prepares:
-        @hookimpl
-        def skinframe_register_kinds(self, registry) -> None:
-            registry.add_controller("prepared", Prepared, {})
-
-    plugins = plugins_with(("prepares", Prepares()))
-    skin = Skin(parse_layout(ONE_PATCH.replace("kind: bangbang", "kind: prepared"), plugins=plugins), plugins)
+    skin = _skin_with(controller=Prepared)
     opened = skin.devices["board1"].open
     skin.devices["board1"].open = lambda: (order.append("device opened"), opened())[1]
     skin.open()
@@ -211,14 +223,8 @@ def test_a_preparation_that_fails_names_its_plugin_and_opens_nothing():
         def plan(self, state):
             return LoopCommand(20.0, False, 0.0, np.zeros(1))
 
-    class Registers:
-        @hookimpl
-        def skinframe_register_kinds(self, registry) -> None:
-            registry.add_controller("unprepared", Unprepared, {})
-
-    plugins = plugins_with(("registers", Registers()))
-    skin = Skin(parse_layout(ONE_PATCH.replace("kind: bangbang", "kind: unprepared"), plugins=plugins), plugins)
-    with pytest.raises(PluginError, match="plugin 'registers': controller of loop 'arm': prepare failed: "
+    skin = _skin_with(controller=Unprepared)
+    with pytest.raises(PluginError, match="plugin 'lab': controller of loop 'arm': prepare failed: "
                                           "RuntimeError: no solver licence"):
         skin.open()
     assert skin.opened == []
@@ -239,24 +245,6 @@ def test_the_first_ticks_build_no_model_the_preparation_did_not(config):
 
 
 # --- what plugins hand the core is checked where they hand it -------------------------------------
-
-def _skin_with(controller=None, observer=None):
-    class Registers:
-        @hookimpl
-        def skinframe_register_kinds(self, registry) -> None:
-            if controller is not None:
-                registry.add_controller("under-test", controller, {})
-            if observer is not None:
-                registry.add_observer("under-test", observer, {})
-
-    plugins = plugins_with(("lab", Registers()))
-    text = ONE_PATCH
-    if controller is not None:
-        text = text.replace("kind: bangbang", "kind: under-test")
-    if observer is not None:
-        text = text.replace("    controller:", "    observer: {kind: under-test}\n    controller:")
-    return Skin(parse_layout(text, plugins=plugins), plugins)
-
 
 def test_an_observer_that_gives_nan_trips_its_loop_naming_it():
     class NanHeat(Observer):

@@ -15,6 +15,7 @@ import pytest
 from skinframe.config.reader import parse_layout
 from skinframe.engine.clocks import RealTimeClock
 from skinframe.plugin.manager import load_plugins
+from skinframe.service.client import answers as serves  # noqa: F401  (the tests call it serves)
 from skinframe.service.daemon import Daemon
 from tests.helpers.boards import board_on_pty
 from tests.helpers.common import ONE_PATCH, REPO, wait_until
@@ -69,16 +70,6 @@ def fail_with_stderr(host: subprocess.Popen, what: str) -> None:
         host.kill()
     _, err = host.communicate(timeout=10)
     pytest.fail(f"{what}; its stderr ends: {err[-4000:]}")
-
-
-def serves(sock: Path) -> bool:
-    """Whether a daemon answers on ``sock`` now (a killed one may have left the file)."""
-    from skinframe.service.client import Client, ClientError
-    try:
-        Client(sock, timeout_s=1).status()
-        return True
-    except ClientError:
-        return False
 
 
 def start_daemon(layout: Path, *extra: str, env: dict | None = None) -> subprocess.Popen:

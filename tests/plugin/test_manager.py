@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 import os
 import subprocess
 import sys
@@ -40,28 +41,34 @@ def skinframe_register_kinds(registry):
 '''
 
 
-@pytest.fixture(scope="module")
-def installed_plugin(tmp_path_factory) -> Path:
-    """A real package with an entry point in group 'skinframe', pip-installed into a folder."""
-    src = tmp_path_factory.mktemp("lab_src")
-    (src / "lab_skin").mkdir()
-    (src / "lab_skin" / "__init__.py").write_text(EXTERNAL_PLUGIN)
-    (src / "pyproject.toml").write_text(textwrap.dedent("""
+def pip_installed(tmp_path_factory, package: str, source: str, dist: str, version: str, entry: str) -> Path:
+    """A real package ``package`` (``source`` as its ``__init__``) of distribution ``dist``
+    with an entry point ``entry`` in group 'skinframe', pip-installed into a folder."""
+    src = tmp_path_factory.mktemp(f"{package}_src")
+    (src / package).mkdir()
+    (src / package / "__init__.py").write_text(source)
+    (src / "pyproject.toml").write_text(textwrap.dedent(f"""
         [build-system]
         requires = ["setuptools>=64"]
         build-backend = "setuptools.build_meta"
         [project]
-        name = "lab-skin"
-        version = "1.2.3"
+        name = "{dist}"
+        version = "{version}"
         [project.entry-points.skinframe]
-        lab = "lab_skin"
+        {entry} = "{package}"
         [tool.setuptools]
-        packages = ["lab_skin"]
+        packages = ["{package}"]
     """))
-    target = tmp_path_factory.mktemp("site")
+    target = tmp_path_factory.mktemp(f"{package}_site")
     subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-build-isolation",
                     "--target", str(target), str(src)], check=True, capture_output=True)
     return target
+
+
+@pytest.fixture(scope="module")
+def installed_plugin(tmp_path_factory) -> Path:
+    """A lab's package with an entry point, pip-installed into a folder."""
+    return pip_installed(tmp_path_factory, "lab_skin", EXTERNAL_PLUGIN, "lab-skin", "1.2.3", "lab")
 
 
 def _cli(args: list[str], site: Path, autoload: bool = True) -> subprocess.CompletedProcess:
@@ -164,6 +171,8 @@ class ExplodingKinds:
 
 @pytest.mark.faults
 def test_plugin_raising_in_a_tick_is_attributed_and_its_loop_goes_safe():
+    lines, first = inspect.getsourcelines(Exploding.plan)
+    raise_line = first + next(i for i, line in enumerate(lines) if "raise ZeroDivisionError" in line)  # the plugin's
     plugins = plugins_with(("lab.exploding", ExplodingKinds()))
     layout = parse_layout(ONE_PATCH.replace("kind: bangbang", "kind: exploding"), plugins=plugins)
     skin = Skin(layout, plugins)
@@ -172,8 +181,7 @@ def test_plugin_raising_in_a_tick_is_attributed_and_its_loop_goes_safe():
     applied = []
     skin.run(10.0, on_tick=lambda info: applied.append(skin.devices["board1"].applied))
     assert skin.guard.trips["arm"].reason == ("plugin 'lab.exploding' (kind 'exploding'): controller of loop 'arm' "
-                                              "failed: ZeroDivisionError: gain / 0 (at "
-                                              f"{__file__}:154)")  # the plugin's own line
+                                              f"failed: ZeroDivisionError: gain / 0 (at {__file__}:{raise_line})")
     assert applied[15].pump_duty_pct == 100.0  # running before the failure (plans at 0 s and 1 s) ...
     assert all(a == BoardCommand.safe() for a in applied[21:])  # ... safe from the failing plan at 2 s on
     wait_until(lambda: any(isinstance(e, FaultEvent) and e.latched for e in events))
@@ -310,25 +318,7 @@ import lab_driver_that_is_not_installed  # noqa: F401
 @pytest.fixture(scope="module")
 def broken_plugin(tmp_path_factory) -> Path:
     """A pip-installed package whose entry point fails to import."""
-    src = tmp_path_factory.mktemp("broken_src")
-    (src / "lab_broken").mkdir()
-    (src / "lab_broken" / "__init__.py").write_text(BROKEN_PLUGIN)
-    (src / "pyproject.toml").write_text(textwrap.dedent("""
-        [build-system]
-        requires = ["setuptools>=64"]
-        build-backend = "setuptools.build_meta"
-        [project]
-        name = "lab-broken"
-        version = "0.1"
-        [project.entry-points.skinframe]
-        broken = "lab_broken"
-        [tool.setuptools]
-        packages = ["lab_broken"]
-    """))
-    target = tmp_path_factory.mktemp("broken_site")
-    subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-build-isolation",
-                    "--target", str(target), str(src)], check=True, capture_output=True)
-    return target
+    return pip_installed(tmp_path_factory, "lab_broken", BROKEN_PLUGIN, "lab-broken", "0.1", "broken")
 
 
 @pytest.mark.realtime

@@ -32,27 +32,8 @@ from typing import Any
 import numpy as np
 
 from .burst import PUBLISHED
+from .layouts import one_patch
 from .sim import machine
-
-LAYOUT = """\
-skin: bench-events
-tick_s: {tick_s}
-plugins: [skinframe.lab.bench.burst]
-devices:
-  board1: {{kind: sim, seed: 1, sample_hz: {sample_hz}}}
-loops:
-  arm:
-    actuator: board1
-    peltier: {{min_c: 10, max_c: 40}}
-    pump: {{flow_ml_min: 300}}
-    controller: {{kind: bangbang, period_s: 1.0}}
-    sensors: {{tank: board1/ch0}}
-    observer: {{kind: event-burst, per_tick: {per_tick}, start_s: {start_s}, total: {total}}}
-    patches:
-      - {{name: arm.front, valve: 0, sensors: {{pipe: board1/ch1, surface: board1/ch2}}, target_c: 30}}
-sinks:
-  store: {{kind: sqlite, path: {db}, synchronous: normal}}
-"""
 
 
 def subscribe(socket_path: str, expect: int, stall_s: float) -> dict[str, Any]:
@@ -93,8 +74,11 @@ def _run(tmp: Path, name: str, subscribers: int, stall_one: bool, rate: int, sec
     start_s = 3.0  # subscribers connect first
     total = int(rate * seconds)
     db = tmp / f"{name}.db"
-    layout = parse_layout(LAYOUT.format(tick_s=tick_s, sample_hz=max(10.0, 1.0 / tick_s), per_tick=per_tick,
-                                        start_s=start_s, total=total, db=db), f"<{name}>")
+    layout = parse_layout(one_patch(
+        "bench-events", f"{{kind: sim, seed: 1, sample_hz: {max(10.0, 1.0 / tick_s):g}}}", tick_s=tick_s,
+        surface=True, plugins="[skinframe.lab.bench.burst]",
+        observer=f"{{kind: event-burst, per_tick: {per_tick}, start_s: {start_s:g}, total: {total}}}",
+        sinks=f"store: {{kind: sqlite, path: {db}, synchronous: normal}}"), f"<{name}>")
     socket_path = tmp / f"{name}.sock"
     daemon = Daemon(layout, load_plugins(layout.plugins), RealTimeClock(tick_s), serve=True, socket=socket_path)
     procs: list[subprocess.Popen] = []

@@ -30,24 +30,10 @@ from typing import Any
 
 from skinframe.lab.emulator.pty_port import PtyPort
 
+from .layouts import one_patch
 from .sim import machine
 
 KINDS = ("serial", "slcan", "slcan (python-can)")
-LAYOUT = """\
-skin: bench-links
-tick_s: 0.1
-devices:
-  board1: {device}
-loops:
-  arm:
-    actuator: board1
-    peltier: {{min_c: 10, max_c: 40}}
-    pump: {{flow_ml_min: 300}}
-    controller: {{kind: bangbang, period_s: 1.0}}
-    sensors: {{tank: board1/ch0}}
-    patches:
-      - {{name: arm.front, valve: 0, sensors: {{pipe: board1/ch1}}, target_c: 30}}
-"""
 
 
 def report_line(kind: str, k: int) -> bytes:
@@ -89,7 +75,7 @@ def read(kind: str, port: str, seconds: float) -> dict[str, Any]:
     else:
         from skinframe_plugins.can.device import CanDevice as Device
         device_text = "{kind: can, interface: slcan, channel: '" + port + "', node: 1, connect_timeout_s: 0}"
-    layout = parse_layout(LAYOUT.format(device=device_text))
+    layout = parse_layout(one_patch("bench-links", device_text))
     device = Device(DeviceContext("board1", layout.devices["board1"].kind, layout.devices["board1"].options,
                                   layout, now=time.monotonic))
     device.open()
@@ -161,7 +147,7 @@ def _reconnect_times(kind: str, away_s: tuple[float, ...]) -> list[float]:
             text = "{kind: serial, port: '" + str(link) + "', exclusive: false}"
         else:
             text = "{kind: can, interface: slcan, channel: '" + str(link) + "', node: 1}"
-        layout = parse_layout(LAYOUT.format(device=text))
+        layout = parse_layout(one_patch("bench-links", text))
         board: Any = (emulate_serial if kind == "serial" else emulate_slcan)(layout, "board1", link=link,
                                                                              options={"seed": 3})
         port = board if kind == "serial" else board.bus  # what unplugs: the serial port, the adapter

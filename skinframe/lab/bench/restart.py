@@ -23,38 +23,12 @@ import time
 from pathlib import Path
 from typing import Any
 
-from skinframe.errors import ClientError
 from skinframe.events.store import EventStore
 from skinframe.records import EventsLost
-from skinframe.service.client import Client
+from skinframe.service.client import Client, answers
 
+from .layouts import one_patch
 from .sim import machine
-
-LAYOUT = """\
-skin: bench-restart-{pid}
-tick_s: 0.1
-plugins: [skinframe.lab.bench.burst]
-devices:
-  board1: {{kind: sim, seed: 3}}
-loops:
-  arm:
-    actuator: board1
-    peltier: {{min_c: 10, max_c: 40}}
-    pump: {{flow_ml_min: 300}}
-    controller: {{kind: bangbang, period_s: 1.0}}
-    observer: {{kind: event-burst, per_tick: 100}}
-    sensors: {{tank: board1/ch0}}
-    patches:
-      - {{name: arm.front, valve: 0, sensors: {{pipe: board1/ch1}}, target_c: 30}}
-"""
-
-
-def _serves(sock: Path) -> bool:
-    try:
-        Client(sock, timeout_s=1).status()
-        return True
-    except ClientError:
-        return False
 
 
 def _start(layout: Path, sock: Path) -> subprocess.Popen:
@@ -64,7 +38,7 @@ def _start(layout: Path, sock: Path) -> subprocess.Popen:
     host = subprocess.Popen([sys.executable, "-m", "skinframe.cli", "run", str(layout), "--quiet", "--socket",
                              str(sock)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
     deadline = time.monotonic() + 60
-    while not _serves(sock):
+    while not answers(sock):
         if host.poll() is not None or time.monotonic() > deadline:
             raise RuntimeError(f"the daemon did not serve: {host.stderr.read() if host.stderr else ''}")
         time.sleep(0.05)
@@ -76,9 +50,9 @@ def run_once(with_store: bool, seconds: float) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix="skinframe-restart-") as folder:
         db = Path(folder) / "events.db"
         layout = Path(folder) / "layout.yaml"
-        text = LAYOUT.format(pid=os.getpid())
-        if with_store:
-            text += f"sinks:\n  store: {{kind: sqlite, path: '{db}'}}\n"
+        text = one_patch(f"bench-restart-{os.getpid()}", "{kind: sim, seed: 3}",
+                         plugins="[skinframe.lab.bench.burst]", observer="{kind: event-burst, per_tick: 100}",
+                         sinks=f"store: {{kind: sqlite, path: '{db}'}}" if with_store else None)
         layout.write_text(text)
         sock = Path(folder) / "host.sock"
         received: list[tuple[str, int, str]] = []  # (kind, seq or last_seq, run)
