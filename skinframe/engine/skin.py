@@ -508,8 +508,14 @@ class Skin:
             lr.target[j] = target_c
             by_loop.setdefault(lr.spec.name, []).append(p.name)
         for loop, names in by_loop.items():
-            self._control_events.append(ControlEvent(self.clock.now(), who, "set", f"target {target_c:g} degC for "
-                                                     f"{', '.join(names)}", loop, tuple(names)))
+            self._control_event(who, "set", f"target {target_c:g} degC for {', '.join(names)}", loop, tuple(names))
+
+    def _control_event(self, who: str, action: str, detail: str, loop: str,
+                       patches: tuple[str, ...] | None = None) -> None:
+        # one queue in the order operators acted (a set before a pause stays before it)
+        if patches is None:
+            patches = self.layout.loops[loop].patch_names()
+        self._control_events.append(ControlEvent(self.clock.now(), who, action, detail, loop, patches))
 
     def take_control_events(self) -> list[ControlEvent]:
         """The control events since the last call (the publish stage takes them)."""
@@ -532,13 +538,14 @@ class Skin:
     def pause(self, loop: str, who: str = "control") -> None:
         """Hold ``loop`` in its safe state (Peltier off, pump off, valves closed) until :meth:`resume`."""
         self._loop(loop)
-        self.guard.pause(loop, self.clock.now(), who)
+        if self.guard.pause(loop, who):
+            self._control_event(who, "pause", "paused: held in its safe state", loop)
 
     def resume(self, loop: str, who: str = "control") -> None:
         """Let a paused loop run again (its controller starts afresh)."""
         lr = self._loop(loop)
-        if loop in self.guard.paused:
-            self.guard.resume(loop, self.clock.now(), who)
+        if self.guard.resume(loop):
+            self._control_event(who, "resume", "resumed", loop)
             lr.controller.reset()
             lr.next_control_t = self.clock.now()
 

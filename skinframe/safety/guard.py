@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from skinframe.errors import SafetyTrip
-from skinframe.events.bus import ControlEvent, FaultEvent
+from skinframe.events.bus import FaultEvent
 from skinframe.readings import LoopReadings, LoopWiring
 from skinframe.records import ActuatorStatus, ChannelStatus, LoopCommand, describe_fault_flags, shown_c
 from skinframe.spec import Layout, LoopSpec, PatchSpec
@@ -53,7 +53,7 @@ class SafetyGuard:
         self.trips: dict[str, LoopTrip] = {}
         self.history: list[LoopTrip] = []
         """Every trip of the run in order, the cleared ones too (a run's outcome counts them all)."""
-        self.events: list[FaultEvent | ControlEvent] = []
+        self.events: list[FaultEvent] = []
         self.clearing: dict[str, float] = {}  # loop -> until when board fault flags may still show
         self._last_setpoint: dict[str, float] = {}
         self._branches: dict[str, np.ndarray] = {}
@@ -81,7 +81,7 @@ class SafetyGuard:
         for name in self.layout.loops:
             self.trip(name, t, source, reason)
 
-    def take_events(self) -> list[FaultEvent | ControlEvent]:
+    def take_events(self) -> list[FaultEvent]:
         """The fault events the guard raised since the last call (trips, resets, pauses)."""
         events, self.events = self.events, []
         return events
@@ -111,21 +111,21 @@ class SafetyGuard:
         self.events.append(FaultEvent(t, "safety", "trip cleared by reset", loop,
                                       self.layout.loops[loop].patch_names(), latched=False))
 
-    def pause(self, loop: str, t: float, who: str) -> None:
-        """Hold ``loop`` in its safe state until :meth:`resume` (an operator's pause, not a trip)."""
+    def pause(self, loop: str, who: str) -> bool:
+        """Hold ``loop`` in its safe state until :meth:`resume` (an operator's pause, not a trip).
+        True if it was not paused already."""
         if loop in self.paused:
-            return
+            return False
         self.paused[loop] = who
         self._last_setpoint.pop(loop, None)
-        self.events.append(ControlEvent(t, who, "pause", "paused: held in its safe state", loop,
-                                        self.layout.loops[loop].patch_names()))
+        return True
 
-    def resume(self, loop: str, t: float, who: str) -> None:
-        """End a pause (a latched trip, if any, stays until reset)."""
+    def resume(self, loop: str) -> bool:
+        """End a pause (a latched trip, if any, stays until reset). True if it was paused."""
         if self.paused.pop(loop, None) is None:
-            return
+            return False
         self.watches[loop].reset()
-        self.events.append(ControlEvent(t, who, "resume", "resumed", loop, self.layout.loops[loop].patch_names()))
+        return True
 
     def check_target(self, patch: PatchSpec, target_c: float) -> None:
         """Raise :class:`SafetyTrip` if ``target_c`` is outside the layout's target limits."""

@@ -213,3 +213,15 @@ def test_nan_setpoint_from_a_controller_goes_safe():
     skin.run(2.0)
     assert "controller of loop 'arm' gave what the core cannot take: plan() gave a value that is not a number: " \
         "setpoint nan" in skin.guard.trips["arm"].reason
+
+
+def test_operators_changes_are_published_in_the_order_they_were_made():
+    # a set and a pause that land between the same two ticks keep their order on the bus
+    skin, events, scheduler = run_skin(ONE_PATCH, 0.5)
+    skin.set_target("arm.front", 29.0, who="alice")
+    skin.pause("arm", who="bob")
+    skin.pause("arm", who="bob")  # already paused: nothing new to say
+    skin.resume("arm", who="alice")
+    scheduler.run(0.5)
+    assert [(e.kind, e.action, e.source) for e in wait_for(events, 3)] == [
+        ("control", "set", "alice"), ("control", "pause", "bob"), ("control", "resume", "alice")]
