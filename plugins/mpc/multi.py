@@ -12,9 +12,11 @@ The first planned setpoint and valve duties are applied.
 The heat or cool sign is fixed for the horizon: heating while the patches are below
 their targets, or near them and above ambient; cooling otherwise. A branch on the wrong
 side of the supply for the mode keeps its valve closed and pulls the supply past its
-patches. A solve that fails never raises into the tick: the previous plan is followed
-while it is recent, then the loop gets a safe command; each failure is reported as a
-fault event.
+patches. The problem is feasible whatever the plant does (:mod:`.qp`: only the actuator's
+own limits are hard). A solve that still fails (numerically) never raises into the tick:
+the branches whose constraints strained it keep their valve duty and the rest of the loop
+is planned without them; if that fails too, the previous plan is followed while it is
+recent, then the loop gets a safe command. Each failure is reported as a fault event.
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ from skinframe.thermal import ModeParams
 
 from .model import DiscreteFOPDT, block_matrix, cover_drive_model, forced_matrix, horizon_and_blocks, tank_model
 from .predictor import PatchPredictor
-from .qp import LoopQP, make_backend
+from .qp import LoopQP, Solution, make_backend
 
 
 @dataclass
@@ -206,17 +208,48 @@ class MultiPatchMPC(Controller):
         A, b = self.qp.constraints(self.heating, active, tank_free, reference, loop.peltier.min_c,
                                    loop.peltier.max_c, loop.peltier.rate_c_s, previous)
         pump = loop.pump.run_duty_pct
-        try:
-            solution = self.backend.solve(P, q, A, b, self.qp.n_eq)
-        except Exception as exc:  # a backend error is a failed solve, never an exception in the tick
-            return self.fallback.failed(state.t, f"QP solve raised {type(exc).__name__}: {exc}", self.n_branches, pump)
-        self.last_solution = solution
+        solution, why = self._solve(P, q, A, b)
+        held = np.zeros(self.n_branches, dtype=bool)
         if solution.z is None:
-            return self.fallback.failed(state.t, f"QP solve failed ({solution.status})", self.n_branches, pump)
+            # Degrade per branch: the branches that strained the failed solve keep their valve
+            # duty, and the rest of the loop is planned without them.
+            held = self._straining(solution) & (wb > 0)
+            if held.any() and not held.all():
+                A, b = self.qp.constraints(self.heating, active & ~held, tank_free, reference, loop.peltier.min_c,
+                                           loop.peltier.max_c, loop.peltier.rate_c_s, previous)
+                solution, _ = self._solve(P, q, A, b)
+        if solution.z is None:
+            return self.fallback.failed(state.t, why, self.n_branches, pump)
         plan = self._decode(state.t, solution.z, reference)
+        if held.any():
+            last_duty = np.asarray(cmd.valve_duty, dtype=float) * flowing
+            plan.duties[held, :] = last_duty[held, None]
+            names = ", ".join(f"'{loop.branches[i].name}'" for i in np.flatnonzero(held))
+            self.report_fault(f"{why}; branch {names} held at its valve duty, the rest of the loop controlled")
         self.fallback.succeeded(plan)
         duty = plan.duties[:, 0]
         return LoopCommand(float(plan.setpoints[0]), True, pump if duty.max() > 0.02 else 0.0, duty)
+
+    def _solve(self, P: Any, q: np.ndarray, A: Any, b: np.ndarray) -> tuple[Solution, str]:
+        """The backend's solution, and what to say if it failed (a backend error is a failed
+        solve, never an exception in the tick)."""
+        try:
+            solution = self.backend.solve(P, q, A, b, self.qp.n_eq)
+        except Exception as exc:
+            return Solution(None, type(exc).__name__, 0), f"QP solve raised {type(exc).__name__}: {exc}"
+        self.last_solution = solution
+        return solution, f"QP solve failed ({solution.status})"
+
+    def _straining(self, solution: Solution) -> np.ndarray:
+        """The branches whose rows carry the failed solve's largest multipliers (within a
+        factor of 10 of the largest); none when the backend gave no multipliers."""
+        if solution.duals is None or len(solution.duals) < self.qp.m:
+            return np.zeros(self.n_branches, dtype=bool)
+        strain = self.qp.branch_strain(solution.duals)
+        top = float(strain.max())
+        if not top > 0:
+            return np.zeros(self.n_branches, dtype=bool)
+        return strain >= (0.1 * top if math.isfinite(top) else np.inf)
 
     def _objective(self, w: np.ndarray, r: np.ndarray, previous: float, throttled: np.ndarray,
                    pull: np.ndarray, throttle: np.ndarray):
@@ -234,15 +267,16 @@ class MultiPatchMPC(Controller):
         np.add.at(wsum, (self.branch_of, models), w)
         blocks = np.einsum("bk,kij->bij", wsum, self.gram[key])
         P = self.qp.hessian(blocks, throttled, o["move_weight"], throttle)
-        q = self.qp.gradient(linear, throttled, o["move_weight"], throttle, pull, previous)
+        q = self.qp.gradient(linear, throttled, o["move_weight"], throttle, pull, previous, o["soft_weight"] * np.maximum(wsum.sum(axis=1), 1e-3))
         return P, q
 
     def _decode(self, t: float, z: np.ndarray, reference: np.ndarray) -> Plan:
-        nb = self.nb
-        setpoints, supply = z[:nb], z[nb: 2 * nb]
-        drives = z[2 * nb:].reshape(self.n_branches, nb)
+        nb, peltier = self.nb, self.context.loop.peltier
+        supply = z[nb: 2 * nb]
+        setpoints = np.clip(z[:nb], peltier.min_c, peltier.max_c)  # an interior point may sit a hair outside
+        drives = z[self.qp.drives].reshape(self.n_branches, nb)
         gap = supply[None, :] - reference[:, None]
         sign = 1.0 if self.heating else -1.0
         with np.errstate(divide="ignore", invalid="ignore"):
             duty = np.where(sign * gap > 0.05, drives / gap, np.where(sign * drives > 0.05, 1.0, 0.0))
-        return Plan(t, setpoints.copy(), np.clip(np.nan_to_num(duty), 0.0, 1.0))
+        return Plan(t, setpoints, np.clip(np.nan_to_num(duty), 0.0, 1.0))

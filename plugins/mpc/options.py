@@ -28,6 +28,10 @@ MULTI_SCHEMA = {
     "crossing_c": Field(float, 5.0, min=0, max=20,
                         doc="how far past a closed branch's patches the supply is pulled when the mode changes "
                             "(far enough that the valve opens on a real drive, not a trickle)"),
+    "soft_weight": Field(float, 1e4, min=0, min_exclusive=True, max=1e9,
+                         doc="cost, per degC, period and unit of patch weight, of a supply the plan lets fall short "
+                             "of an open branch's patches (an exact penalty: the plan only does so when it must, "
+                             "e.g. after a touch warmed a cover past where the supply can follow)"),
     "crossing_weight": Field(float, 1.0, min=0, max=1e6,
                              doc="cost, per degC^2 and period, of a supply short of that for a closed branch "
                                  "whose patches need the mode's direction (they gain nothing until it crosses)"),

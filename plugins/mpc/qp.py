@@ -1,12 +1,21 @@
 """The shared-loop QP: one Peltier trajectory and one drive per branch, move-blocked.
 
-Variables ``z = [T (nb), S (nb), v_0 (nb), ..., v_{B-1} (nb)]``: ``T`` the Peltier
-setpoint per block (degC), ``S`` the supply (tank) temperature per block, tied to ``T``
-by the tank's lag through equality rows, and ``v_b`` branch b's drive: the valve duty
-times the difference between the supply and the branch's patches. Once the sign is fixed
-for the horizon the problem is convex: heating ``0 <= v_b <= S - T_branch``, cooling
-``S - T_branch <= v_b <= 0`` (docs/explanation/control.md). A branch whose patches are on the
-wrong side of the supply for the mode keeps its valve closed this period.
+Variables ``z = [T (nb), S (nb), v_0 (nb), ..., v_{B-1} (nb), e_0 (nb), ..., e_{B-1} (nb)]``:
+``T`` the Peltier setpoint per block (degC), ``S`` the supply (tank) temperature per
+block, tied to ``T`` by the tank's lag through equality rows, ``v_b`` branch b's drive:
+the valve duty times the difference between the supply and the branch's patches, and
+``e_b`` how far the plan lets the supply fall short of that branch's patches. Once the
+sign is fixed for the horizon the problem is convex: heating ``0 <= v_b <= S - T_branch + e_b``,
+cooling ``S - T_branch - e_b <= v_b <= 0`` (docs/explanation/control.md). A branch whose
+patches are on the wrong side of the supply for the mode keeps its valve closed this period.
+
+Feasible by construction: the only hard constraints are the actuator's own (the Peltier's
+range and rate, a drive in the valve's direction). Whether the supply stays on the right
+side of an active branch's patches depends on the plant (a touch can warm a cover past
+where the Peltier can take the supply in time), so it is soft: ``e_b >= 0`` with the exact
+(linear) penalty ``soft_weight`` per degC and period, large enough that it is zero whenever
+it can be. ``z = (previous setpoint held, its supply, no drive, e = the shortfall)`` is
+always feasible.
 
 Each patch is condensed: its predicted temperatures are an affine function of its
 branch's drive, so its tracking cost adds a dense ``nb x nb`` block to its branch. Every
@@ -28,18 +37,22 @@ import scipy.sparse as sp
 
 @dataclass
 class Solution:
-    """A solve's outcome: the optimal ``z`` (None when it failed), status text and iterations."""
+    """A solve's outcome: the optimal ``z`` (None when it failed), status text, iterations,
+    and the constraints' multipliers of the last iterate (None when the backend gives none;
+    after a failure they show which rows strained the problem)."""
 
     z: np.ndarray | None
     status: str
     iterations: int
+    duals: np.ndarray | None = None
 
 
 class LoopQP:
     """The structure and values of one loop's QP (see module docstring).
 
-    Variables ``z = [T (nb), S (nb), v_0 (nb), ..., v_{B-1} (nb)]``: Peltier setpoints,
-    supply (tank) temperatures and branch drives per block. The supply is tied to the
+    Variables ``z = [T (nb), S (nb), v_0 (nb), ..., v_{B-1} (nb), e_0 (nb), ...]``: Peltier
+    setpoints, supply (tank) temperatures, branch drives and branch shortfalls (soft
+    constraints' slacks) per block. The supply is tied to the
     setpoints by ``nb`` equality rows ``S - Mt T = S_free`` (``tank_rows`` is ``Mt``:
     mean supply over block ``i`` per degC of setpoint in block ``j``), so every branch
     touches one supply entry per block and the KKT system stays an arrow.
@@ -50,7 +63,7 @@ class LoopQP:
         self.nb = nb = len(lengths)
         self.branches = branches
         self.ts = ts
-        self.n = nb * (2 + branches)
+        self.n = nb * (2 + 2 * branches)
         self.n_eq = nb
         self.tank_rows = np.where(np.abs(tank_rows) > 1e-9 * np.abs(tank_rows).max(), tank_rows, 0.0)
         self._mt_r, self._mt_c = np.nonzero(self.tank_rows)
@@ -65,6 +78,29 @@ class LoopQP:
     def v_slice(self, b: int) -> slice:
         return slice(self.nb * (2 + b), self.nb * (3 + b))
 
+    def e_slice(self, b: int) -> slice:
+        return self.v_slice(self.branches + b)
+
+    def branch_strain(self, duals: np.ndarray) -> np.ndarray:
+        """Per branch, the largest multiplier magnitude on its rows (its drive's bounds and
+        its shortfall's); non-finite multipliers count as infinite."""
+        nb, B = self.nb, self.branches
+        bounds = np.abs(duals[nb: nb + 2 * nb * B]).reshape(B, 2 * nb)
+        shortfalls = np.abs(duals[nb + 2 * nb * B: nb + 3 * nb * B]).reshape(B, nb)
+        strain = np.maximum(bounds.max(axis=1), shortfalls.max(axis=1))
+        bad = ~np.isfinite(bounds).all(axis=1) | ~np.isfinite(shortfalls).all(axis=1)
+        return np.where(bad, np.inf, strain)
+
+    @property
+    def drives(self) -> slice:
+        """Where every branch's drives sit in ``z`` (branch after branch)."""
+        return slice(2 * self.nb, self.nb * (2 + self.branches))
+
+    @property
+    def shortfalls(self) -> slice:
+        """Where every branch's shortfalls sit in ``z`` (branch after branch)."""
+        return slice(self.nb * (2 + self.branches), self.n)
+
     def _p_pattern(self) -> tuple[np.ndarray, np.ndarray]:
         nb = self.nb
         i = np.arange(nb)
@@ -75,6 +111,9 @@ class LoopQP:
             off = nb * (2 + b)
             rows += [nb + i, off + ur]  # S_i - v_bi, then v_b - v_b (dense upper triangle)
             cols += [off + i, off + uc]
+        shortfalls = np.arange(nb * (2 + self.branches), self.n)
+        rows.append(shortfalls)  # e - e: diagonal (regularisation only)
+        cols.append(shortfalls)
         return np.concatenate(rows), np.concatenate(cols)
 
     def _a_pattern(self) -> tuple[np.ndarray, np.ndarray]:
@@ -84,10 +123,13 @@ class LoopQP:
         cols = [nb + i, self._mt_c]
         r = nb
         for b in range(self.branches):
-            off = nb * (2 + b)
-            rows += [r + i, r + nb + i, r + nb + i]  # -s v <= 0; s v - s S <= -s ref
-            cols += [off + i, off + i, nb + i]
+            off, e_off = nb * (2 + b), nb * (2 + self.branches + b)
+            rows += [r + i, r + nb + i, r + nb + i, r + nb + i]  # -s v <= 0; s v - s S - e <= -s ref
+            cols += [off + i, off + i, nb + i, e_off + i]
             r += 2 * nb
+        rows.append(r + np.arange(nb * self.branches))  # -e <= 0
+        cols.append(np.arange(nb * (2 + self.branches), self.n))
+        r += nb * self.branches
         rows += [r + i, r + nb + i]  # T <= max, -T <= -min
         cols += [i, i]
         r += 2 * nb
@@ -131,17 +173,22 @@ class LoopQP:
             values.append(-2 * mu_b * lengths)
             block = 2 * branch_blocks[b] + np.diag(2 * mu_b * lengths + regularisation)
             values.append(block[ur, uc])
+        values.append(np.full(nb * self.branches, regularisation))
         return self._csc(self._p_order, np.concatenate(values))
 
     def gradient(self, branch_linear: np.ndarray, throttled: np.ndarray, move_weight: float,
-                 throttle_weight: float | np.ndarray, pull: np.ndarray, previous_setpoint_c: float) -> np.ndarray:
-        """q from each branch's tracking gradient ``(B, nb)`` (already times 2), moves and throttle.
+                 throttle_weight: float | np.ndarray, pull: np.ndarray, previous_setpoint_c: float,
+                 soft_weight: np.ndarray | float) -> np.ndarray:
+        """q from each branch's tracking gradient ``(B, nb)`` (already times 2), moves, throttle
+        and the shortfalls' penalty (per degC and period: one for all, or per branch).
 
         The throttle of a branch is ``mu_b sum len (S - pull_b - v_b)^2``.
         """
         nb, lengths, mu = self.nb, self.lengths.astype(float), self._throttle(throttled, throttle_weight)
         q = np.zeros(self.n)
         q[0] = -2 * move_weight * previous_setpoint_c
+        soft = np.broadcast_to(np.asarray(soft_weight, dtype=float), (self.branches,))
+        q[self.shortfalls] = (soft[:, None] * lengths[None, :]).ravel()
         for b in range(self.branches):
             q[self.v_slice(b)] = branch_linear[b]
             if throttled[b]:
@@ -153,15 +200,17 @@ class LoopQP:
                     min_c: float, max_c: float, rate_c_s: float,
                     previous_setpoint_c: float) -> tuple[sp.csc_matrix, np.ndarray]:
         """A and b of ``A z (=, <=) b`` (the first ``n_eq`` rows equalities): the supply's
-        lag, drives between 0 and the supply-to-patch difference of active branches (closed
-        valves for the others), Peltier range and rate."""
+        lag, drives between 0 and the supply-to-patch difference of active branches plus
+        their shortfall (closed valves for the others), shortfalls >= 0, Peltier range and rate."""
         nb, s = self.nb, 1.0 if heating else -1.0
         values = [np.ones(nb), -self.tank_rows[self._mt_r, self._mt_c]]
         b_parts = [tank_free]
         for b in range(self.branches):
             on = 1.0 if active[b] else 0.0
-            values += [np.full(nb, -s), np.full(nb, s), np.full(nb, -s * on)]
+            values += [np.full(nb, -s), np.full(nb, s), np.full(nb, -s * on), np.full(nb, -on)]
             b_parts += [np.zeros(nb), np.full(nb, -s * reference[b] * on)]
+        values.append(-np.ones(nb * self.branches))
+        b_parts.append(np.zeros(nb * self.branches))
         values += [np.ones(nb), -np.ones(nb), np.ones(nb), -np.ones(nb), -np.ones(nb - 1), np.ones(nb - 1)]
         b_parts += [np.full(nb, max_c), np.full(nb, -min_c)]
         gaps = np.concatenate([[1.0], self.lengths[:-1].astype(float)]) * self.ts * rate_c_s
@@ -200,7 +249,7 @@ class InPlaceClarabel:
         sol = self.solver.solve()
         status = str(sol.status)
         ok = status in ("Solved", "AlmostSolved")
-        return Solution(np.array(sol.x) if ok else None, status, int(sol.iterations))
+        return Solution(np.array(sol.x) if ok else None, status, int(sol.iterations), np.array(sol.z))
 
 
 class QpsolversBackend:

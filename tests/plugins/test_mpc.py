@@ -16,7 +16,7 @@ from skinframe.events.bus import FaultEvent
 from skinframe.records import LoopCommand, LoopState
 from skinframe_plugins.mpc.model import block_lengths, block_matrix, discretise, forced_matrix, free_response
 from skinframe_plugins.mpc.multi import MultiPatchMPC
-from skinframe_plugins.mpc.qp import QpsolversBackend
+from skinframe_plugins.mpc.qp import QpsolversBackend, Solution
 from tests.helpers.common import ONE_PATCH, wait_until
 
 THREE_BRANCHES = """\
@@ -123,20 +123,92 @@ def test_failed_solve_follows_the_last_plan_then_goes_safe_and_reports():
 
 
 @pytest.mark.faults
-def test_infeasible_problem_in_a_run_gives_a_fault_event_not_an_exception():
-    # Heating with the Peltier capped below ambient: no drive can satisfy 0 <= v <= T - T_amb.
+def test_a_supply_that_cannot_reach_the_patches_is_planned_not_infeasible():
+    # Heating with the Peltier capped below ambient: no drive can heat, yet the problem is
+    # feasible (the supply's shortfall is soft): full Peltier, valve shut, and no fault.
     text = ONE_PATCH.replace("kind: bangbang, period_s: 1.0", "kind: mpc, period_s: 1.0, ambient_c: 25").replace(
         "min_c: 10, max_c: 40", "min_c: 10, max_c: 20")
     skin = Skin(parse_layout(text))
     events: list = []
     skin.subscribe(events.append)
+    commands: list = []
+    skin.run(5.0, on_tick=lambda info: commands.append(skin.devices["board1"].applied))
+    assert not [e for e in events if isinstance(e, FaultEvent)]
+    applied = commands[-1]
+    assert applied.peltier_enable and applied.peltier_setpoint_c == pytest.approx(20.0, abs=1e-6)
+    assert applied.pump_duty_pct == 0
+
+
+@pytest.mark.faults
+def test_failed_solves_in_a_run_give_fault_events_and_the_safe_command_not_an_exception():
+    text = ONE_PATCH.replace("kind: bangbang, period_s: 1.0", "kind: mpc, period_s: 1.0, fallback_s: 2")
+    skin = Skin(parse_layout(text))
+    ctrl = skin.loops[0].controller
+    ctrl.backend.solve = lambda *args: Solution(None, "NumericalError", 50)
+    events: list = []
+    skin.subscribe(events.append)
     skin.run(5.0)
     wait_until(lambda: any(isinstance(e, FaultEvent) for e in events))
     faults = [e for e in events if isinstance(e, FaultEvent)]
-    assert faults and "QP solve failed" in faults[0].reason and "safe command" in faults[0].reason
+    assert faults and faults[0].reason.endswith("QP solve failed (NumericalError); no recent plan: safe command")
     assert faults[0].source == "plugin 'skinframe_plugins.mpc' (kind 'mpc')" and not faults[0].latched
     assert not skin.guard.trips  # reported, not tripped: the controller itself sent the safe command
     assert skin.devices["board1"].applied.pump_duty_pct == 0
+
+
+@pytest.mark.slow
+@settings(max_examples=60, deadline=None)
+@given(measured=st.lists(st.floats(15, 41), min_size=4, max_size=4),
+       targets=st.lists(st.floats(15, 41), min_size=4, max_size=4),
+       previous=st.floats(10, 40), supply=st.floats(5, 45), duty=st.lists(st.floats(0, 1), min_size=3, max_size=3),
+       flowing=st.booleans())
+def test_every_solve_is_feasible_however_far_the_plant_is_from_the_plan(measured, targets, previous, supply, duty,
+                                                                          flowing):
+    # covers and supply anywhere (a touch, a restart, a stuck Peltier): never an infeasible problem
+    ctrl = controller(THREE_BRANCHES)
+    last = LoopCommand(previous, True, 100.0 if flowing else 0.0, np.array(duty))
+    for step in range(3):
+        state = state_for(ctrl, measured, targets, last, peltier_c=supply, t=float(step))
+        cmd = ctrl.plan(state)
+        assert not ctrl.pending_faults, ctrl.pending_faults
+        assert ctrl.last_solution.status in ("Solved", "AlmostSolved")
+        last = cmd
+
+
+class StrainedBackend:
+    """Fails the first solve, its multipliers straining one branch's rows; then the real backend."""
+
+    def __init__(self, ctrl: MultiPatchMPC, branch: int) -> None:
+        self.real, self.ctrl, self.branch, self.calls = ctrl.backend, ctrl, branch, []
+
+    def solve(self, P, q, A, b, n_eq=0):
+        self.calls.append(A.copy())
+        if len(self.calls) > 1:
+            return self.real.solve(P, q, A, b, n_eq)
+        nb, duals = self.ctrl.nb, np.full(self.ctrl.qp.m, 1e-3)
+        duals[nb + 2 * nb * self.branch: nb + 2 * nb * (self.branch + 1)] = 1e6
+        return Solution(None, "NumericalError", 50, duals)
+
+
+@pytest.mark.faults
+def test_a_failed_solve_holds_the_branch_that_strained_it_and_controls_the_rest():
+    ctrl = controller(THREE_BRANCHES)
+    last = LoopCommand(30.0, True, 100.0, np.array([0.3, 0.7, 0.2]))
+    state = state_for(ctrl, [25, 25, 25, 23], [30, 30, 27, 24], last, 30.0)
+    backend = ctrl.backend = StrainedBackend(ctrl, branch=1)
+    cmd = ctrl.plan(state)
+    assert len(backend.calls) == 2  # the failed solve, then the loop without branch 1
+    assert cmd.peltier_enable and cmd.valve_duty[1] == pytest.approx(0.7)  # held where it was
+    # the retry differs from the failed problem in branch 1's rows alone: its valve closed in the plan
+    nb = ctrl.nb
+    changed = np.unique((backend.calls[1] - backend.calls[0]).tocoo().row)
+    assert len(changed) and set(changed) <= set(range(nb + 2 * nb, nb + 4 * nb))
+    assert ctrl.pending_faults == ["QP solve failed (NumericalError); branch 'b1' held at its valve duty, "
+                                   "the rest of the loop controlled"]
+    # without multipliers nothing can be singled out: the last plan, then the safe command, as before
+    ctrl.backend = type("Broken", (), {"solve": lambda self, *a: Solution(None, "NumericalError", 50)})()
+    held = ctrl.plan(state_for(ctrl, [25, 25, 25, 23], [30, 30, 27, 24], cmd, 30.0, t=1.0))
+    assert held.valve_duty[1] == pytest.approx(0.7) and "following the plan of 1 s ago" in ctrl.pending_faults[-1]
 
 
 def test_single_patch_plan_of_the_shared_loop_controller_equals_the_single_patch_qp():
@@ -243,3 +315,45 @@ def test_paper_mpc_tracks_one_patch():
     surface: list[float] = []
     skin.run(900.0, on_tick=lambda info: surface.append(info.states["arm"].surface_c[0]))  # settled by 600 s
     assert abs(np.mean(surface[-3000:]) - 30.0) < 0.5
+
+
+TWO_BRANCHES_TOUCHED = """\
+skin: touched
+devices: {b: {kind: sim, seed: 5, initial_c: 25.5}}
+loops:
+  l:
+    actuator: b
+    peltier: {min_c: 10, max_c: 40, rate_c_s: 0.5}
+    pump: {flow_ml_min: 600}
+    controller: {kind: mpc, period_s: 1.0}
+    sensors: {tank: b/ch0}
+    branches:
+      - {valve: 0, patches: [{name: a, sensors: {pipe: b/ch1, surface: b/ch11}, target_c: 26}]}
+      - {valve: 1, patches: [{name: c, sensors: {pipe: b/ch2, surface: b/ch12}, target_c: 25}]}
+scenario:
+  touches:
+    - {patch: a, onset_s: 200, duration_s: 10, kind: grasp}
+    - {patch: c, onset_s: 300, duration_s: 10, kind: grasp}
+"""
+
+
+@pytest.mark.slow
+def test_after_a_grasp_the_touched_patch_recovers_and_the_others_hold():
+    # a grasp warms a cover past its target: a tracking error to correct, not an infeasible problem
+    skin = Skin(parse_layout(TWO_BRANCHES_TOUCHED))
+    events: list = []
+    skin.subscribe(events.append)
+    device, rows = skin.devices["b"], []
+    skin.run(450.0, on_tick=lambda info: rows.append([info.t, *device.true_temperatures()["cover"]])
+             if info.index % 10 == 0 else None)
+    assert not [e.reason for e in events if isinstance(e, FaultEvent)]
+    trace = np.array(rows)
+    t, error = trace[:, 0], trace[:, 1:] - np.array([26.0, 25.0])
+    for onset, touched in ((200.0, 0), (300.0, 1)):
+        other = 1 - touched
+        after = t >= onset + 10.0
+        assert error[after & (t < onset + 40), touched].max() > 0.2  # the grasp did move it
+        late = np.flatnonzero(after & (np.abs(error[:, touched]) > 0.2))
+        assert t[late[-1]] - (onset + 10.0) < 60.0  # back within 0.2 degC within a minute (about 45 s)
+        during = (t >= onset) & (t < onset + 100.0)
+        assert np.abs(error[during, other]).max() < 0.2  # the untouched patch never left +-0.2 degC
