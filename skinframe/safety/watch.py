@@ -71,8 +71,10 @@ class FollowCheck:
     its model ends a window lower after an input that rose and fell. The window's expected
     change is the smaller of the two (none if they disagree in sign); when the window ends,
     the output must have moved at least ``fraction`` of it (if it was at least
-    ``min_change``), and the next window starts from where the output is. An item that
-    stops being driven drops its window.
+    ``min_change``), unless it already sits where its input is now (within the rest of the
+    expected change): an input that rose and fell within the window leaves a quick plant
+    back near where it started, having followed it. The next window starts from where the
+    output is. An item that stops being driven drops its window.
     """
 
     def __init__(self, n: int, tau_s: np.ndarray | float, dead_s: np.ndarray | float,
@@ -88,6 +90,7 @@ class FollowCheck:
         self.y0 = np.zeros(n)
         self.pred = np.zeros(n)
         self.pred_fast = np.zeros(n)
+        self.remaining = np.zeros(n)  # per item at the last update: where the input leads, less the output
         self.last_t = math.nan
 
     def reset(self) -> None:
@@ -127,6 +130,7 @@ class FollowCheck:
         expected = np.where(np.sign(nominal) == np.sign(fast),
                             np.sign(nominal) * np.minimum(np.abs(nominal), np.abs(fast)), 0.0)
         moved = y - self.y0
+        self.remaining = target - y
         self.start[due] = t
         self.y0[due] = y[due]
         self.pred[due] = y[due]
@@ -134,9 +138,11 @@ class FollowCheck:
         return due, expected, moved
 
     def lagging(self, due: np.ndarray, expected: np.ndarray, moved: np.ndarray) -> np.ndarray:
-        """Windows that ended with less than ``fraction`` of an expected change."""
-        return due & (np.abs(expected) >= self.min_change) & (moved * np.sign(expected)
-                                                              < self.fraction * np.abs(expected))
+        """Windows that ended with less than ``fraction`` of an expected change, the output
+        still short of its input by more than the rest of that change."""
+        direction, size = np.sign(expected), np.abs(expected)
+        return due & (size >= self.min_change) & (moved * direction < self.fraction * size) \
+            & (self.remaining * direction > (1.0 - self.fraction) * size)
 
 
 class RangeCheck:

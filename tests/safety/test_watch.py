@@ -70,6 +70,29 @@ def test_a_plant_faster_than_its_model_passes_when_its_input_rises_and_falls_wit
     assert not any(failed)
 
 
+def test_a_pipe_back_at_its_tank_after_the_tank_rose_and_fell_has_followed_it():
+    """A branch's pipe follows its tank within seconds; the pipe model says 31 s. The tank
+    rises 3.4 degC and falls back within one window (seen on a two-branch loop under mpc,
+    where it tripped the flow watch with the pipe 0.4 degC from the tank)."""
+    check = FollowCheck(1, 31.0, 8.0, 62.0, 0.25, 1.0)
+    y, failed = 35.0, []
+    for k in range(int(75 / 0.5)):
+        t = k * 0.5
+        u = 35.2 + 3.4 * min(t / 45.0, 1.0) - 3.8 * min(max(t - 50.0, 0.0) / 20.0, 1.0)
+        due, expected, moved = check.update(t, np.array([u]), np.array([y]), np.array([True]))
+        failed.append(bool(check.lagging(due, expected, moved)[0]))
+        y = lag(y, u, 0.5, 1.0)
+    assert not any(failed)
+    # the same window with the pipe standing still (no flow) is still caught
+    check, failed = FollowCheck(1, 31.0, 8.0, 62.0, 0.25, 1.0), []
+    for k in range(int(75 / 0.5)):
+        t = k * 0.5
+        u = 35.2 + 3.4 * min(t / 45.0, 1.0)
+        due, expected, moved = check.update(t, np.array([u]), np.array([35.0]), np.array([True]))
+        failed.append(bool(check.lagging(due, expected, moved)[0]))
+    assert any(failed)
+
+
 def test_an_item_that_stops_being_driven_drops_its_window():
     check = FollowCheck(1, 10.0, 0.0, 30.0, 0.25, 1.0)
     for k in range(100):
