@@ -225,7 +225,9 @@ class MultiPatchMPC(Controller):
             last_duty = np.asarray(cmd.valve_duty, dtype=float) * flowing
             plan.duties[held, :] = last_duty[held, None]
             names = ", ".join(f"'{loop.branches[i].name}'" for i in np.flatnonzero(held))
-            self.report_fault(f"{why}; branch {names} held at its valve duty, the rest of the loop controlled")
+            which = f"branch {names} held at its valve duty" if held.sum() == 1 else \
+                f"branches {names} held at their valve duties"
+            self.report_fault(f"{why}; {which}, the rest of the loop controlled")
         self.fallback.succeeded(plan)
         duty = plan.duties[:, 0]
         return LoopCommand(float(plan.setpoints[0]), True, pump if duty.max() > 0.02 else 0.0, duty)
@@ -267,7 +269,8 @@ class MultiPatchMPC(Controller):
         np.add.at(wsum, (self.branch_of, models), w)
         blocks = np.einsum("bk,kij->bij", wsum, self.gram[key])
         P = self.qp.hessian(blocks, throttled, o["move_weight"], throttle)
-        q = self.qp.gradient(linear, throttled, o["move_weight"], throttle, pull, previous, o["soft_weight"] * np.maximum(wsum.sum(axis=1), 1e-3))
+        soft = o["soft_weight"] * np.maximum(wsum.sum(axis=1), 1e-3)  # per branch, by its patches' weight
+        q = self.qp.gradient(linear, throttled, o["move_weight"], throttle, pull, previous, soft)
         return P, q
 
     def _decode(self, t: float, z: np.ndarray, reference: np.ndarray) -> Plan:
