@@ -168,11 +168,11 @@ class LoopQP:
         values = [2 * lam * d_diag + regularisation, np.full(nb - 1, -2 * lam),
                   2 * float(mu.sum()) * lengths + regularisation]
         ur, uc = np.triu_indices(nb)
-        for b in range(self.branches):
-            mu_b = mu[b]
-            values.append(-2 * mu_b * lengths)
-            block = 2 * branch_blocks[b] + np.diag(2 * mu_b * lengths + regularisation)
-            values.append(block[ur, uc])
+        # per branch, in pattern order: S-v coupling (nb), then its block's upper triangle
+        coupling = -2 * mu[:, None] * lengths[None, :]
+        upper = 2 * branch_blocks[:, ur, uc]
+        upper[:, ur == uc] += 2 * mu[:, None] * lengths[None, :] + regularisation
+        values.append(np.concatenate([coupling, upper], axis=1).ravel())
         values.append(np.full(nb * self.branches, regularisation))
         return self._csc(self._p_order, np.concatenate(values))
 
@@ -189,11 +189,9 @@ class LoopQP:
         q[0] = -2 * move_weight * previous_setpoint_c
         soft = np.broadcast_to(np.asarray(soft_weight, dtype=float), (self.branches,))
         q[self.shortfalls] = (soft[:, None] * lengths[None, :]).ravel()
-        for b in range(self.branches):
-            q[self.v_slice(b)] = branch_linear[b]
-            if throttled[b]:
-                q[nb: 2 * nb] += -2 * mu[b] * lengths * pull[b]
-                q[self.v_slice(b)] += 2 * mu[b] * lengths * pull[b]
+        pulled = np.where(throttled, 2 * mu * pull, 0.0)[:, None] * lengths[None, :]  # (B, nb)
+        q[self.drives] = (branch_linear + pulled).ravel()
+        q[nb: 2 * nb] -= pulled.sum(axis=0)
         return q
 
     def constraints(self, heating: bool, active: np.ndarray, tank_free: np.ndarray, reference: np.ndarray,
@@ -205,10 +203,11 @@ class LoopQP:
         nb, s = self.nb, 1.0 if heating else -1.0
         values = [np.ones(nb), -self.tank_rows[self._mt_r, self._mt_c]]
         b_parts = [tank_free]
-        for b in range(self.branches):
-            on = 1.0 if active[b] else 0.0
-            values += [np.full(nb, -s), np.full(nb, s), np.full(nb, -s * on), np.full(nb, -on)]
-            b_parts += [np.zeros(nb), np.full(nb, -s * reference[b] * on)]
+        on = np.asarray(active, dtype=float)[:, None] * np.ones(nb)  # (B, nb)
+        # per branch, in pattern order: -s v; s v, -s on S, -on e (rows: -s v <= 0; s v - s S - e <= -s ref)
+        values.append(np.concatenate([np.full_like(on, -s), np.full_like(on, s), -s * on, -on], axis=1).ravel())
+        bounds = np.concatenate([np.zeros_like(on), -s * np.asarray(reference, dtype=float)[:, None] * on], axis=1)
+        b_parts.append(bounds.ravel())
         values.append(-np.ones(nb * self.branches))
         b_parts.append(np.zeros(nb * self.branches))
         values += [np.ones(nb), -np.ones(nb), np.ones(nb), -np.ones(nb), -np.ones(nb - 1), np.ones(nb - 1)]
@@ -233,6 +232,7 @@ class InPlaceClarabel:
         for key, value in settings.items():
             setattr(self.settings, key, value)
         self.solver: Any = None
+        self._last_P = self._last_A = np.empty(0)
 
     def prepare(self) -> None:
         """Nothing: clarabel is imported when this is built."""
@@ -244,8 +244,16 @@ class InPlaceClarabel:
             if n_eq:
                 cones.insert(0, self._clarabel.ZeroConeT(n_eq))
             self.solver = self._clarabel.DefaultSolver(P, q, A, b, cones, self.settings)
+            self._last_P, self._last_A = P.data.copy(), A.data.copy()
         else:
-            self.solver.update(P=P.data, q=q, A=A.data, b=b)
+            # P changes only with the weights and the model set, A with the mode and which
+            # branches are open: hand clarabel only what changed (less to rescale)
+            changed: dict[str, np.ndarray] = {"q": q, "b": b}
+            if not np.array_equal(P.data, self._last_P):
+                changed["P"] = self._last_P = P.data.copy()
+            if not np.array_equal(A.data, self._last_A):
+                changed["A"] = self._last_A = A.data.copy()
+            self.solver.update(**changed)
         sol = self.solver.solve()
         status = str(sol.status)
         ok = status in ("Solved", "AlmostSolved")
