@@ -10,6 +10,7 @@ import socket
 import stat
 import subprocess
 import sys
+import threading
 import time
 
 import pytest
@@ -124,8 +125,6 @@ def test_a_subscriber_that_reconnects_with_since_gets_exactly_what_it_missed(tmp
 @pytest.mark.realtime
 def test_an_endpoint_beside_a_store_on_its_own_thread_streams_the_same(tmp_path):
     """A program that opens the skin itself, without handing the store to the endpoint."""
-    import threading
-
     from skinframe.config.reader import parse_layout
     from skinframe.engine.clocks import RealTimeClock
     from skinframe.engine.skin import Skin
@@ -592,7 +591,11 @@ def test_a_follower_of_a_killed_daemon_exits_1_saying_so_or_reconnects_losing_no
         plain = subprocess.Popen(events, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
         reconnecting = subprocess.Popen([*events, "--reconnect"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                         text=True, cwd=REPO)
-        time.sleep(3.0)  # both follow (what they print is read at the end: communicate reads the pipe itself)
+        lines: list[dict] = []  # what the reconnecting follower prints, as it prints it
+        reader = threading.Thread(target=lambda: lines.extend(json.loads(line) for line in reconnecting.stdout),
+                                  daemon=True)
+        reader.start()
+        time.sleep(3.0)  # both follow
         os.kill(host.pid, signal.SIGKILL)
         host.wait(10)
         out, err = plain.communicate(timeout=30)
@@ -601,18 +604,20 @@ def test_a_follower_of_a_killed_daemon_exits_1_saying_so_or_reconnects_losing_no
         host = start_daemon(layout, "--socket", str(sock))  # the same store: numbering goes on after it
         if not wait_until(lambda: serves(sock), 60):
             fail_with_stderr(host, "the restarted daemon did not serve within 60 s")
-        time.sleep(1.0)
+        # its backoff has grown while the daemon was down (up to 5 s between tries)
+        assert wait_until(lambda: len({line["run"] for line in lines}) == 2, 30)
         host.send_signal(signal.SIGTERM)
         assert host.wait(30) in (0, 1)
         time.sleep(1.0)  # it took the last events, and waits for the daemon to come back once more
         reconnecting.send_signal(signal.SIGINT)
-        out, err = reconnecting.communicate(timeout=30)
+        reconnecting.wait(30)
+        reader.join(10)
+        err = reconnecting.stderr.read()
     finally:
         for process in (host, plain, reconnecting):
             if process is not None and process.poll() is None:
                 process.kill()
     assert "reconnecting" in err
-    lines = [json.loads(line) for line in out.splitlines()]
     got = [line["seq"] for line in lines]
     assert len({line["run"] for line in lines}) == 2  # it went on with the restarted daemon
     store = EventStore(db, readonly=True)
