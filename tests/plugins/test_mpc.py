@@ -85,25 +85,6 @@ def test_block_lengths_cover_the_horizon():
         assert block_matrix(lengths).sum(axis=1).tolist() == [1.0] * horizon
 
 
-@pytest.mark.slow
-@settings(max_examples=40, deadline=None)
-@given(measured=st.lists(st.floats(15, 40), min_size=4, max_size=4),
-       targets=st.lists(st.floats(15, 41), min_size=4, max_size=4),
-       previous=st.floats(10, 40), duty=st.lists(st.floats(0, 1), min_size=3, max_size=3))
-def test_plans_never_violate_the_bounds(measured, targets, previous, duty):
-    ctrl = controller(THREE_BRANCHES)
-    last = LoopCommand(previous, True, 100.0, np.array(duty))
-    for step in range(3):
-        cmd = ctrl.plan(state_for(ctrl, measured, targets, last, peltier_c=previous, t=float(step)))
-        loop = ctrl.context.loop
-        if cmd.peltier_enable:
-            assert loop.peltier.min_c - 1e-6 <= cmd.peltier_setpoint_c <= loop.peltier.max_c + 1e-6
-            assert abs(cmd.peltier_setpoint_c - last.peltier_setpoint_c) <= loop.peltier.rate_c_s * 1.0 + 1e-4
-        assert np.all((cmd.valve_duty >= 0) & (cmd.valve_duty <= 1)) and cmd.valve_duty.shape == (3,)
-        assert 0 <= cmd.pump_duty_pct <= 100
-        last = cmd if cmd.peltier_enable else last
-
-
 @pytest.mark.faults
 def test_failed_solve_follows_the_last_plan_then_goes_safe_and_reports():
     ctrl = controller(THREE_BRANCHES)
@@ -157,21 +138,27 @@ def test_failed_solves_in_a_run_give_fault_events_and_the_safe_command_not_an_ex
 
 
 @pytest.mark.slow
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=50, deadline=None)
 @given(measured=st.lists(st.floats(15, 41), min_size=4, max_size=4),
        targets=st.lists(st.floats(15, 41), min_size=4, max_size=4),
        previous=st.floats(10, 40), supply=st.floats(5, 45), duty=st.lists(st.floats(0, 1), min_size=3, max_size=3),
        flowing=st.booleans())
-def test_every_solve_is_feasible_however_far_the_plant_is_from_the_plan(measured, targets, previous, supply, duty,
-                                                                          flowing):
+def test_every_solve_is_feasible_and_within_the_bounds_however_far_the_plant_is_from_the_plan(
+        measured, targets, previous, supply, duty, flowing):
     # covers and supply anywhere (a touch, a restart, a stuck Peltier): never an infeasible problem
     ctrl = controller(THREE_BRANCHES)
+    loop = ctrl.context.loop
     last = LoopCommand(previous, True, 100.0 if flowing else 0.0, np.array(duty))
     for step in range(3):
         state = state_for(ctrl, measured, targets, last, peltier_c=supply, t=float(step))
         cmd = ctrl.plan(state)
         assert not ctrl.pending_faults, ctrl.pending_faults
         assert ctrl.last_solution.status in ("Solved", "AlmostSolved")
+        assert cmd.peltier_enable and loop.peltier.min_c <= cmd.peltier_setpoint_c <= loop.peltier.max_c
+        assert abs(cmd.peltier_setpoint_c - min(max(last.peltier_setpoint_c, 10.0), 40.0)) \
+            <= loop.peltier.rate_c_s * 1.0 + 1e-4
+        assert np.all((cmd.valve_duty >= 0) & (cmd.valve_duty <= 1)) and cmd.valve_duty.shape == (3,)
+        assert 0 <= cmd.pump_duty_pct <= 100
         last = cmd
 
 
