@@ -82,7 +82,8 @@ class SafetyGuard:
             self.trip(name, t, source, reason)
 
     def take_events(self) -> list[FaultEvent]:
-        """The fault events the guard raised since the last call (trips and resets; pauses and resumes are the skin's control events)."""
+        """The fault events the guard raised since the last call (trips and resets; pauses
+        and resumes are the skin's control events)."""
         events, self.events = self.events, []
         return events
 
