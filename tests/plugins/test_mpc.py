@@ -110,11 +110,9 @@ def test_a_supply_that_cannot_reach_the_patches_is_planned_not_infeasible():
     text = ONE_PATCH.replace("kind: bangbang, period_s: 1.0", "kind: mpc, period_s: 1.0, ambient_c: 25").replace(
         "min_c: 10, max_c: 40", "min_c: 10, max_c: 20")
     skin = Skin(parse_layout(text))
-    events: list = []
-    skin.subscribe(events.append)
     commands: list = []
-    skin.run(5.0, on_tick=lambda info: commands.append(skin.devices["board1"].applied))
-    assert not [e for e in events if isinstance(e, FaultEvent)]
+    summary = skin.run(5.0, on_tick=lambda info: commands.append(skin.devices["board1"].applied))
+    assert summary.events == 0 and not summary.trips  # published synchronously: no fault event at all
     applied = commands[-1]
     assert applied.peltier_enable and applied.peltier_setpoint_c == pytest.approx(20.0, abs=1e-6)
     assert applied.pump_duty_pct == 0
@@ -331,9 +329,10 @@ def test_after_a_grasp_the_touched_patch_recovers_and_the_others_hold():
     events: list = []
     skin.subscribe(events.append)
     device, rows = skin.devices["b"], []
-    skin.run(450.0, on_tick=lambda info: rows.append([info.t, *device.true_temperatures()["cover"]])
-             if info.index % 10 == 0 else None)
-    assert not [e.reason for e in events if isinstance(e, FaultEvent)]
+    summary = skin.run(450.0, on_tick=lambda info: rows.append([info.t, *device.true_temperatures()["cover"]])
+                       if info.index % 10 == 0 else None)
+    assert wait_until(lambda: len(events) == summary.events)  # every published event delivered
+    assert not [e.reason for e in events if isinstance(e, FaultEvent)] and not summary.trips
     trace = np.array(rows)
     t, error = trace[:, 0], trace[:, 1:] - np.array([26.0, 25.0])
     for onset, touched in ((200.0, 0), (300.0, 1)):
