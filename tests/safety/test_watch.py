@@ -57,40 +57,37 @@ def test_a_plant_that_does_not_move_fails_at_the_end_of_its_first_window():
     assert windows[0][0] and windows[0][2] == pytest.approx(0.0, abs=1e-6)
 
 
-def test_a_plant_faster_than_its_model_passes_when_its_input_rises_and_falls_within_a_window():
-    """The case a lagging prediction alone gets wrong: it ends high while the plant is back."""
+def pipe_windows(tank, start_c: float, seconds: float, plant_tau: float | None) -> list[bool]:
+    """A pipe (model: 31 s, 8 s dead time, 62 s window) following ``tank(t)`` with
+    ``plant_tau`` (None: standing still); whether each 0.5 s check found it lagging."""
     check = FollowCheck(1, 31.0, 8.0, 62.0, 0.25, 1.0)
-    y, failed = 32.0, []
-    for k in range(int(80 / 0.5)):
+    y, failed = start_c, []
+    for k in range(int(seconds / 0.5)):
         t = k * 0.5
-        u = 32.0 + 1.5 * math.sin(math.pi * t / 70.0)  # up 1.5 degC and back over the window
+        u = tank(t)
         due, expected, moved = check.update(t, np.array([u]), np.array([y]), np.array([True]))
         failed.append(bool(check.lagging(due, expected, moved)[0]))
-        y = lag(y, u, 0.5, 3.0)  # ten times faster than the model
-    assert not any(failed)
+        if plant_tau is not None:
+            y = lag(y, u, 0.5, plant_tau)
+    return failed
+
+
+def test_a_plant_faster_than_its_model_passes_when_its_input_rises_and_falls_within_a_window():
+    """The case a lagging prediction alone gets wrong: it ends high while the plant is back."""
+    # up 1.5 degC and back over the window; the plant ten times faster than the model
+    assert not any(pipe_windows(lambda t: 32.0 + 1.5 * math.sin(math.pi * t / 70.0), 32.0, 80.0, plant_tau=3.0))
 
 
 def test_a_pipe_back_at_its_tank_after_the_tank_rose_and_fell_has_followed_it():
     """A branch's pipe follows its tank within seconds; the pipe model says 31 s. The tank
     rises 3.4 degC and falls back within one window (seen on a two-branch loop under mpc,
     where it tripped the flow watch with the pipe 0.4 degC from the tank)."""
-    check = FollowCheck(1, 31.0, 8.0, 62.0, 0.25, 1.0)
-    y, failed = 35.0, []
-    for k in range(int(75 / 0.5)):
-        t = k * 0.5
-        u = 35.2 + 3.4 * min(t / 45.0, 1.0) - 3.8 * min(max(t - 50.0, 0.0) / 20.0, 1.0)
-        due, expected, moved = check.update(t, np.array([u]), np.array([y]), np.array([True]))
-        failed.append(bool(check.lagging(due, expected, moved)[0]))
-        y = lag(y, u, 0.5, 1.0)
-    assert not any(failed)
-    # the same window with the pipe standing still (no flow) is still caught
-    check, failed = FollowCheck(1, 31.0, 8.0, 62.0, 0.25, 1.0), []
-    for k in range(int(75 / 0.5)):
-        t = k * 0.5
-        u = 35.2 + 3.4 * min(t / 45.0, 1.0)
-        due, expected, moved = check.update(t, np.array([u]), np.array([35.0]), np.array([True]))
-        failed.append(bool(check.lagging(due, expected, moved)[0]))
-    assert any(failed)
+    def tank(t: float) -> float:
+        return 35.2 + 3.4 * min(t / 45.0, 1.0) - 3.8 * min(max(t - 50.0, 0.0) / 20.0, 1.0)
+
+    assert not any(pipe_windows(tank, 35.0, 75.0, plant_tau=1.0))
+    # a tank that rose and stayed, with the pipe standing still (no flow), is still caught
+    assert any(pipe_windows(lambda t: 35.2 + 3.4 * min(t / 45.0, 1.0), 35.0, 75.0, plant_tau=None))
 
 
 def test_an_item_that_stops_being_driven_drops_its_window():
