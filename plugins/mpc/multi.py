@@ -21,6 +21,7 @@ recent, then the loop gets a safe command. Each failure is reported as a fault e
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any, Callable
@@ -33,7 +34,7 @@ from skinframe.thermal import ModeParams
 
 from .model import DiscreteFOPDT, block_matrix, cover_drive_model, forced_matrix, horizon_and_blocks, tank_model
 from .predictor import PatchPredictor
-from .qp import LoopQP, Solution, make_backend
+from .qp import LoopProblem, LoopQP, Solution, make_loop_solver
 
 
 @dataclass
@@ -142,7 +143,7 @@ class MultiPatchMPC(Controller):
             self.model_keys[key], self.condensed[key] = idx, mats
             self.gram[key] = np.einsum("khi,khj->kij", mats, mats)
         self.qp = LoopQP(self.lengths, self.n_branches, ts, self.tank_rows)
-        self.backend = make_backend(o["solver"], o["in_place"], backend_settings(o))
+        self.backend = make_loop_solver(self.qp, o["solver"], o["in_place"], backend_settings(o))
         self.fallback = PlanFallback(self, ts, self.lengths, o["fallback_s"])
         self.heating = True
         self.heat_set = True
@@ -151,6 +152,7 @@ class MultiPatchMPC(Controller):
     def reset(self) -> None:
         self.predictor.started = False
         self.fallback.plan = None
+        self.backend.reset()
 
     # --- one period -----------------------------------------------------------------
 
@@ -204,20 +206,17 @@ class MultiPatchMPC(Controller):
         branch_error = np.bincount(self.branch_of, w * (r - y), self.n_branches) / np.maximum(wb, 1e-12)
         waiting = ~active & (wb > 0) & (sign * branch_error > h) & ~active.any()
         throttle = np.where(waiting, o["crossing_weight"] * wb, o["throttle_weight"])
-        P, q = self._objective(w, r - amb, previous, wb > 0, pull, throttle)
-        A, b = self.qp.constraints(self.heating, active, tank_free, reference, loop.peltier.min_c,
-                                   loop.peltier.max_c, loop.peltier.rate_c_s, previous)
+        problem = self._problem(w, r - amb, previous, np.where(wb > 0, throttle, 0.0), pull, active,
+                                tank_free, reference)
         pump = loop.pump.run_duty_pct
-        solution, why = self._solve(P, q, A, b)
+        solution, why = self._solve(problem)
         held = np.zeros(self.n_branches, dtype=bool)
         if solution.z is None:
             # Degrade per branch: the branches that strained the failed solve keep their valve
             # duty, and the rest of the loop is planned without them.
             held = self._straining(solution) & (wb > 0)
             if held.any() and not held.all():
-                A, b = self.qp.constraints(self.heating, active & ~held, tank_free, reference, loop.peltier.min_c,
-                                           loop.peltier.max_c, loop.peltier.rate_c_s, previous)
-                solution, _ = self._solve(P, q, A, b)
+                solution, _ = self._solve(dataclasses.replace(problem, active=active & ~held))
         if solution.z is None:
             return self.fallback.failed(state.t, why, self.n_branches, pump)
         plan = self._decode(state.t, solution.z, reference)
@@ -232,11 +231,11 @@ class MultiPatchMPC(Controller):
         duty = plan.duties[:, 0]
         return LoopCommand(float(plan.setpoints[0]), True, pump if duty.max() > 0.02 else 0.0, duty)
 
-    def _solve(self, P: Any, q: np.ndarray, A: Any, b: np.ndarray) -> tuple[Solution, str]:
+    def _solve(self, problem: LoopProblem) -> tuple[Solution, str]:
         """The backend's solution, and what to say if it failed (a backend error is a failed
         solve, never an exception in the tick)."""
         try:
-            solution = self.backend.solve(P, q, A, b, self.qp.n_eq)
+            solution = self.backend.solve(problem)
         except Exception as exc:
             return Solution(None, type(exc).__name__, 0), f"QP solve raised {type(exc).__name__}: {exc}"
         self.last_solution = solution
@@ -253,9 +252,9 @@ class MultiPatchMPC(Controller):
             return np.zeros(self.n_branches, dtype=bool)
         return strain >= (0.1 * top if math.isfinite(top) else np.inf)
 
-    def _objective(self, w: np.ndarray, r: np.ndarray, previous: float, throttled: np.ndarray,
-                   pull: np.ndarray, throttle: np.ndarray):
-        o = self.context.options
+    def _problem(self, w: np.ndarray, r: np.ndarray, previous: float, throttle: np.ndarray, pull: np.ndarray,
+                 active: np.ndarray, tank_free: np.ndarray, reference: np.ndarray) -> LoopProblem:
+        o, peltier = self.context.options, self.context.loop.peltier
         key = self.heat_set
         free = self.predictor.free(key, self.horizon)  # (patches, H), deviations from ambient
         error = (free - r[:, None]) * w[:, None]
@@ -268,10 +267,9 @@ class MultiPatchMPC(Controller):
         wsum = np.zeros((self.n_branches, n_models))
         np.add.at(wsum, (self.branch_of, models), w)
         blocks = np.einsum("bk,kij->bij", wsum, self.gram[key])
-        P = self.qp.hessian(blocks, throttled, o["move_weight"], throttle)
         soft = o["soft_weight"] * np.maximum(wsum.sum(axis=1), 1e-3)  # per branch, by its patches' weight
-        q = self.qp.gradient(linear, throttled, o["move_weight"], throttle, pull, previous, soft)
-        return P, q
+        return LoopProblem(blocks, linear, throttle, pull, o["move_weight"], soft, self.heating, active, tank_free,
+                           reference, peltier.min_c, peltier.max_c, peltier.rate_c_s, previous)
 
     def _decode(self, t: float, z: np.ndarray, reference: np.ndarray) -> Plan:
         nb, peltier = self.nb, self.context.loop.peltier

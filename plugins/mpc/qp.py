@@ -20,10 +20,12 @@ always feasible.
 Each patch is condensed: its predicted temperatures are an affine function of its
 branch's drive, so its tracking cost adds a dense ``nb x nb`` block to its branch. Every
 branch touches the shared ``S`` and ``T`` through diagonal couplings only, so the KKT
-system is an arrow, which factorises in time linear in the number of branches. The
-sparsity pattern is built once; each period only values change, so a persistent
-clarabel solver is updated in place (``presolve_enable = False``); the qpsolvers path
-builds the same problem for any backend (and is the tests' oracle).
+system is an arrow, which factorises in time linear in the number of branches.
+
+A period's problem is a :class:`LoopProblem` (its parts). :mod:`.arrow` solves it by its
+structure (the default); :class:`LoopQP` assembles it as sparse matrices, with a pattern
+built once so that a persistent clarabel solver is updated in place
+(``presolve_enable = False``), or handed to any qpsolvers backend (the tests' oracle).
 """
 
 from __future__ import annotations
@@ -33,6 +35,38 @@ from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
+
+
+@dataclass
+class LoopProblem:
+    """One period's QP, by its parts (what :class:`LoopQP` assembles, and what a
+    structured solver reads directly). Per branch ``b`` (``B`` of them) and block ``i``:
+
+    - ``branch_blocks`` ``(B, nb, nb)``: the tracking cost's quadratic block of the drive
+      (the cost is ``v' blocks v + linear' v``), ``branch_linear`` ``(B, nb)`` its linear part;
+    - ``throttle`` ``(B,)``: the throttle weight of each branch (0 where it does not count),
+      ``pull`` ``(B,)`` where it pulls the supply; ``move_weight`` per degC^2 of setpoint move;
+    - ``soft`` ``(B,)``: the shortfall's penalty per degC and period;
+    - ``heating``, ``active`` ``(B,)`` (closed valves for the others), ``tank_free`` ``(nb,)``
+      the supply with the Peltier at 0 degC, ``reference`` ``(B,)`` each branch's patches,
+      the Peltier's range and rate, and the setpoint applied last.
+    """
+
+    branch_blocks: np.ndarray
+    branch_linear: np.ndarray
+    throttle: np.ndarray
+    pull: np.ndarray
+    move_weight: float
+    soft: np.ndarray
+    heating: bool
+    active: np.ndarray
+    tank_free: np.ndarray
+    reference: np.ndarray
+    min_c: float
+    max_c: float
+    rate_c_s: float
+    previous_setpoint_c: float
+    regularisation: float = 1e-8
 
 
 @dataclass
@@ -150,68 +184,66 @@ class LoopQP:
 
     # --- values --------------------------------------------------------------------
 
-    def _throttle(self, throttled: np.ndarray, throttle_weight: float | np.ndarray) -> np.ndarray:
-        """Each branch's throttle weight (0 where it does not count)."""
-        return np.where(throttled, np.broadcast_to(np.asarray(throttle_weight, dtype=float), (self.branches,)), 0.0)
+    def matrices(self, problem: LoopProblem) -> tuple[sp.csc_matrix, np.ndarray, sp.csc_matrix, np.ndarray]:
+        """``P`` (upper triangle), ``q``, ``A`` and ``b`` of ``problem``: minimise
+        ``1/2 z'Pz + q'z`` with the first ``n_eq`` rows of ``A z = b``, the rest ``<=``."""
+        A, b = self.constraints(problem)
+        return self.hessian(problem), self.gradient(problem), A, b
 
-    def hessian(self, branch_blocks: np.ndarray, throttled: np.ndarray, move_weight: float,
-                throttle_weight: float | np.ndarray, regularisation: float = 1e-8) -> sp.csc_matrix:
-        """Upper triangle of P from each branch's tracking block ``(B, nb, nb)``, the branches
-        whose throttle counts, and the weights (the throttle's: one for all, or per branch)."""
+    def hessian(self, problem: LoopProblem) -> sp.csc_matrix:
+        """Upper triangle of P: moves, throttles, each branch's tracking block."""
         nb, lengths = self.nb, self.lengths.astype(float)
-        lam, mu = move_weight, self._throttle(throttled, throttle_weight)
+        lam, mu, reg = problem.move_weight, np.asarray(problem.throttle, dtype=float), problem.regularisation
         d_diag = np.full(nb, 2.0)
         d_diag[-1] = 1.0  # D'D of the first differences T_0 - T_prev, T_1 - T_0, ...
-        values = [2 * lam * d_diag + regularisation, np.full(nb - 1, -2 * lam),
-                  2 * float(mu.sum()) * lengths + regularisation]
+        values = [2 * lam * d_diag + reg, np.full(nb - 1, -2 * lam), 2 * float(mu.sum()) * lengths + reg]
         ur, uc = np.triu_indices(nb)
         # per branch, in pattern order: S-v coupling (nb), then its block's upper triangle
         coupling = -2 * mu[:, None] * lengths[None, :]
-        upper = 2 * branch_blocks[:, ur, uc]
-        upper[:, ur == uc] += 2 * mu[:, None] * lengths[None, :] + regularisation
+        upper = 2 * problem.branch_blocks[:, ur, uc]
+        upper[:, ur == uc] += 2 * mu[:, None] * lengths[None, :] + reg
         values.append(np.concatenate([coupling, upper], axis=1).ravel())
-        values.append(np.full(nb * self.branches, regularisation))
+        values.append(np.full(nb * self.branches, reg))
         return self._csc(self._p_order, np.concatenate(values))
 
-    def gradient(self, branch_linear: np.ndarray, throttled: np.ndarray, move_weight: float,
-                 throttle_weight: float | np.ndarray, pull: np.ndarray, previous_setpoint_c: float,
-                 soft_weight: np.ndarray | float) -> np.ndarray:
-        """q from each branch's tracking gradient ``(B, nb)`` (already times 2), moves, throttle
-        and the shortfalls' penalty (per degC and period: one for all, or per branch).
+    def gradient(self, problem: LoopProblem) -> np.ndarray:
+        """q: tracking, moves, throttle and the shortfalls' penalty.
 
         The throttle of a branch is ``mu_b sum len (S - pull_b - v_b)^2``.
         """
-        nb, lengths, mu = self.nb, self.lengths.astype(float), self._throttle(throttled, throttle_weight)
+        nb, lengths, mu = self.nb, self.lengths.astype(float), np.asarray(problem.throttle, dtype=float)
         q = np.zeros(self.n)
-        q[0] = -2 * move_weight * previous_setpoint_c
-        soft = np.broadcast_to(np.asarray(soft_weight, dtype=float), (self.branches,))
-        q[self.shortfalls] = (soft[:, None] * lengths[None, :]).ravel()
-        pulled = np.where(throttled, 2 * mu * pull, 0.0)[:, None] * lengths[None, :]  # (B, nb)
-        q[self.drives] = (branch_linear + pulled).ravel()
+        q[0] = -2 * problem.move_weight * problem.previous_setpoint_c
+        q[self.shortfalls] = (np.asarray(problem.soft, dtype=float)[:, None] * lengths[None, :]).ravel()
+        pulled = (2 * mu * problem.pull)[:, None] * lengths[None, :]  # (B, nb)
+        q[self.drives] = (problem.branch_linear + pulled).ravel()
         q[nb: 2 * nb] -= pulled.sum(axis=0)
         return q
 
-    def constraints(self, heating: bool, active: np.ndarray, tank_free: np.ndarray, reference: np.ndarray,
-                    min_c: float, max_c: float, rate_c_s: float,
-                    previous_setpoint_c: float) -> tuple[sp.csc_matrix, np.ndarray]:
+    def rate_gaps(self, rate_c_s: float) -> np.ndarray:
+        """How far the setpoint may move into each block (from the previous block's)."""
+        return np.concatenate([[1.0], self.lengths[:-1].astype(float)]) * self.ts * rate_c_s
+
+    def constraints(self, problem: LoopProblem) -> tuple[sp.csc_matrix, np.ndarray]:
         """A and b of ``A z (=, <=) b`` (the first ``n_eq`` rows equalities): the supply's
         lag, drives between 0 and the supply-to-patch difference of active branches plus
         their shortfall (closed valves for the others), shortfalls >= 0, Peltier range and rate."""
-        nb, s = self.nb, 1.0 if heating else -1.0
+        nb, s = self.nb, 1.0 if problem.heating else -1.0
         values = [np.ones(nb), -self.tank_rows[self._mt_r, self._mt_c]]
-        b_parts = [tank_free]
-        on = np.asarray(active, dtype=float)[:, None] * np.ones(nb)  # (B, nb)
+        b_parts = [problem.tank_free]
+        on = np.asarray(problem.active, dtype=float)[:, None] * np.ones(nb)  # (B, nb)
         # per branch, in pattern order: -s v; s v, -s on S, -on e (rows: -s v <= 0; s v - s S - e <= -s ref)
         values.append(np.concatenate([np.full_like(on, -s), np.full_like(on, s), -s * on, -on], axis=1).ravel())
-        bounds = np.concatenate([np.zeros_like(on), -s * np.asarray(reference, dtype=float)[:, None] * on], axis=1)
+        bounds = np.concatenate([np.zeros_like(on), -s * np.asarray(problem.reference, dtype=float)[:, None] * on],
+                                axis=1)
         b_parts.append(bounds.ravel())
         values.append(-np.ones(nb * self.branches))
         b_parts.append(np.zeros(nb * self.branches))
         values += [np.ones(nb), -np.ones(nb), np.ones(nb), -np.ones(nb), -np.ones(nb - 1), np.ones(nb - 1)]
-        b_parts += [np.full(nb, max_c), np.full(nb, -min_c)]
-        gaps = np.concatenate([[1.0], self.lengths[:-1].astype(float)]) * self.ts * rate_c_s
+        b_parts += [np.full(nb, problem.max_c), np.full(nb, -problem.min_c)]
+        gaps = self.rate_gaps(problem.rate_c_s)
         first = np.zeros(nb)
-        first[0] = previous_setpoint_c
+        first[0] = problem.previous_setpoint_c
         b_parts += [gaps + first, gaps - first]
         return self._csc(self._a_order, np.concatenate(values)), np.concatenate(b_parts)
 
@@ -286,8 +318,38 @@ class QpsolversBackend:
         return Solution(np.asarray(sol.x), "Solved", 0)
 
 
+class SparseLoopSolver:
+    """A loop's problems assembled by :class:`LoopQP` and handed to a general backend."""
+
+    def __init__(self, qp: LoopQP, backend: Any) -> None:
+        self.qp = qp
+        self.backend = backend
+
+    def prepare(self) -> None:
+        """The backend's imports, ahead of the first solve."""
+        self.backend.prepare()
+
+    def reset(self) -> None:
+        """Nothing to forget: each solve stands on its own."""
+
+    def solve(self, problem: LoopProblem) -> Solution:
+        """The backend's solution of ``problem`` in :class:`LoopQP`'s variables."""
+        return self.backend.solve(*self.qp.matrices(problem), self.qp.n_eq)
+
+
 def make_backend(solver: str, in_place: bool, settings: dict[str, Any]) -> Any:
     """The in-place clarabel solver, or a qpsolvers backend by name."""
+    if solver == "arrow":
+        raise ValueError("solver 'arrow' solves the shared loop's problem only (kind 'mpc'); "
+                         "here: clarabel or a qpsolvers backend by name")
     if solver == "clarabel" and in_place:
         return InPlaceClarabel(settings)
     return QpsolversBackend(solver, {} if solver != "clarabel" else {k: v for k, v in settings.items()})
+
+
+def make_loop_solver(qp: LoopQP, solver: str, in_place: bool, settings: dict[str, Any]) -> Any:
+    """``arrow`` (the structured interior-point solver), or a general backend by name."""
+    if solver == "arrow":
+        from .arrow import ArrowIPM
+        return ArrowIPM(qp, {"max_iter": settings["max_iter"]} if "max_iter" in settings else {})
+    return SparseLoopSolver(qp, make_backend(solver, in_place, settings))

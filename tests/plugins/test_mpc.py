@@ -78,6 +78,24 @@ def test_dead_time_is_respected_and_costs_no_variables():
     assert np.all(free[: m.d - 1] == 0.0) and free[m.d - 1] > 0.0  # arrives exactly after the dead time
 
 
+def test_the_free_response_equals_stepping_the_models_over_a_long_horizon():
+    # past the longest dead time the prediction is in closed form: it must be the models stepped
+    rng = np.random.default_rng(4)
+    n, horizon = 6, 600
+    a = np.array([0.998, 0.998, 0.995, 0.99, 0.9, 0.998])
+    lag = np.array([0.9, 0.998, 0.0, 0.5, 0.95, 0.9])  # the second's fast node as slow as its pole
+    b, d = 1.0 - a, np.array([40, 0, 12, 45, 3, 40])
+    x0, p0, history = rng.normal(size=n), rng.normal(size=n), rng.normal(size=(n, 46))
+    expected = np.empty((n, horizon))
+    x, p = x0.copy(), p0.copy()
+    for i in range(horizon):
+        u = np.array([history[j, history.shape[1] + i - d[j]] if i < d[j] else 0.0 for j in range(n)])  # sent at k+i-d
+        p = lag * p + (1.0 - lag) * u
+        x = a * x + b * p
+        expected[:, i] = x
+    assert np.allclose(free_response(a, b, d, x0, history, horizon, lag, p0), expected, rtol=1e-10, atol=1e-12)
+
+
 def test_block_lengths_cover_the_horizon():
     for horizon, blocks in ((120, 10), (600, 10), (7, 10), (300, 1)):
         lengths = block_lengths(horizon, blocks)
@@ -166,10 +184,10 @@ class StrainedBackend:
     def __init__(self, ctrl: MultiPatchMPC, branch: int) -> None:
         self.real, self.ctrl, self.branch, self.calls = ctrl.backend, ctrl, branch, []
 
-    def solve(self, P, q, A, b, n_eq=0):
-        self.calls.append(A.copy())
+    def solve(self, problem):
+        self.calls.append(problem)
         if len(self.calls) > 1:
-            return self.real.solve(P, q, A, b, n_eq)
+            return self.real.solve(problem)
         nb, duals = self.ctrl.nb, np.full(self.ctrl.qp.m, 1e-3)
         duals[nb + 2 * nb * self.branch: nb + 2 * nb * (self.branch + 1)] = 1e6
         return Solution(None, "NumericalError", 50, duals)
@@ -184,10 +202,10 @@ def test_a_failed_solve_holds_the_branch_that_strained_it_and_controls_the_rest(
     cmd = ctrl.plan(state)
     assert len(backend.calls) == 2  # the failed solve, then the loop without branch 1
     assert cmd.peltier_enable and cmd.valve_duty[1] == pytest.approx(0.7)  # held where it was
-    # the retry differs from the failed problem in branch 1's rows alone: its valve closed in the plan
-    nb = ctrl.nb
-    changed = np.unique((backend.calls[1] - backend.calls[0]).tocoo().row)
-    assert len(changed) and set(changed) <= set(range(nb + 2 * nb, nb + 4 * nb))
+    # the retry differs from the failed problem in branch 1 alone: its valve closed in the plan
+    first, retry = backend.calls
+    assert first.active.all() and list(retry.active) == [True, False, True]
+    assert np.array_equal(first.branch_linear, retry.branch_linear) and first.heating == retry.heating
     assert ctrl.pending_faults == ["QP solve failed (NumericalError); branch 'b1' held at its valve duty, "
                                    "the rest of the loop controlled"]
     # without multipliers nothing can be singled out: the last plan, then the safe command, as before
@@ -268,7 +286,10 @@ def test_the_heat_a_pipe_still_holds_after_its_valve_closed_is_predicted():
 
 
 @pytest.mark.slow
-def test_in_place_clarabel_matches_the_qpsolvers_oracle_over_a_run():
+@pytest.mark.parametrize("solver", ["arrow", "clarabel"])
+def test_the_loop_solvers_match_the_qpsolvers_oracle_over_a_run(solver):
+    """arrow (the default) and the in-place clarabel solver, each closing the loop, plan
+    what piqp through qpsolvers (a new problem every period) plans."""
     def setpoints(extra: str) -> list[float]:
         text = THREE_BRANCHES.replace("horizon_s: 300, blocks: 8", f"horizon_s: 300, blocks: 8{extra}")
         skin = Skin(parse_layout(text))
@@ -276,10 +297,10 @@ def test_in_place_clarabel_matches_the_qpsolvers_oracle_over_a_run():
         skin.run(120.0, on_tick=lambda info: out.append(skin.loops[0].proposed.peltier_setpoint_c))
         return out
 
-    in_place = setpoints("")
+    planned = setpoints(f", solver: {solver}")
     oracle = setpoints(", solver: piqp")
-    assert np.allclose(in_place, oracle, atol=0.02)
-    assert max(in_place) > 30.0  # it did plan a heating trajectory
+    assert np.allclose(planned, oracle, atol=0.02)
+    assert max(planned) > 30.0  # it did plan a heating trajectory
 
 
 @pytest.mark.slow

@@ -1,0 +1,122 @@
+"""The structured interior-point solver of the shared loop's QP (``solver: arrow``)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from skinframe.records import LoopCommand
+from skinframe_plugins.mpc.arrow import ArrowIPM, spd_inverses
+from skinframe_plugins.mpc.qp import InPlaceClarabel, LoopProblem, SparseLoopSolver
+from tests.plugins.test_mpc import THREE_BRANCHES, controller, state_for
+
+
+def problems_of(measured, targets, previous: float, supply: float, duty, steps: int = 1) -> tuple:
+    """The controller (THREE_BRANCHES) and the problems it poses over ``steps`` periods."""
+    ctrl = controller(THREE_BRANCHES)
+    posed: list[LoopProblem] = []
+    real = ctrl.backend.solve
+
+    def record(problem: LoopProblem):
+        posed.append(problem)
+        return real(problem)
+
+    ctrl.backend.solve = record
+    last = LoopCommand(previous, True, 100.0, np.asarray(duty, dtype=float))
+    for step in range(steps):
+        last = ctrl.plan(state_for(ctrl, measured, targets, last, peltier_c=supply, t=float(step)))
+    ctrl.backend.solve = real
+    return ctrl, posed
+
+
+def clarabel_solution(ctrl, problem: LoopProblem) -> np.ndarray:
+    solution = SparseLoopSolver(ctrl.qp, InPlaceClarabel({})).solve(problem)
+    assert solution.z is not None, solution.status
+    return solution.z
+
+
+def assert_same_optimum(ctrl, problem: LoopProblem, z: np.ndarray, reference: np.ndarray) -> None:
+    """``z`` is as good as ``reference`` and makes the same first move. (Along the later
+    blocks' setpoints the cost can be flat to 1e-9 of itself, where solvers differ.)"""
+    P, q, _, _ = ctrl.qp.matrices(problem)
+    full = P + sp.triu(P, k=1).T
+
+    def cost(x: np.ndarray) -> float:
+        return float(0.5 * x @ full @ x + q @ x)
+
+    assert cost(z) <= cost(reference) + 1e-8 * max(1.0, abs(cost(reference)))
+    assert abs(z[0] - reference[0]) < 0.02  # the oracle tolerance of the run test
+
+
+def test_batched_inverses_match_numpy_and_a_singular_block_stays_finite():
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=(70, 10, 10))
+    spd = a @ a.transpose(0, 2, 1) + 0.1 * np.eye(10)
+    inverses = spd_inverses(np.ascontiguousarray(spd.transpose(1, 2, 0))).transpose(2, 0, 1)
+    assert np.allclose(inverses, np.linalg.inv(spd), rtol=1e-9, atol=1e-9)
+    singular = np.ones((10, 10, 1))  # rank one: rounding's worst case, regularised, never NaN
+    assert np.isfinite(spd_inverses(singular)).all()
+
+
+@pytest.mark.slow
+@settings(max_examples=25, deadline=None)
+@given(measured=st.lists(st.floats(15, 41), min_size=4, max_size=4),
+       targets=st.lists(st.floats(15, 41), min_size=4, max_size=4),
+       previous=st.floats(10, 40), supply=st.floats(5, 45), duty=st.lists(st.floats(0, 1), min_size=3, max_size=3))
+def test_arrow_finds_clarabels_optimum_from_any_state(measured, targets, previous, supply, duty):
+    ctrl, posed = problems_of(measured, targets, previous, supply, duty, steps=2)
+    solver = ArrowIPM(ctrl.qp, {})
+    for problem in posed:  # the first starts cold, the second from the first's optimum
+        solution = solver.solve(problem)
+        reference = clarabel_solution(ctrl, problem)
+        assert solution.status in ("Solved", "AlmostSolved")
+        assert_same_optimum(ctrl, problem, solution.z, reference)
+
+
+def test_the_multipliers_come_in_the_assembled_problems_row_order():
+    ctrl, (problem,) = problems_of([25, 25, 25, 23], [30, 30, 27, 24], 30.0, 30.0, [0.3, 0.7, 0.2])
+    solution = ArrowIPM(ctrl.qp, {}).solve(problem)
+    _, _, A, b = ctrl.qp.matrices(problem)
+    n_eq = ctrl.qp.n_eq
+    slack = (b - A @ solution.z)[n_eq:]
+    duals = solution.duals[n_eq:]
+    assert np.abs(slack[slack < 0]).max(initial=0) < 1e-6  # feasible
+    assert (duals >= 0).all() and duals.max() > 1.0  # some bound holds the optimum
+    assert np.abs(duals * slack).max() < 1e-4 * max(1.0, duals.max())  # complementary, row by row
+
+
+def test_a_warm_start_gives_the_cold_optimum_in_fewer_steps():
+    ctrl, posed = problems_of([25, 25, 25, 23], [30, 30, 27, 24], 30.0, 30.0, [0.3, 0.7, 0.2], steps=4)
+    warm = ArrowIPM(ctrl.qp, {})
+    steps = [warm.solve(problem) for problem in posed]
+    cold = [ArrowIPM(ctrl.qp, {}).solve(problem) for problem in posed]
+    for problem, w, c in zip(posed, steps, cold):
+        assert_same_optimum(ctrl, problem, w.z, c.z)
+    assert all(w.iterations < c.iterations for w, c in zip(steps[1:], cold[1:])), \
+        ([w.iterations for w in steps], [c.iterations for c in cold])
+
+
+def test_branches_that_open_or_close_and_a_change_of_mode_still_give_the_optimum():
+    ctrl, (problem,) = problems_of([25, 25, 25, 23], [30, 30, 27, 24], 30.0, 30.0, [0.3, 0.7, 0.2])
+    solver = ArrowIPM(ctrl.qp, {})
+    variants = [problem, dataclasses.replace(problem, active=np.array([True, False, True])), problem,
+                dataclasses.replace(problem, heating=False, active=np.array([False, False, True])), problem]
+    for variant in variants:
+        solution = solver.solve(variant)
+        assert solution.status == "Solved"
+        assert_same_optimum(ctrl, variant, solution.z, clarabel_solution(ctrl, variant))
+        closed = ~variant.active
+        assert np.all(solution.z[ctrl.qp.drives].reshape(3, ctrl.nb)[closed] == 0.0)
+
+
+def test_a_solve_cut_short_fails_with_the_multipliers_of_its_last_step():
+    ctrl, (problem,) = problems_of([25, 25, 25, 23], [30, 30, 27, 24], 30.0, 30.0, [0.3, 0.7, 0.2])
+    solution = ArrowIPM(ctrl.qp, {"max_iter": 2}).solve(problem)
+    assert solution.z is None and solution.status == "MaxIterations"
+    assert solution.duals is not None and len(solution.duals) == ctrl.qp.m
+    assert np.isfinite(ctrl.qp.branch_strain(solution.duals)).all()
