@@ -143,56 +143,88 @@ def plot_experiment1(traces: dict[str, dict[str, np.ndarray]], path: str) -> Non
     print(f"figure: {path}")
 
 
-def one_valve_each(n: int, horizon_s: float = 120.0) -> str:
-    """A loop of ``n`` patches, each on its own branch, under ``mpc``."""
+def one_valve_each(n: int, horizon_s: float | None = 120.0, solver: str = "arrow") -> str:
+    """A loop of ``n`` patches, each on its own branch, under ``mpc`` (``horizon_s`` None:
+    the default horizon)."""
+    horizon = "" if horizon_s is None else f" horizon_s: {horizon_s:g},"
     lines = ["skin: scale", "devices: {d: {kind: sim, seed: 1}}", "loops:", "  l:", "    actuator: d",
              "    peltier: {min_c: 10, max_c: 40}", "    pump: {flow_ml_min: 300}",
-             f"    controller: {{kind: mpc, period_s: 1.0, horizon_s: {horizon_s:g}, blocks: 10}}", "    patches:"]
+             f"    controller: {{kind: mpc, period_s: 1.0,{horizon} blocks: 10, solver: {solver}}}",
+             "    patches:"]
     for j in range(n):
         lines.append(f"      - {{name: p{j}, valve: {j}, sensors: {{pipe: d/ch{2 * j}, surface: d/ch{2 * j + 1}}}, "
                      f"target_c: {27 + j % 5}}}")
     return "\n".join(lines) + "\n"
 
 
+@dataclasses.dataclass
+class SolveTimes:
+    """One closed-loop run's solves (ms, after the first, which builds the solver)."""
+
+    solve: np.ndarray
+    plan: np.ndarray
+    iterations: np.ndarray
+    build_ms: float
+    horizon_s: float
+
+    def row(self) -> str:
+        s, p, it = self.solve, self.plan, self.iterations
+        outside = np.median(p - s)
+        return (f"{self.build_ms:>9.1f} {np.median(s):>9.2f} {np.percentile(s, 95):>9.2f} {s.max():>9.2f} "
+                f"{outside:>11.2f} {int(np.median(it)):>7} {int(np.percentile(it, 95)):>7}")
+
+
+def timed_run(n: int, horizon_s: float | None, solver: str, seconds: float) -> SolveTimes:
+    """``n`` patches on their own branches heating up to their targets for ``seconds``."""
+    layout = parse_layout(one_valve_each(n, horizon_s, solver), f"<{n} patches>")
+    start = time.perf_counter()
+    skin = Skin(layout)
+    build_ms = (time.perf_counter() - start) * 1e3
+    ctrl: Any = skin.loops[0].controller  # an mpc controller: its solver is timed below
+    solve_times: list[float] = []
+    plan_times: list[float] = []
+    iterations: list[int] = []
+    solve, plan = ctrl.backend.solve, ctrl.plan
+
+    def timed_solve(*args: Any) -> Any:
+        t0 = time.perf_counter()
+        out = solve(*args)
+        solve_times.append(time.perf_counter() - t0)
+        iterations.append(out.iterations)
+        return out
+
+    def timed_plan(state: Any) -> Any:
+        t0 = time.perf_counter()
+        out = plan(state)
+        plan_times.append(time.perf_counter() - t0)
+        return out
+
+    ctrl.backend.solve, ctrl.plan = timed_solve, timed_plan
+    summary = skin.run(seconds)
+    if summary.trips or not solve_times:
+        raise RuntimeError(f"benchmark run failed: {summary.trips}")
+    return SolveTimes(np.array(solve_times[1:]) * 1e3, np.array(plan_times[1:]) * 1e3, np.array(iterations[1:]),
+                      build_ms, ctrl.horizon * ctrl.ts)
+
+
 def bench_solve(quick: bool) -> None:
-    print(f"{'patches':>8} {'build ms':>9} {'solve p50 ms':>13} {'solve p95 ms':>13} {'plan p50 ms':>12} "
-          f"{'plan p95 ms':>12} {'iterations':>10}")
-    for n in (1, 10, 100, 500):
-        layout = parse_layout(one_valve_each(n), f"<{n} patches>")
-        start = time.perf_counter()
-        skin = Skin(layout)
-        build_ms = (time.perf_counter() - start) * 1e3
-        ctrl: Any = skin.loops[0].controller  # an mpc controller: its solver is timed below
-        solve_times: list[float] = []
-        plan_times: list[float] = []
-        iterations: list[int] = []
-        solve, plan = ctrl.backend.solve, ctrl.plan
-
-        def timed_solve(*args: Any) -> Any:
-            t0 = time.perf_counter()
-            out = solve(*args)
-            solve_times.append(time.perf_counter() - t0)
-            iterations.append(out.iterations)
-            return out
-
-        def timed_plan(state: Any) -> Any:
-            t0 = time.perf_counter()
-            out = plan(state)
-            plan_times.append(time.perf_counter() - t0)
-            return out
-
-        ctrl.backend.solve, ctrl.plan = timed_solve, timed_plan
-        summary = skin.run(20.0 if quick else 60.0)
-        if summary.trips or not solve_times:
-            raise RuntimeError(f"benchmark run failed: {summary.trips}")
-        s, p = np.array(solve_times[1:]) * 1e3, np.array(plan_times[1:]) * 1e3  # the first builds the solver
-        print(f"{n:>8} {build_ms:>9.1f} {np.median(s):>13.2f} {np.percentile(s, 95):>13.2f} {np.median(p):>12.2f} "
-              f"{np.percentile(p, 95):>12.2f} {int(np.median(iterations)):>10}", flush=True)
+    """Solve times of the in-place clarabel solver and of arrow, one after the other."""
+    seconds = 20.0 if quick else 60.0
+    print(f"{'solver':>9} {'horizon':>8} {'patches':>8} {'build ms':>9} {'p50 ms':>9} {'p95 ms':>9} {'max ms':>9} "
+          f"{'outside ms':>11} {'it p50':>7} {'it p95':>7}")
+    for horizon_s in (120.0, None):
+        for n in (1, 10, 100, 500):
+            for solver in ("clarabel", "arrow"):
+                times = timed_run(n, horizon_s, solver, seconds)
+                print(f"{solver:>9} {times.horizon_s:>7.0f}s {n:>8} " + times.row(), flush=True)
+    print("(outside: the rest of the controller's period, building the problem and reading the plan; "
+          "it: interior-point iterations)")
 
 
 def run(quick: bool = False, plot: str | None = None) -> int:
     print(f"machine: {machine()}")
-    print("solve time, mpc, each patch on its own branch, H = 120 steps of 1 s, 10 move blocks, in-place clarabel:")
+    print(f"solve time, mpc, each patch on its own branch, 10 move blocks, {'20' if quick else '60'} s of heating "
+          "from rest (closed loop on the simulator):")
     bench_solve(quick)
     from skinframe.lab.bench.sim import memory_per_patch
     slopes = memory_per_patch(one_valve_each)
