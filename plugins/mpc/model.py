@@ -97,15 +97,20 @@ def free_response(a: np.ndarray, b: np.ndarray, d: np.ndarray, x0: np.ndarray, h
 
     ``history[j, -1]`` is model j's input at ``k-1``, ``history[j, -2]`` at ``k-2``, ...;
     ``lag`` and ``p0`` give the fast nodes (none by default). Returns shape (models, H).
+
+    Step by step while inputs already sent are still arriving (the longest dead time), then
+    in closed form: with no input, ``p`` decays as ``lag^k`` and ``x`` as
+    ``a^k x + b lag p (a^k - lag^k) / (a - lag)`` (``b p k a^k`` where ``a == lag``).
     """
     n = len(x0)
     out = np.empty((n, horizon))
     x = x0.astype(float).copy()
-    lag = np.zeros(n) if lag is None else lag
+    lag = np.zeros(n) if lag is None else np.asarray(lag, dtype=float)
     p = np.zeros(n) if p0 is None else p0.astype(float).copy()
     rows = np.arange(n)
     depth = history.shape[1]
-    for i in range(1, horizon + 1):
+    stepped = min(horizon, int(np.max(d, initial=0)) + 1) if n else horizon
+    for i in range(1, stepped + 1):
         offset = i - 1 - d  # input index relative to now: negative means already sent
         past = offset < 0
         u = np.zeros(n)
@@ -114,6 +119,19 @@ def free_response(a: np.ndarray, b: np.ndarray, d: np.ndarray, x0: np.ndarray, h
         p = lag * p + (1.0 - lag) * u
         x = a * x + b * p
         out[:, i - 1] = x
+    if stepped < horizon:
+        # powers per distinct (a, lag): a layout has few models however many patches
+        pairs, which = np.unique(np.stack([a, lag], axis=1), axis=0, return_inverse=True)
+        which = which.ravel()
+        k = np.arange(1, horizon - stepped + 1, dtype=float)
+        a_k = np.power(pairs[:, :1], k[None, :])
+        lag_k = np.power(pairs[:, 1:], k[None, :])
+        gap = pairs[:, 0] - pairs[:, 1]
+        close = np.abs(gap) <= 1e-12 * np.abs(pairs[:, 0])
+        # per distinct pair, the fast node's share per unit of b p: (a^k - lag^k) lag / (a - lag), or k a^k
+        shape = np.where(close[:, None], k[None, :] * a_k,
+                         (a_k - lag_k) * (pairs[:, 1] / np.where(close, 1.0, gap))[:, None])
+        out[:, stepped:] = x[:, None] * a_k[which] + (b * p)[:, None] * shape[which]
     return out
 
 
