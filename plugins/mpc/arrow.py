@@ -112,8 +112,8 @@ class _Reduced:
         self.h[self.split:] = np.concatenate([np.full(n, p.max_c), np.full(n, -p.min_c), gaps + first, gaps - first])
         self.s0 = s0
         self.h_scale = 1.0 + float(np.abs(self.h).max())
-        self.g_scale = 1.0 + max(float(np.abs(self.g_T).max()), float(np.abs(self.g_u).max()) if Ba else 0.0,
-                                 float(np.abs(self.g_e).max()) if Ba else 0.0)
+        # per group of variables: the shortfalls' penalty (~1e6) must not set the tracking's tolerance
+        self.g_scales = tuple(1.0 + (float(np.abs(g).max()) if g.size else 0.0) for g in (self.g_T, self.g_u, self.g_e))
 
     # --- the operators ----------------------------------------------------------------
 
@@ -355,7 +355,7 @@ class ArrowIPM:
             rd = (ht + red.g_T + gt, hu + red.g_u + gu, he + red.g_e + ge)
             gap = float(x.s @ x.z)
             feasibility = max(float(np.abs(rp).max()) / red.h_scale,
-                              max(float(np.abs(r).max()) for r in rd if r.size) / red.g_scale)
+                              max(float(np.abs(r).max()) / scale for r, scale in zip(rd, red.g_scales) if r.size))
             gap_rel = gap / max(1.0, abs(red.objective(x.T, x.u, x.e)))
             if feasibility <= self.tol_feas and gap_rel <= self.tol_gap:
                 return x, "Solved", iteration - 1

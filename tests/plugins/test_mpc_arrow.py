@@ -42,14 +42,16 @@ def clarabel_solution(ctrl, problem: LoopProblem) -> np.ndarray:
 
 def assert_same_optimum(ctrl, problem: LoopProblem, z: np.ndarray, reference: np.ndarray) -> None:
     """``z`` is as good as ``reference`` and makes the same first move. (Along the later
-    blocks' setpoints the cost can be flat to 1e-9 of itself, where solvers differ.)"""
+    blocks' setpoints the cost can be flat to 1e-9 of itself, where solvers differ; and a
+    shortfall 1e-10 below zero, within a solver's tolerance, gains 1e-8 of the cost through
+    its penalty of ~1e6 per degC.)"""
     P, q, _, _ = ctrl.qp.matrices(problem)
     full = P + sp.triu(P, k=1).T
 
     def cost(x: np.ndarray) -> float:
         return float(0.5 * x @ full @ x + q @ x)
 
-    assert cost(z) <= cost(reference) + 1e-8 * max(1.0, abs(cost(reference)))
+    assert cost(z) <= cost(reference) + 1e-6 * max(1.0, abs(cost(reference)))
     assert abs(z[0] - reference[0]) < 0.02  # the oracle tolerance of the run test
 
 
