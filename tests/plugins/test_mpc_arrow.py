@@ -101,6 +101,8 @@ def test_a_warm_start_gives_the_cold_optimum_in_fewer_steps():
         assert_same_optimum(ctrl, problem, w.z, c.z)
     assert all(w.iterations < c.iterations for w, c in zip(steps[1:], cold[1:])), \
         ([w.iterations for w in steps], [c.iterations for c in cold])
+    warm.reset()  # what the controller's reset does (a cleared trip, a restart): the next one is cold
+    assert warm.solve(posed[-1]).iterations == cold[-1].iterations
 
 
 def test_branches_that_open_or_close_and_a_change_of_mode_still_give_the_optimum():
