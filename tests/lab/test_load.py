@@ -24,7 +24,8 @@ def test_the_forearm_under_load_over_each_real_link_does_not_trip():
     with ThreadPoolExecutor(2) as pool:
         results = list(pool.map(lambda t: run_transport(t, SECONDS, busy=1, stall_every_s=2.0), TRANSPORTS))
     for result in results:
-        assert result.host_exit == 0, result.host_summary
+        # as text, whole: pytest shortens a list's repr, and a trip's reason is what one needs
+        assert result.host_exit == 0, "\n".join([*result.trips, *result.host_summary])
         assert result.stalls >= 2
         assert result.trips == [] and result.watchdog_fired == 0, result.line()
         counts = result.links
