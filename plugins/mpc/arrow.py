@@ -12,10 +12,11 @@ that shape through every Newton step, in the reduced variables ``T``, ``u_b = s 
 - the hub, ``nb x nb``: the moves, the Peltier's range and rate, and what every branch's
   elimination leaves on ``T``.
 
-A step costs one batched Cholesky of the branches' blocks and one ``nb x nb`` solve, so
-time grows linearly in branches with a small constant, and nothing depends on a sparse
-factorisation's ordering. Mehrotra's predictor-corrector, one step length for primal and
-dual. The result is returned in :class:`.qp.LoopQP`'s variables and rows, so the
+A step costs one batched inversion of the branches' blocks (Gauss-Jordan, every branch at
+once) and one ``nb x nb`` Cholesky, so time grows linearly in branches with a small
+constant, and nothing depends on a sparse factorisation's ordering. Mehrotra's
+predictor-corrector, one step length for primal and dual, started from the last period's
+optimum where there is one (:meth:`ArrowIPM.solve`). The result is returned in :class:`.qp.LoopQP`'s variables and rows, so the
 controller decodes it, and reads which branches strained a failed solve, as it does any
 backend's.
 """
