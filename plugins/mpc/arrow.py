@@ -157,8 +157,10 @@ class _Reduced:
         hu = self.times(self.H_u, u) + self.sign * self.c * (self.Mt @ T)[:, None]
         return t, hu, self.reg * e
 
-    def objective(self, T: np.ndarray, u: np.ndarray, e: np.ndarray) -> float:
-        ht, hu, he = self.hessian_times(T, u, e)
+    def objective(self, T: np.ndarray, u: np.ndarray, e: np.ndarray,
+                  hx: tuple[np.ndarray, np.ndarray, np.ndarray]) -> float:
+        """``1/2 x'Hx + g'x`` (constants left out), given ``hx`` = :meth:`hessian_times` of x."""
+        ht, hu, he = hx
         return float(0.5 * (T @ ht + np.sum(u * hu) + np.sum(e * he)) + self.g_T @ T + np.sum(self.g_u * u)
                      + np.sum(self.g_e * e))
 
@@ -351,13 +353,13 @@ class ArrowIPM:
         worst = np.inf
         for iteration in range(1, max_iter + 1):
             rp = red.G(x.T, x.u, x.e) + x.s - red.h
-            ht, hu, he = red.hessian_times(x.T, x.u, x.e)
+            hx = ht, hu, he = red.hessian_times(x.T, x.u, x.e)
             gt, gu, ge = red.GT(x.z)
             rd = (ht + red.g_T + gt, hu + red.g_u + gu, he + red.g_e + ge)
             gap = float(x.s @ x.z)
             feasibility = max(float(np.abs(rp).max()) / red.h_scale,
                               max(float(np.abs(r).max()) / scale for r, scale in zip(rd, red.g_scales) if r.size))
-            gap_rel = gap / max(1.0, abs(red.objective(x.T, x.u, x.e)))
+            gap_rel = gap / max(1.0, abs(red.objective(x.T, x.u, x.e, hx)))
             if feasibility <= self.tol_feas and gap_rel <= self.tol_gap:
                 return x, "Solved", iteration - 1
             # complementarity done, feasibility no longer improving: rounding has the last word

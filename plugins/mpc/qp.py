@@ -109,9 +109,6 @@ class LoopQP:
 
     # --- patterns ------------------------------------------------------------------
 
-    def v_slice(self, b: int) -> slice:
-        return slice(self.nb * (2 + b), self.nb * (3 + b))
-
     def branch_strain(self, duals: np.ndarray) -> np.ndarray:
         """Per branch, the largest multiplier magnitude on its rows (its drive's bounds and
         its shortfall's); non-finite multipliers count as infinite."""
