@@ -34,6 +34,7 @@ FLAG_OUT_OF_RANGE = 0x10
 LOW_FLOW_FRACTION = 0.1  # docs/protocol.md: flow below 10 % of the duty's expected flow
 LOW_FLOW_S = 1.0  # for this long before the board raises 0x04
 SETPOINT_RANGE_C = (-10.0, 60.0)
+RAMP_STEP_S = 0.02  # longest step while a contact's conductance ramps (it is held over a step)
 
 
 class SimDevice(Device, SensorSource, LoopActuator, ScenarioTarget):
@@ -70,9 +71,7 @@ class SimDevice(Device, SensorSource, LoopActuator, ScenarioTarget):
         self.watchdog_fired_s: float | None = None  # when the heartbeat watchdog last took it safe
         self.host_running = False
         self._touch = np.zeros((0, 6))  # onset, end, ramp, conductance, skin_c, patch index
-        self._max_touch_g = 0.0
         self._step_limit = o["internal_step_s"]
-        self._dt = self._step_size()
         self._closed = False
         self.flow_meter: bool = o.get("flow_meter", True)
         self.actuator_faults: list[FaultInjection] = []
@@ -80,17 +79,12 @@ class SimDevice(Device, SensorSource, LoopActuator, ScenarioTarget):
 
     # --- configuration -----------------------------------------------------------
 
-    def _step_size(self) -> float:
-        return min(self._step_limit, 0.5 * self.net.min_time_constant_s(self._max_touch_g))
-
     def apply_scenario(self, scenario: Scenario) -> None:
         index = {p.name: p.index for p in self.loop.patches}
         rows = [(t.onset_s, t.onset_s + t.duration_s, t.ramp_s, 1.0 / t.resistance_k_w, t.skin_c, index[t.patch])
                 for t in scenario.touches if t.patch in index]
         if rows:
             self._touch = np.vstack([self._touch, np.array(rows)])
-            self._max_touch_g = float(self._touch[:, 3].max())
-            self._dt = self._step_size()
         for fault in scenario.faults:
             if fault.device == self.name:
                 self.inject_fault(fault)
@@ -213,15 +207,36 @@ class SimDevice(Device, SensorSource, LoopActuator, ScenarioTarget):
             return
         setpoint, enabled, duty, mask = self._plant_inputs(a, net.t)
         open_branches = self._open_branches(mask)
-        steps = max(1, math.ceil((until - net.t) / self._dt - 1e-9))
-        dt = (until - net.t) / steps
         touches = self._touch
         live = touches[(touches[:, 0] < until) & (touches[:, 1] > net.t)] if len(touches) else touches
-        for _ in range(steps):
+        for start, end in self._pieces(net.t, until, live):
             g = gt = None
             if len(live):
-                g, gt = self._contact(live, net.t + 0.5 * dt)
-            net.step(dt, setpoint, enabled, duty, open_branches, g, gt)
+                g, gt = self._contact(live, 0.5 * (start + end))
+            net.step(end - start, setpoint, enabled, duty, open_branches, g, gt)
+
+    def _pieces(self, start: float, until: float, live: np.ndarray) -> list[tuple[float, float]]:
+        """The steps from ``start`` to ``until``: at most ``internal_step_s`` long, split where a
+        live contact starts, ends or stops ramping, and at most RAMP_STEP_S long while one
+        ramps (its conductance is held at the piece's middle)."""
+        if not len(live):
+            marks = [start, until]
+        else:
+            onset, end, ramp = live[:, 0], live[:, 1], live[:, 2]
+            middle = 0.5 * (onset + end)
+            edges = np.concatenate([onset, np.minimum(onset + ramp, middle), np.maximum(end - ramp, middle), end])
+            marks = [start, *np.unique(edges[(edges > start + 1e-9) & (edges < until - 1e-9)]), until]
+        pieces = []
+        for a, b in zip(marks, marks[1:]):
+            limit = self._step_limit
+            if len(live):
+                mid = 0.5 * (a + b)
+                ramping = (ramp > 0) & (((mid > onset) & (mid < onset + ramp)) | ((mid > end - ramp) & (mid < end)))
+                if ramping.any():
+                    limit = min(limit, RAMP_STEP_S)
+            count = max(1, math.ceil((b - a) / limit - 1e-9))
+            pieces += [(a + (b - a) * k / count, a + (b - a) * (k + 1) / count) for k in range(count)]
+        return pieces
 
     def _open_branches(self, mask: int) -> tuple[int, ...]:
         """Indices of the branches whose valve bit is set (masks are Python ints of any width)."""

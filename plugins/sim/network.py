@@ -1,4 +1,4 @@
-"""The lumped thermal network of one simulated loop, integrated with a fixed internal step.
+"""The lumped thermal network of one simulated loop, stepped exactly between switches.
 
 Nodes: the well-mixed tank, the supply tube (a chain of segments: plug flow, which gives
 transport dead time), per patch a pipe node coupled to its cover node, the return tube.
@@ -6,9 +6,10 @@ The Peltier plate is an ideal temperature source with a first-order lag to its s
 a slew limit and a range. Every node loses heat to ambient. The pump's duty scales the
 flow; open branches share it; a closed valve takes its branch out of the flow.
 
-Energy is accounted with the same discretisation as the integration, so that
-``stored(t) - stored(0) == heat in (Peltier + contact) - heat lost`` holds to rounding;
-:meth:`LoopNetwork.energy_balance` reports it.
+Each step is the exact solution of the linear network with its inputs held
+(:mod:`.exact`), and the energies that cross its boundary are integrated by the same
+matrix exponential, so that ``stored(t) - stored(0) == heat in (Peltier + contact) - heat
+lost`` holds to rounding; :meth:`LoopNetwork.energy_balance` reports it.
 """
 
 from __future__ import annotations
@@ -21,10 +22,20 @@ import scipy.sparse as sp
 
 from skinframe.thermal import flow_capacity_w_k
 
+from . import exact
 from .presets import SimParams
 
 PLATE_MIN_C = -10.0
 PLATE_MAX_C = 60.0
+STEP_QUANTUM_S = 1e-3
+"""Steps are whole multiples of this: a real-time run's uneven intervals then reuse a few
+cached step matrices instead of building one per read. What is left of an interval (under
+a quantum) is simulated with the next one."""
+
+# The augmented state past the nodes (exact.py): plate, its target, the step's Peltier heat
+# and ambient loss (J), then the contact heat of each touched patch (J), then a constant 1.
+PLATE, TARGET, PELTIER_J, LOST_J = range(4)
+AUX = 4
 
 
 @dataclass
@@ -99,10 +110,16 @@ class LoopNetwork:
                 upstream = int(self.pipe[j]) if segs else self.tank
         self._flow_cache: dict[tuple[tuple[int, ...], bool], sp.csr_matrix] = {}
         self._system_cache: dict[tuple[tuple[int, ...], bool, float], sp.csr_matrix] = {}
+        self.branch_of = np.zeros(n, dtype=int)
+        for b, branch in enumerate(branches):
+            self.branch_of[branch] = b
+        self._steps = exact.Steps(STEP_QUANTUM_S)
+        self._layouts: dict[tuple, tuple[exact.Layout, tuple]] = {}
 
         t0 = params.ambient_c if initial_c is None else initial_c
         self.T = np.full(size, t0)
         self.plate_c = t0
+        self._quanta = 0  # the network's time in STEP_QUANTUM_S
         self.t = 0.0
         self._stored0 = self.stored_j()
         self.peltier_in_j = 0.0
@@ -170,17 +187,6 @@ class LoopNetwork:
         duty = min(max(duty_pct, 0.0), 100.0) / 100.0
         return duty * (self.m_nominal if self.p.coupling == "advective" else 1.0)
 
-    def min_time_constant_s(self, max_touch_g_w_k: float) -> float:
-        """Smallest node time constant at full flow and the firmest touch (for the step size)."""
-        g = np.abs(self._system(tuple(range(len(self.branches))), True, self.flow_scale(100.0)).diagonal())
-        g = np.maximum(g, np.abs(self._system(tuple(range(len(self.branches))), False, self.flow_scale(100.0)).diagonal()))
-        g = g + self.g_amb
-        g[self.cover] += max_touch_g_w_k
-        g[self.tank] += 1.0 / self.p.r_plate_tank_k_w
-        with np.errstate(divide="ignore"):
-            tau = np.where(g > 0, self.C / g, np.inf)
-        return float(min(tau.min(), self.p.peltier_tau_s))
-
     # --- state -------------------------------------------------------------------
 
     def stored_j(self) -> float:
@@ -194,31 +200,141 @@ class LoopNetwork:
 
     def step(self, dt: float, setpoint_c: float, enabled: bool, duty_pct: float,
              open_branches: tuple[int, ...], touch_g: np.ndarray | None, touch_gt: np.ndarray | None) -> None:
-        """Advance by ``dt`` seconds with the inputs held (one explicit Euler step)."""
-        p, T = self.p, self.T
-        if enabled:
-            target = min(max(setpoint_c, PLATE_MIN_C), PLATE_MAX_C)
-            rate = (target - self.plate_c) / p.peltier_tau_s
-            rate = min(max(rate, -p.peltier_rate_c_s), p.peltier_rate_c_s)
-        else:  # an idle plate drifts to the tank temperature
-            rate = (T[self.tank] - self.plate_c) / p.peltier_tau_s
-        self.plate_c += dt * rate
-        heating = self.plate_c >= T[self.tank]
+        """Advance by ``dt`` seconds with the inputs held, exactly (:mod:`.exact`).
+
+        The plate follows its setpoint with a first-order lag, at most at its slew rate: a
+        step in which it stops slewing is split where it does. Held over the step: the
+        heating/cooling choice of resistances (taken at its start) and each contact's
+        conductance ``touch_g`` (W/K per patch; ``touch_gt`` is ``touch_g`` times the skin's
+        temperature). Time moves in whole quanta (:data:`STEP_QUANTUM_S`): the step ends
+        at the last quantum at or before ``t + dt``."""
+        p = self.p
+        count = math.floor((self.t + dt) / STEP_QUANTUM_S + 1e-6) - self._quanta
+        if count <= 0:
+            return
+        if not enabled:
+            self._exact(count, "idle", 0.0, duty_pct, open_branches, touch_g, touch_gt)
+            return
+        target = min(max(setpoint_c, PLATE_MIN_C), PLATE_MAX_C)
+        gap = target - self.plate_c
+        band = p.peltier_rate_c_s * p.peltier_tau_s  # beyond it the lag would ask more than the slew rate
+        if abs(gap) > band:
+            slewing = round((abs(gap) - band) / p.peltier_rate_c_s / STEP_QUANTUM_S)
+            mode = "rise" if gap > 0 else "fall"
+            if slewing >= count:
+                self._exact(count, mode, target, duty_pct, open_branches, touch_g, touch_gt)
+                return
+            if slewing > 0:
+                self._exact(slewing, mode, target, duty_pct, open_branches, touch_g, touch_gt)
+                count -= slewing
+        self._exact(count, "lag", target, duty_pct, open_branches, touch_g, touch_gt)
+
+    def _exact(self, count: int, plate_mode: str, target_c: float, duty_pct: float, open_branches: tuple[int, ...],
+               touch_g: np.ndarray | None, touch_gt: np.ndarray | None) -> None:
+        """One exact step of ``count`` quanta in one plate mode."""
+        h = count * STEP_QUANTUM_S
+        heating = self.plate_c >= self.T[self.tank]
         scale = self.flow_scale(duty_pct) if open_branches else 0.0
-        dT = self._system(open_branches if scale else (), heating, scale) @ T
-        loss = self.g_amb * (T - p.ambient_c)
-        dT -= loss
-        q_pelt = (self.plate_c - T[self.tank]) / p.r_plate_tank_k_w
-        dT[self.tank] += q_pelt
-        if touch_g is not None and touch_gt is not None:
-            q_touch = touch_gt - touch_g * T[self.cover]
-            dT[self.cover] += q_touch
-            self.contact_in_j += dt * float(q_touch.sum())
-            self.contact_q_w = q_touch
-            self.contact_energy_j += dt * q_touch
-        elif self.contact_q_w.any():
+        flowing = open_branches if scale else ()
+        touched = np.flatnonzero(touch_g) if touch_g is not None else np.zeros(0, dtype=int)
+        g = touch_g[touched] if touch_g is not None else np.zeros(0)
+        gt = touch_gt[touched] if touch_gt is not None else np.zeros(0)
+        layout, signature = self._layout(flowing, touched)
+        state = (plate_mode, heating, scale, signature, g.tobytes(), gt.tobytes())
+        matrices = self._steps.get(state, count, lambda length: exact.step_matrices(
+            self._augmented(plate_mode, heating, scale, flowing, touched, g, gt), layout, length))
+        n, nt = self.size, len(touched)
+        z = np.empty(n + AUX + nt + 1)
+        z[:n] = self.T
+        z[n:n + AUX] = (self.plate_c, target_c, 0.0, 0.0)
+        z[n + AUX:] = 0.0
+        z[-1] = 1.0
+        z = exact.advance(z, layout, matrices)
+        self.T[:] = z[:n]
+        self.plate_c = float(z[n + PLATE])
+        self.peltier_in_j += float(z[n + PELTIER_J])
+        self.lost_j += float(z[n + LOST_J])
+        contact = z[n + AUX:n + AUX + nt]
+        self.contact_in_j += float(contact.sum())
+        if nt or self.contact_q_w.any():
             self.contact_q_w = np.zeros(self.n_patches)
-        self.peltier_in_j += dt * q_pelt
-        self.lost_j += dt * float(loss.sum())
-        T += dt * dT / self.C
-        self.t += dt
+            self.contact_q_w[touched] = contact / h  # the step's mean
+            self.contact_energy_j[touched] += contact
+        self._quanta += count
+        self.t = self._quanta * STEP_QUANTUM_S
+
+    def _layout(self, flowing: tuple[int, ...], touched: np.ndarray) -> tuple[exact.Layout, tuple]:
+        """The reduced layout for these open branches and touched patches, and the signature
+        that decides its matrices (how many branches of each length are open or closed)."""
+        touched_branches = tuple(sorted({int(self.branch_of[j]) for j in touched}))
+        key = (flowing, touched_branches)
+        found = self._layouts.get(key)
+        if found is not None:
+            return found
+        is_open = set(flowing)
+        alike: dict[tuple[bool, int], list[int]] = {}
+        for b, patches in enumerate(self.branches):
+            if b not in touched_branches:
+                alike.setdefault((b in is_open, len(patches)), []).append(b)
+        kinds = sorted(alike)
+        groups = [self._units(alike[k]) for k in kinds] + [self._units([b]) for b in touched_branches]
+        signature = (tuple((*k, len(alike[k])) for k in kinds),
+                     tuple((b in is_open, len(self.branches[b])) for b in touched_branches))
+        n, nt = self.size, len(touched)
+        hub = np.concatenate([[self.tank], self.supply, self.ret, n + np.arange(AUX + nt + 1)]).astype(int)
+        found = (exact.reduced_layout(hub, groups), signature)
+        if len(self._layouts) > 256:
+            self._layouts.clear()
+        self._layouts[key] = found
+        return found
+
+    def _units(self, branches: list[int]) -> np.ndarray:
+        return np.array([[*self.pipe[self.branches[b]], *self.cover[self.branches[b]]] for b in branches], dtype=int)
+
+    def _augmented(self, plate_mode: str, heating: bool, scale: float, flowing: tuple[int, ...],
+                   touched: np.ndarray, g: np.ndarray, gt: np.ndarray) -> sp.csr_matrix:
+        """The rate matrix of the augmented state ``[T, plate, target, peltier J, lost J,
+        contact J per touched patch, 1]`` (per second)."""
+        p, n, nt = self.p, self.size, len(touched)
+        size = n + AUX + nt + 1
+        plate, target, pelt, lost, one = n + PLATE, n + TARGET, n + PELTIER_J, n + LOST_J, size - 1
+        covers = self.cover[touched]
+        heat = self._system(flowing, heating, scale).tocoo()
+        rows = [heat.row, np.arange(n), covers, [self.tank] * 2]
+        cols = [heat.col, np.arange(n), covers, [self.tank, plate]]
+        g_pt = 1.0 / p.r_plate_tank_k_w
+        vals = [heat.data, -self.g_amb, -g, [-g_pt, g_pt]]
+        # heat in from ambient and skin, per node
+        source = self.g_amb * p.ambient_c
+        source[covers] += gt
+        rows.append(np.arange(n))
+        cols.append(np.full(n, one))
+        vals.append(source)
+        scale_rows = 1.0 / self.C
+        per_node = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                                 shape=(size, size))
+        per_node = sp.diags(np.concatenate([scale_rows, np.zeros(size - n)])) @ per_node
+        tau = p.peltier_tau_s
+        extra_r: list[int] = [pelt, pelt]
+        extra_c: list[int] = [plate, self.tank]
+        extra_v: list[float] = [g_pt, -g_pt]
+        if plate_mode == "lag":
+            extra_r += [plate, plate]
+            extra_c += [plate, target]
+            extra_v += [-1.0 / tau, 1.0 / tau]
+        elif plate_mode == "idle":  # an idle plate drifts to the tank's temperature
+            extra_r += [plate, plate]
+            extra_c += [plate, self.tank]
+            extra_v += [-1.0 / tau, 1.0 / tau]
+        else:
+            extra_r.append(plate)
+            extra_c.append(one)
+            extra_v.append(p.peltier_rate_c_s if plate_mode == "rise" else -p.peltier_rate_c_s)
+        extra_r += [lost] * (n + 1)
+        extra_c += [*range(n), one]
+        extra_v += [*self.g_amb, -float(self.g_amb.sum()) * p.ambient_c]
+        extra_r += [*(n + AUX + np.arange(nt)), *(n + AUX + np.arange(nt))]
+        extra_c += [*covers, *([one] * nt)]
+        extra_v += [*(-g), *gt]
+        extra = sp.csr_matrix((extra_v, (extra_r, extra_c)), shape=(size, size))
+        return (per_node + extra).tocsr()

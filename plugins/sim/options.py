@@ -27,7 +27,8 @@ SCHEMA = {
     "drift_c_h": Field(float, 0.0, min=-10, max=10, doc="sensor drift per hour, every channel"),
     "flow_meter": Field(bool, True, doc="report the measured flow and raise 0x04 on a stall, as the reference "
                                         "board does (false: flow unknown, reported NaN)"),
-    "internal_step_s": Field(float, 0.05, min=0.0005, max=1.0, doc="largest integration step"),
+    "internal_step_s": Field(float, 0.1, min=0.0005, max=1.0, doc="longest exact step: the heating or cooling "
+                             "resistances are chosen at a step's start and held over it"),
     **{name: Field(int if _TYPES[name] in (int, "int") else float, None, min=0, min_exclusive=name != "tube_segments"
                    and not name.startswith("tube_c"), nullable=True, doc="override of the preset")
        for name in OVERRIDABLE if name != "ambient_c"},
