@@ -14,6 +14,7 @@ from .records import ChannelFrame, ChannelStatus
 from .spec import ChannelRef, LoopSpec
 
 ROLES = ("pipe", "surface", "inlet")
+STATUS_OK = int(ChannelStatus.OK)  # a plain int: numpy probes an IntEnum's class on every use
 
 
 @dataclass
@@ -86,10 +87,15 @@ class LoopWiring:
     @staticmethod
     def _role(index: np.ndarray, has: np.ndarray, values: np.ndarray, status: np.ndarray, stamp: np.ndarray,
               now: float, start: float) -> RoleReadings:
-        if not has.any():
-            n = len(has)
-            return RoleReadings(has, np.full(n, np.nan), np.full(n, ChannelStatus.OK, dtype=np.int8), np.zeros(n))
-        v = np.where(has, values[index], np.nan)
-        s = np.where(has, status[index], ChannelStatus.OK).astype(np.int8)
-        age = np.where(has, now - np.maximum(stamp[index], start), 0.0)
+        n = len(has)
+        if n == 0 or not has[0] and not has.any():
+            return RoleReadings(has, np.full(n, np.nan), np.zeros(n, dtype=np.int8), np.zeros(n))
+        v = values[index]
+        s = status[index].astype(np.int8)
+        age = now - np.maximum(stamp[index], start)
+        if not has.all():
+            missing = ~has
+            v[missing] = np.nan
+            s[missing] = STATUS_OK
+            age[missing] = 0.0
         return RoleReadings(has, v, s, age)

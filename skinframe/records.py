@@ -48,7 +48,7 @@ class ChannelFrame:
 
     @classmethod
     def empty(cls, channels: int) -> "ChannelFrame":
-        return cls(np.full(channels, np.nan), np.full(channels, ChannelStatus.STALE, dtype=np.int8),
+        return cls(np.full(channels, np.nan), np.full(channels, int(ChannelStatus.STALE), dtype=np.int8),
                    np.full(channels, NO_SAMPLE))
 
 

@@ -22,7 +22,7 @@ import numpy as np
 
 from skinframe.errors import PluginOutputError, plugin_context, raised_at
 from skinframe.plugin.hookspecs import hookimpl
-from skinframe.readings import LoopReadings
+from skinframe.readings import STATUS_OK, LoopReadings
 from skinframe.records import (
     ActuatorStatus,
     ChannelStatus,
@@ -69,7 +69,7 @@ def read(skin: Skin, tick: TickInfo) -> None:
     values, status, stamp = skin.sensor_layout.concat(skin.frames)
     for name in failed:  # a device that failed to read has no valid channel this tick
         off = skin.sensor_layout.offset[name]
-        status[off:off + skin.frames[name].values.size] = ChannelStatus.STALE
+        status[off:off + skin.frames[name].values.size] = int(ChannelStatus.STALE)
     guard = skin.guard
     for lr in skin.loops:
         for name in lr.devices & failed.keys():
@@ -96,7 +96,7 @@ def loop_state(lr: LoopRuntime, r: LoopReadings, t: float, status: ActuatorStatu
     validity, the board's status; heat flow and contact carried over from the last tick."""
     ok = np.ones(len(lr.spec.patches), dtype=bool)
     for role in r.roles.values():
-        ok &= ~role.has | ((role.status == ChannelStatus.OK) & (role.age_s <= stale_s)
+        ok &= ~role.has | ((role.status == STATUS_OK) & (role.age_s <= stale_s)
                            & (np.abs(role.value) <= PLAUSIBLE_READING_C))
     surface, pipe = r.roles["surface"], r.roles["pipe"]
     controlled = np.where(surface.has, surface.value, pipe.value)

@@ -20,7 +20,7 @@ import numpy as np
 
 from skinframe.errors import SafetyTrip
 from skinframe.events.bus import FaultEvent
-from skinframe.readings import LoopReadings, LoopWiring
+from skinframe.readings import STATUS_OK, LoopReadings, LoopWiring
 from skinframe.records import ActuatorStatus, ChannelStatus, LoopCommand, describe_fault_flags, shown_c
 from skinframe.spec import Layout, LoopSpec, PatchSpec
 
@@ -160,7 +160,7 @@ class SafetyGuard:
     def _reading_problem(self, loop: LoopSpec, readings: LoopReadings, wiring: LoopWiring) -> str | None:
         lim = self.limits
         for role, r in [*readings.roles.items(), ("tank", readings.tank)]:
-            bad = r.has & ((r.status != ChannelStatus.OK) | (r.age_s > self.stale_after_s))
+            bad = r.has & ((r.status != STATUS_OK) | (r.age_s > self.stale_after_s))
             if bad.any():
                 j = int(np.flatnonzero(bad)[0])
                 what = self._what(loop, role, j, wiring)

@@ -1,18 +1,22 @@
 """Benchmarks behind ``skinframe bench``: figures for notes, never timed tests.
 
-- ``sim``: simulator speed (simulated seconds per wall second) on the shipped configs,
-  and the step-test identification of both simulator presets.
+- ``sim``: simulator speed (simulated seconds per wall second) on the shipped configs, with
+  and without their observers; the physics' own time per tick against patches; the
+  step-test identification of both simulator presets.
 - ``tick``: whole-tick wall time (every stage) against patches per loop.
 """
 
 from __future__ import annotations
 
+import math
 import os
 import platform
+import time
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
+import yaml
 
 from skinframe.config.reader import load_layout, parse_layout
 from skinframe.engine.clocks import SimulatedClock
@@ -76,10 +80,42 @@ def scaled_layout(patches: int) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _run_config(path: Path, duration_s: float) -> tuple[float, float]:
-    skin = Skin(load_layout(path))
+def _run_config(path: Path, duration_s: float, observers: bool = True) -> tuple[float, float]:
+    """Simulated seconds per wall second and the wall time of a run of the layout at ``path``
+    (as shipped, or with its loops' observers taken out)."""
+    if observers:
+        layout = load_layout(path)
+    else:
+        doc = yaml.safe_load(path.read_text())
+        for loop in doc.get("loops", {}).values():
+            loop["observer"] = "none"  # absent would mean the default observer
+        layout = parse_layout(yaml.safe_dump(doc, sort_keys=False), f"{path} (no observers)")
+    skin = Skin(layout)
     summary = skin.run(duration_s, clock=SimulatedClock(skin.layout.tick_s))
     return summary.speed, summary.wall_s
+
+
+def physics_read_us(patches: int, ticks: int, seed: int = 0) -> tuple[float, float, float, int]:
+    """The simulator's physics alone: p50, p95 and max wall time (us) of a sim device's read
+    per 0.1 s tick on :func:`scaled_layout`, the setpoint moving and the valves switching to
+    a random mask every 5 s, and how many matrix exponentials it took."""
+    skin = Skin(parse_layout(scaled_layout(patches), f"<{patches} patches>"))
+    dev = skin.devices["d"]
+    branches = len(skin.layout.loops["l"].branches)
+    rng = np.random.default_rng(seed)
+    mask, times = (1 << branches) - 1, []
+    for k in range(ticks):
+        t = k * 0.1
+        if k % 50 == 0:
+            mask = int(rng.integers(1, 1 << branches))
+        start = time.perf_counter()
+        dev.read(t)  # type: ignore[attr-defined]
+        times.append(time.perf_counter() - start)
+        dev.write(BoardCommand(30.0 + 8.0 * math.sin(t / 60.0), True, 100.0, mask), t)  # type: ignore[attr-defined]
+        dev.heartbeat(t, True)  # type: ignore[attr-defined]
+    us = np.array(times) * 1e6
+    return (float(np.percentile(us, 50)), float(np.percentile(us, 95)), float(us.max()),
+            dev.net._steps.builds)  # type: ignore[attr-defined]
 
 
 def run_bench(what: str, quick: bool = False) -> int:
@@ -88,8 +124,16 @@ def run_bench(what: str, quick: bool = False) -> int:
     if what == "sim":
         duration = 600.0 if quick else 1800.0
         for name in ("paper.yaml", "forearm.yaml"):
-            speed, wall = _run_config(CONFIGS / name, duration)
-            print(f"{name}: {duration:.0f} s simulated in {wall:.2f} s wall: {speed:.0f} simulated s per wall s")
+            for observers in (True, False):
+                speed, wall = _run_config(CONFIGS / name, duration, observers)
+                print(f"{name} ({'as shipped' if observers else 'without observers'}): {duration:.0f} s simulated "
+                      f"in {wall:.2f} s wall: {speed:.0f} simulated s per wall s")
+        ticks = 1000 if quick else 3000
+        print(f"the physics alone (a sim device's read per 0.1 s tick, {ticks} ticks, a random valve mask every 5 s):")
+        for n in (1, 10, 100, 500):
+            p50, p95, worst, builds = physics_read_us(n, ticks)
+            print(f"{n:>5} patches: p50 {p50:.0f} us, p95 {p95:.0f} us, max {worst:.0f} us "
+                  f"({builds} matrix exponentials)")
         for preset in ("default", "paper"):
             cover, pipe = step_test(preset, duration_s=1500.0 if quick else 3000.0)
             for node, fit in (("cover", cover), ("pipe", pipe)):
