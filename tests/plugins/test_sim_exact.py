@@ -9,6 +9,9 @@ import numpy as np
 import pytest
 import scipy.linalg as sla
 
+from skinframe.config.reader import parse_layout
+from skinframe.engine.skin import Skin
+from skinframe.records import BoardCommand
 from skinframe_plugins.sim import exact
 from skinframe_plugins.sim.network import STEP_QUANTUM_S, LoopNetwork
 from skinframe_plugins.sim.presets import PRESETS
@@ -99,3 +102,63 @@ def test_an_interval_off_the_quantum_carries_its_rest_to_the_next_step():
         net.step(until - net.t, 30.0, True, 100.0, (0,), None, None)
         assert until - STEP_QUANTUM_S < net.t <= until + 1e-12  # behind by less than a quantum, never ahead
     assert net.t == pytest.approx(0.300, abs=1e-12)
+
+
+FOUR_BRANCHES = """\
+skin: exact
+tick_s: 0.1
+devices:
+  board1: {kind: sim, seed: 5, tube_segments: 3, c_cover_j_k: 60, r_pipe_cover_k_w: 4, c_tank_j_k: 700, STEP}
+loops:
+  arm:
+    actuator: board1
+    peltier: {min_c: 5, max_c: 50}
+    pump: {flow_ml_min: 500}
+    controller: {kind: bangbang}
+    branches:
+      - {valve: 0, patches: [{name: a1, sensors: {pipe: board1/ch1}, target_c: 30},
+                             {name: a2, sensors: {pipe: board1/ch2}, target_c: 30}]}
+      - {valve: 1, patches: [{name: b1, sensors: {pipe: board1/ch3}, target_c: 30},
+                             {name: b2, sensors: {pipe: board1/ch4}, target_c: 30}]}
+      - {valve: 2, patches: [{name: c1, sensors: {pipe: board1/ch5}, target_c: 30}]}
+      - {valve: 3, patches: [{name: d1, sensors: {pipe: board1/ch6}, target_c: 30}]}
+scenario:
+  touches:
+    - {patch: a2, onset_s: 31.37, duration_s: 40, kind: grasp, skin_c: 35}
+    - {patch: c1, onset_s: 52.05, duration_s: 3.3, kind: touch, ramp_s: 1.2}
+    - {patch: d1, onset_s: 80, duration_s: 20, kind: grasp, skin_c: 20}
+"""
+
+
+def drive_unevenly(step_s: str, seed: int) -> object:
+    """A parameter set unlike the presets', touches, and what a real-time host does: reads at
+    uneven intervals, the setpoint, pump and valves changing every few seconds."""
+    layout = parse_layout(FOUR_BRANCHES.replace("STEP", f"internal_step_s: {step_s}"), "<exact>")
+    dev = Skin(layout).devices["board1"]
+    dev.apply_scenario(layout.scenario)
+    rng = np.random.default_rng(seed)
+    t, command = 0.0, BoardCommand(40.0, True, 100.0, 0b1111)
+    while t < 120.0:
+        t += float(rng.uniform(0.05, 0.16))
+        if rng.random() < 0.03:
+            command = BoardCommand(float(rng.uniform(5, 50)), bool(rng.random() < 0.9), float(rng.uniform(20, 100)),
+                                   int(rng.integers(0, 16)))
+        dev.read(t)
+        dev.write(command, t)
+        dev.heartbeat(t, True)
+    return dev
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_uneven_reads_switches_and_touches_keep_the_energy_balance_and_do_not_depend_on_the_step(seed):
+    coarse, fine = drive_unevenly("1.0", seed), drive_unevenly("0.01", seed)
+    for dev in (coarse, fine):
+        balance = dev.net.energy_balance()
+        assert balance.contact_in_j > 1.0 and abs(balance.peltier_in_j) > 100.0  # heat really moved
+        assert balance.relative_error < 1e-9
+    # the same inputs at the same times: what differs is only where a ramping contact's
+    # conductance is sampled (every 20 ms against every 10 ms) and the millisecond the plate
+    # stops slewing is rounded to; the default preset's heating and cooling resistances are equal
+    difference = np.abs(coarse.net.T - fine.net.T).max()
+    assert difference < 2e-3  # a fifth of the sensors' resolution
+    assert coarse.net.contact_energy_j == pytest.approx(fine.net.contact_energy_j, rel=1e-3)
