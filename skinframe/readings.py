@@ -14,7 +14,8 @@ from .records import ChannelFrame, ChannelStatus
 from .spec import ChannelRef, LoopSpec
 
 ROLES = ("pipe", "surface", "inlet")
-STATUS_OK = int(ChannelStatus.OK)  # a plain int: numpy probes an IntEnum's class on every use
+STATUS_OK = int(ChannelStatus.OK)  # plain ints: numpy probes an IntEnum's class on every use
+STATUS_STALE = int(ChannelStatus.STALE)
 
 
 @dataclass
@@ -29,10 +30,22 @@ class RoleReadings:
 
 @dataclass
 class LoopReadings:
-    """The readings of one loop at one tick: its patches' roles and its tank."""
+    """The readings of one loop at one tick: its patches' roles and its tank.
+
+    ``flat`` holds the same readings end to end (the roles in :data:`ROLES` order, then the
+    tank), for checks that look at every channel at once; the roles are views into it when
+    :meth:`LoopWiring.gather` made them.
+    """
 
     roles: dict[str, RoleReadings]
     tank: RoleReadings
+    flat: RoleReadings | None = None
+
+    def __post_init__(self) -> None:
+        if self.flat is None:
+            parts = [*(self.roles[r] for r in ROLES), self.tank]
+            self.flat = RoleReadings(*(np.concatenate([getattr(p, f) for p in parts])
+                                       for f in ("has", "value", "status", "age_s")))
 
 
 class SensorLayout:
@@ -75,27 +88,28 @@ class LoopWiring:
             self.index[role] = np.array([sensors.flat(r) if r is not None else 0 for r in refs], dtype=int)
         self.tank_index = np.array([sensors.flat(loop.tank)] if loop.tank else [], dtype=int)
         self._n = n
+        self._flat_index = np.concatenate([*(self.index[r] for r in ROLES), self.tank_index]).astype(int)
+        self._flat_has = np.concatenate([*(self.has[r] for r in ROLES), np.ones(len(self.tank_index), dtype=bool)])
+        self._missing = ~self._flat_has if not self._flat_has.all() else None
 
     def gather(self, values: np.ndarray, status: np.ndarray, stamp: np.ndarray, now: float,
                start: float) -> LoopReadings:
-        """This loop's readings from the concatenated arrays; ages count from ``start`` at the latest."""
-        roles = {role: self._role(self.index[role], self.has[role], values, status, stamp, now, start)
-                 for role in ROLES}
-        tank_has = np.ones(len(self.tank_index), dtype=bool)
-        return LoopReadings(roles, self._role(self.tank_index, tank_has, values, status, stamp, now, start))
-
-    @staticmethod
-    def _role(index: np.ndarray, has: np.ndarray, values: np.ndarray, status: np.ndarray, stamp: np.ndarray,
-              now: float, start: float) -> RoleReadings:
-        n = len(has)
-        if n == 0 or not has[0] and not has.any():
-            return RoleReadings(has, np.full(n, np.nan), np.zeros(n, dtype=np.int8), np.zeros(n))
-        v = values[index]
-        s = status[index].astype(np.int8)
-        age = now - np.maximum(stamp[index], start)
-        if not has.all():
-            missing = ~has
-            v[missing] = np.nan
-            s[missing] = STATUS_OK
-            age[missing] = 0.0
-        return RoleReadings(has, v, s, age)
+        """This loop's readings from the concatenated arrays; ages count from ``start`` at the
+        latest. One fancy index for every role and the tank."""
+        idx, has = self._flat_index, self._flat_has
+        if not values.size:  # no channel at all: every role is missing or stale
+            values, status, stamp = np.full(1, np.nan), np.full(1, STATUS_STALE, np.int8), np.full(1, -np.inf)
+            idx = np.zeros(len(idx), dtype=int)
+        v = values[idx]
+        s = status[idx].astype(np.int8)
+        age = now - np.maximum(stamp[idx], start)
+        if self._missing is not None:
+            v[self._missing] = np.nan
+            s[self._missing] = STATUS_OK
+            age[self._missing] = 0.0
+        flat = RoleReadings(has, v, s, age)
+        n = self._n
+        roles = {role: RoleReadings(self.has[role], v[k * n:(k + 1) * n], s[k * n:(k + 1) * n],
+                                    age[k * n:(k + 1) * n]) for k, role in enumerate(ROLES)}
+        tank = RoleReadings(has[len(ROLES) * n:], v[len(ROLES) * n:], s[len(ROLES) * n:], age[len(ROLES) * n:])
+        return LoopReadings(roles, tank, flat)

@@ -94,13 +94,15 @@ def loop_state(lr: LoopRuntime, r: LoopReadings, t: float, status: ActuatorStatu
                stale_s: float) -> LoopState:
     """What the controller and observers see of a loop this tick: readings by role, their
     validity, the board's status; heat flow and contact carried over from the last tick."""
-    ok = np.ones(len(lr.spec.patches), dtype=bool)
-    for role in r.roles.values():
-        ok &= ~role.has | ((role.status == STATUS_OK) & (role.age_s <= stale_s)
-                           & (np.abs(role.value) <= PLAUSIBLE_READING_C))
+    n = len(lr.spec.patches)
+    f = r.flat
+    assert f is not None
+    roles = slice(0, len(r.roles) * n)  # every role of every patch; the tank after them
+    usable = ~f.has[roles] | ((f.status[roles] == STATUS_OK) & (f.age_s[roles] <= stale_s)
+                              & (np.abs(f.value[roles]) <= PLAUSIBLE_READING_C))
+    ok = usable.reshape(len(r.roles), n).all(axis=0)
     surface, pipe = r.roles["surface"], r.roles["pipe"]
     controlled = np.where(surface.has, surface.value, pipe.value)
-    n = len(lr.spec.patches)
     prev = lr.state
     tank_c = float(r.tank.value[0]) if len(r.tank.value) else (status.tank_c if status else math.nan)
     return LoopState(
