@@ -83,35 +83,39 @@ def reduced_layout(hub: np.ndarray, groups: list[np.ndarray]) -> Layout:
     return Layout(hub, tuple(placed), slot)
 
 
-def reduce(m: sp.csr_matrix, layout: Layout) -> np.ndarray:
-    """The reduced system matrix of the augmented matrix ``m`` for ``layout``."""
+def reduce(m: sp.csr_matrix, layout: Layout) -> tuple[np.ndarray, list[np.ndarray]]:
+    """The reduced system matrix of the augmented matrix ``m`` for ``layout``, and each
+    group's unit block (one unit's own rows and columns)."""
     h = layout.hub
-    out = np.zeros((layout.size, layout.size))
     nh = len(h)
-    out[:nh, :nh] = m[h][:, h].toarray()
-    for g in layout.groups:
-        rep = g.nodes[0]
+    reps = [g.nodes[0] for g in layout.groups]
+    rows = m[np.concatenate([h, *reps])].toarray()  # only the rows the reduced system reads
+    out = np.zeros((layout.size, layout.size))
+    out[:nh, :nh] = rows[:nh][:, h]
+    own_blocks = []
+    start = nh
+    for g, rep in zip(layout.groups, reps):
         w = len(rep)
-        rows = m[rep]
-        to_hub = rows[:, h].toarray()
-        own = rows[:, rep].toarray()
-        from_unit = m[h][:, rep].toarray()
+        unit_rows = rows[start:start + w]
+        start += w
+        to_hub = unit_rows[:, h]
+        own = unit_rows[:, rep]
+        own_blocks.append(own)
         s = g.slot
-        out[:nh, s:s + w] = from_unit  # the hub sees the group's sum (or the one unit)
+        out[:nh, s:s + w] = rows[:nh][:, rep]  # the hub sees the group's sum (or the one unit)
         out[s:s + w, :nh] = to_hub * len(g.nodes)
         out[s:s + w, s:s + w] = own
         if g.summed:
             out[s + w:s + 2 * w, :nh] = to_hub  # Z: one unit's response to the hub, from 0
             out[s + w:s + 2 * w, s + w:s + 2 * w] = own
-    return out
+    return out, own_blocks
 
 
 def step_matrices(m: sp.csr_matrix, layout: Layout, h: float) -> StepMatrices:
     """Transition matrices over ``h`` of ``m`` reduced to ``layout``."""
-    reduced = sla.expm(h * reduce(m, layout))
-    per_unit = tuple(sla.expm(h * m[g.nodes[0]][:, g.nodes[0]].toarray()) if g.summed else None
-                     for g in layout.groups)
-    return StepMatrices(reduced, per_unit)
+    reduced, own = reduce(m, layout)
+    per_unit = tuple(sla.expm(h * block) if g.summed else None for g, block in zip(layout.groups, own))
+    return StepMatrices(sla.expm(h * reduced), per_unit)
 
 
 def advance(z: np.ndarray, layout: Layout, step: StepMatrices) -> np.ndarray:

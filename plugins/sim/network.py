@@ -299,42 +299,29 @@ class LoopNetwork:
         size = n + AUX + nt + 1
         plate, target, pelt, lost, one = n + PLATE, n + TARGET, n + PELTIER_J, n + LOST_J, size - 1
         covers = self.cover[touched]
+        contacts = n + AUX + np.arange(nt)
         heat = self._system(flowing, heating, scale).tocoo()
-        rows = [heat.row, np.arange(n), covers, [self.tank] * 2]
-        cols = [heat.col, np.arange(n), covers, [self.tank, plate]]
-        g_pt = 1.0 / p.r_plate_tank_k_w
-        vals = [heat.data, -self.g_amb, -g, [-g_pt, g_pt]]
-        # heat in from ambient and skin, per node
-        source = self.g_amb * p.ambient_c
+        g_pt, tau = 1.0 / p.r_plate_tank_k_w, p.peltier_tau_s
+        nodes = np.arange(n)
+        source = self.g_amb * p.ambient_c  # heat in from ambient and skin, per node (W)
         source[covers] += gt
-        rows.append(np.arange(n))
-        cols.append(np.full(n, one))
-        vals.append(source)
-        scale_rows = 1.0 / self.C
-        per_node = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                                 shape=(size, size))
-        per_node = sp.diags(np.concatenate([scale_rows, np.zeros(size - n)])) @ per_node
-        tau = p.peltier_tau_s
-        extra_r: list[int] = [pelt, pelt]
-        extra_c: list[int] = [plate, self.tank]
-        extra_v: list[float] = [g_pt, -g_pt]
-        if plate_mode == "lag":
-            extra_r += [plate, plate]
-            extra_c += [plate, target]
-            extra_v += [-1.0 / tau, 1.0 / tau]
-        elif plate_mode == "idle":  # an idle plate drifts to the tank's temperature
-            extra_r += [plate, plate]
-            extra_c += [plate, self.tank]
-            extra_v += [-1.0 / tau, 1.0 / tau]
-        else:
-            extra_r.append(plate)
-            extra_c.append(one)
-            extra_v.append(p.peltier_rate_c_s if plate_mode == "rise" else -p.peltier_rate_c_s)
-        extra_r += [lost] * (n + 1)
-        extra_c += [*range(n), one]
-        extra_v += [*self.g_amb, -float(self.g_amb.sum()) * p.ambient_c]
-        extra_r += [*(n + AUX + np.arange(nt)), *(n + AUX + np.arange(nt))]
-        extra_c += [*covers, *([one] * nt)]
-        extra_v += [*(-g), *gt]
-        extra = sp.csr_matrix((extra_v, (extra_r, extra_c)), shape=(size, size))
-        return (per_node + extra).tocsr()
+        # the nodes' rows in W, divided by their capacities below
+        rows = [heat.row, nodes, covers, [self.tank, self.tank], nodes]
+        cols = [heat.col, nodes, covers, [self.tank, plate], np.full(n, one)]
+        vals = [heat.data, -self.g_amb, -g, [-g_pt, g_pt], source]
+        node_entries = sum(len(v) for v in vals)
+        if plate_mode in ("lag", "idle"):  # the lag to the target; an idle plate drifts to the tank
+            rows.append([plate, plate])
+            cols.append([plate, target if plate_mode == "lag" else self.tank])
+            vals.append([-1.0 / tau, 1.0 / tau])
+        else:  # slewing
+            rows.append([plate])
+            cols.append([one])
+            vals.append([p.peltier_rate_c_s if plate_mode == "rise" else -p.peltier_rate_c_s])
+        rows += [[pelt, pelt], np.full(n + 1, lost), contacts, contacts]
+        cols += [[plate, self.tank], [*nodes, one], covers, np.full(nt, one)]
+        vals += [[g_pt, -g_pt], [*self.g_amb, -float(self.g_amb.sum()) * p.ambient_c], -g, gt]
+        r, c, v = (np.concatenate([np.asarray(x, dtype=float if k == 2 else int) for x in part])
+                   for k, part in enumerate((rows, cols, vals)))
+        v[:node_entries] /= self.C[r[:node_entries]]
+        return sp.csr_matrix((v, (r, c)), shape=(size, size))

@@ -115,6 +115,7 @@ loops:
     peltier: {min_c: 5, max_c: 50}
     pump: {flow_ml_min: 500}
     controller: {kind: bangbang}
+    observer: none
     branches:
       - {valve: 0, patches: [{name: a1, sensors: {pipe: board1/ch1}, target_c: 30},
                              {name: a2, sensors: {pipe: board1/ch2}, target_c: 30}]}
