@@ -265,9 +265,11 @@ class LoopNetwork:
 
     def _layout(self, flowing: tuple[int, ...], touched: np.ndarray) -> tuple[exact.Layout, tuple]:
         """The reduced layout for these open branches and touched patches, and the signature
-        that decides its matrices (how many branches of each length are open or closed)."""
+        that decides its matrices: how many untouched branches of each length are open or
+        closed, and each touched branch's length, state and which of its patches are touched
+        (their conductances are in the step's key beside it)."""
         touched_branches = tuple(sorted({int(self.branch_of[j]) for j in touched}))
-        key = (flowing, touched_branches)
+        key = (flowing, tuple(int(j) for j in touched))
         found = self._layouts.get(key)
         if found is not None:
             return found
@@ -279,7 +281,8 @@ class LoopNetwork:
         kinds = sorted(alike)
         groups = [self._units(alike[k]) for k in kinds] + [self._units([b]) for b in touched_branches]
         signature = (tuple((*k, len(alike[k])) for k in kinds),
-                     tuple((b in is_open, len(self.branches[b])) for b in touched_branches))
+                     tuple((b in is_open, len(self.branches[b]), tuple(k for k, j in enumerate(self.branches[b])
+                                                                       if j in touched)) for b in touched_branches))
         n, nt = self.size, len(touched)
         hub = np.concatenate([[self.tank], self.supply, self.ret, n + np.arange(AUX + nt + 1)]).astype(int)
         found = (exact.reduced_layout(hub, groups), signature)

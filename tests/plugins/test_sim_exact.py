@@ -163,3 +163,19 @@ def test_uneven_reads_switches_and_touches_keep_the_energy_balance_and_do_not_de
     difference = np.abs(coarse.net.T - fine.net.T).max()
     assert difference < 2e-3  # a fifth of the sensors' resolution
     assert coarse.net.contact_energy_j == pytest.approx(fine.net.contact_energy_j, rel=1e-3)
+
+
+def test_a_touch_elsewhere_on_the_same_branch_is_not_served_the_first_touchs_matrices():
+    net = network("default")
+    g = np.zeros(net.n_patches)
+    for patch in (0, 2):  # the same conductance on the first, then on the last patch of branch 0
+        touch_g = g.copy()
+        touch_g[patch] = 0.2
+        before, plate = net.T.copy(), net.plate_c
+        heating = plate >= before[net.tank]
+        idx = np.array([patch])
+        m = net._augmented("lag", heating, net.flow_scale(100.0), (0, 1), idx, touch_g[idx], 34.0 * touch_g[idx])
+        z = np.concatenate([before, [plate, plate, 0.0, 0.0, 0.0, 1.0]])
+        expected = (sla.expm(0.1 * m.toarray()) @ z)[:net.size]
+        net.step(0.1, plate, True, 100.0, (0, 1), touch_g, 34.0 * touch_g)
+        assert np.abs(net.T - expected).max() < 1e-11
