@@ -213,7 +213,7 @@ class SimDevice(Device, SensorSource, LoopActuator, ScenarioTarget):
             g = gt = None
             if len(live):
                 g, gt = self._contact(live, 0.5 * (start + end))
-            net.step(end - start, setpoint, enabled, duty, open_branches, g, gt)
+            net.step(end - net.t, setpoint, enabled, duty, open_branches, g, gt)  # to ``end``: no lag builds up
 
     def _pieces(self, start: float, until: float, live: np.ndarray) -> list[tuple[float, float]]:
         """The steps from ``start`` to ``until``: at most ``internal_step_s`` long, split where a
