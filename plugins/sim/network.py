@@ -193,6 +193,11 @@ class LoopNetwork:
         """Heat stored in the nodes relative to ambient (J)."""
         return float(self.C @ (self.T - self.p.ambient_c))
 
+    @property
+    def exponentials_taken(self) -> int:
+        """How many matrix exponentials the steps so far took (one per new switch state)."""
+        return self._steps.builds
+
     def energy_balance(self) -> EnergyBalance:
         return EnergyBalance(self.peltier_in_j, self.contact_in_j, self.lost_j, self.stored_j() - self._stored0)
 

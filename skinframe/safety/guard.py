@@ -160,12 +160,13 @@ class SafetyGuard:
     def _reading_problem(self, loop: LoopSpec, readings: LoopReadings, wiring: LoopWiring) -> str | None:
         lim = self.limits
         flat, n = readings.flat, len(loop.patches)
-        if flat is not None:  # every channel at once; the roles one by one only to name what is wrong
-            covers = slice(0, 2 * n)  # pipe, then surface
-            if not ((flat.has & ((flat.status != STATUS_OK) | (flat.age_s > self.stale_after_s))).any()
-                    or (flat.has[covers] & ((flat.value[covers] > lim.trip_max_c)
-                                            | (flat.value[covers] < lim.trip_min_c))).any()):
-                return None
+        assert flat is not None  # LoopReadings fills it
+        # every channel at once; the roles one by one below only to name what is wrong
+        covers = slice(0, 2 * n)  # pipe, then surface (ROLES' order)
+        if not ((flat.has & ((flat.status != STATUS_OK) | (flat.age_s > self.stale_after_s))).any()
+                or (flat.has[covers] & ((flat.value[covers] > lim.trip_max_c)
+                                        | (flat.value[covers] < lim.trip_min_c))).any()):
+            return None
         for role, r in [*readings.roles.items(), ("tank", readings.tank)]:
             bad = r.has & ((r.status != STATUS_OK) | (r.age_s > self.stale_after_s))
             if bad.any():

@@ -115,7 +115,7 @@ def physics_read_us(patches: int, ticks: int, seed: int = 0) -> tuple[float, flo
         dev.heartbeat(t, True)  # type: ignore[attr-defined]
     us = np.array(times) * 1e6
     return (float(np.percentile(us, 50)), float(np.percentile(us, 95)), float(us.max()),
-            dev.net._steps.builds)  # type: ignore[attr-defined]
+            dev.net.exponentials_taken)  # type: ignore[attr-defined]
 
 
 def run_bench(what: str, quick: bool = False) -> int:
