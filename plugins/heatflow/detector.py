@@ -213,6 +213,8 @@ class GlrDetector:
 
     def clear(self, mask: np.ndarray) -> None:
         """Forget the evidence of the patches in ``mask`` (after a change has been accounted)."""
+        if not mask.any():
+            return
         self.buffer[mask] = 0.0
         self.above[mask] = 0
         self.llr[mask] = 0.0

@@ -124,7 +124,7 @@ class KalmanBank:
         self._last_feed = np.full(count, np.nan)
         self._cache: dict[tuple[bool, float], Discrete] = {}
         self._cover_error: dict[tuple[bool, float, int], np.ndarray] = {}
-        self._per_patch: tuple[bool, np.ndarray, tuple[np.ndarray, ...]] | None = None
+        self._per_patch: tuple[bool, np.ndarray | None, tuple[np.ndarray, ...]] | None = None
 
     @property
     def q(self) -> np.ndarray:
@@ -219,11 +219,14 @@ class KalmanBank:
         small product instead of two batched ones). Kept while the couplings do not change
         (they change only when the pump or a valve switches)."""
         count, n = len(self.x), self.n
-        if self.model != "pipe" or coupling is None:
-            coupling = np.zeros(count)
         last = self._per_patch
-        if last is not None and last[0] == heating and np.array_equal(last[1], coupling):
+        uncoupled = self.model != "pipe" or coupling is None
+        if last is not None and last[0] == heating and (
+                last[1] is None if uncoupled else last[1] is not None and np.array_equal(last[1], coupling)):
             return last[2]
+        key = None if uncoupled else np.array(coupling, dtype=float)
+        if uncoupled:
+            coupling = np.zeros(count)
         keys, inverse = np.unique(np.round(coupling, 6), return_inverse=True)
         models = [self.discrete(heating, float(m)) for m in keys]
         transition = np.stack([np.concatenate([d.phi, d.gamma], axis=1) for d in models])[inverse]
@@ -231,7 +234,7 @@ class KalmanBank:
         s_steady = np.array([d.innovation_var for d in models])[inverse]
         kron = np.stack([np.kron(d.phi, d.phi) for d in models])[inverse]
         got = (np.ascontiguousarray(transition[:, :, :n]), transition, gains, s_steady, kron)
-        self._per_patch = (heating, np.array(coupling, dtype=float), got)
+        self._per_patch = (heating, key, got)
         return got
 
     def step(self, feed_c: np.ndarray, ambient_c: float, measured_c: np.ndarray, heating: bool,

@@ -188,8 +188,9 @@ class HeatFlowObserver(Observer):
         self.tick += 1
         self.t_now = t
         k = self.tick
-        events += self._confirm_end(np.ones(len(li), dtype=bool), cover, t)
-        events += self._confirm_end(~valid, cover, certain=False)
+        if self.pending.any():
+            events += self._confirm_end(np.ones(len(li), dtype=bool), cover, t)
+            events += self._confirm_end(~valid, cover, certain=False)
         broken = self.active & ~valid
         if broken.any():
             for bank in self.banks:
@@ -315,16 +316,19 @@ class HeatFlowObserver(Observer):
                     self.closed_j[i] = 0.0
                     self.peak[i] = theta[j]
                     events.append(self._event(i, "start", t, None, cover[i], energy_j=theta[j] * (t - self.onset[i])))
-        since_onset = k - seg.onset_tick + 1
         closing = points.ended | points.changed
+        if not closing.any():
+            self._grow_peaks(bank)
+            return events
+        since_onset = k - seg.onset_tick + 1
         # the odds of a grasp, where the model's likelihoods are to be trusted: with a surface
         # sensor (through the pipe alone the water model's misfit outweighs a contact's timing)
         if bank.filters.model == "cover":
             for j in np.flatnonzero(points.ended & (self.closed_j[m] == 0)):
                 self._label_odds(bank, j, k, t, points, cover)
-        if closing.any():  # the closed segments become known to the twin
-            bank.twin.account_contact(closing, points.before_w, since_onset, points.lag, self.heating,
-                                      self._nominal_coupling())
+        # the closed segments become known to the twin
+        bank.twin.account_contact(closing, points.before_w, since_onset, points.lag, self.heating,
+                                  self._nominal_coupling())
         for j in np.flatnonzero(closing):
             i = m[j]
             at = t - (points.lag[j] - 0.5) * dt
@@ -342,10 +346,18 @@ class HeatFlowObserver(Observer):
             seg.stop(points.ended)
             bank.test.clear(points.ended)
             self._finish(np.isin(np.arange(len(self.active)), m[points.ended]), t)
+        self._grow_peaks(bank)
+        return events
+
+    def _grow_peaks(self, bank: Bank) -> None:
+        """A contact's peak follows its level while that grows (and is clear of its noise)."""
+        seg = bank.segments
+        if not seg.active.any():
+            return
         level, level_std = seg.theta_w, seg.theta_std_w
+        m = bank.members
         grows = seg.active & (np.abs(level) > 3 * level_std) & (np.abs(level) > np.abs(self.peak[m]))
         self.peak[m[grows]] = level[grows]
-        return events
 
     def _label_odds(self, bank: Bank, j: int, k: int, t: float, points: ChangePoints, cover: np.ndarray) -> None:
         """A contact of one segment has ended on a patch with a surface sensor: how likely it is

@@ -135,6 +135,8 @@ class ContactSegments:
     def update(self, k: int, e: np.ndarray) -> ChangePoints:
         """Take this tick's innovations ``e`` (already recorded); this tick's change points."""
         out = ChangePoints.none(len(e))
+        if not self.active.any():
+            return out
         rows = np.flatnonzero(self.active & (self.onset_tick < k))  # a segment begun this tick waits a tick
         if not len(rows):
             return out
