@@ -308,7 +308,7 @@ def test_closed_loop_tracking_of_one_patch():
     text = ONE_PATCH.replace("kind: bangbang, period_s: 1.0", "kind: mpc, period_s: 1.0")
     skin = Skin(parse_layout(text))
     surface: list[float] = []
-    skin.run(1200.0, on_tick=lambda info: surface.append(info.states["arm"].surface_c[0]))  # settled by 900 s
+    skin.run(800.0, on_tick=lambda info: surface.append(info.states["arm"].surface_c[0]))  # settled by about 320 s
     y = np.array(surface)
     assert y.max() < 30.3  # overshoot under 0.3 degC
     assert np.all(np.abs(y[-3000:] - 30.0) < 0.2)  # within 0.2 degC over the last 5 minutes
@@ -319,7 +319,7 @@ def test_paper_mpc_tracks_one_patch():
     text = ONE_PATCH.replace("kind: bangbang, period_s: 1.0", "kind: paper-mpc, period_s: 1.0")
     skin = Skin(parse_layout(text))
     surface: list[float] = []
-    skin.run(900.0, on_tick=lambda info: surface.append(info.states["arm"].surface_c[0]))  # settled by 600 s
+    skin.run(600.0, on_tick=lambda info: surface.append(info.states["arm"].surface_c[0]))  # settled by about 300 s
     assert abs(np.mean(surface[-3000:]) - 30.0) < 0.5
 
 

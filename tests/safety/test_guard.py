@@ -57,9 +57,12 @@ def test_a_reckless_controller_cannot_drive_the_plant_past_the_limits():
         true = skin.devices["board1"].true_temperatures()
         highest.append(max(true["cover"].max(), true["pipe"].max()))
 
-    skin.run(3600.0, on_tick=watch)
-    # Judged on the plant's true temperatures: held near cover_max (41), never at the trip limit.
+    skin.run(1200.0, on_tick=watch)  # at full heat the plant reaches the limit within a minute, then is held there
+    # Judged on the plant's true temperatures: held near cover_max (41), never at the trip limit ...
     assert 40.0 < max(highest) < 42.0
+    # ... and still held there, not creeping up, over the last ten minutes
+    held = np.array(highest[-6000:])
+    assert held.min() > 40.5 and held.max() < 41.5
 
 
 @pytest.mark.filterwarnings("error::RuntimeWarning")  # no numpy overflow either: the observer is not fed it
@@ -93,10 +96,10 @@ def test_cover_max_stops_further_heating_before_any_trip():
     plugins = plugins_with()
     skin = Skin(parse_layout(dedent(text), plugins=plugins), plugins)
     setpoints: list[float] = []
-    skin.run(1500.0, on_tick=lambda info: setpoints.append(skin.loops[0].command.peltier_setpoint_c))
+    skin.run(1200.0, on_tick=lambda info: setpoints.append(skin.loops[0].command.peltier_setpoint_c))
     assert not skin.guard.trips
     assert max(setpoints) == 60.0  # heated at full power at first ...
-    assert max(setpoints[-5000:]) < 36.0  # ... then held near the cover limit (released below it)
+    assert max(setpoints[-3000:]) < 36.0  # ... then held near the cover limit (released below it)
     assert skin.devices["board1"].true_temperatures()["cover"].max() < 33.5
 
 
@@ -149,11 +152,11 @@ def test_one_loop_trips_the_other_goes_on():
     """)
     layout = parse_layout(text)
     skin = Skin(layout)
-    skin.run(600.0)
+    skin.run(300.0)
     assert skin.guard.is_tripped("leg") and not skin.guard.is_tripped("arm")
     assert "short" in skin.guard.trips["leg"].reason
     arm = skin.loops[0]
-    assert arm.state.controlled_c[0] > 25.0  # still being heated toward 30
+    assert arm.state.controlled_c[0] > 28.0  # heated on toward 30 from 22 after the other loop's trip at 10 s
 
 
 def test_targets_outside_the_limits_are_refused_with_the_limit():
