@@ -148,10 +148,12 @@ class GlrDetector:
             self.scale[rows] = np.maximum(learnt, 1.0)
 
     def update(self, e: np.ndarray, enabled: np.ndarray, stricter: np.ndarray | None = None,
-               signed: np.ndarray | None = None, nuisance: "Nuisance | None" = None) -> Alarm:
+               signed: np.ndarray | None = None, nuisance: "Nuisance | None" = None,
+               factor: np.ndarray | None = None) -> Alarm:
         """Take this tick's innovations; which patches fire (``enabled`` ones only). Those in
         ``signed`` take only one sign of step as an alarm (the caller sets the others aside),
-        and are tested against ``h_signed``; those in ``stricter`` need twice their threshold.
+        and are tested against ``h_signed``; those in ``stricter`` need twice their threshold,
+        and every threshold is multiplied by ``factor`` (per patch) where it is given.
         A ``nuisance`` signature of unknown size in some patches' window is projected out
         of their test first."""
         m = self.m
@@ -174,6 +176,8 @@ class GlrDetector:
         h = self.h if signed is None else np.where(signed, self.h_signed, self.h)
         if stricter is not None:
             h = np.where(stricter, 2.0 * h, h)
+        if factor is not None:
+            h = h * factor
         self.above = np.where(enabled & (self.llr > h), self.above + 1, 0)
         fired = self.above >= self.min_on
         theta, lag = np.zeros(len(e)), np.zeros(len(e), dtype=int)

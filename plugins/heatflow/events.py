@@ -1,5 +1,8 @@
 """Contact events: onset, end, energy, peak and mean heat flow, the label and its confidence.
 
+An end's peak is at least its mean (a level fitted on a contact's first few ticks is known
+too roughly to be its peak, and the observer leaves it out).
+
 Label: a grasp is firm contact of a large area, a touch light contact of a fingertip; what
 separates them physically is the contact conductance, the heat flow per kelvin between
 skin and cover. It is estimated as ``|mean heat flow| / |skin_c - cover temperature|``
@@ -45,6 +48,8 @@ def contact_event(patch: str, phase: str, t: float, onset_s: float, end_s: float
     label and confidence are that; otherwise from the mean heat flow (:func:`label_of`)."""
     duration = max((end_s if end_s is not None else t) - onset_s, 1e-3)
     mean = energy_j / duration
+    if end_s is not None and abs(mean) > abs(peak_w):  # the heat flow reached its mean at least once
+        peak_w = math.copysign(abs(mean), peak_w if peak_w else mean)
     if grasp_probability is not None and math.isfinite(grasp_probability):
         label = "grasp" if grasp_probability >= 0.5 else "touch"
         confidence = round(max(grasp_probability, 1.0 - grasp_probability), 3)

@@ -39,6 +39,7 @@ from .events import across_contact_k, contact_event
 from .kalman import FilterDesign, KalmanBank
 from .network import WaterFeed, heating, network_params
 from .segments import ChangePoints, ContactSegments
+from .spread import NoiseSpread
 from .switches import WaterSwitches
 
 LOST_SIGMA = 25.0  # innovations this large for LOST_AFTER_S with no contact on: the twin has lost the plant
@@ -48,6 +49,8 @@ END_WINDOW_S = 60.0  # how far back a contact's end is looked for
 SCALE_EVERY = 10  # ticks between the samples the test's scales are learnt from
 SCALE_TAUS = 5.0  # the test's scales are learnt over this many baseline time constants (long lags vary slowly)
 TEMPERATURE_WALK_C = 1e-4  # unmodelled temperature change the filters allow, per sqrt(s)
+PEAK_SIGMA = 3.0  # a level counts towards a contact's peak once it is this many of its std clear of zero
+SPREAD_PRIOR_S = 2.0  # the stated noise weighs as much as this long of innovations at rest
 
 
 def reading_noise(options: Any) -> float:
@@ -109,7 +112,10 @@ class HeatFlowObserver(Observer):
                                                    o["end_sigma"], o["min_contact_w"])))
         n = len(patches)
         self.baseline = np.zeros(n)
+        # the contact's peak: the largest well-determined level of its closed segments (each
+        # fitted over its whole length); until one has closed, the level found at its start
         self.peak = np.zeros(n)
+        self.peak_from_start = np.zeros(n, dtype=bool)
         self.closed_j = np.zeros(n)  # energy of the closed segments of the contact in progress
         self.segment_start = np.zeros(n)
         self.onset = np.zeros(n)
@@ -128,7 +134,9 @@ class HeatFlowObserver(Observer):
         self.p_grasp = np.full(n, np.nan)  # of the contact that ended, where its one segment was weighed
         self.off_ticks = np.zeros(n, dtype=int)
         self.lost_ticks = max(1, int(round(LOST_AFTER_S / dt)))
-        self.spread = np.ones(n)  # variance of the twin's normalised innovations at rest (1 if the model holds)
+        # the spread of the twin's normalised innovations at rest, learnt over each model's baseline time
+        self.noise = NoiseSpread(n, SPREAD_PRIOR_S / dt, np.where(self.has_surface, self._baseline_tau_s("cover"),
+                                                                   self._baseline_tau_s("pipe")) / dt)
         # the pump's and valves' switches, for the pipe-only patches
         self.switches = WaterSwitches(self.net, int((~self.has_surface).sum()), dt, o["switch_settle_s"])
         self.heating = True
@@ -197,7 +205,7 @@ class HeatFlowObserver(Observer):
                 level = bank.segments.theta_w
                 for j in np.flatnonzero(broken[bank.members]):
                     i = bank.members[j]
-                    energy = self.closed_j[i] + level[j] * (t - self.segment_start[i])
+                    energy = self.closed_j[i] + self._bounded(level[j]) * (t - self.segment_start[i])
                     events.append(self._event(i, "end", t, t, cover[i], energy_j=energy, certain=False))
             for bank in self.banks:
                 cut = broken[bank.members]
@@ -250,18 +258,18 @@ class HeatFlowObserver(Observer):
         """Onsets, level changes and ends on one bank's patches this tick, as events."""
         events: list[ContactEvent] = []
         dt, m, seg = self.dt, bank.members, bank.segments
-        # the innovations' spread at rest, learnt slowly: noise the model leaves out (a
-        # feed it only estimates, sensors noisier than stated) widens it, and the tests
-        # then ask for more rather than fire more often
-        calm = enabled & ~self.active[m] & (bank.test.llr < 0.5 * bank.test.h)
-        rate = dt / self._baseline_tau_s(bank.filters.model)
-        self.spread[m] = np.where(calm, self.spread[m] + rate * (bank.twin.innovation ** 2 - self.spread[m]),
-                                  self.spread[m])
-        innovation = bank.twin.innovation / np.sqrt(np.maximum(self.spread[m], 1.0))
+        # the innovations' spread at rest (:mod:`.spread`): noise the model leaves out (a feed
+        # it only estimates, sensors noisier than stated) widens it, and the tests then ask
+        # for more rather than fire more often. Not during a contact, the hold after it (the
+        # twin still settles from what it was told of it) or while the test leans to one
+        calm = enabled & ~self.active[m] & (t >= self.hold_until[m]) & (bank.test.llr < 0.5 * bank.test.h)
+        self.noise.learn(m, calm, bank.twin.innovation)
+        sigma = self.noise.sigma(m)  # the tests read innovations of unit spread at rest
+        innovation = bank.twin.innovation / sigma
         across = self.o["skin_c"] - cover[m]
         signed = np.abs(across) > SIGN_MARGIN_C  # a step of the other sign will be set aside
         alarm = bank.test.update(innovation, enabled, stricter=(t < self.hold_until[m]) & ~self.pending[m],
-                                 signed=signed, nuisance=nuisance)
+                                 signed=signed, nuisance=nuisance, factor=self.noise.threshold_factor(m))
         # the cover model's innovations are white at rest: its scales stay 1. A slow average: a
         # sample a second is as good as every tick's, for a tenth of the work
         if bank.filters.model == "pipe" and k % SCALE_EVERY == 0:
@@ -273,29 +281,34 @@ class HeatFlowObserver(Observer):
         seg.record(innovation)
         points = seg.update(k, innovation)
         if alarm.fired.any():
+            step_w = alarm.theta_w * sigma  # the step found, in watts (the test's is per unit of spread)
             # heat flows from the warmer side: a step of the wrong sign for the skin and the
             # cover is what is left of an earlier contact, not a new one; nor is a step of
             # less heat than the lightest touch gives
-            wrong = alarm.fired & (np.sign(alarm.theta_w) != np.sign(across)) & (np.abs(across) > SIGN_MARGIN_C)
-            wrong |= alarm.fired & (np.abs(alarm.theta_w) < self.o["min_contact_w"])  # too little heat for skin
+            wrong = alarm.fired & (np.sign(step_w) != np.sign(across)) & (np.abs(across) > SIGN_MARGIN_C)
+            wrong |= alarm.fired & (np.abs(step_w) < self.o["min_contact_w"])  # too little heat for skin
             bank.test.clear(wrong)
             fired = alarm.fired & ~wrong
             # a step found soon after a contact was told over, of its sign and begun before its
             # end, is what the end's estimate left out of it: the twin restarts from the fast filter
             onset_at = t - (alarm.lag - 0.5) * dt
             rest = fired & ~self.pending[m] & (t < self.hold_until[m]) & (onset_at <= self.last_end[m] + 1.0) \
-                & (np.sign(alarm.theta_w) == self.last_sign[m])
+                & (np.sign(step_w) == self.last_sign[m])
+            # so is a step of the other sign while an end waits to be told: the cover giving back
+            # what the contact's end left in it (a cover warmed to skin temperature cools), not a
+            # contact of its own. The contact may still resume, and then goes on as one
+            rest |= fired & self.pending[m] & (np.sign(step_w) != np.sign(self.peak[m]))
             if rest.any():
                 bank.twin.take_over(rest, bank.filters)
                 bank.test.clear(rest)
                 fired &= ~rest
             if fired.any():
-                seg.start(fired, k, alarm.lag)
+                seg.start(fired, k, alarm.lag, sigma)
                 theta = seg.theta_w
                 # the contact's level, fitted from its onset, must agree with the step the test
                 # found and be heat a skin can give; otherwise the twin has lost the plant (a
                 # jump of the water at a switch, a reading off): it restarts from the fast filter
-                lost = fired & ((np.sign(theta) != np.sign(alarm.theta_w)) | (np.abs(theta) > self.o["max_contact_w"]))
+                lost = fired & ((np.sign(theta) != np.sign(step_w)) | (np.abs(theta) > self.o["max_contact_w"]))
                 if lost.any():
                     seg.stop(lost)
                     bank.twin.take_over(lost, bank.filters)
@@ -315,10 +328,10 @@ class HeatFlowObserver(Observer):
                     self.p_grasp[i] = np.nan
                     self.closed_j[i] = 0.0
                     self.peak[i] = theta[j]
+                    self.peak_from_start[i] = True
                     events.append(self._event(i, "start", t, None, cover[i], energy_j=theta[j] * (t - self.onset[i])))
         closing = points.ended | points.changed
         if not closing.any():
-            self._grow_peaks(bank)
             return events
         since_onset = k - seg.onset_tick + 1
         # the odds of a grasp, where the model's likelihoods are to be trusted: with a surface
@@ -332,10 +345,14 @@ class HeatFlowObserver(Observer):
         for j in np.flatnonzero(closing):
             i = m[j]
             at = t - (points.lag[j] - 0.5) * dt
-            self.closed_j[i] += points.before_w[j] * (at - self.segment_start[i])
+            # no skin gives more than max_contact_w: a level beyond (a segment of a few ticks,
+            # fitted roughly) carries no more energy than that
+            self.closed_j[i] += self._bounded(points.before_w[j]) * (at - self.segment_start[i])
             self.segment_start[i] = at
-            if abs(points.before_w[j]) > abs(self.peak[i]):
+            if self._peak_candidate(points.before_w[j], points.before_std_w[j]) and \
+                    (self.peak_from_start[i] or abs(points.before_w[j]) > abs(self.peak[i])):
                 self.peak[i] = points.before_w[j]
+                self.peak_from_start[i] = False
             if points.ended[j]:  # told once no contact of the same sign resumes within confirm_s
                 self.pending[i] = True
                 self.pending_until[i] = t + self.o["confirm_s"]
@@ -346,18 +363,18 @@ class HeatFlowObserver(Observer):
             seg.stop(points.ended)
             bank.test.clear(points.ended)
             self._finish(np.isin(np.arange(len(self.active)), m[points.ended]), t)
-        self._grow_peaks(bank)
         return events
 
-    def _grow_peaks(self, bank: Bank) -> None:
-        """A contact's peak follows its level while that grows (and is clear of its noise)."""
-        seg = bank.segments
-        if not seg.active.any():
-            return
-        level, level_std = seg.theta_w, seg.theta_std_w
-        m = bank.members
-        grows = seg.active & (np.abs(level) > 3 * level_std) & (np.abs(level) > np.abs(self.peak[m]))
-        self.peak[m[grows]] = level[grows]
+    def _bounded(self, level_w: float) -> float:
+        """A level within what a contact can give (``max_contact_w`` either way)."""
+        bound = float(self.o["max_contact_w"])
+        return min(max(float(level_w), -bound), bound)
+
+    def _peak_candidate(self, level_w: np.ndarray | float, std_w: np.ndarray | float) -> np.ndarray | bool:
+        """Whether a segment's level may be its contact's peak: clear of its noise (a segment of
+        a few ticks is known only roughly) and heat a skin can give."""
+        size = np.abs(level_w)
+        return (size > PEAK_SIGMA * std_w) & (size <= self.o["max_contact_w"])
 
     def _label_odds(self, bank: Bank, j: int, k: int, t: float, points: ChangePoints, cover: np.ndarray) -> None:
         """A contact of one segment has ended on a patch with a surface sensor: how likely it is

@@ -49,7 +49,8 @@ def log_durations(longest: int) -> tuple[np.ndarray, np.ndarray]:
 class ChangePoints:
     """This tick's change points: contacts that ended, contacts whose level changed.
 
-    ``lag``: how many ticks ago; ``before_w``: the level of the segment that closed (W);
+    ``lag``: how many ticks ago; ``before_w``: the level of the segment that closed (W), and
+    ``before_std_w`` its std (a segment of a few ticks has a level known only roughly);
     ``after_w``: the new level (changed ones).
     """
 
@@ -58,11 +59,12 @@ class ChangePoints:
     lag: np.ndarray
     before_w: np.ndarray
     after_w: np.ndarray
+    before_std_w: np.ndarray
 
     @classmethod
     def none(cls, count: int) -> "ChangePoints":
         return cls(np.zeros(count, dtype=bool), np.zeros(count, dtype=bool), np.zeros(count, dtype=int),
-                   np.zeros(count), np.zeros(count))
+                   np.zeros(count), np.zeros(count), np.full(count, np.inf))
 
 
 class ContactSegments:
@@ -86,18 +88,21 @@ class ContactSegments:
         self.a_hist = np.zeros((count, m))  # a and b at each of the last m ticks (ring, by tick % m)
         self.b_hist = np.zeros((count, m))
         self.above = np.zeros(count, dtype=int)
+        # per patch: the std of the innovations given, in the units the signature is per watt
+        # of (set as a segment begins): the levels are told in watts whatever it is
+        self.scale = np.ones(count)
         self._dense_filters: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._overlaps: np.ndarray | None = None
 
     @property
     def theta_w(self) -> np.ndarray:
         """The level of each contact in progress (W; 0 where none)."""
-        return np.where(self.active & (self.b > 0), self.a / np.maximum(self.b, 1e-300), 0.0)
+        return np.where(self.active & (self.b > 0), self.scale * self.a / np.maximum(self.b, 1e-300), 0.0)
 
     @property
     def theta_std_w(self) -> np.ndarray:
         """Std of that level (W)."""
-        return np.where(self.b > 0, 1.0 / np.sqrt(np.maximum(self.b, 1e-300)), np.inf)
+        return np.where(self.b > 0, self.scale / np.sqrt(np.maximum(self.b, 1e-300)), np.inf)
 
     def _window(self, rows: np.ndarray) -> np.ndarray:
         """The last m innovations of ``rows``, oldest first."""
@@ -118,9 +123,12 @@ class ContactSegments:
         self.buffer[:, self.pos + m] = e
         self.pos = (self.pos + 1) % m
 
-    def start(self, mask: np.ndarray, k: int, lag: np.ndarray) -> None:
-        """Segments begin at the patches in ``mask``, ``lag`` ticks ago (this tick recorded)."""
+    def start(self, mask: np.ndarray, k: int, lag: np.ndarray, scale: np.ndarray | None = None) -> None:
+        """Segments begin at the patches in ``mask``, ``lag`` ticks ago (this tick recorded);
+        ``scale``: the std of their innovations (per patch; as before where not given)."""
         rows = np.flatnonzero(mask)
+        if scale is not None:
+            self.scale[rows] = scale[rows]
         self.active[rows] = True
         self.onset_tick[rows] = k - lag[rows] + 1
         rho = self._rho_at(self._ages(k, rows))
@@ -160,12 +168,14 @@ class ContactSegments:
         changing = fired & ~over_end & over_change
         lag = np.ones(len(rows), dtype=int)
         before_b = theta_on.copy()
+        before_info = self.b[rows].copy()  # the information (1 / variance) of the level before
         after_b = np.zeros(len(rows))
         # a level within fade_sigma std of zero, or below what any contact gives, is a contact
         # that has ended: where, the end test says (its level fitted since the onset falls
         # only slowly after a short contact, so it is reached long after the end)
+        scale = self.scale[rows]
         faded = ~fired & ((np.abs(theta_on) * np.sqrt(self.b[rows]) < self.fade_sigma)
-                          | (np.abs(theta_on) < self.least_w))
+                          | (np.abs(theta_on) * scale < self.least_w))
         ending |= faded
         located = fired | faded
         if located.any():  # the change point on every tick, not just the test's lags
@@ -177,6 +187,7 @@ class ContactSegments:
             pick_d = np.arange(len(f))
             lag[f] = dense[best_d]
             before_b[f] = before_d[pick_d, best_d]
+            before_info[f] = self.b_hist[rows[f], (k - lag[f]) % self.m]
             after_b[f] = np.where(ending[f], 0.0, (before_d + step_d)[pick_d, best_d])
             after_std = 1.0 / np.sqrt(energy[best_d])
             gone = (np.abs(after_b[f]) < self.fade_sigma * after_std) | (np.sign(after_b[f]) != np.sign(before_b[f]))
@@ -185,8 +196,9 @@ class ContactSegments:
         out.ended[rows] = ending
         out.changed[rows] = changing
         out.lag[rows] = lag
-        out.before_w[rows] = before_b
-        out.after_w[rows] = after_b
+        out.before_w[rows] = before_b * scale
+        out.before_std_w[rows] = scale / np.sqrt(np.maximum(before_info, 1e-300))
+        out.after_w[rows] = after_b * scale
         return out
 
     def grasp_probability(self, row: int, k: int, end_lag: int, sign: float, reach: int, earliest_lag: int,
@@ -223,7 +235,7 @@ class ContactSegments:
         if not np.isfinite(llr).any():
             return float("nan")
         weight = np.exp(llr - llr.max()) * prior[None, :]
-        grasp = np.abs(theta) >= grasp_w_k * difference_k
+        grasp = np.abs(theta) * self.scale[row] >= grasp_w_k * difference_k
         return float(weight[grasp].sum() / weight.sum())
 
     def _overlap(self) -> np.ndarray:
@@ -280,7 +292,7 @@ class ContactSegments:
         rows = np.flatnonzero(mask)
         ages = self._ages(k, rows)
         since_change = ages - (ages[:, -1:] - lag[rows][:, None] + 1)  # 0 at the first tick after it
-        known = before_w[rows][:, None] * (self._rho_at(ages) - self._rho_at(since_change))
+        known = (before_w[rows] / self.scale[rows])[:, None] * (self._rho_at(ages) - self._rho_at(since_change))
         corrected = self._window(rows) - known
         for offset in (self.pos, (self.pos + self.m) % (2 * self.m)):
             cols = (np.arange(self.m) + offset) % (2 * self.m)

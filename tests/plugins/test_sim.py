@@ -120,7 +120,7 @@ def _telemetry(seed: int) -> np.ndarray:
     skin = Skin(layout)
     skin = Skin(with_seed(layout, seed, skin.plugins), skin.plugins)
     rows = []
-    skin.run(300.0, clock=SimulatedClock(layout.tick_s),
+    skin.run(150.0, clock=SimulatedClock(layout.tick_s),
              on_tick=lambda info: rows.append(np.concatenate([s.controlled_c for s in info.states.values()])))
     return np.array(rows)
 

@@ -14,10 +14,10 @@ from skinframe.config.reader import load_layout, parse_layout
 from skinframe.config.scenario import TOUCH_RESISTANCE_K_W, load_scenario
 from skinframe.engine.skin import Skin
 from skinframe.events.bus import ContactEvent
-from skinframe.lab.bench.replay import Recording, build_observer, record, replay, without_surface
+from skinframe.lab.bench.replay import Recording, Replay, build_observer, record, replay, without_surface
 from skinframe.lab.bench.scoring import generate
 from skinframe.records import LoopCommand, LoopState
-from skinframe.spec import FaultInjection, Scenario, TargetChange, Touch
+from skinframe.spec import FaultInjection, Layout, Scenario, TargetChange, Touch
 from skinframe_plugins.heatflow.network import PatchNetwork
 from skinframe_plugins.sim.presets import PRESETS
 from tests.helpers.common import CONFIGS, ONE_PATCH
@@ -58,9 +58,10 @@ def observe(rec: Recording, patches=None, **options):
 # --- against the model's analytic response ---------------------------------------------
 
 
-def one_patch_states(q_w: float, onset_s: float, duration_s: float, noise_c: float, seed: int = 1):
+def one_patch_states(q_w: float, onset_s: float, duration_s: float, noise_c: float, seed: int = 1,
+                     q_duration_s: float = math.inf):
     """Loop states of one patch whose cover follows the network exactly (analytic solution)
-    with the pipe held at 30 degC and a step of q_w into the cover at onset_s."""
+    with the pipe held at 30 degC and q_w into the cover from onset_s for q_duration_s."""
     net = PatchNetwork.from_params(PRESETS["default"])
     g = net.g_cover[0] + net.g_cover_amb
     pipe_c = 30.0
@@ -70,7 +71,10 @@ def one_patch_states(q_w: float, onset_s: float, duration_s: float, noise_c: flo
     states = []
     for k in range(int(duration_s / dt) + 1):
         t = k * dt
-        cover = rest + (q_w / g) * (1 - math.exp(-(t - onset_s) * g / net.c_cover)) if t > onset_s else rest
+        cover = rest
+        for start, sign in ((onset_s, 1.0), (onset_s + q_duration_s, -1.0)):  # a pulse: a step on, a step off
+            if t > start:
+                cover += sign * (q_w / g) * (1 - math.exp(-(t - start) * g / net.c_cover))
         states.append(LoopState(
             t=t, tank_c=31.0, peltier_c=32.0, pump_duty_pct=100.0, flow_ml_min=300.0, fault_flags=0,
             pipe_c=np.array([pipe_c + rng.normal(0, noise_c)]), surface_c=np.array([cover + rng.normal(0, noise_c)]),
@@ -328,3 +332,101 @@ def test_a_misspelt_observer_option_is_a_located_error():
         parse_layout(bad, "bad.yaml")
     text = str(err.value)
     assert "bad.yaml:" in text and "bandwith_hz" in text and "bandwidth_hz" in text
+
+
+# --- off the home ground: noise other than stated, contacts of minutes ---------------------
+
+
+@pytest.mark.slow
+def test_readings_noisier_than_stated_leave_the_energy_and_the_false_alarm_rate_as_set():
+    """Twice the noise the observer is told: it learns the spread within seconds of its
+    warm-up (with its thresholds raised while it does), so a 3 W contact of 20 s is told
+    with its energy, and false alarms stay at the rate set: 10 an hour here, so that an hour
+    shows it (before, the energy came out halved and the first minutes brought a burst)."""
+    states = one_patch_states(3.0, 300.0, 3600.0, noise_c=0.02, seed=2, q_duration_s=20.0)
+    obs = one_patch_observer(false_alarms_per_h=10.0)
+    events = [e for s in states for e in obs.update(s).events]
+    (end,) = [e for e in ends(events) if abs(e.onset_s - 300.0) < 2.0]
+    assert end.energy_j == pytest.approx(60.0, rel=0.1) and abs(end.end_s - 320.0) < 2.0
+    assert end.label == "grasp" and end.peak_w == pytest.approx(3.0, rel=0.2)
+    false = [e for e in starts(events) if abs(e.onset_s - 300.0) >= 2.0]
+    assert len(false) <= 20  # within twice the rate set
+    assert len([e for e in false if e.t < 300.0]) <= 2  # nor a burst while the spread is learnt
+    assert obs.noise.variance[0] == pytest.approx(4.0, rel=0.1)
+
+
+def paper_forearm() -> Layout:
+    """The forearm on the prototype's network: the simulator's ``paper`` preset, the observer told it."""
+    text = (CONFIGS / "forearm.yaml").read_text().split("\nscenario:")[0]
+    text = text.replace("board1: {kind: sim, seed: 7}", "board1: {kind: sim, seed: 11, preset: paper}").replace(
+        "peltier: {min_c: 10, max_c: 40, rate_c_s: 0.5}",
+        "peltier: {min_c: 0, max_c: 55, rate_c_s: 0.5}\n    model: sim-paper\n    observer: {kind: heatflow, params: paper}")
+    return parse_layout(text, "<forearm on the paper network>")
+
+
+def observe_layout(layout: Layout, rec: Recording, **options) -> Replay:
+    loop = next(iter(layout.loops.values()))
+    told = loop.patches[0].observer
+    obs = build_observer(Skin(layout).plugins.registry, "heatflow", loop, loop.patches,
+                         {**(told.options if told is not None else {}), **options}, layout.tick_s)
+    return replay(rec, obs)
+
+
+def assert_one_contact(rec: Recording, r: Replay, truth: Touch, energy_rel: float = 0.1) -> ContactEvent:
+    """The touch came out as one contact over its whole length, with its energy; its end event."""
+    stop = truth.onset_s + truth.duration_s
+
+    def near(events: list[ContactEvent]) -> list[ContactEvent]:
+        return [e for e in events if truth.onset_s - 5.0 <= e.onset_s <= stop + 5.0]
+
+    (start,), (end,) = near(starts(r.events, truth.patch)), near(ends(r.events, truth.patch))
+    assert abs(start.onset_s - truth.onset_s) < 2.0 and abs(end.end_s - stop) < 10.0, (start, end)
+    i = [p.name for p in rec.loop.patches].index(truth.patch)
+    during = (rec.t > truth.onset_s + 3.0) & (rec.t < stop)
+    assert r.contact[during, i].all()  # what the guard's contact limits time, unbroken
+    assert end.energy_j == pytest.approx(rec.touch_energy_j(i, truth.onset_s, stop + 30.0), rel=energy_rel)
+    return end
+
+
+@pytest.mark.slow
+def test_ten_minute_grasps_on_the_paper_network_are_one_contact_each_and_a_later_grasp_is_sized_as_if_first():
+    """On the prototype's network a cover warms to skin temperature under a long grasp: its
+    heat flow falls to a fraction of a watt. It was told ended after 1 to 2 minutes, with a
+    tenth of its energy, and a grasp after it came out as a touch of a fifth of its energy."""
+    layout = load_layout(CONFIGS / "paper.yaml")
+    first, long, later = (touch("cover", 100.0, 10.0, skin_c=34.3), touch("cover", 200.0, 600.0, skin_c=34.3),
+                          touch("cover", 900.0, 10.0, skin_c=34.3))
+    rec = record(layout, Scenario((first, long, later), (), ()), 1000.0)
+    r = observe_layout(layout, rec)
+    assert_one_contact(rec, r, long)
+    (before,), (after,) = ([e for e in ends(r.events) if abs(e.onset_s - t.onset_s) < 2.0] for t in (first, later))
+    for end, truth in ((before, first), (after, later)):
+        assert end.energy_j == pytest.approx(rec.touch_energy_j(0, truth.onset_s, truth.onset_s + 40.0), rel=0.1)
+    assert after.label == before.label == "grasp"
+    # the forearm on the same network: two long grasps on two branches, overlapping
+    forearm_layout = paper_forearm()
+    grasps = (touch("arm.lower.front", 100.0, 600.0, skin_c=33.5), touch("arm.upper.side", 150.0, 600.0, skin_c=35.0))
+    rec = record(forearm_layout, Scenario(grasps, (), ()), 800.0)
+    r = observe_layout(forearm_layout, rec)
+    for truth in grasps:
+        assert_one_contact(rec, r, truth)
+
+
+@pytest.mark.slow
+def test_a_ten_minute_grasp_on_the_default_network_keeps_its_energy_and_a_peak_a_skin_can_give():
+    """A long grasp on the default cover: its heat flow decays as the cover warms. Its pieces
+    carried energies of the segments' first ticks (a level fitted on a few samples): peaks of
+    80 to 300 W, over the observer's own bound."""
+    grasp = touch("arm.lower.front", 300.0, 600.0, skin_c=34.3)
+    rec = forearm_run((grasp,), 1000.0)
+    _, r = observe(rec)
+    pieces = ends(r.events, grasp.patch)
+    i = [p.name for p in rec.loop.patches].index(grasp.patch)
+    truth = rec.touch_energy_j(i, grasp.onset_s, grasp.onset_s + grasp.duration_s + 30.0)
+    assert sum(e.energy_j for e in pieces) == pytest.approx(truth, rel=0.1)
+    during = (rec.t > grasp.onset_s + 3.0) & (rec.t < grasp.onset_s + grasp.duration_s)
+    assert r.contact[during, i].mean() > 0.9
+    for e in r.events:
+        assert abs(e.peak_w) <= 20.0  # max_contact_w
+        if e.phase == "end":
+            assert abs(e.peak_w) >= abs(e.mean_w) * 0.999  # the peak is the largest of the levels the mean averages
