@@ -213,7 +213,10 @@ class SafetySpec:
     ``stale_ticks``: a reading older than this many ticks is a sensor fault.
     ``overrun_ticks``: this many deadline overruns in a row trip every loop.
     ``contact_limits``: narrower limits for covers in long contact (the observer's contact
-    state), enforced as clamps and, beyond ``contact_tolerance_c``, as a trip.
+    state), enforced as clamps and, beyond ``contact_tolerance_c``, as a trip. A contact
+    that stops for less than ``contact_gap_s`` goes on being timed (a hand lifted for a
+    moment, or a contact the observer told as two): what a cover does to skin builds up
+    over the whole of it, and the limits hold through the gap.
     """
 
     target_min_c: float = HARD_TARGET_MIN_C
@@ -227,6 +230,7 @@ class SafetySpec:
     watch: WatchSpec = field(default_factory=WatchSpec)
     contact_limits: tuple[ContactLimit, ...] = DEFAULT_CONTACT_LIMITS
     contact_tolerance_c: float = 0.5
+    contact_gap_s: float = 60.0
 
 
 @dataclass(frozen=True)

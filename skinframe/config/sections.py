@@ -108,6 +108,8 @@ SAFETY: Schema = {
     }), doc="narrower cover limits for long contacts (default: ISO 13732-3 and IEC 60601-1)"),
     "contact_tolerance_c": Field(float, 0.5, min=0.0, max=2.0,
                                  doc="how far past a contact limit a cover may go before the loop trips"),
+    "contact_gap_s": Field(float, 60.0, min=0.0, max=3600.0,
+                           doc="a contact that stops for less than this goes on being timed for its limits"),
 }
 MODEL: Schema = {
     "base": Field(str, "default", choices=tuple(MODEL_SETS)),

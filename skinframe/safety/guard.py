@@ -60,6 +60,7 @@ class SafetyGuard:
         self.paused: dict[str, str] = {}  # loop -> who paused it (held safe, not a fault)
         self.watches = {name: LoopWatch(loop, layout.safety.watch) for name, loop in layout.loops.items()}
         self.contact_since = {name: np.full(len(loop.patches), np.nan) for name, loop in layout.loops.items()}
+        self.contact_seen = {name: np.full(len(loop.patches), np.nan) for name, loop in layout.loops.items()}
 
     # --- trips ----------------------------------------------------------------------
 
@@ -205,8 +206,9 @@ class SafetyGuard:
 
     def contact_limits(self, loop: LoopSpec, contact: np.ndarray | None, t: float) -> tuple[np.ndarray, np.ndarray]:
         """Per patch, the (low, high) cover limits its contact allows now (the trip limits
-        for patches not in contact); tracks when each contact started."""
-        since = self.contact_since[loop.name]
+        for patches not in contact); tracks when each contact started. A contact that stopped
+        less than ``contact_gap_s`` ago is still timed, and its limits still hold."""
+        since, seen = self.contact_since[loop.name], self.contact_seen[loop.name]
         n = len(since)
         lim = self.limits
         low, high = np.full(n, lim.trip_min_c), np.full(n, lim.trip_max_c)
@@ -215,9 +217,12 @@ class SafetyGuard:
         touching = np.asarray(contact, dtype=bool)
         if not touching.any() and not self._in_contact(loop.name):
             return low, high
-        since[~touching] = np.nan
+        seen[touching] = t
+        with np.errstate(invalid="ignore"):
+            gone = ~touching & ~(t - seen <= lim.contact_gap_s)  # never seen, or gone longer than the gap
+        since[gone] = np.nan
         since[touching & np.isnan(since)] = t
-        held = np.where(touching, t - since, -1.0)
+        held = np.where(np.isnan(since), -1.0, t - since)
         for row in lim.contact_limits:
             applies = held >= row.after_s
             if row.max_c is not None:

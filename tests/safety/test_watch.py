@@ -264,6 +264,33 @@ def test_a_long_contact_on_a_cover_above_41_degC_trips_and_a_short_one_does_not(
     assert "41 degC limit" in guard.trips["arm"].reason
 
 
+def test_a_contact_told_as_two_is_timed_as_one_and_its_limits_hold_through_the_gap():
+    """The observer may split a long contact (or a hand lifts for a moment): a gap shorter
+    than contact_gap_s (60 s) does not restart the contact's clock."""
+    guard = SafetyGuard(parse_layout(ONE_PATCH))
+    hold_contact(guard, 41.8, 0.0, 300.0)
+    hold_contact(guard, 41.8, 301.0, 320.0, contact=False)  # 20 s without contact
+    hold_contact(guard, 41.8, 321.0, 590.0)
+    assert not guard.trips
+    hold_contact(guard, 41.8, 591.0, 610.0)
+    assert "in contact for 10.0 min" in guard.trips["arm"].reason
+
+
+def test_a_contact_after_a_longer_gap_is_timed_afresh_and_the_gap_can_be_set():
+    guard = SafetyGuard(parse_layout(ONE_PATCH))
+    hold_contact(guard, 41.8, 0.0, 300.0)
+    hold_contact(guard, 41.8, 301.0, 400.0, contact=False)  # 100 s: the contact was over
+    hold_contact(guard, 41.8, 401.0, 700.0)
+    assert not guard.trips
+    strict = SafetyGuard(parse_layout(ONE_PATCH + "safety: {contact_gap_s: 0}\n"))
+    hold_contact(strict, 41.8, 0.0, 300.0)
+    hold_contact(strict, 41.8, 301.0, 302.0, contact=False)
+    hold_contact(strict, 41.8, 303.0, 650.0)
+    assert not strict.trips  # timed from 303 s: 347 s of contact
+    with pytest.raises(ConfigError, match="safety.contact_gap_s: out of range"):
+        parse_layout(ONE_PATCH + "safety: {contact_gap_s: -1}\n")
+
+
 def test_the_same_cover_without_contact_does_not_trip():
     guard = SafetyGuard(parse_layout(ONE_PATCH))
     hold_contact(guard, 41.8, 0.0, 700.0, contact=False)
