@@ -12,7 +12,7 @@ from skinframe.engine.skin import Skin
 from skinframe.errors import SafetyTrip
 from skinframe.events.bus import FaultEvent
 from skinframe.records import BoardCommand
-from tests.helpers.common import ONE_PATCH, dedent, wait_until
+from tests.helpers.common import CONFIGS, ONE_PATCH, dedent, wait_until
 from tests.helpers.kinds import plugins_with
 
 
@@ -228,3 +228,22 @@ def test_operators_changes_are_published_in_the_order_they_were_made():
     scheduler.run(0.5)
     assert [(e.kind, e.action, e.source) for e in wait_for(events, 3)] == [
         ("control", "set", "alice"), ("control", "pause", "bob"), ("control", "resume", "alice")]
+
+
+@pytest.mark.slow
+def test_a_long_grasp_on_the_prototype_engages_its_contact_limit():
+    """On the prototype's network a grasp warms the cover to skin temperature and its heat
+    flow falls to a fraction of a watt; the observer follows it as one contact, so the
+    guard's limit for contacts of five minutes engages (it never did: the contact was told
+    over after one to two minutes)."""
+    text = (CONFIGS / "paper.yaml").read_text() + dedent("""
+        safety:
+          contact_limits: [{after_s: 300, max_c: 31}]
+        scenario:
+          touches: [{patch: cover, onset_s: 100, duration_s: 600, kind: grasp, skin_c: 34.3}]
+    """)
+    skin, events, _ = run_skin(text, 450.0)
+    trip = [e for e in wait_for(events) if isinstance(e, FaultEvent) and e.latched]
+    assert trip and trip[0].reason.startswith("contact limit: patch 'cover' has been in contact for 5.0 min"), trip
+    assert 400.0 <= trip[0].t < 402.0
+    skin.close()
