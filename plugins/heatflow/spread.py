@@ -47,9 +47,12 @@ class NoiseSpread:
         """The std the tests divide the innovations of ``rows`` by (never below the stated noise)."""
         return np.sqrt(np.maximum(self.variance[rows], 1.0))
 
-    def threshold_factor(self, rows: np.ndarray) -> np.ndarray:
+    def threshold_factor(self, rows: np.ndarray) -> np.ndarray | None:
         """How much higher the tests' thresholds are while the spread of ``rows`` is still uncertain:
-        its relative error is about sqrt(2 / n) after n samples; 1 once it has a time scale's worth."""
+        its relative error is about sqrt(2 / n) after n samples; 1 once it has a time scale's worth
+        (None once every one of ``rows`` has)."""
         n = np.minimum(self.samples[rows] + self.prior, self.full[rows])
+        if (n >= self.full[rows]).all():
+            return None
         extra = UNCERTAINTY_SIGMAS * (np.sqrt(2.0 / np.maximum(n, 1.0)) - np.sqrt(2.0 / self.full[rows]))
         return 1.0 + np.maximum(extra, 0.0)

@@ -16,9 +16,9 @@ def learn(spread: NoiseSpread, samples: np.ndarray) -> None:
 
 def test_the_spread_is_learnt_within_seconds_and_the_thresholds_come_back_down():
     rng = np.random.default_rng(3)
-    spread = NoiseSpread(2, prior_samples=20, samples_per_tau=np.array([1200.0, 6000.0]))
+    spread = NoiseSpread(2, prior_samples=20, samples_per_tau=np.array([1200.0, 20000.0]))
     assert spread.threshold_factor(np.arange(2)) == pytest.approx([1 + 3 * (np.sqrt(2 / 20) - np.sqrt(2 / 1200)),
-                                                                   1 + 3 * (np.sqrt(2 / 20) - np.sqrt(2 / 6000))])
+                                                                   1 + 3 * (np.sqrt(2 / 20) - np.sqrt(2 / 20000))])
     learn(spread, rng.normal(0.0, 2.0, size=(300, 2)))  # 30 s at 10 Hz of twice the stated noise
     assert spread.variance == pytest.approx([4.0, 4.0], rel=0.2)
     assert np.all(spread.sigma(np.arange(2)) > 1.7)
@@ -28,6 +28,7 @@ def test_the_spread_is_learnt_within_seconds_and_the_thresholds_come_back_down()
     assert spread.variance == pytest.approx([4.0, 4.0], rel=0.1)
     assert np.all(spread.threshold_factor(np.arange(2)) < early)
     assert spread.threshold_factor(np.arange(2))[0] == 1.0  # a time scale's worth: as calibrated
+    assert spread.threshold_factor(np.arange(1)) is None
 
 
 def test_one_outlier_does_not_set_the_spread_and_the_stated_noise_is_a_floor():
