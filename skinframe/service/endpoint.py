@@ -273,8 +273,10 @@ class EventFeed:
             ring = list(self._ring)
             last_seq = self.last_seq
         out: list[Replayed] = []
-        if ring and ring[0].seq > after + 1 and after < last_seq:  # type: ignore[union-attr]
-            first = ring[0].seq  # type: ignore[union-attr]
+        # what was numbered but is held neither by the ring nor a store: lost (also before a
+        # restarted daemon's first event, when its ring is still empty but its numbering goes on)
+        first = ring[0].seq if ring else last_seq + 1  # type: ignore[union-attr]
+        if first > after + 1 and after < last_seq:
             out.append(Replayed(first - 1, event_line(EventsLost(first - after - 1, after + 1, first - 1)), True))
         out += [Replayed(e.seq, event_line(e)) for e in ring  # type: ignore[union-attr]
                 if e.seq > after and flt.matches(e)][:limit]  # type: ignore[union-attr,arg-type]
