@@ -2,9 +2,10 @@
 that reconnects by itself; what the follower lost or got twice.
 
 The daemon (a process of its own) publishes 1000 events a second. A follower in this
-process reads them with ``Client.events(since=0, follow=True, reconnect=True)``. After a
-few seconds the daemon is killed with SIGKILL, started again on the same layout, and
-stopped with SIGTERM a few seconds later. With an event store, every stored event must have
+process reads them with ``Client.events(since=0, follow=True, reconnect=True)``. A few
+seconds after the follower's first event the daemon is killed with SIGKILL, started again on
+the same layout, and stopped with SIGTERM a few seconds after the new run's first event
+reached the follower. With an event store, every stored event must have
 reached the follower once, in order (nothing a store holds is lost); without one, nothing may
 come twice, numbers must only grow, and the numbers the follower cannot have (what the killed
 daemon had not sent, and the rest of the block of numbers it had reserved) are reported to it in
@@ -69,13 +70,24 @@ def run_once(with_store: bool, seconds: float) -> dict[str, Any]:
                     break
             events.close()
 
+        def burst_reached(runs: int) -> None:
+            """Wait until the follower has events of ``runs`` runs (a slow machine takes
+            seconds to start a daemon's first tick: killing it before would test nothing)."""
+            deadline = time.monotonic() + 60
+            while len({r for kind, _, r in list(received) if kind != "lost"}) < runs:
+                if time.monotonic() > deadline:
+                    raise RuntimeError(f"the follower got no event of run {runs} within 60 s")
+                time.sleep(0.05)
+
         host = _start(layout, sock)
         follower = threading.Thread(target=follow, daemon=True)
         follower.start()
+        burst_reached(1)
         time.sleep(seconds)
         os.kill(host.pid, signal.SIGKILL)
         host.wait(10)
         host = _start(layout, sock)
+        burst_reached(2)
         time.sleep(seconds)
         host.send_signal(signal.SIGTERM)
         host.wait(30)
