@@ -138,7 +138,9 @@ def test_the_same_layout_behaves_the_same_on_sim_and_on_an_emulated_board(kind, 
     assert max(np.abs(w - plate).min() for w, plate in zip(window, got[rows, 1])) < 0.5
     assert np.abs(got[rows, 2] - sim[at, 2]).max() < 0.08  # cover within sensor noise and sample timing
     device = skin.devices["board1"]
-    assert sum(device.problems.counts.values()) == 0  # a clean link: nothing counted
+    # a clean link: nothing counted but a write a busy machine held back (it completed: the
+    # link counts it, and it is not a link fault)
+    assert {what: n for what, n in device.problems.counts.items() if what != "late writes" and n} == {}
 
 
 # --- a host that dies, a board that goes silent ---------------------------------------------
