@@ -9,6 +9,10 @@ skin and cover. It is estimated as ``|mean heat flow| / |skin_c - cover temperat
 (energy over duration, so a short contact is not judged by a filtered peak); at or above
 ``grasp_w_k`` the contact is a ``grasp``. The confidence grows with the distance of that
 conductance from the boundary on a log scale: 0.5 at the boundary, 0.9 at a factor 3.
+A contact longer than a few tens of seconds, or of several levels, on a patch with a surface
+sensor is labelled on its end by its peak across the difference at its onset: a long grasp on a thin cover warms it to skin
+temperature, and its heat flow falls to a fraction of its start, so neither its mean nor the
+difference at its end says how firm it was.
 Where the observer has weighed the odds of a grasp against a touch over the contact's
 possible timings (a contact of one level, with a surface sensor), the end event's label and
 confidence are those odds instead: a short firm grasp and a long light touch of the same
@@ -42,10 +46,13 @@ def label_of(mean_w: float, cover_c: float, skin_c: float, grasp_w_k: float) -> 
 
 def contact_event(patch: str, phase: str, t: float, onset_s: float, end_s: float | None, peak_w: float,
                   energy_j: float, cover_c: float, skin_c: float, grasp_w_k: float,
-                  certain: bool = True, grasp_probability: float | None = None) -> ContactEvent:
+                  certain: bool = True, grasp_probability: float | None = None,
+                  onset_cover_c: float | None = None) -> ContactEvent:
     """A contact event with its mean heat flow, label and confidence (0 when not ``certain``).
     Where the observer weighed how likely the contact is a grasp (``grasp_probability``), the
-    label and confidence are that; otherwise from the mean heat flow (:func:`label_of`)."""
+    label and confidence are that; on an end given the cover's temperature at the onset
+    (``onset_cover_c``), from the peak across the difference then; otherwise from the mean
+    heat flow across the difference now (:func:`label_of`)."""
     duration = max((end_s if end_s is not None else t) - onset_s, 1e-3)
     mean = energy_j / duration
     if end_s is not None and abs(mean) > abs(peak_w):  # the heat flow reached its mean at least once
@@ -53,6 +60,8 @@ def contact_event(patch: str, phase: str, t: float, onset_s: float, end_s: float
     if grasp_probability is not None and math.isfinite(grasp_probability):
         label = "grasp" if grasp_probability >= 0.5 else "touch"
         confidence = round(max(grasp_probability, 1.0 - grasp_probability), 3)
+    elif onset_cover_c is not None and math.isfinite(onset_cover_c):
+        label, confidence = label_of(peak_w, onset_cover_c, skin_c, grasp_w_k)
     else:
         label, confidence = label_of(mean, cover_c, skin_c, grasp_w_k)
     return ContactEvent(patch, phase, round(t, 3), round(onset_s, 3), None if end_s is None else round(end_s, 3),

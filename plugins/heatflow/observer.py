@@ -116,6 +116,7 @@ class HeatFlowObserver(Observer):
         # fitted over its whole length); until one has closed, the level found at its start
         self.peak = np.zeros(n)
         self.peak_from_start = np.zeros(n, dtype=bool)
+        self.onset_cover_c = np.full(n, np.nan)  # the cover's reading as the contact was found
         self.closed_j = np.zeros(n)  # energy of the closed segments of the contact in progress
         self.segment_start = np.zeros(n)
         self.onset = np.zeros(n)
@@ -325,6 +326,7 @@ class HeatFlowObserver(Observer):
                         continue
                     events += self._confirm_end(np.arange(len(self.active)) == i, cover)
                     self.onset[i] = self.segment_start[i] = changed_at
+                    self.onset_cover_c[i] = cover[i]
                     self.p_grasp[i] = np.nan
                     self.closed_j[i] = 0.0
                     self.peak[i] = theta[j]
@@ -380,8 +382,11 @@ class HeatFlowObserver(Observer):
         """A contact of one segment has ended on a patch with a surface sensor: how likely it is
         a grasp (:meth:`ContactSegments.grasp_probability`), over ends within the test's window
         of the one found, the onset too, and not before the patch's warm-up ended or its last
-        contact did."""
+        contact did. Not for a contact longer than the segments' window: its onset is out of
+        what the odds can weigh, and its label is its mean's."""
         i, dt = bank.members[j], self.dt
+        if t - self.onset[i] >= (bank.segments.m - 1) * dt:
+            return
         reach = int(round(self.o["window_s"] / dt))
         since = max(self.quiet_until[i], self.last_end[i])
         earliest = int((t - since) / dt) if np.isfinite(since) else bank.segments.m
@@ -409,7 +414,10 @@ class HeatFlowObserver(Observer):
         odds = float(self.p_grasp[i]) if phase == "end" else None
         return contact_event(self.names[i], phase, t, float(self.onset[i]), end_s, float(self.peak[i]),
                              float(energy_j), float(cover_c), self.o["skin_c"], self.o["grasp_w_k"], certain,
-                             grasp_probability=odds)
+                             grasp_probability=odds,
+                             # through the pipe alone the peak is the water's low-passed view of it
+                             onset_cover_c=float(self.onset_cover_c[i]) if phase == "end" and self.has_surface[i]
+                             else None)
 
     def _finish(self, mask: np.ndarray, t: float) -> None:
         """Contacts in ``mask`` are over: back to the baseline, held for ``hold_s`` or half the

@@ -396,9 +396,13 @@ def test_ten_minute_grasps_on_the_paper_network_are_one_contact_each_and_a_later
     layout = load_layout(CONFIGS / "paper.yaml")
     first, long, later = (touch("cover", 100.0, 10.0, skin_c=34.3), touch("cover", 200.0, 600.0, skin_c=34.3),
                           touch("cover", 900.0, 10.0, skin_c=34.3))
-    rec = record(layout, Scenario((first, long, later), (), ()), 1000.0)
+    light = touch("cover", 950.0, 15.0, "touch")
+    rec = record(layout, Scenario((first, long, later, light), (), ()), 1000.0)
     r = observe_layout(layout, rec)
-    assert_one_contact(rec, r, long)
+    # labelled by its peak across the difference at its onset: its mean, across the difference
+    # at its end (the cover at skin temperature), made it a touch
+    assert assert_one_contact(rec, r, long).label == "grasp"
+    assert assert_one_contact(rec, r, light, energy_rel=0.2).label == "touch"
     (before,), (after,) = ([e for e in ends(r.events) if abs(e.onset_s - t.onset_s) < 2.0] for t in (first, later))
     for end, truth in ((before, first), (after, later)):
         assert end.energy_j == pytest.approx(rec.touch_energy_j(0, truth.onset_s, truth.onset_s + 40.0), rel=0.1)
@@ -409,7 +413,7 @@ def test_ten_minute_grasps_on_the_paper_network_are_one_contact_each_and_a_later
     rec = record(forearm_layout, Scenario(grasps, (), ()), 800.0)
     r = observe_layout(forearm_layout, rec)
     for truth in grasps:
-        assert_one_contact(rec, r, truth)
+        assert assert_one_contact(rec, r, truth).label == "grasp"
 
 
 @pytest.mark.slow
