@@ -222,7 +222,7 @@ class KalmanBank:
         last = self._per_patch
         uncoupled = self.model != "pipe" or coupling is None
         if last is not None and last[0] == heating and (
-                last[1] is None if uncoupled else last[1] is not None and np.array_equal(last[1], coupling)):
+                last[1] is None if uncoupled else np.array_equal(last[1], coupling)):
             return last[2]
         key = None if uncoupled else np.array(coupling, dtype=float)
         if uncoupled:
