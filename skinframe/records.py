@@ -7,6 +7,7 @@ operations rather than per-patch Python calls.
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass, field
 from enum import IntEnum
@@ -296,6 +297,31 @@ class StageStats:
     @property
     def mean_s(self) -> float:
         return self.total_s / self.count if self.count else 0.0
+
+
+TICK_BUCKETS_S = (0.0005, 0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0)
+
+
+class TickHistogram:
+    """Counts of tick durations in fixed buckets (upper bounds ``bounds`` in seconds, then
+    +Inf): what a Prometheus histogram reports, kept without storing samples."""
+
+    def __init__(self, bounds: tuple[float, ...] = TICK_BUCKETS_S) -> None:
+        self.bounds = bounds
+        self.counts = [0] * (len(bounds) + 1)
+        self.total_s = 0.0
+
+    def add(self, dt: float) -> None:
+        self.counts[bisect.bisect_left(self.bounds, dt)] += 1
+        self.total_s += dt
+
+    def cumulative(self) -> list[tuple[float, int]]:
+        """(upper bound, ticks at most that long) per bucket, +Inf last."""
+        out, running = [], 0
+        for bound, count in zip((*self.bounds, math.inf), self.counts):
+            running += count
+            out.append((bound, running))
+        return out
 
 
 @dataclass

@@ -128,7 +128,15 @@ def build_parser(plugins: Plugins | None = None) -> argparse.ArgumentParser:
     run.add_argument("--socket-group", metavar="GROUP", help="the group that may use the socket")
     run.add_argument("--tcp", metavar="[HOST:]PORT", type=_host_port,
                      help="also serve on TCP (host default 127.0.0.1), with the token of --token-file")
-    run.add_argument("--token-file", metavar="FILE", help="a file holding the TCP clients' token")
+    run.add_argument("--token-file", metavar="FILE", help="a file holding the token of TCP clients and of the "
+                                                          "dashboard's controls")
+    run.add_argument("--web", metavar="[HOST:]PORT", type=_host_port,
+                     help="serve the live dashboard (host default 127.0.0.1; needs skinframe[web]); its "
+                          "controls need the token of --token-file")
+    run.add_argument("--web-rate", type=positive, default=4.0, metavar="HZ",
+                     help="how often open pages get new data (default 4 per second)")
+    run.add_argument("--metrics", metavar="[HOST:]PORT", type=_host_port,
+                     help="serve Prometheus metrics on /metrics (host default 127.0.0.1; needs skinframe[web])")
     run.add_argument("--record-max-mb", type=positive, default=None, metavar="MB",
                      help="rotate the telemetry file at this size (FILE -> FILE.1 -> ...)")
     run.add_argument("--record-keep", type=int, default=5, metavar="N", help="rotated telemetry files kept (5)")

@@ -70,15 +70,20 @@ def run(args: argparse.Namespace) -> int:
 def _run_daemon(layout: Layout, plugins: Plugins, scenario: Any, clock: Clock, args: argparse.Namespace) -> int:
     from skinframe.engine.telemetry import TelemetryRecorder
     from skinframe.service.daemon import Daemon
-    serve = args.serve if args.serve is not None else clock.realtime
+    serve = args.serve if args.serve is not None else clock.realtime or bool(args.web)
+    if args.web and not serve:
+        raise ConfigError([_cli_issue("--web serves the dashboard beside the daemon's socket: drop --no-serve")])
     token = None
-    if args.tcp:
-        if not args.token_file:
-            raise ConfigError([_cli_issue("--tcp needs --token-file (TCP clients authenticate with its token)")])
+    if args.tcp and not args.token_file:
+        raise ConfigError([_cli_issue("--tcp needs --token-file (TCP clients authenticate with its token)")])
+    if args.token_file:
         token = _read_token(args.token_file)
+    if args.web or args.metrics:
+        _require_web_extra(args)
     daemon = Daemon(layout, plugins, clock, scenario=scenario, serve=serve, socket=args.socket,
                     socket_mode=args.socket_mode,
-                    socket_group=args.socket_group, tcp=args.tcp if serve else None, token=token)
+                    socket_group=args.socket_group, tcp=args.tcp if serve else None, token=token,
+                    web=args.web, web_rate_hz=args.web_rate, metrics=args.metrics)
     skin = daemon.skin
     if args.record:
         daemon.recorder = TelemetryRecorder(args.record, skin.loops, max_bytes=int(args.record_max_mb * 1e6)
@@ -98,6 +103,17 @@ def _run_daemon(layout: Layout, plugins: Plugins, scenario: Any, clock: Clock, a
     status.clear()
     print(format_summary(skin, summary, args.record, first_tick.get("after_s")))
     return EXIT_FAILURE if summary.failed else EXIT_OK
+
+
+def _require_web_extra(args: argparse.Namespace) -> None:
+    """--web needs aiohttp, --metrics prometheus-client: say so before anything opens."""
+    from importlib.util import find_spec
+    missing = [f"{flag} needs {package}" for flag, package, asked in (("--web", "aiohttp", args.web),
+                                                                       ("--metrics", "prometheus_client",
+                                                                        args.metrics))
+               if asked and find_spec(package) is None]
+    if missing:
+        raise ConfigError([_cli_issue(f"{'; '.join(missing)}: pip install 'skinframe[web]'")])
 
 
 def _read_token(path: str) -> str:

@@ -16,7 +16,7 @@ import time
 from concurrent.futures import Future
 from typing import Any, Callable, Protocol
 
-from skinframe.records import RunOutcome, RunSummary, StageStats, TickInfo
+from skinframe.records import RunOutcome, RunSummary, StageStats, TickHistogram, TickInfo
 
 from .clocks import Clock
 from .stages import STAGES
@@ -51,6 +51,7 @@ class Scheduler:
         self.stats = {s: StageStats() for s in STAGES}
         self.jitter = StageStats()
         self.tick_time = StageStats()
+        self.tick_histogram = TickHistogram()
         self.first_tick_s = math.nan
         self.first_tick_at: float | None = None  # perf_counter when the first tick started
         self.overruns = 0
@@ -131,6 +132,7 @@ class Scheduler:
         if not self.tick_time.count:
             self.first_tick_s = elapsed
         self.tick_time.add(elapsed)
+        self.tick_histogram.add(elapsed)
         if not self.clock.realtime:
             return
         self.jitter.add(info.lateness_s)

@@ -237,6 +237,12 @@ class EventBus:
     def last_seq(self) -> int:
         return self._next_seq - 1
 
+    @property
+    def lost_total(self) -> int:
+        """Events dropped by full subscriber queues, summed over every subscription of the run."""
+        with self._lock:
+            return sum(sub.lost for sub in self._subs)
+
     def number_from(self, start_seq: int, limit_seq: float, reserve: Callable[[int], int] | None) -> None:
         """Before the first event: number from ``start_seq`` on, asking ``reserve`` for more
         past ``limit_seq`` (see the class)."""

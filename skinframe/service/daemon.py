@@ -32,6 +32,7 @@ from typing import Any, Callable
 from skinframe.engine.clocks import Clock
 from skinframe.engine.scheduler import RunSummary, Scheduler
 from skinframe.engine.skin import Skin
+from skinframe.errors import SkinframeError
 from skinframe.locks import FileLock, machine_lock_dir
 from skinframe.plugin.manager import Plugins
 from skinframe.spec import Layout, Scenario
@@ -72,7 +73,10 @@ class Daemon:
     def __init__(self, layout: Layout, plugins: Plugins, clock: Clock, *, scenario: Scenario | None = None,
                  serve: bool = True, socket: str | Path | None = None, socket_mode: int | None = None,
                  socket_group: str | None = None, tcp: tuple[str, int] | None = None, token: str | None = None,
-                 recorder: Any = None) -> None:
+                 recorder: Any = None, web: tuple[str, int] | None = None, web_rate_hz: float = 4.0,
+                 metrics: tuple[str, int] | None = None) -> None:
+        if web is not None and not serve:
+            raise ValueError("the dashboard (web) runs on the daemon's endpoint: it needs serve=True")
         self.layout = layout
         self.clock = clock
         self.serve = serve
@@ -82,6 +86,14 @@ class Daemon:
         self.endpoint_options: dict[str, Any] = {"socket_mode": socket_mode, "socket_group": socket_group,
                                                  "tcp": tcp, "token": token}
         self.endpoint: Any = None
+        self.web_options = web
+        self.web_rate_hz = web_rate_hz
+        self.metrics_options = metrics
+        self.token = token
+        self.history: Any = None
+        """The recent past the dashboard and the metrics read (:class:`.history.SkinHistory`), while running."""
+        self.web: Any = None
+        self.metrics: Any = None
         self.scheduler: Scheduler | None = None
         self.signals = 0
         self.reason = "duration reached"
@@ -149,11 +161,18 @@ class Daemon:
             skin.open(self.clock, driven_sinks=[skin.durable_sink] if self.serve and skin.durable_sink else [])
             skin.recorder = self.recorder
             self.scheduler = skin.scheduler(self.clock)
+            if self.web_options or self.metrics_options:
+                self._watch(skin, self.scheduler)
             if self.serve:
                 from .endpoint import Endpoint
                 self.endpoint = Endpoint(skin, self.scheduler.submit, socket_path=self.socket,
                                          **self.endpoint_options)
+                if self.web_options:
+                    self._attach_web(self.endpoint)
                 self.endpoint.start()
+                if self.web is not None:
+                    log.info("dashboard on %s%s", self.web.url, "" if self.token else
+                             " (read-only: no --token-file)")
                 log.info("serving events and control on %s%s", self.socket,
                          f" and tcp {self.endpoint.tcp[0]}:{self.endpoint.tcp_port}" if self.endpoint.tcp else "")
             sd_notify("READY=1")
@@ -165,7 +184,7 @@ class Daemon:
                 # instead of 40 ms, which would otherwise land in a tick or an event burst.
                 frozen_before = gc.get_freeze_count()
                 gc.freeze()
-                self.scheduler.run(duration_s, on_tick=on_tick)
+                self.scheduler.run(duration_s, on_tick=self._with_history(on_tick))
         except KeyboardInterrupt:
             self.reason = "interrupted"
         except BaseException as exc:
@@ -183,6 +202,8 @@ class Daemon:
                     log.error("event numbering state not written: %s", exc)
             if self.endpoint is not None:
                 self.endpoint.stop(self.reason)
+            if self.metrics is not None:
+                self.metrics.close()
             for lock in reversed(self._locks):
                 lock.release()
             for sig, handler in previous.items():
@@ -192,3 +213,48 @@ class Daemon:
                 gc.unfreeze()  # a program that runs a daemon gets its collector back as it was
         assert self.scheduler is not None
         return self.scheduler.summary(self.reason)
+
+    # --- the dashboard and the metrics ------------------------------------------------------
+
+    def _watch(self, skin: Skin, scheduler: Scheduler) -> None:
+        """The history both read, and the metrics (served on their own port if asked)."""
+        from .history import SkinHistory
+        self.history = SkinHistory(skin)
+        if self.metrics_options or self.web_options:
+            try:
+                from .metrics import Metrics
+                stored = (lambda: self.endpoint.feed.stored) if self.serve and skin.durable_sink else None
+                self.metrics = Metrics(skin, self.history, scheduler, stored)
+            except RuntimeError:
+                if self.metrics_options:
+                    raise
+                log.warning("the dashboard serves no /metrics: prometheus-client is not installed")
+        if self.metrics_options and self.metrics is not None:
+            host, port = self.metrics_options
+            try:
+                self.metrics.serve(host, port)
+            except OSError as exc:
+                raise SkinframeError(f"--metrics {host}:{port}: {exc.strerror or exc}") from None
+            log.info("metrics on http://%s:%d/metrics", host, self.metrics.port)
+
+    def _attach_web(self, endpoint: Any) -> None:
+        from .web.server import WebServer
+        assert self.web_options is not None and self.scheduler is not None
+        host, port = self.web_options
+        self.web = WebServer(self.skin, self.scheduler.submit, endpoint.feed, self.history, host=host, port=port,
+                             token=self.token, rate_hz=self.web_rate_hz, metrics=self.metrics)
+        endpoint.attach(self.web)
+
+    def _with_history(self, on_tick: Callable[[Any], None] | None) -> Callable[[Any], None] | None:
+        """``on_tick``, after a sample of the history (when the dashboard or the metrics run)."""
+        history = self.history
+        if history is None:
+            return on_tick
+        sample = history.sample
+        if on_tick is None:
+            return lambda info: sample(info.t)
+
+        def both(info: Any) -> None:
+            sample(info.t)
+            on_tick(info)
+        return both

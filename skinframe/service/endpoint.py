@@ -32,19 +32,20 @@ import grp
 import hmac
 import json
 import logging
-import math
 import os
 import threading
 from collections import deque
 from concurrent.futures import Future
 from pathlib import Path
-from typing import Any, Callable, NamedTuple
+from typing import Any, NamedTuple
 
-from skinframe.errors import SafetyTrip, SkinframeError
+from skinframe.errors import SkinframeError
 from skinframe.events.bus import PHASES, Delivered, EventFilter, EventsLost
 from skinframe.events.store import Stored
 from skinframe.events.wire import event_line
 from skinframe.plugin.durable import DurableSink
+
+from .control import Submit, perform
 
 log = logging.getLogger("skinframe.service.endpoint")
 
@@ -54,27 +55,13 @@ STREAM_BUFFER = 2 * 1024 * 1024
 """Bytes a live stream's connection may hold unsent before it catches up from the store instead."""
 RING = 100_000
 FEED_QUEUE = 100_000
-CONTROL_TIMEOUT_S = 5.0
 REPLAY_BATCH = 1000
 CLIENT_TASK = "skinframe-client"  # the name of each connection's task
 STOP_WAIT_S = 1.0  # how long a stopping endpoint waits for its followers to take their last line
 
-Submit = Callable[[Callable[[], Any]], Future]
-
 
 def _dump(obj: dict[str, Any]) -> bytes:
     return (json.dumps(obj, separators=(",", ":"), allow_nan=False, default=str) + "\n").encode()
-
-
-def _jsonable(value: Any) -> Any:
-    """NaN and infinities as ``null``: JSON has no such numbers."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    return value
 
 
 def _after(items: Stored, last: int) -> tuple[bytes, int]:
@@ -195,6 +182,10 @@ class EventFeed:
         self._ring: deque[Delivered] = deque(maxlen=ring or RING)
         self._streams: set[Stream] = set()
         self.last_seq = skin.bus.last_seq
+        self.run_first_seq = self.last_seq + 1
+        """The number of this run's first event (the bus numbers on from the last run's)."""
+        self.stored = 0
+        """Events of this run the durable store has taken (0 without a store)."""
         name = skin.durable_sink
         self.durable: DurableSink | None = skin.sinks[name] if name else None
         self.store = self.durable.store if self.durable else None
@@ -242,6 +233,8 @@ class EventFeed:
                 if not isinstance(event, EventsLost):
                     if self.store is None:
                         self._ring.append(event)
+                    else:
+                        self.stored += 1
                     self.last_seq = event.seq
         matching: dict[EventFilter, Matching] = {}
         for s in list(self._streams):
@@ -345,6 +338,17 @@ class Endpoint:
         self._servers: list[asyncio.AbstractServer] = []
         self._started: Future = Future()
         self._stopping: str | None = None  # why the daemon stops, once it does
+        self._services: list[Any] = []
+
+    def attach(self, service: Any) -> None:
+        """Run ``service`` on this endpoint's event loop (before :meth:`start`): its ``start()``
+        coroutine once the endpoint listens, its ``stop(reason)`` before the streams end."""
+        self._services.append(service)
+
+    @property
+    def loop(self) -> asyncio.AbstractEventLoop:
+        """The event loop the endpoint (and what is attached to it) runs on."""
+        return self._loop
 
     # --- life -----------------------------------------------------------------------------
 
@@ -401,6 +405,8 @@ class Endpoint:
                                                 limit=MAX_REQUEST)
             self.tcp_port = server.sockets[0].getsockname()[1]
             self._servers.append(server)
+        for service in self._services:
+            await service.start()
 
     def stop(self, reason: str = "stopped") -> None:
         """Stop listening, end every stream (a follower's last line says the daemon stopped,
@@ -414,6 +420,11 @@ class Endpoint:
             for server in self._servers:
                 server.close()
             self._stopping = reason
+            for service in self._services:
+                try:
+                    await service.stop(reason)
+                except Exception:
+                    log.exception("stopping %s failed", type(service).__name__)
             for stream in list(self.feed.streams):
                 stream.ready.set()
             others = [t for t in asyncio.all_tasks() if t is not asyncio.current_task()]
@@ -566,37 +577,7 @@ class Endpoint:
                 return last
 
     async def _control(self, req: dict[str, Any]) -> dict[str, Any]:
-        op = req["op"]
-        skin = self.skin
-        try:
-            if op == "status":
-                call: Callable[[], Any] = skin.status
-            elif op == "set":
-                patch, target = req.get("patch"), req.get("target_c")
-                if not isinstance(patch, str) or isinstance(target, bool) or not isinstance(target, (int, float)):
-                    raise ValueError("set needs 'patch' (a name or glob) and 'target_c' (a number)")
-                call = lambda: skin.set_target(patch, float(target))  # noqa: E731
-            elif op in ("pause", "resume", "clear"):
-                loop_name = req.get("loop")
-                if not isinstance(loop_name, str):
-                    raise ValueError(f"{op} needs 'loop' (a loop's name)")
-                action = {"pause": skin.pause, "resume": skin.resume, "clear": skin.reset}[op]
-                call = lambda: action(loop_name)  # noqa: E731
-            else:
-                raise ValueError(f"unknown op '{op}' (expected events, status, set, pause, resume, clear)")
-        except ValueError as exc:
-            return {"ok": False, "error": str(exc)}
-        try:
-            result = await asyncio.wait_for(asyncio.wrap_future(self.submit(call)), CONTROL_TIMEOUT_S)
-        except asyncio.TimeoutError:
-            return {"ok": False, "error": f"the skin did not answer within {CONTROL_TIMEOUT_S:g} s"}
-        except (SafetyTrip, KeyError, RuntimeError) as exc:
-            message = exc.args[0] if isinstance(exc, KeyError) and exc.args else str(exc)
-            return {"ok": False, "error": message}
-        reply: dict[str, Any] = {"ok": True}
-        if op == "status":
-            reply["status"] = _jsonable(result)
-        return reply
+        return await perform(self.skin, self.submit, req)
 
 
 def _file_kind(path: Path) -> str:

@@ -34,11 +34,12 @@ def burst_layout(db: Path | None, per_tick: int = 5, total: int = 0, start_s: fl
 
 
 @contextmanager
-def daemon_thread(text: str, socket: Path, **options) -> Iterator[Daemon]:
-    """A daemon ticking in real time in a thread, serving on ``socket``; stopped on exit."""
+def daemon_thread(text: str, socket: Path, speed: float = 1.0, **options) -> Iterator[Daemon]:
+    """A daemon ticking in real time (``speed`` times faster) in a thread, serving on ``socket``;
+    stopped on exit."""
     layout = parse_layout(text)
-    daemon = Daemon(layout, load_plugins(layout.plugins), RealTimeClock(layout.tick_s), serve=True, socket=socket,
-                    **options)
+    daemon = Daemon(layout, load_plugins(layout.plugins), RealTimeClock(layout.tick_s, speed), serve=True,
+                    socket=socket, **options)
     errors: list[BaseException] = []
 
     def run() -> None:
