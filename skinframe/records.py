@@ -235,7 +235,7 @@ class FaultEvent:
 @dataclass(frozen=True)
 class ControlEvent:
     """Somebody changed a running skin: ``action`` is ``pause``, ``resume`` or ``set`` (a
-    target), ``detail`` says what, ``source`` who (``control``: the control API, ``scenario``).
+    target), ``detail`` says what, ``source`` who (``control``: the control API, ``web``: the dashboard, ``scenario``).
     Not a fault: nothing went wrong. ``seq``, ``run`` and ``wall_t`` as for :class:`ContactEvent`.
     """
 

@@ -25,6 +25,7 @@ BENCHMARKS = {
     "links": "the CPU of a board's receive path and its reconnect time, per transport",
     "load": "the forearm in real time over each link with busy loops beside it: trips",
     "restart": "a daemon killed in a burst and restarted: what a reconnecting follower lost",
+    "web": "the dashboard and metrics: tick time with and without, event latency to pages, page memory",
 }
 
 
@@ -54,7 +55,9 @@ def skinframe_add_commands(subparsers: Any) -> None:
                        help="mpc: also draw Experiment 1; detect: Experiment 2 (PNG or PDF; needs matplotlib)")
     load = bench.add_argument_group("load")
     load.add_argument("--minutes", type=float, default=None, help="load: minutes per transport (default 10; "
-                                                                  "--quick 1)")
+                                                                  "--quick 1); web: minutes with the dashboard "
+                                                                  "(default 10; --quick 1)")
+    load.add_argument("--pages", type=int, default=5, help="web: pages open at once (default 5)")
     load.add_argument("--busy", type=int, default=2, help="load: busy loops beside the host (default 2)")
     load.add_argument("--stall-every", type=float, default=0.0, metavar="S",
                       help="load: stop the host for 0.3 s every S seconds (default: never)")
@@ -99,6 +102,9 @@ def _bench(args: argparse.Namespace) -> int:
     if args.what == "restart":
         from .bench.restart import run as run_restart
         return run_restart(quick=args.quick)
+    if args.what == "web":
+        from .bench.web import run as run_web
+        return run_web(quick=args.quick, minutes=args.minutes, pages=args.pages)
     if args.what == "links":
         from .bench.links import run as run_links
         return run_links(quick=args.quick)

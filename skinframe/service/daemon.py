@@ -223,7 +223,8 @@ class Daemon:
         if self.metrics_options or self.web_options:
             try:
                 from .metrics import Metrics
-                stored = (lambda: self.endpoint.feed.stored) if self.serve and skin.durable_sink else None
+                stored = (lambda: self.endpoint.feed.stored if self.endpoint is not None else 0) \
+                    if self.serve and skin.durable_sink else None
                 self.metrics = Metrics(skin, self.history, scheduler, stored)
             except RuntimeError:
                 if self.metrics_options:
@@ -234,7 +235,8 @@ class Daemon:
             try:
                 self.metrics.serve(host, port)
             except OSError as exc:
-                raise SkinframeError(f"--metrics {host}:{port}: {exc.strerror or exc}") from None
+                why = os.strerror(exc.errno) if exc.errno else str(exc)
+                raise SkinframeError(f"--metrics {host}:{port}: {why}") from None
             log.info("metrics on http://%s:%d/metrics", host, self.metrics.port)
 
     def _attach_web(self, endpoint: Any) -> None:

@@ -196,3 +196,32 @@ def test_durations_and_sizes_that_make_no_sense_are_refused(args, message, capsy
     with pytest.raises(SystemExit) as exit_info:
         main(["run", str(CONFIGS / "forearm.yaml"), "--speed", "max", *args])
     assert exit_info.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_the_dashboard_s_options_are_checked_before_anything_opens(tmp_path, capsys):
+    layout = tmp_path / "one.yaml"
+    layout.write_text(ONE_PATCH)
+    assert main(["run", str(layout), "--speed", "max", "--duration", "1s", "--web", "0", "--no-serve"]) == 2
+    assert "--web serves the dashboard beside the daemon's socket: drop --no-serve" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["run", str(layout), "--web", "70000"])
+    assert "invalid port 70000" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["run", str(layout), "--web-rate", "0"])
+    assert "above 0" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("flag", ["--web", "--metrics"])
+def test_a_dashboard_or_metrics_port_in_use_is_one_clear_error(flag, tmp_path, capsys):
+    import socket as sockets
+    layout = tmp_path / "one.yaml"
+    layout.write_text(ONE_PATCH)
+    with sockets.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        code = main(["run", str(layout), "--speed", "max", "--duration", "1s", "--quiet", "--socket",
+                     str(tmp_path / "s.sock"), flag, f"127.0.0.1:{port}"])
+    assert code == 1  # the machine's state, not the command line: like a skin another daemon drives
+    assert f"{flag} 127.0.0.1:{port}: Address already in use" in capsys.readouterr().err
+    assert not (tmp_path / "s.sock").exists()  # nothing left behind

@@ -3,6 +3,8 @@ controls and their refusals, read-only pages, and a page that outlives its daemo
 
 from __future__ import annotations
 
+import os
+import shutil
 import signal
 import socket
 import statistics
@@ -55,7 +57,7 @@ def test_the_dashboard_shows_the_skin_live_and_its_controls_act_as_the_socket_do
         assert page.text_content("#access") == "controls enabled"
 
         # the grasp: a contact row in the event list, and its patch flashed in the skin view
-        page.wait_for_selector("#event-rows tr.contact:has-text('arm.front')", timeout=30000)
+        page.wait_for_selector("#event-rows .event.contact:has-text('arm.front')", timeout=30000)
         assert "flash" in page.get_attribute(by_id("patch-arm.front"), "class")
 
         # a safe target changes the daemon's; an unsafe one is refused, with the limit shown
@@ -73,8 +75,9 @@ def test_the_dashboard_shows_the_skin_live_and_its_controls_act_as_the_socket_do
 
         # the filters hide what does not match
         page.select_option("#event-kind", "control")
-        assert page.locator("#event-rows tr.contact:visible").count() == 0
-        assert page.locator("#event-rows tr.control:visible").count() >= 1
+        assert page.locator("#event-rows .event.contact:visible").count() == 0
+        page.wait_for_selector("#event-rows .event.control:has-text('web: target 29 degC for arm.front')",
+                               timeout=5000)
         page.select_option("#event-kind", "")
 
         # the latency of an event, published on the bus -> in the page's DOM
@@ -88,6 +91,8 @@ def test_the_dashboard_shows_the_skin_live_and_its_controls_act_as_the_socket_do
         page.screenshot(path=str(shot), full_page=True)
         width, height = png_size(shot)
         assert width == 1400 and height >= 900 and shot.stat().st_size > 40_000
+        if os.environ.get("SKINFRAME_DOCS_SCREENSHOT"):  # how docs/guide/dashboard.png is made
+            shutil.copyfile(shot, os.environ["SKINFRAME_DOCS_SCREENSHOT"])
 
         # without the token: every control is disabled, and the page says why
         viewer = browser.new_page()

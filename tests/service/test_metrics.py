@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+import re
 import urllib.request
 
 import pytest
@@ -13,7 +15,7 @@ from skinframe.engine.skin import Skin
 from skinframe.service.client import Client
 from skinframe.service.history import SkinHistory
 from skinframe.service.metrics import Metrics
-from tests.helpers.common import wait_until
+from tests.helpers.common import REPO, wait_until
 from tests.helpers.daemons import burst_layout, daemon_thread
 from tests.service.test_history import TWO_BRANCHES
 
@@ -123,3 +125,13 @@ def test_a_daemon_serves_metrics_that_match_its_status(tmp_path):
             patch["controlled_c"], abs=0.3)
         assert wait_until(lambda: value(families(urllib.request.urlopen(url, timeout=5).read()),
                                         "skinframe_events_stored_total", skin="test") > 0)
+
+
+def test_the_grafana_dashboard_asks_only_for_metrics_that_exist(ticked):
+    *_, fams, _ = ticked
+    dashboard = json.loads((REPO / "docs" / "guide" / "grafana-dashboard.json").read_text(encoding="utf-8"))
+    exprs = [t["expr"] for panel in dashboard["panels"] for t in panel["targets"]]
+    asked = {name for e in exprs for name in re.findall(r"skinframe_\w+", e)}
+    samples = {s.name for fam in fams.values() for s in fam.samples}
+    with_a_store = {"skinframe_events_stored_total"}  # this skin has none (the daemon's test has one)
+    assert len(asked) >= 15 and asked - with_a_store <= samples, asked - samples

@@ -28,6 +28,7 @@ import hmac
 import json
 import logging
 import math
+import os
 from importlib import resources
 from typing import Any
 
@@ -54,6 +55,8 @@ RECENT_EVENTS = 500
 DEFAULT_RATE_HZ = 4.0
 MAX_MESSAGE = 64 * 1024
 EVENT_BATCH = 1000
+PAGE_BUFFER = 1024 * 1024
+"""Bytes a page's connection may hold unsent before it is closed (it reconnects and catches up)."""
 
 
 def require_aiohttp() -> None:
@@ -70,6 +73,15 @@ def _rows_json(rows: np.ndarray) -> list[list[float | None]]:
     """Rows with 3 decimals, NaN as null."""
     rounded = np.round(rows, 3)
     return [[None if not math.isfinite(v) else v for v in row] for row in rounded.tolist()]
+
+
+def _number_of(event: Any) -> int:
+    """An event's number; a notice of lost events stands at the last number it covers."""
+    return event.last_seq if isinstance(event, EventsLost) else event.seq
+
+
+def _events_message(lines: list[bytes]) -> bytes:
+    return b'{"type":"events","events":[' + b",".join(_clean_line(x) for x in lines) + b"]}"
 
 
 def _clean_line(line: bytes) -> bytes:
@@ -97,20 +109,33 @@ def layout_summary(skin: Any) -> dict[str, Any]:
                        "cover_max_c": safety.cover_max_c, "cover_min_c": safety.cover_min_c}}
 
 
+async def _until_closed(work: Any) -> None:
+    """Run a page's feeding task until its connection closes (which ends it quietly)."""
+    try:
+        await work
+    except ConnectionError:
+        pass
+
+
 class Page:
     """One open page: its WebSocket, what it has been sent, and the tasks feeding it."""
 
-    def __init__(self, ws: Any, authed: bool) -> None:
+    def __init__(self, ws: Any, authed: bool, transport: Any) -> None:
         self.ws = ws
         self.authed = authed
+        self.transport = transport
         self.row = -1
         self.state: dict[str, Any] = {}
+        self.last = 0
+        """The last event number sent to the page (or a lost notice's last number)."""
+        self.catching: asyncio.Task | None = None
+        """Set while the page is sent what the store holds after :attr:`last`; live events wait."""
         self.lock = asyncio.Lock()
 
     async def send(self, obj: dict[str, Any] | bytes) -> None:
         data = obj if isinstance(obj, bytes) else json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
-        async with self.lock:
-            await self.ws.send_str(data.decode())
+        async with self.lock:  # bytes as a text frame: no decoding to str and encoding back
+            await self.ws.send_frame(data, WSMsgType.TEXT)
 
 
 class WebServer:
@@ -140,6 +165,10 @@ class WebServer:
         self.metrics = metrics
         self.pages: set[Page] = set()
         self._runner: Any = None
+        self._live: Any = None
+        self._rows_last = -1
+        self._rows_messages: dict[int, bytes] = {}  # rows after row R, as sent: R -> message
+        self._broadcaster: asyncio.Task | None = None
         self._stopping: str | None = None
         self._layout = layout_summary(skin)
 
@@ -158,11 +187,19 @@ class WebServer:
             await site.start()
         except OSError as exc:
             await self._runner.cleanup()
-            raise SkinframeError(f"--web {self.host}:{self.requested_port}: {exc.strerror or exc}") from None
+            why = os.strerror(exc.errno) if exc.errno else str(exc)
+            raise SkinframeError(f"--web {self.host}:{self.requested_port}: {why}") from None
         self.port = site._server.sockets[0].getsockname()[1]  # type: ignore[union-attr]
+        from ..endpoint import Stream  # the socket's own subscriber queue, fed the same way
+        self._live = Stream(EventFilter("*", None, None, None))
+        self.feed.register(self._live)
+        self._broadcaster = asyncio.create_task(self._broadcast())
 
     async def stop(self, reason: str) -> None:
         self._stopping = reason
+        if self._broadcaster is not None:
+            self._broadcaster.cancel()
+            self.feed.unregister(self._live)
         for page in list(self.pages):
             try:
                 await asyncio.wait_for(page.send({"type": "stopped", "reason": reason}), 1.0)
@@ -208,7 +245,9 @@ class WebServer:
     async def _websocket(self, request: Any) -> Any:
         if not self._same_origin(request):
             raise web.HTTPForbidden(text="cross-origin WebSocket refused")
-        ws = web.WebSocketResponse(heartbeat=10.0, max_msg_size=MAX_MESSAGE)
+        # uncompressed: deflating every message for every page costs the daemon more than the
+        # few kB a second it would save
+        ws = web.WebSocketResponse(heartbeat=10.0, max_msg_size=MAX_MESSAGE, compress=False)
         await ws.prepare(request)
         tasks: list[asyncio.Task] = []
         page: Page | None = None
@@ -220,11 +259,10 @@ class WebServer:
             token = hello.get("token")
             authed = bool(self.token) and isinstance(token, str) and \
                 hmac.compare_digest(token.encode(), self.token.encode())  # type: ignore[union-attr]
-            page = Page(ws, authed)
+            page = Page(ws, authed, request.transport)
             self.pages.add(page)
             run = self.skin.bus.run_id
-            await page.send({"type": "hello", "run": run, "authed": authed, "token_required": True,
-                             "controls": bool(self.token), "layout": self._layout, "rate_hz": self.rate_hz,
+            await page.send({"type": "hello", "run": run, "authed": authed, "controls": bool(self.token), "layout": self._layout, "rate_hz": self.rate_hz,
                              "step_s": self.history.step_s, "window_s": self.history.window_s,
                              "columns": {h.name: list(h.columns) for h in self.history.loops},
                              **({"refused": "wrong token: the page is read-only"} if token and not authed else {})})
@@ -236,7 +274,9 @@ class WebServer:
                 floor = 0 if self.feed.store is not None else self.feed.run_first_seq - 1
                 since = max(self.feed.last_seq - RECENT_EVENTS, floor)
             await self._send_rows(page)
-            tasks = [asyncio.create_task(self._events(page, since)), asyncio.create_task(self._updates(page))]
+            page.last = since
+            self._catch_up(page)  # then the live events, from the broadcast
+            tasks = [asyncio.create_task(_until_closed(self._updates(page)))]
             async for msg in ws:
                 if msg.type != WSMsgType.TEXT:
                     continue
@@ -250,6 +290,8 @@ class WebServer:
                 task.cancel()
             if page is not None:
                 self.pages.discard(page)
+                if page.catching is not None:
+                    page.catching.cancel()
             await ws.close()
         return ws
 
@@ -272,12 +314,22 @@ class WebServer:
         await page.send({"type": "reply", "id": rid, "op": req["op"], **reply})
 
     async def _send_rows(self, page: Page) -> None:
-        last, loops = self.history.rows_since(page.row)
+        """Send ``page`` the rows after its last; pages at the same row share one message."""
+        last = self.history.count - 1
         if last == page.row:
             return
+        if self._rows_last != last:
+            self._rows_last, self._rows_messages = last, {}
+        data = self._rows_messages.get(page.row)
+        if data is None:
+            last, loops = self.history.rows_since(page.row)
+            data = json.dumps({"type": "rows", "last": last, "loops": {name: _rows_json(rows) for name, rows
+                                                                       in loops.items()}},
+                              separators=(",", ":"), allow_nan=False).encode()
+            if last == self._rows_last:
+                self._rows_messages[page.row] = data
         page.row = last
-        await page.send({"type": "rows", "last": last, "loops": {name: _rows_json(rows)
-                                                                 for name, rows in loops.items()}})
+        await page.send(data)
 
     async def _updates(self, page: Page) -> None:
         period = 1.0 / self.rate_hz
@@ -291,43 +343,68 @@ class WebServer:
                 await page.send({"type": "state", "loops": changed})
             await asyncio.sleep(period)
 
-    async def _events(self, page: Page, since: int) -> None:
-        from ..endpoint import Stream  # the socket's own subscriber machinery, fed the same way
-        stream = Stream(EventFilter("*", None, None, None))
-        self.feed.register(stream)
-        last = since
-        try:
-            last = await self._catch_up(page, last, stream.filter)
-            while not page.ws.closed:
-                await stream.ready.wait()
-                stream.ready.clear()
-                items, overflowed = stream.take()
-                lines = []
-                for event, line in items:
-                    if isinstance(event, EventsLost) or event.seq > last:
-                        lines.append(line)
-                        if not isinstance(event, EventsLost):
-                            last = event.seq
-                await self._send_events(page, lines)
-                if overflowed:  # this page fell behind: what it missed comes from the store
-                    last = await self._catch_up(page, last, stream.filter)
-        finally:
-            self.feed.unregister(stream)
+    # --- events: one broadcast for every page ---------------------------------------------
 
-    async def _catch_up(self, page: Page, last: int, flt: EventFilter) -> int:
-        """Send what the store (or the ring) holds after ``last``; returns the last sent."""
-        loop = asyncio.get_running_loop()
+    async def _broadcast(self) -> None:
+        """Send each stored chunk to every page that is caught up, as one message built once.
+
+        A page that is not caught up (it just opened, or a chunk would leave a gap after its
+        last event) is sent what the store holds first (:meth:`_catch_up`); the broadcast
+        skips it meanwhile. A page whose connection holds more than ``PAGE_BUFFER`` bytes
+        unsent is closed: it reconnects and catches up from the store.
+        """
+        stream = self._live
         while True:
-            batch = await loop.run_in_executor(None, self.feed.replay, last, flt, EVENT_BATCH)
-            for item in batch:
-                last = max(last, item.seq)
-            await self._send_events(page, [item.line for item in batch])
-            if len(batch) < EVENT_BATCH:
-                return last
+            await stream.ready.wait()
+            stream.ready.clear()
+            items, overflowed = stream.take()
+            if not items and not overflowed:
+                continue
+            numbers = [_number_of(e) for e, _ in items]
+            lines = [line for _, line in items]
+            shared: bytes | None = None
+            for page in list(self.pages):
+                if page.catching is not None or page.ws.closed:
+                    continue
+                if overflowed or numbers[0] > page.last + 1:  # a gap: the store fills it
+                    self._catch_up(page)
+                    continue
+                if numbers[0] == page.last + 1:
+                    if shared is None:
+                        shared = _events_message(lines)
+                    data = shared
+                else:  # some of it was sent already (by a catch-up)
+                    data = _events_message([x for x, n in zip(lines, numbers) if n > page.last])
+                page.last = max(page.last, numbers[-1])
+                if page.transport is not None and page.transport.get_write_buffer_size() > PAGE_BUFFER:
+                    log.info("a dashboard page does not read its events: closing it (it catches up on reconnect)")
+                    await page.ws.close()
+                    continue
+                try:
+                    await page.send(data)
+                except ConnectionError:
+                    pass
 
-    @staticmethod
-    async def _send_events(page: Page, lines: list[bytes]) -> None:
-        if not lines:
-            return
-        await page.send(b'{"type":"events","events":[' + b",".join(_clean_line(x) for x in lines) + b"]}")
+    def _catch_up(self, page: Page) -> None:
+        """Start sending ``page`` what the store (or the ring) holds after its last event."""
+        if page.catching is None:
+            page.catching = asyncio.create_task(_until_closed(self._replay(page)))
+
+    async def _replay(self, page: Page) -> None:
+        loop = asyncio.get_running_loop()
+        flt = self._live.filter
+        try:
+            while True:
+                batch = await loop.run_in_executor(None, self.feed.replay, page.last, flt, EVENT_BATCH)
+                fresh = [item for item in batch if item.seq > page.last]
+                if fresh:
+                    page.last = max(item.seq for item in fresh)
+                    await page.send(_events_message([item.line for item in fresh]))
+                # caught up when the store has nothing newer than what the page has (checked on
+                # this loop, where the broadcast runs: nothing can come in between)
+                if len(batch) < EVENT_BATCH and self.feed.last_seq <= page.last:
+                    return
+        finally:
+            page.catching = None
+
 

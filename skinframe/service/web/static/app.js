@@ -2,7 +2,9 @@
 // its messages), charts drawn on canvases, no library and no build step.
 "use strict";
 
-const MAX_EVENTS = 500;          // rows kept in the event table
+const MAX_EVENTS = 1000;         // events kept (and filtered) by the page
+const MAX_ROWS = 100;            // of them, the latest matching the filters are in the list
+const LIST_PERIOD_MS = 150;      // the event list changes at most this often
 const COLOURS = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#17becf", "#8c564b", "#e377c2",
                  "#7f7f7f", "#bcbd22"];
 
@@ -10,7 +12,8 @@ const COLOURS = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#17becf
 const state = {
   layout: null, run: null, columns: {}, rows: {}, lastRow: -1, lastSeq: null, authed: false, controls: false,
   stepS: 1, windowS: 1200, flags: {}, reconnects: 0, connected: false, stopped: null, seen: {},
-  events: [], pending: {}, nextId: 1, ws: null, backoffMs: 250, drawQueued: false,
+  events: [], unshown: [], showQueued: false, pending: {}, nextId: 1, ws: null, backoffMs: 250,
+  drawQueued: false,
 };
 window.skinframe = state;
 
@@ -184,8 +187,12 @@ function loopCard(loop) {
   for (const p of loop.patches) {
     legend.append(el("span", {}, el("i", {style: `background:${patchColour(loop, p.name)}`}), p.name));
   }
-  legend.append(el("span", {}, el("i", {style: "background:#555"}), "Peltier"),
+  legend.append(el("span", {}, el("i", {style: "background:#555"}), "Peltier (dotted), pump duty"),
                 el("span", {}, el("i", {style: "background:#aaa"}), "tank"));
+  loop.branches.forEach((b, i) => {
+    legend.append(el("span", {}, el("i", {style: `background:${COLOURS[(i + 3) % COLOURS.length]}`}),
+                     `valve ${b.name} (dotted)`));
+  });
   const reply = el("span", {class: "reply", id: `reply-${loop.name}`});
   const glob = el("input", {id: `glob-${loop.name}`, value: `${loop.patches[0].name.split(".")[0]}.*`,
                             "data-control": "1", title: "a patch or a glob", disabled: true});
@@ -249,45 +256,67 @@ function describe(e) {
     return [e.patch, `contact ${e.phase}${e.phase === "start" ? ` (${f(e.mean_w, 2, "W") || "?"})` : ""}`];
   }
   if (e.kind === "fault") return [e.loop || e.source, `${e.latched ? "TRIP: " : ""}${e.reason}`];
-  if (e.kind === "control") return [e.loop, `${e.who} ${e.action}: ${e.detail}`];
+  if (e.kind === "control") return [e.loop, `${e.source}: ${e.detail}`];
   if (e.kind === "lost") return ["", `${e.count} events lost (${e.first_seq}..${e.last_seq})`];
   return ["", JSON.stringify(e)];
 }
 
 function eventRow(e) {
   const [where, what] = describe(e);
-  const row = el("tr", {class: e.kind === "fault" ? "fault" : e.kind, "data-seq": e.seq ?? ""},
-                 el("td", {}, e.seq != null ? `#${e.seq}` : ""), el("td", {}, e.t != null ? fmtTime(e.t) : ""),
-                 el("td", {}, where || ""), el("td", {}, what));
-  row.hidden = !eventMatches(e);
+  const row = el("div", {class: `event ${e.kind}`, role: "listitem", "data-seq": e.seq ?? ""},
+                 el("span", {}, e.seq != null ? `#${e.seq}` : ""), el("span", {}, e.t != null ? fmtTime(e.t) : ""),
+                 el("span", {}, where || ""), el("span", {}, what));
   return row;
 }
 
 function onEvents(events) {
-  const tbody = $("event-rows");
+  // shown at the next frame, all together: a burst of messages is one change of the DOM
   const now = Date.now();
-  const fragment = document.createDocumentFragment();
   for (const e of events) {
     if (e.seq != null) {
       if (state.lastSeq != null && e.seq <= state.lastSeq) continue;  // already shown
       state.lastSeq = e.seq;
     }
     state.events.push(e);
-    fragment.prepend(eventRow(e));
-    if (e.seq != null) state.seen[e.seq] = now;
+    state.unshown.push([e, now]);
     if (e.kind === "contact" && e.phase === "start") flash(e.patch);
   }
-  tbody.prepend(fragment);
-  while (tbody.rows.length > MAX_EVENTS) tbody.deleteRow(-1);
   if (state.events.length > MAX_EVENTS) state.events.splice(0, state.events.length - MAX_EVENTS);
-  const seen = Object.keys(state.seen);
-  if (seen.length > 5 * MAX_EVENTS) for (const k of seen.slice(0, seen.length - MAX_EVENTS)) delete state.seen[k];
+  if (!state.showQueued && state.unshown.length) {
+    // at most every LIST_PERIOD_MS: each change of the list is a repaint of the rows in view
+    state.showQueued = true;
+    const wait = Math.max(0, (state.listShownAt || 0) + LIST_PERIOD_MS - Date.now());
+    setTimeout(() => requestAnimationFrame(showEvents), wait);
+  }
 }
 
-function refilter() {
-  const rows = $("event-rows").rows;
-  const newestFirst = state.events.slice().reverse();
-  for (let i = 0; i < rows.length && i < newestFirst.length; i++) rows[i].hidden = !eventMatches(newestFirst[i]);
+function showEvents() {
+  state.showQueued = false;
+  state.listShownAt = Date.now();
+  const list = $("event-rows");
+  const fragment = document.createDocumentFragment();
+  const shownAt = Date.now();
+  for (const [e] of state.unshown) {
+    if (eventMatches(e)) fragment.prepend(eventRow(e));
+    if (e.seq != null) state.seen[e.seq] = shownAt;
+  }
+  state.unshown = [];
+  while (fragment.childElementCount > MAX_ROWS) fragment.lastElementChild.remove();
+  list.prepend(fragment);
+  while (list.childElementCount > MAX_ROWS) list.lastElementChild.remove();
+  state.seenCount = (state.seenCount || 0) + 1;
+  if (state.seenCount % 100 === 0) {  // keep the latest numbers' times only
+    const keys = Object.keys(state.seen);
+    if (keys.length > 2 * MAX_EVENTS) for (const k of keys.slice(0, keys.length - MAX_EVENTS)) delete state.seen[k];
+  }
+}
+
+function refilter() {  // the latest events that match, newest first
+  const rows = [];
+  for (let i = state.events.length - 1; i >= 0 && rows.length < MAX_ROWS; i--) {
+    if (eventMatches(state.events[i])) rows.push(eventRow(state.events[i]));
+  }
+  $("event-rows").replaceChildren(...rows);
 }
 
 function flash(name) {
@@ -355,8 +384,11 @@ function chart(id) {
 }
 
 function range(values, pad, floor = null) {
-  const finite = values.filter((v) => v != null && Number.isFinite(v));
-  let lo = finite.length ? Math.min(...finite) : 0, hi = finite.length ? Math.max(...finite) : 1;
+  let lo = Infinity, hi = -Infinity;
+  for (const v of values) {
+    if (v != null && Number.isFinite(v)) { if (v < lo) lo = v; if (v > hi) hi = v; }
+  }
+  if (lo > hi) { lo = 0; hi = 1; }
   if (floor != null) { lo = Math.min(lo, -floor); hi = Math.max(hi, floor); }
   if (hi - lo < 1e-6) { lo -= 1; hi += 1; }
   return [lo - pad * (hi - lo), hi + pad * (hi - lo)];
@@ -371,7 +403,7 @@ function axes(c, t0, t1, lo, hi, unit) {
   for (let k = 0; k <= 4; k++) {
     const v = lo + (k / 4) * (hi - lo), y = yOf(c, v, lo, hi);
     ctx.beginPath(); ctx.moveTo(c.left, y); ctx.lineTo(c.right, y); ctx.stroke();
-    ctx.fillText(`${v.toFixed(Math.abs(hi - lo) < 5 ? 1 : 0)}${unit}`, 2, y + 3);
+    ctx.fillText(`${v.toFixed(Math.abs(hi - lo) < 20 ? 1 : 0)}${unit}`, 2, y + 3);
   }
   ctx.fillText(fmtTime(t0), c.left, c.height - 3);
   const end = fmtTime(t1);
