@@ -36,7 +36,11 @@ def write_layout(tmp_path: Path):
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     """Real-time tests share one xdist group (``--dist loadgroup``): one worker runs them one
     after the other while the others take the simulated runs, so their deadlines are not
-    fought over by the suite itself. They must still pass on a busy machine."""
+    fought over by the suite itself. They must still pass on a busy machine. The browser
+    tests (real time too) are a group of their own: they wait on a page more than they tick,
+    and a second worker takes them beside the real-time group."""
     for item in items:
-        if item.get_closest_marker("realtime") is not None:
+        if item.get_closest_marker("browser") is not None:
+            item.add_marker(pytest.mark.xdist_group("browser"))
+        elif item.get_closest_marker("realtime") is not None:
             item.add_marker(pytest.mark.xdist_group("realtime"))

@@ -21,7 +21,7 @@ from tests.service.test_history import TWO_BRANCHES
 
 TOKEN = "a-token-of-the-daemon-0123456789"
 GRASP = "scenario:\n  touches: [{patch: arm.front, onset_s: 40, duration_s: 30, kind: grasp}]\n"
-pytestmark = pytest.mark.realtime
+pytestmark = [pytest.mark.realtime, pytest.mark.browser]
 
 
 def by_id(name: str) -> str:
@@ -36,7 +36,7 @@ def png_size(path) -> tuple[int, int]:
 
 
 def test_the_dashboard_shows_the_skin_live_and_its_controls_act_as_the_socket_does(tmp_path):
-    with chromium() as browser, daemon_thread(TWO_BRANCHES + GRASP, tmp_path / "skin.sock", speed=5,
+    with chromium() as browser, daemon_thread(TWO_BRANCHES + GRASP, tmp_path / "skin.sock", speed=8,
                                               web=("127.0.0.1", 0), token=TOKEN) as daemon:
         url = daemon.web.url
         page = browser.new_page(viewport={"width": 1400, "height": 900})
@@ -113,7 +113,7 @@ def free_port() -> int:
 def test_a_page_outlives_its_daemon_reconnects_and_misses_no_stored_event(tmp_path):
     db = tmp_path / "events.db"
     layout = tmp_path / "layout.yaml"
-    layout.write_text(burst_layout(db, per_tick=1), encoding="utf-8")
+    layout.write_text(burst_layout(db, per_tick=2), encoding="utf-8")
     token_file = tmp_path / "token"
     token_file.write_text(TOKEN)
     port = free_port()

@@ -163,3 +163,38 @@ def test_assets_metrics_and_refusals_over_http(tmp_path):
                 await ws.send_json({"op": "set", "patch": "*", "target_c": 20})
                 return json.loads((await ws.receive()).data)
         assert "the first message must be" in asyncio.run(no_hello())["error"]
+
+
+def _hello_frame(payload: bytes) -> bytes:
+    """A masked WebSocket text frame, as a client sends it (RFC 6455: the mask may be zero)."""
+    assert len(payload) < 126
+    return bytes([0x81, 0x80 | len(payload)]) + b"\0\0\0\0" + payload
+
+
+@pytest.mark.realtime
+def test_a_page_that_stops_reading_is_closed_and_no_other_page_waits_for_it(tmp_path):
+    import base64
+    import socket as sockets
+    with served(tmp_path, burst_layout(tmp_path / "e.db", per_tick=200)) as daemon:
+        daemon.web.page_buffer = 64 * 1024
+        port = daemon.web.port
+        stalled = sockets.socket()
+        stalled.setsockopt(sockets.SOL_SOCKET, sockets.SO_RCVBUF, 4096)  # a page that reads nothing
+        stalled.connect(("127.0.0.1", port))
+        key = base64.b64encode(b"0123456789abcdef").decode()
+        stalled.sendall(f"GET /ws HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+                        f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n\r\n".encode()
+                        + _hello_frame(b'{"op": "hello"}'))
+        assert wait_until(lambda: len(daemon.web.pages) == 1)
+
+        async def reading() -> list[int]:  # meanwhile a page that reads gets everything, in order
+            session, page, _ = await open_page(port, since=daemon.skin.bus.last_seq)
+            seqs: list[int] = []
+            while len(seqs) < 3000:
+                seqs += [e["seq"] for e in (await page.next("events", timeout=20))["events"]]
+            await session.close()
+            return seqs
+        seqs = asyncio.run(reading())
+        assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))
+        assert wait_until(lambda: len(daemon.web.pages) == 0, 20), "the page that reads nothing was never closed"
+        stalled.close()

@@ -29,6 +29,7 @@ import json
 import logging
 import math
 import os
+import socket
 from importlib import resources
 from typing import Any
 
@@ -57,6 +58,8 @@ MAX_MESSAGE = 64 * 1024
 EVENT_BATCH = 1000
 PAGE_BUFFER = 1024 * 1024
 """Bytes a page's connection may hold unsent before it is closed (it reconnects and catches up)."""
+PAGE_SOCKET_BUFFER = 256 * 1024
+"""The kernel's send buffer of a page's socket (a dashboard needs a few kB a second)."""
 
 
 def require_aiohttp() -> None:
@@ -163,6 +166,7 @@ class WebServer:
         self.token = token
         self.rate_hz = rate_hz
         self.metrics = metrics
+        self.page_buffer = PAGE_BUFFER
         self.pages: set[Page] = set()
         self._runner: Any = None
         self._live: Any = None
@@ -200,14 +204,20 @@ class WebServer:
         if self._broadcaster is not None:
             self._broadcaster.cancel()
             self.feed.unregister(self._live)
-        for page in list(self.pages):
-            try:
-                await asyncio.wait_for(page.send({"type": "stopped", "reason": reason}), 1.0)
-                await page.ws.close()
-            except Exception:  # a page that went away meanwhile
-                pass
+        await asyncio.gather(*(self._say_stopped(page, reason) for page in list(self.pages)))
         if self._runner is not None:
             await self._runner.cleanup()
+
+    @staticmethod
+    async def _say_stopped(page: Page, reason: str) -> None:
+        """Tell ``page`` the daemon stops, and close it; a page that does not answer within a
+        second is dropped."""
+        try:
+            await asyncio.wait_for(page.send({"type": "stopped", "reason": reason}), 1.0)
+            await asyncio.wait_for(page.ws.close(), 1.0)
+        except (asyncio.TimeoutError, ConnectionError):
+            if page.transport is not None:
+                page.transport.abort()
 
     @property
     def url(self) -> str:
@@ -247,8 +257,13 @@ class WebServer:
             raise web.HTTPForbidden(text="cross-origin WebSocket refused")
         # uncompressed: deflating every message for every page costs the daemon more than the
         # few kB a second it would save
-        ws = web.WebSocketResponse(heartbeat=10.0, max_msg_size=MAX_MESSAGE, compress=False)
+        # writer_limit above PAGE_BUFFER: a send never waits for a page (one that lags is closed first)
+        ws = web.WebSocketResponse(heartbeat=10.0, max_msg_size=MAX_MESSAGE, compress=False,
+                                   writer_limit=4 * PAGE_BUFFER)
         await ws.prepare(request)
+        raw = request.transport.get_extra_info("socket") if request.transport is not None else None
+        if raw is not None:  # a page that stops reading shows soon, holding little of the kernel's memory
+            raw.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, PAGE_SOCKET_BUFFER)
         tasks: list[asyncio.Task] = []
         page: Page | None = None
         try:
@@ -376,9 +391,9 @@ class WebServer:
                 else:  # some of it was sent already (by a catch-up)
                     data = _events_message([x for x, n in zip(lines, numbers) if n > page.last])
                 page.last = max(page.last, numbers[-1])
-                if page.transport is not None and page.transport.get_write_buffer_size() > PAGE_BUFFER:
-                    log.info("a dashboard page does not read its events: closing it (it catches up on reconnect)")
-                    await page.ws.close()
+                if page.transport is not None and page.transport.get_write_buffer_size() > self.page_buffer:
+                    log.info("a dashboard page does not read its events: dropping it (it catches up on reconnect)")
+                    page.transport.abort()  # not a closing handshake: the page reads nothing
                     continue
                 try:
                     await page.send(data)
