@@ -7,7 +7,8 @@ Startup, in order, each failure one clear error before any tick:
    for every board it drives (:mod:`skinframe.locks`); a served skin reserves its event
    numbers (:mod:`.numbering`);
 3. the boards are opened, and each waits for its first complete report;
-4. the endpoint starts listening (socket, and TCP if asked for);
+4. with ``--web`` or ``--metrics``, the history they read is set up and the metrics served;
+   the endpoint starts listening (socket, and TCP if asked for, and the dashboard);
 5. systemd is told ``READY=1`` (``Type=notify``);
 6. ticking starts.
 
@@ -220,16 +221,15 @@ class Daemon:
         """The history both read, and the metrics (served on their own port if asked)."""
         from .history import SkinHistory
         self.history = SkinHistory(skin)
-        if self.metrics_options or self.web_options:
-            try:
-                from .metrics import Metrics
-                stored = (lambda: self.endpoint.feed.stored if self.endpoint is not None else 0) \
-                    if self.serve and skin.durable_sink else None
-                self.metrics = Metrics(skin, self.history, scheduler, stored)
-            except RuntimeError:
-                if self.metrics_options:
-                    raise
-                log.warning("the dashboard serves no /metrics: prometheus-client is not installed")
+        try:
+            from .metrics import Metrics
+            stored = (lambda: self.endpoint.feed.stored if self.endpoint is not None else 0) \
+                if self.serve and skin.durable_sink else None
+            self.metrics = Metrics(skin, self.history, scheduler, stored)
+        except RuntimeError:  # prometheus-client is missing
+            if self.metrics_options:
+                raise
+            log.warning("the dashboard serves no /metrics: prometheus-client is not installed")
         if self.metrics_options and self.metrics is not None:
             host, port = self.metrics_options
             try:

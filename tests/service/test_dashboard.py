@@ -20,7 +20,7 @@ from tests.helpers.daemons import burst_layout, daemon_thread, fail_with_stderr,
 from tests.service.test_history import TWO_BRANCHES
 
 TOKEN = "a-token-of-the-daemon-0123456789"
-GRASP = "scenario:\n  touches: [{patch: arm.front, onset_s: 40, duration_s: 30, kind: grasp}]\n"
+GRASP = "scenario:\n  touches: [{patch: arm.front, onset_s: 60, duration_s: 30, kind: grasp}]\n"
 pytestmark = [pytest.mark.realtime, pytest.mark.browser]
 
 
@@ -36,7 +36,9 @@ def png_size(path) -> tuple[int, int]:
 
 
 def test_the_dashboard_shows_the_skin_live_and_its_controls_act_as_the_socket_does(tmp_path):
-    with chromium() as browser, daemon_thread(TWO_BRANCHES + GRASP, tmp_path / "skin.sock", speed=8,
+    # skins of their own: the browser tests run beside the real-time ones, whose skins are 'test'
+    text = TWO_BRANCHES.replace("skin: test", "skin: dashboard") + GRASP
+    with chromium() as browser, daemon_thread(text, tmp_path / "skin.sock", speed=4,
                                               web=("127.0.0.1", 0), token=TOKEN) as daemon:
         url = daemon.web.url
         page = browser.new_page(viewport={"width": 1400, "height": 900})
@@ -56,8 +58,20 @@ def test_the_dashboard_shows_the_skin_live_and_its_controls_act_as_the_socket_do
         assert inked > 2000
         assert page.text_content("#access") == "controls enabled"
 
+        # a trip: a banner while it lasts, the fault marked in the event list, cleared from the page
+        # (a busy machine may have tripped the loop already, at start-up: this clears that too)
+        skin = daemon.skin
+        daemon.scheduler.submit(lambda: skin.trip_all(skin.clock.now(), "test", "tripped by the test")).result(5)
+        page.wait_for_selector("#banner:not([hidden])", timeout=5000)
+        assert page.text_content("#banner").startswith("loop arm is tripped (held safe): ")
+        page.wait_for_selector("#event-rows .event.fault:has-text('TRIP')", timeout=5000)
+        page.click(by_id("clear-arm"))
+        page.wait_for_function("document.getElementById('reply-arm').textContent === 'Clear trip: done'",
+                               timeout=5000)
+        page.wait_for_selector("#banner", state="hidden", timeout=5000)
+
         # the grasp: a contact row in the event list, and its patch flashed in the skin view
-        page.wait_for_selector("#event-rows .event.contact:has-text('arm.front')", timeout=30000)
+        page.wait_for_selector("#event-rows .event.contact:has-text('arm.front')", timeout=40000)
         assert "flash" in page.get_attribute(by_id("patch-arm.front"), "class")
 
         # a safe target changes the daemon's; an unsafe one is refused, with the limit shown
@@ -81,8 +95,9 @@ def test_the_dashboard_shows_the_skin_live_and_its_controls_act_as_the_socket_do
         page.select_option("#event-kind", "")
 
         # the latency of an event, published on the bus -> in the page's DOM
-        latencies = page.evaluate(f"""skinframe.events.filter(e => e.wall_t * 1000 > {opened_ms} && skinframe.seen[e.seq])
-                                     .map(e => skinframe.seen[e.seq] - e.wall_t * 1000)""")
+        latencies = page.evaluate(f"""skinframe.events
+            .filter(e => e.wall_t * 1000 > {opened_ms} && skinframe.seen[e.seq])
+            .map(e => skinframe.seen[e.seq] - e.wall_t * 1000)""")
         assert latencies
         print(f"\nevent -> DOM latency over {len(latencies)} events: p50 {statistics.median(latencies):.0f} ms, "
               f"max {max(latencies):.0f} ms")
@@ -113,7 +128,7 @@ def free_port() -> int:
 def test_a_page_outlives_its_daemon_reconnects_and_misses_no_stored_event(tmp_path):
     db = tmp_path / "events.db"
     layout = tmp_path / "layout.yaml"
-    layout.write_text(burst_layout(db, per_tick=2), encoding="utf-8")
+    layout.write_text(burst_layout(db, per_tick=2, skin="dashboard-restart"), encoding="utf-8")
     token_file = tmp_path / "token"
     token_file.write_text(TOKEN)
     port = free_port()

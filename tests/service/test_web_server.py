@@ -94,8 +94,11 @@ def test_without_the_token_the_page_is_read_only_and_with_it_control_is_the_sock
 
         asyncio.run(scenario())
         assert Client(tmp_path / "skin.sock").status()["loops"]["arm"]["patches"]["arm.front"]["target_c"] == 29.5
-        controls = [e for e in Client(tmp_path / "skin.sock").events(since=0, kinds=["control"])]
-        assert [(e.source, e.action) for e in controls][:3] == [("web", "set"), ("web", "pause"), ("web", "resume")]
+        client = Client(tmp_path / "skin.sock")
+        # the resume is published in the next tick's publish stage, which a busy machine may hold back
+        assert wait_until(lambda: len(list(client.events(since=0, kinds=["control"]))) == 3)
+        controls = list(client.events(since=0, kinds=["control"]))
+        assert [(e.source, e.action) for e in controls] == [("web", "set"), ("web", "pause"), ("web", "resume")]
 
 
 @pytest.mark.realtime
@@ -118,6 +121,11 @@ def test_a_page_gets_history_and_every_event_once_in_order_and_a_stopped_notice(
             later = await page.next("rows")
             assert later["loops"]["arm"][0][0] > rows["loops"]["arm"][-1][0]  # t_s: rows after those it had
             await session.close()
+            for bad in (-3, 2 ** 70, "12", True):  # a number that cannot be: the recent past instead
+                session, page, _ = await open_page(port, since=bad)
+                recent = (await page.next("events"))["events"]
+                assert recent[0]["seq"] >= 1 and recent[-1]["seq"] <= daemon.skin.bus.last_seq
+                await session.close()
             return seqs, rows
 
         seqs, rows = asyncio.run(scenario())

@@ -275,22 +275,23 @@ class WebServer:
             authed = bool(self.token) and isinstance(token, str) and \
                 hmac.compare_digest(token.encode(), self.token.encode())  # type: ignore[union-attr]
             page = Page(ws, authed, request.transport)
-            self.pages.add(page)
             run = self.skin.bus.run_id
-            await page.send({"type": "hello", "run": run, "authed": authed, "controls": bool(self.token), "layout": self._layout, "rate_hz": self.rate_hz,
-                             "step_s": self.history.step_s, "window_s": self.history.window_s,
+            await page.send({"type": "hello", "run": run, "authed": authed, "controls": bool(self.token),
+                             "layout": self._layout, "rate_hz": self.rate_hz, "step_s": self.history.step_s,
+                             "window_s": self.history.window_s,
                              "columns": {h.name: list(h.columns) for h in self.history.loops},
                              **({"refused": "wrong token: the page is read-only"} if token and not authed else {})})
             if hello.get("run") == run and isinstance(hello.get("row"), int):
                 page.row = hello["row"]
             since = hello.get("since")
-            if isinstance(since, bool) or not isinstance(since, int) or since < 0:
+            if isinstance(since, bool) or not isinstance(since, int) or not 0 <= since < 2 ** 63:
                 # the recent past: from the store, or this run's own (a ring holds no earlier run)
                 floor = 0 if self.feed.store is not None else self.feed.run_first_seq - 1
                 since = max(self.feed.last_seq - RECENT_EVENTS, floor)
             await self._send_rows(page)
             page.last = since
-            self._catch_up(page)  # then the live events, from the broadcast
+            self._catch_up(page)  # then the live events, from the broadcast (from now on)
+            self.pages.add(page)
             tasks = [asyncio.create_task(_until_closed(self._updates(page)))]
             async for msg in ws:
                 if msg.type != WSMsgType.TEXT:
