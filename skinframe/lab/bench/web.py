@@ -207,9 +207,9 @@ def run(quick: bool = False, minutes: float | None = None, pages: int = 5) -> in
                 memory[k].append(_memory(cdp))
             reconnects = [int(page.evaluate("skinframe.reconnects")) for page in opened]
             browser.close()
-        with_web = served.stop()
-        scraper.terminate()
+        scraper.terminate()  # before the daemon stops: a scrape of a stopped daemon is no failure of it
         out, _ = scraper.communicate(timeout=10)
+        with_web = served.stop()
     lat = np.array(latencies) if latencies else np.array([math.nan])
     print(f"  with the dashboard: tick p50 {with_web['p50_ms']:.2f} ms, p99 {with_web['p99_ms']:.2f} ms, "
           f"max {with_web['max_ms']:.1f} ms, {with_web['overruns']} overruns in {with_web['ticks']} ticks")
