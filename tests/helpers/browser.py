@@ -15,9 +15,7 @@ from typing import Any, Iterator
 
 import pytest
 
-CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                  "--disable-background-networking", "--disable-component-update", "--disable-sync",
-                  "--enable-precise-memory-info"]
+from skinframe.lab.bench.web import CHROMIUM_FLAGS  # the flags the benchmark starts Chromium with
 
 
 def chromium_path() -> str | None:

@@ -42,6 +42,7 @@ from .sim import machine
 TOKEN = "bench-web-token-0123456789abcdef"
 PROBE_EVENTS_PER_TICK = 1
 CHROMIUM = "/usr/bin/chromium"
+# the flags a headless Chromium needs on a closed network (the dashboard tests use them too)
 CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                   "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 

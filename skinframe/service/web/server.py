@@ -105,7 +105,6 @@ def layout_summary(skin: Any) -> dict[str, Any]:
             "name": spec.name,
             "branches": [{"name": b.name, "patches": list(b.patches)} for b in spec.branches],
             "patches": [{"name": p.name, "surface": p.surface is not None, "branch": p.branch} for p in spec.patches],
-            "controller": spec.controller.kind, "peltier": {"min_c": spec.peltier.min_c, "max_c": spec.peltier.max_c},
         })
     return {"skin": skin.layout.skin, "loops": loops,
             "limits": {"target_min_c": safety.target_min_c, "target_max_c": safety.target_max_c,
