@@ -27,7 +27,6 @@ from functools import lru_cache
 from typing import Callable
 
 import numpy as np
-import scipy.signal as ss
 
 
 def onset_lags(window_ticks: int, count: int = 18, shortest: int = 3) -> np.ndarray:
@@ -225,13 +224,34 @@ class GlrDetector:
         self.z2[mask] = 0.0
 
 
+def fft_length(n: int) -> int:
+    """The smallest length of at least ``n`` whose only factors are 2, 3 and 5 (fast FFTs)."""
+    best = 1 << max(n - 1, 0).bit_length()
+    p5 = 1
+    while p5 < best:
+        p35 = p5
+        while p35 < best:
+            p = p35 * (1 << max((-(-n // p35)) - 1, 0).bit_length())  # the power of 2 that brings p35 to n
+            best = min(best, p)
+            p35 *= 3
+        p5 *= 5
+    return best
+
+
 def lag_maximum(e: np.ndarray, w: np.ndarray, llr: Callable[[np.ndarray, int], np.ndarray]) -> np.ndarray:
     """At every tick of ``e`` (ticks x channels, the window's worth before the first), the
     largest over the lags of ``llr(output, lag's column)``, the outputs of each matched
-    filter of ``w`` by FFT correlation."""
-    out = np.full((e.shape[0] - w.shape[0] + 1, e.shape[1]), -np.inf)
+    filter of ``w`` by FFT correlation (the readings' transform taken once for every lag)."""
+    ticks, rows = e.shape[0], w.shape[0]
+    n = fft_length(ticks)
+    spectrum = np.fft.rfft(e, n, axis=0)
+    out = np.full((ticks - rows + 1, e.shape[1]), -np.inf)
     for c in range(w.shape[1]):
-        np.maximum(out, llr(ss.fftconvolve(e, w[::-1, c][:, None], mode="valid", axes=0), c), out=out)
+        # Correlation with the filter is convolution with it reversed; the circular wrap
+        # touches only the first rows - 1 outputs, which are not kept.
+        kernel = np.fft.rfft(w[::-1, c], n)
+        output = np.fft.irfft(spectrum * kernel[:, None], n, axis=0)[rows - 1:ticks]
+        np.maximum(out, llr(output, c), out=out)
     return out
 
 
@@ -258,36 +278,63 @@ def alarm_count(stat: np.ndarray, threshold: float, min_on: int, dead: int) -> i
     return int(new.sum())
 
 
-@lru_cache(maxsize=32)
+THRESHOLD_GRID = np.linspace(4.0, 20.0, 17)
+
+
+@dataclass(frozen=True)
+class RateCounts:
+    """Alarms an hour at each threshold of a grid, and how many hours they were counted on."""
+
+    per_h: np.ndarray
+    hours: float
+
+
 def calibrate_threshold(signature: tuple[float, ...], lags: tuple[int, ...], min_on: int,
                         false_alarms_per_h: float, dt: float, seed: int = 2024) -> float:
     """The threshold ``h`` giving ``false_alarms_per_h`` per patch when nobody touches.
 
-    Runs the test on 33 h of white noise (100 channels of 20 minutes; about a second,
-    cached), then :func:`threshold_for_rate`.
+    Runs the test on 33 h of white noise (100 channels of 20 minutes; about a third of a
+    second, cached for every rate of the same test), then :func:`threshold_from_rates`.
     """
+    return threshold_from_rates(THRESHOLD_GRID, _white_noise_rates(signature, lags, min_on, dt, seed),
+                                false_alarms_per_h)
+
+
+@lru_cache(maxsize=32)
+def _white_noise_rates(signature: tuple[float, ...], lags: tuple[int, ...], min_on: int, dt: float,
+                       seed: int) -> RateCounts:
     rho, lag_arr = np.array(signature), np.array(lags)
     w = signature_matrix(rho, lag_arr)
     energy = (w ** 2).sum(axis=0)
     rng = np.random.default_rng(seed)
     channels, steps = 100, int(round(1200.0 / dt))
     stat = glr_statistic(rng.standard_normal((steps + w.shape[0] - 1, channels)), w, energy)
-    return threshold_for_rate(stat, stat.size * dt / 3600.0, false_alarms_per_h, min_on, w.shape[0])
+    return alarm_rates(stat, stat.size * dt / 3600.0, min_on, w.shape[0])
+
+
+def alarm_rates(stat: np.ndarray, hours: float, min_on: int, dead: int) -> RateCounts:
+    """The alarms an hour (:func:`alarm_count`) that ``stat`` (ticks x channels, ``hours`` of
+    them in all, nobody touching) raises at each threshold of :data:`THRESHOLD_GRID`."""
+    counts = np.array([alarm_count(stat, h, min_on, dead) for h in THRESHOLD_GRID])
+    return RateCounts(counts / hours, hours)
 
 
 def threshold_for_rate(stat: np.ndarray, hours: float, per_h: float, min_on: int, dead: int) -> float:
     """The threshold at which ``stat`` (ticks x channels, ``hours`` of them in all, nobody
-    touching) raises ``per_h`` alarms an hour (:func:`alarm_count`). Rates are counted over
-    a grid of thresholds, and below the rates that can be counted extrapolated on the last
-    points: the log of the rate falls linearly with the threshold (the tail of a likelihood
-    ratio)."""
-    grid = np.linspace(4.0, 20.0, 17)
-    rates = np.array([alarm_count(stat, h, min_on, dead) for h in grid]) / hours
-    usable = rates * hours >= 10
-    if per_h >= rates[0]:
+    touching) raises ``per_h`` alarms an hour (:func:`alarm_count`, :func:`threshold_from_rates`)."""
+    return threshold_from_rates(THRESHOLD_GRID, alarm_rates(stat, hours, min_on, dead), per_h)
+
+
+def threshold_from_rates(grid: np.ndarray, rates: RateCounts, per_h: float) -> float:
+    """The threshold giving ``per_h`` alarms an hour from the rates counted over ``grid``; below
+    the rates that can be counted (fewer than 10 alarms), extrapolated on the last points: the
+    log of the rate falls linearly with the threshold (the tail of a likelihood ratio)."""
+    counted = rates.per_h
+    usable = counted * rates.hours >= 10
+    if per_h >= counted[0]:
         return float(grid[0])
-    hs, logr = grid[usable], np.log(rates[usable])
-    if len(hs) >= 2 and per_h >= rates[usable][-1]:
+    hs, logr = grid[usable], np.log(counted[usable])
+    if len(hs) >= 2 and per_h >= counted[usable][-1]:
         return float(np.interp(-np.log(per_h), -logr, hs))
     slope, icept = np.polyfit(hs[-4:], logr[-4:], 1)
     return float((np.log(per_h) - icept) / slope)

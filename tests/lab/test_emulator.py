@@ -95,6 +95,10 @@ SPEED = 3.0
 
 
 def trace(text: str, emulate: bool, seconds: float = 30.0) -> tuple[np.ndarray, Skin]:
+    if emulate:
+        # a reading goes stale after the same wall time as at 1x: at SPEED the default 3 ticks
+        # are 0.1 s of wall time, which one pause of a busy machine exceeds (this test compares physics)
+        text += f"safety: {{stale_ticks: {int(3 * SPEED)}}}\n"
     layout = parse_layout(text)
     links = {}
     if emulate:

@@ -589,8 +589,11 @@ def test_a_follower_of_a_killed_daemon_exits_1_saying_so_or_reconnects_losing_no
         if not wait_until(lambda: serves(sock), 60):
             fail_with_stderr(host, "the daemon did not serve within 60 s")
         plain = subprocess.Popen(events, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
+        # Ctrl-C as a terminal gives it: a job started in the background (as a CI step may run
+        # the suite) inherits SIGINT ignored, and a Python program keeps it so
         reconnecting = subprocess.Popen([*events, "--reconnect"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                        text=True, cwd=REPO)
+                                        text=True, cwd=REPO,
+                                        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
         lines: list[dict] = []  # what the reconnecting follower prints, as it prints it
         reader = threading.Thread(target=lambda: lines.extend(json.loads(line) for line in reconnecting.stdout),
                                   daemon=True)
