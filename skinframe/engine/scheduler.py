@@ -5,7 +5,8 @@ The scheduler knows the skin only as a :class:`Tickable`: something that runs on
 the core's stages inside every wrapper) and can trip every loop. Per-stage wall times
 are collected from each tick's timings; under a real-time clock, ticks that overrun
 their deadline are counted (with the slowest stage), and a run of ``overrun_ticks`` of
-them trips every loop.
+them trips every loop. What a tick publishes wakes its consumers' threads only after the
+tick (:meth:`EventBus.hold_wakes <skinframe.events.bus.EventBus.hold_wakes>`).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import time
 from concurrent.futures import Future
 from typing import Any, Callable, Protocol
 
+from skinframe.events.bus import EventBus
 from skinframe.records import RunOutcome, RunSummary, StageStats, TickHistogram, TickInfo
 
 from .clocks import Clock
@@ -24,6 +26,8 @@ from .stages import STAGES
 
 class Tickable(Protocol):
     """What the scheduler needs of a skin."""
+
+    bus: EventBus  # its consumers are woken once the tick's work is done
 
     def tick(self, info: TickInfo) -> None:
         """Run one tick (never raises for a plugin's failure: it trips loops instead)."""
@@ -93,7 +97,7 @@ class Scheduler:
 
     def run(self, duration_s: float, on_tick: Callable[[TickInfo], None] | None = None) -> None:
         """Tick until ``duration_s`` of run time has passed (or :meth:`stop`)."""
-        clock = self.clock
+        clock, bus = self.clock, self.skin.bus
         last = int(round(duration_s / clock.tick_s)) if math.isfinite(duration_s) else None
         clock.start()
         wall0 = time.perf_counter()
@@ -105,6 +109,7 @@ class Scheduler:
                 start = time.perf_counter()
                 if self.first_tick_at is None:
                     self.first_tick_at = start
+                bus.hold_wakes()
                 self.skin.tick(info)
                 elapsed = time.perf_counter() - start
                 self.ticks += 1
@@ -113,10 +118,12 @@ class Scheduler:
                 if on_tick is not None:
                     on_tick(info)
                 self._run_calls()
+                bus.release_wakes()  # the tick's consumers run now, before the next tick
                 nxt = clock.next_tick(k)
                 self.missed_ticks += nxt - k - 1
                 k = nxt
         finally:
+            bus.release_wakes()
             self.wall_s = time.perf_counter() - wall0
             while True:  # nothing runs after the last tick: say so rather than leave callers waiting
                 try:

@@ -99,7 +99,7 @@ class Subscription:
 
     # --- producer side (the tick) ---------------------------------------------------
 
-    def _offer(self, events: list[Event]) -> None:
+    def _offer(self, events: list[Event], wake: bool = True) -> None:
         with self._cond:
             if self._closed:
                 return
@@ -116,6 +116,12 @@ class Subscription:
                     self._queue.append(EventsLost(*self._gap))
                     self._gap = None
                 self._queue.append(event)
+            if wake:
+                self._wake()
+
+    def wake(self) -> None:
+        """Wake whatever waits for this subscription (what was offered without a wake)."""
+        with self._cond:
             self._wake()
 
     def _wake(self) -> None:
@@ -231,6 +237,7 @@ class EventBus:
         self._next_seq = start_seq
         self._lock = threading.Lock()
         self._subs: list[Subscription] = []
+        self._held: set[Subscription] | None = None  # offered to, to be woken at release_wakes
         self.published = 0
 
     @property
@@ -299,11 +306,37 @@ class EventBus:
             self._next_seq += len(events)
             self.published += len(events)
             subs = list(self._subs)
+            holding = self._held is not None
+        offered = []
         for sub in subs:
             wanted = [e for e in numbered if sub.filter.matches(e)]
             if wanted:
-                sub._offer(wanted)
+                sub._offer(wanted, wake=not holding)
+                offered.append(sub)
+        if holding:
+            with self._lock:
+                if self._held is not None:
+                    self._held.update(offered)
+                    offered = []
+            for sub in offered:  # released meanwhile: nobody else will wake them
+                sub.wake()
         return numbered
+
+    def hold_wakes(self) -> None:
+        """Until :meth:`release_wakes`, subscribers are offered what is published but not
+        woken. The tick holds them: a woken consumer's thread (the store's, the endpoint's)
+        would take the GIL from the tick in the middle of its work; released after the tick,
+        they run in the idle time before the next one."""
+        with self._lock:
+            if self._held is None:
+                self._held = set()
+
+    def release_wakes(self) -> None:
+        """Wake every subscriber offered something since :meth:`hold_wakes`, and stop holding."""
+        with self._lock:
+            held, self._held = self._held, None
+        for sub in held or ():
+            sub.wake()
 
     def _remove(self, sub: Subscription) -> None:
         with self._lock:

@@ -149,7 +149,8 @@ class RangeCheck:
     """One temperature that must stay within the range of its drivers over a span, plus a margin.
 
     The span is kept as buckets of the drivers' lowest and highest values, so that a
-    tick costs a few comparisons whatever the span.
+    tick costs a few comparisons whatever the span (the range over the buckets is taken
+    again only when one is added).
     """
 
     def __init__(self, span_s: float, margin_c: float, bucket_s: float = 1.0) -> None:
@@ -162,6 +163,8 @@ class RangeCheck:
         self.lows: list[float] = []
         self.highs: list[float] = []
         self.bucket_end = -math.inf
+        self.low = math.inf  # over every bucket kept
+        self.high = -math.inf
 
     def update(self, t: float, driver_low: float, driver_high: float, y: float) -> tuple[float, float] | None:
         """Record this tick's drivers; the range ``y`` has left, if it has.
@@ -180,10 +183,12 @@ class RangeCheck:
             if len(self.lows) > self.buckets:
                 del self.lows[0], self.highs[0]
             self.bucket_end = t + self.bucket_s
+            self.low, self.high = min(self.lows), max(self.highs)  # once a bucket, not every tick
         else:
             self.lows[-1] = min(self.lows[-1], driver_low)
             self.highs[-1] = max(self.highs[-1], driver_high)
-        low, high = min(self.lows), max(self.highs)
+            self.low, self.high = min(self.low, driver_low), max(self.high, driver_high)
+        low, high = self.low, self.high
         if y > high + self.margin or y < low - self.margin:
             return low, high
         return None

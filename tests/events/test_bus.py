@@ -10,6 +10,7 @@ import pytest
 
 from skinframe.events.bus import ContactEvent, EventBus, EventsLost, FaultEvent
 from skinframe.events.wire import event_to_dict
+from tests.helpers.common import wait_until
 
 
 def contact(patch: str, phase: str = "start", label: str = "touch") -> ContactEvent:
@@ -198,3 +199,39 @@ def test_a_client_reads_the_events_of_a_newer_daemon_that_adds_fields():
     assert event == ContactEvent("arm.a", "start", 1.0, 0.5, seq=4) and not hasattr(event, "skin_region")
     with pytest.raises(ValueError, match="contact event without onset_s, t"):
         event_from_dict({"kind": "contact", "patch": "arm.a", "phase": "start"})
+
+
+def test_held_wakes_deliver_nothing_until_released_then_everything_in_order():
+    """The tick holds its consumers' wakes (their threads would take the GIL from it mid-tick):
+    a callback and an asyncio subscriber get what was published while held once it is released,
+    and an event published from another thread meanwhile is not left waiting after the release."""
+    bus = EventBus()
+    got: list[str] = []
+    called = threading.Event()
+
+    def callback(event):
+        got.append(event.patch)
+        if len(got) == 3:
+            called.set()
+
+    bus.subscribe(callback)
+    waiting = bus.subscribe()
+
+    async def main():
+        woken = asyncio.create_task(waiting.wait_async())
+        await asyncio.sleep(0.05)
+        bus.hold_wakes()
+        bus.publish(contact("a"))
+        await asyncio.to_thread(bus.publish, contact("b"))  # another thread, while held
+        await asyncio.sleep(0.3)
+        held = (list(got), woken.done())
+        bus.publish(contact("c"))
+        bus.release_wakes()
+        assert await asyncio.wait_for(woken, 2.0)
+        return held
+
+    assert asyncio.run(main()) == ([], False)  # nobody woken while held
+    assert called.wait(2.0) and got == ["a", "b", "c"]
+    assert [e.patch for e in waiting.take_all()] == ["a", "b", "c"]
+    bus.publish(contact("d"))  # not held any more: woken at once
+    assert [e.patch for e in drain(waiting, 1)] == ["d"] and wait_until(lambda: len(got) == 4, 2.0)
