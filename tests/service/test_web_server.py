@@ -11,6 +11,7 @@ import aiohttp
 import pytest
 
 from skinframe.service.client import Client
+from skinframe.service.web import server as web_server
 from tests.helpers.common import ONE_PATCH, wait_until
 from tests.helpers.daemons import burst_layout, daemon_thread
 
@@ -140,6 +141,31 @@ def test_a_page_gets_history_and_every_event_once_in_order_and_a_stopped_notice(
             await session.close()
             return stopped
         assert asyncio.run(stopping())["reason"] == "duration reached"
+
+
+@pytest.mark.realtime
+def test_a_page_opened_late_gets_the_history_in_parts_in_order_and_without_a_gap(tmp_path, monkeypatch):
+    """Encoding the whole ring at once would hold the GIL for tens of ms: it goes in parts."""
+    monkeypatch.setattr(web_server, "ROWS_PER_MESSAGE", 2)
+    with served(tmp_path, speed=4.0) as daemon:
+        assert wait_until(lambda: daemon.history.count >= 9, 30)
+
+        async def scenario() -> list[dict]:
+            session, page, _ = await open_page(daemon.web.port)
+            first = await page.next("rows")
+            parts = [first]
+            while parts[-1]["last"] < first["last"] + 8:  # the rest of the ring, then the live rows
+                parts.append(await page.next("rows"))
+            await session.close()
+            return parts
+
+        parts = asyncio.run(scenario())
+    t_col = daemon.history.loops[0].columns.index("t_s")
+    times = [row[t_col] for part in parts for row in part["loops"]["arm"]]
+    assert all(1 <= len(part["loops"]["arm"]) <= 2 for part in parts[:4])  # in parts of ROWS_PER_MESSAGE
+    assert times[0] == 0.0 and times == [float(k) for k in range(len(times))]  # each second once, in order
+    lasts = [part["last"] for part in parts]
+    assert lasts == sorted(lasts) and len(set(lasts)) == len(lasts)
 
 
 @pytest.mark.realtime

@@ -9,6 +9,12 @@ latency is measured). Two runs of the same layout:
 2. **web**: the same with ``--web`` and ``--metrics``, ``--pages`` pages open in headless
    Chromium (the system's, driven by Playwright), ``/metrics`` scraped every second.
 
+3. **interleaved**: one daemon with ``--web`` and ``--metrics``, in rounds of a window with no
+   page and no scrape, then a window with the pages open and the scraper on (the pages are
+   opened and caught up before the window starts). Each condition's tick times are pooled
+   over the rounds, so that a machine whose speed drifts over the minutes weighs on both
+   alike: this is the with/without comparison of the tick.
+
 Reported: tick p50/p99/max and overruns of each run; the event latency (published on the
 bus -> row in the page's DOM, on the shared wall clock) p50/p99 over every page; per page, its
 JavaScript heap and DOM node count after a forced garbage collection, sampled every minute
@@ -139,6 +145,63 @@ def _memory(cdp: Any) -> tuple[float, int]:
     return metrics["JSHeapUsedSize"] / 1e6, int(metrics["Nodes"])
 
 
+def _percentiles_ms(samples: list[float]) -> str:
+    ms = np.array(samples) * 1e3
+    return f"p50 {np.percentile(ms, 50):.2f} ms, p99 {np.percentile(ms, 99):.2f} ms, max {ms.max():.1f} ms"
+
+
+def _interleaved(text: str, folder: Path, rounds: int, window_s: float, pages: int,
+                 pinned: tuple[set[int], set[int]] | None) -> tuple[list[float], list[float]]:
+    """Tick times (s) without and with the pages and the scrape, pooled over ``rounds`` of
+    one window each, on one daemon serving the dashboard and metrics throughout."""
+    from playwright.sync_api import sync_playwright
+
+    others = pinned[1] if pinned else None
+    if pinned:
+        os.sched_setaffinity(0, pinned[0])  # the daemon's threads on its core, as in the runs before
+    served = Running(text, folder, web=True)
+    if others:
+        os.sched_setaffinity(0, others)
+    daemon, scheduler = served.daemon, served.daemon.scheduler
+    assert daemon.web is not None and daemon.metrics is not None and scheduler is not None
+    samples = scheduler.tick_time.samples
+    without: list[float] = []
+    loaded: list[float] = []
+
+    def window(into: list[float]) -> list[float]:
+        first = len(samples)
+        time.sleep(window_s)
+        got = samples[first:]
+        into.extend(got)
+        return got
+
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_FLAGS)
+            for k in range(rounds):
+                alone = window(without)
+                opened = [browser.new_page(viewport={"width": 1400, "height": 900}) for _ in range(pages)]
+                for page in opened:
+                    page.goto(daemon.web.url + "#token=" + TOKEN)
+                for page in opened:
+                    page.wait_for_function("skinframe.connected && skinframe.lastRow >= 0", timeout=10000)
+                scraper = subprocess.Popen([sys.executable, "-c", SCRAPER,
+                                            f"http://127.0.0.1:{daemon.metrics.port}/metrics"],
+                                           stdout=subprocess.PIPE, text=True,
+                                           preexec_fn=(lambda: os.sched_setaffinity(0, others)) if others else None)
+                watched = window(loaded)
+                scraper.terminate()
+                scraper.communicate(timeout=10)
+                for page in opened:
+                    page.close()
+                print(f"  round {k + 1} of {rounds}: without {_percentiles_ms(alone)}; "
+                      f"with {_percentiles_ms(watched)}", flush=True)
+            browser.close()
+    finally:
+        served.stop()
+    return without, loaded
+
+
 def run(quick: bool = False, minutes: float | None = None, pages: int = 5) -> int:
     """Run both phases; print the figures."""
     try:
@@ -223,4 +286,13 @@ def run(quick: bool = False, minutes: float | None = None, pages: int = 5) -> in
         print(f"  page {k + 1}: JS heap {heaps[0]:.1f} -> {heaps[-1]:.1f} MB (largest {max(heaps):.1f}), "
               f"DOM nodes {nodes[0]} -> {nodes[-1]} (largest {max(nodes)}), reconnects {reconnects[k]}")
     print(f"  metrics scrapes, one a second: {out.strip() or 'ended before reporting'} (answered, failed)")
+    rounds, window_s = (3, 20.0) if quick else (5, 60.0)
+    print(f"interleaved: {rounds} rounds of {window_s:g} s without, then {window_s:g} s with {pages} pages and "
+          "the scrape, on one daemon serving both", flush=True)
+    with tempfile.TemporaryDirectory(prefix="skinframe-bench-web-") as tmp:
+        without, loaded = _interleaved(bench_layout(Path(tmp)), Path(tmp), rounds, window_s, pages, pinned)
+    p99_without, p99_with = np.percentile(without, 99), np.percentile(loaded, 99)
+    print(f"  without: {_percentiles_ms(without)} over {len(without)} ticks")
+    print(f"  with:    {_percentiles_ms(loaded)} over {len(loaded)} ticks")
+    print(f"  tick p99 with / without (interleaved): {p99_with / p99_without:.2f}")
     return 0

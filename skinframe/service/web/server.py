@@ -55,6 +55,8 @@ RECENT_EVENTS = 500
 """Events a page gets on its first load (it asks for more with ``since``)."""
 DEFAULT_RATE_HZ = 4.0
 MAX_MESSAGE = 64 * 1024
+ROWS_PER_MESSAGE = 60
+"""Rows of history in one message (a minute at 1 s): a page opening late gets the ring in parts."""
 EVENT_BATCH = 1000
 PAGE_BUFFER = 1024 * 1024
 """Bytes a page's connection may hold unsent before it is closed (it reconnects and catches up)."""
@@ -329,22 +331,35 @@ class WebServer:
         await page.send({"type": "reply", "id": rid, "op": req["op"], **reply})
 
     async def _send_rows(self, page: Page) -> None:
-        """Send ``page`` the rows after its last; pages at the same row share one message."""
+        """Send ``page`` the rows after its last; pages at the same row share one message.
+
+        A page that opens gets the ring's 20 minutes in messages of ``ROWS_PER_MESSAGE`` rows,
+        the loop let run between them: encoding JSON holds the GIL until it is done (20 ms
+        for the whole ring of a skin of 20 patches), and the tick would wait for it."""
         last = self.history.count - 1
         if last == page.row:
             return
         if self._rows_last != last:
             self._rows_last, self._rows_messages = last, {}
         data = self._rows_messages.get(page.row)
-        if data is None:
-            last, loops = self.history.rows_since(page.row)
-            data = json.dumps({"type": "rows", "last": last, "loops": {name: _rows_json(rows) for name, rows
-                                                                       in loops.items()}},
+        if data is not None:
+            page.row = last
+            await page.send(data)
+            return
+        last, loops = self.history.rows_since(page.row)
+        count = len(next(iter(loops.values()))) if loops else 0
+        for start in range(0, max(count, 1), ROWS_PER_MESSAGE):
+            end = min(start + ROWS_PER_MESSAGE, count)
+            chunk_last = last - (count - end)
+            data = json.dumps({"type": "rows", "last": chunk_last,
+                               "loops": {name: _rows_json(rows[start:end]) for name, rows in loops.items()}},
                               separators=(",", ":"), allow_nan=False).encode()
-            if last == self._rows_last:
+            if count <= ROWS_PER_MESSAGE and last == self._rows_last:
                 self._rows_messages[page.row] = data
-        page.row = last
-        await page.send(data)
+            page.row = chunk_last
+            await page.send(data)
+            if end < count:
+                await asyncio.sleep(0)
 
     async def _updates(self, page: Page) -> None:
         period = 1.0 / self.rate_hz
