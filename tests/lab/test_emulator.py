@@ -91,13 +91,15 @@ def test_a_peltier_over_temperature_latches_the_safe_state():
 
 # --- closed loops -------------------------------------------------------------------------
 
-SPEED = 3.0
+# Faster than real time, and no faster: the emulated board's watchdog (500 ms of its time) and
+# a reading's staleness are then a half of what they are at 1x in wall time, which a busy
+# machine's pause of the host must stay within for the comparison to mean something
+SPEED = 2.0
 
 
 def trace(text: str, emulate: bool, seconds: float = 30.0) -> tuple[np.ndarray, Skin]:
     if emulate:
-        # a reading goes stale after the same wall time as at 1x: at SPEED the default 3 ticks
-        # are 0.1 s of wall time, which one pause of a busy machine exceeds (this test compares physics)
+        # a reading goes stale after the same wall time as at 1x (this test compares physics)
         text += f"safety: {{stale_ticks: {int(3 * SPEED)}}}\n"
     layout = parse_layout(text)
     links = {}
