@@ -3,15 +3,14 @@ reaches an open page, and whether a page left open stays flat.
 
 The forearm (8 patches, its own observer and scenario) runs in real time in this process,
 beside a one-patch probe loop whose observer publishes 10 events a second (the events whose
-latency is measured). Two runs of the same layout:
+latency is measured). Two runs of the same layout, then rounds on one daemon:
 
 1. **baseline**: the daemon alone (its socket and store, nothing else);
 2. **web**: the same with ``--web`` and ``--metrics``, ``--pages`` pages open in headless
-   Chromium (the system's, driven by Playwright), ``/metrics`` scraped every second.
-
+   Chromium (the system's, driven by Playwright), ``/metrics`` scraped every second;
 3. **interleaved**: one daemon with ``--web`` and ``--metrics``, in rounds of a window with no
    page and no scrape, then a window with the pages open and the scraper on (the pages are
-   opened and caught up before the window starts). Each condition's tick times are pooled
+   opened and connected before the window starts). Each condition's tick times are pooled
    over the rounds, so that a machine whose speed drifts over the minutes weighs on both
    alike: this is the with/without comparison of the tick.
 
@@ -203,7 +202,7 @@ def _interleaved(text: str, folder: Path, rounds: int, window_s: float, pages: i
 
 
 def run(quick: bool = False, minutes: float | None = None, pages: int = 5) -> int:
-    """Run both phases; print the figures."""
+    """Run the baseline, the web run and the interleaved rounds; print the figures."""
     try:
         from playwright.sync_api import sync_playwright
     except ImportError:
