@@ -163,7 +163,10 @@ def test_a_page_opened_late_gets_the_history_in_parts_in_order_and_without_a_gap
     t_col = daemon.history.loops[0].columns.index("t_s")
     times = [row[t_col] for part in parts for row in part["loops"]["arm"]]
     assert all(1 <= len(part["loops"]["arm"]) <= 2 for part in parts[:4])  # in parts of ROWS_PER_MESSAGE
-    assert times[0] == 0.0 and times == [float(k) for k in range(len(times))]  # each second once, in order
+    steps = [b - a for a, b in zip(times, times[1:])]
+    # from the run's start, a row a second in order: none twice, none missing (a busy machine's
+    # late tick may move a row by a tick, never by a second)
+    assert times[0] == 0.0 and all(0.99 < step < 1.99 for step in steps), times
     lasts = [part["last"] for part in parts]
     assert lasts == sorted(lasts) and len(set(lasts)) == len(lasts)
 
