@@ -144,6 +144,23 @@ def _memory(cdp: Any) -> tuple[float, int]:
     return metrics["JSHeapUsedSize"] / 1e6, int(metrics["Nodes"])
 
 
+def _open_pages(browser: Any, url: str, pages: int) -> list[Any]:
+    """``pages`` pages of the dashboard at ``url``, with the token, each connected and showing rows."""
+    opened = [browser.new_page(viewport={"width": 1400, "height": 900}) for _ in range(pages)]
+    for page in opened:
+        page.goto(url + "#token=" + TOKEN)
+    for page in opened:
+        page.wait_for_function("skinframe.connected && skinframe.lastRow >= 0", timeout=10000)
+    return opened
+
+
+def _start_scraper(port: int, others: set[int] | None) -> subprocess.Popen[str]:
+    """Prometheus's part: a process scraping ``/metrics`` every second (on ``others``' cores)."""
+    return subprocess.Popen([sys.executable, "-c", SCRAPER, f"http://127.0.0.1:{port}/metrics"],
+                            stdout=subprocess.PIPE, text=True,
+                            preexec_fn=(lambda: os.sched_setaffinity(0, others)) if others else None)
+
+
 def _percentiles_ms(samples: list[float]) -> str:
     ms = np.array(samples) * 1e3
     return f"p50 {np.percentile(ms, 50):.2f} ms, p99 {np.percentile(ms, 99):.2f} ms, max {ms.max():.1f} ms"
@@ -179,15 +196,8 @@ def _interleaved(text: str, folder: Path, rounds: int, window_s: float, pages: i
             browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_FLAGS)
             for k in range(rounds):
                 alone = window(without)
-                opened = [browser.new_page(viewport={"width": 1400, "height": 900}) for _ in range(pages)]
-                for page in opened:
-                    page.goto(daemon.web.url + "#token=" + TOKEN)
-                for page in opened:
-                    page.wait_for_function("skinframe.connected && skinframe.lastRow >= 0", timeout=10000)
-                scraper = subprocess.Popen([sys.executable, "-c", SCRAPER,
-                                            f"http://127.0.0.1:{daemon.metrics.port}/metrics"],
-                                           stdout=subprocess.PIPE, text=True,
-                                           preexec_fn=(lambda: os.sched_setaffinity(0, others)) if others else None)
+                opened = _open_pages(browser, daemon.web.url, pages)
+                scraper = _start_scraper(daemon.metrics.port, others)
                 watched = window(loaded)
                 scraper.terminate()
                 scraper.communicate(timeout=10)
@@ -236,20 +246,14 @@ def run(quick: bool = False, minutes: float | None = None, pages: int = 5) -> in
         daemon = served.daemon
         assert daemon.web is not None and daemon.metrics is not None
         # Prometheus scrapes from another process (and, where there are cores, not the daemon's)
-        scraper = subprocess.Popen([sys.executable, "-c", SCRAPER, f"http://127.0.0.1:{daemon.metrics.port}/metrics"],
-                                   stdout=subprocess.PIPE, text=True,
-                                   preexec_fn=(lambda: os.sched_setaffinity(0, others)) if others else None)
+        scraper = _start_scraper(daemon.metrics.port, others)
         latencies: list[float] = []
         memory: list[list[tuple[float, int]]] = [[] for _ in range(pages)]
         if others:  # this thread from now on, and Playwright's driver and the browser it starts
             os.sched_setaffinity(0, others)
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_FLAGS)
-            opened = [browser.new_page(viewport={"width": 1400, "height": 900}) for _ in range(pages)]
-            for page in opened:
-                page.goto(daemon.web.url + "#token=" + TOKEN)
-            for page in opened:
-                page.wait_for_function("skinframe.connected && skinframe.lastRow >= 0", timeout=10000)
+            opened = _open_pages(browser, daemon.web.url, pages)
             cdps = [page.context.new_cdp_session(page) for page in opened]
             for cdp in cdps:
                 cdp.send("Performance.enable")
