@@ -24,7 +24,7 @@ from skinframe.records import ActuatorStatus, BoardCommand, ChannelFrame
 from skinframe.spec import SENSOR_FAULTS, FaultInjection, Scenario
 
 from .network import PLATE_MAX_C, PLATE_MIN_C, LoopNetwork
-from .options import CHANNELS, HEARTBEAT_TIMEOUT_S, VALVES
+from .options import CHANNELS, VALVES
 from .presets import params_for
 from .sensors import SensorSettings, SimulatedChannels
 
@@ -68,6 +68,7 @@ class SimDevice(Device, SensorSource, LoopActuator, ScenarioTarget):
         self.fault_flags = 0
         self.latched_safe = False
         self.last_heartbeat: float | None = None
+        self.watchdog_s: float = o["watchdog_s"]
         self.watchdog_fired_s: float | None = None  # when the heartbeat watchdog last took it safe
         self.host_running = False
         self._touch = np.zeros((0, 6))  # onset, end, ramp, conductance, skin_c, patch index
@@ -151,7 +152,7 @@ class SimDevice(Device, SensorSource, LoopActuator, ScenarioTarget):
         self.applied = BoardCommand.safe()
 
     def _heartbeat_alive(self, now: float) -> bool:
-        return self.last_heartbeat is not None and now - self.last_heartbeat <= HEARTBEAT_TIMEOUT_S
+        return self.last_heartbeat is not None and now - self.last_heartbeat <= self.watchdog_s
 
     def _apply(self) -> None:
         safe = self.latched_safe or not self.host_running or self._closed
@@ -160,7 +161,7 @@ class SimDevice(Device, SensorSource, LoopActuator, ScenarioTarget):
     def _advance(self, now: float) -> None:
         """Integrate to ``now``; the heartbeat watchdog fires mid-interval if it is due."""
         if self.last_heartbeat is not None and not self.latched_safe:
-            deadline = self.last_heartbeat + HEARTBEAT_TIMEOUT_S
+            deadline = self.last_heartbeat + self.watchdog_s
             if deadline < now:
                 self._integrate(deadline)
                 self.watchdog_fired_s = deadline

@@ -14,6 +14,10 @@ from .presets import OVERRIDABLE, PRESETS, SimParams
 CHANNELS = 2048  # a simulated loop may have more channels than one reference board
 VALVES = 1024  # a simulated loop may have more branches than one reference board
 
+HEARTBEAT_TIMEOUT_S = 0.5
+"""The reference board goes safe when no heartbeat came for this long (the default ``watchdog_s``)."""
+
+
 _TYPES = {f.name: f.type for f in fields(SimParams)}
 
 SCHEMA = {
@@ -27,6 +31,9 @@ SCHEMA = {
     "drift_c_h": Field(float, 0.0, min=-10, max=10, doc="sensor drift per hour, every channel"),
     "flow_meter": Field(bool, True, doc="report the measured flow and raise 0x04 on a stall, as the reference "
                                         "board does (false: flow unknown, reported NaN)"),
+    "watchdog_s": Field(float, HEARTBEAT_TIMEOUT_S, min=0.05, max=10,
+                        doc="heartbeat watchdog: the board goes safe when no heartbeat came for this long (the "
+                            "reference board's is 0.5; an emulated board's counts in its own time)"),
     "internal_step_s": Field(float, 0.1, min=0.0005, max=1.0, doc="longest exact step: the heating or cooling "
                              "resistances are chosen at a step's start and held over it"),
     **{name: Field(int if _TYPES[name] in (int, "int") else float, None, min=0, min_exclusive=name != "tube_segments"
@@ -36,10 +43,6 @@ SCHEMA = {
 }
 
 
-HEARTBEAT_TIMEOUT_S = 0.5
-"""The simulated board goes safe when no heartbeat came for this long, as the reference board does."""
-
-
 def check_layout(layout: Layout, name: str) -> list[tuple[str, str]]:
     """A sim device simulates exactly the loop it actuates; no other loop may read it."""
     loop = layout.loop_of_actuator(name)
@@ -47,11 +50,12 @@ def check_layout(layout: Layout, name: str) -> list[tuple[str, str]]:
         return [(f"devices.{name}", "a sim device simulates one loop, but no loop names it as its actuator "
                                     "(got no loop with actuator: " + name + ")")]
     problems = []
-    if layout.tick_s >= HEARTBEAT_TIMEOUT_S:
-        problems.append(("tick_s", f"sim device '{name}' has the board's {HEARTBEAT_TIMEOUT_S * 1e3:.0f} ms heartbeat "
-                                   f"watchdog, and the skin sends a heartbeat every tick: ticking every "
+    watchdog_s = layout.devices[name].options["watchdog_s"]
+    if layout.tick_s >= watchdog_s:
+        problems.append(("tick_s", f"sim device '{name}' has a {watchdog_s * 1e3:.0f} ms heartbeat watchdog "
+                                   f"(watchdog_s), and the skin sends a heartbeat every tick: ticking every "
                                    f"{layout.tick_s:g} s, loop '{loop.name}' would go safe at once (expected tick_s "
-                                   f"< {HEARTBEAT_TIMEOUT_S:g})"))
+                                   f"< {watchdog_s:g})"))
     sample_hz = layout.devices[name].options["sample_hz"]
     stale_s = layout.safety.stale_ticks * layout.tick_s
     if 1.0 / sample_hz > stale_s:

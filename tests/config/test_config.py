@@ -328,6 +328,8 @@ def test_targets_lie_within_the_cover_limits_in_the_layout_and_at_run_time():
 def test_a_tick_the_simulated_boards_watchdog_cannot_survive_is_refused():
     issue = only(ONE_PATCH.replace("tick_s: 0.1", "tick_s: 0.5"))
     assert issue.path == "tick_s" and "500 ms heartbeat watchdog" in issue.message
+    slow_board = ONE_PATCH.replace("tick_s: 0.1", "tick_s: 0.5").replace("seed: 3}", "seed: 3, watchdog_s: 2}")
+    parse_layout(slow_board)  # a board whose watchdog outlasts the tick
 
 
 def test_a_scenario_fault_on_what_no_loop_reads_or_drives_is_refused(tmp_path):

@@ -91,20 +91,19 @@ def test_a_peltier_over_temperature_latches_the_safe_state():
 
 # --- closed loops -------------------------------------------------------------------------
 
-# Faster than real time, and no faster: the emulated board's watchdog (500 ms of its time) and
-# a reading's staleness are then a half of what they are at 1x in wall time, which a busy
-# machine's pause of the host must stay within for the comparison to mean something
+# Faster than real time, at the watchdog and staleness of 1x in wall time: this test compares
+# the physics on both sides, and a busy machine's pause of the host must not trip the loop
 SPEED = 2.0
 
 
 def trace(text: str, emulate: bool, seconds: float = 30.0) -> tuple[np.ndarray, Skin]:
     if emulate:
-        # a reading goes stale after the same wall time as at 1x (this test compares physics)
         text += f"safety: {{stale_ticks: {int(3 * SPEED)}}}\n"
     layout = parse_layout(text)
     links = {}
     if emulate:
-        layout, links = emulate_layout(layout, speed=SPEED, options={"seed": 3})
+        options = {"seed": 3, "watchdog_s": 0.5 * SPEED}
+        layout, links = emulate_layout(layout, speed=SPEED, options=options)
     skin = Skin(layout)
     rows: list[tuple[float, float, float]] = []
 

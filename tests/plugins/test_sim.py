@@ -198,6 +198,15 @@ def test_heartbeat_loss_puts_the_board_in_its_safe_state_and_clear_fault_leaves_
     assert dev.applied.pump_duty_pct == 100.0 and dev.status().fault_flags == 0
 
 
+def test_a_longer_watchdog_holds_the_outputs_until_its_own_deadline():
+    dev = device(ONE_PATCH.replace("seed: 3}", "seed: 3, watchdog_s: 1.5}"))
+    drive(dev, 5.0, HEAT)
+    dev.read(6.4)
+    assert dev.applied == HEAT and dev.status().fault_flags == 0
+    dev.read(6.6)
+    assert dev.applied == BoardCommand.safe() and dev.watchdog_fired_s == pytest.approx(6.5)
+
+
 def test_out_of_range_command_is_ignored_and_flagged():
     dev = device()
     drive(dev, 1.0, HEAT)

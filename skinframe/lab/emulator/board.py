@@ -23,7 +23,7 @@ from skinframe.plugin.schema import defaults
 from skinframe.records import BoardCommand, ChannelStatus
 from skinframe.spec import DeviceSpec, Layout, Scenario, frozen_map
 from skinframe_plugins.sim import SCHEMA as SIM_SCHEMA
-from skinframe_plugins.sim.device import HEARTBEAT_TIMEOUT_S, SETPOINT_RANGE_C, SimDevice
+from skinframe_plugins.sim.device import SETPOINT_RANGE_C, SimDevice
 
 REPORT_PERIOD_S = 0.1
 PELTIER_MAX_C = 60.0
@@ -138,7 +138,7 @@ class EmulatedBoard:
             last = self.sim.last_heartbeat
             if last is None or self.sim.latched_safe:
                 return math.inf
-            return last + HEARTBEAT_TIMEOUT_S
+            return last + self.sim.watchdog_s
 
     def step(self) -> BoardReport:
         """Advance the physics to now, run the board's checks, and say what it reports."""
