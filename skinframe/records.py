@@ -191,7 +191,9 @@ class ContactEvent:
     into the cover), ``energy_j`` so far. ``label`` is the observer's (``touch``,
     ``grasp``, ...), ``confidence`` in 0..1. The bus sets ``seq`` (never reused for a
     skin), ``run`` (the id of the daemon run that made it) and ``wall_t`` (Unix time when it
-    was numbered).
+    was numbered), and the patch's place on the robot where the layout gives it
+    (:class:`~skinframe.spec.PatchGeometry`: ``link``, ``position_m``, ``normal``,
+    ``area_m2``, ``body_part``; None otherwise).
     """
 
     patch: str
@@ -207,6 +209,11 @@ class ContactEvent:
     seq: int = 0
     run: str = ""
     wall_t: float = 0.0
+    link: str | None = None
+    position_m: tuple[float, float, float] | None = None
+    normal: tuple[float, float, float] | None = None
+    area_m2: float | None = None
+    body_part: str | None = None
     kind: str = field(default="contact", init=False)
 
 

@@ -94,6 +94,24 @@ class PumpSpec:
 
 
 @dataclass(frozen=True)
+class PatchGeometry:
+    """Where a patch sits on the robot: a frame (``link``) and, in it, the patch's centre
+    (``position_m``, metres) and outward surface normal (``normal``, a unit vector); its
+    area in m^2 and the robot's body part. Each is None where the layout does not say."""
+
+    link: str | None = None
+    position_m: tuple[float, float, float] | None = None
+    normal: tuple[float, float, float] | None = None
+    area_m2: float | None = None
+    body_part: str | None = None
+
+    def fields(self) -> dict[str, Any]:
+        """What the layout gives, as a contact event's fields (absent ones left out)."""
+        return {k: v for k, v in (("link", self.link), ("position_m", self.position_m), ("normal", self.normal),
+                                  ("area_m2", self.area_m2), ("body_part", self.body_part)) if v is not None}
+
+
+@dataclass(frozen=True)
 class PatchSpec:
     """One patch: where it sits in its loop, its sensors, its target and its model.
 
@@ -114,6 +132,7 @@ class PatchSpec:
     weight: float
     model: ThermalModel
     observer: KindSpec | None
+    geometry: PatchGeometry = PatchGeometry()
 
     def sensor_refs(self) -> Iterator[tuple[str, ChannelRef]]:
         """(role, channel) for every sensor the patch has."""
@@ -243,6 +262,15 @@ class SinkSpec:
 
 
 @dataclass(frozen=True)
+class TransportSpec:
+    """A named transport of some kind (what carries the served skin to other processes)."""
+
+    name: str
+    kind: str
+    options: Mapping[str, Any]
+
+
+@dataclass(frozen=True)
 class Touch:
     """A simulated contact: which patch, when, how long, how warm and how firm.
 
@@ -311,6 +339,7 @@ class Layout:
     sinks: Mapping[str, SinkSpec]
     scenario: Scenario
     source: str
+    transports: Mapping[str, TransportSpec] = field(default_factory=frozen_map)
 
     def patches(self) -> Iterator[PatchSpec]:
         """Every patch of every loop, loop by loop in layout order."""

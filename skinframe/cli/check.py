@@ -8,7 +8,7 @@ from skinframe.config.reader import load_layout
 from skinframe.config.scenario import load_scenario
 from skinframe.plugin.manager import load_plugins
 from skinframe.plugin.schema import describe
-from skinframe.spec import Layout
+from skinframe.spec import Layout, PatchGeometry
 
 from .main import EXIT_OK
 
@@ -39,6 +39,22 @@ def plugins(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _place(g: PatchGeometry) -> str:
+    """``, at l_forearm (0.06, 0, 0.035) normal (0, 0, 1)``: what the layout says of where a patch is."""
+    if not g.fields():
+        return ""
+    parts = [g.link or "(no link)"]
+    if g.position_m is not None:
+        parts.append("(" + ", ".join(f"{x:g}" for x in g.position_m) + ") m")
+    if g.normal is not None:
+        parts.append("normal (" + ", ".join(f"{x:.3g}" for x in g.normal) + ")")
+    if g.area_m2 is not None:
+        parts.append(f"{g.area_m2 * 1e4:g} cm2")
+    if g.body_part:
+        parts.append(f"on {g.body_part}")
+    return ", at " + " ".join(parts)
+
+
 def summarize(layout: Layout) -> str:
     """A one-screen summary of a valid layout, as ``skinframe check`` prints it."""
     lines = [f"skin '{layout.skin}' from {layout.source}: tick {layout.tick_s:g} s, "
@@ -57,13 +73,16 @@ def summarize(layout: Layout) -> str:
                 p = next(x for x in loop.patches if x.name == pname)
                 sens = ", ".join(f"{role} {ref}" for role, ref in p.sensor_refs())
                 obs = f", observer {p.observer.kind}" if p.observer else ""
-                lines.append(f"      {p.name}: target {p.target_c:g} degC, model {p.model.name}, {sens}{obs}")
+                lines.append(f"      {p.name}: target {p.target_c:g} degC, model {p.model.name}, {sens}{obs}"
+                             + _place(p.geometry))
     s = layout.safety
     lines.append(f"  safety: targets {s.target_min_c:g}..{s.target_max_c:g}, covers {s.cover_min_c:g}.."
                  f"{s.cover_max_c:g}, trip outside {s.trip_min_c:g}..{s.trip_max_c:g} degC, "
                  f"stale after {s.stale_ticks} ticks")
     if layout.sinks:
         lines.append("  sinks: " + ", ".join(f"{k} ({x.kind})" for k, x in layout.sinks.items()))
+    if layout.transports:
+        lines.append("  transports: " + ", ".join(f"{k} ({x.kind})" for k, x in layout.transports.items()))
     sc = layout.scenario
     if sc.touches or sc.faults or sc.targets:
         lines.append(f"  scenario: {len(sc.touches)} touch(es), {len(sc.faults)} fault(s), "

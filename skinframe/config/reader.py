@@ -31,11 +31,13 @@ from skinframe.spec import (
     SafetySpec,
     Scenario,
     SinkSpec,
+    TransportSpec,
     WatchSpec,
     frozen_map,
 )
 from skinframe.thermal import MODEL_SETS, ThermalModel, build_model, for_role
 
+from .geometry import patch_geometry, shared_geometry
 from .scenario import read_scenario
 from .sections import BRANCH, CONTROLLER_COMMON, DEFAULT_OBSERVER, LOOP, MODEL, PATCH, SAFETY, TOP
 from .validate import Validator
@@ -112,13 +114,14 @@ class _LayoutReader:
         devices: dict[str, DeviceSpec] = self._named_kinds("devices", "device", DeviceSpec, required=True)
         loops = self._loops(devices, safety)
         sinks: dict[str, SinkSpec] = self._named_kinds("sinks", "sink", SinkSpec, required=False)
+        transports: dict[str, TransportSpec] = self._named_kinds("transports", "transport", TransportSpec,
+                                                                 required=False)
         layout = Layout(self.top.get("skin") or "", self.top.get("tick_s") or 0.1, self.plugin_modules,
                         frozen_map(devices), frozen_map(loops), safety, frozen_map(sinks), Scenario(),
-                        v.file)
+                        v.file, frozen_map(transports))
         if self.node("scenario") is not None:
             scenario = read_scenario(self.node("scenario"), v, "scenario", layout, v.file)
-            layout = Layout(layout.skin, layout.tick_s, layout.plugins, layout.devices, layout.loops,
-                            layout.safety, layout.sinks, scenario, layout.source)
+            layout = dataclasses.replace(layout, scenario=scenario)
         if not v.issues:
             self._check_devices(layout)
         if v.issues:
@@ -218,7 +221,8 @@ class _LayoutReader:
             self._check_channel(f"{path}.sensors.tank", tank, devices, f"tank of loop '{name}'", channel_seen)
         default_model = self._model(self.node("loops", name, "model"), f"{path}.model", "default")
         default_observer = self._loop_observer(self.node("loops", name, "observer"), f"{path}.observer")
-        branches = self._branches(name, path, devices, safety, default_model, default_observer,
+        geometry = shared_geometry(v, raw.get("geometry"), f"{path}.geometry", {})
+        branches = self._branches(name, path, devices, safety, default_model, default_observer, geometry,
                                   patch_seen, channel_seen)
         pump = raw.get("pump") or {}
         needed = (actuator, peltier.get("min_c"), peltier.get("max_c"), pump.get("flow_ml_min"))
@@ -232,7 +236,7 @@ class _LayoutReader:
                         tank, tuple(specs), tuple(patches), raw["valve_period_s"])
 
     def _branches(self, loop: str, path: str, devices: dict[str, DeviceSpec], safety: SafetySpec,
-                  default_model: ThermalModel | None, default_observer: KindSpec | None,
+                  default_model: ThermalModel | None, default_observer: KindSpec | None, geometry: dict[str, Any],
                   patch_seen: dict[str, str], channel_seen: dict[ChannelRef, str]
                   ) -> tuple[list[BranchSpec], list[PatchSpec]] | None:
         v = self.v
@@ -245,7 +249,7 @@ class _LayoutReader:
                     "(each patch with its own valve), not both" if branches_node or patches_node else
                     "missing (expected 'branches' or 'patches')")
             return None
-        groups: list[tuple[str, int | None, str, list[LNode], bool]] = []
+        groups: list[tuple[str, int | None, str, list[LNode], bool, dict[str, Any]]] = []
         if branches_node is not None:
             if not isinstance(branches_node, LSeq) or not branches_node.items:
                 v.error(branches_node.mark, f"{path}.branches", "must be a non-empty list of branches")
@@ -260,24 +264,26 @@ class _LayoutReader:
                     if p_node is not None:
                         v.error(p_node.mark, f"{b_path}.patches", "must be a non-empty list of patches")
                     continue
-                groups.append((b.get("name") or f"b{i}", b.get("valve"), f"{b_path}.patches", p_node.items, False))
+                b_geometry = shared_geometry(v, b.get("geometry"), f"{b_path}.geometry", geometry)
+                groups.append((b.get("name") or f"b{i}", b.get("valve"), f"{b_path}.patches", p_node.items, False,
+                               b_geometry))
         else:
             if not isinstance(patches_node, LSeq) or not patches_node.items:
                 v.error(patches_node.mark if patches_node else None, f"{path}.patches",
                         "must be a non-empty list of patches")
                 return None
             for i, p_node in enumerate(patches_node.items):
-                groups.append(("", None, f"{path}.patches", [p_node], True))
+                groups.append(("", None, f"{path}.patches", [p_node], True, geometry))
         specs: list[BranchSpec] = []
         patches: list[PatchSpec] = []
         valve_seen: dict[int, str] = {}
-        for b_index, (b_name, b_valve, p_path, p_nodes, own_valve) in enumerate(groups):
+        for b_index, (b_name, b_valve, p_path, p_nodes, own_valve, b_geometry) in enumerate(groups):
             names: list[str] = []
             for position, p_node in enumerate(p_nodes):
                 i = b_index if own_valve else position
                 one = self._patch(p_node, f"{p_path}[{i}]", loop, len(patches), b_index, position,
                                   b_valve, own_valve, devices, safety, default_model, default_observer,
-                                  patch_seen, channel_seen)
+                                  b_geometry, patch_seen, channel_seen)
                 if one is not None:
                     patches.append(one)
                     names.append(one.name)
@@ -295,7 +301,7 @@ class _LayoutReader:
 
     def _patch(self, node: LNode, path: str, loop: str, index: int, branch: int, position: int,
                branch_valve: int | None, own_valve: bool, devices: dict[str, DeviceSpec], safety: SafetySpec,
-               default_model: ThermalModel | None, default_observer: KindSpec | None,
+               default_model: ThermalModel | None, default_observer: KindSpec | None, geometry: dict[str, Any],
                patch_seen: dict[str, str], channel_seen: dict[ChannelRef, str]) -> PatchSpec | None:
         v = self.v
         raw = v.section(node, PATCH, path)
@@ -332,11 +338,12 @@ class _LayoutReader:
         observer_node = node.items.get("observer") if isinstance(node, LMap) else None
         observer = self._observer(observer_node, f"{path}.observer") if observer_node is not None else default_observer
         valve_index = valve if own_valve else branch_valve
+        place = patch_geometry(v, raw.get("geometry"), f"{path}.geometry", geometry)
         if name is None or target is None or sensors.get("pipe") is None or model is None or valve_index is None:
             return None
         return PatchSpec(name, loop, index, branch, position, valve_index,
                          sensors["pipe"], sensors.get("surface"), sensors.get("inlet"), target,
-                         raw["weight"], model, observer)
+                         raw["weight"], model, observer, place)
 
     def _model(self, node: LNode | None, path: str, default: str | None) -> ThermalModel | None:
         v = self.v

@@ -4,6 +4,8 @@ top level, loops with their Peltier and pump, branches, patches, models and safe
 
 from __future__ import annotations
 
+import re
+
 from skinframe.plugin.schema import Field, Schema
 from skinframe.spec import (
     BOARD_PELTIER_MAX_C,
@@ -25,6 +27,28 @@ def _name(text: str) -> str:
 
 
 _CHANNEL = Field(str, None, nullable=True, parse=ChannelRef.parse, doc="a channel, device/chN")
+FRAME_PATTERN = re.compile(r"\A[A-Za-z0-9_][A-Za-z0-9_.\-/]*\Z")
+
+
+def _frame(text: str) -> str:
+    if not FRAME_PATTERN.match(text):
+        raise ValueError("a frame name of letters, digits, '_', '.', '-' and '/'")
+    return text
+
+
+def _vector(doc: str) -> Field:
+    return Field("list", None, nullable=True, item=Field(float, min=-1e3, max=1e3), doc=doc)
+
+
+GEOMETRY: Schema = {
+    "link": Field(str, None, nullable=True, parse=_frame, doc="the robot's frame the patch is fixed to"),
+    "position_m": _vector("the patch's centre in its link's frame, [x, y, z] in metres (each patch's own)"),
+    "normal": _vector("outward surface normal in the link's frame, [x, y, z] (normalised when read)"),
+    "area_m2": Field(float, None, nullable=True, min=0, min_exclusive=True, max=10, doc="the patch's area"),
+    "body_part": Field(str, None, nullable=True, parse=_name, doc="the robot's body part (e.g. left_arm)"),
+}
+GEOMETRY_SHARED = ("link", "normal", "area_m2", "body_part")
+"""What a loop or branch may set for its patches (a position is each patch's own)."""
 
 TOP: Schema = {
     "skin": Field(str, parse=_name, doc="name of the skin"),
@@ -34,6 +58,8 @@ TOP: Schema = {
     "loops": Field("map", item=Field("any")),
     "safety": Field("any", None),
     "sinks": Field("map", {}, item=Field("any")),
+    "transports": Field("map", {}, item=Field("any"), doc="what carries the served skin to other processes "
+                                                         "(e.g. zenoh)"),
     "scenario": Field("any", None),
 }
 PELTIER: Schema = {
@@ -57,6 +83,8 @@ LOOP: Schema = {
     "model": Field("any", "default", doc="default model of the loop's patches"),
     "observer": Field("any", None, doc="default observer of the loop's patches (none: no observer; "
                                        "absent: heatflow with its defaults)"),
+    "geometry": Field("section", None, nullable=True, schema=GEOMETRY,
+                      doc="default geometry of the loop's patches (link, normal, area_m2, body_part)"),
     "branches": Field("any", None),
     "patches": Field("any", None),
 }
@@ -76,10 +104,14 @@ PATCH: Schema = {
     "weight": Field(float, 1.0, min=0, min_exclusive=True, max=1e6, doc="weight of its tracking error"),
     "model": Field("any", None),
     "observer": Field("any", None),
+    "geometry": Field("section", None, nullable=True, schema=GEOMETRY,
+                      doc="where the patch is on the robot (its loop's and branch's as defaults)"),
 }
 BRANCH: Schema = {
     "name": Field(str, None, nullable=True, parse=_name),
     "valve": Field(int, min=0, max=1023),
+    "geometry": Field("section", None, nullable=True, schema=GEOMETRY,
+                      doc="default geometry of the branch's patches"),
     "patches": Field("any"),
 }
 SAFETY: Schema = {

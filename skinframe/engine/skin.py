@@ -195,6 +195,7 @@ class Skin:
         kept = [seq for seq in (s.last_seq() for s in self.sinks.values()) if seq is not None]
         if kept:  # numbers are never reused: go on after the last stored event
             self.bus = EventBus(start_seq=max(kept) + 1)
+        self.bus.place_contacts({p.name: p.geometry.fields() for p in layout.patches()})
         self._sink_subs: list[Subscription] = []
         self.driven: dict[str, DrivenSink] = {}
         self.clock: Clock = SimulatedClock(layout.tick_s)

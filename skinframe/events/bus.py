@@ -18,7 +18,7 @@ import threading
 import time
 from collections import deque
 from dataclasses import dataclass
-from typing import Any, AsyncIterator, Callable, Iterator
+from typing import Any, AsyncIterator, Callable, Iterator, Mapping
 
 from skinframe.records import ContactEvent, ControlEvent, Delivered, Event, EventsLost, FaultEvent
 
@@ -238,7 +238,13 @@ class EventBus:
         self._lock = threading.Lock()
         self._subs: list[Subscription] = []
         self._held: set[Subscription] | None = None  # offered to, to be woken at release_wakes
+        self._places: dict[str, dict[str, Any]] = {}
         self.published = 0
+
+    def place_contacts(self, places: Mapping[str, Mapping[str, Any]]) -> None:
+        """From now on, a contact event of patch ``p`` gets the fields ``places[p]`` when it
+        is numbered (the patch's geometry: ``link``, ``position_m``, ...)."""
+        self._places = {patch: dict(fields) for patch, fields in places.items() if fields}
 
     @property
     def last_seq(self) -> int:
@@ -303,6 +309,11 @@ class EventBus:
                     raise RuntimeError(f"event numbers exhausted at {self._limit}")
                 self._limit = self._reserve(last)
             numbered = [_numbered(e, first + i, run, wall_t) for i, e in enumerate(events)]
+            if self._places:
+                places = self._places
+                for e in numbered:
+                    if type(e) is ContactEvent and e.patch in places:
+                        e.__dict__.update(places[e.patch])
             self._next_seq += len(events)
             self.published += len(events)
             subs = list(self._subs)

@@ -14,6 +14,9 @@ __all__ = ["event_to_dict", "event_line", "event_from_dict"]
 
 _KINDS: dict[str, type] = {"contact": ContactEvent, "fault": FaultEvent, "control": ControlEvent, "lost": EventsLost}
 _FIELDS: dict[type, tuple[str, ...]] = {}
+GEOMETRY_FIELDS = ("link", "position_m", "normal", "area_m2", "body_part")
+"""A contact's place on the robot: on the wire only where the layout gives it."""
+_VECTORS = ("position_m", "normal")
 
 
 def event_to_dict(event: Delivered) -> dict[str, Any]:
@@ -26,6 +29,13 @@ def event_to_dict(event: Delivered) -> dict[str, Any]:
         d[name] = getattr(event, name)
     if "patches" in d:
         d["patches"] = list(d["patches"])
+    if type(event) is ContactEvent:
+        for name in GEOMETRY_FIELDS:
+            value = d[name]
+            if value is None:
+                del d[name]
+            elif name in _VECTORS:
+                d[name] = list(value)
     return d
 
 
@@ -77,11 +87,31 @@ def event_line(event: Delivered) -> bytes:
         t, o, en, pk, mn, ej, cf, w = [_float_repr(x) if x.__class__ is float and x - x == 0.0 else _number(x)
                                        for x in (d["t"], d["onset_s"], d["end_s"], d["peak_w"], d["mean_w"],
                                                  d["energy_j"], d["confidence"], d["wall_t"])]
-        return (f'{{"kind":"contact","patch":{_quoted(d["patch"])},"phase":{_quoted(d["phase"])},"t":{t},'
+        head = (f'{{"kind":"contact","patch":{_quoted(d["patch"])},"phase":{_quoted(d["phase"])},"t":{t},'
                 f'"onset_s":{o},"end_s":{en},"peak_w":{pk},"mean_w":{mn},"energy_j":{ej},'
                 f'"label":{_quoted(d["label"])},"confidence":{cf},"seq":{int(d["seq"])},'
-                f'"run":{_quoted(d["run"])},"wall_t":{w}}}\n').encode()
+                f'"run":{_quoted(d["run"])},"wall_t":{w}')
+        if d["link"] is None and d["position_m"] is None and d["normal"] is None and d["area_m2"] is None \
+                and d["body_part"] is None:
+            return (head + "}\n").encode()
+        return (head + _geometry_json(d) + "}\n").encode()
     return (_ENCODER.encode(event_to_dict(event)) + "\n").encode()
+
+
+def _geometry_json(d: dict[str, Any]) -> str:
+    """The geometry fields an event has, as ``,"key":value`` pairs (as json.dumps writes them)."""
+    parts = []
+    for name in GEOMETRY_FIELDS:
+        value = d[name]
+        if value is None:
+            continue
+        if name in _VECTORS:
+            parts.append(f',"{name}":[{",".join(_number(x) for x in value)}]')
+        elif isinstance(value, str):
+            parts.append(f',"{name}":{_quoted(value)}')
+        else:
+            parts.append(f',"{name}":{_number(value)}')
+    return "".join(parts)
 
 
 _TEMPLATES: dict[type, tuple[dict[str, Any], frozenset[str], frozenset[str]]] = {}
@@ -114,6 +144,10 @@ def event_from_dict(d: dict[str, Any]) -> Delivered:
         values.update((k, v) for k, v in d.items() if k in names)
     if "patches" in values:
         values["patches"] = tuple(values["patches"])
+    elif values.get("position_m") is not None or values.get("normal") is not None:
+        for name in _VECTORS:
+            if values[name] is not None:
+                values[name] = tuple(values[name])
     return event
 
 

@@ -62,7 +62,9 @@ def describe(field: Field) -> str:
     text = names.get(field.type, str(field.type))
     if field.choices:
         text = "one of " + ", ".join(repr(c) for c in field.choices)
-    if field.min is not None and field.max is not None:
+    if field.min is not None and field.max is not None and field.min_exclusive:
+        text += f" > {field.min:g} and <= {field.max:g}"
+    elif field.min is not None and field.max is not None:
         text += f" in {field.min:g}..{field.max:g}"
     elif field.min is not None:
         text += f" {'>' if field.min_exclusive else '>='} {field.min:g}"

@@ -182,6 +182,9 @@ def test_an_event_line_is_exactly_what_json_writes_and_reads_back_as_the_event()
                            0.123456789, seq=10**12),
               ContactEvent("p", "start", 1, 2, None, math.inf, 0, 5, "touch", 1, seq=1),
               ContactEvent("q", "end", 1.0, 0.5, 2.0, seq=4, run="20261218T100000-ab12", wall_t=1797600000.25),
+              ContactEvent("g", "start", 1.0, 0.5, seq=5, link="l_forearm", position_m=(0.1, -0.0, 0.03),
+                           normal=(0.0, 0.6, 0.8), area_m2=0.002, body_part="left_arm"),
+              ContactEvent("h", "start", 1.0, 0.5, seq=6, link='l "hand"/ö', area_m2=np.float64(1e-4)),
               FaultEvent(1.5, "safety", "stale", "arm", ("arm.a", "arm.b"), True, seq=7),
               EventsLost(3, 10, 12)]
     for event in events:
@@ -189,6 +192,9 @@ def test_an_event_line_is_exactly_what_json_writes_and_reads_back_as_the_event()
         assert event_line(event) == expected.encode()
         back = event_from_dict(json.loads(event_line(event)))
         assert type(back) is type(event) and event_line(back) == event_line(event)
+        if type(event) is ContactEvent and event.label != "grasp":  # NaN is not equal to itself
+            assert back == event
+    assert b'"position_m":[0.1,-0.0,0.03]' in event_line(events[4]) and b"link" not in event_line(events[0])
 
 
 def test_a_client_reads_the_events_of_a_newer_daemon_that_adds_fields():
