@@ -27,7 +27,11 @@ def describe_event(event: Any) -> str:
     """One readable line for an event."""
     if isinstance(event, ContactEvent):
         end = f"..{event.end_s:.1f}" if event.end_s is not None else ""
-        return (f"#{event.seq} [{event.t:.1f} s] contact {event.phase} {event.patch} {event.label} "
+        where = ""
+        if event.link is not None or event.position_m is not None:
+            at = "(" + ", ".join(f"{x:g}" for x in event.position_m) + ") m" if event.position_m else ""
+            where = " at " + " ".join(x for x in (event.link, at) if x)
+        return (f"#{event.seq} [{event.t:.1f} s] contact {event.phase} {event.patch} {event.label}{where} "
                 f"(onset {event.onset_s:.1f}{end} s, peak {event.peak_w:.2f} W, {event.energy_j:.1f} J)")
     if isinstance(event, FaultEvent):
         where = f" loop {event.loop}" if event.loop else ""
@@ -115,9 +119,55 @@ def format_status(status: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _zenoh_client(args: argparse.Namespace) -> Any:
+    from skinframe.service.zenoh.client import ZenohClient
+    token = open(args.token_file, encoding="utf-8").read().strip() if getattr(args, "token_file", None) else None
+    return ZenohClient(connect=args.zenoh_connect, listen=args.zenoh_listen, config_file=args.zenoh_config,
+                       skin=args.skin or "*", token=token)
+
+
+def _zenoh_events(args: argparse.Namespace) -> int:
+    kinds = tuple(args.kind) if args.kind else None
+    with _zenoh_client(args) as body:
+        since = args.since if args.since is not None else (None if args.follow else 0)
+        try:
+            for item in body.events(since, follow=args.follow, patch=args.patch, kinds=kinds):
+                e = item.event
+                if args.phase and getattr(e, "phase", None) not in args.phase:
+                    continue
+                if args.label and getattr(e, "label", None) not in args.label:
+                    continue
+                if args.text:
+                    print(f"{item.skin}@{item.host} {describe_event(e)}", flush=True)
+                else:
+                    print(json.dumps({"skin": item.skin, "host": item.host, **event_to_dict(e)},
+                                     separators=(",", ":")), flush=True)
+        except KeyboardInterrupt:
+            pass
+    return EXIT_OK
+
+
+def _zenoh_status(args: argparse.Namespace) -> int:
+    with _zenoh_client(args) as body:
+        daemons = body.daemons()
+        statuses = {skin: body.request(skin, "status")["status"] for skin in daemons}
+    if args.json:
+        print(json.dumps({skin: {"hosts": daemons[skin], "status": s} for skin, s in statuses.items()}, indent=2))
+    elif not statuses:
+        matching = f" with a skin matching '{args.skin}'" if args.skin else ""
+        print(f"no skinframe daemon on the Zenoh network{matching}")
+    else:
+        print("\n\n".join(f"[{', '.join(daemons[skin])}] {format_status(s)}" for skin, s in statuses.items()))
+    return EXIT_OK
+
+
 def run_client_command(args: argparse.Namespace) -> int:
     """Run one client command; a refusal or an unreachable daemon is one line on stderr, exit 1."""
     try:
+        if getattr(args, "zenoh", False) or getattr(args, "zenoh_connect", None) or getattr(args, "zenoh_config", None):
+            if args.command == "events":
+                return _zenoh_events(args)
+            return _zenoh_status(args)
         if args.command == "events":
             return _events(args)
         client = _client(args)

@@ -85,6 +85,18 @@ def _client_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--token-file", metavar="FILE", help="the token for --tcp")
 
 
+def _zenoh_options(parser: argparse.ArgumentParser, daemon: bool) -> None:
+    what = "publish events, telemetry, history and control on Zenoh (needs skinframe[zenoh])" if daemon else \
+        "every daemon on a Zenoh network instead of one on this machine (--skin: a glob; needs skinframe[zenoh])"
+    parser.add_argument("--zenoh", action="store_true", help=what)
+    parser.add_argument("--zenoh-connect", action="append", default=[], metavar="ENDPOINT",
+                        help="a Zenoh endpoint to connect to, e.g. tcp/192.168.1.10:7447 (repeatable)")
+    parser.add_argument("--zenoh-listen", action="append", default=[], metavar="ENDPOINT",
+                        help="a Zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)")
+    parser.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 config file (the options above "
+                                                               "override it)")
+
+
 def build_parser(plugins: Plugins | None = None) -> argparse.ArgumentParser:
     """The ``skinframe`` command line: the core's commands, then those plugins add
     (``skinframe_add_commands``). Every command's parser sets ``handler(args) -> int``."""
@@ -140,6 +152,7 @@ def build_parser(plugins: Plugins | None = None) -> argparse.ArgumentParser:
     run.add_argument("--record-max-mb", type=positive, default=None, metavar="MB",
                      help="rotate the telemetry file at this size (FILE -> FILE.1 -> ...)")
     run.add_argument("--record-keep", type=int, default=5, metavar="N", help="rotated telemetry files kept (5)")
+    _zenoh_options(run, daemon=True)
 
     events = sub.add_parser("events", help="print a daemon's events (JSON lines), or a stored database's")
     _client_options(events)
@@ -157,8 +170,10 @@ def build_parser(plugins: Plugins | None = None) -> argparse.ArgumentParser:
                              "event shown (nothing stored is lost or shown twice)")
     events.add_argument("--text", action="store_true", help="one readable line per event instead of JSON")
 
+    _zenoh_options(events, daemon=False)
     status = sub.add_parser("status", help="a running daemon's loops and patches")
     _client_options(status)
+    _zenoh_options(status, daemon=False)
     status.add_argument("--json", action="store_true", help="the status as JSON")
     setter = sub.add_parser("set", help="set a patch's target on a running daemon")
     _client_options(setter)

@@ -70,7 +70,8 @@ def run(args: argparse.Namespace) -> int:
 def _run_daemon(layout: Layout, plugins: Plugins, scenario: Any, clock: Clock, args: argparse.Namespace) -> int:
     from skinframe.engine.telemetry import TelemetryRecorder
     from skinframe.service.daemon import Daemon
-    serve = args.serve if args.serve is not None else clock.realtime or bool(args.web)
+    layout = _with_zenoh(layout, plugins, args)
+    serve = args.serve if args.serve is not None else clock.realtime or bool(args.web) or bool(layout.transports)
     if args.web and not serve:
         raise ConfigError([_cli_issue("--web serves the dashboard beside the daemon's socket: drop --no-serve")])
     token = None
@@ -103,6 +104,38 @@ def _run_daemon(layout: Layout, plugins: Plugins, scenario: Any, clock: Clock, a
     status.clear()
     print(format_summary(skin, summary, args.record, first_tick.get("after_s")))
     return EXIT_FAILURE if summary.failed else EXIT_OK
+
+
+def wants_zenoh(args: argparse.Namespace) -> bool:
+    """Whether the command line asks for Zenoh (``--zenoh`` or any ``--zenoh-*`` option)."""
+    return bool(args.zenoh or args.zenoh_connect or args.zenoh_listen or args.zenoh_config)
+
+
+def _with_zenoh(layout: Layout, plugins: Plugins, args: argparse.Namespace) -> Layout:
+    """The layout with the command line's Zenoh options: over its own ``zenoh`` transport's, or
+    as a new transport ``zenoh``."""
+    if not wants_zenoh(args):
+        return layout
+    from skinframe.plugin.schema import defaults
+    from skinframe.service.zenoh.session import check_endpoint, require_zenoh
+    from skinframe.spec import TransportSpec, frozen_map
+    require_zenoh()
+    schema = plugins.registry.get("transport", "zenoh").schema
+    name = next((n for n, t in layout.transports.items() if t.kind == "zenoh"), "zenoh")
+    options = {**defaults(schema), **(layout.transports[name].options if name in layout.transports else {})}
+    for endpoint in (*args.zenoh_listen, *args.zenoh_connect):
+        try:
+            check_endpoint(endpoint)
+        except ValueError as exc:
+            raise ConfigError([_cli_issue(f"Zenoh endpoint {endpoint!r}: expected {exc}")]) from None
+    if args.zenoh_listen:
+        options["listen"] = tuple(args.zenoh_listen)
+    if args.zenoh_connect:
+        options["connect"] = tuple(args.zenoh_connect)
+    if args.zenoh_config:
+        options["config_file"] = args.zenoh_config
+    transports = {**layout.transports, name: TransportSpec(name, "zenoh", frozen_map(options))}
+    return dataclasses.replace(layout, transports=frozen_map(transports))
 
 
 def _require_web_extra(args: argparse.Namespace) -> None:

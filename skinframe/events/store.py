@@ -164,6 +164,13 @@ class EventStore:
             (seq,) = self._db.execute(f"SELECT COALESCE(MAX(seq), 0) FROM {self._table}").fetchone()
         return int(seq)
 
+    def seq_before(self, wall_t: float) -> int:
+        """The number of the last event stored before Unix time ``wall_t`` (0 if none)."""
+        with self._read_lock:
+            (seq,) = self._reader.execute(f"SELECT COALESCE(MAX(seq), 0) FROM {self._table} WHERE stored_at < ?",
+                                          (wall_t,)).fetchone()
+        return int(seq)
+
     def count(self) -> int:
         with self._lock:
             (n,) = self._db.execute(f"SELECT COUNT(*) FROM {self._table}").fetchone()

@@ -46,6 +46,9 @@ if TYPE_CHECKING:
                                    Sink,
                                    SinkContext,
                                    SkinView,
+                                   Transport,
+                                   TransportContext,
+                                   TransportHost,
     )
     from .registry import KindRegistry
     from .schema import REQUIRED, Field, Schema, defaults
@@ -58,7 +61,7 @@ _HOME = {
     "hookimpl": "skinframe.plugin.hookspecs",
     **dict.fromkeys(("Controller", "ControllerContext", "Device", "DeviceContext", "LoopActuator", "LoopView",
                      "Observer", "ObserverContext", "ScenarioTarget", "SensorSource", "Sink", "SinkContext",
-                     "SkinView"), "skinframe.plugin.interfaces"),
+                     "SkinView", "Transport", "TransportContext", "TransportHost"), "skinframe.plugin.interfaces"),
     "KindRegistry": "skinframe.plugin.registry",
     **dict.fromkeys(("REQUIRED", "Field", "Schema", "defaults"), "skinframe.plugin.schema"),
 }
@@ -67,7 +70,7 @@ __all__ = [
     "hookimpl", "KindRegistry", "Field", "REQUIRED", "Schema", "defaults",
     "Device", "DeviceContext", "SensorSource", "LoopActuator", "ScenarioTarget",
     "Controller", "ControllerContext", "Observer", "ObserverContext", "Sink", "SinkContext", "DurableSink",
-    "SkinView", "LoopView",
+    "SkinView", "LoopView", "Transport", "TransportContext", "TransportHost",
     "ActuatorStatus", "BoardCommand", "ChannelFrame", "ChannelStatus", "LoopCommand", "LoopState", "ObserverOutput",
     "ContactEvent", "FaultEvent", "ControlEvent", "EventsLost", "TickInfo",
     "PluginError", "BoardError", "BoardTimeout",

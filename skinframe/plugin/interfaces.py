@@ -4,9 +4,11 @@ A *device* is one connection (a simulated loop, a board on CAN or serial, a DAQ)
 class derives from :class:`Device` and from :class:`SensorSource`, :class:`LoopActuator`
 or both; the registry reads which from the class (or, for a kind registered by its
 dotted name, from what the registration says it provides). Controllers, observers and sinks derive
-from :class:`Controller`, :class:`Observer` and :class:`Sink`.
+from :class:`Controller`, :class:`Observer` and :class:`Sink`; transports (what carries a
+served skin to other processes, Zenoh say) from :class:`Transport`.
 
-Everything here is called from the tick thread; nothing may block past the tick.
+Everything here is called from the tick thread, and nothing may block past the tick, except
+for transports: they are called from threads of their own (see :class:`Transport`).
 """
 
 from __future__ import annotations
@@ -33,7 +35,8 @@ if TYPE_CHECKING:
 
 
 __all__ = ["DeviceContext", "Device", "SensorSource", "LoopActuator", "ScenarioTarget", "ControllerContext",
-           "Controller", "ObserverContext", "Observer", "SinkContext", "Sink", "LoopView", "SkinView"]
+           "Controller", "ObserverContext", "Observer", "SinkContext", "Sink", "TransportContext", "TransportHost",
+           "Transport", "LoopView", "SkinView"]
 
 
 @dataclass
@@ -250,6 +253,74 @@ class Sink(ABC):
 
     def close(self) -> None:
         """Flush and release; safe to call more than once."""
+
+
+@dataclass
+class TransportContext:
+    """What a transport is built from: its name, validated options and the layout."""
+
+    name: str
+    options: Mapping[str, Any]
+    layout: Layout
+
+
+class TransportHost(Protocol):
+    """What the daemon offers a transport: its skin's history, control and state. Every
+    method may be called from any thread."""
+
+    @property
+    def skin_name(self) -> str:
+        """The served skin's name."""
+
+    @property
+    def token(self) -> str | None:
+        """The daemon's control token (``--token-file``), or None: then no control is allowed."""
+
+    def replay(self, after: int, flt: Any, limit: int) -> list[tuple[int, bytes]]:
+        """Stored events after number ``after`` matching ``flt`` (an EventFilter), at most
+        ``limit``, as (number, JSON line); the store's, else the daemon's ring of recent ones."""
+
+    def seq_before(self, wall_t: float) -> int:
+        """The number of the last event numbered before Unix time ``wall_t`` (0: none)."""
+
+    def last_seq(self) -> int:
+        """The number of the last event stored (or numbered, without a store)."""
+
+    def control(self, request: dict[str, Any], who: str) -> dict[str, Any]:
+        """Run a control request (the socket API's: ``op`` ``status``, ``set``, ``pause``,
+        ``resume``, ``clear``) on the tick thread, through the safety guard; its reply."""
+
+    def state(self) -> dict[str, Any] | None:
+        """The skin's latest telemetry (per loop: time, patch names, temperatures, targets,
+        heat flows), taken at the rate the transport asked for; None before the first."""
+
+
+class Transport(ABC):
+    """Carries a served skin's events, telemetry and control to other processes.
+
+    The daemon calls :meth:`start` once its endpoint listens, then :meth:`deliver` with
+    every chunk of events once stored, in order, from a thread of the transport's own (a
+    slow transport holds up neither the tick nor other subscribers; it is told what it
+    missed if its queue overflows), and :meth:`stop` before the endpoint stops.
+    """
+
+    telemetry_hz: float = 0.0
+    """How often the daemon samples :meth:`TransportHost.state` for this transport (0: never)."""
+
+    def __init__(self, context: TransportContext) -> None:
+        self.context = context
+
+    @abstractmethod
+    def start(self, host: TransportHost) -> None:
+        """Open the transport; raise (a :class:`~skinframe.errors.SkinframeError` saying
+        what) if it cannot, and the daemon does not start."""
+
+    @abstractmethod
+    def deliver(self, batch: Sequence[tuple[Delivered, bytes]]) -> None:
+        """Stored events (and ``lost`` notices), with their JSON lines, in order."""
+
+    def stop(self, reason: str) -> None:
+        """Close; safe to call more than once."""
 
 
 class LoopView(Protocol):

@@ -38,6 +38,7 @@ BUILTIN_PLUGINS: tuple[str, ...] = (
     "skinframe_plugins.sqlite",
     "skinframe_plugins.can",
     "skinframe_plugins.serial",
+    "skinframe_plugins.zenoh",
     "skinframe.lab.commands",
 )
 ESSENTIAL_PLUGINS: tuple[str, ...] = ("skinframe.engine.stages:CoreStages",)

@@ -1,4 +1,4 @@
-"""The registry of kinds: every device, controller, observer and sink a plugin provides.
+"""The registry of kinds: every device, controller, observer, sink and transport a plugin provides.
 
 A kind is registered with its option schema and its class, or the class's dotted name
 (``"package.module:Class"``), which is imported only when the kind is first built: so
@@ -19,7 +19,7 @@ from skinframe.errors import PluginError
 
 from .schema import Field, Schema
 
-CATEGORIES = ("device", "controller", "observer", "sink")
+CATEGORIES = ("device", "controller", "observer", "sink", "transport")
 
 CheckFn = Callable[[Any, str], list[tuple[str, str]]]
 """``check(layout, name) -> [(key path, message)]``: extra layout checks of a device kind."""
@@ -97,7 +97,7 @@ def _base(category: str) -> type:
     # imported here: the interfaces pull in numpy, and registering kinds by name must not
     from . import interfaces
     return {"device": interfaces.Device, "controller": interfaces.Controller, "observer": interfaces.Observer,
-            "sink": interfaces.Sink}[category]
+            "sink": interfaces.Sink, "transport": interfaces.Transport}[category]
 
 
 @dataclass
@@ -150,6 +150,10 @@ class KindRegistry:
     def add_sink(self, name: str, factory: Factory, schema: Schema, doc: str = "") -> None:
         """Register an event sink kind (a :class:`Sink` subclass, or its dotted name)."""
         self._add(Kind("sink", name, factory, schema, doc, *self._origin))
+
+    def add_transport(self, name: str, factory: Factory, schema: Schema, doc: str = "") -> None:
+        """Register a transport kind (a :class:`Transport` subclass, or its dotted name)."""
+        self._add(Kind("transport", name, factory, schema, doc, *self._origin))
 
     def _add(self, kind: Kind) -> None:
         where = f"plugin '{kind.plugin}': {kind.category} kind '{kind.name}'"

@@ -83,6 +83,14 @@ class Client:
         self.socket_path = None if tcp else Path(socket_path) if socket_path else None
         self._skin = skin
 
+    @staticmethod
+    def zenoh(**options: Any) -> Any:
+        """Every daemon on a Zenoh network as one (a
+        :class:`~skinframe.service.zenoh.client.ZenohClient`; ``options`` are its: ``connect``,
+        ``listen``, ``skin`` (a glob), ``token``, ...). Needs the ``zenoh`` extra."""
+        from .zenoh.client import ZenohClient
+        return ZenohClient(**options)
+
     def _connect(self) -> socket.socket:
         try:
             if self.tcp is not None:

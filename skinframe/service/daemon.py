@@ -78,6 +78,9 @@ class Daemon:
                  metrics: tuple[str, int] | None = None) -> None:
         if web is not None and not serve:
             raise ValueError("the dashboard (web) runs on the daemon's endpoint: it needs serve=True")
+        if layout.transports and not serve:
+            raise SkinframeError(f"transport '{next(iter(layout.transports))}' runs on the daemon's endpoint: "
+                                 "it needs a served skin (drop --no-serve)")
         self.layout = layout
         self.clock = clock
         self.serve = serve
@@ -95,6 +98,10 @@ class Daemon:
         """The recent past the dashboard and the metrics read (:class:`.history.SkinHistory`), while running."""
         self.web: Any = None
         self.metrics: Any = None
+        self.transports: dict[str, Any] = {}
+        """The layout's transports (:class:`~skinframe.plugin.interfaces.Transport`), while running."""
+        self._transport_feeds: list[Any] = []
+        self._tap: Any = None
         self.scheduler: Scheduler | None = None
         self.signals = 0
         self.reason = "duration reached"
@@ -171,6 +178,7 @@ class Daemon:
                 if self.web_options:
                     self._attach_web(self.endpoint)
                 self.endpoint.start()
+                self._start_transports(self.endpoint, self.scheduler)
                 if self.web is not None:
                     log.info("dashboard on %s%s", self.web.url, "" if self.token else
                              " (read-only: no --token-file)")
@@ -201,6 +209,7 @@ class Daemon:
                     numbering.finish(skin.bus.last_seq)
                 except OSError as exc:  # the next run skips the rest of the block: a gap, not a repeat
                     log.error("event numbering state not written: %s", exc)
+            self._stop_transports()
             if self.endpoint is not None:
                 self.endpoint.stop(self.reason)
             if self.metrics is not None:
@@ -247,16 +256,45 @@ class Daemon:
                              token=self.token, rate_hz=self.web_rate_hz, metrics=self.metrics)
         endpoint.attach(self.web)
 
-    def _with_history(self, on_tick: Callable[[Any], None] | None) -> Callable[[Any], None] | None:
-        """``on_tick``, after a sample of the history (when the dashboard or the metrics run)."""
-        history = self.history
-        if history is None:
-            return on_tick
-        sample = history.sample
-        if on_tick is None:
-            return lambda info: sample(info.t)
+    # --- transports ----------------------------------------------------------------------
 
-        def both(info: Any) -> None:
-            sample(info.t)
-            on_tick(info)
-        return both
+    def _start_transports(self, endpoint: Any, scheduler: Scheduler) -> None:
+        """Build and start the layout's transports, each fed the stored events by a thread of its own."""
+        if not self.layout.transports:
+            return
+        from .transports import DaemonHost, StateTap, TransportFeed, build_transports
+        self.transports = build_transports(self.skin, self.skin.plugins)
+        rate = max((t.telemetry_hz for t in self.transports.values()), default=0.0)
+        self._tap = StateTap(self.skin, rate) if rate > 0 else None
+        host = DaemonHost(self.skin, endpoint, scheduler.submit, self.token, self._tap)
+        for name, transport in self.transports.items():
+            transport.start(host)
+            feed = TransportFeed(name, transport, host)
+            feed.start()
+            endpoint.feed.add_listener(feed.offer)
+            self._transport_feeds.append(feed)
+            log.info("transport '%s' (%s) started", name, self.layout.transports[name].kind)
+
+    def _stop_transports(self) -> None:
+        for feed in self._transport_feeds:
+            feed.stop()
+        self._transport_feeds = []
+        for name, transport in self.transports.items():
+            try:
+                transport.stop(self.reason)
+            except Exception:
+                log.exception("stopping transport '%s' failed", name)
+
+    def _with_history(self, on_tick: Callable[[Any], None] | None) -> Callable[[Any], None] | None:
+        """``on_tick``, after a sample of the history (when the dashboard or the metrics run)
+        and of the transports' telemetry."""
+        samplers = [s.sample for s in (self.history, self._tap) if s is not None]
+        if not samplers:
+            return on_tick
+
+        def sampled(info: Any) -> None:
+            for sample in samplers:
+                sample(info.t)
+            if on_tick is not None:
+                on_tick(info)
+        return sampled

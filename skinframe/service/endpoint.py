@@ -197,6 +197,12 @@ class EventFeed:
             self._source = skin.bus.subscribe(maxsize=FEED_QUEUE, name="endpoint")
         self._pump: asyncio.Task | None = None
         self._loop_thread: int | None = None
+        self._listeners: list[Any] = []
+
+    def add_listener(self, listener: Any) -> None:
+        """Call ``listener(batch)`` with every chunk as it is streamed, on the event loop
+        (it must not block: the transports queue it for a thread of their own)."""
+        self._listeners.append(listener)
 
     def start(self) -> None:
         """Start delivering (call on the event loop)."""
@@ -242,6 +248,11 @@ class EventFeed:
                 s.push(batch, matching)
             except Exception:
                 log.exception("event stream: push failed")
+        for listener in self._listeners:
+            try:
+                listener(batch)
+            except Exception:
+                log.exception("event listener failed")
 
     @property
     def streams(self) -> set[Stream]:
@@ -274,6 +285,15 @@ class EventFeed:
         out += [Replayed(e.seq, event_line(e)) for e in ring  # type: ignore[union-attr]
                 if e.seq > after and flt.matches(e)][:limit]  # type: ignore[union-attr,arg-type]
         return out
+
+    def seq_before(self, wall_t: float) -> int:
+        """The number of the last event stored (or held, without a store) before Unix time ``wall_t``."""
+        if self.store is not None:
+            return self.store.seq_before(wall_t)
+        with self._lock:
+            before = [e.seq for e in self._ring if e.wall_t < wall_t]  # type: ignore[union-attr]
+            first = self._ring[0].seq if self._ring else self.last_seq + 1  # type: ignore[union-attr]
+        return before[-1] if before else first - 1
 
     def close(self) -> None:
         if self.durable is not None:
