@@ -26,6 +26,7 @@ BENCHMARKS = {
     "load": "the forearm in real time over each link with busy loops beside it: trips",
     "restart": "a daemon killed in a burst and restarted: what a reconnecting follower lost",
     "web": "the dashboard and metrics: tick time with and without, event latency to pages, page memory",
+    "zenoh": "the Zenoh transport beside the socket: latency, the tick, telemetry of 500 patches",
 }
 
 
@@ -108,6 +109,9 @@ def _bench(args: argparse.Namespace) -> int:
     if args.what == "links":
         from .bench.links import run as run_links
         return run_links(quick=args.quick)
+    if args.what == "zenoh":
+        from .bench.zenoh import run as run_zenoh
+        return run_zenoh(quick=args.quick)
     if args.what == "detect":
         from .bench.detect import run as run_detect
         return run_detect(quick=args.quick, plot=args.plot)

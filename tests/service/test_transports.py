@@ -57,3 +57,36 @@ def test_a_transport_that_failed_or_fell_behind_gets_every_event_once_in_order()
         assert feed.failures == 1
     finally:
         feed.stop()
+
+
+def test_without_the_zenoh_extra_a_zenoh_transport_says_how_to_get_it(monkeypatch):
+    import pytest
+
+    from skinframe.errors import SkinframeError
+    from skinframe.service.zenoh.session import require_zenoh
+    monkeypatch.setitem(__import__("sys").modules, "zenoh", None)  # as if eclipse-zenoh were not installed
+    with pytest.raises(SkinframeError, match=r"pip install 'skinframe\[zenoh\]'"):
+        require_zenoh()
+
+
+def test_the_command_line_zenoh_options_go_over_the_layouts_and_a_bad_endpoint_is_refused(tmp_path, capsys):
+    import argparse
+
+    import pytest
+
+    from skinframe.cli.main import main
+    from skinframe.cli.run import _with_zenoh
+    from skinframe.config.reader import parse_layout
+    from skinframe.plugin.manager import load_plugins
+    from tests.helpers.common import ONE_PATCH
+    layout = parse_layout(ONE_PATCH + "transports:\n  bus: {kind: zenoh, listen: [tcp/127.0.0.1:7000], prefix: lab}\n")
+    args = argparse.Namespace(zenoh=False, zenoh_listen=[], zenoh_connect=["tcp/127.0.0.1:7001"], zenoh_config=None)
+    pytest.importorskip("zenoh")
+    got = _with_zenoh(layout, load_plugins(), args).transports
+    assert list(got) == ["bus"] and got["bus"].options["connect"] == ("tcp/127.0.0.1:7001",)
+    assert got["bus"].options["listen"] == ("tcp/127.0.0.1:7000",) and got["bus"].options["prefix"] == "lab"
+    path = tmp_path / "l.yaml"
+    path.write_text(ONE_PATCH)
+    assert main(["run", str(path), "--duration", "1s", "--zenoh-listen", "127.0.0.1:7447"]) == 2
+    assert "Zenoh endpoint '127.0.0.1:7447': expected a Zenoh endpoint such as tcp/127.0.0.1:7447" in \
+        capsys.readouterr().err
