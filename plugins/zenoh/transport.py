@@ -44,6 +44,8 @@ log = logging.getLogger("skinframe.zenoh")
 HISTORY_LIMIT = 1000
 HISTORY_MAX = 10000
 KINDS = ("contact", "fault", "control")
+STATE_SLACK_S = 0.02
+"""A state copy this much before this transport's next is due is published (ticks jitter)."""
 
 
 class ZenohTransport(Transport):
@@ -118,17 +120,23 @@ class ZenohTransport(Transport):
             self.published += 1
 
     def _publish_state(self) -> None:
+        """Each loop's state, once per copy the tick takes (skipping copies that come sooner
+        than this transport's period, when another transport asked for a higher rate)."""
         assert self._host is not None
         period = 1.0 / self.telemetry_hz
-        last_t = None
+        seen: float | None = None
+        due = -float("inf")
         zenoh = require_zenoh()
         publishers: dict[str, Any] = {}
-        while not self._stop.wait(period):
-            state = self._host.state()
+        while not self._stop.is_set():
+            state = self._host.state(seen, timeout_s=0.5)
             session = self._session
-            if state is None or session is None or state["t"] == last_t:
+            if state is None or session is None:
                 continue
-            last_t = state["t"]
+            seen, now = state["t"], state.pop("mono")
+            if now < due - STATE_SLACK_S:
+                continue
+            due = due + period if now - due < period else now + period
             for loop, values in state["loops"].items():
                 key = state_key(self.prefix, self.skin, loop)
                 publisher = publishers.get(key)

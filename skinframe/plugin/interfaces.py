@@ -290,9 +290,12 @@ class TransportHost(Protocol):
         """Run a control request (the socket API's: ``op`` ``status``, ``set``, ``pause``,
         ``resume``, ``clear``) on the tick thread, through the safety guard; its reply."""
 
-    def state(self) -> dict[str, Any] | None:
-        """The skin's latest telemetry (per loop: time, patch names, temperatures, targets,
-        heat flows), taken at the rate the transport asked for; None before the first."""
+    def state(self, after_t: float | None = None, timeout_s: float = 0.0) -> dict[str, Any] | None:
+        """The skin's telemetry (run time ``t``, Unix ``wall_t``, ``mono`` the monotonic clock
+        when it was taken, and ``loops``, per loop: patch names,
+        temperatures, targets, heat flows), taken by the tick at the highest rate a
+        transport asked for. With ``timeout_s``, the first taken after run time ``after_t``,
+        waiting for it that long; else the latest. None if there is none (yet)."""
 
 
 class Transport(ABC):

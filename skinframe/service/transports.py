@@ -32,20 +32,28 @@ EVERYTHING = EventFilter("*", None, None, None)
 
 
 class StateTap:
-    """Each loop's telemetry, copied on the tick thread at most ``rate_hz`` times a second
-    (a few array copies), for transports to publish from their own threads."""
+    """Each loop's telemetry, copied on the tick thread ``rate_hz`` times a second of wall time
+    (a few array copies), for transports to publish from their own threads.
+
+    A copy is due every ``1 / rate_hz`` s; it is taken at the first tick from half a tick
+    before that on, so ticks that come a little early or late keep the rate (a rate above
+    the tick rate gets a copy every tick)."""
 
     def __init__(self, skin: Any, rate_hz: float) -> None:
         self.skin = skin
         self.step_s = 1.0 / rate_hz
-        self._next_t = -float("inf")
+        self._slack_s = 0.5 * skin.layout.tick_s
+        self._due = -float("inf")
         self._latest: dict[str, Any] | None = None
         self._names = {lr.spec.name: list(lr.spec.patch_names()) for lr in skin.loops}
+        self._fresh = threading.Condition()
 
     def sample(self, t: float) -> None:
-        if t + 1e-9 < self._next_t:
+        now = time.monotonic()
+        if now < self._due - self._slack_s:
             return
-        self._next_t = t + self.step_s
+        # the next is due a step after this one was (after a pause: a step from now)
+        self._due = self._due + self.step_s if now - self._due < self.step_s else now + self.step_s
         loops = {}
         for lr in self.skin.loops:
             s = lr.state
@@ -57,14 +65,27 @@ class StateTap:
                 "controlled_c": np.array(s.controlled_c), "target_c": np.array(s.target_c),
                 "pipe_c": np.array(s.pipe_c), "heat_flow_w": np.array(s.heat_flow_w),
                 "contact": np.array(s.contact)}
-        self._latest = {"t": t, "wall_t": time.time(), "loops": loops}
+        with self._fresh:
+            self._latest = {"t": t, "wall_t": time.time(), "mono": now, "loops": loops}
+            self._fresh.notify_all()
 
     def latest(self) -> dict[str, Any] | None:
         """The last copy, with plain lists (built here, off the tick thread)."""
-        snap = self._latest
+        return self._plain(self._latest)
+
+    def next_after(self, t: float | None, timeout_s: float) -> dict[str, Any] | None:
+        """The first copy taken after run time ``t`` (None: any), waiting up to ``timeout_s``."""
+        with self._fresh:
+            self._fresh.wait_for(lambda: self._latest is not None and (t is None or self._latest["t"] > t),
+                                 timeout_s)
+            snap = self._latest
+        return self._plain(snap) if snap is not None and (t is None or snap["t"] > t) else None
+
+    @staticmethod
+    def _plain(snap: dict[str, Any] | None) -> dict[str, Any] | None:
         if snap is None:
             return None
-        return {"t": snap["t"], "wall_t": snap["wall_t"],
+        return {"t": snap["t"], "wall_t": snap["wall_t"], "mono": snap["mono"],
                 "loops": {name: {k: v.tolist() if isinstance(v, np.ndarray) else v for k, v in values.items()}
                           for name, values in snap["loops"].items()}}
 
@@ -104,8 +125,10 @@ class DaemonHost:
         except Exception as exc:  # the endpoint is stopping
             return {"ok": False, "error": f"the daemon could not answer: {exc}"}
 
-    def state(self) -> dict[str, Any] | None:
-        return self.tap.latest() if self.tap is not None else None
+    def state(self, after_t: float | None = None, timeout_s: float = 0.0) -> dict[str, Any] | None:
+        if self.tap is None:
+            return None
+        return self.tap.latest() if timeout_s <= 0 else self.tap.next_after(after_t, timeout_s)
 
 
 class TransportFeed:

@@ -173,6 +173,25 @@ def test_history_answers_between_times_and_refuses_bad_parameters(tmp_path):
         assert bad[0].err is not None and "'since' must be a whole number" in bad[0].err.payload.to_bytes().decode()
 
 
+def test_each_loops_state_is_published_at_the_transports_rate(tmp_path):
+    port = free_port()
+    text = zenoh_layout(tmp_path, "arm", port, total=1, store=False).read_text()  # telemetry_hz: 5
+    states: list[dict] = []
+    with daemon_thread(text, tmp_path / "s.sock") as d, client(port) as body:
+        sub = body.session.declare_subscriber("skin/arm/*/state", lambda s: states.append(
+            (str(s.key_expr), json.loads(s.payload.to_bytes()))))
+        assert wait_until(lambda: len(states) >= 6, 10)
+        sub.undeclare()
+        target = d.skin.loops[0].state.target_c[0]
+    keys = {k for k, _ in states}
+    values = [v for _, v in states]
+    assert keys == {"skin/arm/arm/state"}
+    assert values[0]["patches"] == ["arm.front"] and values[0]["target_c"] == [target]
+    assert {"controlled_c", "pipe_c", "heat_flow_w", "contact", "tank_c", "peltier_c", "tripped"} <= set(values[0])
+    times = [v["t"] for v in values]
+    assert all(b - a >= 0.15 for a, b in zip(times, times[1:])), times  # 5 Hz, not every tick
+
+
 def test_control_through_zenoh_needs_the_token_and_stays_within_the_safety_limits(tmp_path):
     port = free_port()
     text = zenoh_layout(tmp_path, "arm", port, total=1, store=False).read_text()

@@ -17,6 +17,7 @@ from __future__ import annotations
 import fnmatch
 import json
 import queue
+import secrets
 import threading
 import time
 from dataclasses import dataclass
@@ -32,6 +33,9 @@ from .session import open_session, require_zenoh, session_config
 
 EVENT_SUFFIXES = ("contact", "fault", "control")
 HISTORY_PAGE = 1000
+EVENT_CHANNEL = 100_000
+"""Events Zenoh holds for a reader that is busy (beyond it, Zenoh holds the publisher back)."""
+IDLE_CHECK_S = 0.25
 
 
 @dataclass(frozen=True)
@@ -179,7 +183,10 @@ def _event(line: bytes) -> Event:
 
 
 class _Merge:
-    """The followed stream: live events and daemons' comings and goings, through one queue."""
+    """The followed stream. Events come through a Zenoh FIFO channel that this thread reads
+    (it blocks in Zenoh without the GIL: no Python thread sits between the network and the
+    iterator); daemons' comings and goings come through a callback and a queue, and wake the
+    reader with a put that only this session sees."""
 
     def __init__(self, client: ZenohClient, since: int | Mapping[str, int] | None, flt: EventFilter) -> None:
         self.client = client
@@ -189,6 +196,9 @@ class _Merge:
         self.hosts: dict[str, str] = {}
         self.inbox: queue.Queue[tuple[str, str, Any]] = queue.Queue()
         self._closed = threading.Event()
+        glob = client._key_glob()
+        # no skin or patch name starts with '.': this key is never an event
+        self._wake_key = f"{client.prefix}/{'.wake' if glob == '*' else glob}/.wake-{secrets.token_hex(4)}"
 
     def _start_of(self, skin: str) -> int | None:
         if isinstance(self.since, int):
@@ -197,12 +207,12 @@ class _Merge:
             return self.since.get(skin)
         return None
 
-    def _on_sample(self, sample: Any) -> None:
-        key = str(sample.key_expr)
-        if self._closed.is_set() or key.rsplit("/", 1)[-1] not in EVENT_SUFFIXES:
-            return
-        skin, _ = split_key(key, self.client.prefix)
-        self.inbox.put(("event", skin, sample.payload.to_bytes()))
+    def _wake(self) -> None:
+        zenoh = require_zenoh()
+        try:
+            self.client.session.put(self._wake_key, b"", allowed_destination=zenoh.Locality.SESSION_LOCAL)
+        except Exception:  # the session is closing
+            pass
 
     def _on_daemon(self, sample: Any) -> None:
         if self._closed.is_set():
@@ -210,36 +220,66 @@ class _Merge:
         skin, rest = split_key(str(sample.key_expr), self.client.prefix)
         zenoh = require_zenoh()
         self.inbox.put(("up" if sample.kind == zenoh.SampleKind.PUT else "down", skin, rest[-1]))
+        self._wake()
+
+    def _ticker(self) -> None:
+        """Wake the reader now and then (for ``idle_s``), until the stream ends."""
+        while not self._closed.wait(IDLE_CHECK_S):
+            self._wake()
 
     def run(self, idle_s: float | None) -> Iterator[SkinEvent]:
         c = self.client
+        zenoh = require_zenoh()
         glob = c._key_glob()
-        subscriber = c.session.declare_subscriber(f"{c.prefix}/{glob}/**", self._on_sample)
+        events = c.session.declare_subscriber(f"{c.prefix}/{glob}/**", zenoh.handlers.FifoChannel(EVENT_CHANNEL))
         watcher = c.session.liveliness().declare_subscriber(f"{c.prefix}/{glob}/{DAEMON}/*", self._on_daemon,
                                                             history=True)
+        if idle_s is not None:
+            threading.Thread(target=self._ticker, name="skinframe-zenoh-idle", daemon=True).start()
         deadline = time.monotonic() + idle_s if idle_s is not None else None
         try:
             while True:
-                wait = None if deadline is None else max(0.0, deadline - time.monotonic())
                 try:
-                    what, skin, data = self.inbox.get(timeout=wait)
-                except queue.Empty:
+                    samples = [events.recv()]
+                except Exception:  # the session was closed
                     return
-                if not fnmatch.fnmatchcase(skin, c.skin_glob):
-                    continue
+                while len(samples) < EVENT_CHANNEL:
+                    more = events.try_recv()
+                    if more is None:
+                        break
+                    samples.append(more)
                 delivered = False
-                for item in self._handle(what, skin, data):
-                    delivered = True
-                    yield item
-                if delivered and idle_s is not None:
-                    deadline = time.monotonic() + idle_s
+                for what, skin, data in self._taken(samples):
+                    if fnmatch.fnmatchcase(skin, c.skin_glob):
+                        for item in self._handle(what, skin, data):
+                            delivered = True
+                            yield item
+                if deadline is not None:
+                    if delivered:
+                        deadline = time.monotonic() + idle_s  # type: ignore[operator]
+                    elif time.monotonic() >= deadline:
+                        return
         finally:
             self._closed.set()
-            for declared in (subscriber, watcher):
+            for declared in (events, watcher):
                 try:
                     declared.undeclare()
                 except Exception:  # the session was closed under us
                     pass
+
+    def _taken(self, samples: list[Any]) -> Iterator[tuple[str, str, Any]]:
+        """Daemons that came or went first, then the events of ``samples`` (wakes dropped)."""
+        while True:
+            try:
+                yield self.inbox.get_nowait()
+            except queue.Empty:
+                break
+        prefix = self.client.prefix
+        for sample in samples:
+            key = str(sample.key_expr)
+            if key.rsplit("/", 1)[-1] in EVENT_SUFFIXES:
+                skin, _ = split_key(key, prefix)
+                yield "event", skin, sample.payload.to_bytes()
 
     def _handle(self, what: str, skin: str, data: Any) -> Iterator[SkinEvent]:
         if what == "down":
