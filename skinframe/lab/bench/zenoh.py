@@ -15,7 +15,6 @@
 from __future__ import annotations
 
 import json
-import os
 import resource
 import socket
 import subprocess
@@ -26,7 +25,6 @@ from pathlib import Path
 from typing import Any
 
 from .burst import PUBLISHED
-from .events import SUBSCRIBER_NICE
 from .events import _figures as figures_of
 from .layouts import one_patch
 from .sim import machine, scaled_layout
@@ -61,8 +59,9 @@ def subscribe(port: int, expect: int, seconds: float) -> dict[str, Any]:
 
 
 def _spawn(args: list[str]) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", *args], stdout=subprocess.PIPE, text=True,
-                            preexec_fn=lambda: os.nice(SUBSCRIBER_NICE))
+    """A subscriber process, at the daemon's priority: on a busy machine (``sh -c 'while :; do
+    :; done'`` beside it) one at a lower one starves, and would measure its own start-up."""
+    return subprocess.Popen([sys.executable, "-m", *args], stdout=subprocess.PIPE, text=True)
 
 
 def _latency_run(tmp: Path, name: str, zenoh: bool, rate: int, seconds: float) -> dict[str, Any]:
@@ -70,7 +69,8 @@ def _latency_run(tmp: Path, name: str, zenoh: bool, rate: int, seconds: float) -
     from skinframe.engine.clocks import RealTimeClock
     from skinframe.plugin.manager import load_plugins
     from skinframe.service.daemon import Daemon
-    tick_s, start_s = 0.1, 3.0  # subscribers connect first
+    # subscribers connect first (started at nice 10, they may take seconds on a busy machine)
+    tick_s, start_s = 0.1, 8.0
     per_tick, total = int(rate * tick_s), int(rate * seconds)
     port = free_port()
     text = one_patch(f"bench-{name}", "{kind: sim, seed: 1}", surface=True, plugins="[skinframe.lab.bench.burst]",
@@ -98,8 +98,8 @@ def _latency_run(tmp: Path, name: str, zenoh: bool, rate: int, seconds: float) -
                            "events": summary.events, "subscribers": {}}
     for what, p in procs.items():
         text_out, _ = p.communicate(timeout=60)
-        out["subscribers"][what] = figures_of(json.loads(text_out)["arrivals"]) \
-            if p.returncode == 0 and text_out.strip() else {"error": p.returncode}
+        arrivals = json.loads(text_out)["arrivals"] if p.returncode == 0 and text_out.strip() else []
+        out["subscribers"][what] = figures_of(arrivals) if arrivals else {"error": p.returncode}
     PUBLISHED.clear()
     return out
 
