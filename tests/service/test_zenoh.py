@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -230,3 +231,17 @@ def test_a_killed_daemon_leaves_the_zenoh_status_within_two_seconds(tmp_path, en
             assert time.monotonic() - killed < 2.0
     finally:
         stop(host)
+
+
+def _listening() -> set[str]:
+    out = subprocess.run(["ss", "-ltnup"], capture_output=True, text=True).stdout.splitlines()
+    return {line.split()[4] for line in out if f"pid={os.getpid()}," in line}
+
+
+@pytest.mark.skipif(not shutil.which("ss"), reason="needs ss (iproute2) to list listening sockets")
+def test_a_session_that_only_connects_opens_no_port():
+    before = _listening()
+    with client(free_port()):
+        time.sleep(0.3)
+        opened = _listening() - before
+    assert opened == set(), opened  # Zenoh's default would listen on a random port of every interface

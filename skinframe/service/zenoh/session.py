@@ -40,8 +40,10 @@ def session_config(*, mode: str | None = None, listen: Sequence[str] = (), conne
                    scouting: bool | None = None, config_file: str | Path | None = None) -> Any:
     """A ``zenoh.Config``: ``config_file``'s (JSON5) if given, then what is set here on top of it.
 
-    Without a file, ``mode`` defaults to ``peer`` and ``scouting`` to off (no multicast, no
-    gossip). ``listen`` and ``connect`` replace the file's endpoints when given.
+    Without a file, ``mode`` defaults to ``peer``, ``scouting`` to off (no multicast, no
+    gossip) and ``listen`` to nowhere (Zenoh's own default, a random port on every interface,
+    is not taken: a session that only connects opens no port). ``listen`` and ``connect``
+    replace the file's endpoints when given.
     """
     zenoh = require_zenoh()
     if config_file is not None:
@@ -54,6 +56,8 @@ def session_config(*, mode: str | None = None, listen: Sequence[str] = (), conne
         config = zenoh.Config()
         mode = mode or "peer"
         scouting = bool(scouting)
+        if not listen:
+            config.insert_json5("listen/endpoints", "[]")
     if mode is not None:
         config.insert_json5("mode", json.dumps(mode))
     if scouting is not None:
