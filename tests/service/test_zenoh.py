@@ -229,6 +229,10 @@ def test_a_killed_daemon_leaves_the_zenoh_status_within_two_seconds(tmp_path, en
             killed = time.monotonic()
             assert wait_until(lambda: "arm" not in body.daemons(0.5), 10)
             assert time.monotonic() - killed < 2.0
+        shown = subprocess.run([sys.executable, "-m", "skinframe.cli", "status", "--zenoh",
+                                f"--zenoh-connect=tcp/127.0.0.1:{port}"], capture_output=True, text=True,
+                               cwd=REPO, env=env, timeout=30)
+        assert shown.returncode == 0 and "no skinframe daemon on the Zenoh network" in shown.stdout
     finally:
         stop(host)
 
