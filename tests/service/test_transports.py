@@ -90,3 +90,13 @@ def test_the_command_line_zenoh_options_go_over_the_layouts_and_a_bad_endpoint_i
     assert main(["run", str(path), "--duration", "1s", "--zenoh-listen", "127.0.0.1:7447"]) == 2
     assert "Zenoh endpoint '127.0.0.1:7447': expected a Zenoh endpoint such as tcp/127.0.0.1:7447" in \
         capsys.readouterr().err
+
+
+def test_a_zenoh_client_that_would_reach_nothing_is_refused_with_what_to_give():
+    import pytest
+
+    pytest.importorskip("zenoh")
+    from skinframe.errors import ClientError
+    from skinframe.service.zenoh.client import ZenohClient
+    with pytest.raises(ClientError, match=r"give endpoints to connect to \(--zenoh-connect"):
+        ZenohClient()

@@ -60,6 +60,9 @@ class ZenohClient:
                  prefix: str = DEFAULT_PREFIX, skin: str = "*", token: str | None = None,
                  timeout_s: float = 2.0) -> None:
         require_zenoh()
+        if not (connect or listen or config_file or scouting):
+            raise ClientError("a Zenoh client reaching nothing: give endpoints to connect to (--zenoh-connect "
+                              "tcp/HOST:PORT), one to listen on, a Zenoh config file, or turn scouting on")
         self.prefix = prefix
         self.skin_glob = skin
         self.token = token
