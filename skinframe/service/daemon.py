@@ -276,6 +276,9 @@ class Daemon:
             log.info("transport '%s' (%s) started", name, self.layout.transports[name].kind)
 
     def _stop_transports(self) -> None:
+        """Deliver the last stored events to every transport, then stop them."""
+        if self._transport_feeds and self.endpoint is not None:
+            self.endpoint.drain()  # the store's last chunks (taken at the skin's close) offered to the feeds
         for feed in self._transport_feeds:
             feed.stop()
         self._transport_feeds = []

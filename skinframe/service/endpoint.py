@@ -428,6 +428,19 @@ class Endpoint:
         for service in self._services:
             await service.start()
 
+    def drain(self, timeout_s: float = 2.0) -> None:
+        """Wait until what was handed to the event loop so far has run (the last chunks the
+        store took, at the skin's close, have been streamed and offered to the transports)."""
+        if self._thread is None or not self._loop.is_running():
+            return
+
+        async def nothing() -> None:
+            await asyncio.sleep(0)
+        try:
+            asyncio.run_coroutine_threadsafe(nothing(), self._loop).result(timeout=timeout_s)
+        except Exception as exc:  # a loop that does not answer: stopping goes on
+            log.warning("the endpoint's loop did not drain within %g s: %s", timeout_s, exc)
+
     def stop(self, reason: str = "stopped") -> None:
         """Stop listening, end every stream (a follower's last line says the daemon stopped,
         and why), remove the socket file."""

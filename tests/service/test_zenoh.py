@@ -160,6 +160,22 @@ def _all(body: ZenohClient, skin: str) -> list[tuple]:
         after = page[-1].seq
 
 
+def test_the_events_of_the_last_ticks_reach_the_subscriber_before_the_daemon_stops(tmp_path):
+    port = free_port()
+    text = zenoh_layout(tmp_path, "arm", port, total=0, per_tick=5).read_text()  # a burst every tick, to the end
+    with client(port) as body:
+        stream = body.events(since=0, idle_s=10.0)
+        with daemon_thread(text, tmp_path / "s.sock") as d:
+            got = [next(stream).event.seq]  # following
+            time.sleep(1.0)
+        stored = d.endpoint.feed.last_seq
+        for item in stream:
+            got.append(item.event.seq)
+            if item.event.seq >= stored:
+                break
+    assert got == list(range(1, stored + 1))
+
+
 def test_history_answers_between_times_and_refuses_bad_parameters(tmp_path):
     port = free_port()
     text = zenoh_layout(tmp_path, "arm", port, total=40, per_tick=2).read_text()
