@@ -96,3 +96,11 @@ def test_a_contact_converts_to_a_tactile_contact_message_and_to_icubs_skin_conta
     icub = icub_skin_contact(event)
     assert icub["bodyPart"] == "left_arm" and icub["CoP"] == [0.1, 0.0, 0.03] and icub["normalDir"] == [0, 0, 1.0]
     assert icub["taxelList"] == ["a"] and icub["force"] is None and icub["heatFlow_w"] == 2.5
+
+
+def test_a_contacts_text_line_says_where_it_is():
+    from skinframe.cli.control import describe_event
+    event = ContactEvent("left.upper.top", "start", 301.4, 300.1, peak_w=3.5, energy_j=4.4, seq=1,
+                         link="l_forearm", position_m=(0.06, 0.0, 0.035))
+    assert "contact start left.upper.top touch at l_forearm (0.06, 0, 0.035) m (onset 300.1 s" in describe_event(event)
+    assert " at " not in describe_event(ContactEvent("p", "start", 1.0, 0.5))
