@@ -32,6 +32,7 @@ from skinframe.records import Delivered
 from skinframe.service.control import CONTROL_OPS, jsonable
 from skinframe.service.zenoh.keys import (
     CONTROL,
+    PUBLISHED_KINDS,
     daemon_key,
     event_key,
     history_key,
@@ -43,7 +44,6 @@ log = logging.getLogger("skinframe.zenoh")
 
 HISTORY_LIMIT = 1000
 HISTORY_MAX = 10000
-KINDS = ("contact", "fault", "control")
 STATE_SLACK_S = 0.02
 """A state copy this much before this transport's next is due is published (ticks jitter)."""
 
@@ -60,11 +60,10 @@ class ZenohTransport(Transport):
         self._loop_of = {p.name: p.loop for p in context.layout.patches()}
         self._session: Any = None
         self._publishers: dict[str, Any] = {}
-        self._declared: list[Any] = []
+        self._declared: list[Any] = []  # held: Zenoh undeclares a queryable whose object is collected
         self._host: TransportHost | None = None
         self._stop = threading.Event()
         self._telemetry: threading.Thread | None = None
-        self.published = 0
 
     # --- life ----------------------------------------------------------------------------
 
@@ -117,7 +116,6 @@ class ZenohTransport(Transport):
             if publisher is None:
                 publisher = self._publishers[key] = session.declare_publisher(key, congestion_control=self._block)
             publisher.put(line)
-            self.published += 1
 
     def _publish_state(self) -> None:
         """Each loop's state, once per copy the tick takes (skipping copies that come sooner
@@ -182,8 +180,8 @@ class ZenohTransport(Transport):
         until = _number(params, "to", float, None)
         kinds = params.get("kinds")
         wanted = frozenset(kinds.split(",")) if kinds else None
-        if wanted is not None and not wanted <= set(KINDS):
-            raise ValueError(f"'kinds': expected some of {', '.join(KINDS)} (got {kinds})")
+        if wanted is not None and not wanted <= set(PUBLISHED_KINDS):
+            raise ValueError(f"'kinds': expected some of {', '.join(PUBLISHED_KINDS)} (got {kinds})")
         flt = EventFilter(params.get("patch", "*"), None, None, wanted)
         rows = host.replay(after, flt, limit)
         lines = []

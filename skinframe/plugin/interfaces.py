@@ -269,10 +269,6 @@ class TransportHost(Protocol):
     method may be called from any thread."""
 
     @property
-    def skin_name(self) -> str:
-        """The served skin's name."""
-
-    @property
     def token(self) -> str | None:
         """The daemon's control token (``--token-file``), or None: then no control is allowed."""
 

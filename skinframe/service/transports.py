@@ -102,10 +102,6 @@ class DaemonHost:
         self.tap = tap
 
     @property
-    def skin_name(self) -> str:
-        return str(self.skin.layout.skin)
-
-    @property
     def token(self) -> str | None:
         return self._token
 

@@ -6,7 +6,6 @@ from __future__ import annotations
 import os
 import shutil
 import signal
-import socket
 import statistics
 import struct
 import time
@@ -15,7 +14,7 @@ import pytest
 
 from skinframe.events.store import EventStore
 from tests.helpers.browser import chromium
-from tests.helpers.common import wait_until
+from tests.helpers.common import free_port, wait_until
 from tests.helpers.daemons import burst_layout, daemon_thread, fail_with_stderr, start_daemon
 from tests.service.test_history import TWO_BRANCHES
 
@@ -117,12 +116,6 @@ def test_the_dashboard_shows_the_skin_live_and_its_controls_act_as_the_socket_do
         controls = viewer.locator("[data-control]")
         assert controls.count() == 6 and all(controls.nth(i).is_disabled() for i in range(controls.count()))
         assert not errors, errors
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def test_a_page_outlives_its_daemon_reconnects_and_misses_no_stored_event(tmp_path):

@@ -7,7 +7,6 @@ import json
 import os
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -18,16 +17,10 @@ import pytest
 pytest.importorskip("zenoh")
 
 from skinframe.service.zenoh.client import ZenohClient  # noqa: E402
-from tests.helpers.common import REPO, wait_until  # noqa: E402
-from tests.helpers.daemons import burst_layout, daemon_thread, fail_with_stderr  # noqa: E402
+from tests.helpers.common import REPO, free_port, wait_until  # noqa: E402
+from tests.helpers.daemons import burst_layout, daemon_thread, fail_with_stderr, start_daemon  # noqa: E402
 
 GEOMETRY = "        geometry: {link: l_forearm, position_m: [0.1, 0.02, 0.03], normal: [0, 0, 2], area_m2: 0.002}\n"
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def zenoh_layout(tmp_path: Path, skin: str, port: int, total: int, store: bool = True, per_tick: int = 5,
@@ -50,11 +43,6 @@ def env(tmp_path):
     for key in ("XDG_RUNTIME_DIR", "XDG_STATE_HOME"):
         Path(e[key]).mkdir(parents=True, exist_ok=True)
     return e
-
-
-def daemon(layout: Path, env: dict, *extra: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "skinframe.cli", "run", str(layout), "--quiet", *extra],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO, env=env)
 
 
 def stop(proc: subprocess.Popen, sig: int = signal.SIGTERM) -> None:
@@ -85,7 +73,7 @@ def test_two_daemons_contacts_reach_a_subscriber_in_another_process_once_in_orde
                                  "--since", "0", *[f"--zenoh-connect=tcp/127.0.0.1:{p}" for p in ports]],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO, env=env,
                                 preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-    daemons = [daemon(layout, env, "--duration", "20s") for layout in layouts]
+    daemons = [start_daemon(layout, "--duration", "20s", env=env) for layout in layouts]
     lines: list[dict] = []
     try:
         os.set_blocking(follower.stdout.fileno(), True)
@@ -118,7 +106,7 @@ def test_two_daemons_contacts_reach_a_subscriber_in_another_process_once_in_orde
 def test_a_late_subscriber_and_one_whose_daemon_restarts_lose_nothing_and_get_nothing_twice(tmp_path, env):
     port = free_port()
     layout = zenoh_layout(tmp_path, "arm", port, total=100)
-    first = daemon(layout, env)
+    first = start_daemon(layout, env=env)
     try:
         with client(port, timeout_s=5.0) as body:
             # joins late: every event is out before it subscribes
@@ -136,28 +124,19 @@ def test_a_late_subscriber_and_one_whose_daemon_restarts_lose_nothing_and_get_no
             # daemon was away filled from the history
             stop(first)
             layout.write_text(layout.read_text().replace("total: 100", "total: 60"))
-            second = daemon(layout, env)
+            second = start_daemon(layout, env=env)
             try:
                 for item in stream:
                     got.append(item.event.seq)
                     if len(got) == 160:
                         break
-                stored = [e.seq for e, _ in _all(body, "arm")]
+                # what the daemon holds, as a client that does not follow reads it (every page)
+                stored = [item.event.seq for item in body.events(0, follow=False)]
             finally:
                 stop(second)
     finally:
         stop(first)
     assert len(got) == 160 and got == sorted(set(got)) and got == stored
-
-
-def _all(body: ZenohClient, skin: str) -> list[tuple]:
-    out, after = [], 0
-    while True:
-        page, more = body.history(skin, after)
-        out += [(e, None) for e in page]
-        if not more or not page:
-            return out
-        after = page[-1].seq
 
 
 def test_the_events_of_the_last_ticks_reach_the_subscriber_before_the_daemon_stops(tmp_path):
@@ -233,7 +212,7 @@ def test_control_through_zenoh_needs_the_token_and_stays_within_the_safety_limit
 
 def test_a_killed_daemon_leaves_the_zenoh_status_within_two_seconds(tmp_path, env):
     port = free_port()
-    host = daemon(zenoh_layout(tmp_path, "arm", port, total=1, store=False), env)
+    host = start_daemon(zenoh_layout(tmp_path, "arm", port, total=1, store=False), env=env)
     try:
         with client(port) as body:
             assert wait_until(lambda: "arm" in body.daemons(), 30), "the daemon never appeared"

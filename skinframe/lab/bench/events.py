@@ -106,6 +106,14 @@ def _run(tmp: Path, name: str, subscribers: int, stall_one: bool, rate: int, sec
             "events": summary.events, "subscribers": results}
 
 
+def subscriber_line(name: str, sub: dict[str, Any]) -> str:
+    """A subscriber's figures (from :func:`_figures`, or ``{"error": code}``) as one line."""
+    if "error" in sub:
+        return f"  {name}: FAILED (exit {sub['error']})"
+    return (f"  {name}: {sub['received']} events #{sub['first_seq']}..#{sub['last_seq']}, gaps {sub['gaps']}; "
+            f"latency p50 {sub['p50_ms']:.2f} ms, p99 {sub['p99_ms']:.2f} ms, max {sub['max_ms']:.1f} ms")
+
+
 RUNS = (("alone", 0, False), ("one", 1, False), ("nine", 9, False), ("ten", 10, True))
 SUBSCRIBER_NICE = 10
 
@@ -126,12 +134,7 @@ def run(quick: bool = False) -> int:
                       f"{r['jitter_p99_ms']:.2f} ms, overruns {r['overruns']}; publish stage "
                       f"{r['publish_mean_us']:.0f} us")
                 for i, sub in enumerate(r["subscribers"]):
-                    if "error" in sub:
-                        print(f"  subscriber {i}: FAILED (exit {sub['error']})")
-                        continue
-                    print(f"  subscriber {i}: {sub['received']} events #{sub['first_seq']}..#{sub['last_seq']}, "
-                          f"gaps {sub['gaps']}; latency p50 {sub['p50_ms']:.2f} ms, p99 {sub['p99_ms']:.2f} ms, "
-                          f"max {sub['max_ms']:.1f} ms")
+                    print(subscriber_line(f"subscriber {i}", sub))
     return 0
 
 

@@ -10,6 +10,8 @@
 2. **Telemetry.** A 500-patch loop in real time, its state published at 10 Hz on Zenoh, a
    subscriber process counting the messages; the daemon's CPU share with telemetry at 10 Hz
    and at 0 (off), each over the same time.
+3. **Liveliness.** A daemon process killed with SIGKILL, five times: how long after the kill
+   its liveliness token is withdrawn, as a subscriber sees it.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from typing import Any
 
 from .burst import PUBLISHED
 from .events import _figures as figures_of
+from .events import subscriber_line
 from .layouts import one_patch
 from .sim import machine, scaled_layout
 
@@ -136,6 +139,37 @@ def _telemetry_run(patches: int, hz: float, seconds: float) -> dict[str, Any]:
             "tick_p99_ms": summary.tick_time.percentile(99) * 1e3, "overruns": summary.overruns}
 
 
+def _liveliness_ms(tmp: Path) -> float:
+    """Milliseconds from a daemon's SIGKILL to its token's withdrawal (seen by a subscriber)."""
+    from skinframe.service.zenoh.client import ZenohClient
+    from skinframe.service.zenoh.keys import daemon_key
+    port = free_port()
+    skin = "bench-liveliness"  # one at a time: each is killed before the next starts
+    layout = tmp / f"{skin}.yaml"
+    layout.write_text(one_patch(skin, "{kind: sim, seed: 1}") + f"transports:\n  z: {{kind: zenoh, listen: "
+                      f"[tcp/127.0.0.1:{port}], telemetry_hz: 0}}\n")
+    host = subprocess.Popen([sys.executable, "-m", "skinframe.cli", "run", str(layout), "--quiet",
+                             "--socket", str(tmp / f"{skin}.sock")],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    seen: list[tuple[str, float]] = []
+    with ZenohClient(connect=[f"tcp/127.0.0.1:{port}"]) as body:
+        watcher = body.session.liveliness().declare_subscriber(
+            daemon_key("skin", skin, "*"), lambda s: seen.append((str(s.kind), time.monotonic())), history=True)
+        try:
+            deadline = time.monotonic() + 60
+            while not seen and time.monotonic() < deadline:
+                time.sleep(0.01)
+            host.kill()
+            killed = time.monotonic()
+            while len(seen) < 2 and time.monotonic() < killed + 30:
+                time.sleep(0.001)
+        finally:
+            host.kill()
+            host.wait()
+            watcher.undeclare()
+    return (seen[1][1] - killed) * 1e3 if len(seen) >= 2 else float("nan")
+
+
 def run(quick: bool = False) -> int:
     try:
         import zenoh  # noqa: F401
@@ -155,11 +189,7 @@ def run(quick: bool = False) -> int:
               f"{r['events']} events; tick p50 {r['tick_p50_ms']:.2f} ms, p99 {r['tick_p99_ms']:.2f} ms; start "
               f"jitter p99 {r['jitter_p99_ms']:.2f} ms; overruns {r['overruns']}")
         for what, sub in r["subscribers"].items():
-            if "error" in sub:
-                print(f"  {what}: FAILED (exit {sub['error']})")
-                continue
-            print(f"  {what:6}: {sub['received']} events #{sub['first_seq']}..#{sub['last_seq']}, gaps {sub['gaps']}; "
-                  f"latency p50 {sub['p50_ms']:.2f} ms, p99 {sub['p99_ms']:.2f} ms, max {sub['max_ms']:.1f} ms")
+            print(subscriber_line(f"{what:6}", sub))
     both = runs["both"]["subscribers"]
     if "p99_ms" in both.get("zenoh", {}) and "p99_ms" in both.get("socket", {}):
         print(f"zenoh p99 / socket p99 in the same run: {both['zenoh']['p99_ms'] / both['socket']['p99_ms']:.2f}; "
@@ -173,6 +203,10 @@ def run(quick: bool = False) -> int:
         print(f"telemetry {what}: daemon CPU {100 * r['cpu_share']:.1f} % of one core; state messages received "
               f"{r['states']} of {r['expected']}; tick p99 {r['tick_p99_ms']:.2f} ms, overruns "
               f"{r['overruns']}")
+    print("\n== liveliness: a daemon killed with SIGKILL, 5 times ==")
+    with tempfile.TemporaryDirectory() as d:
+        gone = [_liveliness_ms(Path(d)) for _ in range(5)]
+    print("its token withdrawn after (ms): " + ", ".join(f"{x:.1f}" for x in gone))
     return 0
 
 

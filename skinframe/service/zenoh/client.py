@@ -28,10 +28,9 @@ from skinframe.events.bus import EventFilter
 from skinframe.events.wire import event_from_dict
 from skinframe.records import Event, EventsLost
 
-from .keys import DAEMON, DEFAULT_PREFIX, control_key, history_key, split_key
+from .keys import DAEMON, DEFAULT_PREFIX, PUBLISHED_KINDS, control_key, history_key, split_key
 from .session import open_session, require_zenoh, session_config
 
-EVENT_SUFFIXES = ("contact", "fault", "control")
 HISTORY_PAGE = 1000
 EVENT_CHANNEL = 100_000
 """Events Zenoh holds for a reader that is busy (beyond it, Zenoh holds the publisher back)."""
@@ -280,7 +279,7 @@ class _Merge:
         prefix = self.client.prefix
         for sample in samples:
             key = str(sample.key_expr)
-            if key.rsplit("/", 1)[-1] in EVENT_SUFFIXES:
+            if key.rsplit("/", 1)[-1] in PUBLISHED_KINDS:
                 skin, _ = split_key(key, prefix)
                 yield "event", skin, sample.payload.to_bytes()
 

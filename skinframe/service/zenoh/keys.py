@@ -24,6 +24,8 @@ import socket
 from typing import Any
 
 DEFAULT_PREFIX = "skin"
+PUBLISHED_KINDS = ("contact", "fault", "control")
+"""The event kinds published (and the last chunk of their keys); ``lost`` notices are not."""
 HISTORY = "@history"
 CONTROL = "@control"
 DAEMON = "@daemon"
