@@ -177,3 +177,8 @@ def raised_at(exc: BaseException) -> str:
                and f"{os.sep}pluggy{os.sep}" not in f.filename]
     chosen = outside or list(frames)
     return f"{chosen[-1].filename}:{chosen[-1].lineno}" if chosen else "?"
+
+
+class LayoutEditError(SkinframeError, ValueError):
+    """A layout's text cannot be edited safely (``skinframe tune --write``); it says where
+    and what to do by hand."""

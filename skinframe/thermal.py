@@ -106,3 +106,26 @@ def build_model(base: str, heat: Mapping[str, float], cool: Mapping[str, float])
     if not heat and not cool:
         return model
     return ThermalModel(f"{base}+overrides", replace(model.heat, **heat), replace(model.cool, **cool))
+
+
+@dataclass(frozen=True)
+class ModelSet:
+    """A layout's own named model set (its ``models:`` section, what ``skinframe tune
+    --write`` writes): a named base set, overrides for every patch, and each patch's own.
+
+    A patch the set does not list gets the base with the set-wide overrides.
+    """
+
+    name: str
+    base: str
+    heat: Mapping[str, float]
+    cool: Mapping[str, float]
+    patches: Mapping[str, tuple[Mapping[str, float], Mapping[str, float]]]
+
+    def for_patch(self, patch: str) -> ThermalModel:
+        """The model of ``patch`` under this set."""
+        own_heat, own_cool = self.patches.get(patch, ({}, {}))
+        base = MODEL_SETS[self.base]
+        name = f"{self.name}:{patch}" if patch in self.patches else self.name
+        return ThermalModel(name, replace(base.heat, **{**self.heat, **own_heat}),
+                            replace(base.cool, **{**self.cool, **own_cool}))

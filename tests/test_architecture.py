@@ -22,7 +22,7 @@ LAYERS: dict[str, float] = {
     "skinframe.plugin": 2,
     "skinframe.config": 3, "skinframe.safety": 3,
     "skinframe.engine": 4,
-    "skinframe.service": 5,
+    "skinframe.service": 5, "skinframe.tune": 5,
     "skinframe.cli": 6,
     "skinframe_plugins": 6,
     "skinframe.lab": 7,

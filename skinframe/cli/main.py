@@ -196,6 +196,9 @@ def build_parser(plugins: Plugins | None = None) -> argparse.ArgumentParser:
     check.add_argument("layout")
     check.add_argument("--scenario", metavar="FILE", help="also validate this scenario file against the layout")
 
+    from .tune import add_parser as add_tune
+    add_tune(sub, parse_speed, positive)
+
     plugins_cmd = sub.add_parser("plugins", help="list every kind with its plugin and version")
     plugins_cmd.add_argument("--options", action="store_true", help="also list each kind's options")
 
@@ -205,6 +208,7 @@ def build_parser(plugins: Plugins | None = None) -> argparse.ArgumentParser:
     plot.set_defaults(handler=_plot)
     check.set_defaults(handler=_check)
     plugins_cmd.set_defaults(handler=_plugins)
+    sub.choices["tune"].set_defaults(handler=_tune)
     (plugins or load_plugins()).pm.hook.skinframe_add_commands(subparsers=sub)
     return parser
 
@@ -250,6 +254,11 @@ def _plugins(args: argparse.Namespace) -> int:
 def _client_command(args: argparse.Namespace) -> int:
     from .control import run_client_command
     return run_client_command(args)
+
+
+def _tune(args: argparse.Namespace) -> int:
+    from .tune import run_tune
+    return run_tune(args)
 
 
 def _plot(args: argparse.Namespace) -> int:

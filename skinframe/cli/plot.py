@@ -9,7 +9,6 @@ matplotlib (``pip install 'skinframe[plot]'``).
 from __future__ import annotations
 
 import argparse
-import csv
 import fnmatch
 import sys
 from pathlib import Path
@@ -17,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from skinframe.engine.telemetry import LOOP_COLUMNS, PATCH_COLUMNS
+from skinframe.engine.telemetry import LOOP_COLUMNS, PATCH_COLUMNS, read_telemetry
 from skinframe.errors import PlotUnavailable, SkinframeError
 
 
@@ -30,32 +29,6 @@ def pyplot() -> Any:
     except ImportError:
         raise PlotUnavailable("plotting needs matplotlib: pip install 'skinframe[plot]'") from None
     return plt
-
-
-def read_telemetry(path: str | Path) -> dict[str, np.ndarray]:
-    """A telemetry CSV as columns by name. A last row cut short (the writer was killed while
-    writing it) is left out, with a warning; any other malformed row is an error naming it."""
-    with open(path, encoding="utf-8", newline="", errors="replace") as f:
-        reader = csv.reader(f)
-        header = next(reader, None)
-        if not header or header[0] != "t_s":
-            raise SkinframeError(f"{path} is not a skinframe telemetry file (its first column is not t_s)")
-        rows = list(reader)
-    values = []
-    for number, row in enumerate(rows, start=2):
-        try:
-            if len(row) != len(header):
-                raise ValueError(f"{len(row)} values, the header names {len(header)}")
-            values.append([float(x) for x in row])
-        except ValueError as exc:
-            if number == len(rows) + 1:
-                print(f"warning: {path}:{number}: the last row is cut short ({exc}); left out", file=sys.stderr)
-                break
-            raise SkinframeError(f"{path}:{number}: not a telemetry row: {exc}") from None
-    if not values:
-        raise SkinframeError(f"{path} has no rows")
-    data = np.array(values, dtype=float)
-    return {name: data[:, i] for i, name in enumerate(header)}
 
 
 def _spans(flag: np.ndarray, t: np.ndarray) -> list[tuple[float, float]]:

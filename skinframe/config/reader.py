@@ -35,11 +35,11 @@ from skinframe.spec import (
     WatchSpec,
     frozen_map,
 )
-from skinframe.thermal import MODEL_SETS, ThermalModel, build_model, for_role
+from skinframe.thermal import MODEL_SETS, ModelSet, ThermalModel, build_model, for_role
 
 from .geometry import patch_geometry, shared_geometry
 from .scenario import read_scenario
-from .sections import BRANCH, CONTROLLER_COMMON, DEFAULT_OBSERVER, LOOP, MODEL, PATCH, SAFETY, TOP
+from .sections import BRANCH, CONTROLLER_COMMON, DEFAULT_OBSERVER, LOOP, MODEL, MODEL_SET, PATCH, SAFETY, TOP
 from .validate import Validator
 from .yamlsrc import LMap, LNode, LScalar, LSeq, load_located, read_source
 
@@ -86,6 +86,11 @@ def _load_layout_plugins(modules: tuple[str, ...], v: Validator) -> Plugins | No
         return None
 
 
+def _given(overrides: dict[str, Any] | None) -> dict[str, float]:
+    """The overrides a model section gives (its absent parameters left out)."""
+    return {k: x for k, x in (overrides or {}).items() if x is not None}
+
+
 class _LayoutReader:
     """Reads the sections of one layout, then checks references between them."""
 
@@ -96,6 +101,7 @@ class _LayoutReader:
         self.registry = plugins.registry
         self.failed_plugins = dict(plugins.failed)
         self.plugin_modules = tuple(m for m in (top.get("plugins") or ()) if m)
+        self.model_sets: dict[str, ModelSet] = {}
 
     def node(self, *keys: str | int) -> LNode | None:
         cur: LNode | None = self.root
@@ -112,7 +118,9 @@ class _LayoutReader:
         v = self.v
         safety = self._safety()
         devices: dict[str, DeviceSpec] = self._named_kinds("devices", "device", DeviceSpec, required=True)
+        self.model_sets = self._model_sets()
         loops = self._loops(devices, safety)
+        self._check_model_sets(loops)
         sinks: dict[str, SinkSpec] = self._named_kinds("sinks", "sink", SinkSpec, required=False)
         transports: dict[str, TransportSpec] = self._named_kinds("transports", "transport", TransportSpec,
                                                                  required=False)
@@ -191,6 +199,30 @@ class _LayoutReader:
             self.v.error(node.mark, section, f"empty (expected at least one of {section})")
         return items
 
+    def _model_sets(self) -> dict[str, ModelSet]:
+        """The layout's ``models:`` section: named sets of a base and overrides."""
+        v, out = self.v, {}
+        for name, node in self._named_items("models", required=False):
+            path = f"models.{name}"
+            if name in MODEL_SETS:
+                v.error(node.mark, path, f"'{name}' is a built-in model set: give yours another name")
+                continue
+            raw = v.section(node, MODEL_SET, path, what="model set (base, heat, cool, patches)")
+            if raw is None:
+                continue
+            own = {p: (_given(m.get("heat")), _given(m.get("cool"))) for p, m in (raw.get("patches") or {}).items()}
+            out[name] = ModelSet(name, raw["base"], _given(raw.get("heat")), _given(raw.get("cool")), frozen_map(own))
+        return out
+
+    def _check_model_sets(self, loops: dict[str, LoopSpec]) -> None:
+        names = {p.name for loop in loops.values() for p in loop.patches}
+        for set_name, model_set in self.model_sets.items():
+            for patch in model_set.patches:
+                if names and patch not in names:
+                    hint = suggest(patch, sorted(names))
+                    self.v.error(self.v.mark_of(f"models.{set_name}.patches.{patch}"), f"models.{set_name}.patches",
+                                 f"no patch named '{patch}'{' (' + hint + ')' if hint else ''}")
+
     def _loops(self, devices: dict[str, DeviceSpec], safety: SafetySpec) -> dict[str, LoopSpec]:
         out: dict[str, LoopSpec] = {}
         patch_seen: dict[str, str] = {}
@@ -236,7 +268,8 @@ class _LayoutReader:
                         tank, tuple(specs), tuple(patches), raw["valve_period_s"])
 
     def _branches(self, loop: str, path: str, devices: dict[str, DeviceSpec], safety: SafetySpec,
-                  default_model: ThermalModel | None, default_observer: KindSpec | None, geometry: dict[str, Any],
+                  default_model: ThermalModel | ModelSet | None, default_observer: KindSpec | None,
+                  geometry: dict[str, Any],
                   patch_seen: dict[str, str], channel_seen: dict[ChannelRef, str]
                   ) -> tuple[list[BranchSpec], list[PatchSpec]] | None:
         v = self.v
@@ -301,7 +334,8 @@ class _LayoutReader:
 
     def _patch(self, node: LNode, path: str, loop: str, index: int, branch: int, position: int,
                branch_valve: int | None, own_valve: bool, devices: dict[str, DeviceSpec], safety: SafetySpec,
-               default_model: ThermalModel | None, default_observer: KindSpec | None, geometry: dict[str, Any],
+               default_model: ThermalModel | ModelSet | None, default_observer: KindSpec | None,
+               geometry: dict[str, Any],
                patch_seen: dict[str, str], channel_seen: dict[ChannelRef, str]) -> PatchSpec | None:
         v = self.v
         raw = v.section(node, PATCH, path)
@@ -332,36 +366,39 @@ class _LayoutReader:
             if ref is not None:
                 self._check_channel(f"{path}.sensors.{role}", ref, devices, f"{role} of {label}", channel_seen)
         model_node = node.items.get("model") if isinstance(node, LMap) else None
-        model = self._model(model_node, f"{path}.model", None) if model_node is not None else default_model
-        if model is not None:
+        chosen = self._model(model_node, f"{path}.model", None) if model_node is not None else default_model
+        model = chosen.for_patch(name) if isinstance(chosen, ModelSet) and name is not None else chosen
+        if isinstance(model, ThermalModel) and not isinstance(chosen, ModelSet):
             model = for_role(model, sensors.get("surface") is None)
         observer_node = node.items.get("observer") if isinstance(node, LMap) else None
         observer = self._observer(observer_node, f"{path}.observer") if observer_node is not None else default_observer
         valve_index = valve if own_valve else branch_valve
         place = patch_geometry(v, raw.get("geometry"), f"{path}.geometry", geometry)
-        if name is None or target is None or sensors.get("pipe") is None or model is None or valve_index is None:
+        if name is None or target is None or sensors.get("pipe") is None or not isinstance(model, ThermalModel) \
+                or valve_index is None:
             return None
         return PatchSpec(name, loop, index, branch, position, valve_index,
                          sensors["pipe"], sensors.get("surface"), sensors.get("inlet"), target,
                          raw["weight"], model, observer, place)
 
-    def _model(self, node: LNode | None, path: str, default: str | None) -> ThermalModel | None:
+    def _model(self, node: LNode | None, path: str, default: str | None) -> ThermalModel | ModelSet | None:
         v = self.v
         if node is None:
             return MODEL_SETS[default] if default else None
         if isinstance(node, LScalar) and isinstance(node.value, str):
+            if node.value in self.model_sets:
+                return self.model_sets[node.value]
             if node.value not in MODEL_SETS:
-                hint = suggest(node.value, list(MODEL_SETS))
+                known = [*MODEL_SETS, *self.model_sets]
+                hint = suggest(node.value, known)
                 v.error(node.mark, path, f"unknown model set '{node.value}'{' (' + hint + ')' if hint else ''} "
-                                         f"(expected one of: {', '.join(MODEL_SETS)}, or a mapping)")
+                                         f"(expected one of: {', '.join(known)}, or a mapping)")
                 return None
             return MODEL_SETS[node.value]
         raw = v.section(node, MODEL, path, what="model mapping (base, heat, cool)")
         if raw is None or raw.get("base") is None:
             return None
-        heat = {k: x for k, x in (raw.get("heat") or {}).items() if x is not None}
-        cool = {k: x for k, x in (raw.get("cool") or {}).items() if x is not None}
-        return build_model(raw["base"], heat, cool)
+        return build_model(raw["base"], _given(raw.get("heat")), _given(raw.get("cool")))
 
     def _loop_observer(self, node: LNode | None, path: str) -> KindSpec | None:
         """A loop's observer: absent means the default kind with its defaults, if it is registered."""

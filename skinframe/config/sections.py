@@ -61,6 +61,8 @@ TOP: Schema = {
     "transports": Field("map", {}, item=Field("any"), doc="what carries the served skin to other processes "
                                                          "(e.g. zenoh)"),
     "scenario": Field("any", None),
+    "models": Field("map", {}, item=Field("any"), doc="named model sets of the layout's own (skinframe tune writes "
+                                                      "them)"),
 }
 PELTIER: Schema = {
     "min_c": Field(float, min=BOARD_PELTIER_MIN_C, max=BOARD_PELTIER_MAX_C),
@@ -147,5 +149,13 @@ MODEL: Schema = {
     "base": Field(str, "default", choices=tuple(MODEL_SETS)),
     "heat": Field("section", {}, schema={n: Field(float, None, min=0, nullable=True) for n in PARAM_NAMES}),
     "cool": Field("section", {}, schema={n: Field(float, None, min=0, nullable=True) for n in PARAM_NAMES}),
+}
+_MODE_OVERRIDES = Field("section", {}, schema={n: Field(float, None, min=0, nullable=True) for n in PARAM_NAMES})
+MODEL_SET: Schema = {
+    "base": Field(str, "default", choices=tuple(MODEL_SETS), doc="the built-in set it starts from"),
+    "heat": _MODE_OVERRIDES,
+    "cool": _MODE_OVERRIDES,
+    "patches": Field("map", {}, item=Field("section", schema={"heat": _MODE_OVERRIDES, "cool": _MODE_OVERRIDES}),
+                     doc="per patch name, its own heat and cool parameters"),
 }
 CONTROLLER_COMMON: Schema = {"period_s": Field(float, 1.0, min=0.001, max=3600, doc="planning period")}

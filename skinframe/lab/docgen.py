@@ -39,6 +39,7 @@ LAYOUT_SECTIONS: tuple[tuple[str, str, Schema], ...] = (
     ("patches[i] (of a loop or a branch)", "patches[i].", sections.PATCH),
     ("patches[i].sensors", "sensors.", sections.PATCH_SENSORS),
     ("model (of a loop or a patch)", "model.", sections.MODEL),
+    ("models.NAME (a named set of the layout's own)", "models.NAME.", sections.MODEL_SET),
     ("controller (of a loop), besides its kind's options", "controller.", sections.CONTROLLER_COMMON),
     ("safety", "safety.", sections.SAFETY),
 )

@@ -1,0 +1,209 @@
+"""``skinframe tune``: identify a cover's models on its own devices, report them, and
+write them into the layout."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from datetime import datetime
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from skinframe.config.reader import load_layout, parse_layout
+from skinframe.engine.telemetry import read_telemetry
+from skinframe.errors import ConfigError, SkinframeError
+from skinframe.plugin.manager import Plugins, load_plugins
+from skinframe.spec import Layout
+from skinframe.thermal import MODEL_SETS
+from skinframe.tune.analysis import LoopFit, fit_loop, resample
+from skinframe.tune.experiment import MODES, TunePlan
+from skinframe.tune.report import format_report
+from skinframe.tune.runner import ExperimentRun, plan_loops, run_experiments
+from skinframe.tune.write import LayoutEditError, edit_layout, patch_entries, replace_file, unified_diff
+
+from .main import EXIT_FAILURE, EXIT_OK
+from .plot import pyplot
+from .run import _cli_issue, _clock_for, _emulated
+
+Fitted = dict[str, dict[str, dict[str, float]]]
+"""Per patch, per mode, the fitted parameters (gain, tau_s, dead_time_s)."""
+
+
+def add_parser(sub: Any, parse_speed: Callable[[str], float], positive: Callable[[str], float]) -> None:
+    """The ``tune`` command's arguments."""
+    tune = sub.add_parser("tune", help="identify the patches' models by step tests and write them into the layout")
+    tune.add_argument("layout")
+    tune.add_argument("--loop", action="append", metavar="LOOP", help="tune this loop (repeat; default: every loop)")
+    tune.add_argument("--patch", metavar="GLOB", help="fit and write only the patches matching GLOB")
+    tune.add_argument("--mode", choices=MODES, default="both", help="which steps to run (default both)")
+    tune.add_argument("--write", action="store_true", help="write the accepted models into the layout (shows the "
+                                                         "diff first)")
+    tune.add_argument("--set", dest="set_name", metavar="NAME",
+                      help="the model set's name in the layout (default <skin>-tuned)")
+    tune.add_argument("--from", dest="from_record", metavar="CSV",
+                      help="fit a recorded tune (or any record of setpoint steps from rest) instead of running one")
+    tune.add_argument("--record", metavar="CSV", help="where the raw data go (default tune-<skin>-<time>.csv)")
+    tune.add_argument("--speed", type=parse_speed, default=None,
+                      help="max (simulated devices only; their default), 1 (real time; hardware's default) or a factor")
+    tune.add_argument("--emulate", action="store_true", help="drive emulated reference boards instead of the "
+                                                             "layout's can and serial boards")
+    tune.add_argument("--seed", type=int, default=None, help="seed of the emulated boards")
+    tune.add_argument("--step-fraction", type=positive, default=0.25, metavar="F",
+                      help="step size as a share of the Peltier's range (default 0.25)")
+    tune.add_argument("--rest-rate", type=positive, default=0.05, metavar="C_PER_MIN",
+                      help="at rest below this drift, degC per minute (default 0.05)")
+    tune.add_argument("--rest-timeout", type=positive, default=3600.0, metavar="S",
+                      help="abort if there is no rest after this long (default 3600 s)")
+    tune.add_argument("--max-step", type=positive, default=None, metavar="S",
+                      help="longest a step is held if it does not settle (default 8 prior time constants, at least "
+                           "an hour)")
+    tune.add_argument("--pump-off", type=float, default=0.0, metavar="S",
+                      help="after the steps, stop the pump this long (records the standing water's exchange)")
+    tune.add_argument("--noise", type=positive, default=0.01, metavar="C",
+                      help="sensor noise (degC) the fits and the early stop judge against (default 0.01)")
+    tune.add_argument("--plot", metavar="FILE", help="also draw measured against fitted (PNG or PDF; matplotlib)")
+
+
+def run_tune(args: argparse.Namespace) -> int:
+    path = Path(args.layout)
+    layout = load_layout(path)
+    plugins = load_plugins(layout.plugins)
+    try:
+        chosen = plan_loops(layout, args.loop, args.patch)
+        plan = TunePlan(args.mode, args.step_fraction, args.rest_rate, rest_timeout_s=args.rest_timeout,
+                        max_step_s=args.max_step, pump_off_s=args.pump_off, noise_c=args.noise)
+    except ValueError as exc:
+        raise ConfigError([_cli_issue(str(exc))]) from None
+    tests = None
+    if args.from_record:
+        record = Path(args.from_record)
+        print(f"fitting {record} (no experiment run)")
+    else:
+        record = Path(args.record or f"tune-{layout.skin}-{datetime.now().strftime('%Y%m%d-%H%M%S')}.csv")
+        run = _experiment(layout, plugins, plan, chosen, record, args)
+        tests = run.tests
+        print(f"raw data: {record} (fit it again with: skinframe tune {args.layout} --from {record})")
+        if not run.complete:
+            why = "interrupted" if run.interrupted else "aborted"
+            print(f"tune {why}: every loop was left safe (Peltier off, pump off, valves closed); "
+                  f"{args.layout} is unchanged", file=sys.stderr)
+            return EXIT_FAILURE
+    columns = read_telemetry(record)
+    fits: list[LoopFit] = []
+    for name, idx in chosen.items():
+        try:
+            fits.append(fit_loop(columns, layout.loops[name], idx, plan.noise_c))
+        except ValueError as exc:
+            raise SkinframeError(f"{record}: {exc}") from None
+    print(format_report(fits, tests))
+    if args.plot:
+        plot_fits(columns, fits, args.plot)
+        print(f"plot: {args.plot}")
+    accepted = _accepted(fits, args.mode)
+    if not accepted:
+        print("no fit was accepted: nothing to write", file=sys.stderr)
+        return EXIT_FAILURE
+    if not args.write:
+        print(f"{len(accepted)} patch{'es' if len(accepted) != 1 else ''} identified; "
+              f"run with --write to write them into {args.layout}")
+        return EXIT_OK
+    return _write(path, layout, accepted, args.set_name or f"{layout.skin}-tuned", str(record))
+
+
+def _experiment(layout: Layout, plugins: Plugins, plan: TunePlan, chosen: dict[str, tuple[int, ...]], record: Path,
+                args: argparse.Namespace) -> ExperimentRun:
+    speed = args.speed
+    simulated = all(plugins.registry.get("device", d.kind).simulated for d in layout.devices.values())
+    if speed is None:
+        speed = math.inf if simulated and not args.emulate else 1.0
+    args.speed = speed
+    emulated: dict[str, Any] = {}
+    if args.emulate:
+        layout, emulated = _emulated(layout, plugins, args, None)
+    try:
+        clock = _clock_for(layout, speed, plugins, emulated=frozenset(emulated))
+        where = "simulated, as fast as it goes" if math.isinf(speed) else f"{speed:g}x real time"
+        print(f"tuning {', '.join(chosen)} of {args.layout} ({where}); Ctrl-C stops it safely")
+        return run_experiments(layout, plugins, plan, chosen, clock, record)
+    finally:
+        for link in emulated.values():
+            link.stop()
+
+
+def _accepted(fits: list[LoopFit], mode: str) -> Fitted:
+    """Per patch whose every run mode was fitted and accepted: the fitted parameters by mode.
+    With one mode run, the other mode takes the same values."""
+    out: Fitted = {}
+    for lf in fits:
+        for p in lf.patches:
+            got = {m: f for m in ("heat", "cool") if (f := getattr(p, m)) is not None}
+            if not got or not all(f.ok for f in got.values()) or p.errors:
+                continue
+            values = {m: {"gain": f.gain, "tau_s": f.tau_s, "dead_time_s": f.dead_time_s} for m, f in got.items()}
+            if mode != "both":
+                values = {"heat": values[mode], "cool": values[mode]}
+            out[p.name] = values
+    return out
+
+
+def _write(path: Path, layout: Layout, accepted: Fitted, set_name: str, source: str) -> int:
+    if set_name in MODEL_SETS:
+        raise ConfigError([_cli_issue(f"--set {set_name}: a built-in model set has that name; choose another")])
+    base = _base_of(layout, accepted)
+    text = path.read_text(encoding="utf-8")
+    try:
+        new = edit_layout(text, layout, set_name, base, patch_entries(layout, accepted, base), source)
+    except LayoutEditError as exc:
+        print(f"error: cannot write into {path}: {exc}", file=sys.stderr)
+        return EXIT_FAILURE
+    try:
+        parse_layout(new, str(path))
+    except ConfigError as exc:  # never write a layout that does not load
+        print(f"error: the edited layout would not load, so {path} is unchanged:\n{exc}", file=sys.stderr)
+        return EXIT_FAILURE
+    print(unified_diff(text, new, str(path)), end="")
+    replace_file(path, new)
+    print(f"wrote model set '{set_name}' for {len(accepted)} patch{'es' if len(accepted) != 1 else ''} into {path}")
+    return EXIT_OK
+
+
+def _base_of(layout: Layout, accepted: Fitted) -> str:
+    """The built-in set most tuned patches' models come from (``default`` if none does)."""
+    counts: dict[str, int] = {}
+    for p in layout.patches():
+        if p.name in accepted:
+            root = p.model.name.split("+")[0].split(":")[0].removesuffix("-pipe")
+            if root in MODEL_SETS:
+                counts[root] = counts.get(root, 0) + 1
+    return max(counts, key=lambda k: counts[k]) if counts else "default"
+
+
+def plot_fits(columns: dict[str, np.ndarray], fits: list[LoopFit], output: str) -> None:
+    """Each tuned patch's controlled temperature (dots, 1 s means) against what its fitted
+    models predict from the same setpoint steps (line), one panel per loop."""
+    from skinframe.tune.analysis import controlled_column
+    plt = pyplot()
+    fig, axes = plt.subplots(len(fits), 1, figsize=(11, 4.5 * len(fits)), squeeze=False)
+    for ax, lf in zip(axes[:, 0], fits):
+        steps = lf.steps
+        for p in lf.patches:
+            t, y = resample(columns["t_s"], controlled_column(columns, p.name)[1])
+            first = steps.heat or steps.cool
+            assert first is not None
+            y0 = float(np.nanmean(y[(t < first.t_s) & (t >= first.t_s - 30)]))
+            predicted = np.full_like(t, y0)
+            for step, fit in ((steps.heat, p.heat), (steps.cool, p.cool)):
+                if step is not None and fit is not None:
+                    predicted += fit.response(t, step)
+            line, = ax.plot(t / 60, predicted, lw=1.2, label=p.name)
+            ax.plot(t / 60, y, ".", ms=1.5, color=line.get_color(), alpha=0.5)
+        ax.set_title(f"loop {lf.loop}: measured (dots) and fitted (lines)")
+        ax.set_xlabel("time (min)")
+        ax.set_ylabel("controlled temperature (degC)")
+        ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    fig.savefig(output)
+    plt.close(fig)
