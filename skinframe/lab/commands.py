@@ -27,6 +27,7 @@ BENCHMARKS = {
     "restart": "a daemon killed in a burst and restarted: what a reconnecting follower lost",
     "web": "the dashboard and metrics: tick time with and without, event latency to pages, page memory",
     "zenoh": "the Zenoh transport beside the socket: latency, the tick, telemetry of 500 patches",
+    "tune": "skinframe tune: identification against long step tests, time per loop, mpc with tuned models",
 }
 
 
@@ -83,6 +84,9 @@ def _emulate(args: argparse.Namespace) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
+    if args.what == "tune":
+        from .bench.tune import run as run_tune
+        return run_tune(quick=args.quick)
     if args.what == "mpc":
         from .bench.mpc import run as run_mpc
         return run_mpc(quick=args.quick, plot=args.plot)

@@ -3,11 +3,8 @@ reported and written into the layout."""
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
-from textwrap import dedent
 
-import numpy as np
 import pytest
 
 from skinframe.cli.main import main
@@ -15,6 +12,7 @@ from skinframe.config.reader import load_layout, parse_layout
 from skinframe.engine.clocks import SimulatedClock
 from skinframe.engine.telemetry import read_telemetry
 from skinframe.lab.bench.identify import reference_fits
+from skinframe.lab.bench.tune import two_patch_layout
 from skinframe.plugin.manager import load_plugins
 from skinframe.records import BoardCommand
 from skinframe.tune.analysis import fit_loop
@@ -22,39 +20,6 @@ from skinframe.tune.experiment import TunePlan
 from skinframe.tune.runner import ExperimentRun, plan_loops, run_experiments
 from skinframe.tune.write import edit_layout, patch_entries
 from tests.helpers.common import CONFIGS
-
-NETWORKS = {
-    "default": ("preset: default", "default", "{min_c: 10, max_c: 40}"),
-    "paper": ("preset: paper", "sim-paper", "{min_c: 0, max_c: 55}"),
-    # no model set describes it: a thin, fast cover on a small tank
-    "thin": ("preset: default, c_cover_j_k: 60, r_pipe_cover_k_w: 1.2, c_tank_j_k: 700", "default",
-             "{min_c: 10, max_c: 40}"),
-}
-
-
-def two_patch_layout(network: str, noise_c: float = 0.01, seed: int = 5, extra: str = "") -> str:
-    """A loop of a surface-sensed patch and a pipe-only one, on ``network`` (ticking every
-    0.5 s: the fits see 1 s means, and the runs take a fifth of the time)."""
-    device, model, peltier = NETWORKS[network]
-    return dedent(f"""\
-        skin: tune-test
-        tick_s: 0.5
-        devices:
-          d: {{kind: sim, {device}, noise_c: {noise_c}, seed: {seed}, watchdog_s: 2}}
-        loops:
-          l:
-            actuator: d
-            peltier: {peltier}
-            pump: {{flow_ml_min: 600}}
-            controller: {{kind: bangbang}}
-            sensors: {{tank: d/ch0}}
-            observer: none
-            model: {model}
-            branches:
-              - {{valve: 0, patches: [{{name: cover, sensors: {{pipe: d/ch1, surface: d/ch2}}, target_c: 30}}]}}
-              - {{valve: 1, patches: [{{name: pipe-only, sensors: {{pipe: d/ch3}}, target_c: 30}}]}}
-        safety: {{cover_min_c: 12}}
-        """) + extra
 
 
 def tune(layout_text: str, tmp_path: Path, plan: TunePlan = TunePlan(), say=lambda line: None) -> ExperimentRun:
@@ -64,7 +29,7 @@ def tune(layout_text: str, tmp_path: Path, plan: TunePlan = TunePlan(), say=lamb
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("network", list(NETWORKS))
+@pytest.mark.parametrize("network", ["default", "paper", "thin"])
 def test_identified_models_match_a_long_noiseless_step_test(network, tmp_path):
     """With sensor noise and an early stop, each patch's FOPDT is within 10 % (gain, time
     constant) and 20 % or 5 s (dead time) of a noiseless step test held 3000 s, on both
@@ -96,17 +61,20 @@ def test_identified_models_match_a_long_noiseless_step_test(network, tmp_path):
             assert phase.end_s - phase.start_s <= 2.5 * slowest, (phase, slowest)
 
 
-def test_a_trip_mid_step_aborts_leaves_the_loop_safe_and_writes_nothing(tmp_path, capsys):
-    """A sensor that fails during the heat step trips the loop: the tune says which limit,
-    the board is left in the safe state, and the layout file is unchanged."""
-    text = two_patch_layout("default", extra="scenario:\n  faults: [{channel: d/ch2, kind: open, at_s: 200}]\n")
+@pytest.mark.parametrize("fault, named", [("{channel: d/ch2, kind: open, at_s: 200}", "d/ch2"),
+                                          ("{device: d, kind: pump_stall, at_s: 200}", "flow")])
+def test_a_trip_mid_step_aborts_leaves_the_loop_safe_and_writes_nothing(fault, named, tmp_path, capsys):
+    """A sensor that fails or a pump that stalls during the heat step trips the loop: the
+    tune says which watch or limit, the board is left in the safe state, and the layout
+    file is unchanged."""
+    text = two_patch_layout("default", extra=f"scenario:\n  faults: [{fault}]\n")
     path = tmp_path / "skin.yaml"
     path.write_text(text)
     code = main(["tune", str(path), "--write", "--record", str(tmp_path / "r.csv")])
     out, err = capsys.readouterr()
     assert code == 1
     assert path.read_text() == text
-    assert "aborted: the guard tripped the loop" in out and "d/ch2" in out
+    assert "aborted: the guard tripped the loop" in out and named in out
     assert "every loop was left safe" in err and "unchanged" in err
     rows = read_telemetry(tmp_path / "r.csv")
     assert rows["l.peltier_enable"][-1] == 0 and rows["l.pump_duty_pct"][-1] == 0
@@ -222,13 +190,9 @@ def test_the_writer_keeps_comments_and_block_style_and_replaces_a_model_value():
     for line in text.splitlines():
         assert line in new.splitlines()
     with_model = text.replace("        target_c: 25\n", "        target_c: 25\n        model: paper  # as shipped\n")
-    new = edit_layout(with_model, load_layout_text(with_model), "proto", "paper",
+    new = edit_layout(with_model, parse_layout(with_model), "proto", "paper",
                       patch_entries(layout, fitted, "paper"), "run.csv")
     assert "        model: proto  # as shipped\n" in new
-
-
-def load_layout_text(text: str):
-    return parse_layout(text)
 
 
 def test_a_record_without_steps_is_a_clear_error(tmp_path, capsys):
@@ -250,4 +214,3 @@ def test_the_patch_glob_and_loop_names_are_checked():
         plan_loops(layout, ["nope"], None)
     with pytest.raises(ValueError, match="matches no patch"):
         plan_loops(layout, None, "wrist*")
-    assert math.isfinite(np.float64(1.0))

@@ -1,0 +1,169 @@
+"""``skinframe bench tune``: what ``skinframe tune`` identifies, how long it takes, and
+how the controller tracks with what it identified.
+
+- Identification on the simulator's two presets and on two networks no model set
+  describes (a thin fast cover on a small tank, a slow thick one), with 0.01 degC noise,
+  against a noiseless step test held 3000 s (:func:`~.identify.reference_fits`).
+- The shipped forearm (8 patches): time per mode, in its slowest patch's time constants.
+- Closed loop on the networks no set describes: ``mpc`` with the tuned models against
+  ``mpc`` with the reference models (IAE, overshoot, steady error over target steps).
+"""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from pathlib import Path
+from textwrap import dedent
+from typing import Mapping
+
+from skinframe.config.reader import load_layout, parse_layout
+from skinframe.engine.clocks import SimulatedClock
+from skinframe.engine.telemetry import read_telemetry
+from skinframe.lab.examples import CONFIGS
+from skinframe.plugin.manager import load_plugins
+from skinframe.spec import Layout
+from skinframe.tune.analysis import LoopFit, fit_loop
+from skinframe.tune.experiment import TunePlan
+from skinframe.tune.fopdt import FOPDTFit
+from skinframe.tune.runner import ExperimentRun, plan_loops, run_experiments
+
+from .identify import reference_fits
+from .mpc import tracking
+from .sim import machine
+
+NETWORKS = {
+    "default": ("preset: default", "default", "{min_c: 10, max_c: 40}"),
+    "paper": ("preset: paper", "sim-paper", "{min_c: 0, max_c: 55}"),
+    "thin": ("preset: default, c_cover_j_k: 60, r_pipe_cover_k_w: 1.2, c_tank_j_k: 700", "default",
+             "{min_c: 10, max_c: 40}"),
+    "thick": ("preset: default, c_cover_j_k: 500, r_pipe_cover_k_w: 3.0, r_cover_amb_k_w: 25", "default",
+              "{min_c: 10, max_c: 40}"),
+}
+"""The simulated networks: device options, the model set a user would start from, Peltier range."""
+PATCHES = ("cover", "pipe-only")
+Models = Mapping[str, Mapping[str, FOPDTFit]]
+"""Per patch, per mode (heat, cool), a model."""
+
+
+def two_patch_layout(network: str, noise_c: float = 0.01, seed: int = 5, extra: str = "",
+                     models: Models | None = None, controller: str = "{kind: bangbang}") -> str:
+    """A loop of a surface-sensed patch and a pipe-only one, on one of :data:`NETWORKS`
+    (ticking every 0.5 s: the fits see 1 s means, and the runs take a fifth of the time);
+    ``models`` gives the patches' FOPDTs instead of the start set."""
+    device, model, peltier = NETWORKS[network]
+
+    def own(patch: str) -> str:
+        if models is None:
+            return ""
+        m = models[patch]
+        modes = ", ".join(f"{mode}: {{gain: {f.gain:.5g}, tau_s: {f.tau_s:.5g}, dead_time_s: {f.dead_time_s:.5g}}}"
+                          for mode, f in m.items())
+        return f", model: {{base: {model.removeprefix('sim-')}, {modes}}}"
+    return dedent(f"""\
+        skin: tune-test
+        tick_s: 0.5
+        devices:
+          d: {{kind: sim, {device}, noise_c: {noise_c}, seed: {seed}, watchdog_s: 2}}
+        loops:
+          l:
+            actuator: d
+            peltier: {peltier}
+            pump: {{flow_ml_min: 600}}
+            controller: {controller}
+            sensors: {{tank: d/ch0}}
+            observer: none
+            model: {model}
+            branches:
+              - {{valve: 0, patches: [{{name: cover, sensors: {{pipe: d/ch1, surface: d/ch2}}, target_c: 30{own("cover")}}}]}}
+              - {{valve: 1, patches: [{{name: pipe-only, sensors: {{pipe: d/ch3}}, target_c: 30{own("pipe-only")}}}]}}
+        safety: {{cover_min_c: 12}}
+        """) + extra
+
+
+def tune_layout(layout: Layout, record: Path, plan: TunePlan = TunePlan()) -> tuple[ExperimentRun, list[LoopFit]]:
+    """Run ``skinframe tune``'s experiments and fits on ``layout`` (simulated clock)."""
+    chosen = plan_loops(layout, None, None)
+    run = run_experiments(layout, load_plugins(()), plan, chosen, SimulatedClock(layout.tick_s), record,
+                          say=lambda line: None)
+    if not run.complete:
+        raise RuntimeError(f"tune of {layout.skin} did not finish: {run.aborted or 'interrupted'}")
+    columns = read_telemetry(record)
+    return run, [fit_loop(columns, layout.loops[n], idx, plan.noise_c) for n, idx in chosen.items()]
+
+
+def identify(network: str, seed: int, tmp: Path) -> tuple[LoopFit, Models, dict[str, float]]:
+    """Tune the two-patch loop on ``network``; its fits, the reference models and each phase's length."""
+    run, (fitted,) = tune_layout(parse_layout(two_patch_layout(network, seed=seed)), tmp / f"{network}.csv")
+    du = fitted.steps.heat.du_c if fitted.steps.heat else 5.0
+    noiseless = parse_layout(two_patch_layout(network, noise_c=0.0, seed=seed))
+    ref = {mode: reference_fits(noiseless, "l", sign * du, 3000.0) for mode, sign in (("heat", 1), ("cool", -1))}
+    truth = {p: {mode: ref[mode][p] for mode in ("heat", "cool")} for p in PATCHES}
+    phases = {ph.name: (ph.end_s or 0.0) - ph.start_s for ph in run.tests["l"].phases}
+    return fitted, truth, phases
+
+
+def closed_loop(network: str, models: Models, duration_s: float) -> dict[str, tuple[float, float, float]]:
+    """``mpc`` on ``network`` with ``models``, targets 30 then 27 degC at the half: per patch
+    IAE (degC s), overshoot and steady error (degC)."""
+    from .mpc import run_tracking
+    half = duration_s / 2
+    extra = f"scenario:\n  targets: [{{at_s: {half:g}, patch: cover, target_c: 27}}, " \
+            f"{{at_s: {half:g}, patch: pipe-only, target_c: 27}}]\n"
+    layout = parse_layout(two_patch_layout(network, models=models, extra=extra, controller="{kind: mpc}"))
+    rows, _ = run_tracking(layout, duration_s)
+    out = {}
+    for p in PATCHES:
+        tr = tracking(rows["t"], rows[p], rows[p + ".target"])
+        out[p] = (tr.iae_c_s, tr.overshoot_c, tr.steady_error_c)
+    return out
+
+
+def _fits_of(fitted: LoopFit) -> dict[str, dict[str, FOPDTFit]]:
+    return {p.name: {m: f for m in ("heat", "cool") if (f := getattr(p, m)) is not None} for p in fitted.patches}
+
+
+def run(quick: bool = False) -> int:
+    """Print the benchmark."""
+    print(f"machine: {machine()}")
+    networks = ("default", "thin") if quick else tuple(NETWORKS)
+    tuned: dict[str, dict[str, dict[str, FOPDTFit]]] = {}
+    truths: dict[str, Models] = {}
+    with tempfile.TemporaryDirectory() as d:
+        tmp = Path(d)
+        print("identification, 0.01 degC noise, against a noiseless step test held 3000 s "
+              "(tuned / reference, error):")
+        for net in networks:
+            started = time.perf_counter()
+            fitted, truth, phases = identify(net, 5, tmp)
+            tuned[net], truths[net] = _fits_of(fitted), truth
+            slowest = max(f.tau_s for m in truth.values() for f in m.values())
+            print(f"  {net}: heat {phases.get('heat', 0):.0f} s, cool {phases.get('cool', 0):.0f} s "
+                  f"({phases.get('heat', 0) / slowest:.1f} and {phases.get('cool', 0) / slowest:.1f} of the slowest "
+                  f"time constant, {slowest:.0f} s); {time.perf_counter() - started:.1f} s wall with the reference")
+            for patch, modes in tuned[net].items():
+                for mode, f in modes.items():
+                    r = truth[patch][mode]
+                    print(f"    {patch:<9} {mode}: gain {f.gain:.3f} / {r.gain:.3f} ({f.gain / r.gain - 1:+.1%}), "
+                          f"tau {f.tau_s:.0f} / {r.tau_s:.0f} s ({f.tau_s / r.tau_s - 1:+.1%}), "
+                          f"dead time {f.dead_time_s:.1f} / {r.dead_time_s:.1f} s "
+                          f"({f.dead_time_s - r.dead_time_s:+.1f} s){'' if f.ok else ' REJECTED'}")
+        forearm = load_layout(CONFIGS / "forearm.yaml")
+        started = time.perf_counter()
+        run_, (fits,) = tune_layout(forearm, tmp / "forearm.csv")
+        taus = [f.tau_s for p in fits.patches for f in (p.heat, p.cool) if f is not None]
+        lengths = {ph.name: (ph.end_s or 0.0) - ph.start_s for ph in run_.tests["arm"].phases}
+        print(f"forearm.yaml (8 patches, default preset): rest {lengths['rest']:.0f} s, heat {lengths['heat']:.0f} s, "
+              f"cool {lengths['cool']:.0f} s = {lengths['heat'] / max(taus):.1f} and {lengths['cool'] / max(taus):.1f} "
+              f"of its slowest time constant ({max(taus):.0f} s); {time.perf_counter() - started:.1f} s wall")
+    duration = 2400.0 if quick else 3600.0
+    print(f"closed loop, mpc, targets 30 then 27 degC ({duration:.0f} s): tuned models / reference models")
+    for net in [n for n in networks if n in ("thin", "thick")]:
+        with_tuned = closed_loop(net, tuned[net], duration)
+        with_truth = closed_loop(net, truths[net], duration)
+        for p in PATCHES:
+            (a, b, c), (x, y, z) = with_tuned[p], with_truth[p]
+            print(f"  {net} {p:<9}: IAE {a:.0f} / {x:.0f} degC s ({a / x - 1:+.1%}), overshoot {b:.2f} / {y:.2f}, "
+                  f"steady error {c:.3f} / {z:.3f} degC")
+    return 0
+
