@@ -4,6 +4,7 @@ write them into the layout."""
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import sys
 from datetime import datetime
@@ -121,8 +122,9 @@ def _experiment(layout: Layout, plugins: Plugins, plan: TunePlan, chosen: dict[s
         speed = math.inf if simulated and not args.emulate else 1.0
     args.speed = speed
     emulated: dict[str, Any] = {}
-    if args.emulate:
-        layout, emulated = _emulated(layout, plugins, args, None)
+    if args.emulate:  # an emulated board plays the layout's scenario: not its touches, nobody touches a cover in tune
+        untouched = dataclasses.replace(layout, scenario=dataclasses.replace(layout.scenario, touches=()))
+        layout, emulated = _emulated(untouched, plugins, args, None)
     try:
         clock = _clock_for(layout, speed, plugins, emulated=frozenset(emulated))
         where = "simulated, as fast as it goes" if math.isinf(speed) else f"{speed:g}x real time"

@@ -145,19 +145,30 @@ def fit_patch(rec: dict[str, np.ndarray], name: str, steps: LoopSteps, noise_c: 
     t, y = resample(rec["t_s"], raw)
     noise = noise_c / np.sqrt(max(RESAMPLE_S / _tick(rec), 1.0))
     out = PatchFit(name, role)
-    base = None
+    touched = _contact_times(rec, name)
+    base: tuple[float, FOPDTFit | None] | None = None
     if steps.heat is not None:
         y0 = _rest(t, y, steps.heat.t_s)
-        out.heat = _fit(t, y - y0, steps.heat, steps.heat_end_s, noise, out.errors, "heat")
+        out.heat = _fit(t, y - y0, steps.heat, steps.heat_end_s, noise, out.errors, "heat", touched)
         base = (y0, out.heat)
-    if steps.cool is not None:
-        if base is None:
-            y0, prior = _rest(t, y, steps.cool.t_s), None
-        else:
-            y0, prior = base
-        under = y - y0 - (prior.response(t, steps.heat) if prior is not None and steps.heat is not None else 0.0)
-        out.cool = _fit(t, under, steps.cool, steps.cool_end_s, noise, out.errors, "cool")
+    if steps.cool is None:
+        return out
+    if base is None:
+        under = y - _rest(t, y, steps.cool.t_s)
+    elif base[1] is None or not base[1].ok or steps.heat is None:
+        out.errors.append("cool: not fitted, the heat fit it starts from was rejected (the cooling step follows "
+                          "the heating response; without a model of that, the two cannot be told apart)")
+        return out
+    else:
+        under = y - base[0] - base[1].response(t, steps.heat)
+    out.cool = _fit(t, under, steps.cool, steps.cool_end_s, noise, out.errors, "cool", touched)
     return out
+
+
+def _contact_times(rec: dict[str, np.ndarray], name: str) -> np.ndarray:
+    """When the patch's observer saw a contact during the record (none without an observer)."""
+    flag = rec.get(f"{name}.contact")
+    return rec["t_s"][flag > 0.5] if flag is not None else np.zeros(0)
 
 
 def _tick(rec: dict[str, np.ndarray]) -> float:
@@ -173,7 +184,12 @@ def _rest(t: np.ndarray, y: np.ndarray, at: float) -> float:
 
 
 def _fit(t: np.ndarray, y: np.ndarray, step: StepInput, end_s: float, noise: float, errors: list[str],
-         mode: str) -> FOPDTFit | None:
+         mode: str, touched: np.ndarray) -> FOPDTFit | None:
+    during = touched[(touched >= step.t_s - REST_S) & (touched <= end_s)]
+    if during.size:
+        errors.append(f"{mode}: not fitted, its observer saw a contact at {during[0]:.0f} s during the step "
+                      "(nobody may touch a cover being tuned: tune it again)")
+        return None
     sel = (t >= step.t_s - REST_S) & (t <= end_s)
     ts, ys = t[sel], y[sel]
     asym = _asymptote(ts, ys, step.t_s, noise)

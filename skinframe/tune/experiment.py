@@ -100,6 +100,7 @@ class StepTest(Controller):
         self._next_check = 0.0
         self.u0 = float("nan")
         self.rest_c = np.zeros(0)
+        self.rest_slopes: list[float] = []
         self._pipe: list[np.ndarray] = []
         self.steps: dict[str, float] = {}
         models = [loop.patches[i].model for i in tuned]
@@ -159,7 +160,8 @@ class StepTest(Controller):
 
     def _advance_rest(self, t: float, ts: np.ndarray, ys: np.ndarray) -> None:
         rate = self.settings.rest_rate_c_min / 60.0
-        columns = list(ys.T) + [np.array(self._tank)]
+        tank = np.array(self._tank)
+        columns = list(ys.T) + ([tank] if np.isfinite(tank).any() else [])  # a loop without a tank sensor
         rested = [at_rest(ts, col, t, self.settings.rest_window_s, rate) for col in columns]
         self.rest_slopes = [s for _, s in rested]
         if all(ok for ok, _ in rested):

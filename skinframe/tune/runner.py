@@ -156,7 +156,7 @@ def _progress(loop: str, test: StepTest, t: float, shown: dict[str, tuple[str, f
     left = test.remaining_s(t)
     hint = f", about {left:.0f} s left" if left is not None else ""
     if ph.name == "rest":
-        slopes = getattr(test, "rest_slopes", [])
+        slopes = test.rest_slopes
         worst = max((abs(s) for s in slopes if np.isfinite(s)), default=float("nan"))
         detail = (f"waiting for drift under {test.settings.rest_rate_c_min:g} degC/min (now {worst * 60:.3f})"
                   if np.isfinite(worst) else "waiting for rest")
