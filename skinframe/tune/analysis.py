@@ -44,6 +44,7 @@ class PatchFit:
     heat: FOPDTFit | None = None
     cool: FOPDTFit | None = None
     errors: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
 
 
 @dataclass
@@ -149,7 +150,7 @@ def fit_patch(rec: dict[str, np.ndarray], name: str, steps: LoopSteps, noise_c: 
     base: tuple[float, FOPDTFit | None] | None = None
     if steps.heat is not None:
         y0 = _rest(t, y, steps.heat.t_s)
-        out.heat = _fit(t, y - y0, steps.heat, steps.heat_end_s, noise, out.errors, "heat", touched)
+        out.heat = _fit(t, y - y0, steps.heat, steps.heat_end_s, noise, out, "heat", touched)
         base = (y0, out.heat)
     if steps.cool is None:
         return out
@@ -161,7 +162,7 @@ def fit_patch(rec: dict[str, np.ndarray], name: str, steps: LoopSteps, noise_c: 
         return out
     else:
         under = y - base[0] - base[1].response(t, steps.heat)
-    out.cool = _fit(t, under, steps.cool, steps.cool_end_s, noise, out.errors, "cool", touched)
+    out.cool = _fit(t, under, steps.cool, steps.cool_end_s, noise, out, "cool", touched)
     return out
 
 
@@ -183,20 +184,19 @@ def _rest(t: np.ndarray, y: np.ndarray, at: float) -> float:
     return float(np.mean(y[sel]))
 
 
-def _fit(t: np.ndarray, y: np.ndarray, step: StepInput, end_s: float, noise: float, errors: list[str],
+def _fit(t: np.ndarray, y: np.ndarray, step: StepInput, end_s: float, noise: float, out: PatchFit,
          mode: str, touched: np.ndarray) -> FOPDTFit | None:
     during = touched[(touched >= step.t_s - REST_S) & (touched <= end_s)]
-    if during.size:
-        errors.append(f"{mode}: not fitted, its observer saw a contact at {during[0]:.0f} s during the step "
-                      "(nobody may touch a cover being tuned: tune it again)")
-        return None
+    if during.size:  # observers raise false contacts in a step's transient, so this warns; the fit's checks judge
+        out.notes.append(f"{mode}: its observer reported a contact at {during[0]:.0f} s during the step (if "
+                         "someone touched the cover, tune again)")
     sel = (t >= step.t_s - REST_S) & (t <= end_s)
     ts, ys = t[sel], y[sel]
     asym = _asymptote(ts, ys, step.t_s, noise)
     try:
         return fit_step(ts, ys, step, noise_c=noise, asymptote=asym, max_dead_time_s=0.5 * (end_s - step.t_s))
     except ValueError as exc:
-        errors.append(f"{mode}: {exc}")
+        out.errors.append(f"{mode}: {exc}")
         return None
 
 

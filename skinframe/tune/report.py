@@ -39,6 +39,7 @@ def format_report(fits: Sequence[LoopFit], tests: dict[str, StepTest] | None = N
         lines.append(f"  {'patch':<{name_w}} {'on':<7} {'mode':<4} {'gain':>15} {'tau_s':>14} {'dead_time_s':>14} "
                      f"{'NRMSE':>6}")
         rejected: list[str] = []
+        notes = [f"  {p.name} {n}" for p in lf.patches for n in p.notes]
         for p in lf.patches:
             for mode in ("heat", "cool"):
                 fit = getattr(p, mode)
@@ -50,6 +51,9 @@ def format_report(fits: Sequence[LoopFit], tests: dict[str, StepTest] | None = N
             rejected += [f"  {p.name} {e}" for e in p.errors]
         lines.append("  (± one standard error; NRMSE: the held-out last 20 % of each record, as a share of the "
                      "response)")
+        if notes:
+            lines.append("  notes:")
+            lines += ["  " + n for n in notes]
         if rejected:
             lines.append("  rejected, not written (the patch keeps its model):")
             lines += ["  " + r for r in rejected]
