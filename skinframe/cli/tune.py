@@ -61,8 +61,6 @@ def add_parser(sub: Any, parse_speed: Callable[[str], float], positive: Callable
     tune.add_argument("--max-step", type=positive, default=None, metavar="S",
                       help="longest a step is held if it does not settle (default 8 prior time constants, at least "
                            "an hour)")
-    tune.add_argument("--pump-off", type=float, default=0.0, metavar="S",
-                      help="after the steps, stop the pump this long (records the standing water's exchange)")
     tune.add_argument("--noise", type=positive, default=0.01, metavar="C",
                       help="sensor noise (degC) the fits and the early stop judge against (default 0.01)")
     tune.add_argument("--plot", metavar="FILE", help="also draw measured against fitted (PNG or PDF; matplotlib)")
@@ -75,7 +73,7 @@ def run_tune(args: argparse.Namespace) -> int:
     try:
         chosen = plan_loops(layout, args.loop, args.patch)
         plan = TunePlan(args.mode, args.step_fraction, args.rest_rate, rest_timeout_s=args.rest_timeout,
-                        max_step_s=args.max_step, pump_off_s=args.pump_off, noise_c=args.noise)
+                        max_step_s=args.max_step, noise_c=args.noise)
     except ValueError as exc:
         raise ConfigError([_cli_issue(str(exc))]) from None
     tests = None

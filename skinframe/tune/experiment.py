@@ -6,9 +6,7 @@ Phases, in order (each ends early where it can):
    every tuned patch and the tank drift less than the set rate (or the timeout aborts);
 2. ``heat``: the setpoint steps up by a fraction of the Peltier's range, until the rest of
    every tuned patch's response is predictable (:class:`~.settle.StepWatch`);
-3. ``cool``: the setpoint steps down below the starting point, likewise;
-4. ``pump-off``: the pump stops for a while with the Peltier held, which shows how the
-   standing water and the cover exchange heat with no flow (for the network fit).
+3. ``cool``: the setpoint steps down below the starting point, likewise.
 
 Every valve stays open, so every patch of the loop answers the same steps: a loop takes
 about as long as its slowest patch. Steps are sized so that the prior model keeps every
@@ -19,7 +17,7 @@ command, and a trip or a clamp aborts the experiment.
 from __future__ import annotations
 
 import fnmatch
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -44,7 +42,6 @@ class TunePlan:
     rest_window_s: float = 60.0
     rest_timeout_s: float = 3600.0
     max_step_s: float | None = None
-    pump_off_s: float = 120.0
     noise_c: float = 0.01
     early_stop: bool = True
     """False holds each step for ``max_step_s`` (a reference test to compare a tune with)."""
@@ -155,8 +152,6 @@ class StepTest(Controller):
                 self._next_phase(t, "settled")
             elif t - ph.start_s >= self.max_step_s:
                 self._next_phase(t, f"stopped at the {self.max_step_s:.0f} s limit before it settled")
-        elif ph.name == "pump-off" and t - ph.start_s >= self.settings.pump_off_s:
-            self._next_phase(t, "")
 
     def _advance_rest(self, t: float, ts: np.ndarray, ys: np.ndarray) -> None:
         rate = self.settings.rest_rate_c_min / 60.0
@@ -188,20 +183,17 @@ class StepTest(Controller):
             self.done = True
             return
         ts, ys = self.record()
-        if nxt in ("heat", "cool"):
-            setpoint = self._step_setpoint(nxt)
-            if setpoint is None:
-                return
-            rest = ys[ts >= t - 30.0].mean(axis=0) if nxt == "heat" or "heat" not in self.steps else ys[-1]
-            self.watches = [StepWatch(t, float(y0), self.settings.noise_c) for y0 in rest]
-            self.steps[nxt] = setpoint
-        else:
-            setpoint = self.u0
+        setpoint = self._step_setpoint(nxt)
+        if setpoint is None:
+            return
+        rest = ys[ts >= t - 30.0].mean(axis=0) if nxt == "heat" or "heat" not in self.steps else ys[-1]
+        self.watches = [StepWatch(t, float(y0), self.settings.noise_c) for y0 in rest]
+        self.steps[nxt] = setpoint
         self.phases.append(Phase(nxt, t, setpoint))
 
     def _order(self) -> list[str]:
         steps = ["heat", "cool"] if self.settings.mode == "both" else [self.settings.mode]
-        return ["rest", *steps, *(["pump-off"] if self.settings.pump_off_s > 0 else []), "end"]
+        return ["rest", *steps, "end"]
 
     def _step_setpoint(self, mode: str) -> float | None:
         """The step's setpoint: a fraction of the Peltier's range from the start, within the
@@ -226,26 +218,11 @@ class StepTest(Controller):
 
     def remaining_s(self, t: float) -> float | None:
         """About how long the current phase has left (None where it cannot say yet)."""
-        ph = self.phase
-        if ph.name in ("heat", "cool"):
+        if self.phase.name in ("heat", "cool"):
             left = [w.remaining_s(t) for w in self.watches]
             return None if any(x is None for x in left) else max(x for x in left if x is not None)
-        if ph.name == "pump-off":
-            return max(ph.start_s + self.settings.pump_off_s - t, 0.0)
         return None
 
     def _command(self) -> LoopCommand:
-        n_b = len(self.loop.branches)
-        if self.done:
-            return LoopCommand(self.u0, True, self.loop.pump.run_duty_pct, np.ones(n_b))
-        pump = 0.0 if self.phase.name == "pump-off" else self.loop.pump.run_duty_pct
-        return LoopCommand(self.phase.setpoint_c, True, pump, np.ones(n_b))
-
-
-@dataclass
-class LoopTune:
-    """One loop's experiment as the runner keeps it."""
-
-    loop: str
-    test: StepTest
-    patches: tuple[str, ...] = field(default=())
+        setpoint = self.u0 if self.done else self.phase.setpoint_c  # done: held until the run stops
+        return LoopCommand(setpoint, True, self.loop.pump.run_duty_pct, np.ones(len(self.loop.branches)))

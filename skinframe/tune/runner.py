@@ -163,5 +163,5 @@ def _progress(loop: str, test: StepTest, t: float, shown: dict[str, tuple[str, f
     elif ph.name in ("heat", "cool"):
         detail = f"setpoint {test.u0:.1f} -> {ph.setpoint_c:.1f} degC"
     else:
-        detail = f"pump off, setpoint {ph.setpoint_c:.1f} degC"
+        detail = f"setpoint {ph.setpoint_c:.1f} degC"
     say(f"[{loop}] {ph.name}: {detail}; {elapsed:.0f} s in{hint} (run time {t:.0f} s)")

@@ -107,7 +107,7 @@ def test_no_rest_aborts_with_the_drifting_patch_named(tmp_path):
 def test_steps_are_sized_inside_the_cover_limits(tmp_path):
     """With little room to the cover limit the heat step shrinks to keep 1 degC of margin;
     with none it is refused, saying which limits leave no room."""
-    plan = TunePlan(mode="heat", pump_off_s=0)
+    plan = TunePlan(mode="heat")
     narrow = tune(two_patch_layout("default").replace("cover_min_c: 12}", "cover_min_c: 12, cover_max_c: 26}")
                   .replace("target_c: 30", "target_c: 24"), tmp_path, plan)
     assert narrow.complete, narrow.aborted
