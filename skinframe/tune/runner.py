@@ -9,6 +9,7 @@ format of ``skinframe run --record``), so a fit can be redone offline from it.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 import math
 import time
@@ -66,10 +67,12 @@ def plan_loops(layout: Layout, loops: list[str] | None, patch_glob: str | None) 
 
 
 def run_experiments(layout: Layout, plugins: Plugins, plan: TunePlan, chosen: dict[str, tuple[int, ...]],
-                    clock: Clock, record: Path, say: Callable[[str], None] = print) -> ExperimentRun:
+                    clock: Clock, record: Path, say: Callable[[str], None] | None = None) -> ExperimentRun:
     """Run every chosen loop's experiment at once until each has ended (or one aborted, or
     Ctrl-C). The skin closes at the end, which leaves every loop safe: Peltier off, pump
-    off, valves closed."""
+    off, valves closed. ``say`` gets the progress lines (default: printed at once, also
+    into a file or a pipe)."""
+    say = say or functools.partial(print, flush=True)
     # nobody touches a cover being tuned (a simulated one keeps its scripted faults)
     skin = Skin(dataclasses.replace(layout, scenario=dataclasses.replace(layout.scenario, touches=())), plugins)
     tests: dict[str, StepTest] = {}

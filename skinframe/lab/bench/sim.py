@@ -23,15 +23,14 @@ from skinframe.engine.clocks import SimulatedClock
 from skinframe.engine.skin import Skin
 from skinframe.lab.examples import CONFIGS
 from skinframe.records import BoardCommand
-
-from .identify import FOPDT, fit_fopdt
+from skinframe.tune.fopdt import FOPDTFit, StepInput, fit_step
 
 
 def machine() -> str:
     return f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
 
 
-def step_test(preset: str, step_c: float = 5.0, duration_s: float = 3000.0) -> tuple[FOPDT, FOPDT]:
+def step_test(preset: str, step_c: float = 5.0, duration_s: float = 3000.0) -> tuple[FOPDTFit, FOPDTFit]:
     """Peltier setpoint step (pump at 100 %, valve open) on one simulated patch; FOPDT fits of
     the cover and of the pipe temperature (noise-free, true node temperatures)."""
     layout = parse_layout(f"""
@@ -58,8 +57,8 @@ loops:
             ts.append(t)
             cover.append(true["cover"][0])
             pipe.append(true["pipe"][0])
-    t_arr = np.array(ts)
-    return fit_fopdt(t_arr, np.array(cover), step_c, t_step), fit_fopdt(t_arr, np.array(pipe), step_c, t_step)
+    t_arr, step = np.array(ts), StepInput(t_step, step_c)
+    return tuple(fit_step(t_arr, np.array(y) - y[0], step, noise_c=1e-4) for y in (cover, pipe))  # type: ignore[return-value]
 
 
 def scaled_layout(patches: int) -> str:
@@ -138,7 +137,7 @@ def run_bench(what: str, quick: bool = False) -> int:
             cover, pipe = step_test(preset, duration_s=1500.0 if quick else 3000.0)
             for node, fit in (("cover", cover), ("pipe", pipe)):
                 print(f"step test, preset {preset}, {node}: gain {fit.gain:.3f}, tau {fit.tau_s:.0f} s, "
-                      f"dead time {fit.dead_time_s:.1f} s (fit RMSE {fit.rmse:.3f} degC)")
+                      f"dead time {fit.dead_time_s:.1f} s (held-out NRMSE {fit.nrmse:.2%})")
         return 0
     duration = 120.0 if quick else 600.0
     print(f"{'patches':>8} {'tick p50 ms':>12} {'tick p99 ms':>12} {'read p50':>9} {'estimate':>9} {'control':>9} "
