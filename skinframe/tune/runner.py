@@ -82,7 +82,11 @@ def run_experiments(layout: Layout, plugins: Plugins, plan: TunePlan, chosen: di
             lr.controller, lr.controller_plugin = tests[lr.spec.name], "skinframe.tune"
     out = ExperimentRun(record, tests, skin)
     recorder = TelemetryRecorder(record, skin.loops, overwrite=True)
-    skin.open(clock)
+    try:
+        skin.open(clock)  # on a failure it closes what it opened and raises, naming the device
+    except BaseException:
+        recorder.close()
+        raise
     skin.recorder = recorder
     scheduler = skin.scheduler(clock)
     shown: dict[str, tuple[str, float]] = {}
