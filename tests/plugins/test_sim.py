@@ -137,7 +137,7 @@ def test_step_test_identifies_table1_range():
     cover, _ = step_test("default", duration_s=2500.0)
     assert 300.0 <= cover.tau_s <= 700.0
     assert 20.0 <= cover.dead_time_s <= 60.0
-    assert cover.rmse < 0.05
+    assert cover.ok and cover.nrmse < 0.01
 
 
 def test_paper_preset_uses_table1():
