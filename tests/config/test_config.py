@@ -358,3 +358,45 @@ def test_a_scenario_fault_on_what_no_loop_reads_or_drives_is_refused(tmp_path):
     scenario.write_bytes(b"faults: [\xff]\n")
     with pytest.raises(ConfigError, match=r"s.yaml:1:10: not UTF-8 text: byte 0xff"):
         load_scenario(scenario, layout)
+
+
+def test_a_layout_model_set_gives_each_listed_patch_its_own_parameters():
+    """A ``models:`` set names a base, set-wide overrides and each patch's own; a patch it
+    does not list gets the base with the set-wide ones; the loop or a patch may name it."""
+    text = (CONFIGS / "forearm.yaml").read_text().replace(
+        "    sensors: {tank: board1/ch0}", "    sensors: {tank: board1/ch0}\n    model: arm-set") + dedent("""\
+        models:
+          arm-set:
+            base: default
+            heat: {tau_s: 300}
+            patches:
+              arm.upper.front: {heat: {gain: 0.8}, cool: {tau_s: 200}}
+        """)
+    patches = {p.name: p.model for p in parse_layout(text).patches()}
+    front, side = patches["arm.upper.front"], patches["arm.upper.side"]
+    assert front.name == "arm-set:arm.upper.front"
+    assert (front.heat.gain, front.heat.tau_s, front.cool.tau_s) == (0.8, 300.0, 200.0)
+    assert side.name == "arm-set" and (side.heat.gain, side.heat.tau_s) == (MODEL_SETS["default"].heat.gain, 300.0)
+    assert side.cool == MODEL_SETS["default"].cool
+
+
+@pytest.mark.parametrize("change, message", [
+    (("arm.upper.front: {heat", "arm.upper.frnt: {heat"),
+     "models.arm-set.patches: no patch named 'arm.upper.frnt' (did you mean 'arm.upper.front'?)"),
+    (("  arm-set:\n", "  default:\n"), "models.default: 'default' is a built-in model set"),
+    (("base: default", "base: nope"), "models.arm-set.base"),
+    (("heat: {tau_s: 300}", "heat: {tau: 300}"), "models.arm-set.heat.tau"),
+])
+def test_a_wrong_layout_model_set_is_a_located_error(change, message):
+    text = ONE_PATCH + dedent("""\
+        models:
+          arm-set:
+            base: default
+            heat: {tau_s: 300}
+            patches:
+              arm.upper.front: {heat: {gain: 0.8}}
+        """)
+    text = text.replace("arm.front", "arm.upper.front")
+    with pytest.raises(ConfigError) as err:
+        parse_layout(text.replace(*change))
+    assert message in str(err.value)
