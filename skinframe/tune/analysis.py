@@ -32,7 +32,6 @@ class LoopSteps:
     cool: StepInput | None
     heat_end_s: float
     cool_end_s: float
-    pump_off: tuple[float, float] | None
 
 
 @dataclass
@@ -80,13 +79,8 @@ def find_steps(rec: dict[str, np.ndarray], loop: str) -> LoopSteps:
     first = int(np.argmax(on))
     u0 = float(sp[first])
     end = float(t[on][-1])
-    pump_off = None
     stopped = np.nonzero(on & (pump <= 0) & (np.arange(len(t)) > first))[0]
-    if stopped.size:
-        start = stopped[0]
-        resumed = np.nonzero((np.arange(len(t)) > start) & (pump > 0))[0]
-        pump_off = (float(t[start]), float(t[resumed[0]]) if resumed.size else end)
-    limit = pump_off[0] if pump_off else end
+    limit = float(t[stopped[0]]) if stopped.size else end  # a step's data end where the pump stopped
     moves = [m for m in setpoint_moves(t, sp) if m[0] < limit and abs(m[1]) >= STEP_MIN_C]
     heat = cool = None
     heat_end = cool_end = float("nan")
@@ -98,7 +92,7 @@ def find_steps(rec: dict[str, np.ndarray], loop: str) -> LoopSteps:
             cool, cool_end = StepInput(at, du, ramp), following
     if heat is None and cool is None:
         raise ValueError(f"loop '{loop}': no setpoint step of {STEP_MIN_C} degC or more in the record")
-    return LoopSteps(u0, heat, cool, heat_end, cool_end, pump_off)
+    return LoopSteps(u0, heat, cool, heat_end, cool_end)
 
 
 def setpoint_moves(t: np.ndarray, sp: np.ndarray) -> list[tuple[float, float, float, float]]:
