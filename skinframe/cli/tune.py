@@ -46,7 +46,8 @@ def add_parser(sub: Any, parse_speed: Callable[[str], float], positive: Callable
                       help="the model set's name in the layout (default <skin>-tuned)")
     tune.add_argument("--from", dest="from_record", metavar="CSV",
                       help="fit a recorded tune (or any record of setpoint steps from rest) instead of running one")
-    tune.add_argument("--record", metavar="CSV", help="where the raw data go (default tune-<skin>-<time>.csv)")
+    tune.add_argument("--record", metavar="CSV", help="where the raw data go (default tune-<skin>-<time>.csv; a file "
+                                                      "already there is kept, renamed run.1.csv for run.csv)")
     tune.add_argument("--speed", type=parse_speed, default=None,
                       help="max (simulated devices only; their default), 1 (real time; hardware's default) or a factor")
     tune.add_argument("--emulate", action="store_true", help="drive emulated reference boards instead of the "

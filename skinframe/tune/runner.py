@@ -81,7 +81,7 @@ def run_experiments(layout: Layout, plugins: Plugins, plan: TunePlan, chosen: di
             tests[lr.spec.name] = StepTest(lr.spec, layout, plan, chosen[lr.spec.name], lr.spec.controller.period_s)
             lr.controller, lr.controller_plugin = tests[lr.spec.name], "skinframe.tune"
     out = ExperimentRun(record, tests, skin)
-    recorder = TelemetryRecorder(record, skin.loops, overwrite=True)
+    recorder = TelemetryRecorder(record, skin.loops)  # an earlier file there is rotated to .1, not lost
     try:
         skin.open(clock)  # on a failure it closes what it opened and raises, naming the device
     except BaseException:
