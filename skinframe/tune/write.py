@@ -92,7 +92,7 @@ def edit_layout(text: str, layout: Layout, set_name: str, base: str,
             edits.append((start, _line_end(text, old.end_mark.index), block))
         else:
             end = _line_end(text, models.end_mark.index)
-            edits.append((end, end, block))
+            edits.append((end, end, block if text[:end].endswith("\n") else "\n" + block))
     for patch in entries:
         edits.append(_model_edit(text, root, layout, patch, set_name))
     out = text

@@ -214,3 +214,12 @@ def test_the_patch_glob_and_loop_names_are_checked():
         plan_loops(layout, ["nope"], None)
     with pytest.raises(ValueError, match="matches no patch"):
         plan_loops(layout, None, "wrist*")
+
+
+def test_a_set_is_added_beside_the_layouts_own_sets_even_without_a_final_newline():
+    text = (CONFIGS / "paper.yaml").read_text() + "models:\n  old:  # kept\n    base: paper"
+    layout = parse_layout(text)
+    fitted = {"cover": {"heat": {"gain": 0.25, "tau_s": 350.0, "dead_time_s": 120.0}}}
+    new = edit_layout(text, layout, "proto", "paper", patch_entries(layout, fitted, "paper"), "run.csv")
+    assert "  old:  # kept\n    base: paper\n  proto:" in new
+    assert parse_layout(new).loops["main"].patches[0].model.name == "proto:cover"
