@@ -17,6 +17,8 @@ bound. The bounds are this module's documentation of what the guard promises.
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import re
 from dataclasses import dataclass, field
 from typing import Any, cast
@@ -218,6 +220,10 @@ def run_emulated_case(transport: str, kind: str, at_s: float, seconds: float,
     from skinframe.engine.clocks import RealTimeClock
     from skinframe.lab.emulator import emulate_layout
     layout = parse_layout(EMULATED_LAYOUT.replace("BOARD", EMULATED_BOARDS[transport]), "<emulated>")
+    # The stale limit counts ticks of run time: at `speed` times real time, a host hiccup
+    # that a real-time run's 3 ticks absorb spans `speed` times as many. Scale it back.
+    stale = math.ceil(layout.safety.stale_ticks * speed)
+    layout = dataclasses.replace(layout, safety=dataclasses.replace(layout.safety, stale_ticks=stale))
     fault = FaultInjection("board1", 0, kind, at_s, None)
     layout, links = emulate_layout(layout, speed=speed, options={"seed": 3}, scenario=Scenario((), (fault,)))
     board = links["board1"].board
