@@ -223,6 +223,23 @@ class WatchSpec:
 
 
 @dataclass(frozen=True)
+class ModelCheckSpec:
+    """The run-time model check (see :mod:`skinframe.safety.modelcheck`).
+
+    Each patch's gain and time constant are estimated from the last ``memory_s`` of the
+    run (regression rows of ``window_s`` each) and compared with its model: off by more
+    than ``drift_fraction`` (and by more than the estimate's uncertainty), the check
+    publishes a warning. ``ambient_c`` is what the patches lose heat to.
+    """
+
+    enabled: bool = True
+    drift_fraction: float = 0.2
+    memory_s: float = 1800.0
+    window_s: float = 10.0
+    ambient_c: float = 22.0
+
+
+@dataclass(frozen=True)
 class SafetySpec:
     """Safety limits (degC). Layouts may only narrow the hard limits of docs/explanation/safety.md.
 
@@ -231,6 +248,7 @@ class SafetySpec:
     A cover or pipe reading above ``trip_max_c`` or below ``trip_min_c`` trips the loop.
     ``stale_ticks``: a reading older than this many ticks is a sensor fault.
     ``overrun_ticks``: this many deadline overruns in a row trip every loop.
+    ``model_check``: the warning when a patch no longer answers as its model says.
     ``contact_limits``: narrower limits for covers in long contact (the observer's contact
     state), enforced as clamps and, beyond ``contact_tolerance_c``, as a trip. A contact
     that stops for less than ``contact_gap_s`` goes on being timed (a hand lifted for a
@@ -247,6 +265,7 @@ class SafetySpec:
     stale_ticks: int = 3
     overrun_ticks: int = 10
     watch: WatchSpec = field(default_factory=WatchSpec)
+    model_check: ModelCheckSpec = field(default_factory=ModelCheckSpec)
     contact_limits: tuple[ContactLimit, ...] = DEFAULT_CONTACT_LIMITS
     contact_tolerance_c: float = 0.5
     contact_gap_s: float = 60.0

@@ -25,6 +25,7 @@ from skinframe.spec import (
     KindSpec,
     Layout,
     LoopSpec,
+    ModelCheckSpec,
     PatchSpec,
     PeltierSpec,
     PumpSpec,
@@ -449,12 +450,14 @@ class _LayoutReader:
     def _safety(self) -> SafetySpec:
         raw = self.v.section(self.node("safety"), SAFETY, "safety") or {}
         watch = WatchSpec(**{k: val for k, val in (raw.pop("watch", None) or {}).items() if val is not None})
+        model_check = ModelCheckSpec(**{k: val for k, val in (raw.pop("model_check", None) or {}).items()
+                                        if val is not None})
         limits = raw.pop("contact_limits", None)
         given = {k: val for k, val in raw.items() if val is not None}
         if limits is not None:
             given["contact_limits"] = tuple(ContactLimit(row["after_s"], row["max_c"], row["min_c"])
                                             for row in limits if row and row.get("after_s") is not None)
-        safety = SafetySpec(**given, watch=watch)
+        safety = SafetySpec(**given, watch=watch, model_check=model_check)
         self._check_safety(safety)
         # A target the cover limits would never let the loop reach is no target: targets lie
         # within the cover limits too (a layout's cover_max_c of 38 makes 38 the highest target).

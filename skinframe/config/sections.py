@@ -135,6 +135,14 @@ SAFETY: Schema = {
         "flow_min_fraction": Field(float, 0.1, min=0.02, max=0.9, doc="least share of the duty's expected flow"),
         "flow_low_s": Field(float, 2.0, min=0.2, max=10.0, doc="for this long"),
     }),
+    "model_check": Field("section", {}, schema={
+        "enabled": Field(bool, True, doc="compare each patch's answer with its model as the skin runs"),
+        "drift_fraction": Field(float, 0.2, min=0.05, max=2.0,
+                                doc="a gain or time constant off its model by more than this is a warning"),
+        "memory_s": Field(float, 1800.0, min=300.0, max=86400.0, doc="how much of the run the estimates are over"),
+        "window_s": Field(float, 10.0, min=1.0, max=120.0, doc="length of one regression row"),
+        "ambient_c": Field(float, 22.0, min=-10.0, max=45.0, doc="what the patches lose heat to"),
+    }),
     "contact_limits": Field("list", None, nullable=True, item=Field("section", schema={
         "after_s": Field(float, min=0, max=86400, doc="seconds of continuous contact"),
         "max_c": Field(float, None, nullable=True, min=HARD_TRIP_MIN_C, max=HARD_TRIP_MAX_C),

@@ -53,6 +53,7 @@ from skinframe.records import (
     TickInfo,
 )
 from skinframe.safety.guard import SafetyGuard
+from skinframe.safety.modelcheck import LoopModelCheck
 from skinframe.spec import Layout, LoopSpec, Scenario
 
 from .clocks import Clock, SimulatedClock
@@ -124,6 +125,7 @@ class LoopRuntime:
     safe_write_failed: bool = False  # the last attempt to write the safe command raised
     devices: frozenset[str] = frozenset()
     last_complaint: str | None = None  # what was last out of range in the controller's command
+    model_check: LoopModelCheck | None = None
 
     def observe(self, readings: LoopReadings, state: LoopState) -> None:
         """This tick's readings and the state built from them."""
@@ -243,11 +245,13 @@ class Skin:
         actuator = self.devices[spec.actuator]
         assert isinstance(actuator, LoopActuator)
         n_b = len(spec.branches)
+        checking = self.layout.safety.model_check
+        model_check = LoopModelCheck(spec, checking, self.layout.tick_s) if checking.enabled else None
         return LoopRuntime(spec, LoopWiring(spec, self.sensor_layout), actuator, controller, ckind.plugin, observers,
                            ValveModulator(np.array([b.valve for b in spec.branches]), spec.valve_period_s),
                            np.array([p.target_c for p in spec.patches]), np.array([p.branch for p in spec.patches]),
                            LoopCommand.safe(n_b), LoopCommand.safe(n_b), devices=frozenset(spec.devices_used()),
-                           valve_open=np.zeros(n_b, dtype=bool))
+                           valve_open=np.zeros(n_b, dtype=bool), model_check=model_check)
 
     # --- lifecycle ----------------------------------------------------------------------
 

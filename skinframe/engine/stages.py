@@ -120,23 +120,34 @@ def loop_state(lr: LoopRuntime, r: LoopReadings, t: float, status: ActuatorStatu
 
 def estimate(skin: Skin, tick: TickInfo) -> None:
     """Every observer group of every loop updates; its heat flows and contacts go into the
-    loop's state, its events into the tick's."""
+    loop's state, its events into the tick's. Then the model check takes the state (its
+    warnings are the tick's events too)."""
     for lr in skin.loops:
         state = lr.state
-        if state is None or not lr.observers:
+        if state is None:
             continue
-        heat, contact = state.heat_flow_w.copy(), state.contact.copy()
-        for group in lr.observers:
-            try:
-                out = checked_output(group.observer.update(state), len(group.index))
-                heat[group.index] = out.heat_flow_w
-                contact[group.index] = out.contact
-                tick.events.extend(e for e in out.events if isinstance(e, (ContactEvent, FaultEvent)))
-            except Exception as exc:
-                reason = f"{plugin_context(group.plugin, group.kind)}: observer of loop '{lr.spec.name}' {failure(exc)}"
-                log.info("%s", reason, exc_info=exc)  # the traceback with -v
-                skin.guard.trip(lr.spec.name, tick.t, f"plugin '{group.plugin}'", reason)
-        state.heat_flow_w, state.contact = heat, contact
+        observe(skin, lr, state, tick)
+        if lr.model_check is not None:
+            held = skin.guard.is_tripped(lr.spec.name) or lr.spec.name in skin.guard.paused
+            tick.events.extend(lr.model_check.update(state, held))
+
+
+def observe(skin: Skin, lr: LoopRuntime, state: LoopState, tick: TickInfo) -> None:
+    """Every observer group of one loop updates (see :func:`estimate`)."""
+    if not lr.observers:
+        return
+    heat, contact = state.heat_flow_w.copy(), state.contact.copy()
+    for group in lr.observers:
+        try:
+            out = checked_output(group.observer.update(state), len(group.index))
+            heat[group.index] = out.heat_flow_w
+            contact[group.index] = out.contact
+            tick.events.extend(e for e in out.events if isinstance(e, (ContactEvent, FaultEvent)))
+        except Exception as exc:
+            reason = f"{plugin_context(group.plugin, group.kind)}: observer of loop '{lr.spec.name}' {failure(exc)}"
+            log.info("%s", reason, exc_info=exc)  # the traceback with -v
+            skin.guard.trip(lr.spec.name, tick.t, f"plugin '{group.plugin}'", reason)
+    state.heat_flow_w, state.contact = heat, contact
 
 
 def control(skin: Skin, tick: TickInfo) -> None:

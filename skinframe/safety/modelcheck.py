@@ -1,0 +1,279 @@
+"""The run-time model check: does each patch still answer its water as its model says?
+
+A patch's model (its FOPDT: gain ``K``, time constant ``tau``, dead time) implies, while
+water flows through it, ``C dT/dt = G_c (T_s - T) - G_loss (T - T_amb)`` with
+``G_c / C = K / tau`` and ``G_loss / C = (1 - K) / tau`` (the relation the ``mpc``
+controller plans with). With ``w`` 1 while the pump runs and the patch's valve is open:
+
+    dy/dt = alpha w (S(t - d) - y) - beta y,    y = T - T_amb,  S = T_tank - T_amb,
+
+linear in ``alpha = K / tau`` and ``beta = (1 - K) / tau``. The measured tank is the
+supply, delayed by what the dead time leaves after the tank's own lag. Integrated over
+windows of ``window_s``, every window gives one regression row: a closed valve shows the
+patch coasting on its losses (``beta``), an open one the water's pull (``alpha + beta``).
+The closed loop switches valves and targets, which is what makes the two tell apart; data
+that do not (a loop held at one state) leave the estimate uncertain, and it is not judged.
+
+Rows go to the patch's heat or cool estimate by the sign of the drive (closed-valve rows to
+both), weighted by exponential forgetting over ``memory_s``. Windows with a contact (and
+the minute after it), an invalid reading, no tank temperature, a trip or a pause are left
+out; a row the current estimate explains badly (a touch no observer flagged, a switch
+between samples) is weighted down (Huber). The estimates are ``K = alpha / (alpha + beta)``
+and ``tau = 1 / (alpha + beta)``, with standard errors from the rows' residuals.
+
+A gain or time constant off its model by more than ``drift_fraction`` and by more than
+three standard errors gives one warning: a fault event that does not latch, source
+``model check``, naming the patch and the figures and suggesting ``skinframe tune``. The
+patch is warned about again only after it came back within half the fraction. It is never
+a trip: the limits and watches do not depend on it. A time constant that is mostly the
+tank's lag is not judged (:data:`TANK_LAG_FACTOR`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from skinframe.records import FaultEvent, LoopState
+from skinframe.spec import LoopSpec, ModelCheckSpec
+
+SOURCE = "model check"
+AFTER_CONTACT_S = 60.0
+"""Windows this soon after a contact ended are left out: the cover still gives back its heat."""
+HUBER_K = 2.0
+"""Rows whose residual is more than this many standard deviations are weighted down."""
+SIGMAS = 3.0
+"""A drift is warned about only when it exceeds this many standard errors of its estimate."""
+MIN_MEMORIES = 0.5
+"""Estimates are judged once their rows weigh this many memories' worth of windows."""
+TANK_LAG_FACTOR = 3.0
+"""A time constant less than this many times the tank's lag (``C_co R_co``) is mostly the
+tank's own: the water a valve lets in is already at the tank's temperature, so the patch
+answers the valve much faster than its FOPDT says. Such a time constant is not judged."""
+MODES = ("heat", "cool")
+
+
+@dataclass(frozen=True)
+class Estimates:
+    """Each patch's gain and time constant in one mode, with standard errors (NaN where
+    the data do not determine them)."""
+
+    gain: np.ndarray
+    gain_se: np.ndarray
+    tau_s: np.ndarray
+    tau_se: np.ndarray
+
+
+class ModeRows:
+    """The forgotten normal equations of every patch of a loop, for one mode."""
+
+    def __init__(self, n: int) -> None:
+        self.m = np.zeros((n, 2, 2))
+        self.v = np.zeros((n, 2))
+        self.bb = np.zeros(n)
+        self.weight = np.zeros(n)  # sum of the rows' forgetting weights (the effective row count)
+
+    def forget(self, factor: float) -> None:
+        self.m *= factor
+        self.v *= factor
+        self.bb *= factor
+        self.weight *= factor
+
+    def add(self, rows: np.ndarray, a: np.ndarray, b: np.ndarray, w: np.ndarray) -> None:
+        """Add row ``a[j] -> b[j]`` with weight ``w[j]`` for the patches in ``rows``."""
+        a, b, w = a[rows], b[rows], w[rows]
+        self.m[rows] += w[:, None, None] * a[:, :, None] * a[:, None, :]
+        self.v[rows] += w[:, None] * a * b[:, None]
+        self.bb[rows] += w * b * b
+        self.weight[rows] += 1.0
+
+    def solve(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per patch: (alpha, beta), their covariance and the residual standard deviation
+        (NaN for a patch whose rows do not determine both)."""
+        m = self.m
+        det = m[:, 0, 0] * m[:, 1, 1] - m[:, 0, 1] * m[:, 1, 0]
+        scale = m[:, 0, 0] * m[:, 1, 1]
+        ok = (det > 1e-9 * scale) & (scale > 0) & (self.weight > 3)
+        inv = np.full_like(m, np.nan)
+        safe = np.where(ok, det, 1.0)
+        inv[:, 0, 0], inv[:, 1, 1] = m[:, 1, 1] / safe, m[:, 0, 0] / safe
+        inv[:, 0, 1] = inv[:, 1, 0] = -m[:, 0, 1] / safe
+        inv[~ok] = np.nan
+        theta = np.einsum("pij,pj->pi", inv, self.v)
+        residual = self.bb - np.einsum("pi,pi->p", theta, self.v)
+        sigma2 = np.maximum(residual, 0.0) / np.maximum(self.weight - 2.0, 1.0)
+        return theta, inv * sigma2[:, None, None], np.sqrt(sigma2)
+
+
+def estimates(theta: np.ndarray, cov: np.ndarray) -> Estimates:
+    """Gain and time constant of each patch from (alpha, beta), by the delta method."""
+    alpha, beta = theta[:, 0], theta[:, 1]
+    total = alpha + beta
+    ok = np.isfinite(total) & (total > 0) & (alpha > 0)
+    total = np.where(ok, total, np.nan)
+    d_gain = np.stack([beta, -alpha], axis=1) / total[:, None] ** 2
+    d_tau = -np.ones_like(theta) / total[:, None] ** 2
+    gain_var = np.einsum("pi,pij,pj->p", d_gain, cov, d_gain)
+    tau_var = np.einsum("pi,pij,pj->p", d_tau, cov, d_tau)
+    return Estimates(alpha / total, np.sqrt(np.maximum(gain_var, 0.0)), 1.0 / total, np.sqrt(np.maximum(tau_var, 0.0)))
+
+
+class Stage:
+    """One first-order stage of every patch of a loop, ``dy/dt = alpha w (x - y) - beta y``:
+    its window integrals and its heat and cool rows."""
+
+    def __init__(self, n: int, spec: ModelCheckSpec) -> None:
+        self.spec = spec
+        self.rows = {mode: ModeRows(n) for mode in MODES}
+        self.forgetting = math.exp(-spec.window_s / spec.memory_s)
+        self.y0 = np.zeros(n)
+        self.i_drive = np.zeros(n)
+        self.i_y = np.zeros(n)
+        self.clean = np.zeros(n, dtype=bool)
+        self.sigma = {mode: np.full(n, np.nan) for mode in MODES}
+        self.theta = {mode: np.full((n, 2), np.nan) for mode in MODES}
+
+    def start(self, y: np.ndarray, usable: np.ndarray) -> None:
+        self.y0 = y.copy()
+        self.i_drive[:] = 0.0
+        self.i_y[:] = 0.0
+        self.clean = usable & np.isfinite(y)
+
+    def add(self, y: np.ndarray, drive: np.ndarray, dt: float, usable: np.ndarray) -> None:
+        self.i_drive += drive * dt
+        self.i_y += y * dt
+        self.clean &= usable & np.isfinite(y) & np.isfinite(drive)
+
+    def end(self, y: np.ndarray, usable: np.ndarray) -> None:
+        """The window ends at ``y``: its row goes into the estimates."""
+        self.clean &= usable & np.isfinite(y)
+        a = np.stack([self.i_drive, -self.i_y], axis=1)
+        b = y - self.y0
+        for mode, sign in (("heat", 1.0), ("cool", -1.0)):
+            rows = self.clean & (sign * self.i_drive >= 0.0)
+            self.rows[mode].forget(self.forgetting)
+            # Huber: a row the estimate so far explains badly counts for less
+            residual = np.abs(b - np.einsum("pi,pi->p", np.nan_to_num(self.theta[mode]), a))
+            sigma = self.sigma[mode]
+            known = np.isfinite(sigma) & (sigma > 0)
+            limit = HUBER_K * np.where(known, sigma, 1.0)
+            weight = np.where(known & (residual > limit), limit / np.maximum(residual, 1e-12), 1.0)
+            self.rows[mode].add(rows, a, b, weight)
+            self.theta[mode], _, self.sigma[mode] = self.rows[mode].solve()
+
+    def estimates(self, mode: str) -> tuple[Estimates, np.ndarray]:
+        """Each patch's estimate in ``mode``, and the weight of its rows."""
+        theta, cov, _ = self.rows[mode].solve()
+        return estimates(theta, cov), self.rows[mode].weight
+
+
+class LoopModelCheck:
+    """The model check of one loop: fed every tick's state, it gives its warnings.
+
+    Two stages per patch: its pipe answering the tank's water through its valve, and,
+    where it has a surface sensor, its cover answering its pipe. The patch's gain is the
+    product of theirs, its time constant the slower one's.
+    """
+
+    def __init__(self, loop: LoopSpec, spec: ModelCheckSpec, tick_s: float) -> None:
+        self.loop, self.spec = loop, spec
+        n = len(loop.patches)
+        self.branch = np.array([p.branch for p in loop.patches], dtype=int)
+        self.has_surface = np.array([p.surface is not None for p in loop.patches])
+        self.params = {mode: [getattr(p.model, mode) for p in loop.patches] for mode in MODES}
+        self.model_gain = {mode: np.array([m.gain for m in ms]) for mode, ms in self.params.items()}
+        self.model_tau = {mode: np.array([m.tau_s for m in ms]) for mode, ms in self.params.items()}
+        self.tau_judged = {mode: np.array([m.tau_s >= TANK_LAG_FACTOR * m.c_co_j_k * m.r_co_k_w for m in ms])
+                           for mode, ms in self.params.items()}
+        self.water, self.cover = Stage(n, spec), Stage(n, spec)
+        self.window_start = math.nan
+        self.last_t = math.nan
+        self.contact_until = np.full(n, -math.inf)
+        self.warned = {mode: np.zeros(n, dtype=bool) for mode in MODES}
+
+    def reset(self) -> None:
+        """Start a new window (after a trip, a pause or a reset: the rows so far are kept)."""
+        self.window_start = math.nan
+
+    def update(self, state: LoopState, held: bool) -> list[FaultEvent]:
+        """Take one tick's ``state``; ``held`` while the loop is tripped or paused. Returns the
+        warnings this tick gives (usually none)."""
+        t, amb = state.t, self.spec.ambient_c
+        self.contact_until = np.where(np.asarray(state.contact, dtype=bool), t + AFTER_CONTACT_S,
+                                      self.contact_until)
+        if held or state.tripped or not math.isfinite(state.tank_c):
+            self.reset()
+            return []
+        pipe, surface = state.pipe_c - amb, state.surface_c - amb
+        usable = state.valid & (t >= self.contact_until)
+        if math.isnan(self.window_start):
+            self._start(t, pipe, surface, usable)
+            return []
+        dt, self.last_t = t - self.last_t, t
+        flowing = (state.pump_duty_pct > 0) & np.asarray(state.valve_open, dtype=bool)
+        open_ = flowing[self.branch] if len(flowing) == len(self.loop.branches) else np.zeros(len(pipe), dtype=bool)
+        self.water.add(pipe, np.where(open_, state.tank_c - amb - pipe, 0.0), dt, usable)
+        self.cover.add(surface, pipe - surface, dt, usable)
+        if t - self.window_start < self.spec.window_s - 1e-9:
+            return []
+        self.water.end(pipe, usable)
+        self.cover.end(surface, usable)
+        self._start(t, pipe, surface, usable)
+        return [event for mode in MODES for event in self._judge(mode, t)]
+
+    def _start(self, t: float, pipe: np.ndarray, surface: np.ndarray, usable: np.ndarray) -> None:
+        self.window_start = self.last_t = t
+        self.water.start(pipe, usable)
+        self.cover.start(surface, usable & self.has_surface)
+
+    def estimates(self, mode: str) -> tuple[Estimates, np.ndarray]:
+        """Each patch's gain and time constant in ``mode`` (``heat`` or ``cool``) as the run so
+        far shows them, and whether its rows are enough to judge them."""
+        spec = self.spec
+        needed = MIN_MEMORIES * spec.memory_s / spec.window_s
+        water, water_weight = self.water.estimates(mode)
+        cover, cover_weight = self.cover.estimates(mode)
+        s = self.has_surface
+        one, zero = np.ones_like(water.gain), np.zeros_like(water.gain)
+        g_cover = np.where(s, cover.gain, one)
+        se_cover = np.where(s, cover.gain_se, zero)
+        tau_cover = np.where(s, cover.tau_s, zero)
+        slower = tau_cover > water.tau_s
+        combined = Estimates(
+            water.gain * g_cover, np.hypot(water.gain_se * g_cover, water.gain * se_cover),
+            np.where(slower, tau_cover, water.tau_s), np.where(slower, cover.tau_se, water.tau_se))
+        enough = (water_weight >= needed) & (~s | (cover_weight >= needed))
+        return combined, enough
+
+    def _judge(self, mode: str, t: float) -> list[FaultEvent]:
+        spec = self.spec
+        est, enough = self.estimates(mode)
+        if not enough.any():
+            return []
+        figures = (("gain", est.gain, est.gain_se, self.model_gain[mode], ""),
+                   ("time constant", est.tau_s, est.tau_se, self.model_tau[mode], " s"))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            offs = [value / model - 1.0 for _, value, _, model, _ in figures]
+            judged = (np.ones_like(enough), self.tau_judged[mode])
+            drifted = [enough & judge & (np.abs(off) > spec.drift_fraction) & (np.abs(value - model) > SIGMAS * se)
+                       for off, judge, (_, value, se, model, _) in zip(offs, judged, figures)]
+            back = enough & ~np.any([judge & (np.abs(off) > spec.drift_fraction / 2)
+                                     for off, judge in zip(offs, judged)], axis=0)
+        warned = self.warned[mode]
+        events = []
+        for j in np.flatnonzero((drifted[0] | drifted[1]) & ~warned):
+            warned[j] = True
+            patch = self.loop.patches[j]
+            said = [f"a {what} of {value[j]:.3g} +- {se[j]:.2g}{unit} against its model's {model[j]:.3g}{unit} "
+                    f"({off[j]:+.0%})" for (what, value, se, model, unit), off, bad in zip(figures, offs, drifted)
+                    if bad[j]]
+            events.append(FaultEvent(
+                t, SOURCE,
+                f"patch '{patch.name}' answers its water ({mode}ing) with {' and '.join(said)}, over "
+                f"the last {spec.memory_s / 60:.0f} min: its model ('{patch.model.name}') no longer describes it, "
+                f"and what controls and observes it is off. Run `skinframe tune LAYOUT --patch {patch.name}` to "
+                f"identify it again", self.loop.name, (patch.name,), latched=False))
+        warned &= ~back
+        return events
