@@ -196,7 +196,7 @@ def build_parser(plugins: Plugins | None = None) -> argparse.ArgumentParser:
     check.add_argument("layout")
     check.add_argument("--scenario", metavar="FILE", help="also validate this scenario file against the layout")
 
-    from .tune import add_parser as add_tune
+    from .tune_args import add_parser as add_tune
     add_tune(sub, parse_speed, positive)
 
     plugins_cmd = sub.add_parser("plugins", help="list every kind with its plugin and version")
