@@ -20,6 +20,7 @@ from skinframe import hookimpl
 from skinframe.config.reader import parse_layout
 from skinframe.engine.skin import Skin
 from skinframe.lab import faults as faultsuite
+from skinframe.lab.bench.replay import with_observer
 from skinframe.plugin.interfaces import Controller, Observer
 from skinframe.plugin.schema import Field
 from skinframe.records import LoopCommand, ObserverOutput
@@ -52,8 +53,9 @@ def test_an_injected_fault_ends_safe_within_its_bound(case):
 @pytest.mark.slow
 def test_a_run_without_faults_never_trips_a_watch():
     """The watches' expectations come from the models: driving the loops hard (the same
-    target steps, heating one branch while cooling the other) trips nothing."""
-    layout = faultsuite.layout_for(None)
+    target steps, heating one branch while cooling the other) trips nothing. (No contact
+    happens, so the observers, a third of the run's work, are left out.)"""
+    layout = with_observer(faultsuite.layout_for(None), None)
     targets = tuple(TargetChange(at, name, c) for at, steps in ((120.0, faultsuite.STEP_TARGETS),
                                                                 (600.0, {"left.front": 28.0, "left.back": 35.0}),
                                                                 (1000.0, {"right.one": 36.0}))

@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 from skinframe.config.reader import parse_layout
 from skinframe.engine.skin import Skin
 from skinframe.events.bus import FaultEvent
+from skinframe.lab.bench.replay import with_observer
 from skinframe.records import LoopCommand, LoopState
 from skinframe_plugins.mpc.model import block_lengths, block_matrix, discretise, forced_matrix, free_response
 from skinframe_plugins.mpc.multi import MultiPatchMPC
@@ -306,7 +307,7 @@ def test_the_loop_solvers_match_the_qpsolvers_oracle_over_a_run(solver):
 @pytest.mark.slow
 def test_closed_loop_tracking_of_one_patch():
     text = ONE_PATCH.replace("kind: bangbang, period_s: 1.0", "kind: mpc, period_s: 1.0")
-    skin = Skin(parse_layout(text))
+    skin = Skin(with_observer(parse_layout(text), None))  # nothing touches it: no observer needed
     surface: list[float] = []
     skin.run(800.0, on_tick=lambda info: surface.append(info.states["arm"].surface_c[0]))  # settled by about 320 s
     y = np.array(surface)
@@ -317,7 +318,7 @@ def test_closed_loop_tracking_of_one_patch():
 @pytest.mark.slow
 def test_paper_mpc_tracks_one_patch():
     text = ONE_PATCH.replace("kind: bangbang, period_s: 1.0", "kind: paper-mpc, period_s: 1.0")
-    skin = Skin(parse_layout(text))
+    skin = Skin(with_observer(parse_layout(text), None))
     surface: list[float] = []
     skin.run(600.0, on_tick=lambda info: surface.append(info.states["arm"].surface_c[0]))  # settled by about 300 s
     assert abs(np.mean(surface[-3000:]) - 30.0) < 0.5
@@ -346,7 +347,7 @@ scenario:
 @pytest.mark.slow
 def test_after_a_grasp_the_touched_patch_recovers_and_the_others_hold():
     # a grasp warms a cover past its target: a tracking error to correct, not an infeasible problem
-    skin = Skin(parse_layout(TWO_BRANCHES_TOUCHED))
+    skin = Skin(with_observer(parse_layout(TWO_BRANCHES_TOUCHED), None))  # mpc does not read the heat flows
     events: list = []
     skin.subscribe(events.append)
     device, rows = skin.devices["b"], []

@@ -9,6 +9,7 @@ import pytest
 from skinframe.config.reader import load_layout, parse_layout
 from skinframe.engine.clocks import SimulatedClock
 from skinframe.engine.skin import Skin
+from skinframe.lab.bench.replay import with_observer
 from skinframe.records import BoardCommand, ChannelStatus
 from skinframe.spec import FaultInjection
 from skinframe.thermal import flow_capacity_w_k
@@ -37,8 +38,7 @@ HEAT = BoardCommand(35.0, True, 100.0, 0b1)
 
 @pytest.mark.slow
 def test_energy_balances_over_twenty_minutes_with_contacts():
-    layout = load_layout(CONFIGS / "forearm.yaml")
-    skin = Skin(layout)
+    layout = with_observer(load_layout(CONFIGS / "forearm.yaml"), None)  # the plant's balance: no observer needed
     touches = dedent("""
         touches:
           - {patch: arm.upper.front, onset_s: 300, duration_s: 60, kind: grasp}

@@ -11,6 +11,7 @@ from skinframe.engine.scheduler import TickInfo
 from skinframe.engine.skin import Skin
 from skinframe.errors import SafetyTrip
 from skinframe.events.bus import FaultEvent
+from skinframe.lab.bench.replay import with_observer
 from skinframe.records import BoardCommand
 from tests.helpers.common import CONFIGS, ONE_PATCH, dedent, wait_until
 from tests.helpers.kinds import plugins_with
@@ -50,7 +51,7 @@ def test_a_reckless_controller_cannot_drive_the_plant_past_the_limits():
     text = ONE_PATCH.replace("kind: bangbang, period_s: 1.0", "kind: full-heat, period_s: 1.0").replace(
         "max_c: 40", "max_c: 60")
     plugins = plugins_with()
-    skin = Skin(parse_layout(dedent(text), plugins=plugins), plugins)
+    skin = Skin(with_observer(parse_layout(dedent(text), plugins=plugins), None), plugins)  # no contact: no observer
     highest: list[float] = []
 
     def watch(info):
@@ -94,7 +95,7 @@ def test_cover_max_stops_further_heating_before_any_trip():
     text = ONE_PATCH.replace("kind: bangbang, period_s: 1.0", "kind: full-heat, period_s: 1.0").replace(
         "max_c: 40", "max_c: 60") + "safety: {cover_max_c: 33}\n"
     plugins = plugins_with()
-    skin = Skin(parse_layout(dedent(text), plugins=plugins), plugins)
+    skin = Skin(with_observer(parse_layout(dedent(text), plugins=plugins), None), plugins)  # no contact: no observer
     setpoints: list[float] = []
     skin.run(1200.0, on_tick=lambda info: setpoints.append(skin.loops[0].command.peltier_setpoint_c))
     assert not skin.guard.trips
@@ -150,7 +151,7 @@ def test_one_loop_trips_the_other_goes_on():
         scenario:
           faults: [{channel: board2/ch1, kind: short, at_s: 10}]
     """)
-    layout = parse_layout(text)
+    layout = with_observer(parse_layout(text), None)  # no contact: no observer
     skin = Skin(layout)
     skin.run(300.0)
     assert skin.guard.is_tripped("leg") and not skin.guard.is_tripped("arm")

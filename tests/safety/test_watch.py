@@ -216,9 +216,11 @@ def branches_on_one_pump(patches: int, *faults) -> dict[str, str]:
     tank, between their water and their covers. A hundred patches sit six or seven in series
     per branch: their water comes back to the tank far colder than the branch's first pipe."""
     from skinframe.engine.skin import Skin
+    from skinframe.lab.bench.replay import with_observer
     from skinframe.lab.bench.sim import scaled_layout
     from skinframe.spec import Scenario
-    skin = Skin(parse_layout(scaled_layout(patches), f"<{patches} patches>"), scenario=Scenario(faults=tuple(faults)))
+    layout = with_observer(parse_layout(scaled_layout(patches), f"<{patches} patches>"), None)  # the watches alone
+    skin = Skin(layout, scenario=Scenario(faults=tuple(faults)))
     return skin.run(300.0).trips
 
 

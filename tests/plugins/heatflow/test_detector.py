@@ -73,7 +73,7 @@ def test_learnt_scales_bring_a_slow_misfit_back_to_the_rate_set():
     has learnt each lag's output variance at rest, it gives about the rate set again."""
     signature, _ = twin_signatures()
     lags = onset_lags(150)
-    setting, channels, ticks = 20.0, 100, 40000
+    setting, channels, ticks = 20.0, 100, 30000
     h = calibrate_threshold(tuple(np.round(signature, 12)), tuple(int(j) for j in lags), 2, setting, DT)
     rng = np.random.default_rng(11)
     white = rng.standard_normal((ticks, channels))
@@ -82,13 +82,15 @@ def test_learnt_scales_bring_a_slow_misfit_back_to_the_rate_set():
         slow[k] = 0.9 * slow[k - 1] + np.sqrt(1 - 0.81) * white[k]
 
     def rate(learn: bool) -> float:
+        """Alarms per channel-hour: without learning over the second half of the ticks only;
+        learning, after the first half (five time constants of the scales)."""
         det = GlrDetector(signature, lags, h, 2, channels)
         alarms = 0
-        for k in range(ticks):
+        for k in range(0 if learn else ticks // 2, ticks):
             alarm = det.update(slow[k], np.ones(channels, dtype=bool))
             if learn:
                 det.learn_scale(np.ones(channels, dtype=bool), DT / 300.0)
-            if k >= ticks // 2:  # the second half: the scales learnt
+            if k >= ticks // 2:
                 alarms += int(alarm.fired.sum())
             det.clear(alarm.fired)
         return alarms / (channels * ticks / 2 * DT / 3600)
