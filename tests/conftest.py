@@ -16,10 +16,13 @@ os.environ["SKINFRAME_DISABLE_PLUGIN_AUTOLOAD"] = "1"
 @pytest.fixture(autouse=True)
 def private_state_dir(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch) -> Path:
     """Daemons started by a test (in this process or another) keep their state, such as event
-    numbers, in a folder of the test's own, never in the user's."""
+    numbers, in a folder of the test's own, never in the user's; and their sockets and locks
+    in a runtime folder of its own, so that two tests running at once on skins of the same
+    name do not take each other for a daemon already driving it."""
     folder = tmp_path_factory.mktemp("state")
     monkeypatch.delenv("STATE_DIRECTORY", raising=False)
     monkeypatch.setenv("XDG_STATE_HOME", str(folder))
+    monkeypatch.setenv("XDG_RUNTIME_DIR", str(tmp_path_factory.mktemp("run")))
     return folder / "skinframe"
 
 
@@ -51,8 +54,8 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     """Real-time tests run in two xdist groups (``--dist loadgroup``), each on one worker,
     one test after the other: the emulated boards and links in one, the daemons and the rest
     in the other. Two real-time tests at a time mostly wait; more would fight over the
-    deadlines they measure. The other two workers take the simulated runs. Real-time tests
-    must still pass on a busy machine. The browser tests (real time too) are a group of
+    deadlines they measure. Between them they keep about one core busy; the third worker
+    takes the simulated runs. Real-time tests must still pass on a busy machine. The browser tests (real time too) are a group of
     their own: they wait on a page more than they tick."""
     for item in items:
         if item.get_closest_marker("browser") is not None:

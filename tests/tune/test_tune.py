@@ -130,6 +130,7 @@ def forearm_record(tmp_path_factory):
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("forearm-tune")  # one worker tunes the forearm once
 def test_a_whole_loop_is_tuned_in_the_time_of_its_slowest_patch(forearm_record):
     """Every valve is open, so the forearm's 8 patches answer the same steps: each mode
     takes at most 2.5 of the slowest patch's time constants, and every fit is accepted."""
@@ -143,6 +144,7 @@ def test_a_whole_loop_is_tuned_in_the_time_of_its_slowest_patch(forearm_record):
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("forearm-tune")
 def test_tune_from_a_record_reports_and_writes_the_set_into_the_layout(forearm_record, tmp_path, capsys):
     """``--from`` fits a recorded tune again; ``--write`` shows the diff, writes a named set
     that loads with the fitted values, and changes nothing else in the file; a second write
