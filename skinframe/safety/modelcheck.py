@@ -46,6 +46,10 @@ HUBER_K = 2.0
 """Rows whose residual is more than this many standard deviations are weighted down."""
 SIGMAS = 3.0
 """A drift is warned about only when it exceeds this many standard errors of its estimate."""
+SAMPLE_S = 1.0
+"""The window integrals take a sample this often (the trapezoid rule; every tick where ticks
+are slower): windows of seconds do not need the tick's resolution, and the check then costs
+a tenth of the work at 0.1 s ticks."""
 MIN_MEMORIES = 0.5
 """Estimates are judged once their rows weigh this many memories' worth of windows."""
 TANK_LAG_FACTOR = 3.0
@@ -129,21 +133,24 @@ class Stage:
         self.rows = {mode: ModeRows(n) for mode in MODES}
         self.forgetting = math.exp(-spec.window_s / spec.memory_s)
         self.y0 = np.zeros(n)
+        self.last_y = np.zeros(n)
+        self.last_drive = np.zeros(n)
         self.i_drive = np.zeros(n)
         self.i_y = np.zeros(n)
         self.clean = np.zeros(n, dtype=bool)
         self.sigma = {mode: np.full(n, np.nan) for mode in MODES}
         self.theta = {mode: np.full((n, 2), np.nan) for mode in MODES}
 
-    def start(self, y: np.ndarray, usable: np.ndarray) -> None:
-        self.y0 = y.copy()
+    def start(self, y: np.ndarray, drive: np.ndarray, usable: np.ndarray) -> None:
+        self.y0, self.last_y, self.last_drive = y.copy(), y.copy(), drive.copy()
         self.i_drive[:] = 0.0
         self.i_y[:] = 0.0
-        self.clean = usable & np.isfinite(y)
+        self.clean = usable & np.isfinite(y) & np.isfinite(drive)
 
     def add(self, y: np.ndarray, drive: np.ndarray, dt: float, usable: np.ndarray) -> None:
-        self.i_drive += drive * dt
-        self.i_y += y * dt
+        self.i_drive += 0.5 * dt * (drive + self.last_drive)
+        self.i_y += 0.5 * dt * (y + self.last_y)
+        self.last_y, self.last_drive = y, drive
         self.clean &= usable & np.isfinite(y) & np.isfinite(drive)
 
     def end(self, y: np.ndarray, usable: np.ndarray) -> None:
@@ -191,6 +198,7 @@ class LoopModelCheck:
         self.window_start = math.nan
         self.last_t = math.nan
         self.contact_until = np.full(n, -math.inf)
+        self.missed = np.zeros(n, dtype=bool)
         self.warned = {mode: np.zeros(n, dtype=bool) for mode in MODES}
 
     def reset(self) -> None:
@@ -200,33 +208,46 @@ class LoopModelCheck:
     def update(self, state: LoopState, held: bool) -> list[FaultEvent]:
         """Take one tick's ``state``; ``held`` while the loop is tripped or paused. Returns the
         warnings this tick gives (usually none)."""
-        t, amb = state.t, self.spec.ambient_c
-        self.contact_until = np.where(np.asarray(state.contact, dtype=bool), t + AFTER_CONTACT_S,
-                                      self.contact_until)
+        t = state.t
+        touching = np.asarray(state.contact, dtype=bool)
+        if touching.any():
+            self.contact_until = np.where(touching, t + AFTER_CONTACT_S, self.contact_until)
         if held or state.tripped or not math.isfinite(state.tank_c):
             self.reset()
             return []
-        pipe, surface = state.pipe_c - amb, state.surface_c - amb
-        usable = state.valid & (t >= self.contact_until)
+        if not math.isnan(self.window_start) and t - self.last_t < SAMPLE_S - 1e-9:
+            self.missed |= ~state.valid  # a reading lost between samples spoils the window too
+            return []
+        pipe, surface, water_drive = self._sample(state)
+        usable = state.valid & ~self.missed & (t >= self.contact_until)
+        self.missed[:] = False
         if math.isnan(self.window_start):
-            self._start(t, pipe, surface, usable)
+            self._start(t, pipe, surface, water_drive, usable)
             return []
         dt, self.last_t = t - self.last_t, t
-        flowing = (state.pump_duty_pct > 0) & np.asarray(state.valve_open, dtype=bool)
-        open_ = flowing[self.branch] if len(flowing) == len(self.loop.branches) else np.zeros(len(pipe), dtype=bool)
-        self.water.add(pipe, np.where(open_, state.tank_c - amb - pipe, 0.0), dt, usable)
+        self.water.add(pipe, water_drive, dt, usable)
         self.cover.add(surface, pipe - surface, dt, usable)
         if t - self.window_start < self.spec.window_s - 1e-9:
             return []
         self.water.end(pipe, usable)
         self.cover.end(surface, usable)
-        self._start(t, pipe, surface, usable)
+        self._start(t, pipe, surface, water_drive, usable)
         return [event for mode in MODES for event in self._judge(mode, t)]
 
-    def _start(self, t: float, pipe: np.ndarray, surface: np.ndarray, usable: np.ndarray) -> None:
+    def _sample(self, state: LoopState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Pipe and surface above ambient, and the water's pull on each pipe (0 behind a closed
+        valve or a stopped pump)."""
+        amb = self.spec.ambient_c
+        pipe, surface = state.pipe_c - amb, state.surface_c - amb
+        flowing = (state.pump_duty_pct > 0) & np.asarray(state.valve_open, dtype=bool)
+        open_ = flowing[self.branch] if len(flowing) == len(self.loop.branches) else np.zeros(len(pipe), dtype=bool)
+        return pipe, surface, np.where(open_, state.tank_c - amb - pipe, 0.0)
+
+    def _start(self, t: float, pipe: np.ndarray, surface: np.ndarray, water_drive: np.ndarray,
+               usable: np.ndarray) -> None:
         self.window_start = self.last_t = t
-        self.water.start(pipe, usable)
-        self.cover.start(surface, usable & self.has_surface)
+        self.water.start(pipe, water_drive, usable)
+        self.cover.start(surface, pipe - surface, usable & self.has_surface)
 
     def estimates(self, mode: str) -> tuple[Estimates, np.ndarray]:
         """Each patch's gain and time constant in ``mode`` (``heat`` or ``cool``) as the run so

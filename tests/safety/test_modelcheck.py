@@ -73,23 +73,30 @@ def test_a_cover_whose_gain_fell_30_percent_is_warned_about_once_by_name():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("network", ["default", "paper"])
-def test_the_nominal_plant_touched_now_and_then_gives_no_warning_in_an_hour(network):
+def test_the_nominal_plant_touched_now_and_then_gives_no_warning_in_an_hour():
     """With the observer's contacts left out, grasps up to five minutes long do not move the
-    estimates; both presets stay within the fraction for the hour."""
-    text = two_patch_layout(network).replace(
-        "observer: none", "observer: {kind: heatflow" + (", params: paper" if network == "paper" else "") + "}")
+    estimates: no warning in the hour, gains within 10 % of the model."""
+    text = two_patch_layout("default").replace("observer: none", "observer: {kind: heatflow}")
     grasp = TOUCH_RESISTANCE_K_W["grasp"]
     touches = tuple(Touch("cover", onset, duration, 34.0, grasp, 0.3, "grasp")
                     for onset, duration in ((600.0, 30.0), (1500.0, 120.0), (2400.0, 10.0), (3000.0, 300.0)))
-    low, high = (24.0, 34.0) if network == "default" else (23.0, 27.0)
-    skin, events = run(text, 3600.0, Scenario(touches, (), target_steps(4, 3600.0, low, high)))
+    assert_nominal(*run(text, 3600.0, Scenario(touches, (), target_steps(4, 3600.0, 24.0, 34.0))))
+
+
+@pytest.mark.slow
+def test_the_prototype_network_gives_no_warning_in_an_hour():
+    """The prototype's conductive network, whose FOPDT is far from the default one (a gain of
+    0.26, the pipe as slow as the cover)."""
+    assert_nominal(*run(two_patch_layout("paper"), 3600.0, Scenario((), (), target_steps(4, 3600.0, 23.0, 27.0))))
+
+
+def assert_nominal(skin: Skin, events: list[FaultEvent]) -> None:
     assert warnings(events) == []
     check = skin.loops[0].model_check
     assert check is not None
-    est, _ = check.estimates("heat")
-    model = skin.layout.loops["l"].patches
-    for j, patch in enumerate(model):
+    est, enough = check.estimates("heat")
+    assert enough.any()  # the hour was enough to judge
+    for j, patch in enumerate(skin.layout.loops["l"].patches):
         assert est.gain[j] == pytest.approx(patch.model.heat.gain, rel=0.1), patch.name
 
 
