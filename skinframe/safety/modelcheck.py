@@ -50,8 +50,13 @@ SAMPLE_S = 1.0
 """The window integrals take a sample this often (the trapezoid rule; every tick where ticks
 are slower): windows of seconds do not need the tick's resolution, and the check then costs
 a tenth of the work at 0.1 s ticks."""
-MIN_MEMORIES = 0.5
-"""Estimates are judged once their rows weigh this many memories' worth of windows."""
+MIN_MEMORIES = 0.25
+"""Estimates are judged once their rows weigh this many memories' worth of windows (in the
+mode: heating and cooling share the run's windows)..."""
+JUDGED_AFTER_MEMORIES = 0.5
+"""...and once the check has run for this many memories: the first minutes of a run are the
+plant leaving its rest, which a first-order line fits worst, and their rows must not carry
+the estimate alone."""
 TANK_LAG_FACTOR = 3.0
 """A time constant less than this many times the tank's lag (``C_co R_co``) is mostly the
 tank's own: the water a valve lets in is already at the tank's temperature, so the patch
@@ -199,6 +204,7 @@ class LoopModelCheck:
         self.last_t = math.nan
         self.contact_until = np.full(n, -math.inf)
         self.missed = np.zeros(n, dtype=bool)
+        self.first_t = math.nan
         self.warned = {mode: np.zeros(n, dtype=bool) for mode in MODES}
 
     def reset(self) -> None:
@@ -219,6 +225,8 @@ class LoopModelCheck:
             self.missed |= ~state.valid  # a reading lost between samples spoils the window too
             return []
         pipe, surface, water_drive = self._sample(state)
+        if math.isnan(self.first_t):
+            self.first_t = t
         usable = state.valid & ~self.missed & (t >= self.contact_until)
         self.missed[:] = False
         if math.isnan(self.window_start):
@@ -271,7 +279,7 @@ class LoopModelCheck:
     def _judge(self, mode: str, t: float) -> list[FaultEvent]:
         spec = self.spec
         est, enough = self.estimates(mode)
-        if not enough.any():
+        if not enough.any() or t - self.first_t < JUDGED_AFTER_MEMORIES * spec.memory_s:
             return []
         figures = (("gain", est.gain, est.gain_se, self.model_gain[mode], ""),
                    ("time constant", est.tau_s, est.tau_se, self.model_tau[mode], " s"))

@@ -154,7 +154,7 @@ def test_a_model_off_by_more_than_the_fraction_is_warned_about_once_and_again_on
     found = [e for state in synthetic_states(plant_gain, 200.0, 10800.0) for e in check.update(state, held=False)]
     first = [e for e in found if e.t < 3600.0]
     assert [e.patches for e in first] == [("arm.front",)] * 2  # heating and cooling, once each
-    assert all(re.search(r"a gain of 0\.8\d* \+- 0\.0\d+ against its model's 0\.5 \(\+6\d%\)", e.reason)
+    assert all(re.search(r"a gain of 0\.(79|8)\d* \+- 0\.0\d+ against its model's 0\.5 \(\+6\d%\)", e.reason)
                for e in first)
     assert not [e for e in found if 3600.0 <= e.t < 7200.0]
     again = [e for e in found if e.t >= 7200.0]
