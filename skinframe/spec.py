@@ -229,11 +229,14 @@ class ModelCheckSpec:
     Each patch's gain and time constant are estimated from the last ``memory_s`` of the
     run (regression rows of ``window_s`` each) and compared with its model: off by more
     than ``drift_fraction`` (and by more than the estimate's uncertainty), the check
-    publishes a warning. ``ambient_c`` is what the patches lose heat to.
+    publishes a warning. ``ambient_c`` is what the patches lose heat to. An observer whose
+    innovations at rest are ``observer_misfit`` times as wide as the noise it was told, or
+    wider, gets a warning too.
     """
 
     enabled: bool = True
     drift_fraction: float = 0.2
+    observer_misfit: float = 3.0
     memory_s: float = 1800.0
     window_s: float = 10.0
     ambient_c: float = 22.0

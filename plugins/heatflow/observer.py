@@ -180,6 +180,12 @@ class HeatFlowObserver(Observer):
         steps of either sign, and for steps of the one sign a known skin side allows."""
         return {b.filters.model: (b.test.h, b.test.h_signed) for b in self.banks}
 
+    def misfit(self) -> np.ndarray:
+        """Per patch: the learnt spread of its innovations at rest in units of the stated noise
+        (NaN until a baseline time's worth of rest has been learnt)."""
+        learnt = self.noise.samples + self.noise.prior >= self.noise.full
+        return np.where(learnt, np.sqrt(self.noise.variance), np.nan)
+
     def update(self, state: LoopState) -> ObserverOutput:
         first = not self._started
         if first:

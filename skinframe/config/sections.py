@@ -139,6 +139,8 @@ SAFETY: Schema = {
         "enabled": Field(bool, True, doc="compare each patch's answer with its model as the skin runs"),
         "drift_fraction": Field(float, 0.2, min=0.05, max=2.0,
                                 doc="a gain or time constant off its model by more than this is a warning"),
+        "observer_misfit": Field(float, 3.0, min=1.5, max=100.0,
+                                 doc="an observer's innovations at rest this many times its stated noise is a warning"),
         "memory_s": Field(float, 1800.0, min=300.0, max=86400.0, doc="how much of the run the estimates are over"),
         "window_s": Field(float, 10.0, min=1.0, max=120.0, doc="length of one regression row"),
         "ambient_c": Field(float, 22.0, min=-10.0, max=45.0, doc="what the patches lose heat to"),

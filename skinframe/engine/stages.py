@@ -129,7 +129,22 @@ def estimate(skin: Skin, tick: TickInfo) -> None:
         observe(skin, lr, state, tick)
         if lr.model_check is not None:
             held = skin.guard.is_tripped(lr.spec.name) or lr.spec.name in skin.guard.paused
-            tick.events.extend(lr.model_check.update(state, held))
+            tick.events.extend(lr.model_check.update(state, held, (lambda: observer_misfit(lr)) if lr.observers
+                                                     else None))
+
+
+def observer_misfit(lr: LoopRuntime) -> np.ndarray:
+    """Per patch of the loop, its observer's misfit (NaN where the observer does not say, or
+    fails to: a diagnostic never trips a loop)."""
+    out = np.full(len(lr.spec.patches), np.nan)
+    for group in lr.observers:
+        try:
+            values = group.observer.misfit()
+            if values is not None:
+                out[group.index] = np.asarray(values, dtype=float).reshape(len(group.index))
+        except Exception as exc:
+            log.info("observer of loop '%s' (%s): misfit() failed: %s", lr.spec.name, group.kind, exc)
+    return out
 
 
 def observe(skin: Skin, lr: LoopRuntime, state: LoopState, tick: TickInfo) -> None:

@@ -31,6 +31,8 @@ from skinframe.records import (
 from skinframe.spec import Layout, LoopSpec, PatchSpec, Scenario
 
 if TYPE_CHECKING:
+    import numpy as np
+
     from skinframe.events.bus import Subscription
 
 
@@ -206,6 +208,13 @@ class Observer(ABC):
         caches), so that the first tick takes no longer than the others: the skin calls it
         once, after the devices open and before the first tick (and so before the first
         heartbeat a tick sends). It must not change what the updates compute. Default: nothing."""
+
+    def misfit(self) -> np.ndarray | None:
+        """Per patch of ``context.patches``: how many times as wide as the noise it was told
+        its innovations at rest are (1 where its model of the patch holds; NaN where it has not
+        learnt that yet), or None if it does not say. The core's model check warns about a
+        patch whose misfit stays large. Default: None."""
+        return None
 
 
 @dataclass

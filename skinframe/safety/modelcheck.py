@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
@@ -205,15 +206,19 @@ class LoopModelCheck:
         self.contact_until = np.full(n, -math.inf)
         self.missed = np.zeros(n, dtype=bool)
         self.first_t = math.nan
+        self.observer_warned = np.zeros(n, dtype=bool)
         self.warned = {mode: np.zeros(n, dtype=bool) for mode in MODES}
 
     def reset(self) -> None:
         """Start a new window (after a trip, a pause or a reset: the rows so far are kept)."""
         self.window_start = math.nan
 
-    def update(self, state: LoopState, held: bool) -> list[FaultEvent]:
-        """Take one tick's ``state``; ``held`` while the loop is tripped or paused. Returns the
-        warnings this tick gives (usually none)."""
+    def update(self, state: LoopState, held: bool,
+               misfit: Callable[[], np.ndarray] | None = None) -> list[FaultEvent]:
+        """Take one tick's ``state``; ``held`` while the loop is tripped or paused; ``misfit``
+        gives the observers' misfit per patch (see :meth:`Observer.misfit
+        <skinframe.plugin.interfaces.Observer.misfit>`, NaN where none says), asked once a
+        window. Returns the warnings this tick gives (usually none)."""
         t = state.t
         touching = np.asarray(state.contact, dtype=bool)
         if touching.any():
@@ -240,7 +245,30 @@ class LoopModelCheck:
         self.water.end(pipe, usable)
         self.cover.end(surface, usable)
         self._start(t, pipe, surface, water_drive, usable)
-        return [event for mode in MODES for event in self._judge(mode, t)]
+        events = [event for mode in MODES for event in self._judge(mode, t)]
+        if misfit is not None:
+            events += self._judge_observers(t, misfit())
+        return events
+
+    def _judge_observers(self, t: float, misfit: np.ndarray) -> list[FaultEvent]:
+        """A warning for each patch whose observer's innovations at rest became ``observer_misfit``
+        times its stated noise or wider (again only after they came back below two thirds of it)."""
+        limit = self.spec.observer_misfit
+        with np.errstate(invalid="ignore"):
+            wide, narrow = misfit >= limit, misfit < limit / 1.5
+        events = []
+        for j in np.flatnonzero(wide & ~self.observer_warned):
+            self.observer_warned[j] = True
+            patch = self.loop.patches[j]
+            events.append(FaultEvent(
+                t, SOURCE,
+                f"patch '{patch.name}': its observer's innovations at rest are {misfit[j]:.1f} times as wide as "
+                f"the sensor noise it was told (noise_c): its network (params) does not describe this cover, or the "
+                f"sensor is noisier than noise_c says. It asks for that much more evidence before it tells a contact, "
+                f"so light touches go unseen; give the observer the cover's network and noise",
+                self.loop.name, (patch.name,), latched=False))
+        self.observer_warned &= ~narrow
+        return events
 
     def _sample(self, state: LoopState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Pipe and surface above ambient, and the water's pull on each pipe (0 behind a closed

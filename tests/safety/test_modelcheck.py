@@ -169,3 +169,35 @@ def test_the_model_check_section_is_read_checked_and_can_be_turned_off():
     assert Skin(tuned).loops[0].model_check is not None
     with pytest.raises(ConfigError, match=r"safety\.model_check\.drift_fraction"):
         parse_layout(ONE_PATCH + "safety: {model_check: {drift_fraction: 0}}\n")
+
+
+@pytest.mark.slow
+def test_an_observer_whose_network_does_not_fit_its_cover_is_warned_about_once_per_patch():
+    """The thick cover watched by an observer with the default network: its innovations at rest
+    are several times the noise it was told, which makes it blind to light touches. (The
+    pipe-only patch's spread is learnt over its pipe baseline, ten minutes of rest: later.)"""
+    text = two_patch_layout("thick").replace("observer: none", "observer: {kind: heatflow}")
+    _, events = run(text, 900.0, Scenario((), (), target_steps(5, 900.0, 24.0, 34.0)))
+    found = [e for e in warnings(events) if "observer's innovations" in e.reason]
+    assert [e.patches for e in found] == [("cover",)]
+    for e in found:
+        times = float(re.search(r"are (\d+\.\d) times as wide", e.reason).group(1))
+        assert times >= 3.0 and not e.latched and "noise_c" in e.reason
+
+
+def test_an_observer_that_does_not_say_or_fails_to_gives_no_misfit():
+    class Silent:
+        def misfit(self):
+            return None
+
+    class Broken:
+        def misfit(self):
+            raise RuntimeError("no")
+
+    from skinframe.engine.skin import ObserverGroup
+    from skinframe.engine.stages import observer_misfit
+    skin = Skin(parse_layout(two_patch_layout("default")))
+    lr = skin.loops[0]
+    lr.observers = [ObserverGroup(Silent(), np.array([0]), "silent", "test"),
+                    ObserverGroup(Broken(), np.array([1]), "broken", "test")]
+    assert np.isnan(observer_misfit(lr)).all()
