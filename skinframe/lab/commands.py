@@ -28,6 +28,7 @@ BENCHMARKS = {
     "web": "the dashboard and metrics: tick time with and without, event latency to pages, page memory",
     "zenoh": "the Zenoh transport beside the socket: latency, the tick, telemetry of 500 patches",
     "tune": "skinframe tune: identification against long step tests, time per loop, mpc with tuned models",
+    "modelcheck": "the run-time model check: plants it must pass and plants it must warn about",
 }
 
 
@@ -87,6 +88,9 @@ def _bench(args: argparse.Namespace) -> int:
     if args.what == "tune":
         from .bench.tune import run as run_tune
         return run_tune(quick=args.quick)
+    if args.what == "modelcheck":
+        from .bench.modelcheck import run as run_modelcheck
+        return run_modelcheck(quick=args.quick)
     if args.what == "mpc":
         from .bench.mpc import run as run_mpc
         return run_mpc(quick=args.quick, plot=args.plot)

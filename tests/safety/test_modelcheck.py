@@ -12,44 +12,28 @@ import numpy as np
 import pytest
 
 from skinframe.config.reader import parse_layout
-from skinframe.config.scenario import TOUCH_RESISTANCE_K_W
 from skinframe.engine.skin import Skin
 from skinframe.errors import ConfigError
 from skinframe.lab.bench.identify import reference_fits
+from skinframe.lab.bench.modelcheck import (
+    LEAKY_COVER,
+    grasps,
+    model_warnings,
+    run_checked,
+    target_steps,
+    with_device_options,
+)
 from skinframe.lab.bench.tune import two_patch_layout
 from skinframe.records import FaultEvent, LoopCommand, LoopState
-from skinframe.safety.modelcheck import SOURCE, LoopModelCheck
-from skinframe.spec import ModelCheckSpec, Scenario, TargetChange, Touch
+from skinframe.safety.modelcheck import LoopModelCheck
+from skinframe.spec import ModelCheckSpec, Scenario
 from tests.helpers.common import ONE_PATCH
-
-LEAKY_COVER = "r_cover_amb_k_w: 4"
-"""The default network with a cover that loses five times the heat: its gain is about 30 % lower."""
-
-
-def with_device_options(text: str, options: str) -> str:
-    return text.replace("watchdog_s: 2}", f"watchdog_s: 2, {options}}}")
-
-
-def target_steps(seed: int, duration_s: float, low: float, high: float) -> tuple[TargetChange, ...]:
-    rng = np.random.default_rng(seed)
-    changes, t = [], 0.0
-    while t < duration_s:
-        changes.append(TargetChange(t, "*", float(rng.uniform(low, high))))
-        t += rng.uniform(300.0, 900.0)
-    return tuple(changes)
 
 
 def run(text: str, duration_s: float, scenario: Scenario) -> tuple[Skin, list[FaultEvent]]:
-    skin = Skin(parse_layout(text), scenario=scenario)
-    events: list[FaultEvent] = []
-    skin.subscribe(lambda e: events.append(e) if isinstance(e, FaultEvent) else None)
-    summary = skin.run(duration_s)
-    assert summary.trips == {}
+    skin, events = run_checked(text, duration_s, scenario)
+    assert skin.guard.trips == {}
     return skin, events
-
-
-def warnings(events: list[FaultEvent]) -> list[FaultEvent]:
-    return [e for e in events if e.source == SOURCE]
 
 
 @pytest.mark.slow
@@ -59,7 +43,7 @@ def test_a_cover_whose_gain_fell_30_percent_is_warned_about_once_by_name():
                            "l", 4.0)["cover"]
     assert truth.gain / 0.932 - 1.0 == pytest.approx(-0.3, abs=0.05)  # the plant is what this test says
     skin, events = run(text, 2400.0, Scenario((), (), target_steps(3, 2400.0, 24.0, 34.0)))
-    found = warnings(events)
+    found = model_warnings(events)
     assert found and {e.patches for e in found} == {("cover",)}  # the pipe-only patch still fits its model
     heating = [e for e in found if "(heating)" in e.reason]
     assert len(heating) == 1 and not heating[0].latched and heating[0].loop == "l"
@@ -77,10 +61,7 @@ def test_the_nominal_plant_touched_now_and_then_gives_no_warning_in_an_hour():
     """With the observer's contacts left out, grasps up to five minutes long do not move the
     estimates: no warning in the hour, gains within 10 % of the model."""
     text = two_patch_layout("default").replace("observer: none", "observer: {kind: heatflow}")
-    grasp = TOUCH_RESISTANCE_K_W["grasp"]
-    touches = tuple(Touch("cover", onset, duration, 34.0, grasp, 0.3, "grasp")
-                    for onset, duration in ((600.0, 30.0), (1500.0, 120.0), (2400.0, 10.0), (3000.0, 300.0)))
-    assert_nominal(*run(text, 3600.0, Scenario(touches, (), target_steps(4, 3600.0, 24.0, 34.0))))
+    assert_nominal(*run(text, 3600.0, Scenario(grasps(), (), target_steps(4, 3600.0, 24.0, 34.0))))
 
 
 @pytest.mark.slow
@@ -91,7 +72,7 @@ def test_the_prototype_network_gives_no_warning_in_an_hour():
 
 
 def assert_nominal(skin: Skin, events: list[FaultEvent]) -> None:
-    assert warnings(events) == []
+    assert model_warnings(events) == []
     check = skin.loops[0].model_check
     assert check is not None
     est, enough = check.estimates("heat")
@@ -178,7 +159,7 @@ def test_an_observer_whose_network_does_not_fit_its_cover_is_warned_about_once_p
     pipe-only patch's spread is learnt over its pipe baseline, ten minutes of rest: later.)"""
     text = two_patch_layout("thick").replace("observer: none", "observer: {kind: heatflow}")
     _, events = run(text, 900.0, Scenario((), (), target_steps(5, 900.0, 24.0, 34.0)))
-    found = [e for e in warnings(events) if "observer's innovations" in e.reason]
+    found = [e for e in model_warnings(events) if "observer's innovations" in e.reason]
     assert [e.patches for e in found] == [("cover",)]
     for e in found:
         times = float(re.search(r"are (\d+\.\d) times as wide", e.reason).group(1))
