@@ -36,29 +36,16 @@ def write_layout(tmp_path: Path):
     return write
 
 
-BOARD_LANE_MODULES = ("tests/lab/test_emulator.py", "tests/lab/test_load.py", "tests/lab/test_bench_links.py")
-"""Real-time modules of the emulated boards and their links (with everything under
-tests/plugins/): one of the two real-time lanes. The daemons, the fault suite and the rest
-are the other."""
-
-
-def realtime_lane(item: pytest.Item) -> str:
-    """Which of the two real-time lanes a real-time test runs in (a whole module in one, so
-    that its module fixtures are made once)."""
-    module = Path(str(item.fspath)).resolve().relative_to(Path(__file__).resolve().parent.parent).as_posix()
-    return "realtime-boards" if module.startswith("tests/plugins/") or module in BOARD_LANE_MODULES \
-        else "realtime-host"
-
-
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    """Real-time tests run in two xdist groups (``--dist loadgroup``), each on one worker,
-    one test after the other: the emulated boards and links in one, the daemons and the rest
-    in the other. Two real-time tests at a time mostly wait; more would fight over the
-    deadlines they measure. Between them they keep about one core busy; the third worker
-    takes the simulated runs. Real-time tests must still pass on a busy machine. The browser tests (real time too) are a group of
-    their own: they wait on a page more than they tick."""
+    """Real-time tests share one xdist group (``--dist loadgroup``): one worker runs them one
+    after the other while the others take the simulated runs, so their deadlines are not
+    fought over by the suite itself. They must still pass on a busy machine. The browser
+    tests (real time too) are a group of their own: they wait on a page more than they tick,
+    and a second worker takes them beside the real-time group. (Two real-time lanes would
+    halve the group's 250 s of wall, but the suite is bound by its CPU, not by that wall, and
+    two lanes beside the simulated runs and two busy loops made a page miss its contact.)"""
     for item in items:
         if item.get_closest_marker("browser") is not None:
             item.add_marker(pytest.mark.xdist_group("browser"))
         elif item.get_closest_marker("realtime") is not None:
-            item.add_marker(pytest.mark.xdist_group(realtime_lane(item)))
+            item.add_marker(pytest.mark.xdist_group("realtime"))
