@@ -246,7 +246,7 @@ class Skin:
         assert isinstance(actuator, LoopActuator)
         n_b = len(spec.branches)
         checking = self.layout.safety.model_check
-        model_check = LoopModelCheck(spec, checking, self.layout.tick_s) if checking.enabled else None
+        model_check = LoopModelCheck(spec, checking) if checking.enabled else None
         return LoopRuntime(spec, LoopWiring(spec, self.sensor_layout), actuator, controller, ckind.plugin, observers,
                            ValveModulator(np.array([b.valve for b in spec.branches]), spec.valve_period_s),
                            np.array([p.target_c for p in spec.patches]), np.array([p.branch for p in spec.patches]),

@@ -1,32 +1,42 @@
 """The run-time model check: does each patch still answer its water as its model says?
 
-A patch's model (its FOPDT: gain ``K``, time constant ``tau``, dead time) implies, while
-water flows through it, ``C dT/dt = G_c (T_s - T) - G_loss (T - T_amb)`` with
-``G_c / C = K / tau`` and ``G_loss / C = (1 - K) / tau`` (the relation the ``mpc``
-controller plans with). With ``w`` 1 while the pump runs and the patch's valve is open:
+A patch's model (its FOPDT: gain ``K``, time constant ``tau``) implies, while water flows
+through it, ``C dT/dt = G_c (T_s - T) - G_loss (T - T_amb)`` with ``G_c / C = K / tau``
+and ``G_loss / C = (1 - K) / tau`` (the relation the ``mpc`` controller plans with). The
+check estimates every patch in two such first-order stages, each
 
-    dy/dt = alpha w (S(t - d) - y) - beta y,    y = T - T_amb,  S = T_tank - T_amb,
+    dy/dt = alpha w (x - y) - beta y,    y and x above ambient,
 
-linear in ``alpha = K / tau`` and ``beta = (1 - K) / tau``. The measured tank is the
-supply, delayed by what the dead time leaves after the tank's own lag. Integrated over
-windows of ``window_s``, every window gives one regression row: a closed valve shows the
-patch coasting on its losses (``beta``), an open one the water's pull (``alpha + beta``).
-The closed loop switches valves and targets, which is what makes the two tell apart; data
-that do not (a loop held at one state) leave the estimate uncertain, and it is not judged.
+linear in ``alpha`` and ``beta``, with gain ``alpha / (alpha + beta)`` and time constant
+``1 / (alpha + beta)``:
 
-Rows go to the patch's heat or cool estimate by the sign of the drive (closed-valve rows to
-both), weighted by exponential forgetting over ``memory_s``. Windows with a contact (and
-the minute after it), an invalid reading, no tank temperature, a trip or a pause are left
-out; a row the current estimate explains badly (a touch no observer flagged, a switch
-between samples) is weighted down (Huber). The estimates are ``K = alpha / (alpha + beta)``
-and ``tau = 1 / (alpha + beta)``, with standard errors from the rows' residuals.
+- the pipe (``y``) answering the tank's water (``x``, the measured tank), ``w`` 1 while the
+  pump runs and the patch's branch valve is open: a closed valve shows the pipe coasting on
+  its losses (``beta``), an open one the water's pull (``alpha + beta``);
+- the cover (``y``, where the patch has a surface sensor) answering its pipe (``x``), ``w``
+  always 1. Taken from the tank directly, the cover would seem to coast where its pipe's
+  water still heats it after a valve closes.
+
+The patch's gain is the product of the stages' gains, its time constant the slower
+stage's. Integrated over windows of ``window_s`` (sampled once a second, the trapezoid
+rule), every window gives one regression row per stage. The closed loop switches valves and
+targets, which is what tells the two parameters apart; data that do not (a loop held at one
+state) leave the estimate uncertain, and it is not judged.
+
+Rows go to the heat or cool estimate by the sign of their drive (rows without one to both),
+weighted by exponential forgetting over ``memory_s``. Windows with a contact (and the minute
+after it), an invalid reading, no tank temperature, a trip or a pause are left out; a row the
+current estimate explains badly (a touch no observer flagged, a switch between samples) is
+weighted down (Huber). Standard errors come from the rows' residuals, by the delta method.
 
 A gain or time constant off its model by more than ``drift_fraction`` and by more than
 three standard errors gives one warning: a fault event that does not latch, source
 ``model check``, naming the patch and the figures and suggesting ``skinframe tune``. The
-patch is warned about again only after it came back within half the fraction. It is never
-a trip: the limits and watches do not depend on it. A time constant that is mostly the
-tank's lag is not judged (:data:`TANK_LAG_FACTOR`).
+patch is warned about again only after it came back within half the fraction. Nothing is
+judged in the first half-memory of a run, nor a time constant that is mostly the tank's lag
+(:data:`TANK_LAG_FACTOR`). An observer that says how well it fits
+(:meth:`~skinframe.plugin.interfaces.Observer.misfit`) is warned about from
+``observer_misfit`` on. It is never a trip: the limits and watches do not depend on it.
 """
 
 from __future__ import annotations
@@ -190,7 +200,7 @@ class LoopModelCheck:
     product of theirs, its time constant the slower one's.
     """
 
-    def __init__(self, loop: LoopSpec, spec: ModelCheckSpec, tick_s: float) -> None:
+    def __init__(self, loop: LoopSpec, spec: ModelCheckSpec) -> None:
         self.loop, self.spec = loop, spec
         n = len(loop.patches)
         self.branch = np.array([p.branch for p in loop.patches], dtype=int)

@@ -115,7 +115,7 @@ def pipe_only_loop(tau_s: float, gain: float):
 
 def test_the_estimates_recover_a_first_order_patch_and_a_pause_leaves_no_row_across_it():
     loop = pipe_only_loop(200.0, 0.8)
-    check = LoopModelCheck(loop, ModelCheckSpec(memory_s=1800.0), 0.5)
+    check = LoopModelCheck(loop, ModelCheckSpec(memory_s=1800.0))
     for state in synthetic_states(0.8, 200.0, 3600.0):
         assert check.update(state, held=1200.0 <= state.t < 1500.0) == []
     for mode in ("heat", "cool"):
@@ -127,7 +127,7 @@ def test_the_estimates_recover_a_first_order_patch_and_a_pause_leaves_no_row_acr
 
 def test_a_model_off_by_more_than_the_fraction_is_warned_about_once_and_again_only_after_it_came_back():
     model = pipe_only_loop(200.0, 0.5)
-    check = LoopModelCheck(model, ModelCheckSpec(memory_s=900.0, drift_fraction=0.2), 0.5)
+    check = LoopModelCheck(model, ModelCheckSpec(memory_s=900.0, drift_fraction=0.2))
 
     def plant_gain(t: float) -> float:  # off the model, then on it for an hour, then off again
         return 0.5 if 3600.0 <= t < 7200.0 else 0.8

@@ -85,6 +85,7 @@ class CaseResult:
 
 def run_case(name: str, expect: str, text: str, duration_s: float, seed: int,
              touched: bool = False) -> CaseResult:
+    """Run one case (``expect``: ``none``, or the warning it must give: ``gain`` or ``tau``)."""
     low, high = (23.0, 27.0) if "sim-paper" in text else (24.0, 34.0)
     scenario = Scenario(grasps() if touched else (), (), target_steps(seed, duration_s, low, high))
     wall = time.perf_counter()
@@ -115,6 +116,7 @@ def tuned(network: str, seed: int) -> Models:
 
 
 def run(quick: bool = False, seed: int = 4) -> int:
+    """Print the table; exit 1 if a case did not come out as expected."""
     duration = 2400.0 if quick else 3600.0
     observed = "observer: {kind: heatflow}"
     cases = [
@@ -124,7 +126,8 @@ def run(quick: bool = False, seed: int = 4) -> int:
     ]
     for network in (("thin",) if quick else ("thin", "thick")):
         print(f"tuning the two-patch loop on {network} ...", flush=True)
-        cases.append((f"{network}, tuned models", "none", two_patch_layout(network, models=tuned(network, seed)), False))
+        models = tuned(network, seed)
+        cases.append((f"{network}, tuned models", "none", two_patch_layout(network, models=models), False))
         cases.append((f"{network}, default set", "tau", two_patch_layout(network), False))
     print(f"model check, {duration / 60:.0f} min each, targets every 5-15 min (seed {seed})")
     print(f"{'case':30} {'expect':>6} {'K':>6} {'model':>6} {'tau s':>6} {'model':>6}  warnings (s: patch, what)")
