@@ -128,9 +128,23 @@ def estimate(skin: Skin, tick: TickInfo) -> None:
             continue
         observe(skin, lr, state, tick)
         if lr.model_check is not None:
-            held = skin.guard.is_tripped(lr.spec.name) or lr.spec.name in skin.guard.paused
-            tick.events.extend(lr.model_check.update(state, held, (lambda: observer_misfit(lr)) if lr.observers
-                                                     else None))
+            check_models(skin, lr, state, tick)
+
+
+def check_models(skin: Skin, lr: LoopRuntime, state: LoopState, tick: TickInfo) -> None:
+    """The loop's model check takes this tick's state. It is a diagnostic: should it fail, it
+    is turned off for the loop with one fault event, and the loop runs on."""
+    assert lr.model_check is not None
+    held = skin.guard.is_tripped(lr.spec.name) or lr.spec.name in skin.guard.paused
+    try:
+        tick.events.extend(lr.model_check.update(state, held, (lambda: observer_misfit(lr)) if lr.observers
+                                                 else None))
+    except Exception as exc:
+        log.error("model check of loop '%s' failed", lr.spec.name, exc_info=exc)
+        lr.model_check = None
+        tick.events.append(FaultEvent(tick.t, "model check", f"the model check of loop '{lr.spec.name}' failed "
+                                      f"({type(exc).__name__}: {exc}) and is off for the rest of the run; the loop "
+                                      "runs on", lr.spec.name, lr.spec.patch_names(), latched=False))
 
 
 def observer_misfit(lr: LoopRuntime) -> np.ndarray:

@@ -182,3 +182,14 @@ def test_an_observer_that_does_not_say_or_fails_to_gives_no_misfit():
     lr.observers = [ObserverGroup(Silent(), np.array([0]), "silent", "test"),
                     ObserverGroup(Broken(), np.array([1]), "broken", "test")]
     assert np.isnan(observer_misfit(lr)).all()
+
+
+def test_a_model_check_that_fails_is_turned_off_with_one_event_and_the_loop_runs_on(monkeypatch):
+    def broken(self, state, held, misfit=None):
+        raise ZeroDivisionError("a bug")
+
+    monkeypatch.setattr(LoopModelCheck, "update", broken)
+    skin, events = run(two_patch_layout("default"), 60.0, Scenario())
+    said = model_warnings(events)
+    assert len(said) == 1 and "failed (ZeroDivisionError: a bug)" in said[0].reason and not said[0].latched
+    assert skin.loops[0].model_check is None and skin.guard.trips == {}
