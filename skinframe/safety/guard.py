@@ -43,6 +43,17 @@ class LoopTrip:
     cleared_t: float | None = None
 
 
+def slewed_setpoint(loop: LoopSpec, setpoint_c: float, last_c: float | None, tick_s: float) -> float:
+    """The Peltier setpoint the guard lets through before any cover limit: within the
+    Peltier's range, and no further from the last one sent (``last_c``, None: none yet) than
+    its slew rate allows in a tick."""
+    setpoint = min(max(setpoint_c, loop.peltier.min_c), loop.peltier.max_c)
+    if last_c is not None:
+        step = loop.peltier.rate_c_s * tick_s
+        setpoint = min(max(setpoint, last_c - step), last_c + step)
+    return setpoint
+
+
 class SafetyGuard:
     """Checks readings and commands of every loop; holds the latched trips."""
 
@@ -278,11 +289,8 @@ class SafetyGuard:
             self._last_setpoint.pop(loop.name, None)
             return LoopCommand(float("nan"), False, pump, duty)
         lim = self.limits
-        setpoint = min(max(command.peltier_setpoint_c, loop.peltier.min_c), loop.peltier.max_c)
-        last = self._last_setpoint.get(loop.name)
-        if last is not None:
-            step = loop.peltier.rate_c_s * self.layout.tick_s
-            setpoint = min(max(setpoint, last - step), last + step)
+        setpoint = slewed_setpoint(loop, command.peltier_setpoint_c, self._last_setpoint.get(loop.name),
+                                   self.layout.tick_s)
         pipe, surface = (np.where(readings.roles[r].has, readings.roles[r].value, np.nan) for r in ("pipe", "surface"))
         hottest, coldest = np.fmax(pipe, surface), np.fmin(pipe, surface)
         too_hot = hottest > np.minimum(lim.cover_max_c, contact_high)

@@ -24,6 +24,7 @@ from skinframe.engine.skin import LoopRuntime, Skin
 from skinframe.engine.telemetry import TelemetryRecorder
 from skinframe.plugin.manager import Plugins
 from skinframe.records import TickInfo
+from skinframe.safety.guard import slewed_setpoint
 from skinframe.spec import Layout
 
 from .experiment import StepTest, TunePlan, select_patches
@@ -131,11 +132,8 @@ def _clamped(lr: LoopRuntime, last: float | None, tick_s: float) -> str | None:
     want, got = lr.proposed, lr.command
     if not got.peltier_enable:
         return None
-    expected = want.peltier_setpoint_c
-    if last is not None and math.isfinite(last):
-        step = lr.spec.peltier.rate_c_s * tick_s
-        expected = min(max(expected, last - step), last + step)
-    expected = min(max(expected, lr.spec.peltier.min_c), lr.spec.peltier.max_c)
+    expected = slewed_setpoint(lr.spec, want.peltier_setpoint_c, last if last is not None and math.isfinite(last)
+                               else None, tick_s)
     if abs(got.peltier_setpoint_c - expected) > 1e-6:
         return (f"setpoint {expected:.2f} held at {got.peltier_setpoint_c:.2f} degC (a cover at "
                 "safety.cover_max_c or cover_min_c)")
