@@ -21,6 +21,7 @@ import yaml
 from skinframe.config.reader import load_layout, parse_layout
 from skinframe.engine.clocks import SimulatedClock
 from skinframe.engine.skin import Skin
+from skinframe.lab.bench.identify import true_step_record
 from skinframe.lab.examples import CONFIGS
 from skinframe.records import BoardCommand
 from skinframe.tune.fopdt import FOPDTFit, StepInput, fit_step
@@ -46,19 +47,11 @@ loops:
 """, "<step test>")
     dev = Skin(layout).devices["d"]
     ambient = dev.params.ambient_c  # type: ignore[attr-defined]
-    t_step, ts, cover, pipe = 10.0, [], [], []
-    for k in range(int(duration_s / 0.1) + 1):
-        t = k * 0.1
-        dev.read(t)  # type: ignore[attr-defined]
-        dev.write(BoardCommand(ambient + (step_c if t >= t_step else 0.0), True, 100.0, 1), t)  # type: ignore[attr-defined]
-        dev.heartbeat(t, True)  # type: ignore[attr-defined]
-        if k % 10 == 0:
-            true = dev.true_temperatures()  # type: ignore[attr-defined]
-            ts.append(t)
-            cover.append(true["cover"][0])
-            pipe.append(true["pipe"][0])
-    t_arr, step = np.array(ts), StepInput(t_step, step_c)
-    return tuple(fit_step(t_arr, np.array(y) - y[0], step, noise_c=1e-4) for y in (cover, pipe))  # type: ignore[return-value]
+    t_step = 10.0
+    t_arr, true = true_step_record(dev, lambda t: ambient + (step_c if t >= t_step else 0.0), 100.0, 1, duration_s, 0.1)
+    cover, pipe = true["cover"][:, 0], true["pipe"][:, 0]
+    step = StepInput(t_step, step_c)
+    return tuple(fit_step(t_arr, y - y[0], step, noise_c=1e-4) for y in (cover, pipe))  # type: ignore[return-value]
 
 
 def scaled_layout(patches: int) -> str:
