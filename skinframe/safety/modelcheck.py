@@ -144,10 +144,9 @@ class Stage:
     """One first-order stage of every patch of a loop, ``dy/dt = alpha w (x - y) - beta y``:
     its window integrals and its heat and cool rows."""
 
-    def __init__(self, n: int, spec: ModelCheckSpec) -> None:
-        self.spec = spec
+    def __init__(self, n: int, forgetting: float) -> None:
         self.rows = {mode: ModeRows(n) for mode in MODES}
-        self.forgetting = math.exp(-spec.window_s / spec.memory_s)
+        self.forgetting = forgetting
         self.y0 = np.zeros(n)
         self.last_y = np.zeros(n)
         self.last_drive = np.zeros(n)
@@ -205,12 +204,13 @@ class LoopModelCheck:
         n = len(loop.patches)
         self.branch = np.array([p.branch for p in loop.patches], dtype=int)
         self.has_surface = np.array([p.surface is not None for p in loop.patches])
-        self.params = {mode: [getattr(p.model, mode) for p in loop.patches] for mode in MODES}
-        self.model_gain = {mode: np.array([m.gain for m in ms]) for mode, ms in self.params.items()}
-        self.model_tau = {mode: np.array([m.tau_s for m in ms]) for mode, ms in self.params.items()}
+        params = {mode: [getattr(p.model, mode) for p in loop.patches] for mode in MODES}
+        self.model_gain = {mode: np.array([m.gain for m in ms]) for mode, ms in params.items()}
+        self.model_tau = {mode: np.array([m.tau_s for m in ms]) for mode, ms in params.items()}
         self.tau_judged = {mode: np.array([m.tau_s >= TANK_LAG_FACTOR * m.c_co_j_k * m.r_co_k_w for m in ms])
-                           for mode, ms in self.params.items()}
-        self.water, self.cover = Stage(n, spec), Stage(n, spec)
+                           for mode, ms in params.items()}
+        forgetting = math.exp(-spec.window_s / spec.memory_s)  # per window
+        self.water, self.cover = Stage(n, forgetting), Stage(n, forgetting)
         self.window_start = math.nan
         self.last_t = math.nan
         self.contact_until = np.full(n, -math.inf)
