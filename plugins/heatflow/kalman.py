@@ -124,7 +124,7 @@ class KalmanBank:
         self._last_feed = np.full(count, np.nan)
         self._cache: dict[tuple[bool, float], Discrete] = {}
         self._cover_error: dict[tuple[bool, float, int], np.ndarray] = {}
-        self._per_patch: tuple[bool, np.ndarray | None, tuple[np.ndarray, ...]] | None = None
+        self._per_patch: tuple[bool, np.ndarray | None, PatchModels] | None = None
 
     @property
     def q(self) -> np.ndarray:
@@ -212,13 +212,10 @@ class KalmanBank:
         self.P[mask, : n - 1, : n - 1] = other.P[mask, : n - 1, : n - 1]
         self.P[mask, n - 1, n - 1] = np.maximum(self.P[mask, n - 1, n - 1], other.P[mask, n - 1, n - 1])
 
-    def _models(self, heating: bool, coupling: np.ndarray | None
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Per patch: phi, [phi | gamma], the steady-state gain and innovation variance at
-        this tick's water couplings, and kron(phi, phi) (phi P phi' on the flattened P, one
-        small product instead of two batched ones). Kept while the couplings do not change
-        (they change only when the pump or a valve switches)."""
-        count, n = len(self.x), self.n
+    def _models(self, heating: bool, coupling: np.ndarray | None) -> "PatchModels":
+        """Per patch: the models at this tick's water couplings (:class:`PatchModels`). Kept
+        while the couplings do not change (they change only when the pump or a valve switches)."""
+        count = len(self.x)
         last = self._per_patch
         uncoupled = self.model != "pipe" or coupling is None
         if last is not None and last[0] == heating and (
@@ -229,11 +226,7 @@ class KalmanBank:
             coupling = np.zeros(count)
         keys, inverse = np.unique(np.round(coupling, 6), return_inverse=True)
         models = [self.discrete(heating, float(m)) for m in keys]
-        transition = np.stack([np.concatenate([d.phi, d.gamma], axis=1) for d in models])[inverse]
-        gains = np.stack([d.gain[:, 0] for d in models])[inverse]
-        s_steady = np.array([d.innovation_var for d in models])[inverse]
-        kron = np.stack([np.kron(d.phi, d.phi) for d in models])[inverse]
-        got = (np.ascontiguousarray(transition[:, :, :n]), transition, gains, s_steady, kron)
+        got = PatchModels.of(models, inverse, self.n)
         self._per_patch = (heating, key, got)
         return got
 
@@ -247,26 +240,29 @@ class KalmanBank:
         the signature computed for it) and leave the covariance as it is. Leaves the
         normalised innovation in :attr:`innovation`.
         """
-        count, n = len(self.x), self.n
-        phi, transition, gains, s_steady, kron = self._models(heating, coupling)
-        gamma = transition[:, :, n:]
-        u = np.empty((count, 2))
+        count, n = self.x.shape
+        models = self._models(heating, coupling)
+        # the state and the inputs side by side: one batched product predicts every patch
+        xu = np.empty((count, n + 2))
+        xu[:, :n] = self.x
         # the feed over the tick: the mean of its readings at both ends (a valve opening
         # changes the water within a tick; holding one end's value would read as heat)
-        u[:, 0] = np.where(np.isfinite(self._last_feed), 0.5 * (feed_c + self._last_feed), feed_c)
-        u[:, 1] = ambient_c
-        self._last_feed = np.asarray(feed_c, dtype=float).copy()
-        x = np.einsum("pij,pj->pi", transition, np.concatenate([self.x, u], axis=1))
+        feed = np.array(feed_c, dtype=float)
+        last = self._last_feed
+        xu[:, n] = np.where(np.isfinite(last), 0.5 * (feed + last), feed)
+        xu[:, n + 1] = ambient_c
+        self._last_feed = feed
+        x = np.matmul(models.transition, xu[:, :, None])[:, :, 0]
         if extra_q_w is not None:
-            x[:, : n - 1] += phi[:, : n - 1, n - 1] * extra_q_w[:, None]
+            x[:, : n - 1] += models.phi[:, : n - 1, n - 1] * extra_q_w[:, None]
         ok = np.isfinite(measured_c) & np.isfinite(x[:, 0])
         if steady:
-            P, s = self.P, s_steady
-            k = np.where(ok[:, None], gains, 0.0)
+            P = self.P
+            k = np.where(ok[:, None], models.gains, 0.0)
         else:
-            feed = gamma[:, :, 0]  # the feed reading's noise enters like process noise (its mean of two: var / 2)
-            P = (np.einsum("pab,pb->pa", kron, self.P.reshape(count, n * n)).reshape(count, n, n) + self.Qd
-                 + 0.5 * self.R * feed[:, :, None] * feed[:, None, :])
+            feed_gain = models.transition[:, :, n]  # the feed reading's noise enters like process noise (its mean of two: var / 2)
+            P = (np.matmul(models.kron, self.P.reshape(count, n * n, 1)).reshape(count, n, n) + self.Qd
+                 + 0.5 * self.R * feed_gain[:, :, None] * feed_gain[:, None, :])
             if frozen is not None and frozen.any():  # a frozen q neither learns nor wanders
                 P[frozen, n - 1, n - 1] -= self.Qd[n - 1, n - 1]
             s = P[:, 0, 0] + self.R
@@ -285,10 +281,32 @@ class KalmanBank:
                 optimal[frozen] = (pf - outer - np.swapaxes(outer, 1, 2)
                                    + (pf[:, 0, 0] + self.R)[:, None, None] * kf[:, :, None] * kf[:, None, :])
             P = optimal
-        finite = np.isfinite(x)
-        if not finite.all():  # no feed reading: hold the estimate rather than carry NaN
-            stale = ~finite.all(axis=1)
+        if not np.isfinite(x).all():  # no feed reading: hold the estimate rather than carry NaN
+            stale = ~np.isfinite(x).all(axis=1)
             x[stale] = self.x[stale]
             P[stale] = self.P[stale]
         self.x, self.P = x, P
-        self.innovation = innovation / np.sqrt(s)
+        self.innovation = innovation / (models.innovation_std if steady else np.sqrt(s))
+
+
+@dataclass(frozen=True)
+class PatchModels:
+    """Per patch, its model at the couplings of this tick: ``transition`` [phi | gamma]
+    (patches x n x n + 2), ``phi``, the steady-state gain and the std of the steady-state
+    innovation, and kron(phi, phi) (phi P phi' on the flattened P, one small product
+    instead of two batched ones)."""
+
+    transition: np.ndarray
+    phi: np.ndarray
+    gains: np.ndarray
+    innovation_std: np.ndarray
+    kron: np.ndarray
+
+    @staticmethod
+    def of(models: list[Discrete], inverse: np.ndarray, n: int) -> "PatchModels":
+        """The models of each patch: ``models[inverse[patch]]``."""
+        transition = np.stack([np.concatenate([d.phi, d.gamma], axis=1) for d in models])[inverse]
+        return PatchModels(transition, np.ascontiguousarray(transition[:, :, :n]),
+                           np.stack([d.gain[:, 0] for d in models])[inverse],
+                           np.sqrt(np.array([d.innovation_var for d in models])[inverse]),
+                           np.stack([np.kron(d.phi, d.phi) for d in models])[inverse])

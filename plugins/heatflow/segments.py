@@ -62,9 +62,14 @@ class ChangePoints:
     before_std_w: np.ndarray
 
     @classmethod
-    def none(cls, count: int) -> "ChangePoints":
-        return cls(np.zeros(count, dtype=bool), np.zeros(count, dtype=bool), np.zeros(count, dtype=int),
-                   np.zeros(count), np.zeros(count), np.full(count, np.inf))
+    def none(cls, count: int, writeable: bool = True) -> "ChangePoints":
+        """No change point at any of ``count`` patches (read-only arrays unless ``writeable``)."""
+        got = cls(np.zeros(count, dtype=bool), np.zeros(count, dtype=bool), np.zeros(count, dtype=int),
+                  np.zeros(count), np.zeros(count), np.full(count, np.inf))
+        if not writeable:
+            for a in (got.ended, got.changed, got.lag, got.before_w, got.after_w, got.before_std_w):
+                a.setflags(write=False)
+        return got
 
 
 class ContactSegments:
@@ -93,6 +98,7 @@ class ContactSegments:
         self.scale = np.ones(count)
         self._dense_filters: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._overlaps: np.ndarray | None = None
+        self._no_change = ChangePoints.none(count, writeable=False)  # most ticks' answer, shared
 
     @property
     def theta_w(self) -> np.ndarray:
@@ -142,12 +148,12 @@ class ContactSegments:
 
     def update(self, k: int, e: np.ndarray) -> ChangePoints:
         """Take this tick's innovations ``e`` (already recorded); this tick's change points."""
-        out = ChangePoints.none(len(e))
         if not self.active.any():
-            return out
+            return self._no_change
         rows = np.flatnonzero(self.active & (self.onset_tick < k))  # a segment begun this tick waits a tick
         if not len(rows):
-            return out
+            return self._no_change
+        out = ChangePoints.none(len(e))
         age = k - self.onset_tick[rows]
         rho_now = self._rho_at(age)
         self.a[rows] += rho_now * e[rows]

@@ -34,11 +34,14 @@ class NoiseSpread:
 
     def learn(self, rows: np.ndarray, calm: np.ndarray, innovation: np.ndarray) -> None:
         """Take this tick's ``innovation`` of the patches ``rows`` where ``calm`` (at rest)."""
-        if not calm.any():
+        if calm.all():  # most ticks: no subset to take
+            at, innovation = rows, np.asarray(innovation)
+        elif calm.any():
+            at, innovation = rows[calm], innovation[calm]
+        else:
             return
-        at = rows[calm]
         var = self.variance[at]
-        squared = np.minimum(innovation[calm] ** 2, CLIP_SIGMA ** 2 * np.maximum(var, 1.0))
+        squared = np.minimum(innovation * innovation, CLIP_SIGMA ** 2 * np.maximum(var, 1.0))
         rate = 1.0 / np.minimum(self.samples[at] + self.prior + 1.0, self.full[at])
         self.variance[at] = var + rate * (squared - var)
         self.samples[at] += 1.0

@@ -72,6 +72,7 @@ class SimDevice(Device, SensorSource, LoopActuator, ScenarioTarget):
         self.watchdog_fired_s: float | None = None  # when the heartbeat watchdog last took it safe
         self.host_running = False
         self._touch = np.zeros((0, 6))  # onset, end, ramp, conductance, skin_c, patch index
+        self._untouched_until = -math.inf  # no touch is live from the last search up to this time
         self._step_limit = o["internal_step_s"]
         self._closed = False
         self.flow_meter: bool = o.get("flow_meter", True)
@@ -86,6 +87,7 @@ class SimDevice(Device, SensorSource, LoopActuator, ScenarioTarget):
                 for t in scenario.touches if t.patch in index]
         if rows:
             self._touch = np.vstack([self._touch, np.array(rows)])
+            self._untouched_until = -math.inf
         for fault in scenario.faults:
             if fault.device == self.name:
                 self.inject_fault(fault)
@@ -208,13 +210,26 @@ class SimDevice(Device, SensorSource, LoopActuator, ScenarioTarget):
             return
         setpoint, enabled, duty, mask = self._plant_inputs(a, net.t)
         open_branches = self._open_branches(mask)
-        touches = self._touch
-        live = touches[(touches[:, 0] < until) & (touches[:, 1] > net.t)] if len(touches) else touches
+        live = self._live_touches(net.t, until)
         for start, end in self._pieces(net.t, until, live):
             g = gt = None
             if len(live):
                 g, gt = self._contact(live, 0.5 * (start + end))
             net.step(end - net.t, setpoint, enabled, duty, open_branches, g, gt)  # to ``end``: no lag builds up
+
+    def _live_touches(self, start: float, until: float) -> np.ndarray:
+        """The touches live at some time from ``start`` to ``until`` (rows of the touch table).
+
+        Time only moves on: once no touch is live, none is until the next one's onset, and the
+        table is not searched again before then."""
+        touches = self._touch
+        if until <= self._untouched_until or not len(touches):
+            return touches[:0]
+        live = touches[(touches[:, 0] < until) & (touches[:, 1] > start)]
+        if not len(live):
+            pending = touches[:, 1] > start  # the touches not over yet all begin at ``until`` or later
+            self._untouched_until = float(touches[pending, 0].min()) if pending.any() else math.inf
+        return live
 
     def _pieces(self, start: float, until: float, live: np.ndarray) -> list[tuple[float, float]]:
         """The steps from ``start`` to ``until``: at most ``internal_step_s`` long, split where a

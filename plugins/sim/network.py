@@ -36,6 +36,10 @@ a quantum) is simulated with the next one."""
 # and ambient loss (J), then the contact heat of each touched patch (J), then a constant 1.
 PLATE, TARGET, PELTIER_J, LOST_J = range(4)
 AUX = 4
+NO_PATCHES = np.zeros(0, dtype=int)  # no patch touched (shared: never written)
+NO_VALUES = np.zeros(0)
+NO_PATCHES.setflags(write=False)
+NO_VALUES.setflags(write=False)
 
 
 @dataclass
@@ -241,9 +245,11 @@ class LoopNetwork:
         heating = self.plate_c >= self.T[self.tank]
         scale = self.flow_scale(duty_pct) if open_branches else 0.0
         flowing = open_branches if scale else ()
-        touched = np.flatnonzero(touch_g) if touch_g is not None else np.zeros(0, dtype=int)
-        g = touch_g[touched] if touch_g is not None else np.zeros(0)
-        gt = touch_gt[touched] if touch_gt is not None else np.zeros(0)
+        if touch_g is None or touch_gt is None:
+            touched, g, gt = NO_PATCHES, NO_VALUES, NO_VALUES
+        else:
+            touched = np.flatnonzero(touch_g)
+            g, gt = touch_g[touched], touch_gt[touched]
         layout, signature = self._layout(flowing, touched)
         state = (plate_mode, heating, scale, signature, g.tobytes(), gt.tobytes())
         matrices = self._steps.get(state, count, lambda length: exact.step_matrices(
@@ -273,11 +279,11 @@ class LoopNetwork:
         that decides its matrices: how many untouched branches of each length are open or
         closed, and each touched branch's length, state and which of its patches are touched
         (their conductances are in the step's key beside it)."""
-        touched_branches = tuple(sorted({int(self.branch_of[j]) for j in touched}))
         key = (flowing, tuple(int(j) for j in touched))
         found = self._layouts.get(key)
         if found is not None:
             return found
+        touched_branches = tuple(sorted({int(self.branch_of[j]) for j in touched}))
         is_open = set(flowing)
         alike: dict[tuple[bool, int], list[int]] = {}
         for b, patches in enumerate(self.branches):

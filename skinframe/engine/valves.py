@@ -15,6 +15,7 @@ class ValveModulator:
     def __init__(self, valves: np.ndarray, period_s: float = 120.0) -> None:
         self.bits = [1 << int(v) for v in valves]  # Python ints: a simulated loop may have > 63 valves
         self.period_s = period_s
+        self._masks: dict[bytes, int] = {}  # by the open branches' bytes: few patterns recur
 
     def open_branches(self, duty: np.ndarray, t: float) -> np.ndarray:
         """Which branches' valves are open at time ``t`` for branch duties ``duty``."""
@@ -23,7 +24,14 @@ class ValveModulator:
 
     def mask_of(self, open_branches: np.ndarray) -> int:
         """The valve bit mask of the open branches."""
-        return sum(self.bits[i] for i in np.flatnonzero(open_branches))
+        key = np.asarray(open_branches, dtype=bool).tobytes()
+        mask = self._masks.get(key)
+        if mask is None:
+            mask = sum(self.bits[i] for i in np.flatnonzero(open_branches))
+            if len(self._masks) > 1024:
+                self._masks.clear()
+            self._masks[key] = mask
+        return mask
 
     def mask(self, duty: np.ndarray, t: float) -> int:
         """The valve mask at time ``t`` for branch duties ``duty``."""

@@ -43,6 +43,12 @@ class LoopTrip:
     cleared_t: float | None = None
 
 
+def readonly(a: np.ndarray) -> np.ndarray:
+    """``a``, no longer writeable: an array the guard hands out again and again."""
+    a.setflags(write=False)
+    return a
+
+
 def slewed_setpoint(loop: LoopSpec, setpoint_c: float, last_c: float | None, tick_s: float) -> float:
     """The Peltier setpoint the guard lets through before any cover limit: within the
     Peltier's range, and no further from the last one sent (``last_c``, None: none yet) than
@@ -72,6 +78,10 @@ class SafetyGuard:
         self.watches = {name: LoopWatch(loop, layout.safety.watch) for name, loop in layout.loops.items()}
         self.contact_since = {name: np.full(len(loop.patches), np.nan) for name, loop in layout.loops.items()}
         self.contact_seen = {name: np.full(len(loop.patches), np.nan) for name, loop in layout.loops.items()}
+        self._timing = {name: False for name in layout.loops}  # any contact_since set (read every tick)
+        self._trip_limits = {name: (readonly(np.full(len(loop.patches), self.limits.trip_min_c)),
+                                    readonly(np.full(len(loop.patches), self.limits.trip_max_c)))
+                             for name, loop in layout.loops.items()}
 
     # --- trips ----------------------------------------------------------------------
 
@@ -222,7 +232,7 @@ class SafetyGuard:
         since, seen = self.contact_since[loop.name], self.contact_seen[loop.name]
         n = len(since)
         lim = self.limits
-        low, high = np.full(n, lim.trip_min_c), np.full(n, lim.trip_max_c)
+        low, high = self._trip_limits[loop.name]
         if contact is None or len(contact) != n:
             return low, high
         touching = np.asarray(contact, dtype=bool)
@@ -233,7 +243,9 @@ class SafetyGuard:
             gone = ~touching & ~(t - seen <= lim.contact_gap_s)  # never seen, or gone longer than the gap
         since[gone] = np.nan
         since[touching & np.isnan(since)] = t
-        held = np.where(np.isnan(since), -1.0, t - since)
+        timed = ~np.isnan(since)
+        self._timing[loop.name] = bool(timed.any())
+        held = np.where(timed, t - since, -1.0)
         for row in lim.contact_limits:
             applies = held >= row.after_s
             if row.max_c is not None:
@@ -244,7 +256,7 @@ class SafetyGuard:
 
     def _in_contact(self, loop: str) -> bool:
         """Whether any patch of ``loop`` is in a contact the guard is timing."""
-        return not np.isnan(self.contact_since[loop]).all()
+        return self._timing[loop]
 
     def _contact_problem(self, loop: LoopSpec, readings: LoopReadings, low: np.ndarray, high: np.ndarray,
                          t: float) -> str | None:
@@ -282,7 +294,7 @@ class SafetyGuard:
         if command.peltier_enable and not math.isfinite(command.peltier_setpoint_c):
             self.trip(loop.name, t, "safety", f"controller returned Peltier setpoint {command.peltier_setpoint_c}")
             return LoopCommand.safe(n_branches)
-        duty = np.clip(np.nan_to_num(duty, nan=0.0), 0.0, 1.0)
+        duty = np.minimum(np.maximum(np.where(np.isnan(duty), 0.0, duty), 0.0), 1.0)  # NaN: closed
         pump = command.pump_duty_pct if math.isfinite(command.pump_duty_pct) else 0.0
         pump = min(max(pump, 0.0), 100.0)
         if not command.peltier_enable:
@@ -291,7 +303,8 @@ class SafetyGuard:
         lim = self.limits
         setpoint = slewed_setpoint(loop, command.peltier_setpoint_c, self._last_setpoint.get(loop.name),
                                    self.layout.tick_s)
-        pipe, surface = (np.where(readings.roles[r].has, readings.roles[r].value, np.nan) for r in ("pipe", "surface"))
+        pipe_r, surface_r = readings.roles["pipe"], readings.roles["surface"]
+        pipe, surface = np.where(pipe_r.has, pipe_r.value, np.nan), np.where(surface_r.has, surface_r.value, np.nan)
         hottest, coldest = np.fmax(pipe, surface), np.fmin(pipe, surface)
         too_hot = hottest > np.minimum(lim.cover_max_c, contact_high)
         too_cold = coldest < np.maximum(lim.cover_min_c, contact_low)

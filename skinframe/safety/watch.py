@@ -467,7 +467,7 @@ class LoopWatch:
         with np.errstate(invalid="ignore", divide="ignore"):
             towards = np.where(seen, (g_w * tank + g_c * np.where(seen, cover_c, 0.0)) / (g_w + g_c), tank)
             share = np.where(seen, (g_w + g_c) / (g_w + g_c + g_a), g_w / (g_w + g_c + g_a))
-        return np.nan_to_num(towards, nan=tank), np.nan_to_num(share)
+        return np.where(np.isnan(towards), tank, towards), np.where(np.isnan(share), 0.0, share)
 
     def _leaking(self, standing: np.ndarray, cover: np.ndarray, pipe: np.ndarray, tank: float,
                  t: float) -> tuple[int, float, float] | None:
