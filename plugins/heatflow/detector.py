@@ -135,6 +135,10 @@ class GlrDetector:
         self._nuisance: Nuisance | None = None  # this tick's, for locating an onset
         self.z2 = np.zeros((count, len(lags)), dtype=np.float32)
         self.scale = np.ones((count, len(lags)), dtype=np.float32)  # each lag's output variance at rest (>= 1)
+        # an alarm's step and lag where none fired (most ticks): shared, never written
+        self._no_step, self._no_lag = np.zeros(count), np.zeros(count, dtype=int)
+        self._no_step.setflags(write=False)
+        self._no_lag.setflags(write=False)
 
     def learn_scale(self, mask: np.ndarray, rate: float) -> None:
         """Learn, for the patches in ``mask`` (at rest), each lag's output variance: 1 on white
@@ -179,10 +183,11 @@ class GlrDetector:
             h = h * factor
         self.above = np.where(enabled & (self.llr > h), self.above + 1, 0)
         fired = self.above >= self.min_on
+        if not fired.any():
+            return Alarm(fired, self._no_step, self._no_lag)
         theta, lag = np.zeros(len(e)), np.zeros(len(e), dtype=int)
-        if fired.any():  # the onset on every tick, not just the test's lags
-            f = np.flatnonzero(fired)
-            lag[f], theta[f] = self.locate(fired)
+        f = np.flatnonzero(fired)
+        lag[f], theta[f] = self.locate(fired)  # the onset on every tick, not just the test's lags
         return Alarm(fired, theta, lag)
 
     def locate(self, mask: np.ndarray, longest: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:

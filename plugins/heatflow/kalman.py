@@ -22,6 +22,7 @@ are propagated with numpy over all patches at once (Joseph form, valid for any g
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -267,7 +268,7 @@ class KalmanBank:
                 P[frozen, n - 1, n - 1] -= self.Qd[n - 1, n - 1]
             s = P[:, 0, 0] + self.R
             k = np.where(ok[:, None], P[:, :, 0] / s[:, None], 0.0)
-        if frozen is not None:
+        if frozen is not None and frozen.any():
             k[frozen, n - 1] = 0.0
         innovation = np.where(ok, measured_c - x[:, 0], 0.0)
         x += k * innovation[:, None]
@@ -281,7 +282,9 @@ class KalmanBank:
                 optimal[frozen] = (pf - outer - np.swapaxes(outer, 1, 2)
                                    + (pf[:, 0, 0] + self.R)[:, None, None] * kf[:, :, None] * kf[:, None, :])
             P = optimal
-        if not np.isfinite(x).all():  # no feed reading: hold the estimate rather than carry NaN
+        # no feed reading: hold the estimate rather than carry NaN (the sum of the states is
+        # finite exactly when every one is: one reduction instead of a mask and another)
+        if not math.isfinite(np.add.reduce(x, None)):
             stale = ~np.isfinite(x).all(axis=1)
             x[stale] = self.x[stale]
             P[stale] = self.P[stale]

@@ -13,6 +13,7 @@ prototype's) couple the tank to each pipe through R_w while the pump runs.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any, Mapping
 
@@ -29,7 +30,7 @@ __all__ = ["PRESETS", "OVERRIDABLE", "PatchNetwork", "WaterFeed", "heating", "ne
 def heating(state: LoopState, previous: bool) -> bool:
     """Whether the network is in its heating set, as the simulator decides it: the Peltier
     plate at least as warm as the tank (``previous`` while either is unknown)."""
-    if np.isfinite(state.peltier_c) and np.isfinite(state.tank_c):
+    if math.isfinite(state.peltier_c) and math.isfinite(state.tank_c):
         return bool(state.peltier_c >= state.tank_c)
     return previous
 

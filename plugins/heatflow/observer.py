@@ -124,6 +124,7 @@ class HeatFlowObserver(Observer):
         self.flow = np.zeros(n)
         self.quiet_until = np.where(self.has_surface, float(o["warmup_s"]), float(o["pipe_warmup_s"]))
         self.warmed = np.zeros(n, dtype=bool)  # past the warm-up (at the last tick)
+        self.all_warmed = False  # every patch (the warm-up's bookkeeping is then over)
         self.hold_until = np.zeros(n)
         self.tick = 0
         self.t_now = 0.0
@@ -246,18 +247,22 @@ class HeatFlowObserver(Observer):
             self.flow[m] = bank.filters.q - self.baseline[m]
             # the test starts on an empty window once the warm-up is over: what the filters
             # did while they settled is no evidence of contact
-            bank.test.clear(~self.warmed[m] & (t >= self.quiet_until[m]))
+            if not self.all_warmed:
+                bank.test.clear(~self.warmed[m] & (t >= self.quiet_until[m]))
             events += self._detect(bank, k, t, warm[m] & ~self.active[m] & ~settling, cover, nuisance)
             # innovations far out for seconds with no contact found: the twin no longer
             # follows the plant (e.g. a contact accounted badly); restart it from the fast filter
             off = ~self.active[m] & (np.abs(bank.twin.innovation) > LOST_SIGMA)
-            self.off_ticks[m] = np.where(off, self.off_ticks[m] + 1, 0)
-            lost = self.off_ticks[m] >= self.lost_ticks
-            if lost.any():
-                bank.twin.take_over(lost, bank.filters)
-                bank.test.clear(lost)
-                self.off_ticks[m[lost]] = 0
-        self.warmed |= t >= self.quiet_until
+            if off.any() or self.off_ticks[m].any():  # most ticks: none off now, none counting
+                self.off_ticks[m] = np.where(off, self.off_ticks[m] + 1, 0)
+                lost = self.off_ticks[m] >= self.lost_ticks
+                if lost.any():
+                    bank.twin.take_over(lost, bank.filters)
+                    bank.test.clear(lost)
+                    self.off_ticks[m[lost]] = 0
+        if not self.all_warmed:
+            self.warmed |= t >= self.quiet_until
+            self.all_warmed = bool(self.warmed.all())
         return ObserverOutput(self.flow.copy(), self.active | self.pending, events)
 
     def _detect(self, bank: Bank, k: int, t: float, enabled: np.ndarray, cover: np.ndarray,
