@@ -65,6 +65,10 @@ class Layout:
     hub: np.ndarray  # augmented-state indices of the hub, in reduced order
     groups: tuple[Units, ...]
     size: int
+    # the states the reduced vector carries as they are (the hub's and every unsummed unit's):
+    # their augmented indices, and their slots, for one fancy index each way
+    direct_nodes: np.ndarray
+    direct_slots: np.ndarray
 
 
 def reduced_layout(hub: np.ndarray, groups: list[np.ndarray]) -> Layout:
@@ -80,7 +84,10 @@ def reduced_layout(hub: np.ndarray, groups: list[np.ndarray]) -> Layout:
         for unit in nodes:
             placed.append(Units(unit[None, :], slot, False))
             slot += nodes.shape[1]
-    return Layout(hub, tuple(placed), slot)
+    direct = [g for g in placed if not g.summed]
+    nodes_out = np.concatenate([hub, *(g.nodes[0] for g in direct)]).astype(int)
+    slots = np.concatenate([np.arange(len(hub)), *(g.slot + np.arange(g.nodes.shape[1]) for g in direct)]).astype(int)
+    return Layout(hub, tuple(placed), slot, nodes_out, slots)
 
 
 def reduce(m: sp.csr_matrix, layout: Layout) -> tuple[np.ndarray, list[np.ndarray]]:
@@ -122,20 +129,16 @@ def advance(z: np.ndarray, layout: Layout, step: StepMatrices) -> np.ndarray:
     """The augmented state ``z`` one step on (a new array; units' nodes updated in place of
     the copy, the hub's entries from the reduced system)."""
     r = np.zeros(layout.size)
-    nh = len(layout.hub)
-    r[:nh] = z[layout.hub]
-    for g in layout.groups:
-        w = g.nodes.shape[1]
-        r[g.slot:g.slot + w] = z[g.nodes].sum(axis=0) if g.summed else z[g.nodes[0]]
+    r[layout.direct_slots] = z[layout.direct_nodes]
+    summed = [(g, per_unit) for g, per_unit in zip(layout.groups, step.per_unit) if g.summed]
+    for g, _ in summed:
+        r[g.slot:g.slot + g.nodes.shape[1]] = z[g.nodes].sum(axis=0)  # the response Z starts at 0
     r = step.reduced @ r
     out = z.copy()
-    out[layout.hub] = r[:nh]
-    for g, per_unit in zip(layout.groups, step.per_unit):
+    out[layout.direct_nodes] = r[layout.direct_slots]
+    for g, per_unit in summed:
         w = g.nodes.shape[1]
-        if per_unit is None:
-            out[g.nodes[0]] = r[g.slot:g.slot + w]
-        else:
-            out[g.nodes] = z[g.nodes] @ per_unit.T + r[g.slot + w:g.slot + 2 * w]
+        out[g.nodes] = z[g.nodes] @ per_unit.T + r[g.slot + w:g.slot + 2 * w]
     return out
 
 

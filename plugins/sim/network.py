@@ -130,6 +130,7 @@ class LoopNetwork:
         self.contact_in_j = 0.0
         self.lost_j = 0.0
         self.contact_q_w = np.zeros(n)  # heat flowing from skin into each cover now (W)
+        self._contact_flowing = False  # any of contact_q_w nonzero (the last step had a touch)
         self.contact_energy_j = np.zeros(n)  # per patch, since the start
 
     # --- structure ---------------------------------------------------------------
@@ -265,12 +266,13 @@ class LoopNetwork:
         self.plate_c = float(z[n + PLATE])
         self.peltier_in_j += float(z[n + PELTIER_J])
         self.lost_j += float(z[n + LOST_J])
-        contact = z[n + AUX:n + AUX + nt]
-        self.contact_in_j += float(contact.sum())
-        if nt or self.contact_q_w.any():
+        if nt or self._contact_flowing:
+            contact = z[n + AUX:n + AUX + nt]
+            self.contact_in_j += float(contact.sum())
             self.contact_q_w = np.zeros(self.n_patches)
             self.contact_q_w[touched] = contact / h  # the step's mean
             self.contact_energy_j[touched] += contact
+            self._contact_flowing = nt > 0
         self._quanta += count
         self.t = self._quanta * STEP_QUANTUM_S
 

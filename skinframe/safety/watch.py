@@ -238,10 +238,10 @@ class LoopWatch:
         # follow check is off, and the runaway check looks back over UNKNOWN_TAU_S.
         self.tank_known = first.c_co_j_k * first.r_co_k_w > 0
         tau_tank = first.c_co_j_k * first.r_co_k_w if self.tank_known else UNKNOWN_TAU_S
-        self.plate_follow = FollowCheck(1, tau_plate, 0.0, FOLLOW_WINDOW_TAUS * tau_plate, watch.fraction,
+        # the plate towards its setpoint and the tank towards the plate: one check of two items
+        self.drive_follow = FollowCheck(2, np.array([tau_plate, tau_tank]), 0.0,
+                                        FOLLOW_WINDOW_TAUS * np.array([tau_plate, tau_tank]), watch.fraction,
                                         watch.min_change_c)
-        self.tank_follow = FollowCheck(1, tau_tank, 0.0, FOLLOW_WINDOW_TAUS * tau_tank, watch.fraction,
-                                       watch.min_change_c)
         # The flowing water draws heat from the tank too: through each flowing patch's R_w,
         # but never more than the flow itself carries (C_co dT/dt = (plate - T)/R_co - G (T - pipes)).
         self.r_tank = first.r_co_k_w
@@ -283,9 +283,10 @@ class LoopWatch:
         self.standing_low, self.standing_high = np.zeros(n_heads), np.zeros(n_heads)
         self.branch_of = np.array([p.branch for p in loop.patches], dtype=int)
         n = len(loop.patches)
-        self.stuck = {role: StuckCheck(n, watch.stuck_s * (SURFACE_STUCK_FACTOR if role == "surface" else 1.0),
-                                       watch.stuck_span_c) for role in ("pipe", "inlet", "surface")}
-        self.tank_stuck = StuckCheck(1, watch.stuck_s, watch.stuck_span_c)
+        # every channel in one check: the tank, then each patch's pipe, inlet and surface
+        self.stuck_windows_s = np.concatenate([[watch.stuck_s], np.full(2 * n, watch.stuck_s),
+                                               np.full(n, watch.stuck_s * SURFACE_STUCK_FACTOR)])
+        self.stuck = StuckCheck(3 * n + 1, self.stuck_windows_s, watch.stuck_span_c)
         # How much of its gap to the pipe a cover closes over its stuck window (C_c R_c).
         tau_cover = np.array([p.model.heat.c_c_j_k * p.model.heat.r_c_k_w for p in loop.patches])
         self.cover_pull = np.where(tau_cover > 0, 1.0 - np.exp(-watch.stuck_s * SURFACE_STUCK_FACTOR
@@ -302,8 +303,7 @@ class LoopWatch:
         self._opened[:] = False
         self._shut[:] = False
         checks: list[FollowCheck | RangeCheck | StuckCheck] = [
-            self.plate_follow, self.tank_follow, self.flow_follow, self.plate_range, self.tank_range, self.tank_stuck,
-            *self.stuck.values()]
+            self.drive_follow, self.flow_follow, self.plate_range, self.tank_range, self.stuck]
         for check in checks:
             check.reset()
         self.low_flow_since = None
@@ -389,20 +389,21 @@ class LoopWatch:
     def _follow(self, plate: float, tank: float, drive: float, sent: LoopCommand, status: ActuatorStatus,
                 flowing: np.ndarray, readings: LoopReadings, t: float) -> str | None:
         name = self.loop.name
-        if math.isfinite(plate):
-            due, expected, moved = self.plate_follow.update(t, np.array([drive]), np.array([plate]),
-                                                            np.array([sent.peltier_enable]))
-            if self.plate_follow.lagging(due, expected, moved)[0]:
-                return (f"heater watch: the Peltier plate of loop '{name}' does not follow its setpoint: its model "
-                        f"expects {expected[0]:+.1f} degC over {self.plate_follow.window[0]:.0f} s, it moved "
-                        f"{moved[0]:+.1f} (Peltier or its driver failed, or the plate sensor)")
         # the tank follows the plate less what the water draws: the same lag towards plate - load
         towards = plate - self._water_load_c(tank, status, flowing, readings)
-        due, expected, moved = self.tank_follow.update(t, np.array([towards]), np.array([tank]),
-                                                       np.array([math.isfinite(plate) and self.tank_known]))
-        if self.tank_follow.lagging(due, expected, moved)[0]:
+        known = math.isfinite(plate)  # without a plate reading neither window runs (each starts again)
+        due, expected, moved = self.drive_follow.update(t, np.array([drive, towards]), np.array([plate, tank]),
+                                                        np.array([known and sent.peltier_enable,
+                                                                  known and self.tank_known]))
+        lagging = self.drive_follow.lagging(due, expected, moved)
+        window = self.drive_follow.window
+        if lagging[0]:
+            return (f"heater watch: the Peltier plate of loop '{name}' does not follow its setpoint: its model "
+                    f"expects {expected[0]:+.1f} degC over {window[0]:.0f} s, it moved "
+                    f"{moved[0]:+.1f} (Peltier or its driver failed, or the plate sensor)")
+        if lagging[1]:
             return (f"heater watch: the tank of loop '{name}' does not follow the Peltier plate: the model expects "
-                    f"{expected[0]:+.1f} degC over {self.tank_follow.window[0]:.0f} s, it moved {moved[0]:+.1f} "
+                    f"{expected[1]:+.1f} degC over {window[1]:.0f} s, it moved {moved[1]:+.1f} "
                     f"(no heat reaches the water, or the tank sensor)")
         return None
 
@@ -490,27 +491,26 @@ class LoopWatch:
 
     def _stuck(self, plate: float, tank: float, flowing: np.ndarray, readings: LoopReadings, wiring: LoopWiring,
                t: float) -> str | None:
-        if math.isfinite(plate):
-            stuck = self.tank_stuck.update(t, np.array([tank]), np.array([plate]), np.array([True]))
-            if stuck[0]:
-                return (f"sensor watch: the tank sensor of loop '{self.loop.name}' repeated {shown_c(tank)} degC for "
-                        f"{self.w.stuck_s:g} s while the Peltier plate moved {self.w.stuck_span_c:g} degC or more: "
-                        f"stuck")
+        # one check of every channel (see __init__): the tank is driven by the plate, a flowing
+        # patch's pipe and inlet by the tank, a cover by its pipe (which also pulls it)
+        n = len(self.loop.patches)
         patch_flowing = flowing[self.branch_of]
-        pipe = readings.roles["pipe"]
-        for role in ("pipe", "inlet", "surface"):
-            r = readings.roles[role]
-            if not r.has.any():
-                continue
-            if role == "surface":
-                pull = np.abs(pipe.value - r.value) * self.cover_pull
-                stuck = self.stuck[role].update(t, r.value, pipe.value, r.has & pipe.has, pull)
-            else:
-                stuck = self.stuck[role].update(t, r.value, np.full(len(r.value), tank), r.has & patch_flowing)
-            if stuck.any():
-                j = int(np.flatnonzero(stuck)[0])
-                by = "its pipe moved, or pulled it," if role == "surface" else "the tank moved"
-                return (f"sensor watch: {role} sensor {wiring.refs[role][j]} of patch '{self.loop.patches[j].name}' "
-                        f"repeated {shown_c(r.value[j])} degC for {self.stuck[role].stuck_s[j]:g} s while {by} "
-                        f"{self.w.stuck_span_c:g} degC or more: stuck")
-        return None
+        pipe, inlet, surface = (readings.roles[role] for role in ("pipe", "inlet", "surface"))
+        y = np.concatenate([[tank], pipe.value, inlet.value, surface.value])
+        driver = np.concatenate([[plate], np.full(2 * n, tank), pipe.value])
+        eligible = np.concatenate([[True], pipe.has & patch_flowing, inlet.has & patch_flowing, surface.has & pipe.has])
+        pull = np.zeros(3 * n + 1)
+        pull[2 * n + 1:] = np.abs(pipe.value - surface.value) * self.cover_pull
+        stuck = self.stuck.update(t, y, driver, eligible, pull)
+        if not stuck.any():
+            return None
+        item = int(np.flatnonzero(stuck)[0])
+        if item == 0:
+            return (f"sensor watch: the tank sensor of loop '{self.loop.name}' repeated {shown_c(tank)} degC for "
+                    f"{self.w.stuck_s:g} s while the Peltier plate moved {self.w.stuck_span_c:g} degC or more: "
+                    f"stuck")
+        role, j = ("pipe", "inlet", "surface")[(item - 1) // n], (item - 1) % n
+        by = "its pipe moved, or pulled it," if role == "surface" else "the tank moved"
+        return (f"sensor watch: {role} sensor {wiring.refs[role][j]} of patch '{self.loop.patches[j].name}' "
+                f"repeated {shown_c(y[item])} degC for {self.stuck_windows_s[item]:g} s while {by} "
+                f"{self.w.stuck_span_c:g} degC or more: stuck")
