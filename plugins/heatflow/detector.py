@@ -55,6 +55,11 @@ def every_lag_filters(signature: np.ndarray, window: int) -> tuple[np.ndarray, n
     return w, (w ** 2).sum(axis=0)
 
 
+WHOLE_WINDOW_BELOW = 50_000
+"""Patches times window ticks under which the matched filters run as one product (numpy's
+call overhead outweighs the work the blocks of :func:`lag_blocks` save)."""
+
+
 def lag_blocks(w: np.ndarray, lags: np.ndarray, spread: float = 3.0) -> list[tuple[int, int, int, np.ndarray]]:
     """The matched filters ``w`` (window x lags) cut into blocks of lags within ``spread`` of
     the block's shortest, each on the newest rows its longest lag needs: (rows, first
@@ -124,7 +129,8 @@ class GlrDetector:
         self.w = w.astype(np.float32)
         self._inverse_energy = (1.0 / self.energy).astype(np.float32)
         self.m = m = int(lags.max())
-        self._blocks = lag_blocks(self.w, lags)
+        # a few patches: one product over the whole window costs less than the blocks' calls
+        self._blocks = lag_blocks(self.w, lags) if count * m > WHOLE_WINDOW_BELOW else [(m, 0, len(lags), self.w)]
         self.h = threshold
         self.h_signed = threshold if signed_threshold is None else signed_threshold
         self.min_on = min_on

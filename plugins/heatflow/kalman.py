@@ -227,7 +227,7 @@ class KalmanBank:
             coupling = np.zeros(count)
         keys, inverse = np.unique(np.round(coupling, 6), return_inverse=True)
         models = [self.discrete(heating, float(m)) for m in keys]
-        got = PatchModels.of(models, inverse, self.n)
+        got = PatchModels.of(models, inverse, self.n, self.Qd, self.R)
         self._per_patch = (heating, key, got)
         return got
 
@@ -250,27 +250,37 @@ class KalmanBank:
         # changes the water within a tick; holding one end's value would read as heat)
         feed = np.array(feed_c, dtype=float)
         last = self._last_feed
-        xu[:, n] = np.where(np.isfinite(last), 0.5 * (feed + last), feed)
+        mean = 0.5 * (feed + last)
+        if not math.isfinite(np.add.reduce(mean)):  # no reading at the start: the one at the end
+            mean = np.where(np.isfinite(last), mean, feed)
+        xu[:, n] = mean
         xu[:, n + 1] = ambient_c
         self._last_feed = feed
         x = np.matmul(models.transition, xu[:, :, None])[:, :, 0]
         if extra_q_w is not None:
             x[:, : n - 1] += models.phi[:, : n - 1, n - 1] * extra_q_w[:, None]
-        ok = np.isfinite(measured_c) & np.isfinite(x[:, 0])
+        innovation = measured_c - x[:, 0]
+        # every reading there and every prediction finite (a NaN anywhere in a row's state or
+        # inputs makes its whole prediction NaN): most ticks, and nothing to mask
+        clean = math.isfinite(np.add.reduce(innovation))
+        ok = None if clean else np.isfinite(innovation)
+        if ok is not None:
+            innovation = np.where(ok, innovation, 0.0)
         if steady:
             P = self.P
-            k = np.where(ok[:, None], models.gains, 0.0)
+            k = models.gains if ok is None else np.where(ok[:, None], models.gains, 0.0)
         else:
-            feed_gain = models.transition[:, :, n]  # the feed reading's noise enters like process noise (its mean of two: var / 2)
-            P = (np.matmul(models.kron, self.P.reshape(count, n * n, 1)).reshape(count, n, n) + self.Qd
-                 + 0.5 * self.R * feed_gain[:, :, None] * feed_gain[:, None, :])
+            P = np.matmul(models.kron, self.P.reshape(count, n * n, 1)).reshape(count, n, n) + models.process_noise
             if frozen is not None and frozen.any():  # a frozen q neither learns nor wanders
                 P[frozen, n - 1, n - 1] -= self.Qd[n - 1, n - 1]
             s = P[:, 0, 0] + self.R
-            k = np.where(ok[:, None], P[:, :, 0] / s[:, None], 0.0)
+            k = P[:, :, 0] / s[:, None]
+            if ok is not None:
+                k = np.where(ok[:, None], k, 0.0)
         if frozen is not None and frozen.any():
+            if k is models.gains:
+                k = k.copy()
             k[frozen, n - 1] = 0.0
-        innovation = np.where(ok, measured_c - x[:, 0], 0.0)
         x += k * innovation[:, None]
         if not steady:
             optimal = P - k[:, :, None] * P[:, None, 0, :]
@@ -284,7 +294,7 @@ class KalmanBank:
             P = optimal
         # no feed reading: hold the estimate rather than carry NaN (the sum of the states is
         # finite exactly when every one is: one reduction instead of a mask and another)
-        if not math.isfinite(np.add.reduce(x, None)):
+        if not clean and not math.isfinite(np.add.reduce(x, None)):
             stale = ~np.isfinite(x).all(axis=1)
             x[stale] = self.x[stale]
             P[stale] = self.P[stale]
@@ -296,20 +306,25 @@ class KalmanBank:
 class PatchModels:
     """Per patch, its model at the couplings of this tick: ``transition`` [phi | gamma]
     (patches x n x n + 2), ``phi``, the steady-state gain and the std of the steady-state
-    innovation, and kron(phi, phi) (phi P phi' on the flattened P, one small product
-    instead of two batched ones)."""
+    innovation, kron(phi, phi) (phi P phi' on the flattened P, one small product
+    instead of two batched ones), and the noise the prediction adds to P."""
 
     transition: np.ndarray
     phi: np.ndarray
     gains: np.ndarray
     innovation_std: np.ndarray
     kron: np.ndarray
+    process_noise: np.ndarray
 
     @staticmethod
-    def of(models: list[Discrete], inverse: np.ndarray, n: int) -> "PatchModels":
-        """The models of each patch: ``models[inverse[patch]]``."""
+    def of(models: list[Discrete], inverse: np.ndarray, n: int, qd: np.ndarray, r: float) -> "PatchModels":
+        """The models of each patch: ``models[inverse[patch]]``, for a bank whose process noise
+        is ``qd`` and whose readings' variance is ``r``."""
         transition = np.stack([np.concatenate([d.phi, d.gamma], axis=1) for d in models])[inverse]
+        # the feed reading's noise enters like process noise (the mean of two readings: r / 2)
+        feed_gain = transition[:, :, n]
         return PatchModels(transition, np.ascontiguousarray(transition[:, :, :n]),
                            np.stack([d.gain[:, 0] for d in models])[inverse],
                            np.sqrt(np.array([d.innovation_var for d in models])[inverse]),
-                           np.stack([np.kron(d.phi, d.phi) for d in models])[inverse])
+                           np.stack([np.kron(d.phi, d.phi) for d in models])[inverse],
+                           qd + 0.5 * r * feed_gain[:, :, None] * feed_gain[:, None, :])
