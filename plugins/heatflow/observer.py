@@ -224,7 +224,8 @@ class HeatFlowObserver(Observer):
         held = self.active | (t < self.hold_until)
         for bank in self.banks:
             m = bank.members
-            measured = np.where(valid[m], np.where(self.has_surface[m], surface[m], pipe[m]), np.nan)
+            # a bank's patches all have a surface sensor (the cover model) or none has (pipe)
+            measured = np.where(valid[m], surface[m] if bank.filters.model == "cover" else pipe[m], np.nan)
             if first:  # start from the first readings, not from ambient
                 for b in (bank.filters, bank.twin):
                     b.start_at(measured, pipe[m])
@@ -242,7 +243,8 @@ class HeatFlowObserver(Observer):
             bank.filters.step(*args, steady=t >= self.quiet_until[m[0]])
             # once its baseline has settled, the twin too runs at its steady-state gain: the one
             # its signatures were computed for
-            bank.twin.step(*args, frozen=held[m], steady=bool(self._twin_steady(bank, t)[0]))
+            twin_steady = t >= self.quiet_until[m[0]] + 3 * self._baseline_tau_s(bank.filters.model)  # as _twin_steady
+            bank.twin.step(*args, frozen=held[m], steady=bool(twin_steady))
             self.baseline[m] = bank.twin.q
             self.flow[m] = bank.filters.q - self.baseline[m]
             # the test starts on an empty window once the warm-up is over: what the filters
