@@ -82,6 +82,7 @@ class HeatFlowObserver(Observer):
         self.names = tuple(p.name for p in patches)
         self.loop_index = np.array(context.patch_index, dtype=int)
         self.has_surface = np.array([p.surface is not None for p in patches], dtype=bool)
+        self.all_surface = bool(self.has_surface.all())
         sigma = reading_noise(o)
         omegas = {"cover": 2 * math.pi * o["bandwidth_hz"], "pipe": 2 * math.pi * o["pipe_bandwidth_hz"]}
         self.min_on = max(1, int(round(o["min_on_s"] / dt)))
@@ -197,8 +198,8 @@ class HeatFlowObserver(Observer):
         li = self.loop_index
         pipe, surface = state.pipe_c[li], state.surface_c[li]
         valid = state.valid[li] & np.isfinite(pipe)
-        cover = np.where(self.has_surface, surface, pipe)
-        warm = valid & (t >= self.quiet_until)
+        cover = surface if self.all_surface else np.where(self.has_surface, surface, pipe)
+        warm = valid if self.all_warmed else valid & (t >= self.quiet_until)
         events: list[ContactEvent] = []
 
         self.tick += 1

@@ -31,6 +31,7 @@ class NoiseSpread:
         self.samples = np.zeros(count)  # at rest, learnt from
         self.prior = float(prior_samples)
         self.full = np.maximum(np.asarray(samples_per_tau, dtype=float), self.prior + 1.0)  # then an average over tau
+        self.settled = False  # every patch has a time scale's worth of samples (they only grow)
 
     def learn(self, rows: np.ndarray, calm: np.ndarray, innovation: np.ndarray) -> None:
         """Take this tick's ``innovation`` of the patches ``rows`` where ``calm`` (at rest)."""
@@ -54,8 +55,11 @@ class NoiseSpread:
         """How much higher the tests' thresholds are while the spread of ``rows`` is still uncertain:
         its relative error is about sqrt(2 / n) after n samples; 1 once it has a time scale's worth
         (None once every one of ``rows`` has)."""
+        if self.settled:
+            return None
         n = np.minimum(self.samples[rows] + self.prior, self.full[rows])
         if (n >= self.full[rows]).all():
+            self.settled = bool((self.samples + self.prior >= self.full).all())
             return None
         extra = UNCERTAINTY_SIGMAS * (np.sqrt(2.0 / np.maximum(n, 1.0)) - np.sqrt(2.0 / self.full[rows]))
         return 1.0 + np.maximum(extra, 0.0)
