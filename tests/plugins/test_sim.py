@@ -262,3 +262,25 @@ def test_touch_heats_the_cover():
     drive(dev, 40.0, BoardCommand.safe(), start_s=9.1)
     assert dev.true_temperatures()["cover"][0] > before + 0.5
     assert dev.net.contact_in_j > 0
+
+
+def test_touches_after_quiet_stretches_each_heat_the_cover_and_only_while_they_last():
+    """The device skips its touch table between touches: a later touch, after minutes of none,
+    must still be felt, and nothing between them."""
+    text = ONE_PATCH + dedent("""
+        scenario:
+          touches: [{patch: arm.front, onset_s: 10, duration_s: 10, kind: grasp, skin_c: 34},
+                    {patch: arm.front, onset_s: 200, duration_s: 10, kind: grasp, skin_c: 34}]
+    """)
+    layout = parse_layout(dedent(text))
+    dev = Skin(layout).devices["board1"]
+    dev.apply_scenario(layout.scenario)
+    energy = []
+    for until in (9.0, 25.0, 195.0, 215.0, 300.0):
+        drive(dev, until, BoardCommand.safe(), start_s=0.0 if not energy else energy[-1][0] + 0.1)
+        energy.append((until, float(dev.net.contact_in_j)))
+    assert energy[0][1] == 0.0
+    assert energy[1][1] > 1.0  # the first touch
+    assert energy[2][1] == energy[1][1]  # nothing between
+    assert energy[3][1] > energy[2][1] + 1.0  # the second, three minutes later
+    assert energy[4][1] == energy[3][1]

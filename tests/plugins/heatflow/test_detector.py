@@ -231,15 +231,18 @@ def test_onset_lags_start_at_three_ticks_and_reach_the_window():
 
 
 def test_the_test_in_blocks_of_lags_gives_what_the_full_filters_give():
-    """The matched filters are applied in blocks of lags, each on the rows it needs: the
-    statistic must be the full filters' (to float32 precision)."""
+    """Many patches apply the matched filters in blocks of lags, each on the rows it needs; a
+    few apply them as one product (the blocks' calls cost more there than they save). The
+    statistic must be the same either way (to float32 precision)."""
     signature, _ = twin_signatures()
     lags = onset_lags(450)
     blocks = lag_blocks(signature_matrix(signature, lags), lags)
     assert blocks[0][0] < 10 and blocks[-1][0] == 450 and sum(b[2] - b[1] for b in blocks) == len(lags)
-    test = GlrDetector(signature, lags, 9.0, 1, 30)
+    assert len(GlrDetector(signature, lags, 9.0, 1, 500)._blocks) == len(blocks)  # 500 x 450 ticks: blocks
     full = GlrDetector(signature, lags, 9.0, 1, 30)
-    full._blocks = [(450, 0, len(lags), full.w)]
+    assert full._blocks == [(450, 0, len(lags), full.w)]  # 30 x 450 ticks: one product
+    test = GlrDetector(signature, lags, 9.0, 1, 30)
+    test._blocks = lag_blocks(test.w, lags)
     rng = np.random.default_rng(8)
     for _ in range(600):
         e = rng.standard_normal(30).astype(np.float32)
