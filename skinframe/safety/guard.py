@@ -306,14 +306,15 @@ class SafetyGuard:
         pipe_r, surface_r = readings.roles["pipe"], readings.roles["surface"]
         pipe, surface = np.where(pipe_r.has, pipe_r.value, np.nan), np.where(surface_r.has, surface_r.value, np.nan)
         hottest, coldest = np.fmax(pipe, surface), np.fmin(pipe, surface)
-        too_hot = hottest > np.minimum(lim.cover_max_c, contact_high)
-        too_cold = coldest < np.maximum(lim.cover_min_c, contact_low)
-        if too_hot.any():
-            setpoint = min(setpoint, float(np.min(np.minimum(lim.cover_max_c, contact_high)[too_hot])))
-        if too_cold.any():
-            setpoint = max(setpoint, float(np.max(np.maximum(lim.cover_min_c, contact_low)[too_cold])))
+        high, low = np.minimum(lim.cover_max_c, contact_high), np.maximum(lim.cover_min_c, contact_low)
+        too_hot, too_cold = hottest > high, coldest < low
+        any_hot, any_cold = bool(too_hot.any()), bool(too_cold.any())
+        if any_hot:
+            setpoint = min(setpoint, float(np.min(high[too_hot])))
+        if any_cold:
+            setpoint = max(setpoint, float(np.max(low[too_cold])))
         tank = readings.tank.value[0] if len(readings.tank.value) else np.nan
-        if too_hot.any() or too_cold.any():
+        if any_hot or any_cold:
             branch = self._branch_of(loop)
             # Water no cooler than a hot patch (or no warmer than a cold one) must not reach it.
             hot_b = np.bincount(branch[too_hot & ~(tank < hottest)], minlength=n_branches) > 0
