@@ -64,7 +64,9 @@ def lag_blocks(w: np.ndarray, lags: np.ndarray, spread: float = 3.0) -> list[tup
     """The matched filters ``w`` (window x lags) cut into blocks of lags within ``spread`` of
     the block's shortest, each on the newest rows its longest lag needs: (rows, first
     column, end column, the block's filters). A short lag's filter is zero beyond its own
-    ticks, so the blocks give the same outputs for a third of the work at the default lags."""
+    ticks, so the blocks give the same outputs for a third of the work at the default lags
+    (worth it for many patches: for a few, numpy's calls cost more than that work, and
+    :class:`GlrDetector` takes the whole window as one block)."""
     m, blocks, start = w.shape[0], [], 0
     while start < len(lags):
         end = start + 1
