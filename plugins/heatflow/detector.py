@@ -28,6 +28,8 @@ from typing import Callable
 
 import numpy as np
 
+from skinframe.masks import any_set
+
 
 def onset_lags(window_ticks: int, count: int = 18, shortest: int = 3) -> np.ndarray:
     """Candidate onsets (ticks ago), from ``shortest`` growing geometrically up to ``window_ticks``.
@@ -191,7 +193,7 @@ class GlrDetector:
             h = h * factor
         self.above = np.where(enabled & (self.llr > h), self.above + 1, 0)
         fired = self.above >= self.min_on
-        if not fired.any():
+        if not any_set(fired):
             return Alarm(fired, self._no_step, self._no_lag)
         theta, lag = np.zeros(len(e)), np.zeros(len(e), dtype=int)
         f = np.flatnonzero(fired)
@@ -209,7 +211,7 @@ class GlrDetector:
         nuisance = self._nuisance
         if nuisance is not None and len(nuisance.rows):
             hit = np.isin(f, nuisance.rows)
-            if hit.any():
+            if any_set(hit):
                 pick = np.searchsorted(nuisance.rows, f[hit])
                 sub = Nuisance(nuisance.rows[pick], nuisance.window[pick])
                 a, e_f = a.copy(), e_f.copy()
@@ -229,7 +231,7 @@ class GlrDetector:
 
     def clear(self, mask: np.ndarray) -> None:
         """Forget the evidence of the patches in ``mask`` (after a change has been accounted)."""
-        if not mask.any():
+        if not any_set(mask):
             return
         self.buffer[mask] = 0.0
         self.above[mask] = 0

@@ -28,6 +28,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg as sla
 
+from skinframe.masks import any_set
+
 from .network import PatchNetwork
 
 MODELS = ("cover", "pipe")
@@ -271,20 +273,20 @@ class KalmanBank:
             k = models.gains if ok is None else np.where(ok[:, None], models.gains, 0.0)
         else:
             P = np.matmul(models.kron, self.P.reshape(count, n * n, 1)).reshape(count, n, n) + models.process_noise
-            if frozen is not None and frozen.any():  # a frozen q neither learns nor wanders
+            if frozen is not None and any_set(frozen):  # a frozen q neither learns nor wanders
                 P[frozen, n - 1, n - 1] -= self.Qd[n - 1, n - 1]
             s = P[:, 0, 0] + self.R
             k = P[:, :, 0] / s[:, None]
             if ok is not None:
                 k = np.where(ok[:, None], k, 0.0)
-        if frozen is not None and frozen.any():
+        if frozen is not None and any_set(frozen):
             if k is models.gains:
                 k = k.copy()
             k[frozen, n - 1] = 0.0
         x += k * innovation[:, None]
         if not steady:
             optimal = P - k[:, :, None] * P[:, None, 0, :]
-            if frozen is not None and frozen.any():  # a gain that is not the optimal one: Joseph form
+            if frozen is not None and any_set(frozen):  # a gain that is not the optimal one: Joseph form
                 # (I - k h') P (I - k h')' + R k k' with h = e0, written out: P - k P0' - P0 k' + (P00 + R) k k'
                 kf, pf = k[frozen], P[frozen]
                 p0 = pf[:, :, 0]

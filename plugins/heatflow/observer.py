@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from skinframe.events.bus import ContactEvent
+from skinframe.masks import all_set, any_set
 from skinframe.plugin.interfaces import Observer, ObserverContext
 from skinframe.records import LoopState, ObserverOutput
 
@@ -82,7 +83,7 @@ class HeatFlowObserver(Observer):
         self.names = tuple(p.name for p in patches)
         self.loop_index = np.array(context.patch_index, dtype=int)
         self.has_surface = np.array([p.surface is not None for p in patches], dtype=bool)
-        self.all_surface = bool(self.has_surface.all())
+        self.all_surface = all_set(self.has_surface)
         sigma = reading_noise(o)
         omegas = {"cover": 2 * math.pi * o["bandwidth_hz"], "pipe": 2 * math.pi * o["pipe_bandwidth_hz"]}
         self.min_on = max(1, int(round(o["min_on_s"] / dt)))
@@ -205,11 +206,11 @@ class HeatFlowObserver(Observer):
         self.tick += 1
         self.t_now = t
         k = self.tick
-        if self.pending.any():
+        if any_set(self.pending):
             events += self._confirm_end(np.ones(len(li), dtype=bool), cover, t)
             events += self._confirm_end(~valid, cover, certain=False)
         broken = self.active & ~valid
-        if broken.any():
+        if any_set(broken):
             for bank in self.banks:
                 level = bank.segments.theta_w
                 for j in np.flatnonzero(broken[bank.members]):
@@ -256,16 +257,16 @@ class HeatFlowObserver(Observer):
             # innovations far out for seconds with no contact found: the twin no longer
             # follows the plant (e.g. a contact accounted badly); restart it from the fast filter
             off = ~self.active[m] & (np.abs(bank.twin.innovation) > LOST_SIGMA)
-            if off.any() or self.off_ticks[m].any():  # most ticks: none off now, none counting
+            if any_set(off) or any_set(self.off_ticks[m]):  # most ticks: none off now, none counting
                 self.off_ticks[m] = np.where(off, self.off_ticks[m] + 1, 0)
                 lost = self.off_ticks[m] >= self.lost_ticks
-                if lost.any():
+                if any_set(lost):
                     bank.twin.take_over(lost, bank.filters)
                     bank.test.clear(lost)
                     self.off_ticks[m[lost]] = 0
         if not self.all_warmed:
             self.warmed |= t >= self.quiet_until
-            self.all_warmed = bool(self.warmed.all())
+            self.all_warmed = all_set(self.warmed)
         return ObserverOutput(self.flow.copy(), self.active | self.pending, events)
 
     def _detect(self, bank: Bank, k: int, t: float, enabled: np.ndarray, cover: np.ndarray,
@@ -295,7 +296,7 @@ class HeatFlowObserver(Observer):
             bank.test.learn_scale(rest, SCALE_EVERY * dt / (SCALE_TAUS * self._baseline_tau_s("pipe")))
         seg.record(innovation)
         points = seg.update(k, innovation)
-        if alarm.fired.any():
+        if any_set(alarm.fired):
             step_w = alarm.theta_w * sigma  # the step found, in watts (the test's is per unit of spread)
             # heat flows from the warmer side: a step of the wrong sign for the skin and the
             # cover is what is left of an earlier contact, not a new one; nor is a step of
@@ -313,18 +314,18 @@ class HeatFlowObserver(Observer):
             # what the contact's end left in it (a cover warmed to skin temperature cools), not a
             # contact of its own. The contact may still resume, and then goes on as one
             rest |= fired & self.pending[m] & (np.sign(step_w) != np.sign(self.peak[m]))
-            if rest.any():
+            if any_set(rest):
                 bank.twin.take_over(rest, bank.filters)
                 bank.test.clear(rest)
                 fired &= ~rest
-            if fired.any():
+            if any_set(fired):
                 seg.start(fired, k, alarm.lag, sigma)
                 theta = seg.theta_w
                 # the contact's level, fitted from its onset, must agree with the step the test
                 # found and be heat a skin can give; otherwise the twin has lost the plant (a
                 # jump of the water at a switch, a reading off): it restarts from the fast filter
                 lost = fired & ((np.sign(theta) != np.sign(step_w)) | (np.abs(theta) > self.o["max_contact_w"]))
-                if lost.any():
+                if any_set(lost):
                     seg.stop(lost)
                     bank.twin.take_over(lost, bank.filters)
                     bank.test.clear(lost)
@@ -347,7 +348,7 @@ class HeatFlowObserver(Observer):
                     self.peak_from_start[i] = True
                     events.append(self._event(i, "start", t, None, cover[i], energy_j=theta[j] * (t - self.onset[i])))
         closing = points.ended | points.changed
-        if not closing.any():
+        if not any_set(closing):
             return events
         since_onset = k - seg.onset_tick + 1
         # the odds of a grasp, where the model's likelihoods are to be trusted: with a surface
@@ -373,9 +374,9 @@ class HeatFlowObserver(Observer):
                 self.pending[i] = True
                 self.pending_until[i] = t + self.o["confirm_s"]
                 self.pending_end[i] = at
-        if points.changed.any():
+        if any_set(points.changed):
             seg.change(points.changed, k, points.lag, points.before_w)
-        if points.ended.any():
+        if any_set(points.ended):
             seg.stop(points.ended)
             bank.test.clear(points.ended)
             self._finish(np.isin(np.arange(len(self.active)), m[points.ended]), t)
@@ -411,7 +412,7 @@ class HeatFlowObserver(Observer):
     def _confirm_end(self, mask: np.ndarray, cover: np.ndarray, t: float | None = None,
                      certain: bool = True) -> list[ContactEvent]:
         """End events of the pending ends in ``mask`` (all due ones if ``t`` is given)."""
-        if not self.pending.any():
+        if not any_set(self.pending):
             return []
         due = mask & self.pending
         if t is not None:

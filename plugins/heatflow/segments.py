@@ -30,6 +30,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from skinframe.masks import any_set
+
 from .detector import every_lag_filters, signature_matrix
 
 ODDS_DURATIONS = 48  # candidate durations when weighing the odds of a grasp
@@ -148,7 +150,7 @@ class ContactSegments:
 
     def update(self, k: int, e: np.ndarray) -> ChangePoints:
         """Take this tick's innovations ``e`` (already recorded); this tick's change points."""
-        if not self.active.any():
+        if not any_set(self.active):
             return self._no_change
         rows = np.flatnonzero(self.active & (self.onset_tick < k))  # a segment begun this tick waits a tick
         if not len(rows):
@@ -184,7 +186,7 @@ class ContactSegments:
                           | (np.abs(theta_on) * scale < self.least_w))
         ending |= faded
         located = fired | faded
-        if located.any():  # the change point on every tick, not just the test's lags
+        if any_set(located):  # the change point on every tick, not just the test's lags
             f = np.flatnonzero(located)
             w, last, energy = self._dense()
             dense = np.arange(1, self.m + 1)

@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from skinframe.masks import all_set, any_set
+
 CLIP_SIGMA = 5.0  # an innovation counts at most this many spreads wide: one outlier does not set the spread
 UNCERTAINTY_SIGMAS = 3.0  # the thresholds are raised by this many std of the spread's relative error
 
@@ -35,9 +37,9 @@ class NoiseSpread:
 
     def learn(self, rows: np.ndarray, calm: np.ndarray, innovation: np.ndarray) -> None:
         """Take this tick's ``innovation`` of the patches ``rows`` where ``calm`` (at rest)."""
-        if calm.all():  # most ticks: no subset to take
+        if all_set(calm):  # most ticks: no subset to take
             at, innovation = rows, np.asarray(innovation)
-        elif calm.any():
+        elif any_set(calm):
             at, innovation = rows[calm], innovation[calm]
         else:
             return

@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from skinframe.masks import any_set
+
 from .detector import Nuisance
 from .kalman import FROZEN_TICKS, KalmanBank
 from .network import PatchNetwork
@@ -46,7 +48,7 @@ class WaterSwitches:
         self.switch_tick = np.where(switched, k, self.switch_tick)
         was_flowing, flowing = self.coupling > 0, coupling > 0
         change = (was_flowing != flowing) & ~np.isnan(self.coupling)
-        if change.any():
+        if any_set(change):
             rows = np.flatnonzero(change)
             self.baselines[rows, was_flowing[rows].astype(int)] = twin.q[rows]
             stored = self.baselines[rows, flowing[rows].astype(int)]

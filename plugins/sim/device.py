@@ -19,6 +19,7 @@ import math
 
 import numpy as np
 
+from skinframe.masks import any_set
 from skinframe.plugin.interfaces import Device, DeviceContext, LoopActuator, ScenarioTarget, SensorSource
 from skinframe.records import ActuatorStatus, BoardCommand, ChannelFrame
 from skinframe.spec import SENSOR_FAULTS, FaultInjection, Scenario
@@ -228,7 +229,7 @@ class SimDevice(Device, SensorSource, LoopActuator, ScenarioTarget):
         live = touches[(touches[:, 0] < until) & (touches[:, 1] > start)]
         if not len(live):
             pending = touches[:, 1] > start  # the touches not over yet all begin at ``until`` or later
-            self._untouched_until = float(touches[pending, 0].min()) if pending.any() else math.inf
+            self._untouched_until = float(touches[pending, 0].min()) if any_set(pending) else math.inf
         return live
 
     def _pieces(self, start: float, until: float, live: np.ndarray) -> list[tuple[float, float]]:
@@ -248,7 +249,7 @@ class SimDevice(Device, SensorSource, LoopActuator, ScenarioTarget):
             if len(live):
                 mid = 0.5 * (a + b)
                 ramping = (ramp > 0) & (((mid > onset) & (mid < onset + ramp)) | ((mid > end - ramp) & (mid < end)))
-                if ramping.any():
+                if any_set(ramping):
                     limit = min(limit, RAMP_STEP_S)
             count = max(1, math.ceil((b - a) / limit - 1e-9))
             pieces += [(a + (b - a) * k / count, a + (b - a) * (k + 1) / count) for k in range(count)]

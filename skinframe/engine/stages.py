@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING, Callable
 import numpy as np
 
 from skinframe.errors import PluginOutputError, plugin_context, raised_at
+from skinframe.masks import all_set
 from skinframe.plugin.hookspecs import hookimpl
 from skinframe.readings import STATUS_OK, LoopReadings
 from skinframe.records import (
@@ -224,7 +225,7 @@ def checked_output(out: object, n: int) -> ObserverOutput:
     contact = np.asarray(out.contact)
     if heat.shape != (n,) or contact.shape != (n,):
         raise PluginOutputError(f"update() gave {heat.shape} heat flows and {contact.shape} contacts for {n} patch(es)")
-    if not np.all(np.isfinite(heat)):
+    if not all_set(np.isfinite(heat)):
         bad = int(np.flatnonzero(~np.isfinite(heat))[0])
         raise PluginOutputError(f"update() gave a heat flow of {heat[bad]} W (patch {bad} of its group)")
     return ObserverOutput(heat, contact.astype(bool), out.events)

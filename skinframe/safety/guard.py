@@ -20,6 +20,7 @@ import numpy as np
 
 from skinframe.errors import SafetyTrip
 from skinframe.events.bus import FaultEvent
+from skinframe.masks import any_set
 from skinframe.readings import STATUS_OK, LoopReadings, LoopWiring
 from skinframe.records import ActuatorStatus, ChannelStatus, LoopCommand, describe_fault_flags, shown_c
 from skinframe.spec import Layout, LoopSpec, PatchSpec
@@ -185,13 +186,13 @@ class SafetyGuard:
         assert flat is not None  # LoopReadings fills it
         # every channel at once; the roles one by one below only to name what is wrong
         covers = slice(0, 2 * n)  # pipe, then surface (ROLES' order)
-        if not ((flat.has & ((flat.status != STATUS_OK) | (flat.age_s > self.stale_after_s))).any()
-                or (flat.has[covers] & ((flat.value[covers] > lim.trip_max_c)
-                                        | (flat.value[covers] < lim.trip_min_c))).any()):
+        if not (any_set(flat.has & ((flat.status != STATUS_OK) | (flat.age_s > self.stale_after_s)))
+                or any_set(flat.has[covers] & ((flat.value[covers] > lim.trip_max_c)
+                                               | (flat.value[covers] < lim.trip_min_c)))):
             return None
         for role, r in [*readings.roles.items(), ("tank", readings.tank)]:
             bad = r.has & ((r.status != STATUS_OK) | (r.age_s > self.stale_after_s))
-            if bad.any():
+            if any_set(bad):
                 j = int(np.flatnonzero(bad)[0])
                 what = self._what(loop, role, j, wiring)
                 if r.status[j] != ChannelStatus.OK:
@@ -199,12 +200,12 @@ class SafetyGuard:
                 return f"{what}: stale (no sample for {r.age_s[j]:.2f} s)"
         for role in ("pipe", "surface"):
             r = readings.roles[role]
-            if not r.has.any():
+            if not any_set(r.has):
                 continue
             hot = r.has & (r.value > lim.trip_max_c)
             cold = r.has & (r.value < lim.trip_min_c)
             for mask, word, limit in ((hot, "above", lim.trip_max_c), (cold, "below", lim.trip_min_c)):
-                if mask.any():
+                if any_set(mask):
                     j = int(np.flatnonzero(mask)[0])
                     return (f"{self._what(loop, role, j, wiring)} reads {shown_c(r.value[j])} degC, {word} the trip "
                             f"limit {limit:g} degC")
@@ -236,7 +237,7 @@ class SafetyGuard:
         if contact is None or len(contact) != n:
             return low, high
         touching = np.asarray(contact, dtype=bool)
-        if not touching.any() and not self._in_contact(loop.name):
+        if not any_set(touching) and not self._in_contact(loop.name):
             return low, high
         seen[touching] = t
         with np.errstate(invalid="ignore"):
@@ -244,7 +245,7 @@ class SafetyGuard:
         since[gone] = np.nan
         since[touching & np.isnan(since)] = t
         timed = ~np.isnan(since)
-        self._timing[loop.name] = bool(timed.any())
+        self._timing[loop.name] = any_set(timed)
         held = np.where(timed, t - since, -1.0)
         for row in lim.contact_limits:
             applies = held >= row.after_s
@@ -264,7 +265,7 @@ class SafetyGuard:
         cover = np.where(surface.has, surface.value, pipe.value)
         tol = self.limits.contact_tolerance_c
         for bad, word, limit in ((cover > high + tol, "above", high), (cover < low - tol, "below", low)):
-            if bad.any():
+            if any_set(bad):
                 j = int(np.flatnonzero(bad)[0])
                 held = t - self.contact_since[loop.name][j]
                 return (f"contact limit: patch '{loop.patches[j].name}' has been in contact for {held / 60:.1f} min "
@@ -308,7 +309,7 @@ class SafetyGuard:
         hottest, coldest = np.fmax(pipe, surface), np.fmin(pipe, surface)
         high, low = np.minimum(lim.cover_max_c, contact_high), np.maximum(lim.cover_min_c, contact_low)
         too_hot, too_cold = hottest > high, coldest < low
-        any_hot, any_cold = bool(too_hot.any()), bool(too_cold.any())
+        any_hot, any_cold = any_set(too_hot), any_set(too_cold)
         if any_hot:
             setpoint = min(setpoint, float(np.min(high[too_hot])))
         if any_cold:

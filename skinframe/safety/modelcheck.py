@@ -47,6 +47,7 @@ from typing import Callable
 
 import numpy as np
 
+from skinframe.masks import any_set
 from skinframe.records import FaultEvent, LoopState
 from skinframe.spec import LoopSpec, ModelCheckSpec
 
@@ -231,7 +232,7 @@ class LoopModelCheck:
         window. Returns the warnings this tick gives (usually none)."""
         t = state.t
         touching = np.asarray(state.contact, dtype=bool)
-        if touching.any():
+        if any_set(touching):
             self.contact_until = np.where(touching, t + AFTER_CONTACT_S, self.contact_until)
         if held or state.tripped or not math.isfinite(state.tank_c):
             self.reset()
@@ -317,7 +318,7 @@ class LoopModelCheck:
     def _judge(self, mode: str, t: float) -> list[FaultEvent]:
         spec = self.spec
         est, enough = self.estimates(mode)
-        if not enough.any() or t - self.first_t < JUDGED_AFTER_MEMORIES * spec.memory_s:
+        if not any_set(enough) or t - self.first_t < JUDGED_AFTER_MEMORIES * spec.memory_s:
             return []
         figures = (("gain", est.gain, est.gain_se, self.model_gain[mode], ""),
                    ("time constant", est.tau_s, est.tau_se, self.model_tau[mode], " s"))

@@ -32,6 +32,7 @@ import math
 
 import numpy as np
 
+from skinframe.masks import all_set, any_set
 from skinframe.readings import LoopReadings, LoopWiring
 from skinframe.records import ActuatorStatus, LoopCommand, shown_c
 from skinframe.spec import LoopSpec, WatchSpec
@@ -324,7 +325,7 @@ class LoopWatch:
         drive = sent.peltier_setpoint_c if sent.peltier_enable else tank  # an idle plate settles at the tank
         flowing = self._no_flow
         known = len(valve_open) == len(flowing)  # which valves the host opened (unknown before a write)
-        if status.pump_duty_pct > 0 and known and valve_open.any():
+        if status.pump_duty_pct > 0 and known and any_set(valve_open):
             flowing = np.asarray(valve_open, dtype=bool)
         if known:
             self._opened |= valve_open  # a valve open at any tick since the last check has let water in
@@ -357,10 +358,10 @@ class LoopWatch:
                         f"({beyond[0]:.1f}..{beyond[1]:.1f} degC) by more than {self.w.runaway_c:g}: "
                         f"{'stuck heating' if plate > beyond[1] else 'stuck cooling'}, or the plate sensor")
         low = high = plate if math.isfinite(plate) else drive
-        if flowing.any():  # the water coming back from the patches heats or cools the tank too
+        if any_set(flowing):  # the water coming back from the patches heats or cools the tank too
             pipe = readings.roles["pipe"]
             returning = pipe.value[flowing[self.branch_of] & pipe.has]
-            if returning.size and np.isfinite(returning).all():
+            if returning.size and all_set(np.isfinite(returning)):
                 low, high = min(low, float(returning.min())), max(high, float(returning.max()))
         beyond = self.tank_range.update(t, low, high, tank)
         if beyond is not None:
@@ -374,7 +375,7 @@ class LoopWatch:
         """How far below the plate the flowing water holds the tank now: R_co times the heat it
         draws per degC of plate. Each flowing branch draws through its patches' R_w, but no more
         than its share of the flow carries; then the water leaves at its last pipe's temperature."""
-        if status.pump_duty_pct <= 0 or not flowing.any() or not math.isfinite(tank):
+        if status.pump_duty_pct <= 0 or not any_set(flowing) or not math.isfinite(tank):
             return 0.0
         pipe = readings.roles["pipe"]
         seen = pipe.has & np.isfinite(pipe.value)
@@ -413,7 +414,7 @@ class LoopWatch:
         valve is open (``flowing``: at every tick since the last check), and standing still
         while it is closed (``opened``: open at any tick since the last check)."""
         loop, w = self.loop, self.w
-        expected_flow = status.pump_duty_pct / 100.0 * loop.pump.flow_ml_min if flowing.any() else 0.0
+        expected_flow = status.pump_duty_pct / 100.0 * loop.pump.flow_ml_min if any_set(flowing) else 0.0
         if math.isfinite(status.flow_ml_min) and expected_flow > 0 and \
                 status.flow_ml_min < w.flow_min_fraction * expected_flow:
             if self.low_flow_since is None:
@@ -444,7 +445,7 @@ class LoopWatch:
                     f"{heads[b]:.1f} degC behind closed valve {branch.valve}, where standing water stays within "
                     f"{low:.1f}..{high:.1f} degC (its cover, and what is left of where it started), with the tank at "
                     f"{tank:.1f} (valve stuck open, or a leak past it)")
-        if failed.any():
+        if any_set(failed):
             b = int(np.flatnonzero(failed)[0])
             branch, patch = loop.branches[b], loop.patches[self.heads[b]]
             return (f"flow watch: the pipe of patch '{patch.name}', first on branch '{branch.name}', does not follow "
@@ -502,7 +503,7 @@ class LoopWatch:
         pull = np.zeros(3 * n + 1)
         pull[2 * n + 1:] = np.abs(pipe.value - surface.value) * self.cover_pull
         stuck = self.stuck.update(t, y, driver, eligible, pull)
-        if not stuck.any():
+        if not any_set(stuck):
             return None
         item = int(np.flatnonzero(stuck)[0])
         if item == 0:
