@@ -185,7 +185,7 @@ class GlrDetector:
             self.z2[nuisance.rows] = a_p * a_p / e_p
         # the largest over lags; reduced along the first axis of a contiguous copy, which
         # numpy does several times faster than along a short last axis
-        self.llr = 0.5 * np.ascontiguousarray((self.z2 / self.scale).T).max(axis=0).astype(np.float64)
+        self.llr = 0.5 * np.maximum.reduce(np.ascontiguousarray((self.z2 / self.scale).T), axis=0).astype(np.float64)
         h = self.h if signed is None else np.where(signed, self.h_signed, self.h)
         if stricter is not None:
             h = np.where(stricter, 2.0 * h, h)

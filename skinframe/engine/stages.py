@@ -101,7 +101,7 @@ def loop_state(lr: LoopRuntime, r: LoopReadings, t: float, status: ActuatorStatu
     roles = slice(0, len(r.roles) * n)  # every role of every patch; the tank after them
     usable = ~f.has[roles] | ((f.status[roles] == STATUS_OK) & (f.age_s[roles] <= stale_s)
                               & (np.abs(f.value[roles]) <= PLAUSIBLE_READING_C))
-    ok = usable.reshape(len(r.roles), n).all(axis=0)
+    ok = np.logical_and.reduce(usable.reshape(len(r.roles), n), axis=0)  # .all(axis=0), without its wrapper
     surface, pipe = r.roles["surface"], r.roles["pipe"]
     controlled = np.where(surface.has, surface.value, pipe.value)
     prev = lr.state

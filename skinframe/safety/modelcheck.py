@@ -317,8 +317,10 @@ class LoopModelCheck:
 
     def _judge(self, mode: str, t: float) -> list[FaultEvent]:
         spec = self.spec
+        if t - self.first_t < JUDGED_AFTER_MEMORIES * spec.memory_s:  # too early: not worth estimating
+            return []
         est, enough = self.estimates(mode)
-        if not any_set(enough) or t - self.first_t < JUDGED_AFTER_MEMORIES * spec.memory_s:
+        if not any_set(enough):
             return []
         figures = (("gain", est.gain, est.gain_se, self.model_gain[mode], ""),
                    ("time constant", est.tau_s, est.tau_se, self.model_tau[mode], " s"))

@@ -110,14 +110,17 @@ class FollowCheck:
         dt = 0.0 if math.isnan(self.last_t) else max(t - self.last_t, 0.0)
         self.last_t = t
         if gain is not None:
-            self.gain = np.broadcast_to(np.asarray(gain, dtype=float), self.gain.shape).copy()
+            given = np.asarray(gain, dtype=float)
+            self.gain = (given.copy() if given.shape == self.gain.shape
+                         else np.broadcast_to(given, self.gain.shape).copy())
         ok = driven & np.isfinite(u) & np.isfinite(y)
         self.start[~ok] = np.nan
         new = ok & np.isnan(self.start)
-        self.start[new] = t
-        self.y0[new] = y[new]
-        self.pred[new] = y[new]
-        self.pred_fast[new] = y[new]
+        if any_set(new):  # windows begin (most checks: every window is running already)
+            self.start[new] = t
+            self.y0[new] = y[new]
+            self.pred[new] = y[new]
+            self.pred_fast[new] = y[new]
         elapsed = t - self.start
         dead, tau = self.dead * scale, self.tau * scale
         running = ok & ~new
@@ -132,10 +135,11 @@ class FollowCheck:
                             np.sign(nominal) * np.minimum(np.abs(nominal), np.abs(fast)), 0.0)
         moved = y - self.y0
         self.remaining = target - y
-        self.start[due] = t
-        self.y0[due] = y[due]
-        self.pred[due] = y[due]
-        self.pred_fast[due] = y[due]
+        if any_set(due):  # windows end, and the next ones start from here
+            self.start[due] = t
+            self.y0[due] = y[due]
+            self.pred[due] = y[due]
+            self.pred_fast[due] = y[due]
         return due, expected, moved
 
     def lagging(self, due: np.ndarray, expected: np.ndarray, moved: np.ndarray) -> np.ndarray:
@@ -362,7 +366,8 @@ class LoopWatch:
             pipe = readings.roles["pipe"]
             returning = pipe.value[flowing[self.branch_of] & pipe.has]
             if returning.size and all_set(np.isfinite(returning)):
-                low, high = min(low, float(returning.min())), max(high, float(returning.max()))
+                low = min(low, float(np.minimum.reduce(returning)))
+                high = max(high, float(np.maximum.reduce(returning)))
         beyond = self.tank_range.update(t, low, high, tank)
         if beyond is not None:
             return (f"heater watch: the tank of loop '{name}' reads {tank:.1f} degC, beyond what heated or "
