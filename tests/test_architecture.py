@@ -16,7 +16,7 @@ import pytest
 from tests.helpers.common import REPO
 
 LAYERS: dict[str, float] = {
-    "skinframe._lazy": 0, "skinframe.errors": 0, "skinframe.masks": 0, "skinframe.locks": 0.05, "skinframe.thermal": 0.1,
+    "skinframe._lazy": 0, "skinframe.errors": 0, "skinframe.arrays": 0, "skinframe.locks": 0.05, "skinframe.thermal": 0.1,
     "skinframe.spec": 0.2, "skinframe.records": 0.3,
     "skinframe.readings": 0.4,
     "skinframe.events": 1,

@@ -28,7 +28,7 @@ from typing import Callable
 
 import numpy as np
 
-from skinframe.masks import any_set
+from skinframe.arrays import any_set, readonly
 
 
 def onset_lags(window_ticks: int, count: int = 18, shortest: int = 3) -> np.ndarray:
@@ -146,9 +146,7 @@ class GlrDetector:
         self.z2 = np.zeros((count, len(lags)), dtype=np.float32)
         self.scale = np.ones((count, len(lags)), dtype=np.float32)  # each lag's output variance at rest (>= 1)
         # an alarm's step and lag where none fired (most ticks): shared, never written
-        self._no_step, self._no_lag = np.zeros(count), np.zeros(count, dtype=int)
-        self._no_step.setflags(write=False)
-        self._no_lag.setflags(write=False)
+        self._no_step, self._no_lag = readonly(np.zeros(count)), readonly(np.zeros(count, dtype=int))
 
     def learn_scale(self, mask: np.ndarray, rate: float) -> None:
         """Learn, for the patches in ``mask`` (at rest), each lag's output variance: 1 on white

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg as sla
 
-from skinframe.masks import any_set
+from skinframe.arrays import any_set
 
 from .network import PatchNetwork
 

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from skinframe.masks import any_set
+from skinframe.arrays import any_set, readonly
 
 from .detector import every_lag_filters, signature_matrix
 
@@ -70,7 +70,7 @@ class ChangePoints:
                   np.zeros(count), np.zeros(count), np.full(count, np.inf))
         if not writeable:
             for a in (got.ended, got.changed, got.lag, got.before_w, got.after_w, got.before_std_w):
-                a.setflags(write=False)
+                readonly(a)
         return got
 
 

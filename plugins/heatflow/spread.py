@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from skinframe.masks import all_set, any_set
+from skinframe.arrays import all_set, any_set
 
 CLIP_SIGMA = 5.0  # an innovation counts at most this many spreads wide: one outlier does not set the spread
 UNCERTAINTY_SIGMAS = 3.0  # the thresholds are raised by this many std of the spread's relative error

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from skinframe.masks import any_set
+from skinframe.arrays import any_set
 
 from .detector import Nuisance
 from .kalman import FROZEN_TICKS, KalmanBank

@@ -19,7 +19,7 @@ import math
 
 import numpy as np
 
-from skinframe.masks import any_set
+from skinframe.arrays import any_set
 from skinframe.plugin.interfaces import Device, DeviceContext, LoopActuator, ScenarioTarget, SensorSource
 from skinframe.records import ActuatorStatus, BoardCommand, ChannelFrame
 from skinframe.spec import SENSOR_FAULTS, FaultInjection, Scenario

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from skinframe.arrays import readonly
 from skinframe.thermal import flow_capacity_w_k
 
 from . import exact
@@ -36,10 +37,8 @@ a quantum) is simulated with the next one."""
 # and ambient loss (J), then the contact heat of each touched patch (J), then a constant 1.
 PLATE, TARGET, PELTIER_J, LOST_J = range(4)
 AUX = 4
-NO_PATCHES = np.zeros(0, dtype=int)  # no patch touched (shared: never written)
-NO_VALUES = np.zeros(0)
-NO_PATCHES.setflags(write=False)
-NO_VALUES.setflags(write=False)
+NO_PATCHES = readonly(np.zeros(0, dtype=int))  # no patch touched (shared)
+NO_VALUES = readonly(np.zeros(0))
 
 
 @dataclass

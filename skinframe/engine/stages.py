@@ -20,8 +20,8 @@ from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
+from skinframe.arrays import all_set
 from skinframe.errors import PluginOutputError, plugin_context, raised_at
-from skinframe.masks import all_set
 from skinframe.plugin.hookspecs import hookimpl
 from skinframe.readings import STATUS_OK, LoopReadings
 from skinframe.records import (

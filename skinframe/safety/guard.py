@@ -18,9 +18,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from skinframe.arrays import any_set, readonly
 from skinframe.errors import SafetyTrip
 from skinframe.events.bus import FaultEvent
-from skinframe.masks import any_set
 from skinframe.readings import STATUS_OK, LoopReadings, LoopWiring
 from skinframe.records import ActuatorStatus, ChannelStatus, LoopCommand, describe_fault_flags, shown_c
 from skinframe.spec import Layout, LoopSpec, PatchSpec
@@ -42,12 +42,6 @@ class LoopTrip:
     reason: str
     loop: str = ""
     cleared_t: float | None = None
-
-
-def readonly(a: np.ndarray) -> np.ndarray:
-    """``a``, no longer writeable: an array the guard hands out again and again."""
-    a.setflags(write=False)
-    return a
 
 
 def slewed_setpoint(loop: LoopSpec, setpoint_c: float, last_c: float | None, tick_s: float) -> float:

@@ -47,7 +47,7 @@ from typing import Callable
 
 import numpy as np
 
-from skinframe.masks import any_set
+from skinframe.arrays import any_set
 from skinframe.records import FaultEvent, LoopState
 from skinframe.spec import LoopSpec, ModelCheckSpec
 

@@ -32,7 +32,7 @@ import math
 
 import numpy as np
 
-from skinframe.masks import all_set, any_set
+from skinframe.arrays import all_set, any_set
 from skinframe.readings import LoopReadings, LoopWiring
 from skinframe.records import ActuatorStatus, LoopCommand, shown_c
 from skinframe.spec import LoopSpec, WatchSpec

@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 import scipy.sparse as sp
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from skinframe.records import LoopCommand
@@ -40,18 +40,30 @@ def clarabel_solution(ctrl, problem: LoopProblem) -> np.ndarray:
     return solution.z
 
 
-def assert_same_optimum(ctrl, problem: LoopProblem, z: np.ndarray, reference: np.ndarray) -> None:
+def assert_same_optimum(ctrl, problem: LoopProblem, z: np.ndarray, reference: np.ndarray,
+                        duals: np.ndarray | None = None) -> None:
     """``z`` is as good as ``reference`` and makes the same first move. (Along the later
-    blocks' setpoints the cost can be flat to 1e-9 of itself, where solvers differ; and a
-    shortfall 1e-10 below zero, within a solver's tolerance, gains 1e-8 of the cost through
-    its penalty of ~1e6 per degC.)"""
-    P, q, _, _ = ctrl.qp.matrices(problem)
+    blocks' setpoints the cost can be flat to 1e-9 of itself, where solvers differ.)
+
+    A reference that leaves its constraints by a solver's tolerance can cost less than the
+    optimum: a shortfall 1e-7 below zero gains about 1 of a cost of 1e5 through its penalty
+    of ~1e6 per degC. With ``duals`` (the multipliers of ``z``'s solve, in the assembled
+    problem's row order) the reference is charged what its violations are worth to them
+    (Lagrangian duality: the optimum costs at most the reference's cost plus the multipliers
+    times its violations)."""
+    P, q, A, b = ctrl.qp.matrices(problem)
     full = P + sp.triu(P, k=1).T
 
     def cost(x: np.ndarray) -> float:
         return float(0.5 * x @ full @ x + q @ x)
 
-    assert cost(z) <= cost(reference) + 1e-6 * max(1.0, abs(cost(reference)))
+    credit = 0.0
+    if duals is not None:
+        n_eq = ctrl.qp.n_eq
+        residual = A @ reference - b
+        credit = float(np.abs(duals[:n_eq]) @ np.abs(residual[:n_eq])
+                       + np.maximum(duals[n_eq:], 0.0) @ np.maximum(residual[n_eq:], 0.0))
+    assert cost(z) <= cost(reference) + credit + 1e-6 * max(1.0, abs(cost(reference)))
     assert abs(z[0] - reference[0]) < 0.02  # the oracle tolerance of the run test
 
 
@@ -70,6 +82,9 @@ def test_batched_inverses_match_numpy_and_a_singular_block_stays_finite():
 @given(measured=st.lists(st.floats(15, 41), min_size=4, max_size=4),
        targets=st.lists(st.floats(15, 41), min_size=4, max_size=4),
        previous=st.floats(10, 40), supply=st.floats(5, 45), duty=st.lists(st.floats(0, 1), min_size=3, max_size=3))
+# clarabel's optimum 8e-8 outside its constraints, 4e-6 of the cost below arrow's feasible one
+@example(measured=[15.0, 22.0, 17.0, 40.0], targets=[15.0, 36.0, 40.0, 17.625], previous=10.0, supply=17.0,
+         duty=[0.0, 0.0, 0.0])
 def test_arrow_finds_clarabels_optimum_from_any_state(measured, targets, previous, supply, duty):
     ctrl, posed = problems_of(measured, targets, previous, supply, duty, steps=2)
     solver = ArrowIPM(ctrl.qp, {})
@@ -77,7 +92,7 @@ def test_arrow_finds_clarabels_optimum_from_any_state(measured, targets, previou
         solution = solver.solve(problem)
         reference = clarabel_solution(ctrl, problem)
         assert solution.status in ("Solved", "AlmostSolved")
-        assert_same_optimum(ctrl, problem, solution.z, reference)
+        assert_same_optimum(ctrl, problem, solution.z, reference, solution.duals)
 
 
 def test_the_multipliers_come_in_the_assembled_problems_row_order():
@@ -113,7 +128,7 @@ def test_branches_that_open_or_close_and_a_change_of_mode_still_give_the_optimum
     for variant in variants:
         solution = solver.solve(variant)
         assert solution.status == "Solved"
-        assert_same_optimum(ctrl, variant, solution.z, clarabel_solution(ctrl, variant))
+        assert_same_optimum(ctrl, variant, solution.z, clarabel_solution(ctrl, variant), solution.duals)
         closed = ~variant.active
         assert np.all(solution.z[ctrl.qp.drives].reshape(3, ctrl.nb)[closed] == 0.0)
 
