@@ -69,6 +69,7 @@ class Layout:
     # their augmented indices, and their slots, for one fancy index each way
     direct_nodes: np.ndarray
     direct_slots: np.ndarray
+    summed: tuple[int, ...]  # the groups carried as a sum and a response, by position
 
 
 def reduced_layout(hub: np.ndarray, groups: list[np.ndarray]) -> Layout:
@@ -87,7 +88,7 @@ def reduced_layout(hub: np.ndarray, groups: list[np.ndarray]) -> Layout:
     direct = [g for g in placed if not g.summed]
     nodes_out = np.concatenate([hub, *(g.nodes[0] for g in direct)]).astype(int)
     slots = np.concatenate([np.arange(len(hub)), *(g.slot + np.arange(g.nodes.shape[1]) for g in direct)]).astype(int)
-    return Layout(hub, tuple(placed), slot, nodes_out, slots)
+    return Layout(hub, tuple(placed), slot, nodes_out, slots, tuple(i for i, g in enumerate(placed) if g.summed))
 
 
 def reduce(m: sp.csr_matrix, layout: Layout) -> tuple[np.ndarray, list[np.ndarray]]:
@@ -130,14 +131,15 @@ def advance(z: np.ndarray, layout: Layout, step: StepMatrices) -> np.ndarray:
     the copy, the hub's entries from the reduced system)."""
     r = np.zeros(layout.size)
     r[layout.direct_slots] = z[layout.direct_nodes]
-    summed = [(g, per_unit) for g, per_unit in zip(layout.groups, step.per_unit) if g.summed]
-    for g, _ in summed:
+    for i in layout.summed:
+        g = layout.groups[i]
         r[g.slot:g.slot + g.nodes.shape[1]] = z[g.nodes].sum(axis=0)  # the response Z starts at 0
     r = step.reduced @ r
     out = z.copy()
     out[layout.direct_nodes] = r[layout.direct_slots]
-    for g, per_unit in summed:
-        w = g.nodes.shape[1]
+    for i in layout.summed:
+        g, per_unit, w = layout.groups[i], step.per_unit[i], layout.groups[i].nodes.shape[1]
+        assert per_unit is not None  # built for every summed group
         out[g.nodes] = z[g.nodes] @ per_unit.T + r[g.slot + w:g.slot + 2 * w]
     return out
 
