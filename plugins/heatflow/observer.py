@@ -111,7 +111,8 @@ class HeatFlowObserver(Observer):
             self.banks.append(Bank(members, filters, twin, GlrDetector(nominal.signature, lags, h, self.min_on,
                                                                        len(members), h_signed),
                                    ContactSegments(nominal.frozen_signature, end_lags, h, self.min_on, len(members),
-                                                   o["end_sigma"], o["min_contact_w"])))
+                                                   o["end_sigma"], o["min_contact_w"],
+                                                   end_hold=int(round(o["confirm_s"] / dt)))))
         n = len(patches)
         self.baseline = np.zeros(n)
         # the contact's peak: the largest well-determined level of its closed segments (each

@@ -49,7 +49,8 @@ SCHEMA = {
     "switch_settle_s": Field(float, 2.0, min=0, max=60,
                              doc="pipe-only patches: readings ignored this long after a pump or valve switch"),
     "confirm_s": Field(float, 1.5, min=0, max=60,
-                       doc="an end is told this long after it, unless the contact resumes (then it was none)"),
+                       doc="an end must hold this long, and is told this long after, unless the contact resumes "
+                           "(then it was none)"),
     "min_contact_w": Field(float, 0.05, min=0, max=100,
                            doc="the least heat flow (W) that counts as contact (a light touch gives about 0.2)"),
     "max_contact_w": Field(float, 20.0, min=0.1, max=10000,

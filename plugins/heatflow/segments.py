@@ -11,12 +11,14 @@ temperature), so each tick two likelihood ratios are computed over lags up to a 
 (a light touch's end shows slowly; a history of the running fit gives the level before
 each candidate change), each against "unchanged, the level fitted on all the data":
 "ended ``j`` ticks ago" (the level back to zero) and "changed ``j`` ticks ago to a new
-level fitted on the data since". An end over the threshold for ``min_on`` ticks ends the
-contact there. A change needs twice the threshold (a ramp-like signature lets a small
-early step mimic a late large one); the segment then ends and a new one begins at the
-new level (the caller tells the filter about the old one, and the innovations kept are
-corrected to match), unless the new level is within ``fade_sigma`` std of zero or of
-the other sign: an end. A contact whose level fades to within ``fade_sigma`` std of zero,
+level fitted on the data since". An end over the threshold for ``end_hold`` ticks ends the
+contact there, if it survives a change of level well before it (tested again on the data
+since that change, the level there refitted): else the level, not the heat flow, was what
+was off (a long grasp's heat flow decays as the cover warms). A change needs twice the
+threshold (a ramp-like signature lets a small early step mimic a late large one); the
+segment then ends and a new one begins at the new level (the caller tells the filter about
+the old one, and the innovations kept are corrected to match), unless the new level is
+within ``fade_sigma`` std of zero or of the other sign: an end. A contact whose level fades to within ``fade_sigma`` std of zero,
 or below ``least_w`` (less than any contact gives), ends too: after a short contact the
 level fitted since the onset falls only slowly. Every change point, and where such a
 contact ended, is then located on every tick of the window. Once a contact of one
@@ -35,6 +37,7 @@ from skinframe.arrays import any_set, readonly
 from .detector import every_lag_filters, signature_matrix
 
 ODDS_DURATIONS = 48  # candidate durations when weighing the odds of a grasp
+RIVAL_LAGS = 4  # an end is weighed against changes of level at least this many times as long ago
 
 
 def log_durations(longest: int) -> tuple[np.ndarray, np.ndarray]:
@@ -78,7 +81,7 @@ class ContactSegments:
     """Per patch of one bank: the current segment's start, level fit and change test."""
 
     def __init__(self, frozen_signature: np.ndarray, lags: np.ndarray, threshold: float, min_on: int,
-                 count: int, fade_sigma: float = 2.0, least_w: float = 0.0) -> None:
+                 count: int, fade_sigma: float = 2.0, least_w: float = 0.0, end_hold: int = 1) -> None:
         self.rho = frozen_signature
         self.lags = lags
         self.m = m = int(lags.max())
@@ -86,6 +89,7 @@ class ContactSegments:
         self.energy = (self.w ** 2).sum(axis=0)
         self.last = signature_matrix(np.ones(m), lags)  # sums over the last j samples
         self.h, self.min_on, self.fade_sigma, self.least_w = threshold, min_on, fade_sigma, least_w
+        self.end_hold = max(end_hold, min_on)
         self.buffer = np.zeros((count, 2 * m), dtype=np.float32)  # the last m innovations, twice (see GlrDetector)
         self.pos = 0
         self.active = np.zeros(count, dtype=bool)
@@ -95,6 +99,7 @@ class ContactSegments:
         self.a_hist = np.zeros((count, m))  # a and b at each of the last m ticks (ring, by tick % m)
         self.b_hist = np.zeros((count, m))
         self.above = np.zeros(count, dtype=int)
+        self.above_end = np.zeros(count, dtype=int)  # ticks the end test has held in a row
         # per patch: the std of the innovations given, in the units the signature is per watt
         # of (set as a segment begins): the levels are told in watts whatever it is
         self.scale = np.ones(count)
@@ -146,7 +151,7 @@ class ContactSegments:
         ticks = (k - np.arange(self.m - 1, -1, -1)) % self.m
         self.a_hist[rows[:, None], ticks[None, :]] = a_cum
         self.b_hist[rows[:, None], ticks[None, :]] = b_cum
-        self.above[rows] = 0
+        self.above[rows] = self.above_end[rows] = 0
 
     def update(self, k: int, e: np.ndarray) -> ChangePoints:
         """Take this tick's innovations ``e`` (already recorded); this tick's change points."""
@@ -171,8 +176,33 @@ class ContactSegments:
         over_end = end[pick, best_end] > self.h
         over_change = change[pick, best_change] > 2.0 * self.h
         self.above[rows] = np.where(over_end | over_change, self.above[rows] + 1, 0)
+        self.above_end[rows] = np.where(over_end, self.above_end[rows] + 1, 0)
         fired = self.above[rows] >= self.min_on
-        ending = fired & over_end
+        # an end must hold for end_hold ticks: over a long contact a few noisy readings would
+        # otherwise end it now and then, and a true end only grows clearer
+        ending = over_end & (self.above_end[rows] >= self.end_hold)
+        # and it must survive a change of level well before it (RIVAL_LAGS times as long ago,
+        # or more: nearer, a change of a ramp-like signature mimics the end itself): a long
+        # grasp's heat flow decays as the cover warms, and a level fitted since long ago then
+        # runs high for the last seconds,
+        # which "ended" explains better than "unchanged". Where the end, tested after the best
+        # such change, is no longer over the threshold, the level was what was off: if that
+        # change passes its own test the segment is re-anchored there, else nothing yet
+        reanchor = np.zeros(len(rows), dtype=bool)
+        earliest = RIVAL_LAGS * self.lags[best_end]
+        if any_set(ending):
+            rival = np.where(self.lags[None, :] >= earliest[:, None], change, -np.inf)
+            best_rival = np.argmax(rival, axis=1)
+            weigh = np.flatnonzero(ending & np.isfinite(rival[pick, best_rival]))
+            if len(weigh):
+                survives = self._end_after_change(k, rows[weigh], self.lags[best_end[weigh]],
+                                                  self.lags[best_rival[weigh]], before[weigh, best_rival[weigh]])
+                doubtful = weigh[survives <= self.h]
+                ending[doubtful] = False
+                reanchor[doubtful] = rival[doubtful, best_rival[doubtful]] > 2.0 * self.h
+                over_end[reanchor] = False
+                self.above_end[rows[reanchor]] = 0
+        fired &= ending | ~over_end
         changing = fired & ~over_end & over_change
         lag = np.ones(len(rows), dtype=int)
         before_b = theta_on.copy()
@@ -191,6 +221,8 @@ class ContactSegments:
             w, last, energy = self._dense()
             dense = np.arange(1, self.m + 1)
             change_d, end_d, before_d, step_d = self._llr(k, rows[f], age[f], theta_on[f], dense, w, last, energy)
+            # a re-anchored segment changes no later than its rival to the end allows
+            change_d = np.where(reanchor[f][:, None] & (dense[None, :] < earliest[f][:, None]), -np.inf, change_d)
             best_d = np.where(ending[f], np.argmax(end_d, axis=1), np.argmax(change_d, axis=1))
             pick_d = np.arange(len(f))
             lag[f] = dense[best_d]
@@ -245,6 +277,26 @@ class ContactSegments:
         weight = np.exp(llr - llr.max()) * prior[None, :]
         grasp = np.abs(theta) * self.scale[row] >= grasp_w_k * difference_k
         return float(weight[grasp].sum() / weight.sum())
+
+    def _end_after_change(self, k: int, rows: np.ndarray, end_lag: np.ndarray, change_lag: np.ndarray,
+                          level_before: np.ndarray) -> np.ndarray:
+        """Per row: the log-likelihood ratio of an end ``end_lag`` ticks ago given a change of
+        level ``change_lag`` ticks ago (further back) from ``level_before``: the new level
+        fitted on the data since the change with and without the end."""
+        m = self.m
+        ages = self._ages(k, rows)
+        since = np.arange(m)[None, :] - (m - change_lag[:, None])  # 0 at the first tick after the change
+        since_end = np.arange(m)[None, :] - (m - end_lag[:, None])
+        after = since >= 0
+        rho_change = self._rho_at(since)  # 0 before the change
+        # what is left once the level before the change is accounted for, from the change on
+        left = np.where(after, self._window(rows) - level_before[:, None] * (self._rho_at(ages) - rho_change), 0.0)
+        with_end = rho_change - self._rho_at(since_end)
+
+        def explained(x: np.ndarray) -> np.ndarray:  # the sum of squares a fitted level takes out
+            return (x * left).sum(axis=1) ** 2 / np.maximum((x * x).sum(axis=1), 1e-300)
+
+        return 0.5 * (explained(with_end) - explained(rho_change))
 
     def _overlap(self) -> np.ndarray:
         """``[d, n]``: sum over u < n of rho[u + d] rho[u], a step's signature against one d
@@ -311,4 +363,4 @@ class ContactSegments:
         """Forget the contacts in ``mask`` (ended, or cut short by a bad reading)."""
         self.active[mask] = False
         self.a[mask] = self.b[mask] = 0.0
-        self.above[mask] = 0
+        self.above[mask] = self.above_end[mask] = 0

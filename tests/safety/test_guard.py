@@ -232,19 +232,24 @@ def test_operators_changes_are_published_in_the_order_they_were_made():
 
 
 @pytest.mark.slow
-def test_a_long_grasp_on_the_prototype_engages_its_contact_limit():
+@pytest.mark.parametrize("layout, patch, after_s, max_c", [("paper.yaml", "cover", 300, 31),
+                                                          ("forearm.yaml", "arm.lower.front", 600, 32)])
+def test_a_long_grasp_engages_its_contact_limit(layout, patch, after_s, max_c):
     """On the prototype's network a grasp warms the cover to skin temperature and its heat
-    flow falls to a fraction of a watt; the observer follows it as one contact, so the
-    guard's limit for contacts of five minutes engages (it never did: the contact was told
-    over after one to two minutes)."""
-    text = (CONFIGS / "paper.yaml").read_text() + dedent("""
+    flow falls to a fraction of a watt; on the default cover it decays more slowly. The
+    observer follows either as one contact, so the guard's limit for contacts of five or ten
+    minutes engages (on the prototype's network it never did: the contact was told over after
+    one to two minutes; on the default cover, split in two, it was the guard's contact_gap_s
+    that carried the timer across)."""
+    text = (CONFIGS / layout).read_text().split("\nsafety:")[0].rstrip() + "\n" + dedent(f"""
         safety:
-          contact_limits: [{after_s: 300, max_c: 31}]
+          contact_limits: [{{after_s: {after_s}, max_c: {max_c}}}]
         scenario:
-          touches: [{patch: cover, onset_s: 100, duration_s: 600, kind: grasp, skin_c: 34.3}]
+          touches: [{{patch: {patch}, onset_s: 400, duration_s: 660, kind: grasp, skin_c: 34.3}}]
     """)
-    skin, events, _ = run_skin(text, 450.0)
+    skin, events, _ = run_skin(text, 400.0 + after_s + 20.0)
     trip = [e for e in wait_for(events) if isinstance(e, FaultEvent) and e.latched]
-    assert trip and trip[0].reason.startswith("contact limit: patch 'cover' has been in contact for 5.0 min"), trip
-    assert 400.0 <= trip[0].t < 402.0
+    minutes = f"{after_s / 60:.1f} min"
+    assert trip and trip[0].reason.startswith(f"contact limit: patch '{patch}' has been in contact for {minutes}"), trip
+    assert 400.0 + after_s <= trip[0].t < 400.0 + after_s + 2.0
     skin.close()

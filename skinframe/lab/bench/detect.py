@@ -11,7 +11,8 @@ delay from onset, onset-time error, energy against the truth, the label, and the
 touch found with 90 % recall; then the least delay possible on the run's grasps (an oracle's,
 :mod:`.bound`), and heatflow's test on the same noise. ``heatflow-paper`` gets its fixed threshold from a third,
 no-contact calibration run: the lowest giving at most one false alarm per patch and hour.
-Then: what sensor noise a 1 s touch needs, and the grasp delay at each noise,
+Then ten-minute grasps on both presets, surface and pipe only (:func:`bench_long_contacts`);
+what sensor noise a 1 s touch needs, and the grasp delay at each noise,
 the observer's update time against patches, and the prototype's Experiment 2.
 """
 
@@ -26,10 +27,10 @@ import yaml
 
 from skinframe.cli.plot import PlotUnavailable, pyplot
 from skinframe.config.reader import load_layout, parse_layout
-from skinframe.config.scenario import load_scenario
+from skinframe.config.scenario import TOUCH_RESISTANCE_K_W, load_scenario
 from skinframe.engine.skin import Skin
 from skinframe.lab.bench.sim import CONFIGS, machine
-from skinframe.spec import Layout, Scenario
+from skinframe.spec import Layout, Scenario, Touch
 from skinframe_plugins.heatflow.detector import calibrate_threshold
 from skinframe_plugins.heatflow.network import heating as network_heating
 from skinframe_plugins.heatflow.observer import reading_noise
@@ -200,6 +201,76 @@ def delay_bound(registry: Any, rec: Recording, preset: str, draws: int = 200,
     return out
 
 
+LONG_CONTACT_S = 600.0  # a grasp as long as the longest ``safety.contact_limits`` row is usually set for
+LONG_ONSET_S = 1200.0  # after the twins' baselines have settled
+EARLY_END_S = 10.0  # an end told this much before the true one is early
+
+
+@dataclasses.dataclass(frozen=True)
+class LongContact:
+    """What an observer made of one long grasp: the contacts it told overlapping it, how many
+    ended early, and the longest stretch the contact flag held (what a contact limit times)."""
+
+    contacts: int
+    early_ends: int
+    longest_s: float
+    onset_error_s: float
+    end_error_s: float
+
+
+def long_contact(rec: Recording, r: Any, truth: Any) -> LongContact:
+    """Score ``r`` (a :class:`Replay`) on the long grasp ``truth`` of ``rec``."""
+    stop = truth.onset_s + truth.duration_s
+    told = {e.onset_s: e for e in r.events if e.patch == truth.patch}  # each contact: its end if told
+    ends = [e for e in told.values() if e.phase == "end" and e.onset_s <= stop + 5.0
+            and e.end_s is not None and e.end_s >= truth.onset_s - 5.0]
+    starts = sorted([e.onset_s for e in ends] + [e.onset_s for e in told.values()
+                                                  if e.phase == "start" and truth.onset_s - 5.0 <= e.onset_s <= stop])
+    i = [p.name for p in rec.loop.patches].index(truth.patch)
+    during = (rec.t >= truth.onset_s) & (rec.t <= stop)
+    flag = r.contact[during, i]
+    runs = np.diff(np.flatnonzero(np.diff(np.concatenate([[0], flag.astype(int), [0]]))))[::2]
+    longest = float(runs.max() * rec.layout.tick_s) if len(runs) else 0.0
+    ends.sort(key=lambda e: e.onset_s)
+    return LongContact(len(starts), sum(e.end_s < stop - EARLY_END_S for e in ends), longest,
+                       starts[0] - truth.onset_s if starts else float("nan"),
+                       ends[-1].end_s - stop if ends else float("nan"))
+
+
+def bench_long_contacts(registry: Any, quick: bool) -> None:
+    """Ten-minute grasps on both presets, surface sensors and pipe only: one contact each, or
+    how it split. One grasp per run (a different patch, skin temperature and setpoint
+    changes per seed), after the baselines have settled."""
+    seeds = (41,) if quick else (41, 42, 43)
+    print(f"\nten-minute grasps ({len(seeds)} per preset and sensor set; onset at {LONG_ONSET_S:g} s, "
+          f"the forearm with bang-bang control and setpoint changes):")
+    print(f"  {'preset':<8} {'sensors':<10} {'contacts':>9} {'early ends':>11} {'longest unbroken':>17} "
+          f"{'onset error':>12} {'end error':>10}")
+    for preset in ("default", "paper"):
+        layout = forearm(preset)
+        loop = next(iter(layout.loops.values()))
+        results: dict[str, list[LongContact]] = {"surface": [], "pipe only": []}
+        for seed in seeds:
+            rng = np.random.default_rng(seed)
+            patch = loop.patches[int(rng.integers(len(loop.patches)))].name
+            truth = Touch(patch, LONG_ONSET_S, LONG_CONTACT_S, round(float(rng.uniform(33.5, 35.0)), 1),
+                          TOUCH_RESISTANCE_K_W["grasp"], 0.3, "grasp")
+            duration = LONG_ONSET_S + LONG_CONTACT_S + 200.0
+            changes = generate(loop, seed, duration, touches=False, targets_c=targets_for(preset)).targets
+            rec = recorded(layout, Scenario((truth,), (), changes), duration)
+            for sensors, patches in (("surface", loop.patches), ("pipe only", without_surface(loop))):
+                obs = build_observer(registry, "heatflow", loop, patches, {"params": preset}, layout.tick_s)
+                results[sensors].append(long_contact(rec, replay(rec, obs), truth))
+        for sensors, got in results.items():
+            contacts = "/".join(str(g.contacts) for g in got)
+            early = sum(g.early_ends for g in got)
+            longest = "/".join(f"{g.longest_s:.0f}" for g in got)
+            onset = np.nanmedian([g.onset_error_s for g in got])
+            end = np.nanmedian([g.end_error_s for g in got])
+            print(f"  {preset:<8} {sensors:<10} {contacts:>9} {early:>11} {longest + ' s':>17} {onset:>+11.1f}s "
+                  f"{end:>+9.1f}s")
+
+
 def bench_noise(registry: Any, quick: bool) -> None:
     """Recall of 1 s touches, and the delay for grasps of 3 s or more, against sensor noise
     (default preset, surface sensors)."""
@@ -315,6 +386,7 @@ def run(quick: bool = False, plot: str | None = None) -> int:
     registry = Skin(load_layout(CONFIGS / "forearm.yaml")).plugins.registry
     start = time.perf_counter()
     bench_presets(registry, quick)
+    bench_long_contacts(registry, quick)
     bench_noise(registry, quick)
     bench_update_time(registry)
     experiment2(registry, plot)

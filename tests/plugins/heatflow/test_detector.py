@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -151,14 +153,15 @@ def run_segments(level_w: list[tuple[int, float]], ticks: int, seed: int = 4, ac
     less cover), the odds of a grasp when the contact ends too."""
     _, frozen = twin_signatures()
     lags = onset_lags(600, count=24)
-    seg = ContactSegments(frozen, lags, 12.0, 2, 1)
+    seg = ContactSegments(frozen, lags, 12.0, 2, 1, end_hold=15)  # the observer's: confirm_s of 1.5 s
     rng = np.random.default_rng(seed)
     out: list = []
     steps = [(tick, level - (level_w[i - 1][1] if i else 0.0)) for i, (tick, level) in enumerate(level_w)]
     known: list[tuple[int, float]] = []  # what the twin has been told: closed segments
+    last = len(frozen) - 1  # settled by then: the segments hold it from there on, as here
     for k in range(ticks):
-        e = rng.standard_normal() + sum(d * frozen[k - tick] for tick, d in steps if k >= tick) \
-            - sum(d * frozen[k - tick] for tick, d in known if k >= tick)
+        e = rng.standard_normal() + sum(d * frozen[min(k - tick, last)] for tick, d in steps if k >= tick) \
+            - sum(d * frozen[min(k - tick, last)] for tick, d in known if k >= tick)
         seg.record(np.array([e]))
         if k == 110:
             seg.start(np.ones(1, dtype=bool), k, np.array([11]))
@@ -199,6 +202,20 @@ def test_segments_follow_a_grip_that_tightens_then_find_its_end():
     assert abs(change[1] - 350) <= 15 and abs(change[2] - 3.0) < 0.3 and change[3] > 4.0  # later changes refine it
     end = next(o for o in out if o[0] == "end")
     assert abs(end[1] - 600) <= 10 and abs(end[2] - 6.0) < 0.5
+
+
+@pytest.mark.slow
+def test_segments_follow_a_contact_that_decays_for_ten_minutes_and_end_once_at_its_end():
+    """A grasp's heat flow falls as the cover warms: here from 3 W to 1.1 W over 6000 ticks,
+    then it stops. A level fitted since long before runs high for the last seconds, which an
+    end explains better than "unchanged": it ended the contact in mid-grasp. It is re-anchored
+    instead, and the one end is the true one."""
+    decay = [(100 + 20 * i, 3.0 * math.exp(-20 * i / 6000)) for i in range(300)]
+    for seed in (4, 5):
+        out = run_segments(decay + [(6100, 0.0)], 6700, seed=seed)
+        ends = [o for o in out if o[0] == "end"]
+        assert len(ends) == 1 and abs(ends[0][1] - 6100) <= 10, ends
+        assert ends[0][2] == pytest.approx(3.0 * math.exp(-1), rel=0.1)  # the level it ended from
 
 
 def test_the_odds_of_a_grasp_are_right_mostly_and_unsure_when_wrong():

@@ -417,19 +417,18 @@ def test_ten_minute_grasps_on_the_paper_network_are_one_contact_each_and_a_later
 
 
 @pytest.mark.slow
-def test_a_ten_minute_grasp_on_the_default_network_keeps_its_energy_and_a_peak_a_skin_can_give():
-    """A long grasp on the default cover: its heat flow decays as the cover warms. Its pieces
-    carried energies of the segments' first ticks (a level fitted on a few samples): peaks of
-    80 to 300 W, over the observer's own bound."""
-    grasp = touch("arm.lower.front", 300.0, 600.0, skin_c=34.3)
-    rec = forearm_run((grasp,), 1000.0)
+@pytest.mark.parametrize("onset_s", [300.0, 1200.0])
+def test_a_ten_minute_grasp_on_the_default_network_is_one_contact_with_its_energy_and_a_peak_a_skin_can_give(onset_s):
+    """A long grasp on the default cover: its heat flow decays as the cover warms, and a level
+    fitted since long before runs high for the last seconds. It came out as up to four
+    contacts, each end a few noisy readings or that lag taken for the heat flow gone; and
+    its pieces carried energies of the segments' first ticks (peaks of 80 to 300 W, over
+    the observer's own bound). At 300 s the twin's baseline is still settling, at 1200 s not."""
+    grasp = touch("arm.lower.front", onset_s, 600.0, skin_c=34.3)
+    rec = forearm_run((grasp,), onset_s + 700.0)
     _, r = observe(rec)
-    pieces = ends(r.events, grasp.patch)
-    i = [p.name for p in rec.loop.patches].index(grasp.patch)
-    truth = rec.touch_energy_j(i, grasp.onset_s, grasp.onset_s + grasp.duration_s + 30.0)
-    assert sum(e.energy_j for e in pieces) == pytest.approx(truth, rel=0.1)
-    during = (rec.t > grasp.onset_s + 3.0) & (rec.t < grasp.onset_s + grasp.duration_s)
-    assert r.contact[during, i].mean() > 0.9
+    end = assert_one_contact(rec, r, grasp)
+    assert end.label == "grasp"
     for e in r.events:
         assert abs(e.peak_w) <= 20.0  # max_contact_w
         if e.phase == "end":
