@@ -37,7 +37,7 @@ from skinframe_plugins.heatflow.observer import reading_noise
 
 from .bound import cover_response, glr_delays, noisy_contacts, oracle_delays, oracle_threshold
 from .replay import Recording, build_observer, record, replay, without_surface
-from .scoring import DURATION_BINS_S, SWITCH_WINDOW_S, Score, generate, score
+from .scoring import DURATION_BINS_S, SWITCH_WINDOW_S, Score, generate, reliability, score
 
 OBSERVERS = ("heatflow", "heatflow-paper")
 PAPER_FALSE_ALARMS_PER_H = 1.0
@@ -121,6 +121,8 @@ def report(name: str, contact: Score, quiet: Score, update_ms: float) -> None:
                     for name, sel in (("right", right), ("wrong", ~right)) if sel.any())
     print(f"    energy estimated/true median {np.median(energy):.2f} (IQR {np.percentile(energy, 25):.2f}-"
           f"{np.percentile(energy, 75):.2f}); label right {labels:.0%}{trust}")
+    if len(confidence):
+        print("    label reliability (right / told, by confidence): " + reliability(right, confidence))
     for what, s in (("contact run", contact), ("no-contact run", quiet)):
         print(f"    false alarms, {what}: {s.false_alarms} in {s.hours:.2f} h = {s.false_per_h:.1f}/h for the "
               f"skin, {s.false_per_h / s.patches:.2f}/h per patch; within {SWITCH_WINDOW_S:g} s after a "

@@ -138,3 +138,17 @@ def score(events: list[ContactEvent], scenario: Scenario, hours: float, patches:
         if water_switches is not None:
             s.false_after_water_switch += after_switch(e.onset_s, water_switches.get(e.patch, np.zeros(0)))
     return s
+
+
+CONFIDENCE_BINS = (0.5, 0.6, 0.7, 0.8, 0.9, 1.0 + 1e-9)
+
+
+def reliability(right: np.ndarray, confidence: np.ndarray) -> str:
+    """How often a label told at each confidence was right, per bin of confidence: a
+    calibrated label is right about as often as it says."""
+    cells = []
+    for lo, hi in zip(CONFIDENCE_BINS, CONFIDENCE_BINS[1:]):
+        told = (confidence >= lo) & (confidence < hi)
+        if told.any():
+            cells.append(f"{lo:.1f}-{min(hi, 1.0):.1f}: {np.mean(right[told]):.0%} of {int(told.sum())}")
+    return ", ".join(cells) if cells else "no label told"
