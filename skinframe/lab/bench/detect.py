@@ -36,7 +36,7 @@ from skinframe_plugins.heatflow.network import heating as network_heating
 from skinframe_plugins.heatflow.observer import reading_noise
 
 from .bound import cover_response, glr_delays, noisy_contacts, oracle_delays, oracle_threshold
-from .replay import Recording, build_observer, record, replay, without_surface
+from .replay import Recording, Replay, build_observer, record, replay, without_surface
 from .scoring import DURATION_BINS_S, SWITCH_WINDOW_S, Score, generate, reliability, score
 
 OBSERVERS = ("heatflow", "heatflow-paper")
@@ -203,7 +203,7 @@ def delay_bound(registry: Any, rec: Recording, preset: str, draws: int = 200,
     return out
 
 
-LONG_CONTACT_S = 600.0  # a grasp as long as the longest ``safety.contact_limits`` row is usually set for
+LONG_CONTACT_S = 600.0  # ten minutes: the contacts a duration-aware ``safety.contact_limits`` row is for
 LONG_ONSET_S = 1200.0  # after the twins' baselines have settled
 EARLY_END_S = 10.0  # an end told this much before the true one is early
 
@@ -220,8 +220,8 @@ class LongContact:
     end_error_s: float
 
 
-def long_contact(rec: Recording, r: Any, truth: Any) -> LongContact:
-    """Score ``r`` (a :class:`Replay`) on the long grasp ``truth`` of ``rec``."""
+def long_contact(rec: Recording, r: Replay, truth: Touch) -> LongContact:
+    """Score what an observer made of ``rec`` (``r``) on its long grasp ``truth``."""
     stop = truth.onset_s + truth.duration_s
     told = {e.onset_s: e for e in r.events if e.patch == truth.patch}  # each contact: its end if told
     ends = [e for e in told.values() if e.phase == "end" and e.onset_s <= stop + 5.0
@@ -233,10 +233,10 @@ def long_contact(rec: Recording, r: Any, truth: Any) -> LongContact:
     flag = r.contact[during, i]
     runs = np.diff(np.flatnonzero(np.diff(np.concatenate([[0], flag.astype(int), [0]]))))[::2]
     longest = float(runs.max() * rec.layout.tick_s) if len(runs) else 0.0
-    ends.sort(key=lambda e: e.onset_s)
-    return LongContact(len(starts), sum(e.end_s < stop - EARLY_END_S for e in ends), longest,
+    end_times = [float(e.end_s) for e in sorted(ends, key=lambda e: e.onset_s) if e.end_s is not None]
+    return LongContact(len(starts), sum(end < stop - EARLY_END_S for end in end_times), longest,
                        starts[0] - truth.onset_s if starts else float("nan"),
-                       ends[-1].end_s - stop if ends else float("nan"))
+                       end_times[-1] - stop if end_times else float("nan"))
 
 
 def bench_long_contacts(registry: Any, quick: bool) -> None:
