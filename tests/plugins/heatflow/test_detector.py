@@ -207,9 +207,9 @@ def test_segments_follow_a_grip_that_tightens_then_find_its_end():
 @pytest.mark.slow
 def test_segments_follow_a_contact_that_decays_for_ten_minutes_and_end_once_at_its_end():
     """A grasp's heat flow falls as the cover warms: here from 3 W to 1.1 W over 6000 ticks,
-    then it stops. A level fitted since long before runs high for the last seconds, which an
-    end explains better than "unchanged": it ended the contact in mid-grasp. It is re-anchored
-    instead, and the one end is the true one."""
+    then it stops. A level fitted since long before runs high for the last seconds, and with
+    the noise "ended" came over its threshold for a tick or two: it ended the contact in
+    mid-grasp (at tick 5370). An end must hold for 15 ticks, and the one end is the true one."""
     decay = [(100 + 20 * i, 3.0 * math.exp(-20 * i / 6000)) for i in range(300)]
     for seed in (4, 5):
         out = run_segments(decay + [(6100, 0.0)], 6700, seed=seed)

@@ -417,6 +417,21 @@ def test_ten_minute_grasps_on_the_paper_network_are_one_contact_each_and_a_later
 
 
 @pytest.mark.slow
+def test_a_decaying_ten_minute_grasp_is_not_ended_by_a_level_fitted_long_before():
+    """A case where holding the end for confirm_s is not enough (bench detect's third seed):
+    late in the grasp "ended 4 s ago" beat "unchanged" for seconds on end, while a change of
+    level 19 s before explained the data better still (its own test over twice the
+    threshold). The end, tested again after that change, no longer holds: the segment is
+    re-anchored there, and the grasp stays one contact (it was told as two, 568 s and 36 s)."""
+    layout, loop, _ = forearm()
+    grasp = touch("arm.lower.side", 1200.0, 600.0, skin_c=33.6)
+    changes = generate(loop, 43, 2000.0, touches=False).targets
+    rec = record(layout, Scenario((grasp,), (), changes), 2000.0)
+    _, r = observe(rec)
+    assert assert_one_contact(rec, r, grasp).label == "grasp"
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("onset_s", [300.0, 1200.0])
 def test_a_ten_minute_grasp_on_the_default_network_is_one_contact_with_its_energy_and_a_peak_a_skin_can_give(onset_s):
     """A long grasp on the default cover: its heat flow decays as the cover warms, and a level
