@@ -57,29 +57,6 @@ def every_lag_filters(signature: np.ndarray, window: int) -> tuple[np.ndarray, n
     return w, (w ** 2).sum(axis=0)
 
 
-WHOLE_WINDOW_BELOW = 50_000
-"""Patches times window ticks under which the matched filters run as one product (numpy's
-call overhead outweighs the work the blocks of :func:`lag_blocks` save)."""
-
-
-def lag_blocks(w: np.ndarray, lags: np.ndarray, spread: float = 3.0) -> list[tuple[int, int, int, np.ndarray]]:
-    """The matched filters ``w`` (window x lags) cut into blocks of lags within ``spread`` of
-    the block's shortest, each on the newest rows its longest lag needs: (rows, first
-    column, end column, the block's filters). A short lag's filter is zero beyond its own
-    ticks, so the blocks give the same outputs for a third of the work at the default lags
-    (worth it for many patches: for a few, numpy's calls cost more than that work, and
-    :class:`GlrDetector` takes the whole window as one block)."""
-    m, blocks, start = w.shape[0], [], 0
-    while start < len(lags):
-        end = start + 1
-        while end < len(lags) and lags[end] <= spread * lags[start]:
-            end += 1
-        rows = int(lags[end - 1])
-        blocks.append((rows, start, end, np.ascontiguousarray(w[m - rows:, start:end])))
-        start = end
-    return blocks
-
-
 @dataclass
 class Nuisance:
     """A signature of unknown size in the windows of some patches (``rows``, sorted): its
@@ -133,8 +110,6 @@ class GlrDetector:
         self.w = w.astype(np.float32)
         self._inverse_energy = (1.0 / self.energy).astype(np.float32)
         self.m = m = int(lags.max())
-        # a few patches: one product over the whole window costs less than the blocks' calls
-        self._blocks = lag_blocks(self.w, lags) if count * m > WHOLE_WINDOW_BELOW else [(m, 0, len(lags), self.w)]
         self.h = threshold
         self.h_signed = threshold if signed_threshold is None else signed_threshold
         self.min_on = min_on
@@ -172,9 +147,10 @@ class GlrDetector:
         self.buffer[:, self.pos + m] = e
         self.pos = (self.pos + 1) % m
         window = self.buffer[:, self.pos:self.pos + m]
-        a = np.empty((len(e), len(self.lags)), dtype=np.float32)
-        for rows, first, last, w in self._blocks:
-            np.matmul(window[:, m - rows:], w, out=a[:, first:last])
+        # one product over the whole window: cutting it into blocks of lags (a short lag's
+        # filter is zero beyond its ticks) saves work but costs more in numpy's calls, at
+        # 1 to 500 patches
+        a = np.matmul(window, self.w)
         self.z2 = a * a * self._inverse_energy  # each lag's filter output, squared, in its own std
         self._nuisance = nuisance
         if nuisance is not None and len(nuisance.rows):

@@ -167,15 +167,11 @@ class HeatFlowObserver(Observer):
         """Time scale of the twin's baseline for patches of ``model``."""
         return float(self.o["baseline_tau_s"] if model == "cover" else self.o["pipe_baseline_tau_s"])
 
-    def _twin_steady(self, bank: Bank, t: float) -> np.ndarray:
-        """Per patch of ``bank``: its twin's baseline has settled (three time constants after
-        the warm-up), so it runs at the steady-state gain its signatures were computed for."""
-        return t >= self.quiet_until[bank.members] + self._twin_settle_s(bank)
-
-    def _twin_settle_s(self, bank: Bank) -> float:
-        """How long after the warm-up the twin of ``bank`` takes to settle (three time constants
-        of its baseline); the warm-up ends at once for every patch of a bank."""
-        return 3 * self._baseline_tau_s(bank.filters.model)
+    def _twin_steady(self, bank: Bank, t: float) -> bool:
+        """Whether the twin of ``bank`` has settled (three time constants of its baseline after
+        the warm-up, which ends at once for every patch of a bank), so it runs at the
+        steady-state gain its signatures were computed for."""
+        return bool(t >= self.quiet_until[bank.members[0]] + 3 * self._baseline_tau_s(bank.filters.model))
 
     def _nominal_coupling(self) -> float:
         """Water coupling with the pump at full duty and every branch open (for the signature)."""
@@ -251,7 +247,7 @@ class HeatFlowObserver(Observer):
             bank.filters.step(*args, steady=t >= self.quiet_until[m[0]])
             # once its baseline has settled, the twin too runs at its steady-state gain: the one
             # its signatures were computed for
-            bank.twin.step(*args, frozen=held[m], steady=bool(t >= self.quiet_until[m[0]] + self._twin_settle_s(bank)))
+            bank.twin.step(*args, frozen=held[m], steady=self._twin_steady(bank, t))
             self.baseline[m] = bank.twin.q
             self.flow[m] = bank.filters.q - self.baseline[m]
             # the test starts on an empty window once the warm-up is over: what the filters

@@ -184,13 +184,14 @@ class ContactSegments:
         # and it must survive a change of level well before it (RIVAL_LAGS times as long ago,
         # or more: nearer, a change of a ramp-like signature mimics the end itself): a long
         # grasp's heat flow decays as the cover warms, and a level fitted since long ago then
-        # runs high for the last seconds,
-        # which "ended" explains better than "unchanged". Where the end, tested after the best
-        # such change, is no longer over the threshold, the level was what was off: if that
-        # change passes its own test the segment is re-anchored there, else nothing yet
-        reanchor = np.zeros(len(rows), dtype=bool)
-        earliest = RIVAL_LAGS * self.lags[best_end]
+        # runs high for the last seconds, which "ended" explains better than "unchanged".
+        # Where the end, tested after the best such change, is no longer over the threshold,
+        # the level was what was off: if that change passes its own test the segment is
+        # re-anchored there, else nothing yet
+        reanchor, earliest = None, None
         if any_set(ending):
+            reanchor = np.zeros(len(rows), dtype=bool)
+            earliest = RIVAL_LAGS * self.lags[best_end]
             rival = np.where(self.lags[None, :] >= earliest[:, None], change, -np.inf)
             best_rival = np.argmax(rival, axis=1)
             weigh = np.flatnonzero(ending & np.isfinite(rival[pick, best_rival]))
@@ -221,8 +222,8 @@ class ContactSegments:
             w, last, energy = self._dense()
             dense = np.arange(1, self.m + 1)
             change_d, end_d, before_d, step_d = self._llr(k, rows[f], age[f], theta_on[f], dense, w, last, energy)
-            # a re-anchored segment changes no later than its rival to the end allows
-            change_d = np.where(reanchor[f][:, None] & (dense[None, :] < earliest[f][:, None]), -np.inf, change_d)
+            if reanchor is not None and earliest is not None:  # a re-anchored segment changes where its rival did
+                change_d = np.where(reanchor[f][:, None] & (dense[None, :] < earliest[f][:, None]), -np.inf, change_d)
             best_d = np.where(ending[f], np.argmax(end_d, axis=1), np.argmax(change_d, axis=1))
             pick_d = np.arange(len(f))
             lag[f] = dense[best_d]

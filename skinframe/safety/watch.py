@@ -289,9 +289,9 @@ class LoopWatch:
         self.branch_of = np.array([p.branch for p in loop.patches], dtype=int)
         n = len(loop.patches)
         # every channel in one check: the tank, then each patch's pipe, inlet and surface
-        self.stuck_windows_s = np.concatenate([[watch.stuck_s], np.full(2 * n, watch.stuck_s),
-                                               np.full(n, watch.stuck_s * SURFACE_STUCK_FACTOR)])
-        self.stuck = StuckCheck(3 * n + 1, self.stuck_windows_s, watch.stuck_span_c)
+        windows_s = np.concatenate([[watch.stuck_s], np.full(2 * n, watch.stuck_s),
+                                    np.full(n, watch.stuck_s * SURFACE_STUCK_FACTOR)])
+        self.stuck = StuckCheck(3 * n + 1, windows_s, watch.stuck_span_c)
         # How much of its gap to the pipe a cover closes over its stuck window (C_c R_c).
         tau_cover = np.array([p.model.heat.c_c_j_k * p.model.heat.r_c_k_w for p in loop.patches])
         self.cover_pull = np.where(tau_cover > 0, 1.0 - np.exp(-watch.stuck_s * SURFACE_STUCK_FACTOR
@@ -518,5 +518,5 @@ class LoopWatch:
         role, j = ("pipe", "inlet", "surface")[(item - 1) // n], (item - 1) % n
         by = "its pipe moved, or pulled it," if role == "surface" else "the tank moved"
         return (f"sensor watch: {role} sensor {wiring.refs[role][j]} of patch '{self.loop.patches[j].name}' "
-                f"repeated {shown_c(y[item])} degC for {self.stuck_windows_s[item]:g} s while {by} "
+                f"repeated {shown_c(y[item])} degC for {self.stuck.stuck_s[item]:g} s while {by} "
                 f"{self.w.stuck_span_c:g} degC or more: stuck")

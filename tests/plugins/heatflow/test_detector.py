@@ -13,7 +13,6 @@ from skinframe_plugins.heatflow.detector import (
     alarm_count,
     calibrate_threshold,
     glr_statistic,
-    lag_blocks,
     onset_lags,
     signature_matrix,
 )
@@ -245,24 +244,3 @@ def test_the_odds_of_a_grasp_are_right_mostly_and_unsure_when_wrong():
 def test_onset_lags_start_at_three_ticks_and_reach_the_window():
     lags = onset_lags(150)
     assert lags[0] == 3 and lags[-1] == 150 and np.all(np.diff(lags) > 0)
-
-
-def test_the_test_in_blocks_of_lags_gives_what_the_full_filters_give():
-    """Many patches apply the matched filters in blocks of lags, each on the rows it needs; a
-    few apply them as one product (the blocks' calls cost more there than they save). The
-    statistic must be the same either way (to float32 precision)."""
-    signature, _ = twin_signatures()
-    lags = onset_lags(450)
-    blocks = lag_blocks(signature_matrix(signature, lags), lags)
-    assert blocks[0][0] < 10 and blocks[-1][0] == 450 and sum(b[2] - b[1] for b in blocks) == len(lags)
-    assert len(GlrDetector(signature, lags, 9.0, 1, 500)._blocks) == len(blocks)  # 500 x 450 ticks: blocks
-    full = GlrDetector(signature, lags, 9.0, 1, 30)
-    assert full._blocks == [(450, 0, len(lags), full.w)]  # 30 x 450 ticks: one product
-    test = GlrDetector(signature, lags, 9.0, 1, 30)
-    test._blocks = lag_blocks(test.w, lags)
-    rng = np.random.default_rng(8)
-    for _ in range(600):
-        e = rng.standard_normal(30).astype(np.float32)
-        got, want = test.update(e, np.ones(30, bool)), full.update(e, np.ones(30, bool))
-        np.testing.assert_allclose(test.llr, full.llr, rtol=1e-4, atol=1e-5)
-        np.testing.assert_array_equal(got.fired, want.fired)
