@@ -35,6 +35,7 @@ from skinframe.events.bus import ContactEvent
 from skinframe.plugin.interfaces import Observer, ObserverContext
 from skinframe.records import LoopState, ObserverOutput
 
+from .detectability import poor_patch_warning
 from .detector import GlrDetector, Nuisance, calibrate_threshold, onset_lags
 from .events import across_contact_k, contact_event
 from .kalman import FilterDesign, KalmanBank
@@ -184,6 +185,20 @@ class HeatFlowObserver(Observer):
         """The GLR thresholds of each model in use, as the false-alarm setting gave them: for
         steps of either sign, and for steps of the one sign a known skin side allows."""
         return {b.filters.model: (b.test.h, b.test.h_signed) for b in self.banks}
+
+    def startup_warnings(self) -> list[tuple[str, str]]:
+        """Each patch on which a firm grasp at its target is expected to be found later than
+        ``poor_delay_s`` after it begins (:mod:`.detectability`), with what it misses."""
+        out = []
+        for bank in self.banks:
+            sensors = "surface sensor" if bank.filters.model == "cover" else "pipe sensor only"
+            for i in bank.members:
+                patch = self.context.patches[i]
+                text = poor_patch_warning(patch.name, sensors, bank.test, self.net, self.dt, patch.target_c,
+                                          self.o["skin_c"], self.o["poor_delay_s"])
+                if text is not None:
+                    out.append((patch.name, text))
+        return out
 
     def misfit(self) -> np.ndarray:
         """Per patch: the learnt spread of its innovations at rest in units of the stated noise

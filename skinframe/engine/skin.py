@@ -99,6 +99,7 @@ class ObserverGroup:
     index: np.ndarray
     kind: str
     plugin: str
+    announced: bool = False  # its start-up warnings were published
 
 
 @dataclass

@@ -37,7 +37,7 @@ from skinframe.records import (
 from skinframe.spec import PLAUSIBLE_READING_C, LoopSpec
 
 if TYPE_CHECKING:
-    from .skin import LoopRuntime, Skin
+    from .skin import LoopRuntime, ObserverGroup, Skin
 
 log = logging.getLogger("skinframe.engine.stages")
 
@@ -168,6 +168,8 @@ def observe(skin: Skin, lr: LoopRuntime, state: LoopState, tick: TickInfo) -> No
         return
     heat, contact = state.heat_flow_w.copy(), state.contact.copy()
     for group in lr.observers:
+        if not group.announced:
+            tick.events.extend(startup_warnings(lr, group, tick.t))
         try:
             out = checked_output(group.observer.update(state), len(group.index))
             heat[group.index] = out.heat_flow_w
@@ -178,6 +180,25 @@ def observe(skin: Skin, lr: LoopRuntime, state: LoopState, tick: TickInfo) -> No
             log.info("%s", reason, exc_info=exc)  # the traceback with -v
             skin.guard.trip(lr.spec.name, tick.t, f"plugin '{group.plugin}'", reason)
     state.heat_flow_w, state.contact = heat, contact
+
+
+def startup_warnings(lr: LoopRuntime, group: ObserverGroup, t: float) -> list[FaultEvent]:
+    """An observer's start-up warnings (:meth:`Observer.startup_warnings`), once, as fault
+    events that do not latch; an observer whose warnings fail says so in the log only (a
+    diagnostic never trips a loop)."""
+    group.announced = True
+    source = plugin_context(group.plugin, group.kind)
+    try:
+        warnings = [(str(name), str(text)) for name, text in group.observer.startup_warnings()]
+    except Exception as exc:
+        log.info("%s: observer of loop '%s': startup_warnings() failed: %s", source, lr.spec.name, exc)
+        return []
+    known = set(lr.spec.patch_names())
+    events = []
+    for name, text in warnings:
+        log.info("%s: %s", source, text)  # the event itself is what the user sees
+        events.append(FaultEvent(t, source, text, lr.spec.name, (name,) if name in known else (), latched=False))
+    return events
 
 
 def control(skin: Skin, tick: TickInfo) -> None:

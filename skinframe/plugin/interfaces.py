@@ -209,6 +209,13 @@ class Observer(ABC):
         once, after the devices open and before the first tick (and so before the first
         heartbeat a tick sends). It must not change what the updates compute. Default: nothing."""
 
+    def startup_warnings(self) -> list[tuple[str, str]]:
+        """What the observer tells its user once, as the run starts: ``(patch name, sentence)``
+        for each patch that its sensors and network let it see poorly (how late it finds a
+        firm grasp, what it misses). The core publishes each as a fault event that does not
+        latch (nothing is wrong with the plant) and logs it. Default: none."""
+        return []
+
     def misfit(self) -> np.ndarray | None:
         """Per patch of ``context.patches``: how many times as wide as the noise it was told
         its innovations at rest are (1 where its model of the patch holds; NaN where it has not
