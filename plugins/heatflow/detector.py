@@ -59,26 +59,29 @@ def every_lag_filters(signature: np.ndarray, window: int) -> tuple[np.ndarray, n
 
 @dataclass
 class Nuisance:
-    """A signature of unknown size in the windows of some patches (``rows``, sorted): its
-    values on each row's window (oldest first), which the test projects out.
+    """A signature of unknown size in the windows of some patches (``rows``, each once, in
+    any order): its values on each row's window (oldest first), which the test projects out.
 
     What is left of a step's signature after the projection is what can be told from the
     nuisance; a lag where little is left (under ``MIN_LEFT`` of its energy) is not tested."""
 
     rows: np.ndarray
     window: np.ndarray  # len(rows) x window ticks
+    energy: np.ndarray | None = None  # each row's sum of squares, where known ahead
+    filtered: np.ndarray | None = None  # each row's window through the test's own filters (rows x lags), likewise
 
     MIN_LEFT = 0.1
 
-    def project(self, data: np.ndarray, a: np.ndarray, w: np.ndarray, energy: np.ndarray
-                ) -> tuple[np.ndarray, np.ndarray]:
+    def project(self, data: np.ndarray, a: np.ndarray, w: np.ndarray, energy: np.ndarray,
+                filtered: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """The matched filters' outputs ``a`` (rows x lags) of ``data`` (rows x window) and
-        their energies, after the nuisance is fitted and taken out of data and filters."""
+        their energies, after the nuisance is fitted and taken out of data and filters
+        (``filtered``: the nuisance through ``w``, where it is known ahead)."""
         nu = self.window
-        f = (nu * nu).sum(axis=1)
+        f = self.energy if self.energy is not None else (nu * nu).sum(axis=1)
         inverse = np.where(f > 1e-9, 1.0 / np.maximum(f, 1e-300), 0.0)
         b = (nu * data).sum(axis=1)
-        c = nu @ w
+        c = filtered if filtered is not None else nu @ w
         a_p = a - c * (b * inverse)[:, None]
         e_p = energy[None, :] - c * c * inverse[:, None]
         testable = e_p > self.MIN_LEFT * energy[None, :]
@@ -155,7 +158,7 @@ class GlrDetector:
         self._nuisance = nuisance
         if nuisance is not None and len(nuisance.rows):
             a_p, e_p = nuisance.project(self.buffer[nuisance.rows, self.pos:self.pos + m], a[nuisance.rows],
-                                        self.w, self.energy)
+                                        self.w, self.energy, nuisance.filtered)
             self.z2[nuisance.rows] = a_p * a_p / e_p
         # the largest over lags; reduced along the first axis of a contiguous copy, which
         # numpy does several times faster than along a short last axis
@@ -186,8 +189,10 @@ class GlrDetector:
         if nuisance is not None and len(nuisance.rows):
             hit = np.isin(f, nuisance.rows)
             if any_set(hit):
-                pick = np.searchsorted(nuisance.rows, f[hit])
-                sub = Nuisance(nuisance.rows[pick], nuisance.window[pick])
+                order = np.argsort(nuisance.rows)
+                pick = order[np.searchsorted(nuisance.rows[order], f[hit])]
+                sub = Nuisance(nuisance.rows[pick], nuisance.window[pick],
+                               None if nuisance.energy is None else nuisance.energy[pick])
                 a, e_f = a.copy(), e_f.copy()
                 a[hit], e_f[hit] = sub.project(window[hit], a[hit], w, energy)
         llr = a * a / e_f

@@ -163,6 +163,9 @@ class HeatFlowObserver(Observer):
                 for kalman in (bank.filters, bank.twin):
                     for m in couplings:
                         kalman.discrete(heats, m)
+                if bank.filters.model == "pipe" and self.switches.hidden_cover:
+                    for m in couplings:
+                        self.switches.table(bank.twin, heats, float(np.round(m, 6)), bank.test.w)
 
     def _baseline_tau_s(self, model: str) -> float:
         """Time scale of the twin's baseline for patches of ``model``."""
@@ -255,7 +258,7 @@ class HeatFlowObserver(Observer):
             else:
                 coupling = self.feed.coupling(state, self.heating)[m]
                 settling = self.switches.update(k, t, coupling, bank.twin)
-                nuisance = self.switches.nuisance(k, bank.twin, self.heating, bank.test.m)
+                nuisance = self.switches.nuisance(k, bank.twin, self.heating, bank.test.w)
                 measured = np.where(settling, np.nan, measured)
                 args = (self.feed.inlet(state)[m], self.net.ambient_c, measured, self.heating, coupling)
             # the fast filter settles within seconds: after the warm-up its steady-state gain will do

@@ -17,9 +17,11 @@ A pipe-only patch's twin and test need three things from the water's switches:
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
-from skinframe.arrays import any_set
+from skinframe.arrays import any_set, readonly
 
 from .detector import Nuisance
 from .kalman import FROZEN_TICKS, KalmanBank
@@ -38,12 +40,16 @@ class WaterSwitches:
         self.baselines = np.full((count, 2), np.nan)  # the twin's baseline per patch, water still / flowing
         g_c = net.g_cover[0]
         self.hidden_cover = net.c_cover / (g_c + net.g_cover_amb) > net.c_pipe / (g_c + net.g_pipe_amb)
-        self._windows: dict[tuple[bool, float, int, int], np.ndarray] = {}
+        self._tables: dict[tuple[bool, float, int, int], NuisanceTable] = {}
+        self._plan: _NuisancePlan | None = None  # which rows the last switches reach, until the next switch
 
     def update(self, k: int, t: float, coupling: np.ndarray, twin: KalmanBank) -> np.ndarray:
         """Take this tick's water couplings; swap the twin's baselines where the water
         started or stopped. Returns the patches whose readings are to be ignored."""
         switched = coupling != self.coupling
+        if not any_set(switched):  # most ticks
+            return t < self.settle_until
+        self._plan = None
         self.settle_until = np.where(switched, t + self.settle_s, self.settle_until)
         self.switch_tick = np.where(switched, k, self.switch_tick)
         was_flowing, flowing = self.coupling > 0, coupling > 0
@@ -56,26 +62,82 @@ class WaterSwitches:
         self.coupling = np.array(coupling, dtype=float)
         return t < self.settle_until
 
-    def nuisance(self, k: int, twin: KalmanBank, heating: bool, window: int) -> Nuisance | None:
+    def nuisance(self, k: int, twin: KalmanBank, heating: bool, filters: np.ndarray) -> Nuisance | None:
         """What the twin's cover error at each patch's last switch leaves in the test's
         window (see :meth:`KalmanBank.cover_error_signature`), for the patches whose window
-        it still reaches; None where the cover is not hidden by the water."""
+        it still reaches, with its energy and its outputs through the test's ``filters``
+        (window x lags); None where the cover is not hidden by the water, or no switch
+        reaches the window."""
         if not self.hidden_cover:
             return None
+        plan = self._plan
+        if plan is None or k >= plan.expires or plan.heating != heating or plan.window != len(filters):
+            plan = self._plan = self._plan_at(k, twin, heating, filters)
+        if not len(plan.rows):
+            return None
+        if len(plan.groups) == 1:  # most ticks: one coupling (every branch open, or one switch)
+            table, switched_at = plan.groups[0]
+            at = k - switched_at + 1
+            return Nuisance(plan.rows, table.windows[at], table.energy[at], table.filtered[at])
+        parts = [(table, k - switched_at + 1) for table, switched_at in plan.groups]
+        return Nuisance(plan.rows, np.concatenate([t.windows[at] for t, at in parts]),
+                        np.concatenate([t.energy[at] for t, at in parts]),
+                        np.concatenate([t.filtered[at] for t, at in parts]))
+
+    def _plan_at(self, k: int, twin: KalmanBank, heating: bool, filters: np.ndarray) -> "_NuisancePlan":
+        """The rows a switch's signature still reaches at tick ``k``, grouped by coupling,
+        and the tick the first of them leaves the window."""
+        window = len(filters)
         age = k - self.switch_tick
-        rows = np.flatnonzero((age >= 0) & (age - window + 1 < FROZEN_TICKS))
-        values = np.zeros((len(rows), window))
-        couplings = np.round(self.coupling[rows], 6)
-        for coupling in np.unique(couplings):
-            key = (heating, float(coupling), self.blind, window)
-            windows = self._windows.get(key)
-            if windows is None:  # every window of the signature, by age: zeros before the switch and after its end
-                nu = twin.cover_error_signature(heating, float(coupling), self.blind)
-                windows = np.lib.stride_tricks.sliding_window_view(
-                    np.concatenate([np.zeros(window), nu, np.zeros(window)]), window)
-                if len(self._windows) > 64:
-                    self._windows.clear()
-                self._windows[key] = windows
-            same = couplings == coupling
-            values[same] = windows[age[rows[same]] + 1]
-        return Nuisance(rows, values)
+        reached = np.flatnonzero((age >= 0) & (age - window + 1 < FROZEN_TICKS))
+        couplings = np.round(self.coupling[reached], 6)
+        groups, rows = [], []
+        for coupling in sorted(set(couplings.tolist())):
+            same = reached[couplings == coupling]
+            groups.append((self.table(twin, heating, float(coupling), filters), self.switch_tick[same]))
+            rows.append(same)
+        expires = int(self.switch_tick[reached].min()) + FROZEN_TICKS + window - 1 if len(reached) else 2 ** 62
+        return _NuisancePlan(np.concatenate(rows) if rows else reached, tuple(groups), expires, heating, window)
+
+    def table(self, twin: KalmanBank, heating: bool, coupling: float, filters: np.ndarray) -> "NuisanceTable":
+        """Every window of the cover error's signature at ``coupling``, by age (built on
+        first use: :meth:`.HeatFlowObserver.prepare` builds the loop's couplings' ahead)."""
+        key = (heating, coupling, self.blind, len(filters))
+        table = self._tables.get(key)
+        if table is None:
+            if len(self._tables) > 64:
+                self._tables.clear()
+            table = self._tables[key] = NuisanceTable.build(
+                twin.cover_error_signature(heating, coupling, self.blind), filters)
+        return table
+
+
+@dataclass(frozen=True)
+class _NuisancePlan:
+    """The rows a switch's signature reaches (grouped by coupling: not sorted), per group
+    its table and each row's switch tick; valid until ``expires`` or the next switch."""
+
+    rows: np.ndarray
+    groups: tuple[tuple["NuisanceTable", np.ndarray], ...]
+    expires: int
+    heating: bool
+    window: int
+
+
+@dataclass(frozen=True)
+class NuisanceTable:
+    """A signature's windows of the test's length by age (row ``a + 1``: ``a`` ticks after
+    the switch; zeros before it and after its end), their energies and their outputs
+    through the test's filters: what the test would otherwise compute each tick."""
+
+    windows: np.ndarray
+    energy: np.ndarray
+    filtered: np.ndarray
+
+    @classmethod
+    def build(cls, signature: np.ndarray, filters: np.ndarray) -> "NuisanceTable":
+        window = len(filters)
+        padded = np.concatenate([np.zeros(window), signature, np.zeros(window)])
+        windows = np.lib.stride_tricks.sliding_window_view(padded, window)
+        energy = np.einsum("ij,ij->i", windows, windows)  # summed per window: a running sum's differences lose the tail
+        return cls(windows, readonly(energy), readonly(windows @ filters.astype(np.float64)))

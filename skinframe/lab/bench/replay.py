@@ -133,10 +133,13 @@ class Replay:
 
 def build_observer(registry: Any, kind: str, loop: LoopSpec, patches: tuple[PatchSpec, ...],
                    options: Mapping[str, Any], tick_s: float) -> Any:
-    """An observer of ``kind`` over ``patches`` (every patch of the loop), its defaults plus ``options``."""
+    """An observer of ``kind`` over ``patches`` (every patch of the loop), its defaults plus
+    ``options``, prepared as a skin prepares it before its first tick."""
     k = registry.get("observer", kind)
     ctx = ObserverContext(loop, patches, tuple(p.index for p in patches), {**defaults(k.schema), **options}, tick_s)
-    return k.factory(ctx)
+    observer = k.factory(ctx)
+    observer.prepare()
+    return observer
 
 
 def replay(rec: Recording, observer: Any) -> Replay:

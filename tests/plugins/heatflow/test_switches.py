@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
-from skinframe_plugins.heatflow.kalman import FilterDesign, KalmanBank
+from skinframe_plugins.heatflow.kalman import FROZEN_TICKS, FilterDesign, KalmanBank
 from skinframe_plugins.heatflow.network import PatchNetwork
 from skinframe_plugins.heatflow.switches import WaterSwitches
 from skinframe_plugins.sim.presets import PRESETS
@@ -41,8 +42,48 @@ def test_the_cover_error_is_projected_only_where_the_water_hides_the_cover():
         switches = WaterSwitches(net, 1, DT, settle_s=2.0)
         switches.update(0, 0.0, np.array([5.0]), twin)
         switches.update(1, 0.1, np.array([0.0]), twin)  # the valve closes
-        nuisance = switches.nuisance(300, twin, True, 450)
+        nuisance = switches.nuisance(300, twin, True, FILTERS)
         assert (nuisance is not None) == hidden
         if hidden:  # the shape of a cover error revealed 299 ticks ago, in the window's newest ticks
             assert nuisance.rows.tolist() == [0] and np.abs(nuisance.window[0, -300:]).max() > 1.0
             assert not nuisance.window[0, :-300].any()
+            assert_tabled(nuisance)
+
+
+FILTERS = np.random.default_rng(3).standard_normal((450, 18)).astype(np.float32)  # a test's window x lags
+
+
+def assert_tabled(nuisance) -> None:
+    """What the tables hand the test is what it would compute from the windows itself."""
+    assert nuisance.energy == pytest.approx((nuisance.window ** 2).sum(axis=1), rel=1e-9, abs=1e-12)
+    np.testing.assert_allclose(nuisance.filtered, nuisance.window @ FILTERS.astype(np.float64), rtol=1e-9, atol=1e-9)
+
+
+def test_the_rows_a_switch_reaches_are_kept_between_switches_and_dropped_when_it_leaves_the_window():
+    """Patches on two couplings, switched at different ticks: each tick's nuisance is the one
+    worked out afresh (rows, windows by age), until the older switch leaves the window."""
+    net, twin = pipe_twin("default", 3)
+    switches = WaterSwitches(net, 3, DT, settle_s=2.0)
+    switches.update(0, 0.0, np.array([5.0, 5.0, 5.0]), twin)
+    switches.update(10, 1.0, np.array([0.0, 5.0, 5.0]), twin)  # the first patch's valve closes
+    switches.update(20, 2.0, np.array([0.0, 2.5, 5.0]), twin)  # the second's flow halves
+    switched_at = {2: 0, 0: 10, 1: 20}  # the first tick is a switch too
+    leaves = {row: tick + FROZEN_TICKS + 450 - 1 for row, tick in switched_at.items()}  # the first tick it is out
+    for k in (21, 22, 500, *[t + d for t in leaves.values() for d in (-1, 0)]):
+        kept = switches.nuisance(k, twin, True, FILTERS)
+        fresh = WaterSwitches(net, 3, DT, settle_s=2.0)
+        fresh.coupling, fresh.switch_tick = switches.coupling.copy(), switches.switch_tick.copy()
+        again = fresh.nuisance(k, twin, True, FILTERS)
+        expected = sorted(row for row, out in leaves.items() if k < out)
+        if not expected:
+            assert kept is None and again is None
+            continue
+        assert sorted(kept.rows.tolist()) == expected and kept.rows.tolist() == again.rows.tolist()
+        np.testing.assert_array_equal(kept.window, again.window)
+        assert_tabled(kept)
+        for j, row in enumerate(kept.rows):  # each row's window is its signature's at its switch's age
+            table = switches.table(twin, True, float(np.round(switches.coupling[row], 6)), FILTERS)
+            np.testing.assert_array_equal(kept.window[j], table.windows[k - switched_at[row] + 1])
+    switches.update(4000, 400.0, np.array([0.0, 2.5, 0.0]), twin)  # a switch after all had left: the third's valve
+    after = switches.nuisance(4001, twin, True, FILTERS)
+    assert after is not None and after.rows.tolist() == [2]
