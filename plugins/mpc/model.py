@@ -8,10 +8,14 @@ variables.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+
+from skinframe.arrays import all_set, readonly
 
 
 @dataclass(frozen=True)
@@ -98,41 +102,86 @@ def free_response(a: np.ndarray, b: np.ndarray, d: np.ndarray, x0: np.ndarray, h
     ``history[j, -1]`` is model j's input at ``k-1``, ``history[j, -2]`` at ``k-2``, ...;
     ``lag`` and ``p0`` give the fast nodes (none by default). Returns shape (models, H).
 
-    Step by step while inputs already sent are still arriving (the longest dead time), then
-    in closed form: with no input, ``p`` decays as ``lag^k`` and ``x`` as
-    ``a^k x + b lag p (a^k - lag^k) / (a - lag)`` (``b p k a^k`` where ``a == lag``).
+    While inputs already sent are still arriving (the longest dead time), by each model's
+    responses to them (:func:`_arrival_maps`, tabled once); then in closed form: with no
+    input, ``p`` decays as ``lag^k`` and ``x`` as ``a^k x + b lag p (a^k - lag^k) / (a - lag)``
+    (``b p k a^k`` where ``a == lag``).
     """
     n = len(x0)
     out = np.empty((n, horizon))
     x = x0.astype(float).copy()
     lag = np.zeros(n) if lag is None else np.asarray(lag, dtype=float)
     p = np.zeros(n) if p0 is None else p0.astype(float).copy()
-    rows = np.arange(n)
     depth = history.shape[1]
     stepped = min(horizon, int(np.max(d, initial=0)) + 1) if n else horizon
-    for i in range(1, stepped + 1):
-        offset = i - 1 - d  # input index relative to now: negative means already sent
-        past = offset < 0
-        u = np.zeros(n)
-        if past.any():
-            u[past] = history[rows[past], depth + offset[past]]
-        p = lag * p + (1.0 - lag) * u
-        x = a * x + b * p
-        out[:, i - 1] = x
-    if stepped < horizon:
-        # powers per distinct (a, lag): a layout has few models however many patches
-        pairs, which = np.unique(np.stack([a, lag], axis=1), axis=0, return_inverse=True)
-        which = which.ravel()
-        k = np.arange(1, horizon - stepped + 1, dtype=float)
-        a_k = np.power(pairs[:, :1], k[None, :])
-        lag_k = np.power(pairs[:, 1:], k[None, :])
-        gap = pairs[:, 0] - pairs[:, 1]
-        close = np.abs(gap) <= 1e-12 * np.abs(pairs[:, 0])
-        # per distinct pair, the fast node's share per unit of b p: (a^k - lag^k) lag / (a - lag), or k a^k
-        shape = np.where(close[:, None], k[None, :] * a_k,
-                         (a_k - lag_k) * (pairs[:, 1] / np.where(close, 1.0, gap))[:, None])
-        out[:, stepped:] = x[:, None] * a_k[which] + (b * p)[:, None] * shape[which]
+    if stepped and n:
+        # the inputs already sent, as they arrive over the first ticks (0 once they are all in)
+        offset = np.arange(stepped)[None, :] - np.asarray(d, dtype=int)[:, None]  # relative to now
+        arriving = np.where(offset < 0, history[np.arange(n)[:, None], np.clip(depth + offset, 0, depth - 1)], 0.0)
+    for a_g, lag_g, rows in _model_groups(a, lag):
+        x_g, bp_g = x[rows], b[rows] * p[rows]
+        if stepped:
+            maps = _arrival_maps(a_g, lag_g, stepped)
+            sent = arriving[rows]
+            out[rows, :stepped] = (np.column_stack([x_g, bp_g]) @ maps.free
+                                   + b[rows, None] * (sent @ maps.x_from_u))
+            x_g = out[rows, stepped - 1]
+            bp_g = b[rows] * (p[rows] * maps.p_from_p + sent @ maps.p_from_u)
+        if stepped < horizon:
+            out[rows, stepped:] = np.column_stack([x_g, bp_g]) @ _decay(a_g, lag_g, horizon - stepped)
     return out
+
+
+@dataclass(frozen=True)
+class ArrivalMaps:
+    """Over ``steps`` ticks of ``p_i = lag p_(i-1) + (1 - lag) u_i``, ``x_i = a x_(i-1) + b p_i``:
+    ``free`` (2 x steps), ``x_i`` per unit of ``x_0`` and of ``b p_0``; ``x_from_u`` (steps x
+    steps, ``[k, i]``), ``x_i`` per unit of ``b u_k``; and ``p_steps`` per unit of ``p_0`` and
+    of each ``u_k``."""
+
+    free: np.ndarray
+    x_from_u: np.ndarray
+    p_from_p: float
+    p_from_u: np.ndarray
+
+
+@functools.lru_cache(maxsize=256)
+def _arrival_maps(a: float, lag: float, steps: int) -> ArrivalMaps:
+    """:class:`ArrivalMaps`, by stepping every source at once (once per model and dead time:
+    a plan then takes one product where it took a step per tick of dead time)."""
+    sources = steps + 2  # x_0, p_0, u_1 .. u_steps
+    x, p = np.zeros(sources), np.zeros(sources)
+    x[0], p[1] = 1.0, 1.0
+    xs = np.empty((steps, sources))
+    for i in range(steps):
+        u = np.zeros(sources)
+        u[2 + i] = 1.0
+        p = lag * p + (1.0 - lag) * u
+        x = a * x + p  # (x_0's own column has no p: it decays as a^i)
+        xs[i] = x
+    return ArrivalMaps(np.ascontiguousarray(xs[:, :2].T), np.ascontiguousarray(xs[:, 2:].T), float(p[1]),
+                       p[2:].copy())
+
+
+@functools.lru_cache(maxsize=256)
+def _decay(a: float, lag: float, ticks: int) -> np.ndarray:
+    """``x_k`` over ``ticks`` ticks with no input (2 x ticks): per unit of ``x_0``, ``a^k``;
+    per unit of ``b p_0``, ``(a^k - lag^k) lag / (a - lag)`` (``k a^k`` where ``a == lag``)."""
+    k = np.arange(1, ticks + 1, dtype=float)
+    a_k, lag_k = a ** k, lag ** k
+    gap = a - lag
+    shape = k * a_k if abs(gap) <= 1e-12 * abs(a) else (a_k - lag_k) * (lag / gap)
+    return readonly(np.vstack([a_k, shape]))
+
+
+def _model_groups(a: np.ndarray, lag: np.ndarray) -> list[tuple[float, float, Any]]:
+    """The models' distinct ``(a, lag)``, each with its rows (a slice where all share one: a
+    layout has few models however many patches)."""
+    if not len(a) or (all_set(a == a[0]) and all_set(lag == lag[0])):
+        return [(float(a[0]), float(lag[0]), slice(None))] if len(a) else []
+    pairs, which = np.unique(np.stack([a, lag], axis=1), axis=0, return_inverse=True)
+    which = which.ravel()
+    return [(float(a_g), float(lag_g), np.flatnonzero(which == g)) for g, (a_g, lag_g) in enumerate(pairs)]
 
 
 class InputHistory:

@@ -88,7 +88,7 @@ def test_a_contacts_heat_is_what_the_simulator_gives_a_cover_at_rest(preset):
 
 def test_the_expected_delay_is_the_median_delay_of_a_step_of_heat_in_noise():
     """A step of 1.5 W into a cover read at 0.04 degC of noise: the delay the module expects
-    is the median of what the observer takes (12 noise draws)."""
+    is the median of what the observer takes (12 noise draws, each found within 20 s)."""
     observer = one_patch_observer(noise_c=0.04)
     bank = observer.banks[0]
     expected = expected_delay_s(bank.test, np.full(bank.test.m, 1.5), 0.1)
@@ -96,10 +96,13 @@ def test_the_expected_delay_is_the_median_delay_of_a_step_of_heat_in_noise():
     delays = []
     for seed in range(12):
         obs = one_patch_observer(noise_c=0.04)
-        found = [e for state in one_patch_states(1.5, 60.0, 100.0, 0.04, seed=seed)
-                 for e in obs.update(state).events if e.phase == "start"]
-        assert len(found) == 1
-        delays.append(found[0].t - 60.0)
+        for state in one_patch_states(1.5, 60.0, 80.0, 0.04, seed=seed):
+            found = [e for e in obs.update(state).events if e.phase == "start"]
+            if found:
+                assert state.t >= 60.0  # not before the step: no false alarm in this minute
+                delays.append(state.t - 60.0)
+                break
+    assert len(delays) == 12
     assert float(np.median(delays)) == pytest.approx(expected, rel=0.25)
 
 
