@@ -22,13 +22,14 @@ are propagated with numpy over all patches at once (Joseph form, valid for any g
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg as sla
 
-from skinframe.arrays import any_set
+from skinframe.arrays import any_set, readonly
 
 from .network import PatchNetwork
 
@@ -108,6 +109,28 @@ class FilterDesign:
     dt: float
 
 
+@functools.lru_cache(maxsize=256)
+def discretised(model: str, net: PatchNetwork, design: FilterDesign, heating: bool, m: float) -> Discrete:
+    """``model`` at (heating, m) discretised, with its steady-state filter's figures: shared,
+    read-only, by every bank of the same network and design (a Riccati solve and two step
+    responses of a few thousand ticks each: observers of one network are built often)."""
+    a, b = continuous(model, net, heating, m)
+    phi, gamma = zoh(a, b, design.dt)
+    n = len(phi)
+    h = np.zeros((1, n))
+    h[0, 0] = 1.0
+    qd = np.diag([design.temp_walk_c ** 2] * (n - 1) + [design.q_walk_w ** 2]) * design.dt
+    p = sla.solve_discrete_are(phi.T, h.T, qd, np.array([[design.noise_c ** 2]]))
+    s = float((h @ p @ h.T)[0, 0] + design.noise_c ** 2)
+    k = p @ h.T / s
+    rho, _ = step_response(phi, k[:, 0], SIGNATURE_TICKS)
+    frozen_gain = k[:, 0].copy()
+    frozen_gain[-1] = 0.0
+    rho_frozen, error_frozen = step_response(phi, frozen_gain, FROZEN_TICKS)
+    return Discrete(*(readonly(x) for x in (phi, gamma, k)), s, *(readonly(x) for x in (
+        rho / np.sqrt(s), rho_frozen / np.sqrt(s), error_frozen)))
+
+
 class KalmanBank:
     """Kalman filters of one model for a set of patches (arrays over patches)."""
 
@@ -139,9 +162,7 @@ class KalmanBank:
         key = (heating, round(m, 6) if self.model == "pipe" else 0.0)
         got = self._cache.get(key)
         if got is None:
-            a, b = continuous(self.model, self.net, heating, key[1])
-            phi, gamma = zoh(a, b, self.design.dt)
-            got = Discrete(phi, gamma, *self._steady_state(phi))
+            got = discretised(self.model, self.net, self.design, *key)
             if len(self._cache) > 512:
                 self._cache.clear()
             self._cache[key] = got
@@ -166,21 +187,6 @@ class KalmanBank:
                 self._cover_error.clear()
             self._cover_error[key] = got
         return got
-
-    def _steady_state(self, phi: np.ndarray) -> tuple[np.ndarray, float, np.ndarray, np.ndarray, np.ndarray]:
-        """Steady-state gain and innovation variance; the signature of a 1 W step of q, and
-        its signature and state error with q frozen."""
-        n = self.n
-        h = np.zeros((1, n))
-        h[0, 0] = 1.0
-        p = sla.solve_discrete_are(phi.T, h.T, self.Qd, np.array([[self.R]]))
-        s = float((h @ p @ h.T)[0, 0] + self.R)
-        k = p @ h.T / s
-        rho, _ = step_response(phi, k[:, 0], SIGNATURE_TICKS)
-        frozen_gain = k[:, 0].copy()
-        frozen_gain[-1] = 0.0
-        rho_frozen, error_frozen = step_response(phi, frozen_gain, FROZEN_TICKS)
-        return k, s, rho / np.sqrt(s), rho_frozen / np.sqrt(s), error_frozen
 
     def account_contact(self, mask: np.ndarray, theta_w: np.ndarray, since_onset: np.ndarray,
                         since_end: np.ndarray, heating: bool, m: float) -> None:
