@@ -20,8 +20,30 @@ def check(args: argparse.Namespace) -> int:
     if scenario is not None:
         print(f"scenario {args.scenario}: {len(scenario.touches)} touch(es), {len(scenario.faults)} fault(s), "
               f"{len(scenario.targets)} target change(s)")
+    for line in detection_warnings(layout):
+        print(line)
     print("layout OK" if scenario is None else "layout and scenario OK")
     return EXIT_OK
+
+
+def detection_warnings(layout: Layout) -> list[str]:
+    """What the layout's observers would warn about at start-up (patches they see poorly),
+    from the observers alone: nothing is opened, no device is touched."""
+    from skinframe.engine.skin import Skin
+
+    try:
+        skin = Skin(layout)
+    except Exception as exc:  # the run will say so with its own error; check's is the layout
+        return [f"detection: not assessed ({type(exc).__name__}: {exc})"]
+    lines = []
+    for lr in skin.loops:
+        for group in lr.observers:
+            try:
+                lines += [f"detection: {text}" for _, text in group.observer.startup_warnings()]
+            except Exception as exc:
+                lines.append(f"detection: the observer of loop '{lr.spec.name}' ({group.kind}) could not say "
+                             f"({type(exc).__name__}: {exc})")
+    return lines
 
 
 def plugins(args: argparse.Namespace) -> int:

@@ -192,7 +192,8 @@ def build_parser(plugins: Plugins | None = None) -> argparse.ArgumentParser:
     plot.add_argument("--patch", default="*", metavar="GLOB", help="only these patches")
     plot.add_argument("-o", "--output", metavar="OUT", help="PNG or PDF (default: FILE with .png)")
 
-    check = sub.add_parser("check", help="validate a layout (and a scenario for it) and print its summary")
+    check = sub.add_parser("check", help="validate a layout (and a scenario for it) and print its summary, "
+                                         "with the patches its observers will see poorly")
     check.add_argument("layout")
     check.add_argument("--scenario", metavar="FILE", help="also validate this scenario file against the layout")
 

@@ -49,6 +49,11 @@ def test_check_prints_a_summary_or_located_errors_without_traceback(tmp_path):
     ok = subprocess.run([sys.executable, "-m", "skinframe.cli", "check", str(CONFIGS / "forearm.yaml")],
                         capture_output=True, text=True)
     assert ok.returncode == 0 and "8 patch(es)" in ok.stdout and "layout OK" in ok.stdout
+    assert "detection:" not in ok.stdout  # surface sensors: every patch finds a grasp in a second or two
+    pipe = subprocess.run([sys.executable, "-m", "skinframe.cli", "check", str(CONFIGS / "paper-pipe.yaml")],
+                          capture_output=True, text=True)
+    assert pipe.returncode == 0 and "layout OK" in pipe.stdout
+    assert "detection: patch 'cover' (pipe sensor only): a firm grasp" in pipe.stdout  # what the run will warn of
     bad = tmp_path / "bad.yaml"
     bad.write_text(ONE_PATCH.replace("flow_ml_min", "flow_ml_mn").replace("target_c: 30", "target_c: off"))
     out = subprocess.run([sys.executable, "-m", "skinframe.cli", "check", str(bad)], capture_output=True, text=True)
