@@ -156,12 +156,27 @@ def test_pump_and_valve_switching_without_contact_gives_no_event():
 @pytest.mark.xdist_group("forearm-quiet-20min")  # one worker records the run once
 def test_valves_closing_for_minutes_give_no_event_with_the_pipe_sensor_alone():
     """Behind a closed valve the pipe relaxes to a cover the twin could not see while water
-    flowed, and what the model misses differs from when it flows: neither is a contact (after
-    a minute's warm-up: the water warming from ambient at start is a transient of its own)."""
+    flowed, and what the model misses differs from when it flows: neither is a contact. Nor
+    is the start, where the water warms from ambient and the cover is a guess: its error is
+    a switch's, still in the test's window as the warm-up ends and clears it."""
     rec = forearm_run((), 1200.0)
     closed = ~np.array([s.valve_open for s in rec.states], dtype=bool)
     assert closed.any(axis=0).all() and closed.mean() > 0.3  # every branch stands still a while
-    _, r = observe(rec, without_surface(rec.loop), false_alarms_per_h=0.01, pipe_warmup_s=60.0)
+    _, r = observe(rec, without_surface(rec.loop), false_alarms_per_h=0.01)
+    assert starts(r.events) == []
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [31, 44, 45])
+def test_a_pipe_only_patch_raises_no_contact_as_its_warm_up_ends(seed):
+    """At start the water warms from ambient and the twin's cover is a guess: an error of a
+    switch's shape, which the test projects out. The warm-up's end clears the test while that
+    error is still in its window; projected as if the window held all of it, its tail was a
+    contact on most patches seconds later (5 of 6 board seeds, at a tenth of the default rate)."""
+    layout, _, _ = forearm()
+    devices = {k: dataclasses.replace(v, options={**v.options, "seed": seed}) for k, v in layout.devices.items()}
+    rec = record(dataclasses.replace(layout, devices=devices), Scenario(), 150.0)
+    _, r = observe(rec, without_surface(rec.loop), false_alarms_per_h=0.1)
     assert starts(r.events) == []
 
 
