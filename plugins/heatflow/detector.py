@@ -28,7 +28,7 @@ from typing import Callable
 
 import numpy as np
 
-from skinframe.arrays import all_set, any_set, readonly
+from skinframe.arrays import any_set, readonly
 
 
 def onset_lags(window_ticks: int, count: int = 18, shortest: int = 3) -> np.ndarray:
@@ -71,28 +71,6 @@ class Nuisance:
     filtered: np.ndarray | None = None  # each row's window through the test's own filters (rows x lags), likewise
 
     MIN_LEFT = 0.1
-
-    def since(self, fresh: np.ndarray, w: np.ndarray) -> "Nuisance":
-        """The nuisance on windows that hold only their newest ``fresh`` ticks of evidence
-        (per row; the test was cleared before them, so the older ticks are zeros): its
-        older values are zero too, and the energies and filter outputs (through ``w``) of
-        those rows are taken again. Without that, the projection fits a shape whose
-        largest part has been cleared away, and what is left of it reads as a step."""
-        window_len = self.window.shape[1]
-        short = fresh < window_len
-        if not any_set(short):
-            return self
-        old = np.arange(window_len)[None, :] < (window_len - fresh[short])[:, None]
-        cut = np.where(old, 0.0, self.window[short])
-        window = self.window.copy()
-        window[short] = cut
-        energy = (window * window).sum(axis=1) if self.energy is None else self.energy.copy()
-        energy[short] = (cut * cut).sum(axis=1)
-        filtered = None
-        if self.filtered is not None:
-            filtered = self.filtered.copy()
-            filtered[short] = cut @ np.asarray(w, dtype=np.float64)
-        return Nuisance(self.rows, window, energy, filtered)
 
     def project(self, data: np.ndarray, a: np.ndarray, w: np.ndarray, energy: np.ndarray,
                 filtered: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -139,8 +117,6 @@ class GlrDetector:
         self.h_signed = threshold if signed_threshold is None else signed_threshold
         self.min_on = min_on
         self.buffer = np.zeros((count, 2 * m), dtype=np.float32)  # each innovation written twice: a contiguous window
-        self.fresh = np.zeros(count, dtype=int)  # per row, the ticks of its window written since its last clear
-        self.fresh_below_window = True  # some row's window still holds ticks from before its last clear
         self.pos = 0
         self.above = np.zeros(count, dtype=int)
         self.llr = np.zeros(count)
@@ -174,16 +150,11 @@ class GlrDetector:
         self.buffer[:, self.pos + m] = e
         self.pos = (self.pos + 1) % m
         window = self.buffer[:, self.pos:self.pos + m]
-        if self.fresh_below_window:
-            np.minimum(self.fresh + 1, m, out=self.fresh)
-            self.fresh_below_window = not all_set(self.fresh == m)
         # one product over the whole window: cutting it into blocks of lags (a short lag's
         # filter is zero beyond its ticks) saves work but costs more in numpy's calls, at
         # 1 to 500 patches
         a = np.matmul(window, self.w)
         self.z2 = a * a * self._inverse_energy  # each lag's filter output, squared, in its own std
-        if nuisance is not None and len(nuisance.rows) and self.fresh_below_window:
-            nuisance = nuisance.since(self.fresh[nuisance.rows], self.w)
         self._nuisance = nuisance
         if nuisance is not None and len(nuisance.rows):
             a_p, e_p = nuisance.project(self.buffer[nuisance.rows, self.pos:self.pos + m], a[nuisance.rows],
@@ -242,8 +213,6 @@ class GlrDetector:
         if not any_set(mask):
             return
         self.buffer[mask] = 0.0
-        self.fresh[mask] = 0
-        self.fresh_below_window = True
         self.above[mask] = 0
         self.llr[mask] = 0.0
         self.z2[mask] = 0.0

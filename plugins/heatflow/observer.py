@@ -164,8 +164,9 @@ class HeatFlowObserver(Observer):
                     for m in couplings:
                         kalman.discrete(heats, m)
                 if bank.filters.model == "pipe" and self.switches.hidden_cover:
-                    for m in couplings:
-                        self.switches.table(bank.twin, heats, float(np.round(m, 6)), bank.test.w)
+                    for m in couplings:  # a switch's shape, and the warm-up's end's (no readings ignored)
+                        for blind in (None, 0):
+                            self.switches.table(bank.twin, heats, float(np.round(m, 6)), bank.test.w, blind)
 
     def _baseline_tau_s(self, model: str) -> float:
         """Time scale of the twin's baseline for patches of ``model``."""
@@ -258,6 +259,8 @@ class HeatFlowObserver(Observer):
             else:
                 coupling = self.feed.coupling(state, self.heating)[m]
                 settling = self.switches.update(k, t, coupling, bank.twin)
+                if not self.all_warmed:  # the test starts below: the cover's error is a switch's from now
+                    self.switches.restart(~self.warmed[m] & (t >= self.quiet_until[m]), k)
                 nuisance = self.switches.nuisance(k, bank.twin, self.heating, bank.test.w)
                 measured = np.where(settling, np.nan, measured)
                 args = (self.feed.inlet(state)[m], self.net.ambient_c, measured, self.heating, coupling)

@@ -37,6 +37,7 @@ class WaterSwitches:
         self.coupling = np.full(count, np.nan)  # each patch's water coupling at the last tick (NaN: none yet)
         self.settle_until = np.zeros(count)
         self.switch_tick = np.full(count, -10 ** 9)  # the tick of each patch's last switch
+        self.switch_blind = np.full(count, self.blind)  # the ticks its readings were ignored after it
         self.baselines = np.full((count, 2), np.nan)  # the twin's baseline per patch, water still / flowing
         g_c = net.g_cover[0]
         self.hidden_cover = net.c_cover / (g_c + net.g_cover_amb) > net.c_pipe / (g_c + net.g_pipe_amb)
@@ -52,6 +53,7 @@ class WaterSwitches:
         self._plan = None
         self.settle_until = np.where(switched, t + self.settle_s, self.settle_until)
         self.switch_tick = np.where(switched, k, self.switch_tick)
+        self.switch_blind[switched] = self.blind
         was_flowing, flowing = self.coupling > 0, coupling > 0
         change = (was_flowing != flowing) & ~np.isnan(self.coupling)
         if any_set(change):
@@ -61,6 +63,16 @@ class WaterSwitches:
             twin.x[rows, -1] = np.where(np.isfinite(stored), stored, twin.q[rows])
         self.coupling = np.array(coupling, dtype=float)
         return t < self.settle_until
+
+    def restart(self, rows: np.ndarray, k: int) -> None:
+        """The test of ``rows`` starts afresh at tick ``k`` (the warm-up is over): the twin's
+        cover error then is of unknown size, as at a switch, and its shape from now on is a
+        switch's, without the readings a switch ignores. (Left aligned with the last
+        switch, the shape would be fitted to a window cleared of most of it.)"""
+        if any_set(rows):
+            self.switch_tick[rows] = k
+            self.switch_blind[rows] = 0
+            self._plan = None
 
     def nuisance(self, k: int, twin: KalmanBank, heating: bool, filters: np.ndarray) -> Nuisance | None:
         """What the twin's cover error at each patch's last switch leaves in the test's
@@ -90,25 +102,28 @@ class WaterSwitches:
         window = len(filters)
         age = k - self.switch_tick
         reached = np.flatnonzero((age >= 0) & (age - window + 1 < FROZEN_TICKS))
-        couplings = np.round(self.coupling[reached], 6)
+        couplings, blinds = np.round(self.coupling[reached], 6), self.switch_blind[reached]
         groups, rows = [], []
-        for coupling in sorted(set(couplings.tolist())):
-            same = reached[couplings == coupling]
-            groups.append((self.table(twin, heating, float(coupling), filters), self.switch_tick[same]))
+        for coupling, blind in sorted(set(zip(couplings.tolist(), blinds.tolist()))):
+            same = reached[(couplings == coupling) & (blinds == blind)]
+            groups.append((self.table(twin, heating, float(coupling), filters, int(blind)), self.switch_tick[same]))
             rows.append(same)
         expires = int(self.switch_tick[reached].min()) + FROZEN_TICKS + window - 1 if len(reached) else 2 ** 62
         return _NuisancePlan(np.concatenate(rows) if rows else reached, tuple(groups), expires, heating, window)
 
-    def table(self, twin: KalmanBank, heating: bool, coupling: float, filters: np.ndarray) -> "NuisanceTable":
-        """Every window of the cover error's signature at ``coupling``, by age (built on
-        first use: :meth:`.HeatFlowObserver.prepare` builds the loop's couplings' ahead)."""
-        key = (heating, coupling, self.blind, len(filters))
+    def table(self, twin: KalmanBank, heating: bool, coupling: float, filters: np.ndarray,
+              blind: int | None = None) -> "NuisanceTable":
+        """Every window of the cover error's signature at ``coupling``, by age, its readings
+        ignored for ``blind`` ticks (a switch's by default) (built on first use:
+        :meth:`.HeatFlowObserver.prepare` builds the loop's couplings' ahead)."""
+        blind = self.blind if blind is None else blind
+        key = (heating, coupling, blind, len(filters))
         table = self._tables.get(key)
         if table is None:
             if len(self._tables) > 64:
                 self._tables.clear()
             table = self._tables[key] = NuisanceTable.build(
-                twin.cover_error_signature(heating, coupling, self.blind), filters)
+                twin.cover_error_signature(heating, coupling, blind), filters)
         return table
 
 

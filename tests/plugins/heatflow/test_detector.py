@@ -146,32 +146,6 @@ def test_a_nuisance_of_unknown_size_is_projected_out_and_a_step_on_it_still_foun
     assert found is not None and onset < found < onset + 40
 
 
-def test_a_nuisance_that_began_before_the_test_was_cleared_is_projected_on_what_is_left_of_it():
-    """The test is cleared (its warm-up ends, a contact was accounted) while a switch's
-    nuisance runs: the window then holds only the nuisance's tail. Projected as if the
-    window held all of it, the shape fits badly and its tail reads as a step (the false
-    contacts seconds after every pipe-only run's warm-up); projected on its tail, it is none."""
-    signature, _ = twin_signatures()
-    lags = onset_lags(450)
-    m = int(lags.max())
-    nu = 4.0 * np.exp(-np.arange(3000) / 150.0) - 3.0 * np.exp(-np.arange(3000) / 40.0)  # a rise and a slow fall
-    windows = np.lib.stride_tricks.sliding_window_view(np.concatenate([np.zeros(m), nu, np.zeros(m)]), m)
-    cleared_at = 300
-    for seed in range(4):
-        rng = np.random.default_rng(20 + seed)
-        det = GlrDetector(signature, lags, 12.0, 2, 1)
-        fired = []
-        for k in range(1200):
-            e = rng.standard_normal(1) + nu[k]
-            if k == cleared_at:
-                det.clear(np.ones(1, dtype=bool))
-            alarm = det.update(e, np.ones(1, dtype=bool) & (k >= cleared_at), nuisance=Nuisance(np.arange(1),
-                                                                                         windows[[k + 1]]))
-            if alarm.fired.any():
-                fired.append(k)
-        assert fired == [], seed
-
-
 def run_segments(level_w: list[tuple[int, float]], ticks: int, seed: int = 4, across_k: float | None = None):
     """Innovations of a frozen twin for a piecewise-constant contact level starting at tick 100
     (the test is told of the onset there), through ContactSegments. With ``across_k`` (skin

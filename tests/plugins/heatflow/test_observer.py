@@ -157,8 +157,8 @@ def test_pump_and_valve_switching_without_contact_gives_no_event():
 def test_valves_closing_for_minutes_give_no_event_with_the_pipe_sensor_alone():
     """Behind a closed valve the pipe relaxes to a cover the twin could not see while water
     flowed, and what the model misses differs from when it flows: neither is a contact. Nor
-    is the start, where the water warms from ambient and the cover is a guess: its error is
-    a switch's, still in the test's window as the warm-up ends and clears it."""
+    is the start (after the default warm-up), where the water warms from ambient and the
+    cover is a guess: its error's shape runs from the warm-up's end."""
     rec = forearm_run((), 1200.0)
     closed = ~np.array([s.valve_open for s in rec.states], dtype=bool)
     assert closed.any(axis=0).all() and closed.mean() > 0.3  # every branch stands still a while
@@ -169,10 +169,11 @@ def test_valves_closing_for_minutes_give_no_event_with_the_pipe_sensor_alone():
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", [31, 44, 45])
 def test_a_pipe_only_patch_raises_no_contact_as_its_warm_up_ends(seed):
-    """At start the water warms from ambient and the twin's cover is a guess: an error of a
-    switch's shape, which the test projects out. The warm-up's end clears the test while that
-    error is still in its window; projected as if the window held all of it, its tail was a
-    contact on most patches seconds later (5 of 6 board seeds, at a tenth of the default rate)."""
+    """At start the water warms from ambient and the twin's cover is a guess: an error of
+    unknown size whose shape is a switch's, which the test projects out. Aligned with the
+    start, that shape was fitted to a window the warm-up's end had cleared of most of it, and
+    its tail was a contact on most patches seconds later (5 of 6 board seeds, at a tenth of
+    the default rate); aligned with the warm-up's end, it is none."""
     layout, _, _ = forearm()
     devices = {k: dataclasses.replace(v, options={**v.options, "seed": seed}) for k, v in layout.devices.items()}
     rec = record(dataclasses.replace(layout, devices=devices), Scenario(), 150.0)

@@ -87,3 +87,26 @@ def test_the_rows_a_switch_reaches_are_kept_between_switches_and_dropped_when_it
     switches.update(4000, 400.0, np.array([0.0, 2.5, 0.0]), twin)  # a switch after all had left: the third's valve
     after = switches.nuisance(4001, twin, True, FILTERS)
     assert after is not None and after.rows.tolist() == [2]
+
+
+def test_a_restarted_test_takes_the_cover_error_from_its_restart_and_a_switch_after_it_from_the_switch():
+    """The warm-up's end restarts a pipe-only test: the twin's cover error is then of unknown
+    size, its shape a switch's from that tick, with no readings ignored; the next switch of
+    the water is a switch again."""
+    net, twin = pipe_twin("default", 2)
+    switches = WaterSwitches(net, 2, DT, settle_s=2.0)
+    switches.update(0, 0.0, np.array([5.0, 5.0]), twin)  # the start: a switch of both
+    switches.restart(np.array([True, False]), 300)  # the first patch's test starts at 30 s
+    nuisance = switches.nuisance(310, twin, True, FILTERS)
+    assert sorted(nuisance.rows.tolist()) == [0, 1]
+    restarted = switches.table(twin, True, 5.0, FILTERS, blind=0)
+    switched = switches.table(twin, True, 5.0, FILTERS)
+    by_row = {int(r): nuisance.window[j] for j, r in enumerate(nuisance.rows)}
+    np.testing.assert_array_equal(by_row[0], restarted.windows[310 - 300 + 1])
+    np.testing.assert_array_equal(by_row[1], switched.windows[310 + 1])
+    assert restarted.windows[1 + 5, -1] != 0.0 and switched.windows[1 + 5, -1] == 0.0  # 0.5 s in: read, or not yet
+    assert_tabled(nuisance)
+    switches.update(400, 40.0, np.array([0.0, 5.0]), twin)  # the first patch's valve closes
+    again = switches.nuisance(401, twin, True, FILTERS)
+    row = list(again.rows).index(0)
+    np.testing.assert_array_equal(again.window[row], switches.table(twin, True, 0.0, FILTERS).windows[2])
