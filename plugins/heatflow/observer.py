@@ -164,9 +164,10 @@ class HeatFlowObserver(Observer):
                     for m in couplings:
                         kalman.discrete(heats, m)
                 if bank.filters.model == "pipe" and self.switches.hidden_cover:
-                    for m in couplings:  # a switch's shape, and the warm-up's end's (no readings ignored)
-                        for blind in (None, 0):
-                            self.switches.table(bank.twin, heats, float(np.round(m, 6)), bank.test.w, blind)
+                    for m in couplings:  # a switch's shape at every coupling
+                        self.switches.table(bank.twin, heats, float(np.round(m, 6)), bank.test.w)
+                    # and the warm-up's end's (no readings ignored), where the loop starts: water everywhere
+                    self.switches.table(bank.twin, heats, float(np.round(self._nominal_coupling(), 6)), bank.test.w, 0)
 
     def _baseline_tau_s(self, model: str) -> float:
         """Time scale of the twin's baseline for patches of ``model``."""

@@ -17,6 +17,7 @@ A pipe-only patch's twin and test need three things from the water's switches:
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,6 +27,10 @@ from skinframe.arrays import any_set, readonly
 from .detector import Nuisance
 from .kalman import FROZEN_TICKS, KalmanBank
 from .network import PatchNetwork
+
+TABLES_KEPT = 128
+"""Nuisance tables kept per observer (each about 0.3 MB): every coupling of a loop of tens of
+branches, both modes, a switch's and the warm-up's end's."""
 
 
 class WaterSwitches:
@@ -41,7 +46,7 @@ class WaterSwitches:
         self.baselines = np.full((count, 2), np.nan)  # the twin's baseline per patch, water still / flowing
         g_c = net.g_cover[0]
         self.hidden_cover = net.c_cover / (g_c + net.g_cover_amb) > net.c_pipe / (g_c + net.g_pipe_amb)
-        self._tables: dict[tuple[bool, float, int, int], NuisanceTable] = {}
+        self._tables: OrderedDict[tuple[bool, float, int, int], NuisanceTable] = OrderedDict()  # least recent first
         self._plan: _NuisancePlan | None = None  # which rows the last switches reach, until the next switch
 
     def update(self, k: int, t: float, coupling: np.ndarray, twin: KalmanBank) -> np.ndarray:
@@ -97,8 +102,8 @@ class WaterSwitches:
                         np.concatenate([t.filtered[at] for t, at in parts]))
 
     def _plan_at(self, k: int, twin: KalmanBank, heating: bool, filters: np.ndarray) -> "_NuisancePlan":
-        """The rows a switch's signature still reaches at tick ``k``, grouped by coupling,
-        and the tick the first of them leaves the window."""
+        """The rows a switch's signature still reaches at tick ``k``, grouped by coupling and
+        ignored readings, and the tick the first of them leaves the window."""
         window = len(filters)
         age = k - self.switch_tick
         reached = np.flatnonzero((age >= 0) & (age - window + 1 < FROZEN_TICKS))
@@ -120,10 +125,12 @@ class WaterSwitches:
         key = (heating, coupling, blind, len(filters))
         table = self._tables.get(key)
         if table is None:
-            if len(self._tables) > 64:
-                self._tables.clear()
+            if len(self._tables) >= TABLES_KEPT:  # couplings a pump's duties keep making: the least recent goes
+                self._tables.popitem(last=False)
             table = self._tables[key] = NuisanceTable.build(
                 twin.cover_error_signature(heating, coupling, blind), filters)
+        else:
+            self._tables.move_to_end(key)
         return table
 
 
@@ -151,8 +158,16 @@ class NuisanceTable:
 
     @classmethod
     def build(cls, signature: np.ndarray, filters: np.ndarray) -> "NuisanceTable":
+        """From the signature and the test's filters (window x lags; each lag's filter is
+        nonzero only on its newest ticks, so each column is a short correlation)."""
         window = len(filters)
         padded = np.concatenate([np.zeros(window), signature, np.zeros(window)])
         windows = np.lib.stride_tricks.sliding_window_view(padded, window)
         energy = np.einsum("ij,ij->i", windows, windows)  # summed per window: a running sum's differences lose the tail
-        return cls(windows, readonly(energy), readonly(windows @ filters.astype(np.float64)))
+        filtered = np.zeros((len(windows), filters.shape[1]), dtype=np.float32)  # the test's own precision
+        for c in range(filters.shape[1]):
+            column = np.asarray(filters[:, c], dtype=np.float64)
+            start = int(np.argmax(column != 0.0)) if any_set(column) else window
+            if start < window:  # window i's ticks start..window-1 against the filter's
+                filtered[:, c] = np.correlate(padded[start:], column[start:], mode="valid")[: len(windows)]
+        return cls(windows, readonly(energy), readonly(filtered))

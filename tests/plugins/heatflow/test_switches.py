@@ -51,12 +51,14 @@ def test_the_cover_error_is_projected_only_where_the_water_hides_the_cover():
 
 
 FILTERS = np.random.default_rng(3).standard_normal((450, 18)).astype(np.float32)  # a test's window x lags
+FILTERS[:400, 0] = 0.0  # a short lag's filter: nonzero on its newest ticks only
 
 
 def assert_tabled(nuisance) -> None:
     """What the tables hand the test is what it would compute from the windows itself."""
     assert nuisance.energy == pytest.approx((nuisance.window ** 2).sum(axis=1), rel=1e-9, abs=1e-12)
-    np.testing.assert_allclose(nuisance.filtered, nuisance.window @ FILTERS.astype(np.float64), rtol=1e-9, atol=1e-9)
+    exact = nuisance.window @ FILTERS.astype(np.float64)  # the tables keep them in the test's single precision
+    np.testing.assert_allclose(nuisance.filtered, exact, rtol=1e-6, atol=1e-6 * np.abs(exact).max())
 
 
 def test_the_rows_a_switch_reaches_are_kept_between_switches_and_dropped_when_it_leaves_the_window():
