@@ -159,8 +159,8 @@ def _arrival_maps(a: float, lag: float, steps: int) -> ArrivalMaps:
         p = lag * p + (1.0 - lag) * u
         x = a * x + p  # (x_0's own column has no p: it decays as a^i)
         xs[i] = x
-    return ArrivalMaps(np.ascontiguousarray(xs[:, :2].T), np.ascontiguousarray(xs[:, 2:].T), float(p[1]),
-                       p[2:].copy())
+    return ArrivalMaps(readonly(np.ascontiguousarray(xs[:, :2].T)), readonly(np.ascontiguousarray(xs[:, 2:].T)),
+                       float(p[1]), readonly(p[2:].copy()))  # shared by every plan: never written
 
 
 @functools.lru_cache(maxsize=256)
