@@ -28,21 +28,22 @@ def check(args: argparse.Namespace) -> int:
 
 def detection_warnings(layout: Layout) -> list[str]:
     """What the layout's observers would warn about at start-up (patches they see poorly),
-    from the observers alone: nothing is opened, no device is touched."""
-    from skinframe.engine.skin import Skin
+    from the observers alone: no device, sink or file is made or opened."""
+    from skinframe.engine.skin import observer_groups
 
+    lines = []
     try:
-        skin = Skin(layout)
+        registry = load_plugins(layout.plugins).registry
+        groups = [(loop, group) for loop in layout.loops.values()
+                  for group in observer_groups(loop, registry, layout.tick_s)]
     except Exception as exc:  # the run will say so with its own error; check's is the layout
         return [f"detection: not assessed ({type(exc).__name__}: {exc})"]
-    lines = []
-    for lr in skin.loops:
-        for group in lr.observers:
-            try:
-                lines += [f"detection: {text}" for _, text in group.observer.startup_warnings()]
-            except Exception as exc:
-                lines.append(f"detection: the observer of loop '{lr.spec.name}' ({group.kind}) could not say "
-                             f"({type(exc).__name__}: {exc})")
+    for loop, group in groups:
+        try:
+            lines += [f"detection: {text}" for _, text in group.observer.startup_warnings()]
+        except Exception as exc:
+            lines.append(f"detection: the observer of loop '{loop.name}' ({group.kind}) could not say "
+                         f"({type(exc).__name__}: {exc})")
     return lines
 
 

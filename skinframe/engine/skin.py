@@ -102,6 +102,26 @@ class ObserverGroup:
     announced: bool = False  # its start-up warnings were published
 
 
+def observer_groups(spec: LoopSpec, registry: Any, tick_s: float) -> list[ObserverGroup]:
+    """The observers of one loop: one per kind and options, over the patches that name them
+    (built, not prepared; raises :class:`PluginError` naming the plugin whose build failed)."""
+    groups: dict[tuple[str, tuple], list[int]] = {}
+    for p in spec.patches:
+        if p.observer is not None:
+            key = (p.observer.kind, tuple(sorted((k, repr(v)) for k, v in p.observer.options.items())))
+            groups.setdefault(key, []).append(p.index)
+    observers = []
+    for (kind_name, _), idx in groups.items():
+        okind = registry.get("observer", kind_name)
+        patches = tuple(spec.patches[i] for i in idx)
+        options = patches[0].observer.options if patches[0].observer else {}
+        ctx = ObserverContext(spec, patches, tuple(idx), options, tick_s)
+        obs = Skin._build(okind.plugin, okind.name, None, f"observer of loop '{spec.name}'",
+                          lambda: okind.factory(ctx))
+        observers.append(ObserverGroup(obs, np.array(idx, dtype=int), okind.name, okind.plugin))
+    return observers
+
+
 @dataclass
 class LoopRuntime:
     """The live state of one loop."""
@@ -229,20 +249,7 @@ class Skin:
         controller = self._build(ckind.plugin, ckind.name, None, f"controller of loop '{spec.name}'",
                                  lambda: ckind.factory(ControllerContext(spec, spec.controller.options,
                                                                          spec.controller.period_s, self.layout)))
-        groups: dict[tuple[str, tuple], list[int]] = {}
-        for p in spec.patches:
-            if p.observer is not None:
-                key = (p.observer.kind, tuple(sorted((k, repr(v)) for k, v in p.observer.options.items())))
-                groups.setdefault(key, []).append(p.index)
-        observers = []
-        for (kind_name, _), idx in groups.items():
-            okind = registry.get("observer", kind_name)
-            patches = tuple(spec.patches[i] for i in idx)
-            options = patches[0].observer.options if patches[0].observer else {}
-            ctx = ObserverContext(spec, patches, tuple(idx), options, self.layout.tick_s)
-            obs = self._build(okind.plugin, okind.name, None, f"observer of loop '{spec.name}'",
-                              lambda: okind.factory(ctx))
-            observers.append(ObserverGroup(obs, np.array(idx, dtype=int), okind.name, okind.plugin))
+        observers = observer_groups(spec, registry, self.layout.tick_s)
         actuator = self.devices[spec.actuator]
         assert isinstance(actuator, LoopActuator)
         n_b = len(spec.branches)
