@@ -7,8 +7,8 @@ import logging
 import numpy as np
 import pytest
 
-from skinframe.config.reader import parse_layout
 from skinframe.engine.skin import Skin
+from skinframe.lab.bench.modelcheck import run_checked
 from skinframe.lab.bench.replay import record
 from skinframe.records import FaultEvent
 from skinframe.spec import Scenario
@@ -55,12 +55,10 @@ loops:
 """
 
 
-def run_events(text: str, duration_s: float = 3.0) -> tuple[Skin, list[FaultEvent]]:
-    skin = Skin(parse_layout(text, "<test>"))
-    events: list[FaultEvent] = []
-    summary = skin.run(duration_s, on_tick=lambda info: events.extend(e for e in info.events
-                                                                       if isinstance(e, FaultEvent)))
-    assert summary.trips == {}
+def run_events(text: str, duration_s: float) -> tuple[Skin, list[FaultEvent]]:
+    """A run of the layout's text that trips nothing, and the fault events it published."""
+    skin, events = run_checked(text, duration_s, Scenario())
+    assert skin.guard.trips == {}
     return skin, events
 
 

@@ -69,3 +69,18 @@ def test_a_patch_whose_feed_is_missing_holds_its_estimate_and_the_others_go_on(s
     assert np.isfinite(joint.x).all()
     for j in range(3):
         np.testing.assert_allclose(joint.x[j], banks[1 + j].x[0], rtol=0, atol=1e-9)
+
+
+def test_banks_of_one_network_and_design_share_their_models_and_none_can_change_them():
+    """Observers of one network are built often (a daemon's groups, every replay): their banks
+    share one discretisation per model and coupling, which is read-only so that no bank can
+    change another's."""
+    net = PatchNetwork.from_params(PRESETS["default"])
+    design = FilterDesign(0.0104, 1e-3, 1e-4, 0.1)
+    first, second = (KalmanBank("pipe", net, design, n, 22.0).discrete(True, 2.5) for n in (1, 4))
+    assert first is second
+    other = KalmanBank("pipe", net, FilterDesign(0.02, 1e-3, 1e-4, 0.1), 1, 22.0).discrete(True, 2.5)
+    assert other is not first and other.innovation_var > first.innovation_var  # noisier: its own filter
+    for array in (first.phi, first.gain, first.signature, first.frozen_error):
+        with pytest.raises(ValueError):
+            array[0] = 0.0
