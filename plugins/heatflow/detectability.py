@@ -19,6 +19,7 @@ and shorter contacts go unseen: the observer says so once, at start-up.
 from __future__ import annotations
 
 import math
+from typing import Sequence
 
 import numpy as np
 
@@ -46,48 +47,69 @@ def contact_heat_w(net: PatchNetwork, conductance_w_k: float, across_k: float, t
     return conductance_w_k * across_k * (1.0 - warmed)
 
 
-def expected_delay_s(test: GlrDetector, heat_w: np.ndarray, tick_s: float) -> float:
-    """Expected time (s) from the onset of a contact whose heat flow is ``heat_w`` (W per
-    tick from the onset, :func:`contact_heat_w`) to its detection by ``test``, or infinity
-    if it is not found within ``len(heat_w)`` ticks (nor the signature's length)."""
+def expected_statistic(test: GlrDetector, heat_w: np.ndarray) -> np.ndarray:
+    """The test's statistic without noise, per tick from the onset of a contact whose heat
+    flow is ``heat_w`` (W per tick from the onset, :func:`contact_heat_w`; as far as the
+    signature reaches). It grows with the square of the heat: a contact ``c`` times as warm
+    reads ``c^2`` times as much."""
     m, n = test.m, min(len(heat_w), len(test.signature))
     impulse = np.diff(np.asarray(test.signature[:n], dtype=float), prepend=0.0)  # the response to one tick's watt
-    innovations = np.convolve(impulse, heat_w[:n])[:n]
-    filters = np.asarray(test.w, dtype=float)
-    energy = np.asarray(test.energy, dtype=float)
-    held = 0
-    for ticks in range(1, n + 1):
-        window = np.zeros(m)
-        seen = innovations[max(0, ticks - m): ticks]
-        window[m - len(seen):] = seen
-        llr = 0.5 * float(np.max((window @ filters) ** 2 / energy))
-        held = held + 1 if llr > test.h_signed else 0
-        if held >= test.min_on:
-            return ticks * tick_s
-    return math.inf
+    innovations = np.convolve(impulse, np.asarray(heat_w[:n], dtype=float))[:n]
+    # every tick's window (oldest first, zeros before the onset), through the test's filters at once
+    windows = np.lib.stride_tricks.sliding_window_view(np.concatenate([np.zeros(m - 1), innovations]), m)
+    outputs = windows @ np.asarray(test.w, dtype=float)
+    return 0.5 * np.max(outputs ** 2 / np.asarray(test.energy, dtype=float), axis=1)
 
 
-def poor_patch_warning(name: str, sensors: str, test: GlrDetector, net: PatchNetwork, tick_s: float,
-                       target_c: float, skin_c: float, poor_delay_s: float) -> str | None:
-    """A sentence for a patch on which a firm grasp at its target is expected to take longer
-    than ``poor_delay_s`` to be found (None where it is not): how late it and a light touch
-    are found, and what would help."""
-    across = skin_c - target_c
-    heating = target_c >= net.ambient_c
+def expected_delays_s(test: GlrDetector, statistic: np.ndarray, scale: np.ndarray, tick_s: float) -> np.ndarray:
+    """Per entry of ``scale``: the expected time (s) from the onset to detection of the
+    contact whose statistic (:func:`expected_statistic`) is ``scale`` times ``statistic``
+    in amplitude, once it has held over the threshold (for a known skin side) for
+    ``min_on`` ticks; infinity if it does not within the statistic's ticks."""
+    scale = np.atleast_1d(np.asarray(scale, dtype=float))
+    above = (scale[:, None] ** 2) * statistic[None, :] > test.h_signed
+    held = np.lib.stride_tricks.sliding_window_view(above, test.min_on, axis=1).all(axis=2) if test.min_on > 1 \
+        else above
+    first = np.argmax(held, axis=1)
+    return np.where(held.any(axis=1), (first + test.min_on) * tick_s, np.inf)
+
+
+def expected_delay_s(test: GlrDetector, heat_w: np.ndarray, tick_s: float) -> float:
+    """Expected time (s) from the onset of a contact whose heat flow is ``heat_w`` to its
+    detection by ``test`` (:func:`expected_delays_s`), or infinity."""
+    return float(expected_delays_s(test, expected_statistic(test, heat_w), np.ones(1), tick_s)[0])
+
+
+def poor_patch_warnings(names: Sequence[str], sensors: str, test: GlrDetector, net: PatchNetwork, tick_s: float,
+                        targets_c: np.ndarray, skin_c: float, poor_delay_s: float) -> list[tuple[str, str]]:
+    """``(name, sentence)`` for each of a bank's patches on which a firm grasp at its target
+    is expected to take longer than ``poor_delay_s`` to be found: how late it and a light
+    touch are found, and what would help. One statistic per contact and mode for the bank:
+    a patch's scales with its skin-to-target difference."""
+    targets_c = np.asarray(targets_c, dtype=float)
+    across = skin_c - targets_c
+    heating = targets_c >= net.ambient_c
     ticks = test.m
-    grasp = expected_delay_s(test, contact_heat_w(net, GRASP_W_K, across, tick_s, ticks, heating), tick_s)
-    if grasp <= poor_delay_s:
-        return None
+    grasp, touch = np.full(len(names), np.inf), np.full(len(names), np.inf)
+    for mode in (True, False):
+        rows = np.flatnonzero(heating == mode)
+        if len(rows):
+            for delays, conductance in ((grasp, GRASP_W_K), (touch, TOUCH_W_K)):
+                unit = expected_statistic(test, contact_heat_w(net, conductance, 1.0, tick_s, ticks, mode))
+                delays[rows] = expected_delays_s(test, unit, across[rows], tick_s)
     window_s = ticks * tick_s
-    found = (f"is expected to be found about {_seconds(grasp)} after it begins" if math.isfinite(grasp)
-             else f"is not expected to be found within the test's window of {window_s:.0f} s")
-    touch = expected_delay_s(test, contact_heat_w(net, TOUCH_W_K, across, tick_s, ticks, heating), tick_s)
-    light = f"a light touch after about {_seconds(touch)}" if math.isfinite(touch) else "a light touch not at all"
     remedies = "quieter readings (noise_c) or a target further from skin temperature would shorten that"
     remedies = ("A surface sensor on the patch, " + remedies) if sensors != "surface sensor" else remedies.capitalize()
-    return (f"patch '{name}' ({sensors}): a firm grasp (skin at {skin_c:g} degC, the cover at its target of "
-            f"{target_c:g}) {found}, {light}; a contact that ends sooner brings less heat and may go unseen. "
-            f"{remedies}")
+    out = []
+    for j in np.flatnonzero(grasp > poor_delay_s):
+        found = (f"is expected to be found about {_seconds(grasp[j])} after it begins" if math.isfinite(grasp[j])
+                 else f"is not expected to be found within the test's window of {window_s:.0f} s")
+        light = (f"a light touch after about {_seconds(touch[j])}" if math.isfinite(touch[j])
+                 else "a light touch not at all")
+        out.append((names[j], f"patch '{names[j]}' ({sensors}): a firm grasp (skin at {skin_c:g} degC, the cover at "
+                              f"its target of {targets_c[j]:g}) {found}, {light}; a contact that ends sooner brings "
+                              f"less heat and may go unseen. {remedies}"))
+    return out
 
 
 def _seconds(s: float) -> str:

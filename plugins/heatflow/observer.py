@@ -35,7 +35,7 @@ from skinframe.events.bus import ContactEvent
 from skinframe.plugin.interfaces import Observer, ObserverContext
 from skinframe.records import LoopState, ObserverOutput
 
-from .detectability import poor_patch_warning
+from .detectability import poor_patch_warnings
 from .detector import GlrDetector, Nuisance, calibrate_threshold, onset_lags
 from .events import across_contact_k, contact_event
 from .kalman import FilterDesign, KalmanBank
@@ -196,13 +196,11 @@ class HeatFlowObserver(Observer):
         ``poor_delay_s`` after it begins (:mod:`.detectability`), with what it misses."""
         out = []
         for bank in self.banks:
-            sensors = "surface sensor" if bank.filters.model == "cover" else "pipe sensor only"
-            for i in bank.members:
-                patch = self.context.patches[i]
-                text = poor_patch_warning(patch.name, sensors, bank.test, self.net, self.dt, patch.target_c,
-                                          self.o["skin_c"], self.o["poor_delay_s"])
-                if text is not None:
-                    out.append((patch.name, text))
+            patches = [self.context.patches[i] for i in bank.members]
+            out += poor_patch_warnings([p.name for p in patches],
+                                       "surface sensor" if bank.filters.model == "cover" else "pipe sensor only",
+                                       bank.test, self.net, self.dt, np.array([p.target_c for p in patches]),
+                                       self.o["skin_c"], self.o["poor_delay_s"])
         return out
 
     def misfit(self) -> np.ndarray:

@@ -55,7 +55,8 @@ def test_check_prints_a_summary_or_located_errors_without_traceback(tmp_path):
     assert pipe.returncode == 0 and "layout OK" in pipe.stdout
     assert "detection: patch 'cover' (pipe sensor only): a firm grasp" in pipe.stdout  # what the run will warn of
     with_sink = tmp_path / "with-sink.yaml"
-    with_sink.write_text((CONFIGS / "paper-pipe.yaml").read_text() + "sinks:\n  log: {kind: jsonl, path: events.jsonl}\n")
+    with_sink.write_text((CONFIGS / "paper-pipe.yaml").read_text()
+                         + "sinks:\n  log: {kind: jsonl, path: events.jsonl}\n")
     sunk = subprocess.run([sys.executable, "-m", "skinframe.cli", "check", str(with_sink)], capture_output=True,
                           text=True)
     assert sunk.returncode == 0 and "detection: patch 'cover'" in sunk.stdout

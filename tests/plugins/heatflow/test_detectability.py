@@ -17,7 +17,7 @@ from skinframe_plugins.heatflow.detectability import (
     TOUCH_W_K,
     contact_heat_w,
     expected_delay_s,
-    poor_patch_warning,
+    poor_patch_warnings,
 )
 from skinframe_plugins.heatflow.network import PatchNetwork
 from skinframe_plugins.heatflow.observer import HeatFlowObserver
@@ -109,8 +109,8 @@ def test_a_contact_without_heat_is_never_expected_to_be_found():
     test = observer.banks[0].test
     net = PatchNetwork.from_params(PRESETS["default"])
     assert expected_delay_s(test, contact_heat_w(net, GRASP_W_K, 0.0, 0.1, test.m), 0.1) == np.inf
-    text = poor_patch_warning("p", "surface sensor", test, net, 0.1, 34.0, 34.0, 5.0)
-    assert text is not None and "is not expected to be found within the test's window of 15 s" in text
+    [(name, text)] = poor_patch_warnings(["p"], "surface sensor", test, net, 0.1, np.array([34.0]), 34.0, 5.0)
+    assert name == "p" and "is not expected to be found within the test's window of 15 s" in text
     assert "a light touch not at all" in text and "surface sensor on the patch" not in text
 
 
