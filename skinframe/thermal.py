@@ -54,6 +54,35 @@ def flow_capacity_w_k(flow_ml_min: float) -> float:
 
 PARAM_NAMES: tuple[str, ...] = tuple(f.name for f in fields(ModeParams))
 
+
+@dataclass(frozen=True)
+class LumpedNetwork:
+    """The lumped network of one patch that an observer assumes (docs/explanation/contact-detection.md):
+    a pipe node, which the water feeds, and a cover node, which the contact heat enters,
+    each losing heat to ambient. ``coupling`` is ``advective`` (the water carries heat:
+    the pipe gets ``flow x c_p x (T_feed - T_pipe)``, the first patch of a branch being fed
+    the tank's water through a supply tube) or ``conductive`` (the prototype's: the tank
+    couples to each pipe through ``r_w`` while the pump runs). ``*_cool_*`` values hold
+    while the Peltier cools. An observer that assumes such a network takes its values as
+    options of these names, which is what ``skinframe tune`` writes.
+    """
+
+    coupling: str
+    ambient_c: float
+    c_pipe_j_k: float
+    c_cover_j_k: float
+    r_pipe_cover_k_w: float
+    r_pipe_cover_cool_k_w: float
+    r_pipe_amb_k_w: float
+    r_cover_amb_k_w: float
+    r_w_k_w: float
+    r_w_cool_k_w: float
+    tube_c_j_k: float
+    tube_r_amb_k_w: float
+
+
+NETWORK_NAMES: tuple[str, ...] = tuple(f.name for f in fields(LumpedNetwork) if f.name != "coupling")
+
 # Table 1 of the prototype, experiment 1 (cover temperature controlled).
 _PAPER_HEAT = ModeParams(tau_s=500.0, dead_time_s=45.0, r_a_k_w=0.2, c_co_j_k=1152.57, c_w_j_k=197.41,
                          c_c_j_k=0.40, r_co_k_w=0.09, r_w_k_w=6.00, r_c_k_w=120.12, r_aw_k_w=2.1)

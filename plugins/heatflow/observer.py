@@ -25,8 +25,8 @@ water's switches do to their twin and test is in :mod:`.switches`.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Any
+from dataclasses import dataclass, fields
+from typing import Any, Mapping
 
 import numpy as np
 
@@ -34,6 +34,7 @@ from skinframe.arrays import all_set, any_set
 from skinframe.events.bus import ContactEvent
 from skinframe.plugin.interfaces import Observer, ObserverContext
 from skinframe.records import LoopState, ObserverOutput
+from skinframe.thermal import LumpedNetwork
 
 from .detectability import poor_patch_warnings
 from .detector import GlrDetector, Nuisance, calibrate_threshold, onset_lags
@@ -73,6 +74,12 @@ class Bank:
 
 class HeatFlowObserver(Observer):
     """Contact heat flow and contact events for the patches of one loop (the default observer)."""
+
+    @classmethod
+    def assumed_network(cls, options: Mapping[str, Any]) -> LumpedNetwork:
+        """The preset named by ``params`` with the layout's overrides."""
+        p = network_params(options)
+        return LumpedNetwork(**{f.name: getattr(p, f.name) for f in fields(LumpedNetwork)})
 
     def __init__(self, context: ObserverContext) -> None:
         super().__init__(context)

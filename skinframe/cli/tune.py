@@ -21,7 +21,8 @@ from skinframe.spec import Layout
 from skinframe.thermal import MODEL_SETS
 from skinframe.tune.analysis import LoopFit, fit_loop, resample
 from skinframe.tune.experiment import TunePlan
-from skinframe.tune.report import format_report
+from skinframe.tune.network import NetworkFit, fit_network, observed_network
+from skinframe.tune.report import format_network_report, format_report
 from skinframe.tune.runner import ExperimentRun, plan_loops, run_experiments
 from skinframe.tune.write import LayoutEditError, edit_layout, patch_entries, replace_file, unified_diff
 
@@ -40,7 +41,7 @@ def run_tune(args: argparse.Namespace) -> int:
     try:
         chosen = plan_loops(layout, args.loop, args.patch)
         plan = TunePlan(args.mode, args.step_fraction, args.rest_rate, rest_timeout_s=args.rest_timeout,
-                        max_step_s=args.max_step, noise_c=args.noise)
+                        max_step_s=args.max_step, noise_c=args.noise, pump_off_s=args.pump_off)
     except ValueError as exc:
         raise ConfigError([_cli_issue(str(exc))]) from None
     tests = None
@@ -65,18 +66,35 @@ def run_tune(args: argparse.Namespace) -> int:
         except ValueError as exc:
             raise SkinframeError(f"{record}: {exc}") from None
     print(format_report(fits, tests))
+    networks = network_fits(columns, layout, plugins, chosen, plan.noise_c)
+    if networks:
+        print(format_network_report(networks))
     if args.plot:
         plot_fits(columns, fits, args.plot)
         print(f"plot: {args.plot}")
     accepted = _accepted(fits, args.mode)
-    if not accepted:
+    observers = {nf.loop: values for nf in networks if not nf.error and (values := nf.determined())}
+    if not accepted and not observers:
         print("no fit was accepted: nothing to write", file=sys.stderr)
         return EXIT_FAILURE
     if not args.write:
-        print(f"{len(accepted)} patch{'es' if len(accepted) != 1 else ''} identified; "
-              f"run with --write to write them into {args.layout}")
+        print(f"{len(accepted)} patch{'es' if len(accepted) != 1 else ''} identified, observer networks of "
+              f"{len(observers)} loop{'s' if len(observers) != 1 else ''}; run with --write to write them into "
+              f"{args.layout}")
         return EXIT_OK
-    return _write(path, layout, accepted, args.set_name or f"{layout.skin}-tuned", str(record))
+    return _write(path, layout, accepted, args.set_name or f"{layout.skin}-tuned", str(record), observers)
+
+
+def network_fits(columns: dict[str, np.ndarray], layout: Layout, plugins: Plugins, chosen: dict[str, tuple[int, ...]],
+                 noise_c: float) -> list[NetworkFit]:
+    """Per tuned loop whose observer assumes a lumped network (its kind says which, from
+    its options), that network fitted to the record, over the tuned patches it observes."""
+    out = []
+    for name, idx in chosen.items():
+        found = observed_network(layout.loops[name], idx, plugins.registry)
+        if found is not None:
+            out.append(fit_network(columns, layout.loops[name], found[1], found[0], noise_c))
+    return out
 
 
 def _experiment(layout: Layout, plugins: Plugins, plan: TunePlan, chosen: dict[str, tuple[int, ...]], record: Path,
@@ -116,13 +134,14 @@ def _accepted(fits: list[LoopFit], mode: str) -> Fitted:
     return out
 
 
-def _write(path: Path, layout: Layout, accepted: Fitted, set_name: str, source: str) -> int:
+def _write(path: Path, layout: Layout, accepted: Fitted, set_name: str, source: str,
+           observers: dict[str, dict[str, float]]) -> int:
     if set_name in MODEL_SETS:
         raise ConfigError([_cli_issue(f"--set {set_name}: a built-in model set has that name; choose another")])
     base = _base_of(layout, accepted)
     text = path.read_text(encoding="utf-8")
     try:
-        new = edit_layout(text, layout, set_name, base, patch_entries(layout, accepted, base), source)
+        new = edit_layout(text, layout, set_name, base, patch_entries(layout, accepted, base), source, observers)
     except LayoutEditError as exc:
         print(f"error: cannot write into {path}: {exc}", file=sys.stderr)
         return EXIT_FAILURE
@@ -133,7 +152,10 @@ def _write(path: Path, layout: Layout, accepted: Fitted, set_name: str, source: 
         return EXIT_FAILURE
     print(unified_diff(text, new, str(path)), end="")
     replace_file(path, new)
-    print(f"wrote model set '{set_name}' for {len(accepted)} patch{'es' if len(accepted) != 1 else ''} into {path}")
+    if accepted:
+        print(f"wrote model set '{set_name}' for {len(accepted)} patch{'es' if len(accepted) != 1 else ''} into {path}")
+    for loop, values in observers.items():
+        print(f"wrote {len(values)} parameters of the observer network of loop '{loop}' into {path}")
     return EXIT_OK
 
 

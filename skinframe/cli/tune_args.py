@@ -37,6 +37,9 @@ def add_parser(sub: Any, parse_speed: Callable[[str], float], positive: Callable
     tune.add_argument("--max-step", type=positive, default=None, metavar="S",
                       help="longest a step is held if it does not settle (default 8 prior time constants, at least "
                            "an hour)")
+    tune.add_argument("--pump-off", dest="pump_off", type=float, default=None, metavar="S",
+                      help="how long the last phase holds pump and Peltier off, for the observer's network (0: no "
+                           "such phase; default the network's slower pump-off time constant, 120 to 900 s)")
     tune.add_argument("--noise", type=positive, default=0.01, metavar="C",
                       help="sensor noise (degC) the fits and the early stop judge against (default 0.01)")
     tune.add_argument("--plot", metavar="FILE", help="also draw measured against fitted (PNG or PDF; matplotlib)")

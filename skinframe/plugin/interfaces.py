@@ -29,6 +29,7 @@ from skinframe.records import (
     ObserverOutput,
 )
 from skinframe.spec import Layout, LoopSpec, PatchSpec, Scenario
+from skinframe.thermal import LumpedNetwork
 
 if TYPE_CHECKING:
     import numpy as np
@@ -215,6 +216,14 @@ class Observer(ABC):
         firm grasp, what it misses). The core publishes each as a fault event that does not
         latch (nothing is wrong with the plant) and logs it. Default: none."""
         return []
+
+    @classmethod
+    def assumed_network(cls, options: Mapping[str, Any]) -> LumpedNetwork | None:
+        """The lumped network this kind assumes with ``options``, if it assumes one and takes
+        its values as options named as :class:`~skinframe.thermal.LumpedNetwork`'s fields:
+        ``skinframe tune`` then fits it to the cover and writes what it determined into the
+        loop's observer section. Default: None (the tune leaves the observer alone)."""
+        return None
 
     def misfit(self) -> np.ndarray | None:
         """Per patch of ``context.patches``: how many times as wide as the noise it was told

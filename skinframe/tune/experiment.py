@@ -6,7 +6,11 @@ Phases, in order (each ends early where it can):
    every tuned patch and the tank drift less than the set rate (or the timeout aborts);
 2. ``heat``: the setpoint steps up by a fraction of the Peltier's range, until the rest of
    every tuned patch's response is predictable (:class:`~.settle.StepWatch`);
-3. ``cool``: the setpoint steps down below the starting point, likewise.
+3. ``cool``: the setpoint steps down below the starting point, likewise;
+4. ``pump-off``: Peltier and pump off for :attr:`TunePlan.pump_off_s`, every valve open:
+   each pipe then exchanges heat with its cover and ambient alone, which is what tells
+   the observer's network apart (:mod:`.network`): with the pump on, the water holds the
+   pipe.
 
 Every valve stays open, so every patch of the loop answers the same steps: a loop takes
 about as long as its slowest patch. Steps are sized so that the prior model keeps every
@@ -17,6 +21,7 @@ command, and a trip or a clamp aborts the experiment.
 from __future__ import annotations
 
 import fnmatch
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -24,12 +29,15 @@ import numpy as np
 from skinframe.plugin.interfaces import Controller, ControllerContext
 from skinframe.records import LoopCommand, LoopState
 from skinframe.spec import Layout, LoopSpec, frozen_map
+from skinframe.thermal import LumpedNetwork
 
 from .settle import StepWatch, at_rest
 
 MARGIN_C = 1.0
 """How far inside the cover limits the prior model must keep a step's end."""
 MODES = ("heat", "cool", "both")
+PUMP_OFF_S = (120.0, 900.0)
+"""The default pump-off phase's bounds (s)."""
 
 
 @dataclass(frozen=True)
@@ -45,10 +53,15 @@ class TunePlan:
     noise_c: float = 0.01
     early_stop: bool = True
     """False holds each step for ``max_step_s`` (a reference test to compare a tune with)."""
+    pump_off_s: float | None = None
+    """How long the pump-off phase lasts (0: none; None: the time constant the observer's
+    network gives it, else the prior model's slowest, within :data:`PUMP_OFF_S`)."""
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise ValueError(f"mode {self.mode!r}: expected one of {', '.join(MODES)}")
+        if self.pump_off_s is not None and not 0 <= self.pump_off_s <= 7200:
+            raise ValueError(f"pump-off phase of {self.pump_off_s} s: expected 0 to 7200 s")
         if not 0.02 <= self.step_fraction <= 0.6:
             raise ValueError(f"step fraction {self.step_fraction}: expected 0.02 to 0.6 of the Peltier's range")
 
@@ -62,6 +75,15 @@ class Phase:
     setpoint_c: float
     end_s: float | None = None
     note: str = ""
+
+
+def pump_off_time_constant_s(net: LumpedNetwork) -> float:
+    """The longer of the cover's time constant with its pipe held and the pipe's with its
+    cover held, the pump off: how long the pump-off phase needs to show both."""
+    g_pc = 1.0 / net.r_pipe_cover_k_w
+    cover = net.c_cover_j_k / (g_pc + (0.0 if math.isinf(net.r_cover_amb_k_w) else 1.0 / net.r_cover_amb_k_w))
+    pipe = net.c_pipe_j_k / (g_pc + (0.0 if math.isinf(net.r_pipe_amb_k_w) else 1.0 / net.r_pipe_amb_k_w))
+    return max(cover, pipe)
 
 
 def select_patches(loop: LoopSpec, pattern: str | None) -> tuple[int, ...]:
@@ -81,7 +103,7 @@ class StepTest(Controller):
     CHECK_S = 10.0
 
     def __init__(self, loop: LoopSpec, layout: Layout, plan: TunePlan, tuned: tuple[int, ...],
-                 period_s: float) -> None:
+                 period_s: float, network: LumpedNetwork | None = None) -> None:
         super().__init__(ControllerContext(loop, frozen_map({}), period_s, layout))
         self.loop = loop
         self.layout = layout
@@ -105,6 +127,8 @@ class StepTest(Controller):
         self.prior_tau = max(max(m.heat.tau_s + m.heat.dead_time_s, m.cool.tau_s + m.cool.dead_time_s)
                              for m in models)
         self.max_step_s = plan.max_step_s or max(8.0 * self.prior_tau, 3600.0)
+        prior = pump_off_time_constant_s(network) if network is not None else self.prior_tau
+        self.pump_off_s = plan.pump_off_s if plan.pump_off_s is not None else float(np.clip(prior, *PUMP_OFF_S))
 
     # --- what the engine calls -----------------------------------------------------------
 
@@ -152,6 +176,8 @@ class StepTest(Controller):
                 self._next_phase(t, "settled")
             elif t - ph.start_s >= self.max_step_s:
                 self._next_phase(t, f"stopped at the {self.max_step_s:.0f} s limit before it settled")
+        elif ph.name == "pump-off" and t - ph.start_s >= self.pump_off_s:
+            self._next_phase(t, "held")
 
     def _advance_rest(self, t: float, ts: np.ndarray, ys: np.ndarray) -> None:
         rate = self.settings.rest_rate_c_min / 60.0
@@ -182,6 +208,10 @@ class StepTest(Controller):
         if nxt == "end":
             self.done = True
             return
+        if nxt == "pump-off":
+            self.watches = []
+            self.phases.append(Phase(nxt, t, self.u0))
+            return
         ts, ys = self.record()
         setpoint = self._step_setpoint(nxt)
         if setpoint is None:
@@ -193,25 +223,31 @@ class StepTest(Controller):
 
     def _order(self) -> list[str]:
         steps = ["heat", "cool"] if self.settings.mode == "both" else [self.settings.mode]
-        return ["rest", *steps, "end"]
+        return ["rest", *steps, *(["pump-off"] if self.pump_off_s > 0 else []), "end"]
 
     def _step_setpoint(self, mode: str) -> float | None:
         """The step's setpoint: a fraction of the Peltier's range from the start, within the
         Peltier's limits, and small enough that no cover or pipe ends nearer than
-        :data:`MARGIN_C` to the safety limits even if it followed the setpoint all the way
-        (gain 1: the water can reach it). None (and aborted) if no step of 1 degC fits."""
+        :data:`MARGIN_C` to the safety limits (the cover limits, narrowed by the contact
+        limits) even if it followed the setpoint all the way (gain 1: the water can reach
+        it). None (and aborted) if no step of 1 degC fits."""
         p, s = self.loop.peltier, self.layout.safety
         size = self.settings.step_fraction * (p.max_c - p.min_c)
         rest = self.rest_c
+        # inside the contact limits too: a cover someone touches during a tune stays where a
+        # long contact may be (and the guard never clamps the step for an observer's contact)
+        top = min([s.cover_max_c, *(c.max_c for c in s.contact_limits if c.max_c is not None)])
+        bottom = max([s.cover_min_c, *(c.min_c for c in s.contact_limits if c.min_c is not None)])
         if mode == "heat":
-            room = min(p.max_c - self.u0, s.cover_max_c - MARGIN_C - max(float(np.nanmax(rest)), self.u0))
+            room = min(p.max_c - self.u0, top - MARGIN_C - max(float(np.nanmax(rest)), self.u0))
         else:
-            room = min(self.u0 - p.min_c, min(float(np.nanmin(rest)), self.u0) - s.cover_min_c - MARGIN_C)
+            room = min(self.u0 - p.min_c, min(float(np.nanmin(rest)), self.u0) - bottom - MARGIN_C)
         size = min(size, room)
         if size < 1.0:
             self.aborted = (f"no room for a {mode} step of at least 1 degC from {self.u0:.1f} degC: the Peltier's "
-                            f"range ({p.min_c:g}..{p.max_c:g}) or the cover limits (safety.cover_min_c "
-                            f"{s.cover_min_c:g}, cover_max_c {s.cover_max_c:g}) leave {max(room, 0):.1f} degC")
+                            f"range ({p.min_c:g}..{p.max_c:g}) or the cover limits (safety.cover_min_c and "
+                            f"cover_max_c, narrowed by safety.contact_limits: {bottom:g}..{top:g}) leave "
+                            f"{max(room, 0):.1f} degC")
             self.done = True
             return None
         return self.u0 + size if mode == "heat" else self.u0 - size
@@ -221,8 +257,12 @@ class StepTest(Controller):
         if self.phase.name in ("heat", "cool"):
             left = [w.remaining_s(t) for w in self.watches]
             return None if any(x is None for x in left) else max(x for x in left if x is not None)
+        if self.phase.name == "pump-off":
+            return max(self.pump_off_s - (t - self.phase.start_s), 0.0)
         return None
 
     def _command(self) -> LoopCommand:
+        if self.phase.name == "pump-off":  # done after it: kept off until the run stops (and leaves it off)
+            return LoopCommand(self.u0, False, 0.0, np.ones(len(self.loop.branches)))
         setpoint = self.u0 if self.done else self.phase.setpoint_c  # done: held until the run stops
         return LoopCommand(setpoint, True, self.loop.pump.run_duty_pct, np.ones(len(self.loop.branches)))

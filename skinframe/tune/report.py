@@ -3,11 +3,13 @@ fit predicts its held-out tail, what was rejected and why, and how long each ste
 
 from __future__ import annotations
 
+import math
 from typing import Sequence
 
 from .analysis import LoopFit
 from .experiment import StepTest
 from .fopdt import FOPDTFit
+from .network import NetworkFit
 
 
 def _cell(fit: FOPDTFit) -> str:
@@ -58,3 +60,32 @@ def format_report(fits: Sequence[LoopFit], tests: dict[str, StepTest] | None = N
             lines.append("  rejected, not written (the patch keeps its model):")
             lines += ["  " + r for r in rejected]
     return "\n".join(lines)
+
+
+def format_network_report(fits: Sequence[NetworkFit]) -> str:
+    """The observer networks' report: each parameter with its standard error, old value and
+    standing, and what each patch's readings leave unexplained before and after."""
+    lines: list[str] = []
+    for nf in fits:
+        scale = ("the water's heat (flow x c_p) fixes the scale" if nf.coupling == "advective"
+                 else "nothing measured fixes the scale")
+        lines.append(f"loop {nf.loop}: the observer's network ({nf.coupling} coupling: {scale})")
+        if nf.error:
+            lines.append(f"  not fitted: {nf.error}")
+            continue
+        lines.append(f"  {'parameter':<22} {'fitted':>10} {'± se':>8} {'was':>10}  standing")
+        for v in nf.values:
+            se = f"{v.se / v.value:.1%}" if math.isfinite(v.se) and v.value else "-"
+            standing = ("determined" if v.writes else f"determined, but {v.why}") if v.determined else v.why
+            mark = "" if v.writes else " (not written)"
+            lines.append(f"  {v.name:<22} {v.value:>10.4g} {se:>8} {v.old:>10.4g}  {standing}{mark}")
+        lines.append("  RMS the network leaves, pipe / surface (degC), fitted (was):")
+        for name, (pipe, surface) in nf.residual_c.items():
+            was = nf.old_residual_c.get(name, (math.nan, math.nan))
+            lines.append(f"    {name}: {_pair(pipe, surface)} ({_pair(*was)})")
+        lines += [f"  note: {n}" for n in nf.notes]
+    return "\n".join(lines)
+
+
+def _pair(pipe: float, surface: float) -> str:
+    return f"{pipe:.4f} / " + (f"{surface:.4f}" if math.isfinite(surface) else "-")

@@ -28,6 +28,7 @@ from skinframe.safety.guard import slewed_setpoint
 from skinframe.spec import Layout
 
 from .experiment import StepTest, TunePlan, select_patches
+from .network import observed_network
 
 log = logging.getLogger(__name__)
 
@@ -79,7 +80,9 @@ def run_experiments(layout: Layout, plugins: Plugins, plan: TunePlan, chosen: di
     tests: dict[str, StepTest] = {}
     for lr in skin.loops:
         if lr.spec.name in chosen:
-            tests[lr.spec.name] = StepTest(lr.spec, layout, plan, chosen[lr.spec.name], lr.spec.controller.period_s)
+            found = observed_network(lr.spec, chosen[lr.spec.name], plugins.registry)
+            tests[lr.spec.name] = StepTest(lr.spec, layout, plan, chosen[lr.spec.name], lr.spec.controller.period_s,
+                                           found[0] if found else None)
             lr.controller, lr.controller_plugin = tests[lr.spec.name], "skinframe.tune"
     out = ExperimentRun(record, tests, skin)
     recorder = TelemetryRecorder(record, skin.loops)  # an earlier file there is rotated to .1, not lost
@@ -167,6 +170,8 @@ def _progress(loop: str, test: StepTest, t: float, shown: dict[str, tuple[str, f
                   if np.isfinite(worst) else "waiting for rest")
     elif ph.name in ("heat", "cool"):
         detail = f"setpoint {test.u0:.1f} -> {ph.setpoint_c:.1f} degC"
+    elif ph.name == "pump-off":
+        detail = "pump and Peltier off, each pipe settling with its cover"
     else:
         detail = f"setpoint {ph.setpoint_c:.1f} degC"
     say(f"[{loop}] {ph.name}: {detail}; {elapsed:.0f} s in{hint} (run time {t:.0f} s)")

@@ -68,15 +68,21 @@ def _number(v: float) -> str:
 
 
 def edit_layout(text: str, layout: Layout, set_name: str, base: str,
-                entries: Mapping[str, Mapping[str, Mapping[str, float]]], source: str) -> str:
+                entries: Mapping[str, Mapping[str, Mapping[str, float]]], source: str,
+                observers: Mapping[str, Mapping[str, float]] | None = None) -> str:
     """The layout's text with the set written (replacing a set of that name) and each
-    tuned patch naming it; raises :class:`LayoutEditError` where it cannot."""
+    tuned patch naming it, and per loop in ``observers`` those options of its observer
+    section set (added or replaced); raises :class:`LayoutEditError` where it cannot."""
     root = yaml.compose(text)
     if not isinstance(root, yaml.MappingNode):
         raise LayoutEditError("the layout is not a mapping")
     edits: list[tuple[int, int, str]] = []
+    for loop, values in (observers or {}).items():
+        edits += _observer_edits(text, root, layout, loop, values)
     models = _value(root, "models")
-    if models is None:
+    if not entries:
+        pass
+    elif models is None:
         tail = "" if text.endswith("\n") else "\n"
         edits.append((len(text), len(text), f"{tail}models:\n" + models_block(set_name, base, entries, source)))
     else:
@@ -99,6 +105,44 @@ def edit_layout(text: str, layout: Layout, set_name: str, base: str,
     for start, end, new in sorted(edits, key=lambda e: e[0], reverse=True):
         out = out[:start] + new + out[end:]
     return out
+
+
+def _observer_edits(text: str, root: yaml.MappingNode, layout: Layout, loop: str,
+                    values: Mapping[str, float]) -> list[tuple[int, int, str]]:
+    """The edits that set ``values`` as options of ``loop``'s observer section: replaced
+    where the key is there, added where not (into its flow mapping, as lines of its block
+    mapping, or as a new ``observer:`` line naming the loop's default observer kind)."""
+    loop_node = _value(_value(root, "loops"), loop)
+    if not isinstance(loop_node, yaml.MappingNode) or loop_node.flow_style:
+        raise LayoutEditError(f"loop '{loop}' is not a block mapping in the layout's text")
+    kind = next(p.observer.kind for p in layout.loops[loop].patches if p.observer is not None)
+    pairs = {k: f"{v:.4g}" for k, v in values.items()}  # four digits: the fits' standard errors are above 0.1 %
+    node = _value(loop_node, "observer")
+    if node is None:
+        last_key, last_value = loop_node.value[-1]
+        at = _line_start(text, last_key.start_mark.index) if last_key.value in ("branches", "patches") \
+            else _line_end(text, last_value.end_mark.index)
+        items = ", ".join(f"{k}: {v}" for k, v in pairs.items())
+        return [(at, at, f"{' ' * last_key.start_mark.column}observer: {{kind: {kind}, {items}}}\n")]
+    if not isinstance(node, yaml.MappingNode):
+        raise LayoutEditError(f"line {node.start_mark.line + 1}: loop '{loop}''s observer is not a mapping")
+    edits = []
+    for key, new in list(pairs.items()):
+        old = _value(node, key)
+        if old is not None:
+            edits.append((old.start_mark.index, old.end_mark.index, new))
+            del pairs[key]
+    if not pairs:
+        return edits
+    if node.flow_style:
+        close = text.rfind("}", node.start_mark.index, node.end_mark.index)
+        edits.append((close, close, "".join(f", {k}: {v}" for k, v in pairs.items())))
+    else:
+        last_key, last_value = node.value[-1]
+        at = _line_end(text, last_value.end_mark.index)
+        indent = " " * last_key.start_mark.column
+        edits.append((at, at, "".join(f"{indent}{k}: {v}\n" for k, v in pairs.items())))
+    return edits
 
 
 def _value(node: yaml.Node | None, key: str) -> yaml.Node | None:

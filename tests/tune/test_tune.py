@@ -20,6 +20,7 @@ from skinframe.tune.experiment import TunePlan
 from skinframe.tune.runner import ExperimentRun, plan_loops, run_experiments
 from skinframe.tune.write import edit_layout, patch_entries
 from tests.helpers.common import CONFIGS
+from tests.tune.test_network import assert_network_matches
 
 
 def tune(layout_text: str, tmp_path: Path, plan: TunePlan = TunePlan(), say=lambda line: None) -> ExperimentRun:
@@ -34,8 +35,10 @@ def test_identified_models_match_a_long_noiseless_step_test(network, tmp_path):
     """With sensor noise and an early stop, each patch's FOPDT is within 10 % (gain, time
     constant) and 20 % or 5 s (dead time) of a noiseless step test held 3000 s, on both
     presets and on a network no model set describes; each step takes at most 2.5 of the
-    slowest patch's time constants."""
-    text = two_patch_layout(network)
+    slowest patch's time constants. The observer's network, fitted to the same record, is
+    within 20 % of the simulator's wherever the fit calls it determined
+    (:func:`tests.tune.test_network.assert_network_matches`)."""
+    text = two_patch_layout(network, observer=f"{{kind: heatflow, params: {'paper' if network == 'paper' else 'default'}}}")
     run = tune(text, tmp_path)
     assert run.complete, run.aborted
     layout = parse_layout(text)
@@ -59,6 +62,7 @@ def test_identified_models_match_a_long_noiseless_step_test(network, tmp_path):
         if phase.name in ("heat", "cool"):
             assert phase.note == "settled"
             assert phase.end_s - phase.start_s <= 2.5 * slowest, (phase, slowest)
+    assert_network_matches(network, run, layout)
 
 
 @pytest.mark.parametrize("fault, named", [("{channel: d/ch2, kind: open, at_s: 200}", "d/ch2"),
@@ -115,7 +119,17 @@ def test_steps_are_sized_inside_the_cover_limits(tmp_path):
     assert heat.setpoint_c <= 26 - 1.0 + 1e-9
     none = tune(two_patch_layout("default").replace("cover_min_c: 12}", "cover_min_c: 12, cover_max_c: 22.5}")
                 .replace("target_c: 30", "target_c: 22"), tmp_path, plan)
-    assert "no room for a heat step" in none.aborted["l"] and "cover_max_c 22.5" in none.aborted["l"]
+    assert "no room for a heat step" in none.aborted["l"] and "contact_limits: 15..22.5" in none.aborted["l"]
+
+
+def test_steps_stay_inside_the_contact_limits(tmp_path):
+    """A cover someone touched during a tune must stay where a long contact may be: the cool
+    step ends at least 1 degC above the contact limits' 15 degC floor, though the cover limit
+    is lower."""
+    run = tune(two_patch_layout("default"), tmp_path, TunePlan(mode="cool", pump_off_s=0))
+    assert run.complete, run.aborted
+    cool = next(p for p in run.tests["l"].phases if p.name == "cool")
+    assert cool.setpoint_c >= 15.0 + 1.0 - 1e-9
 
 
 @pytest.fixture(scope="module")
@@ -158,11 +172,17 @@ def test_tune_from_a_record_reports_and_writes_the_set_into_the_layout(forearm_r
     assert main(["tune", str(path), "--from", str(forearm_record.record), "--write"]) == 0
     out = capsys.readouterr().out
     assert "+models:" in out and "wrote model set 'forearm-tuned' for 8 patches" in out
+    assert "wrote 6 parameters of the observer network of loop 'arm'" in out
     written = path.read_text()
     layout = load_layout(path)
     for p in layout.patches():
         assert p.model.name == f"forearm-tuned:{p.name}"
         assert 0.85 < p.model.heat.gain < 1.0 and 350 < p.model.heat.tau_s < 500
+    # the observer's network, fitted to the same record: the simulator's default preset
+    options = layout.loops["arm"].patches[0].observer.options
+    for name, truth in (("c_pipe_j_k", 10.0), ("c_cover_j_k", 200.0), ("r_pipe_cover_k_w", 2.0),
+                        ("r_pipe_amb_k_w", 20.0), ("r_cover_amb_k_w", 40.0)):
+        assert options[name] == pytest.approx(truth, rel=0.2), name
     assert _without_edits(written) == _without_edits(original)
     assert main(["tune", str(path), "--from", str(forearm_record.record), "--write"]) == 0
     assert path.read_text().count("forearm-tuned:  #") == 1
@@ -171,7 +191,8 @@ def test_tune_from_a_record_reports_and_writes_the_set_into_the_layout(forearm_r
 def _without_edits(text: str) -> str:
     """The text with the models section and the added ``model:`` keys taken out."""
     head = text.split("\nmodels:\n")[0].rstrip("\n")
-    return head.replace(", model: forearm-tuned}", "}")
+    lines = [line for line in head.splitlines() if not line.startswith("    observer: {kind: heatflow, ")]
+    return "\n".join(lines).replace(", model: forearm-tuned}", "}")
 
 
 def test_the_writer_keeps_comments_and_block_style_and_replaces_a_model_value():
