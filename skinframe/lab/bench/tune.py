@@ -11,25 +11,32 @@ how the controller tracks with what it identified.
 
 from __future__ import annotations
 
+import dataclasses
 import tempfile
 import time
 from pathlib import Path
 from textwrap import dedent
 from typing import Mapping
 
+import numpy as np
+
 from skinframe.config.reader import load_layout, parse_layout
 from skinframe.engine.clocks import SimulatedClock
 from skinframe.engine.telemetry import read_telemetry
 from skinframe.lab.examples import CONFIGS
 from skinframe.plugin.manager import load_plugins
-from skinframe.spec import Layout
+from skinframe.spec import Layout, frozen_map
 from skinframe.tune.analysis import LoopFit, fit_loop
 from skinframe.tune.experiment import TunePlan
 from skinframe.tune.fopdt import FOPDTFit
+from skinframe.tune.network import fit_network, observed_network
 from skinframe.tune.runner import ExperimentRun, plan_loops, run_experiments
 
+from .detect import evaluate, forearm, recorded
 from .identify import reference_fits
 from .mpc import tracking
+from .replay import without_surface
+from .scoring import generate
 from .sim import machine
 
 NETWORKS = {
@@ -47,7 +54,8 @@ Models = Mapping[str, Mapping[str, FOPDTFit]]
 
 
 def two_patch_layout(network: str, noise_c: float = 0.01, seed: int = 5, extra: str = "",
-                     models: Models | None = None, controller: str = "{kind: bangbang}") -> str:
+                     models: Models | None = None, controller: str = "{kind: bangbang}",
+                     observer: str = "none") -> str:
     """A loop of a surface-sensed patch and a pipe-only one, on one of :data:`NETWORKS`
     (ticking every 0.5 s: the fits see 1 s means, and the runs take a fifth of the time);
     ``models`` gives the patches' FOPDTs instead of the start set."""
@@ -72,7 +80,7 @@ def two_patch_layout(network: str, noise_c: float = 0.01, seed: int = 5, extra: 
             pump: {{flow_ml_min: 600}}
             controller: {controller}
             sensors: {{tank: d/ch0}}
-            observer: none
+            observer: {observer}
             model: {model}
             branches:
               - {{valve: 0, patches: [{{name: cover, sensors: {{pipe: d/ch1, surface: d/ch2}}, target_c: 30{own("cover")}}}]}}
@@ -165,5 +173,59 @@ def run(quick: bool = False) -> int:
             (a, b, c), (x, y, z) = with_tuned[p], with_truth[p]
             print(f"  {net} {p:<9}: IAE {a:.0f} / {x:.0f} degC s ({a / x - 1:+.1%}), overshoot {b:.2f} / {y:.2f}, "
                   f"steady error {c:.3f} / {z:.3f} degC")
+    observer_with_tuned_network(quick)
     return 0
+
+
+PLANT = {"c_cover_j_k": 500.0, "r_pipe_cover_k_w": 3.0, "r_cover_amb_k_w": 25.0}
+"""The forearm's plant for the observer figures: the thick cover, which no preset describes."""
+
+
+def observer_with_tuned_network(quick: bool) -> None:
+    """``heatflow`` on the forearm whose cover is :data:`PLANT`, told the default network,
+    the network ``skinframe tune`` fitted, and the true one: detection delay, recall,
+    false alarms and energy on generated touches and a no-contact run (surface sensors and
+    pipe only)."""
+    raw = forearm("default")
+    board = next(iter(raw.devices.values()))
+    layout = dataclasses.replace(raw, devices={board.name: dataclasses.replace(
+        board, options=frozen_map({**board.options, **PLANT, "seed": 21}))})
+    loop = next(iter(layout.loops.values()))
+    with tempfile.TemporaryDirectory() as d:
+        started = time.perf_counter()
+        record = Path(d) / "forearm-thick.csv"
+        tune_layout(layout, record)
+        plugins = load_plugins(())
+        old, watched = observed_network(loop, tuple(range(len(loop.patches))), plugins.registry) or (None, ())
+        assert old is not None
+        fit = fit_network(read_telemetry(record), loop, watched, old, 0.01)
+    tuned = fit.determined()
+    print(f"heatflow on the forearm with a cover no preset describes ({', '.join(f'{k} {v:g}' for k, v in PLANT.items())})"
+          f", tuned in {time.perf_counter() - started:.0f} s wall:")
+    print("  network fitted / true: " + ", ".join(f"{k} {tuned.get(k, getattr(old, k)):.4g} / "
+                                                  f"{PLANT.get(k, getattr(old, k)):.4g}" for k in
+                                                  ("c_pipe_j_k", "c_cover_j_k", "r_pipe_cover_k_w", "r_pipe_amb_k_w",
+                                                   "r_cover_amb_k_w")))
+    duration = 1200.0 if quick else 3600.0
+    contact = recorded(layout, generate(loop, 31, duration), duration)
+    quiet = recorded(layout, generate(loop, 32, duration, touches=False), duration)
+    true = {**PLANT, "r_pipe_cover_cool_k_w": PLANT["r_pipe_cover_k_w"]}
+    print(f"  {len(contact.scenario.touches)} touches in {duration / 60:.0f} min, and {duration / 60:.0f} min without "
+          "contact; told the default network / the tuned one / the true one:")
+    for sensors, patches in (("surface sensors", loop.patches), ("pipe sensor only", without_surface(loop))):
+        scores = [evaluate(plugins.registry, "heatflow", {"params": "default", **extra}, patches, contact, quiet)
+                  for extra in ({}, tuned, true)]
+        cells = {
+            "grasp delay (s)": [c.median_delay("grasp") for c, _, _ in scores],
+            "touch delay (s)": [c.median_delay("touch") for c, _, _ in scores],
+            "recall": [float(np.mean(c.detected)) if c.detected else float("nan") for c, _, _ in scores],
+            "false alarms per patch-hour": [(c.false_alarms + q.false_alarms) / (c.hours + q.hours) / q.patches
+                                            for c, q, _ in scores],
+            "energy / true": [float(np.median(c.energy_ratio)) if c.energy_ratio else float("nan")
+                              for c, _, _ in scores],
+        }
+        print(f"    {sensors}:")
+        for what, (told, with_tuned, with_true) in cells.items():
+            rel = f" (tuned {with_tuned / with_true - 1:+.0%} of true)" if with_true else ""
+            print(f"      {what:<28} {told:7.2f} / {with_tuned:7.2f} / {with_true:7.2f}{rel}")
 
