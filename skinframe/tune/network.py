@@ -178,7 +178,6 @@ def fit_network(rec: dict[str, np.ndarray], loop: LoopSpec, tuned: tuple[int, ..
     values = _unresolved_tube(values, data, m_nominal)
     fitted = replace(best.network, **{v.name: getattr(old, v.name) for v in values if not v.writes})
     model = _Simulation(data, old, names, m_nominal)
-    assert first is not None
     notes = _time_constants(first.values, first.cov)
     if old.coupling == "conductive":
         notes.append(f"r_w_k_w kept at {old.r_w_k_w:g} K/W: with a conductive coupling nothing measured is a heat, "
@@ -406,15 +405,21 @@ class _Simulation:
         x[:, 0] = p0
         x[:, 1] = np.where(np.isfinite(s0), s0, (g_pc * p0 + g_ca * ambient) / (g_pc + g_ca))
         out = np.empty((len(d.t), x.shape[0], 2))
+        u_all = np.stack([feed, np.full(feed.shape, ambient)], axis=-1)  # (K, N, 2)
         discrete: dict[tuple[float, bool], _Step] = {}
         for a, b in self.runs:
             key = (self._coupling(net, a), bool(d.heating[a]))
-            if key not in discrete:
-                discrete[key] = _Step.of(*_discrete(net, *key))
-            u = np.stack([feed[a:b], np.full(feed[a:b].shape, ambient)], axis=-1)  # (L, N, 2)
-            states = _run(discrete[key], x, u)  # (L, N, 2): state after each bin
-            before = np.concatenate([x[None], states[:-1]])
-            out[a:b] = 0.5 * (before + states)
+            step = discrete.get(key)
+            if step is None:
+                step = discrete[key] = _Step.of(*_discrete(net, *key))
+            if b - a == 1:  # the commonest short run (the heating set flickering while the Peltier is off)
+                new = x @ step.phi.T + u_all[a] @ step.gamma.T
+                out[a] = 0.5 * (x + new)
+                x = new
+                continue
+            states = _run(step, x, u_all[a:b])  # (L, N, 2): state after each bin
+            out[a] = 0.5 * (x + states[0])
+            out[a + 1:b] = 0.5 * (states[:-1] + states[1:])
             x = states[-1]
         return out
 
