@@ -115,6 +115,10 @@ def _observer_edits(text: str, root: yaml.MappingNode, layout: Layout, loop: str
     loop_node = _value(_value(root, "loops"), loop)
     if not isinstance(loop_node, yaml.MappingNode) or loop_node.flow_style:
         raise LayoutEditError(f"loop '{loop}' is not a block mapping in the layout's text")
+    own = [p.name for p in layout.loops[loop].patches if _value(_patch_node(root, layout, p.name), "observer")]
+    if own:
+        raise LayoutEditError(f"patch {', '.join(repr(n) for n in own)} of loop '{loop}' names its own observer: "
+                              "the fitted network is for the loop's; set it there by hand from the report")
     kind = next(p.observer.kind for p in layout.loops[loop].patches if p.observer is not None)
     pairs = {k: f"{v:.4g}" for k, v in values.items()}  # four digits: the fits' standard errors are above 0.1 %
     node = _value(loop_node, "observer")
