@@ -42,6 +42,9 @@ from .analysis import REST_S, resample
 
 DETERMINED_REL = 0.10
 """A parameter is determined when its standard error is at most this share of its value."""
+RESIDUAL_LIMIT = 10.0
+"""A network that leaves more than this many times the sensor noise unexplained (RMS of 1 s
+means, on some patch) is not written."""
 HOLD_CHI2 = 6.6
 """An undetermined parameter is held at its old value if the fit's chi-square rises by at
 most this (1 % for one degree of freedom); else it is written as fitted."""
@@ -95,7 +98,10 @@ class NetworkFit:
 
     def determined(self) -> dict[str, float]:
         """The parameters to write: those the record determines, and those it does not
-        determine but whose old value it rules out (written as fitted)."""
+        determine but whose old value it rules out (written as fitted); none if the fit
+        failed or was rejected (:attr:`error`)."""
+        if self.error:
+            return {}
         out = {v.name: v.value for v in self.values if v.writes}
         if self.coupling == "advective" and "r_pipe_cover_k_w" in out:
             out["r_pipe_cover_cool_k_w"] = out["r_pipe_cover_k_w"]
@@ -184,7 +190,14 @@ def fit_network(rec: dict[str, np.ndarray], loop: LoopSpec, tuned: tuple[int, ..
                      "so capacities and resistances are relative to it")
     if not data.tube_fed.any() and old.coupling == "advective":
         notes.append("the supply tube was not fitted: every tuned patch's feed is measured")
-    return NetworkFit(loop.name, old.coupling, values, model.patch_rms(fitted), notes, old_residual_c=model.patch_rms(old))
+    residual = model.patch_rms(fitted)
+    out = NetworkFit(loop.name, old.coupling, values, residual, notes, old_residual_c=model.patch_rms(old))
+    worst = max(residual, key=lambda p: np.nanmax(residual[p]))
+    if np.nanmax(residual[worst]) > RESIDUAL_LIMIT * scale:
+        out.error = (f"the fitted network leaves {np.nanmax(residual[worst]):.3f} degC RMS on patch '{worst}', more "
+                     f"than {RESIDUAL_LIMIT:g} times the noise ({scale:g} degC): it does not describe the cover (was it "
+                     "touched, or a sensor off its patch?); nothing written")
+    return out
 
 
 @dataclass(frozen=True)
@@ -278,7 +291,7 @@ def _time_constants(values: list[NetworkValue], cov: np.ndarray) -> list[str]:
             se = math.sqrt(max(cov[i, i] + cov[j, j] + 2 * cov[i, j], 0.0))
             if se <= DETERMINED_REL and c.name.split("_")[1] in r.name:
                 notes.append(f"{c.name} x {r.name} = {c.value * r.value:.3g} s (± {se:.0%}) is determined, its "
-                             "factors are not: kept as they were")
+                             "factors are not on their own")
     return notes
 
 

@@ -70,7 +70,7 @@ def format_network_report(fits: Sequence[NetworkFit]) -> str:
         scale = ("the water's heat (flow x c_p) fixes the scale" if nf.coupling == "advective"
                  else "nothing measured fixes the scale")
         lines.append(f"loop {nf.loop}: the observer's network ({nf.coupling} coupling: {scale})")
-        if nf.error:
+        if nf.error and not nf.values:
             lines.append(f"  not fitted: {nf.error}")
             continue
         lines.append(f"  {'parameter':<22} {'fitted':>10} {'± se':>8} {'was':>10}  standing")
@@ -84,6 +84,8 @@ def format_network_report(fits: Sequence[NetworkFit]) -> str:
             was = nf.old_residual_c.get(name, (math.nan, math.nan))
             lines.append(f"    {name}: {_pair(pipe, surface)} ({_pair(*was)})")
         lines += [f"  note: {n}" for n in nf.notes]
+        if nf.error:
+            lines.append(f"  rejected, not written: {nf.error}")
     return "\n".join(lines)
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from skinframe.cli.main import main
@@ -17,6 +18,8 @@ from skinframe.plugin.manager import load_plugins
 from skinframe.records import BoardCommand
 from skinframe.tune.analysis import fit_loop
 from skinframe.tune.experiment import TunePlan
+from skinframe.tune.network import fit_network, observed_network
+from skinframe.tune.report import format_network_report
 from skinframe.tune.runner import ExperimentRun, plan_loops, run_experiments
 from skinframe.tune.write import edit_layout, patch_entries
 from tests.helpers.common import CONFIGS
@@ -186,6 +189,25 @@ def test_tune_from_a_record_reports_and_writes_the_set_into_the_layout(forearm_r
     assert _without_edits(written) == _without_edits(original)
     assert main(["tune", str(path), "--from", str(forearm_record.record), "--write"]) == 0
     assert path.read_text().count("forearm-tuned:  #") == 1
+
+
+@pytest.mark.slow
+@pytest.mark.xdist_group("forearm-tune")
+def test_a_network_that_leaves_a_patch_unexplained_is_not_written(forearm_record):
+    """A patch whose pipe reads 1 degC off from half-way through its cool step (a sensor
+    knocked off its pipe) is more than the network can explain: the fit is rejected,
+    naming the patch, and nothing is written."""
+    layout = load_layout(CONFIGS / "forearm.yaml")
+    columns = read_telemetry(forearm_record.record)
+    cool = next(p for p in forearm_record.tests["arm"].phases if p.name == "cool")
+    column = columns["arm.upper.side.pipe_c"]
+    columns["arm.upper.side.pipe_c"] = np.where(columns["t_s"] > (cool.start_s + cool.end_s) / 2, column + 1.0, column)
+    old = observed_network(layout.loops["arm"], tuple(range(8)), load_plugins(()).registry)
+    assert old is not None
+    fit = fit_network(columns, layout.loops["arm"], old[1], old[0], 0.01)
+    assert fit.error is not None and "patch 'arm.upper.side'" in fit.error and "nothing written" in fit.error
+    assert fit.determined() == {}
+    assert "rejected, not written" in format_network_report([fit])
 
 
 def _without_edits(text: str) -> str:
