@@ -52,6 +52,9 @@ BOUND_FACTOR = 30.0
 """The fit searches within this factor of the old value, either way."""
 DT_S = 1.0
 TUBE = ("tube_c_j_k", "tube_r_amb_k_w")
+PIPE_SIDE = ("c_pipe_j_k", "r_pipe_amb_k_w", *TUBE)
+"""What only a pump-off phase tells on an advective network (see :func:`_unresolved_pipe`)."""
+PUMP_OFF_MIN_S = 60.0
 FITTED = {
     "advective": ("c_pipe_j_k", "c_cover_j_k", "r_pipe_cover_k_w", "r_pipe_amb_k_w", "r_cover_amb_k_w", *TUBE),
     "conductive": ("c_pipe_j_k", "c_cover_j_k", "r_pipe_cover_k_w", "r_pipe_cover_cool_k_w", "r_pipe_amb_k_w",
@@ -146,12 +149,16 @@ def fit_network(rec: dict[str, np.ndarray], loop: LoopSpec, tuned: tuple[int, ..
         data = _data(rec, loop, tuned)
     except ValueError as exc:
         return NetworkFit(loop.name, old.coupling, [], {}, error=str(exc))
-    names = [n for n in FITTED[old.coupling] if n not in TUBE or (data.tube_fed.any() and old.tube_c_j_k > 0)]
     m_nominal = flow_capacity_w_k(loop.pump.flow_ml_min)
+    unresolved = _unresolved_pipe(data, old, m_nominal)
+    held = {n: NetworkValue(n, _start_value(old, n), math.nan, float(getattr(old, n)), False, unresolved, False)
+            for n in (PIPE_SIDE if unresolved else ())}
+    pre_held = set(held)
+    names = [n for n in FITTED[old.coupling] if n not in held and
+             (n not in TUBE or (data.tube_fed.any() and old.tube_c_j_k > 0))]
     scale = max(noise_c, 1e-3)
     best = _fit(data, old, names, m_nominal, scale, old)
     first = best
-    held: dict[str, NetworkValue] = {}
     loose: set[str] = set()
     while True:  # hold at its old value, one at a time, what the record does not determine, while the record allows
         undetermined = sorted((v for v in best.values if not v.determined and v.name not in loose),
@@ -170,15 +177,16 @@ def fit_network(rec: dict[str, np.ndarray], loop: LoopSpec, tuned: tuple[int, ..
             loose.add(v.name)
     by_name = {v.name: replace(v, old=float(getattr(old, v.name))) for v in best.values}
     values = []
-    for n in names:
+    for n in [n for n in FITTED[old.coupling] if n in held or n in names]:
         if n in held:
             values.append(held[n])
         elif n in loose:
             values.append(replace(by_name[n], why=by_name[n].why + "; written as fitted (the old value does not "
                                                                   "fit the record)", written=True))
-        elif held and not next(v for v in first.values if v.name == n).determined:
+        elif (later := [h for h in held if h not in pre_held]) and \
+                not next(v for v in first.values if v.name == n).determined:
             values.append(replace(by_name[n], determined=False, written=True,
-                                  why=f"determined only with {', '.join(held)} kept as it was; written as fitted"))
+                                  why=f"determined only with {', '.join(later)} kept as it was; written as fitted"))
         else:
             values.append(by_name[n])
     values = _unresolved_tube(values, data, m_nominal)
@@ -265,6 +273,24 @@ def _standing(names: list[str], result: so.OptimizeResult, model: "_Simulation",
     return out, cov, correlation
 
 
+def _unresolved_pipe(data: _Data, old: LumpedNetwork, m_nominal_w_k: float) -> str:
+    """Why the pipe's own values (:data:`PIPE_SIDE`) cannot come from this record, or "":
+    with the pump on the water settles an advective pipe within a second or so, which 1 s
+    bins do not resolve, so without a pump-off phase a fit would trade the pipe's capacity
+    for the supply tube's delay."""
+    off = int(np.sum(data.duty <= 0))
+    if old.coupling != "advective" or off * DT_S >= PUMP_OFF_MIN_S:
+        return ""
+    pumping = data.duty > 0
+    m = float(np.median(data.duty[pumping] * data.share[pumping])) * m_nominal_w_k if pumping.any() else 0.0
+    settle = old.c_pipe_j_k / (m + 1.0 / old.r_pipe_cover_k_w + _conductance(old.r_pipe_amb_k_w))
+    if settle >= 2 * DT_S:
+        return ""
+    return (f"with the pump on the water settles the pipe in about {settle:.1f} s, under two of the fit's {DT_S:g} s "
+            f"bins, and the record has {off * DT_S:.0f} s with the pump off (at least {PUMP_OFF_MIN_S:.0f} s needed: "
+            "tune with the pump-off phase, the default); kept as it was")
+
+
 def _unresolved_tube(values: list[NetworkValue], data: _Data, m_nominal_w_k: float) -> list[NetworkValue]:
     """The supply tube's values, not written where its transport delay is under two of the
     fit's bins: fitted as a pure delay they still let the other values come out right, but
@@ -277,7 +303,7 @@ def _unresolved_tube(values: list[NetworkValue], data: _Data, m_nominal_w_k: flo
         return values
     why = (f"the supply tube's delay ({tube.value / m_total:.1f} s) is under two of the fit's {DT_S:g} s bins: "
            "kept as it was (set tube_c_j_k from the tube's volume, 4.186 J/K per mL)")
-    return [replace(v, written=False, why=why) if v.name in TUBE else v for v in values]
+    return [replace(v, written=False, why=why) if v.name in TUBE and v.writes else v for v in values]
 
 
 def _time_constants(values: list[NetworkValue], cov: np.ndarray) -> list[str]:

@@ -210,6 +210,28 @@ def test_a_network_that_leaves_a_patch_unexplained_is_not_written(forearm_record
     assert "rejected, not written" in format_network_report([fit])
 
 
+@pytest.mark.slow
+@pytest.mark.xdist_group("forearm-tune")
+def test_a_tune_stopped_before_its_pump_off_phase_still_gives_the_cover(forearm_record):
+    """The record of a tune stopped as its pump-off phase began (Ctrl-C, then ``--from``):
+    the covers' values come out as from the whole record, the pipe's own are kept, saying
+    that they need the pump-off phase (with the pump on the water settles the pipe faster
+    than the fit's bins)."""
+    layout = load_layout(CONFIGS / "forearm.yaml")
+    columns = read_telemetry(forearm_record.record)
+    off = next(p for p in forearm_record.tests["arm"].phases if p.name == "pump-off")
+    cut = {k: v[columns["t_s"] < off.start_s + 30.0] for k, v in columns.items()}
+    old = observed_network(layout.loops["arm"], tuple(range(8)), load_plugins(()).registry)
+    assert old is not None
+    fit = fit_network(cut, layout.loops["arm"], old[1], old[0], 0.01)
+    written = fit.determined()
+    for name, truth in (("c_cover_j_k", 200.0), ("r_pipe_cover_k_w", 2.0), ("r_cover_amb_k_w", 40.0)):
+        assert written[name] == pytest.approx(truth, rel=0.2), name
+    for v in fit.values:
+        if v.name in ("c_pipe_j_k", "r_pipe_amb_k_w"):
+            assert not v.writes and "pump-off phase" in v.why and v.value == getattr(old[0], v.name)
+
+
 def _without_edits(text: str) -> str:
     """The text with the models section and the added ``model:`` keys taken out."""
     head = text.split("\nmodels:\n")[0].rstrip("\n")
