@@ -80,9 +80,6 @@ class LumpedNetwork:
     tube_c_j_k: float
     tube_r_amb_k_w: float
 
-
-NETWORK_NAMES: tuple[str, ...] = tuple(f.name for f in fields(LumpedNetwork) if f.name != "coupling")
-
 # Table 1 of the prototype, experiment 1 (cover temperature controlled).
 _PAPER_HEAT = ModeParams(tau_s=500.0, dead_time_s=45.0, r_a_k_w=0.2, c_co_j_k=1152.57, c_w_j_k=197.41,
                          c_c_j_k=0.40, r_co_k_w=0.09, r_w_k_w=6.00, r_c_k_w=120.12, r_aw_k_w=2.1)

@@ -202,9 +202,9 @@ def fit_network(rec: dict[str, np.ndarray], loop: LoopSpec, tuned: tuple[int, ..
     out = NetworkFit(loop.name, old.coupling, values, residual, notes, old_residual_c=model.patch_rms(old))
     worst = max(residual, key=lambda p: np.nanmax(residual[p]))
     if np.nanmax(residual[worst]) > RESIDUAL_LIMIT * scale:
-        out.error = (f"the fitted network leaves {np.nanmax(residual[worst]):.3f} degC RMS on patch '{worst}', more "
-                     f"than {RESIDUAL_LIMIT:g} times the noise ({scale:g} degC): it does not describe the cover (was it "
-                     "touched, or a sensor off its patch?); nothing written")
+        out.error = (f"the fitted network leaves {np.nanmax(residual[worst]):.3f} degC RMS on patch '{worst}', "
+                     f"more than {RESIDUAL_LIMIT:g} times the noise ({scale:g} degC): it does not describe the "
+                     "cover (was it touched, or a sensor off its patch?); nothing written")
     return out
 
 

@@ -139,7 +139,8 @@ def test_a_loop_whose_patch_names_its_own_observer_is_not_written_over():
     """The fitted network is the loop observer's; a patch with an observer of its own would
     not get it, so the write refuses, naming the patch, rather than write half of it."""
     from skinframe.errors import LayoutEditError
+    own = "target_c: 30, observer: {kind: heatflow, noise_c: 0.02}}]}\n      - {valve: 1"
     text = two_patch_layout("default", observer="{kind: heatflow}").replace(
-        "target_c: 30}]}\n      - {valve: 1", "target_c: 30, observer: {kind: heatflow, noise_c: 0.02}}]}\n      - {valve: 1")
+        "target_c: 30}]}\n      - {valve: 1", own)
     with pytest.raises(LayoutEditError, match="patch 'cover' of loop 'l' names its own observer"):
         edit_layout(text, parse_layout(text), "unused", "default", {}, "run.csv", {"l": {"c_cover_j_k": 400.0}})

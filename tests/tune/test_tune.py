@@ -41,7 +41,8 @@ def test_identified_models_match_a_long_noiseless_step_test(network, tmp_path):
     slowest patch's time constants. The observer's network, fitted to the same record, is
     within 20 % of the simulator's wherever the fit calls it determined
     (:func:`tests.tune.test_network.assert_network_matches`)."""
-    text = two_patch_layout(network, observer=f"{{kind: heatflow, params: {'paper' if network == 'paper' else 'default'}}}")
+    preset = "paper" if network == "paper" else "default"
+    text = two_patch_layout(network, observer=f"{{kind: heatflow, params: {preset}}}")
     run = tune(text, tmp_path)
     assert run.complete, run.aborted
     layout = parse_layout(text)

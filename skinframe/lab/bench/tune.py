@@ -200,8 +200,9 @@ def observer_with_tuned_network(quick: bool) -> None:
         assert old is not None
         fit = fit_network(read_telemetry(record), loop, watched, old, 0.01)
     tuned = fit.determined()
-    print(f"heatflow on the forearm with a cover no preset describes ({', '.join(f'{k} {v:g}' for k, v in PLANT.items())})"
-          f", tuned in {time.perf_counter() - started:.0f} s wall:")
+    plant = ", ".join(f"{k} {v:g}" for k, v in PLANT.items())
+    print(f"heatflow on the forearm with a cover no preset describes ({plant}), tuned in "
+          f"{time.perf_counter() - started:.0f} s wall:")
     print("  network fitted / true: " + ", ".join(f"{k} {tuned.get(k, getattr(old, k)):.4g} / "
                                                   f"{PLANT.get(k, getattr(old, k)):.4g}" for k in
                                                   ("c_pipe_j_k", "c_cover_j_k", "r_pipe_cover_k_w", "r_pipe_amb_k_w",
