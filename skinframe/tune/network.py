@@ -366,10 +366,10 @@ def _data(rec: dict[str, np.ndarray], loop: LoopSpec, tuned: tuple[int, ...]) ->
     if mask is None:
         open_count = np.full(len(t), float(n_branch))
     else:
-        bits = np.nan_to_num(mask[keep]).astype(np.int64)
-        counts = np.array([bin(int(b) & ((1 << n_branch) - 1)).count("1") for b in np.unique(bits)])
-        lookup = dict(zip(np.unique(bits), counts))
-        open_count = means(np.vectorize(lookup.get, otypes=[float])(np.nan_to_num(mask).astype(np.int64)))
+        bits = np.nan_to_num(mask).astype(np.int64)
+        kinds, index = np.unique(bits, return_inverse=True)
+        counts = np.array([bin(int(b) & ((1 << n_branch) - 1)).count("1") for b in kinds], dtype=float)
+        open_count = means(counts[index.reshape(bits.shape)])
     pumping = duty > 0
     if np.any(pumping & (open_count < n_branch)):
         raise ValueError("a valve was closed while the pump ran: the network fit needs every valve open, as "

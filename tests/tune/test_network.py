@@ -95,12 +95,13 @@ def test_a_pipe_only_loop_says_what_its_record_does_not_determine(tmp_path):
 
 
 def test_a_record_with_a_valve_closed_while_pumping_is_refused_with_the_reason(tmp_path):
-    """The fit assumes what ``skinframe tune`` runs: every valve open while the pump runs."""
+    """The fit assumes what ``skinframe tune`` runs: every valve open while the pump runs
+    (before the rest the fit starts from, anything goes)."""
     layout = parse_layout(two_patch_layout("default", observer="{kind: heatflow}"))
     loop = layout.loops["l"]
     t = np.arange(0.0, 400.0, 0.5)
     rec = {"t_s": t, "l.peltier_setpoint_c": np.where(t < 60, 22.0, 27.0), "l.pump_duty_pct": np.full_like(t, 60.0),
-           "l.valve_mask": np.where(t < 200, 3.0, 1.0), "l.peltier_c": np.full_like(t, 25.0),
+           "l.valve_mask": np.where(t < 10, 2.0, np.where(t < 200, 3.0, 1.0)), "l.peltier_c": np.full_like(t, 25.0),
            "l.tank_c": np.full_like(t, 22.0), "cover.pipe_c": np.full_like(t, 22.0),
            "cover.surface_c": np.full_like(t, 22.0), "pipe-only.pipe_c": np.full_like(t, 22.0)}
     old = observed_network(loop, (0, 1), load_plugins(()).registry)
