@@ -70,7 +70,7 @@ def run_tune(args: argparse.Namespace) -> int:
     if networks:
         print(format_network_report(networks))
     if args.plot:
-        plot_fits(columns, fits, args.plot)
+        plot_fits(columns, fits, args.plot, networks)
         print(f"plot: {args.plot}")
     accepted = _accepted(fits, args.mode)
     observers = {nf.loop: values for nf in networks if not nf.error and (values := nf.determined())}
@@ -170,12 +170,28 @@ def _base_of(layout: Layout, accepted: Fitted) -> str:
     return max(counts, key=lambda k: counts[k]) if counts else "default"
 
 
-def plot_fits(columns: dict[str, np.ndarray], fits: list[LoopFit], output: str) -> None:
+def plot_fits(columns: dict[str, np.ndarray], fits: list[LoopFit], output: str,
+              networks: list[NetworkFit] | None = None) -> None:
     """Each tuned patch's controlled temperature (dots, 1 s means) against what its fitted
-    models predict from the same setpoint steps (line), one panel per loop."""
+    models predict from the same setpoint steps (line), one panel per loop; then per fitted
+    observer network, each patch's pipe against what the network predicts from the water
+    that fed it."""
     from skinframe.tune.analysis import controlled_column
     plt = pyplot()
-    fig, axes = plt.subplots(len(fits), 1, figsize=(11, 4.5 * len(fits)), squeeze=False)
+    traced = [nf for nf in networks or [] if nf.trace is not None]
+    rows = len(fits) + len(traced)
+    fig, axes = plt.subplots(rows, 1, figsize=(11, 4.5 * rows), squeeze=False)
+    for ax, nf in zip(axes[len(fits):, 0], traced):
+        trace = nf.trace
+        assert trace is not None
+        for k, name in enumerate(trace.names):
+            line, = ax.plot(trace.t_s / 60, trace.predicted_pipe_c[:, k], lw=1.2, label=name)
+            ax.plot(trace.t_s / 60, trace.measured_pipe_c[:, k], ".", ms=1.5, color=line.get_color(), alpha=0.5)
+        state = "rejected" if nf.error else "as written"
+        ax.set_title(f"loop {nf.loop}: pipe measured (dots) and predicted by the observer's network, {state} (lines)")
+        ax.set_xlabel("time (min)")
+        ax.set_ylabel("pipe temperature (degC)")
+        ax.legend(fontsize=7, ncol=2)
     for ax, lf in zip(axes[:, 0], fits):
         steps = lf.steps
         for p in lf.patches:
@@ -187,6 +203,9 @@ def plot_fits(columns: dict[str, np.ndarray], fits: list[LoopFit], output: str) 
             for step, fit in ((steps.heat, p.heat), (steps.cool, p.cool)):
                 if step is not None and fit is not None:
                     predicted += fit.response(t, step)
+            ends = [e for e in (steps.heat_end_s, steps.cool_end_s) if np.isfinite(e)]
+            if ends:  # the models say nothing of what follows the steps (the pump-off phase)
+                predicted[t > max(ends)] = np.nan
             line, = ax.plot(t / 60, predicted, lw=1.2, label=p.name)
             ax.plot(t / 60, y, ".", ms=1.5, color=line.get_color(), alpha=0.5)
         ax.set_title(f"loop {lf.loop}: measured (dots) and fitted (lines)")

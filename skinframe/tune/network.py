@@ -98,6 +98,8 @@ class NetworkFit:
     error: str | None = None
     old_residual_c: dict[str, tuple[float, float]] = field(default_factory=dict)
     """The same RMS with the old network."""
+    trace: "NetworkTrace | None" = None
+    """What was measured and what the fitted network predicts, for a plot."""
 
     def determined(self) -> dict[str, float]:
         """The parameters to write: those the record determines, and those it does not
@@ -109,6 +111,17 @@ class NetworkFit:
         if self.coupling == "advective" and "r_pipe_cover_k_w" in out:
             out["r_pipe_cover_cool_k_w"] = out["r_pipe_cover_k_w"]
         return out
+
+
+@dataclass(frozen=True)
+class NetworkTrace:
+    """Per 1 s bin (rows) and tuned patch (columns, :attr:`names`), the pipe as measured and
+    as the fitted network predicts it."""
+
+    t_s: np.ndarray
+    names: tuple[str, ...]
+    measured_pipe_c: np.ndarray
+    predicted_pipe_c: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -199,7 +212,8 @@ def fit_network(rec: dict[str, np.ndarray], loop: LoopSpec, tuned: tuple[int, ..
     if not data.tube_fed.any() and old.coupling == "advective":
         notes.append("the supply tube was not fitted: every tuned patch's feed is measured")
     residual = model.patch_rms(fitted)
-    out = NetworkFit(loop.name, old.coupling, values, residual, notes, old_residual_c=model.patch_rms(old))
+    trace = NetworkTrace(data.t, data.names, data.pipe, model.simulate(fitted)[:, :, 0])
+    out = NetworkFit(loop.name, old.coupling, values, residual, notes, old_residual_c=model.patch_rms(old), trace=trace)
     worst = max(residual, key=lambda p: np.nanmax(residual[p]))
     if np.nanmax(residual[worst]) > RESIDUAL_LIMIT * scale:
         out.error = (f"the fitted network leaves {np.nanmax(residual[worst]):.3f} degC RMS on patch '{worst}', "

@@ -164,15 +164,17 @@ def test_a_whole_loop_is_tuned_in_the_time_of_its_slowest_patch(forearm_record):
 @pytest.mark.slow
 @pytest.mark.xdist_group("forearm-tune")
 def test_tune_from_a_record_reports_and_writes_the_set_into_the_layout(forearm_record, tmp_path, capsys):
-    """``--from`` fits a recorded tune again; ``--write`` shows the diff, writes a named set
+    """``--from`` fits a recorded tune again (``--plot`` draws it); ``--write`` shows the diff, writes a named set
     that loads with the fitted values, and changes nothing else in the file; a second write
     replaces the set rather than adding one."""
     path = tmp_path / "forearm.yaml"
     original = (CONFIGS / "forearm.yaml").read_text()
     path.write_text(original)
-    assert main(["tune", str(path), "--from", str(forearm_record.record)]) == 0
+    figure = tmp_path / "fit.png"
+    assert main(["tune", str(path), "--from", str(forearm_record.record), "--plot", str(figure)]) == 0
     out = capsys.readouterr().out
     assert "arm.wrist.under" in out and "run with --write" in out and path.read_text() == original
+    assert f"plot: {figure}" in out and figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert main(["tune", str(path), "--from", str(forearm_record.record), "--write"]) == 0
     out = capsys.readouterr().out
     assert "+models:" in out and "wrote model set 'forearm-tuned' for 8 patches" in out
