@@ -7,6 +7,7 @@ separate parameters, as identified on the prototype (docs/explanation/control.md
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields, replace
 from types import MappingProxyType
 from typing import Mapping
@@ -45,6 +46,11 @@ class ThermalModel:
 
 
 WATER_J_PER_ML_K = 4.186
+
+
+def conductance_w_k(r_k_w: float) -> float:
+    """1 / ``r_k_w``, and 0 for an infinite resistance (no path)."""
+    return 0.0 if math.isinf(r_k_w) else 1.0 / r_k_w
 
 
 def flow_capacity_w_k(flow_ml_min: float) -> float:

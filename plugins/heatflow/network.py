@@ -21,7 +21,7 @@ import numpy as np
 
 from skinframe.records import LoopState
 from skinframe.spec import LoopSpec, PatchSpec
-from skinframe.thermal import flow_capacity_w_k
+from skinframe.thermal import conductance_w_k, flow_capacity_w_k
 from skinframe_plugins.sim.presets import OVERRIDABLE, PRESETS, SimParams, params_for
 
 __all__ = ["PRESETS", "OVERRIDABLE", "PatchNetwork", "WaterFeed", "heating", "network_params"]
@@ -55,7 +55,7 @@ class PatchNetwork:
 
     @classmethod
     def from_params(cls, p: SimParams) -> "PatchNetwork":
-        inv = (lambda r: 0.0 if np.isinf(r) else 1.0 / r)
+        inv = conductance_w_k
         return cls(p.c_pipe_j_k, p.c_cover_j_k, (inv(p.r_pipe_cover_k_w), inv(p.r_pipe_cover_cool_k_w)),
                    inv(p.r_pipe_amb_k_w), inv(p.r_cover_amb_k_w), (inv(p.r_w_k_w), inv(p.r_w_cool_k_w)),
                    p.coupling == "advective", p.ambient_c)

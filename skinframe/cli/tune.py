@@ -73,7 +73,7 @@ def run_tune(args: argparse.Namespace) -> int:
         plot_fits(columns, fits, args.plot, networks)
         print(f"plot: {args.plot}")
     accepted = _accepted(fits, args.mode)
-    observers = {nf.loop: values for nf in networks if not nf.error and (values := nf.determined())}
+    observers = {nf.loop: values for nf in networks if not nf.error and (values := nf.to_write())}
     if not accepted and not observers:
         print("no fit was accepted: nothing to write", file=sys.stderr)
         return EXIT_FAILURE

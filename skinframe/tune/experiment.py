@@ -21,7 +21,6 @@ command, and a trip or a clamp aborts the experiment.
 from __future__ import annotations
 
 import fnmatch
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -29,7 +28,7 @@ import numpy as np
 from skinframe.plugin.interfaces import Controller, ControllerContext
 from skinframe.records import LoopCommand, LoopState
 from skinframe.spec import Layout, LoopSpec, frozen_map
-from skinframe.thermal import LumpedNetwork
+from skinframe.thermal import LumpedNetwork, conductance_w_k
 
 from .settle import StepWatch, at_rest
 
@@ -81,8 +80,8 @@ def pump_off_time_constant_s(net: LumpedNetwork) -> float:
     """The longer of the cover's time constant with its pipe held and the pipe's with its
     cover held, the pump off: how long the pump-off phase needs to show both."""
     g_pc = 1.0 / net.r_pipe_cover_k_w
-    cover = net.c_cover_j_k / (g_pc + (0.0 if math.isinf(net.r_cover_amb_k_w) else 1.0 / net.r_cover_amb_k_w))
-    pipe = net.c_pipe_j_k / (g_pc + (0.0 if math.isinf(net.r_pipe_amb_k_w) else 1.0 / net.r_pipe_amb_k_w))
+    cover = net.c_cover_j_k / (g_pc + conductance_w_k(net.r_cover_amb_k_w))
+    pipe = net.c_pipe_j_k / (g_pc + conductance_w_k(net.r_pipe_amb_k_w))
     return max(cover, pipe)
 
 

@@ -20,7 +20,10 @@ Which parameters the record determines: the pump-off phase (the pipe exchanging 
 with its cover and ambient alone) tells the pipe's capacity and losses; the steps tell the
 cover's. A parameter whose standard error (from the Jacobian, widened by the residuals'
 correlation time) exceeds :data:`DETERMINED_REL` of its value, or that ends on its bound,
-is reported undetermined and keeps its old value.
+is reported undetermined: it keeps its old value if the record allows that (the fit's
+chi-square rises by at most :data:`HOLD_CHI2`), else it is written as fitted, with the
+reason. Without a pump-off phase an advective pipe's own values are kept
+(:func:`_unresolved_pipe`).
 """
 
 from __future__ import annotations
@@ -36,7 +39,7 @@ import scipy.signal as ss
 from skinframe.plugin.interfaces import Observer
 from skinframe.plugin.registry import KindRegistry
 from skinframe.spec import LoopSpec
-from skinframe.thermal import LumpedNetwork, flow_capacity_w_k
+from skinframe.thermal import LumpedNetwork, conductance_w_k, flow_capacity_w_k
 
 from .analysis import REST_S, resample
 
@@ -101,7 +104,7 @@ class NetworkFit:
     trace: "NetworkTrace | None" = None
     """What was measured and what the fitted network predicts, for a plot."""
 
-    def determined(self) -> dict[str, float]:
+    def to_write(self) -> dict[str, float]:
         """The parameters to write: those the record determines, and those it does not
         determine but whose old value it rules out (written as fitted); none if the fit
         failed or was rejected (:attr:`error`)."""
@@ -211,9 +214,11 @@ def fit_network(rec: dict[str, np.ndarray], loop: LoopSpec, tuned: tuple[int, ..
                      "so capacities and resistances are relative to it")
     if not data.tube_fed.any() and old.coupling == "advective":
         notes.append("the supply tube was not fitted: every tuned patch's feed is measured")
-    residual = model.patch_rms(fitted)
-    trace = NetworkTrace(data.t, data.names, data.pipe, model.simulate(fitted)[:, :, 0])
-    out = NetworkFit(loop.name, old.coupling, values, residual, notes, old_residual_c=model.patch_rms(old), trace=trace)
+    predicted = model.simulate(fitted)
+    residual = model.patch_rms(predicted)
+    trace = NetworkTrace(data.t, data.names, data.pipe, predicted[:, :, 0])
+    out = NetworkFit(loop.name, old.coupling, values, residual, notes,
+                     old_residual_c=model.patch_rms(model.simulate(old)), trace=trace)
     worst = max(residual, key=lambda p: np.nanmax(residual[p]))
     if np.nanmax(residual[worst]) > RESIDUAL_LIMIT * scale:
         out.error = (f"the fitted network leaves {np.nanmax(residual[worst]):.3f} degC RMS on patch '{worst}', "
@@ -261,9 +266,10 @@ def _standing(names: list[str], result: so.OptimizeResult, model: "_Simulation",
     covariance of the parameters' logarithms."""
     x = result.x
     jac = result.jac
-    r = model.residuals(x) / scale
+    series = model.residual_series(x)
+    r = np.nan_to_num(np.concatenate(series)) / scale
     dof = max(len(r) - len(x), 1)
-    correlation = _correlation_time(model.residual_series(x))
+    correlation = _correlation_time(series)
     s2 = float(r @ r) / dof * correlation
     try:
         cov = np.linalg.pinv(jac.T @ jac) * s2
@@ -297,7 +303,7 @@ def _unresolved_pipe(data: _Data, old: LumpedNetwork, m_nominal_w_k: float) -> s
         return ""
     pumping = data.duty > 0
     m = float(np.median(data.duty[pumping] * data.share[pumping])) * m_nominal_w_k if pumping.any() else 0.0
-    settle = old.c_pipe_j_k / (m + 1.0 / old.r_pipe_cover_k_w + _conductance(old.r_pipe_amb_k_w))
+    settle = old.c_pipe_j_k / (m + 1.0 / old.r_pipe_cover_k_w + conductance_w_k(old.r_pipe_amb_k_w))
     if settle >= 2 * DT_S:
         return ""
     return (f"with the pump on the water settles the pipe in about {settle:.1f} s, under two of the fit's {DT_S:g} s "
@@ -437,7 +443,7 @@ class _Simulation:
         state = np.round(d.duty * d.share, 6) * 2 + (d.heating if old.coupling == "conductive" else 0)
         edges = np.nonzero(np.diff(state))[0] + 1
         self.runs = list(zip(np.r_[0, edges], np.r_[edges, len(d.t)]))
-        self.feed = np.where(np.isfinite(d.feed), d.feed, np.nan)
+        self.feed = d.feed.copy()
         for k in range(self.feed.shape[1]):
             self.feed[:, k] = _filled(self.feed[:, k]) if not d.tube_fed[k] else np.nan
 
@@ -454,7 +460,7 @@ class _Simulation:
         ambient = net.ambient_c
         x = np.empty((len(d.feed[0]), 2))
         p0, s0 = _column_means(d.pipe[: int(REST_S)]), _column_means(d.surface[: int(REST_S)])
-        g_pc, g_ca = 1.0 / net.r_pipe_cover_k_w, _conductance(net.r_cover_amb_k_w)
+        g_pc, g_ca = 1.0 / net.r_pipe_cover_k_w, conductance_w_k(net.r_cover_amb_k_w)
         x[:, 0] = p0
         x[:, 1] = np.where(np.isfinite(s0), s0, (g_pc * p0 + g_ca * ambient) / (g_pc + g_ca))
         out = np.empty((len(d.t), x.shape[0], 2))
@@ -510,8 +516,8 @@ class _Simulation:
     def residuals(self, x: np.ndarray) -> np.ndarray:
         return np.nan_to_num(np.concatenate(self.residual_series(x)))
 
-    def patch_rms(self, net: LumpedNetwork) -> dict[str, tuple[float, float]]:
-        pred = self.simulate(net)
+    def patch_rms(self, pred: np.ndarray) -> dict[str, tuple[float, float]]:
+        """Per patch, the RMS of a prediction (:meth:`simulate`) against its pipe and surface."""
         d = self.data
         out = {}
         for k, name in enumerate(d.names):
@@ -528,14 +534,10 @@ def _column_means(x: np.ndarray) -> np.ndarray:
     return np.where(count > 0, np.where(ok, x, 0.0).sum(axis=0) / np.maximum(count, 1), np.nan)
 
 
-def _conductance(r: float) -> float:
-    return 0.0 if math.isinf(r) else 1.0 / r
-
-
 def _discrete(net: LumpedNetwork, m: float, heating: bool) -> tuple[np.ndarray, np.ndarray]:
     """(Phi, Gamma) of one patch over a bin, inputs [feed, ambient] held."""
     g_pc = 1.0 / (net.r_pipe_cover_k_w if heating or net.coupling == "advective" else net.r_pipe_cover_cool_k_w)
-    g_pa, g_ca = _conductance(net.r_pipe_amb_k_w), _conductance(net.r_cover_amb_k_w)
+    g_pa, g_ca = conductance_w_k(net.r_pipe_amb_k_w), conductance_w_k(net.r_cover_amb_k_w)
     cp, cc = net.c_pipe_j_k, net.c_cover_j_k
     block = np.zeros((4, 4))
     block[0, :] = [-(m + g_pc + g_pa) / cp, g_pc / cp, m / cp, g_pa / cp]

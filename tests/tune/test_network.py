@@ -11,23 +11,15 @@ import pytest
 
 from skinframe.config.reader import parse_layout
 from skinframe.engine.telemetry import read_telemetry
-from skinframe.lab.bench.tune import NETWORKS, two_patch_layout
+from skinframe.lab.bench.tune import true_network, two_patch_layout
 from skinframe.plugin.manager import load_plugins
 from skinframe.spec import Layout
 from skinframe.thermal import LumpedNetwork
 from skinframe.tune.network import NetworkFit, fit_network, observed_network
 from skinframe.tune.runner import ExperimentRun
 from skinframe.tune.write import edit_layout
-from skinframe_plugins.sim.presets import params_for
 
 MAIN = ("c_pipe_j_k", "c_cover_j_k", "r_pipe_cover_k_w", "r_pipe_amb_k_w", "r_cover_amb_k_w")
-
-
-def true_network(network: str) -> LumpedNetwork:
-    """The simulated plant of :data:`NETWORKS` as the observer's network."""
-    given = dict(item.split(": ") for item in NETWORKS[network][0].split(", "))
-    p = params_for(given.pop("preset"), {k: float(v) for k, v in given.items()})
-    return LumpedNetwork(**{name: getattr(p, name) for name in LumpedNetwork.__dataclass_fields__})
 
 
 def fitted(run: ExperimentRun, layout: Layout, tuned: tuple[int, ...] = (0, 1)) -> tuple[NetworkFit, LumpedNetwork]:
@@ -51,7 +43,7 @@ def assert_network_matches(network: str, run: ExperimentRun, layout: Layout) -> 
         if v.determined and v.name not in ("tube_c_j_k", "tube_r_amb_k_w"):  # the tube: see below
             assert v.value == pytest.approx(getattr(truth, v.name), rel=0.2), (network, v)
         if not v.writes:
-            assert v.why and v.name not in fit.determined()
+            assert v.why and v.name not in fit.to_write()
     if network == "paper":
         assert {n for n in MAIN if by_name[n].determined} == {"c_pipe_j_k", "r_pipe_amb_k_w"}
         # the cover's capacity kept, its resistance to the pipe follows from the time constant
@@ -84,11 +76,11 @@ def test_a_pipe_only_loop_says_what_its_record_does_not_determine(tmp_path):
     truth = true_network("thin")
     by_name = {v.name: v for v in fit.values}
     for name in ("c_cover_j_k", "r_pipe_cover_k_w"):
-        assert by_name[name].writes and fit.determined()[name] == pytest.approx(getattr(truth, name), rel=0.2)
+        assert by_name[name].writes and fit.to_write()[name] == pytest.approx(getattr(truth, name), rel=0.2)
     unsure = [v for v in fit.values if not v.determined]
     assert unsure and all(v.why for v in unsure)
     kept = [v for v in fit.values if not v.writes]
-    assert kept and not {v.name for v in kept} & set(fit.determined())
+    assert kept and not {v.name for v in kept} & set(fit.to_write())
     assert all(v.value == getattr(old, v.name) for v in kept if not v.name.startswith("tube_"))
     for name, (pipe, _) in fit.residual_c.items():
         assert pipe < 0.5 * fit.old_residual_c[name][0], (name, pipe, fit.old_residual_c[name])
@@ -108,7 +100,7 @@ def test_a_record_with_a_valve_closed_while_pumping_is_refused_with_the_reason(t
     assert old is not None
     fit = fit_network(rec, loop, (0, 1), old[0], 0.01)
     assert fit.error is not None and "valve was closed while the pump ran" in fit.error
-    assert fit.determined() == {}
+    assert fit.to_write() == {}
 
 
 OBSERVER_FORMS = {

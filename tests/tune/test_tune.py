@@ -13,7 +13,7 @@ from skinframe.config.reader import load_layout, parse_layout
 from skinframe.engine.clocks import SimulatedClock
 from skinframe.engine.telemetry import read_telemetry
 from skinframe.lab.bench.identify import reference_fits
-from skinframe.lab.bench.tune import two_patch_layout
+from skinframe.lab.bench.tune import observed_layout, two_patch_layout
 from skinframe.plugin.manager import load_plugins
 from skinframe.records import BoardCommand
 from skinframe.tune.analysis import fit_loop
@@ -41,8 +41,7 @@ def test_identified_models_match_a_long_noiseless_step_test(network, tmp_path):
     slowest patch's time constants. The observer's network, fitted to the same record, is
     within 20 % of the simulator's wherever the fit calls it determined
     (:func:`tests.tune.test_network.assert_network_matches`)."""
-    preset = "paper" if network == "paper" else "default"
-    text = two_patch_layout(network, observer=f"{{kind: heatflow, params: {preset}}}")
+    text = observed_layout(network)
     run = tune(text, tmp_path)
     assert run.complete, run.aborted
     layout = parse_layout(text)
@@ -174,7 +173,9 @@ def test_tune_from_a_record_reports_and_writes_the_set_into_the_layout(forearm_r
     assert main(["tune", str(path), "--from", str(forearm_record.record), "--plot", str(figure)]) == 0
     out = capsys.readouterr().out
     assert "arm.wrist.under" in out and "run with --write" in out and path.read_text() == original
-    assert f"plot: {figure}" in out and figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    png = figure.read_bytes()
+    assert f"plot: {figure}" in out and png[:8] == b"\x89PNG\r\n\x1a\n"
+    assert int.from_bytes(png[20:24], "big") == 2 * 450  # two panels of 4.5 in at 100 dpi: the steps, the network
     assert main(["tune", str(path), "--from", str(forearm_record.record), "--write"]) == 0
     out = capsys.readouterr().out
     assert "+models:" in out and "wrote model set 'forearm-tuned' for 8 patches" in out
@@ -209,7 +210,7 @@ def test_a_network_that_leaves_a_patch_unexplained_is_not_written(forearm_record
     assert old is not None
     fit = fit_network(columns, layout.loops["arm"], old[1], old[0], 0.01)
     assert fit.error is not None and "patch 'arm.upper.side'" in fit.error and "nothing written" in fit.error
-    assert fit.determined() == {}
+    assert fit.to_write() == {}
     assert "rejected, not written" in format_network_report([fit])
 
 
@@ -227,7 +228,7 @@ def test_a_tune_stopped_before_its_pump_off_phase_still_gives_the_cover(forearm_
     old = observed_network(layout.loops["arm"], tuple(range(8)), load_plugins(()).registry)
     assert old is not None
     fit = fit_network(cut, layout.loops["arm"], old[1], old[0], 0.01)
-    written = fit.determined()
+    written = fit.to_write()
     for name, truth in (("c_cover_j_k", 200.0), ("r_pipe_cover_k_w", 2.0), ("r_cover_amb_k_w", 40.0)):
         assert written[name] == pytest.approx(truth, rel=0.2), name
     for v in fit.values:

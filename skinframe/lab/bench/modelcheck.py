@@ -111,7 +111,7 @@ def warning_kind(event: FaultEvent) -> str:
 def tuned(network: str, seed: int) -> Models:
     """The models ``skinframe tune`` gives the two-patch loop on ``network``."""
     with tempfile.TemporaryDirectory() as tmp:
-        fitted, _, _ = identify(network, seed, Path(tmp))
+        fitted, *_ = identify(network, seed, Path(tmp))
     return {p.name: {"heat": p.heat, "cool": p.cool} for p in fitted.patches if p.heat and p.cool}
 
 

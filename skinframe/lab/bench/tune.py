@@ -26,11 +26,13 @@ from skinframe.engine.telemetry import read_telemetry
 from skinframe.lab.examples import CONFIGS
 from skinframe.plugin.manager import load_plugins
 from skinframe.spec import Layout, frozen_map
+from skinframe.thermal import LumpedNetwork
 from skinframe.tune.analysis import LoopFit, fit_loop
 from skinframe.tune.experiment import TunePlan
 from skinframe.tune.fopdt import FOPDTFit
-from skinframe.tune.network import fit_network, observed_network
+from skinframe.tune.network import NetworkFit, fit_network, observed_network
 from skinframe.tune.runner import ExperimentRun, plan_loops, run_experiments
+from skinframe_plugins.sim.presets import params_for
 
 from .detect import evaluate, forearm, recorded
 from .identify import reference_fits
@@ -100,15 +102,35 @@ def tune_layout(layout: Layout, record: Path, plan: TunePlan = TunePlan()) -> tu
     return run, [fit_loop(columns, layout.loops[n], idx, plan.noise_c) for n, idx in chosen.items()]
 
 
-def identify(network: str, seed: int, tmp: Path) -> tuple[LoopFit, Models, dict[str, float]]:
-    """Tune the two-patch loop on ``network``; its fits, the reference models and each phase's length."""
-    run, (fitted,) = tune_layout(parse_layout(two_patch_layout(network, seed=seed)), tmp / f"{network}.csv")
+def true_network(network: str) -> LumpedNetwork:
+    """The simulated plant of :data:`NETWORKS`' ``network`` as an observer's network."""
+    given = dict(item.split(": ") for item in NETWORKS[network][0].split(", "))
+    p = params_for(given.pop("preset"), {k: float(v) for k, v in given.items()})
+    return LumpedNetwork(**{f.name: getattr(p, f.name) for f in dataclasses.fields(LumpedNetwork)})
+
+
+def observed_layout(network: str, seed: int = 5) -> str:
+    """:func:`two_patch_layout` with a ``heatflow`` observer told the preset a user would
+    start from (the prototype's for ``paper``, else the default)."""
+    return two_patch_layout(network, seed=seed,
+                            observer=f"{{kind: heatflow, params: {'paper' if network == 'paper' else 'default'}}}")
+
+
+def identify(network: str, seed: int, tmp: Path) -> tuple[LoopFit, Models, dict[str, float], NetworkFit]:
+    """Tune the two-patch loop on ``network``; its fits, the reference models, each phase's
+    length and the observer's network fitted."""
+    layout = parse_layout(observed_layout(network, seed))
+    record = tmp / f"{network}.csv"
+    run, (fitted,) = tune_layout(layout, record)
+    found = observed_network(layout.loops["l"], (0, 1), load_plugins(()).registry)
+    assert found is not None
+    network_fit = fit_network(read_telemetry(record), layout.loops["l"], found[1], found[0], 0.01)
     du = fitted.steps.heat.du_c if fitted.steps.heat else 5.0
     noiseless = parse_layout(two_patch_layout(network, noise_c=0.0, seed=seed))
     ref = {mode: reference_fits(noiseless, "l", sign * du, 3000.0) for mode, sign in (("heat", 1), ("cool", -1))}
     truth = {p: {mode: ref[mode][p] for mode in ("heat", "cool")} for p in PATCHES}
     phases = {ph.name: (ph.end_s or 0.0) - ph.start_s for ph in run.tests["l"].phases}
-    return fitted, truth, phases
+    return fitted, truth, phases, network_fit
 
 
 def closed_loop(network: str, models: Models, duration_s: float) -> dict[str, tuple[float, float, float]]:
@@ -143,7 +165,7 @@ def run(quick: bool = False) -> int:
               "(tuned / reference, error):")
         for net in networks:
             started = time.perf_counter()
-            fitted, truth, phases = identify(net, 5, tmp)
+            fitted, truth, phases, network_fit = identify(net, 5, tmp)
             tuned[net], truths[net] = _fits_of(fitted), truth
             slowest = max(f.tau_s for m in truth.values() for f in m.values())
             print(f"  {net}: heat {phases.get('heat', 0):.0f} s, cool {phases.get('cool', 0):.0f} s "
@@ -156,6 +178,12 @@ def run(quick: bool = False) -> int:
                           f"tau {f.tau_s:.0f} / {r.tau_s:.0f} s ({f.tau_s / r.tau_s - 1:+.1%}), "
                           f"dead time {f.dead_time_s:.1f} / {r.dead_time_s:.1f} s "
                           f"({f.dead_time_s - r.dead_time_s:+.1f} s){'' if f.ok else ' REJECTED'}")
+            real = true_network(net)
+            print("    observer network, fitted / simulated: " + ", ".join(
+                f"{v.name} {v.value:.4g} / {getattr(real, v.name):.4g} ("
+                + (f"{v.value / getattr(real, v.name) - 1:+.1%}" if v.determined else
+                   "written, not determined alone" if v.writes else "kept, undetermined") + ")"
+                for v in network_fit.values if not v.name.startswith("tube_")))
         forearm = load_layout(CONFIGS / "forearm.yaml")
         started = time.perf_counter()
         run_, (fits,) = tune_layout(forearm, tmp / "forearm.csv")
@@ -199,7 +227,7 @@ def observer_with_tuned_network(quick: bool) -> None:
         old, watched = observed_network(loop, tuple(range(len(loop.patches))), plugins.registry) or (None, ())
         assert old is not None
         fit = fit_network(read_telemetry(record), loop, watched, old, 0.01)
-    tuned = fit.determined()
+    tuned = fit.to_write()
     plant = ", ".join(f"{k} {v:g}" for k, v in PLANT.items())
     print(f"heatflow on the forearm with a cover no preset describes ({plant}), tuned in "
           f"{time.perf_counter() - started:.0f} s wall:")
@@ -229,4 +257,10 @@ def observer_with_tuned_network(quick: bool) -> None:
         for what, (told, with_tuned, with_true) in cells.items():
             rel = f" (tuned {with_tuned / with_true - 1:+.0%} of true)" if with_true else ""
             print(f"      {what:<28} {told:7.2f} / {with_tuned:7.2f} / {with_true:7.2f}{rel}")
+        # how much the figures move for an error smaller than any tune's: the true network, c_pipe 0.3 % off
+        nudged = [evaluate(plugins.registry, "heatflow", {"params": "default", **true, "c_pipe_j_k": c},
+                           patches, contact, quiet) for c in (0.997 * old.c_pipe_j_k, 1.003 * old.c_pipe_j_k)]
+        print("      the true network with c_pipe_j_k -0.3 % / +0.3 %: false alarms per patch-hour " + " / ".join(
+            f"{(c.false_alarms + q.false_alarms) / (c.hours + q.hours) / q.patches:.2f}" for c, q, _ in nudged)
+            + ", grasp delay " + " / ".join(f"{c.median_delay('grasp'):.2f}" for c, _, _ in nudged) + " s")
 
