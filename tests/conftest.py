@@ -11,6 +11,12 @@ import pytest
 from tests.helpers.common import dedent
 
 os.environ["SKINFRAME_DISABLE_PLUGIN_AUTOLOAD"] = "1"
+# Each xdist worker is one process with a share of the cores: a BLAS that starts threads of
+# its own oversubscribes the machine (OpenBLAS's threads spin while they wait: a quarter more
+# CPU on the tune tests for no gain). Set before numpy is first imported; daemons and boards
+# the tests start inherit it.
+for _threads in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_threads, "1")
 
 
 @pytest.fixture(autouse=True)
@@ -36,16 +42,21 @@ def write_layout(tmp_path: Path):
     return write
 
 
+BOARD_TEST_FOLDERS = ("lab", "plugins", "engine")  # emulated boards, links, the scheduler's clocks
+
+
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    """Real-time tests share one xdist group (``--dist loadgroup``): one worker runs them one
-    after the other while the others take the simulated runs, so their deadlines are not
-    fought over by the suite itself. They must still pass on a busy machine. The browser
-    tests (real time too) are a group of their own: they wait on a page more than they tick,
-    and a second worker takes them beside the real-time group. (Two real-time lanes would
-    halve the group's 250 s of wall, but the suite is bound by its CPU, not by that wall, and
-    two lanes beside the simulated runs and two busy loops made a page miss its contact.)"""
+    """Real-time tests run in two xdist groups (``--dist loadgroup``), each on one worker, one
+    test after the other, while the simulated runs fill the rest of every worker's time: so
+    that the suite's deadlines are not fought over by the suite itself. They must still pass
+    on a busy machine. One lane has the emulated boards and links (its tests time a board's
+    watchdog and safe state to the millisecond); the other the daemons, the command line and
+    the dashboard's pages (they wait on a socket or a page more than they tick). One lane of
+    all of them took 240 s of wall alone, the whole suite's budget."""
     for item in items:
-        if item.get_closest_marker("browser") is not None:
-            item.add_marker(pytest.mark.xdist_group("browser"))
-        elif item.get_closest_marker("realtime") is not None:
-            item.add_marker(pytest.mark.xdist_group("realtime"))
+        if item.get_closest_marker("browser") is None and item.get_closest_marker("realtime") is None:
+            continue
+        folder = Path(str(item.fspath)).relative_to(Path(__file__).parent).parts[0]
+        lane = "realtime-boards" if folder in BOARD_TEST_FOLDERS and item.get_closest_marker("browser") is None \
+            else "realtime-services"
+        item.add_marker(pytest.mark.xdist_group(lane))

@@ -438,28 +438,35 @@ def test_a_decaying_ten_minute_grasp_is_not_ended_by_a_level_fitted_long_before(
     late in the grasp "ended 4 s ago" beat "unchanged" for seconds on end, while a change of
     level 19 s before explained the data better still (its own test over twice the
     threshold). The end, tested again after that change, no longer holds: the segment is
-    re-anchored there, and the grasp stays one contact (it was told as two, 568 s and 36 s)."""
+    re-anchored there, and the grasp stays one contact (it was told as two, 568 s and 36 s).
+    Its onset at 1200 s, with the twin's baseline settled, is also the second case of the
+    test below."""
     layout, loop, _ = forearm()
     grasp = touch("arm.lower.side", 1200.0, 600.0, skin_c=33.6)
     changes = generate(loop, 43, 2000.0, touches=False).targets
     rec = record(layout, Scenario((grasp,), (), changes), 2000.0)
     _, r = observe(rec)
-    assert assert_one_contact(rec, r, grasp).label == "grasp"
+    assert_a_grasp_and_peaks_a_skin_can_give(rec, r, grasp)
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("onset_s", [300.0, 1200.0])
-def test_a_ten_minute_grasp_on_the_default_network_is_one_contact_with_its_energy_and_a_peak_a_skin_can_give(onset_s):
+def test_a_ten_minute_grasp_on_the_default_network_is_one_contact_with_its_energy_and_a_peak_a_skin_can_give():
     """A long grasp on the default cover: its heat flow decays as the cover warms, and a level
     fitted since long before runs high for the last seconds. It came out as up to four
     contacts, each end a few noisy readings or that lag taken for the heat flow gone; and
     its pieces carried energies of the segments' first ticks (peaks of 80 to 300 W, over
-    the observer's own bound). At 300 s the twin's baseline is still settling, at 1200 s not."""
-    grasp = touch("arm.lower.front", onset_s, 600.0, skin_c=34.3)
-    rec = forearm_run((grasp,), onset_s + 700.0)
+    the observer's own bound). At 300 s the twin's baseline is still settling (a grasp at
+    1200 s, with it settled, is the test above)."""
+    grasp = touch("arm.lower.front", 300.0, 600.0, skin_c=34.3)
+    rec = forearm_run((grasp,), 1000.0)
     _, r = observe(rec)
-    end = assert_one_contact(rec, r, grasp)
-    assert end.label == "grasp"
+    assert_a_grasp_and_peaks_a_skin_can_give(rec, r, grasp)
+
+
+def assert_a_grasp_and_peaks_a_skin_can_give(rec: Recording, r: Replay, grasp: Touch) -> None:
+    """One contact labelled a grasp, and every event's peak within max_contact_w and, at an
+    end, no less than its mean."""
+    assert assert_one_contact(rec, r, grasp).label == "grasp"
     for e in r.events:
         assert abs(e.peak_w) <= 20.0  # max_contact_w
         if e.phase == "end":
