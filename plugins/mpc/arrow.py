@@ -328,16 +328,14 @@ class ArrowIPM:
 
     @staticmethod
     def _open(red: _Reduced, T: np.ndarray, new: np.ndarray, u: np.ndarray, zb: np.ndarray) -> None:
-        """Start the newly opened branches where their own tracking puts them with the
-        supply at ``T``: the drive that minimises their cost, clipped to between none and
-        the supply's whole difference, and the clipped bound's multiplier (in place)."""
+        """Start the newly opened branches halfway between no drive and the supply's whole
+        difference at ``T``, with the multipliers of their bounds from their cost's gradient
+        there (in place). (Their own optimum with ``T`` held, clipped to that range, sits on
+        a bound in most blocks: from there a solve took 10 to 13 steps, from halfway 5 or 6.)"""
         mt_t = red.sign * (red.Mt @ T)[:, None]
         room = np.maximum(red.branch(red.h)[1][:, new] + mt_t, 0.0)
-        H = red.H_u[:, :, new]
-        grad0 = red.g_u[:, new] + red.c[:, new] * mt_t
-        free = -_Reduced.times(spd_inverses(H), grad0)
-        drive = np.clip(free, 0.0, room)
-        grad = _Reduced.times(H, drive) + grad0  # = z1 - z2 at the optimum
+        drive = 0.5 * room
+        grad = _Reduced.times(red.H_u[:, :, new], drive) + red.g_u[:, new] + red.c[:, new] * mt_t
         u[:, new] = drive
         # (set wherever the gradient points, not only where a bound holds the drive: the
         # larger products keep the start central enough for long first steps)

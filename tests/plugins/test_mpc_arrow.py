@@ -10,6 +10,7 @@ import scipy.sparse as sp
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
+from skinframe.lab.bench.mpc import timed_run
 from skinframe.records import LoopCommand
 from skinframe_plugins.mpc.arrow import ArrowIPM, spd_inverses
 from skinframe_plugins.mpc.qp import InPlaceClarabel, LoopProblem, SparseLoopSolver
@@ -131,6 +132,16 @@ def test_branches_that_open_or_close_and_a_change_of_mode_still_give_the_optimum
         assert_same_optimum(ctrl, variant, solution.z, clarabel_solution(ctrl, variant), solution.duals)
         closed = ~variant.active
         assert np.all(solution.z[ctrl.qp.drives].reshape(3, ctrl.nb)[closed] == 0.0)
+
+
+def test_a_loop_heating_from_rest_plans_its_first_periods_in_few_steps_as_its_branches_open():
+    """Heating 30 patches from rest, the branches become worth opening one after the other as
+    the supply warms past them: each period opens some. Each new branch starts halfway
+    between no drive and the supply's whole difference; from its own optimum clipped to that
+    range (on a bound in most blocks) those first solves took 11 or 12 steps where later ones
+    take 4, and they set the solve time's 95th percentile."""
+    times = timed_run(30, 120.0, "arrow", 10.0)  # every solve after the first, cold one
+    assert times.iterations.max() <= 8, times.iterations
 
 
 def test_a_solve_cut_short_fails_with_the_multipliers_of_its_last_step():
