@@ -157,6 +157,9 @@ def one_valve_each(n: int, horizon_s: float | None = 120.0, solver: str = "arrow
     return "\n".join(lines) + "\n"
 
 
+SETTLE_SOLVES = 10  # the first periods from rest, while the branches open one after the other
+
+
 @dataclasses.dataclass
 class SolveTimes:
     """One closed-loop run's solves (ms, after the first, which builds the solver)."""
@@ -170,7 +173,9 @@ class SolveTimes:
     def row(self) -> str:
         s, p, it = self.solve, self.plan, self.iterations
         outside = np.median(p - s)
-        return (f"{self.build_ms:>9.1f} {np.median(s):>9.2f} {np.percentile(s, 95):>9.2f} {s.max():>9.2f} "
+        settled = s[SETTLE_SOLVES:] if len(s) > 2 * SETTLE_SOLVES else s
+        return (f"{self.build_ms:>9.1f} {np.median(s):>9.2f} {np.percentile(s, 95):>9.2f} "
+                f"{np.percentile(settled, 95):>10.2f} {s.max():>9.2f} "
                 f"{outside:>11.2f} {int(np.median(it)):>7} {int(np.percentile(it, 95)):>7}")
 
 
@@ -210,14 +215,15 @@ def timed_run(n: int, horizon_s: float | None, solver: str, seconds: float) -> S
 def bench_solve(quick: bool) -> None:
     """Solve times of the in-place clarabel solver and of arrow, one after the other."""
     seconds = 20.0 if quick else 60.0
-    print(f"{'solver':>9} {'horizon':>8} {'patches':>8} {'build ms':>9} {'p50 ms':>9} {'p95 ms':>9} {'max ms':>9} "
-          f"{'outside ms':>11} {'it p50':>7} {'it p95':>7}")
+    print(f"{'solver':>9} {'horizon':>8} {'patches':>8} {'build ms':>9} {'p50 ms':>9} {'p95 ms':>9} {'p95 after':>10} "
+          f"{'max ms':>9} {'outside ms':>11} {'it p50':>7} {'it p95':>7}")
     for horizon_s in (120.0, None):
         for n in (1, 10, 100, 500):
             for solver in ("clarabel", "arrow"):
                 times = timed_run(n, horizon_s, solver, seconds)
                 print(f"{solver:>9} {times.horizon_s:>7.0f}s {n:>8} " + times.row(), flush=True)
-    print("(outside: the rest of the controller's period, building the problem and reading the plan; "
+    print(f"(p95 after: without the first {SETTLE_SOLVES} solves, while the branches open one after the other as the "
+          "supply warms; outside: the rest of the controller's period, building the problem and reading the plan; "
           "it: interior-point iterations)")
 
 
