@@ -53,10 +53,10 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     watchdog and safe state to the millisecond); the other the daemons, the command line and
     the dashboard's pages (they wait on a socket or a page more than they tick). One lane of
     all of them took 240 s of wall alone, the whole suite's budget."""
+    here = Path(__file__).parent
     for item in items:
-        if item.get_closest_marker("browser") is None and item.get_closest_marker("realtime") is None:
+        browser = item.get_closest_marker("browser") is not None
+        if not browser and item.get_closest_marker("realtime") is None:
             continue
-        folder = Path(str(item.fspath)).relative_to(Path(__file__).parent).parts[0]
-        lane = "realtime-boards" if folder in BOARD_TEST_FOLDERS and item.get_closest_marker("browser") is None \
-            else "realtime-services"
-        item.add_marker(pytest.mark.xdist_group(lane))
+        boards = not browser and item.path.relative_to(here).parts[0] in BOARD_TEST_FOLDERS
+        item.add_marker(pytest.mark.xdist_group("realtime-boards" if boards else "realtime-services"))

@@ -173,7 +173,7 @@ class SolveTimes:
     def row(self) -> str:
         s, p, it = self.solve, self.plan, self.iterations
         outside = np.median(p - s)
-        settled = s[SETTLE_SOLVES:] if len(s) > 2 * SETTLE_SOLVES else s
+        settled = s[SETTLE_SOLVES:] if len(s) > SETTLE_SOLVES else s
         return (f"{self.build_ms:>9.1f} {np.median(s):>9.2f} {np.percentile(s, 95):>9.2f} "
                 f"{np.percentile(settled, 95):>10.2f} {s.max():>9.2f} "
                 f"{outside:>11.2f} {int(np.median(it)):>7} {int(np.percentile(it, 95)):>7}")
