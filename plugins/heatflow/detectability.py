@@ -100,6 +100,11 @@ def poor_patch_warnings(names: Sequence[str], sensors: str, test: GlrDetector, n
     window_s = ticks * tick_s
     remedies = "quieter readings (noise_c) or a target further from skin temperature would shorten that"
     remedies = ("A surface sensor on the patch, " + remedies) if sensors != "surface sensor" else remedies.capitalize()
+    # seen through the pipe, a contact of minutes comes out in pieces with gaps of minutes (the
+    # step model's signature does not follow a grasp's), and the guard's timer starts again
+    long_contacts = ("" if sensors == "surface sensor" else
+                     ". A contact of minutes may also be told in pieces, with gaps longer than safety.contact_gap_s, "
+                     "so a safety.contact_limits row may engage late or not at all on this patch")
     out = []
     for j in np.flatnonzero(grasp > poor_delay_s):
         found = (f"is expected to be found about {_seconds(grasp[j])} after it begins" if math.isfinite(grasp[j])
@@ -108,7 +113,7 @@ def poor_patch_warnings(names: Sequence[str], sensors: str, test: GlrDetector, n
                  else "a light touch not at all")
         out.append((names[j], f"patch '{names[j]}' ({sensors}): a firm grasp (skin at {skin_c:g} degC, the cover at "
                               f"its target of {targets_c[j]:g}) {found}, {light}; a contact that ends sooner brings "
-                              f"less heat and may go unseen. {remedies}"))
+                              f"less heat and may go unseen. {remedies}{long_contacts}"))
     return out
 
 

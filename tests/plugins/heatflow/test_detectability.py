@@ -112,6 +112,7 @@ def test_a_contact_without_heat_is_never_expected_to_be_found():
     [(name, text)] = poor_patch_warnings(["p"], "surface sensor", test, net, 0.1, np.array([34.0]), 34.0, 5.0)
     assert name == "p" and "is not expected to be found within the test's window of 15 s" in text
     assert "a light touch not at all" in text and "surface sensor on the patch" not in text
+    assert "contact_limits" not in text  # a surface-sensed contact is followed whole
 
 
 def test_patches_seen_through_the_pipe_alone_are_warned_about_once_at_start_each_by_name():
@@ -123,6 +124,8 @@ def test_patches_seen_through_the_pipe_alone_are_warned_about_once_at_start_each
         assert f"patch '{e.patches[0]}' (pipe sensor only): a firm grasp" in e.reason
         assert "is expected to be found about" in e.reason and "s after it begins" in e.reason
         assert "A surface sensor on the patch" in e.reason
+        # what a user relying on duration-aware limits must know: they may not engage here
+        assert "a safety.contact_limits row may engage late or not at all on this patch" in e.reason
     assert skin.guard.trips == {}  # a warning: the loop runs on
     _, events = run_events(TWO_BRANCHES % ", poor_delay_s: 120", 1.0)
     assert not [e for e in events if "firm grasp" in e.reason]  # the user's bound: none is that slow
