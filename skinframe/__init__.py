@@ -10,6 +10,7 @@ Everything here is imported on first use, so ``import skinframe`` stays cheap.
 
 from __future__ import annotations
 
+import time as _time
 from typing import TYPE_CHECKING
 
 from ._lazy import lazy_exports
@@ -30,6 +31,12 @@ from .errors import (
     SafetyTrip,
     SkinframeError,
 )
+
+#: When the package was first imported (``time.monotonic()``): the start of a ``skinframe``
+#: command, its imports of numpy and the plugins included, the interpreter's own start before
+#: it (some 20 ms) not. (The kernel's start time of the process is its fork's: a shell that
+#: runs a command as the last of a chain execs it in the process it forked for the chain.)
+IMPORTED_MONOTONIC_S = _time.monotonic()
 
 __version__ = "0.1.0"
 

@@ -5,12 +5,12 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
-import os
 import shutil
 import sys
 import time
 from typing import Any
 
+import skinframe
 from skinframe.config.reader import load_layout
 from skinframe.config.scenario import load_scenario
 from skinframe.engine.clocks import Clock, RealTimeClock, SimulatedClock
@@ -98,7 +98,7 @@ def _run_daemon(layout: Layout, plugins: Plugins, scenario: Any, clock: Clock, a
 
     def on_tick(info: Any) -> None:
         if not first_tick:
-            first_tick["after_s"] = process_age_s()
+            first_tick["after_s"] = time.monotonic() - skinframe.IMPORTED_MONOTONIC_S
         status.tick(info)
     summary = daemon.run(duration, on_tick=on_tick)
     status.clear()
@@ -235,22 +235,9 @@ class StatusLine:
             sys.stderr.flush()
 
 
-def process_age_s() -> float | None:
-    """Seconds since this process started (the interpreter's start-up included); None where
-    ``/proc`` does not say."""
-    try:
-        with open("/proc/self/stat", encoding="ascii") as f:
-            started_ticks = int(f.read().rsplit(")", 1)[1].split()[19])
-        with open("/proc/uptime", encoding="ascii") as f:
-            uptime_s = float(f.read().split()[0])
-    except (OSError, ValueError, IndexError):
-        return None
-    return uptime_s - started_ticks / os.sysconf("SC_CLK_TCK")
-
-
 def format_summary(skin: Any, summary: Any, record: str | None, first_tick_after_s: float | None = None) -> str:
     """The end-of-run summary printed by ``skinframe run`` (``first_tick_after_s``: when the
-    first tick came, counted from the process's start)."""
+    first tick came, counted from skinframe's first import, :data:`skinframe.IMPORTED_MONOTONIC_S`)."""
     numbered = f" (#{summary.last_seq - summary.events + 1} to #{summary.last_seq})" if summary.events else ""
     lines = [f"run ended ({summary.reason}): {summary.sim_s:.1f} s simulated in {summary.wall_s:.2f} s wall "
              f"({summary.speed:.0f}x), {summary.ticks} ticks, {summary.events} events{numbered}"]
@@ -262,7 +249,7 @@ def format_summary(skin: Any, summary: Any, record: str | None, first_tick_after
         lines.append(f"  tick start jitter: p50 {summary.jitter.percentile(50) * 1e3:.2f} ms, "
                      f"p99 {summary.jitter.percentile(99) * 1e3:.2f} ms, max {summary.jitter.max_s * 1e3:.2f} ms")
     if first_tick_after_s is not None:
-        lines.append(f"  start-up: first tick {first_tick_after_s:.2f} s after the process started, taking "
+        lines.append(f"  start-up: first tick {first_tick_after_s:.2f} s after the command started, taking "
                      f"{summary.first_tick_s * 1e3:.1f} ms (controllers and observers prepared in {skin.prepare_s:.2f} s)")
     tick = summary.tick_time
     if tick.count:

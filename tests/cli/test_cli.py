@@ -5,6 +5,7 @@ from __future__ import annotations
 import re
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -42,6 +43,22 @@ def test_paper_runs_30_minutes(capsys):
     assert "1800.0 s simulated" in out and "loop main: ran without trips; left in its safe state" in out
     cover = float(re.search(r"cover: (\d+\.\d+) degC \(target 25\)", out).group(1))
     assert abs(cover - 25.0) < 0.5  # from 22 degC: the prototype's patch reaches its target
+
+
+@pytest.mark.realtime
+def test_the_start_up_line_counts_from_the_command_not_from_the_shell_that_execs_it():
+    """A shell runs the last command of a chain (the README's demo line) by exec in the process
+    it forked for the chain: the kernel's start time of that process is the fork's. The
+    start-up line counted from it, and a fresh clone's demo said its first tick came 33 s
+    after it started: the venv and pip install before it."""
+    wait_s = 3.0
+    start = time.monotonic()
+    out = subprocess.run(["bash", "-c", f"sleep {wait_s} && exec {sys.executable} -m skinframe.cli run "
+                          f"{CONFIGS / 'forearm.yaml'} --duration 1s --speed max --quiet"],
+                         capture_output=True, text=True, check=True).stdout
+    command_s = time.monotonic() - start - wait_s
+    after_s = float(re.search(r"start-up: first tick (\d+\.\d+) s after the command started", out).group(1))
+    assert 0.0 < after_s < command_s  # the sleep before the exec not counted
 
 
 @pytest.mark.realtime
@@ -176,7 +193,7 @@ def test_the_summary_lists_a_trip_that_was_cleared_and_the_run_still_failed():
     assert summary.trips == {} and summary.failed
     assert [(h["loop"], h["t"], h["cleared_t"]) for h in summary.trip_history] == [("arm", 2.0, 4.0)]
     text = format_summary(skin, summary, None, first_tick_after_s=1.5)
-    assert "start-up: first tick 1.50 s after the process started, taking " in text
+    assert "start-up: first tick 1.50 s after the command started, taking " in text
     assert f"tick time: p50 {summary.tick_time.percentile(50) * 1e3:.2f} ms" in text
     assert "loop arm: tripped 1 time(s), cleared" in text
     assert "trip at 2.0 s (safety): a trip for the test; cleared at 4.0 s" in text
