@@ -11,8 +11,10 @@ import logging
 import math
 import re
 import sys
+import time
 from typing import Sequence
 
+import skinframe
 from skinframe import __version__
 from skinframe.errors import ConfigError, PluginError, SkinframeError
 from skinframe.plugin.manager import Plugins, load_plugins
@@ -214,9 +216,17 @@ def build_parser(plugins: Plugins | None = None) -> argparse.ArgumentParser:
     return parser
 
 
+#: A call of :func:`main` this long after skinframe's first import is a program's that imported
+#: it before, not a command's start: its start-up is then counted from the call
+IMPORT_TO_MAIN_S = 1.0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``skinframe`` command; returns the exit code."""
+    called = time.monotonic()
     args = build_parser().parse_args(argv)
+    imported = skinframe.IMPORTED_MONOTONIC_S
+    args.started_monotonic_s = imported if called - imported < IMPORT_TO_MAIN_S else called
     from skinframe.service import logs
     logs.configure([logging.WARNING, logging.INFO, logging.DEBUG][min(args.verbose, 2)], args.log_format)
     try:

@@ -10,7 +10,6 @@ import sys
 import time
 from typing import Any
 
-import skinframe
 from skinframe.config.reader import load_layout
 from skinframe.config.scenario import load_scenario
 from skinframe.engine.clocks import Clock, RealTimeClock, SimulatedClock
@@ -98,7 +97,7 @@ def _run_daemon(layout: Layout, plugins: Plugins, scenario: Any, clock: Clock, a
 
     def on_tick(info: Any) -> None:
         if not first_tick:
-            first_tick["after_s"] = time.monotonic() - skinframe.IMPORTED_MONOTONIC_S
+            first_tick["after_s"] = time.monotonic() - args.started_monotonic_s
         status.tick(info)
     summary = daemon.run(duration, on_tick=on_tick)
     status.clear()
@@ -237,7 +236,8 @@ class StatusLine:
 
 def format_summary(skin: Any, summary: Any, record: str | None, first_tick_after_s: float | None = None) -> str:
     """The end-of-run summary printed by ``skinframe run`` (``first_tick_after_s``: when the
-    first tick came, counted from skinframe's first import, :data:`skinframe.IMPORTED_MONOTONIC_S`)."""
+    first tick came, counted from the command's start: skinframe's first import, or the call of
+    :func:`~skinframe.cli.main.main` by a program that imported it long before)."""
     numbered = f" (#{summary.last_seq - summary.events + 1} to #{summary.last_seq})" if summary.events else ""
     lines = [f"run ended ({summary.reason}): {summary.sim_s:.1f} s simulated in {summary.wall_s:.2f} s wall "
              f"({summary.speed:.0f}x), {summary.ticks} ticks, {summary.events} events{numbered}"]

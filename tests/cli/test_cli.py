@@ -38,8 +38,13 @@ def test_forearm_demo_runs_drives_patches_toward_targets_and_ends_safe(tmp_path,
 
 @pytest.mark.slow
 def test_paper_runs_30_minutes(capsys):
+    called = time.monotonic()
     assert main(["run", str(CONFIGS / "paper.yaml"), "--duration", "30m", "--speed", "max", "--quiet"]) == 0
+    within_s = time.monotonic() - called
     out = capsys.readouterr().out
+    # called by a program that imported skinframe long before: its start-up counts from the call
+    after_s = float(re.search(r"start-up: first tick (\d+\.\d+) s after the command started", out).group(1))
+    assert 0.0 < after_s < within_s
     assert "1800.0 s simulated" in out and "loop main: ran without trips; left in its safe state" in out
     cover = float(re.search(r"cover: (\d+\.\d+) degC \(target 25\)", out).group(1))
     assert abs(cover - 25.0) < 0.5  # from 22 degC: the prototype's patch reaches its target
