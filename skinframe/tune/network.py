@@ -267,7 +267,7 @@ def _standing(names: list[str], result: so.OptimizeResult, model: "_Simulation",
     x = result.x
     jac = result.jac
     series = model.residual_series(x)
-    r = np.nan_to_num(np.concatenate(series)) / scale
+    r = _flat(series) / scale
     dof = max(len(r) - len(x), 1)
     correlation = _correlation_time(series)
     s2 = float(r @ r) / dof * correlation
@@ -514,7 +514,7 @@ class _Simulation:
         return out
 
     def residuals(self, x: np.ndarray) -> np.ndarray:
-        return np.nan_to_num(np.concatenate(self.residual_series(x)))
+        return _flat(self.residual_series(x))
 
     def patch_rms(self, pred: np.ndarray) -> dict[str, tuple[float, float]]:
         """Per patch, the RMS of a prediction (:meth:`simulate`) against its pipe and surface."""
@@ -525,6 +525,11 @@ class _Simulation:
                    else float("nan") for j, meas in enumerate((d.pipe, d.surface))]
             out[name] = (rms[0], rms[1])
         return out
+
+
+def _flat(series: list[np.ndarray]) -> np.ndarray:
+    """Residual series end to end, a missing reading's residual 0 (what the fit minimises)."""
+    return np.nan_to_num(np.concatenate(series))
 
 
 def _column_means(x: np.ndarray) -> np.ndarray:

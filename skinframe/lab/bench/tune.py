@@ -32,7 +32,7 @@ from skinframe.tune.experiment import TunePlan
 from skinframe.tune.fopdt import FOPDTFit
 from skinframe.tune.network import NetworkFit, fit_network, observed_network
 from skinframe.tune.runner import ExperimentRun, plan_loops, run_experiments
-from skinframe_plugins.sim.presets import params_for
+from skinframe_plugins.heatflow.observer import HeatFlowObserver
 
 from .detect import evaluate, forearm, recorded
 from .identify import reference_fits
@@ -105,8 +105,8 @@ def tune_layout(layout: Layout, record: Path, plan: TunePlan = TunePlan()) -> tu
 def true_network(network: str) -> LumpedNetwork:
     """The simulated plant of :data:`NETWORKS`' ``network`` as an observer's network."""
     given = dict(item.split(": ") for item in NETWORKS[network][0].split(", "))
-    p = params_for(given.pop("preset"), {k: float(v) for k, v in given.items()})
-    return LumpedNetwork(**{f.name: getattr(p, f.name) for f in dataclasses.fields(LumpedNetwork)})
+    preset = given.pop("preset")
+    return HeatFlowObserver.assumed_network({"params": preset, **{k: float(v) for k, v in given.items()}})
 
 
 def observed_layout(network: str, seed: int = 5) -> str:
