@@ -101,10 +101,10 @@ def poor_patch_warnings(names: Sequence[str], sensors: str, test: GlrDetector, n
     remedies = "quieter readings (noise_c) or a target further from skin temperature would shorten that"
     remedies = ("A surface sensor on the patch, " + remedies) if sensors != "surface sensor" else remedies.capitalize()
     # seen through the pipe, a contact of minutes comes out in pieces with gaps of minutes (the
-    # step model's signature does not follow a grasp's), and the guard's timer starts again
+    # step model's signature does not follow a grasp's): the guard does not time it
     long_contacts = ("" if sensors == "surface sensor" else
-                     ". A contact of minutes may also be told in pieces, with gaps longer than safety.contact_gap_s, "
-                     "so a safety.contact_limits row may engage late or not at all on this patch")
+                     ". A contact of minutes may also be told in pieces or end early, so the safety guard does not "
+                     "time this patch's contacts: it holds it to every safety.contact_limits row at all times")
     out = []
     for j in np.flatnonzero(grasp > poor_delay_s):
         found = (f"is expected to be found about {_seconds(grasp[j])} after it begins" if math.isfinite(grasp[j])

@@ -210,6 +210,11 @@ class HeatFlowObserver(Observer):
                                        self.o["skin_c"], self.o["poor_delay_s"])
         return out
 
+    def times_contacts(self) -> np.ndarray:
+        """Patches with a surface sensor. Through the pipe alone a contact of minutes comes out
+        in pieces, with gaps of minutes, or ends early: the guard must not time it."""
+        return self.has_surface.copy()
+
     def misfit(self) -> np.ndarray:
         """Per patch: the learnt spread of its innovations at rest in units of the stated noise
         (NaN until a baseline time's worth of rest has been learnt)."""

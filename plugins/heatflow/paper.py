@@ -83,6 +83,11 @@ class PaperHeatFlowObserver(Observer):
         q_aw = (o["ambient_c"] - t_w) / o["r_aw_k_w"]
         return t_w, q_w + q_aw
 
+    def times_contacts(self) -> np.ndarray:
+        """None of its patches: a threshold on the pipe's heat flow keeps no contact whole as
+        the cover warms towards the skin and its heat flow falls under it."""
+        return np.zeros(len(self.names), dtype=bool)
+
     def update(self, state: LoopState) -> ObserverOutput:
         self.heating = heating(state, self.heating)
         # both parameter sets run all along, so switching between them switches between two

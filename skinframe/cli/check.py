@@ -29,7 +29,8 @@ def check(args: argparse.Namespace) -> int:
 def detection_warnings(layout: Layout) -> list[str]:
     """What the layout's observers would warn about at start-up (patches they see poorly),
     from the observers alone: no device, sink or file is made or opened."""
-    from skinframe.engine.skin import observer_groups
+    from skinframe.engine.skin import observer_groups, untimed_patches
+    from skinframe.safety.guard import SafetyGuard
 
     lines = []
     try:
@@ -44,6 +45,10 @@ def detection_warnings(layout: Layout) -> list[str]:
         except Exception as exc:
             lines.append(f"detection: the observer of loop '{loop.name}' ({group.kind}) could not say "
                          f"({type(exc).__name__}: {exc})")
+    guard = SafetyGuard(layout)
+    for loop in layout.loops.values():
+        guard.hold_untimed(loop.name, untimed_patches(loop, [g for spec, g in groups if spec is loop]))
+        lines += [f"safety: {text}" for _, text in guard.untimed_notices(loop)]
     return lines
 
 

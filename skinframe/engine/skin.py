@@ -122,6 +122,27 @@ def observer_groups(spec: LoopSpec, registry: Any, tick_s: float) -> list[Observ
     return observers
 
 
+def untimed_patches(spec: LoopSpec, groups: Sequence[ObserverGroup]) -> np.ndarray:
+    """Per patch of the loop, whether an observer watches it and does not time its contacts
+    (:meth:`Observer.times_contacts`): the guard then holds it to the contact limits at all
+    times. An observer whose answer fails or is malformed times none of its patches (the
+    safe reading); patches no observer watches are never in contact."""
+    untimed = np.zeros(len(spec.patches), dtype=bool)
+    for group in groups:
+        try:
+            timed = group.observer.times_contacts()
+            if timed is not None:
+                timed = np.asarray(timed, dtype=bool).reshape(len(group.index))
+        except Exception as exc:
+            log.warning("%s: observer of loop '%s': times_contacts() failed (%s: %s): the guard holds its "
+                        "patches to the contact limits at all times", plugin_context(group.plugin, group.kind),
+                        spec.name, type(exc).__name__, exc)
+            timed = np.zeros(len(group.index), dtype=bool)
+        if timed is not None:
+            untimed[group.index] = ~timed
+    return untimed
+
+
 @dataclass
 class LoopRuntime:
     """The live state of one loop."""
@@ -210,6 +231,8 @@ class Skin:
         self.sensor_layout = SensorLayout(channels)
         self.frames: dict[str, ChannelFrame] = {n: ChannelFrame.empty(c) for n, c in channels.items()}
         self.loops = [self._loop_runtime(spec) for spec in layout.loops.values()]
+        for lr in self.loops:
+            self.guard.hold_untimed(lr.spec.name, untimed_patches(lr.spec, lr.observers))
         self.sinks: dict[str, Sink] = {}
         for name, sink_spec in layout.sinks.items():
             kind = self.plugins.registry.get("sink", sink_spec.kind)

@@ -167,6 +167,9 @@ def observe(skin: Skin, lr: LoopRuntime, state: LoopState, tick: TickInfo) -> No
     if not lr.observers:
         return
     heat, contact = state.heat_flow_w.copy(), state.contact.copy()
+    if not lr.observers[0].announced:  # once, with the observers' own start-up warnings
+        tick.events.extend(FaultEvent(tick.t, "safety", text, lr.spec.name, (name,), latched=False)
+                           for name, text in skin.guard.untimed_notices(lr.spec))
     for group in lr.observers:
         if not group.announced:
             tick.events.extend(startup_warnings(lr, group, tick.t))

@@ -217,6 +217,15 @@ class Observer(ABC):
         latch (nothing is wrong with the plant) and logs it. Default: none."""
         return []
 
+    def times_contacts(self) -> np.ndarray | None:
+        """Per patch of ``context.patches``: whether the safety guard may time its contacts from
+        this observer's ``contact`` flags, i.e. whether a contact of many minutes comes out as
+        one contact (or as pieces with gaps shorter than ``safety.contact_gap_s``). Where it
+        does not, the guard holds the patch to every ``safety.contact_limits`` row at all times,
+        as if a contact had gone on since the start. None: every patch (the default); an
+        observer that cannot keep a long contact whole on some patches must say so here."""
+        return None
+
     @classmethod
     def assumed_network(cls, options: Mapping[str, Any]) -> LumpedNetwork | None:
         """The lumped network this kind assumes with ``options``, if it assumes one and takes

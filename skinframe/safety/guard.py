@@ -74,6 +74,8 @@ class SafetyGuard:
         self.contact_since = {name: np.full(len(loop.patches), np.nan) for name, loop in layout.loops.items()}
         self.contact_seen = {name: np.full(len(loop.patches), np.nan) for name, loop in layout.loops.items()}
         self._timing = {name: False for name in layout.loops}  # any contact_since set (read every tick)
+        self.untimed: dict[str, np.ndarray] = {}  # loop -> patches held to the contact limits at all times
+        self._untimed_bounds: dict[str, tuple[np.ndarray, np.ndarray]] = {}  # loop -> their (low, high)
         self._trip_limits = {name: (readonly(np.full(len(loop.patches), self.limits.trip_min_c)),
                                     readonly(np.full(len(loop.patches), self.limits.trip_max_c)))
                              for name, loop in layout.loops.items()}
@@ -220,19 +222,72 @@ class SafetyGuard:
             cached = self._branches[loop.name] = np.array([p.branch for p in loop.patches], dtype=int)
         return cached
 
+    def hold_untimed(self, loop: str, untimed: np.ndarray) -> None:
+        """The patches of ``loop`` (a mask over its patches) whose contacts their observer does
+        not time (:meth:`~skinframe.plugin.interfaces.Observer.times_contacts`): each is held to
+        every contact limit at all times, as if a contact had gone on since the start."""
+        mask = np.asarray(untimed, dtype=bool)
+        if not any_set(mask):
+            self.untimed.pop(loop, None)
+            self._untimed_bounds.pop(loop, None)
+            return
+        low, high = (a.copy() for a in self._trip_limits[loop])
+        for row in self.limits.contact_limits:
+            if row.max_c is not None:
+                high[mask] = np.minimum(high[mask], row.max_c)
+            if row.min_c is not None:
+                low[mask] = np.maximum(low[mask], row.min_c)
+        self.untimed[loop] = readonly(mask.copy())
+        self._untimed_bounds[loop] = (readonly(low), readonly(high))
+
+    def untimed_bounds(self, loop: str) -> tuple[np.ndarray, np.ndarray] | None:
+        """The (low, high) cover limits every contact limit row together sets, per patch of
+        ``loop``, where its contacts are not timed (the trip limits elsewhere); None if the
+        loop has no such patch."""
+        return self._untimed_bounds.get(loop)
+
+    def untimed_notices(self, loop: LoopSpec) -> list[tuple[str, str]]:
+        """``(patch name, sentence)`` for each patch of ``loop`` held to the contact limits at
+        all times where that narrows what the cover limits alone allow, or leaves its target
+        out of reach: what a user must know at start-up."""
+        bounds = self._untimed_bounds.get(loop.name)
+        if bounds is None:
+            return []
+        lim, untimed = self.limits, self.untimed[loop.name]
+        out = []
+        for j in np.flatnonzero(untimed):
+            low, high = float(bounds[0][j]), float(bounds[1][j])
+            patch = loop.patches[j]
+            unreachable = not low <= patch.target_c <= high
+            narrower_low, narrower_high = low > lim.cover_min_c, high < lim.cover_max_c
+            if not (narrower_low or narrower_high or unreachable):
+                continue
+            kept = (f"within {low:g}..{high:g} degC" if narrower_low and narrower_high else
+                    f"at or above {low:g} degC" if narrower_low else f"at or below {high:g} degC")
+            text = (f"patch '{patch.name}': its observer does not time its contacts, so the guard holds it to every "
+                    f"safety.contact_limits row at all times: its cover is kept {kept}, and "
+                    f"{lim.contact_tolerance_c:g} degC beyond that trips the loop")
+            if unreachable:
+                text += f"; its target of {patch.target_c:g} degC is outside that and will not be reached"
+            out.append((patch.name, text))
+        return out
+
     def contact_limits(self, loop: LoopSpec, contact: np.ndarray | None, t: float) -> tuple[np.ndarray, np.ndarray]:
         """Per patch, the (low, high) cover limits its contact allows now (the trip limits
         for patches not in contact); tracks when each contact started. A contact that stopped
-        less than ``contact_gap_s`` ago is still timed, and its limits still hold."""
+        less than ``contact_gap_s`` ago is still timed, and its limits still hold. A patch whose
+        contacts are not timed (:meth:`hold_untimed`) is held to every row at all times."""
         since, seen = self.contact_since[loop.name], self.contact_seen[loop.name]
         n = len(since)
         lim = self.limits
-        low, high = self._trip_limits[loop.name]
+        untimed = self.untimed.get(loop.name)
+        low, high = self._untimed_bounds[loop.name] if untimed is not None else self._trip_limits[loop.name]
         if contact is None or len(contact) != n:
             return low, high
         touching = np.asarray(contact, dtype=bool)
-        if not any_set(touching) and not self._in_contact(loop.name):
+        if not any_set(touching) and not self._timing[loop.name]:
             return low, high
+        low, high = self._trip_limits[loop.name]
         seen[touching] = t
         with np.errstate(invalid="ignore"):
             gone = ~touching & ~(t - seen <= lim.contact_gap_s)  # never seen, or gone longer than the gap
@@ -241,6 +296,8 @@ class SafetyGuard:
         timed = ~np.isnan(since)
         self._timing[loop.name] = any_set(timed)
         held = np.where(timed, t - since, -1.0)
+        if untimed is not None:
+            held = np.where(untimed, np.inf, held)
         for row in lim.contact_limits:
             applies = held >= row.after_s
             if row.max_c is not None:
@@ -250,8 +307,9 @@ class SafetyGuard:
         return low, high
 
     def _in_contact(self, loop: str) -> bool:
-        """Whether any patch of ``loop`` is in a contact the guard is timing."""
-        return self._timing[loop]
+        """Whether any patch of ``loop`` is in a contact the guard is timing, or held to the
+        contact limits at all times."""
+        return self._timing[loop] or loop in self.untimed
 
     def _contact_problem(self, loop: LoopSpec, readings: LoopReadings, low: np.ndarray, high: np.ndarray,
                          t: float) -> str | None:
@@ -261,6 +319,11 @@ class SafetyGuard:
         for bad, word, limit in ((cover > high + tol, "above", high), (cover < low - tol, "below", low)):
             if any_set(bad):
                 j = int(np.flatnonzero(bad)[0])
+                untimed = self.untimed.get(loop.name)
+                if untimed is not None and untimed[j]:
+                    return (f"contact limit: patch '{loop.patches[j].name}', whose contacts its observer does not time "
+                            f"and which is held to its contact limits at all times, reads {shown_c(cover[j])} degC, "
+                            f"{word} the {limit[j]:g} degC limit (tolerance {tol:g})")
                 held = t - self.contact_since[loop.name][j]
                 return (f"contact limit: patch '{loop.patches[j].name}' has been in contact for {held / 60:.1f} min "
                         f"and reads {shown_c(cover[j])} degC, {word} the {limit[j]:g} degC limit for a contact that long "

@@ -253,3 +253,85 @@ def test_a_long_grasp_engages_its_contact_limit(layout, patch, after_s, max_c):
     assert trip and trip[0].reason.startswith(f"contact limit: patch '{patch}' has been in contact for {minutes}"), trip
     assert 400.0 + after_s <= trip[0].t < 400.0 + after_s + 2.0
     skin.close()
+
+
+# --- patches whose contacts are not timed --------------------------------------------------------
+
+def _skin_observed_by(times_contacts):
+    """ONE_PATCH watched by an observer that finds no contact and answers ``times_contacts``
+    (a callable) when asked whether its contacts can be timed."""
+    from skinframe import hookimpl
+    from skinframe.plugin.interfaces import Observer
+    from skinframe.records import ObserverOutput
+
+    class Quiet(Observer):
+        def update(self, state):
+            n = len(self.context.patches)
+            return ObserverOutput(np.zeros(n), np.zeros(n, dtype=bool), [])
+
+        def times_contacts(self):
+            return times_contacts()
+
+    class P:
+        @hookimpl
+        def skinframe_register_kinds(self, registry):
+            registry.add_observer("quiet", Quiet, {})
+
+    plugins = plugins_with(("quiet-plugin", P()))
+    text = ONE_PATCH.replace("    controller:", "    observer: {kind: quiet}\n    controller:")
+    return Skin(parse_layout(text, plugins=plugins), plugins)
+
+
+def test_an_observer_that_cannot_say_whether_it_times_contacts_gets_its_patches_held_at_all_times(caplog):
+    assert _skin_observed_by(lambda: None).guard.untimed == {}  # the default: the observer's flags are timed
+    assert _skin_observed_by(lambda: np.array([True])).guard.untimed == {}
+    assert _skin_observed_by(lambda: np.array([False])).guard.untimed["arm"].tolist() == [True]
+
+    def broken():
+        raise RuntimeError("no idea")
+
+    with caplog.at_level("WARNING"):
+        skin = _skin_observed_by(broken)
+    assert skin.guard.untimed["arm"].tolist() == [True]  # the safe reading of no answer
+    assert ("plugin 'quiet-plugin' (kind 'quiet'): observer of loop 'arm': times_contacts() failed "
+            "(RuntimeError: no idea)") in caplog.text
+    assert _skin_observed_by(lambda: np.array([True, False])).guard.untimed["arm"].tolist() == [True]  # malformed
+
+
+@pytest.mark.slow
+def test_a_long_grasp_on_a_patch_seen_through_the_pipe_alone_meets_its_contact_limit_long_before_ten_minutes():
+    """Through the pipe alone a grasp of minutes comes out in pieces or ends early, so the
+    guard does not time it: its ten-minute limit holds from the start. The grasp warms the
+    cover past it well within the ten minutes, and the loop trips; at rest it never does."""
+    text = dedent("""
+        skin: test
+        tick_s: 0.1
+        devices:
+          d: {kind: sim, seed: 3}
+        loops:
+          l:
+            actuator: d
+            peltier: {min_c: 10, max_c: 40}
+            pump: {flow_ml_min: 300}
+            controller: {kind: bangbang, period_s: 1.0}
+            sensors: {tank: d/ch0}
+            observer: {kind: heatflow}
+            branches:
+              - {valve: 0, patches: [{name: held, sensors: {pipe: d/ch1}, target_c: 27}]}
+              - {valve: 1, patches: [{name: other, sensors: {pipe: d/ch3}, target_c: 28}]}
+        safety:
+          contact_limits: [{after_s: 600, max_c: 27.5}]
+    """)
+    skin, events, _ = run_skin(text, 300.0)
+    assert skin.guard.untimed["l"].tolist() == [True, True] and skin.guard.trips == {}
+    notices = [e for e in wait_for(events) if isinstance(e, FaultEvent) and e.source == "safety"]
+    assert [(e.patches, e.latched, e.t) for e in notices] == [(("held",), False, 0.0), (("other",), False, 0.0)]
+    assert "its cover is kept at or below 27.5 degC" in notices[0].reason
+    assert "its target of 28 degC is outside that and will not be reached" in notices[1].reason
+    skin.close()
+    grasp = "scenario:\n  touches: [{patch: held, onset_s: 100, duration_s: 660, kind: grasp, skin_c: 34.9}]\n"
+    skin, events, _ = run_skin(text + grasp, 400.0)
+    trip = [e for e in wait_for(events) if isinstance(e, FaultEvent) and e.latched]
+    assert trip and trip[0].reason.startswith("contact limit: patch 'held', whose contacts its observer does not time")
+    assert 100.0 < trip[0].t < 400.0  # within the grasp's first five minutes, not after its tenth
+    skin.close()

@@ -314,6 +314,40 @@ def test_a_contact_limit_clamps_heating_before_it_trips():
     assert not guard.trips and out.peltier_setpoint_c <= 35.0
 
 
+def test_a_patch_whose_contacts_are_not_timed_is_held_to_every_contact_limit_from_the_start():
+    """An observer that cannot keep a long contact whole on a patch (through the pipe alone)
+    says so; the guard then applies the ten-minute limit at once, contact told or not."""
+    text = ONE_PATCH + "safety:\n  contact_limits: [{after_s: 600, max_c: 35}]\n"
+    timed = SafetyGuard(parse_layout(text))
+    hold_contact(timed, 35.8, 0.0, 30.0)
+    assert not timed.trips  # a contact of half a minute: the 600 s row does not apply yet
+    guard = SafetyGuard(parse_layout(text))
+    guard.hold_untimed("arm", np.array([True]))
+    out = hold_contact(guard, 35.2, 0.0, 5.0, contact=False)
+    assert not guard.trips and out.peltier_setpoint_c <= 35.0  # clamped from the first second
+    hold_contact(guard, 35.8, 6.0, 7.0, contact=False)
+    assert guard.trips["arm"].reason == (
+        "contact limit: patch 'arm.front', whose contacts its observer does not time and which is held to its "
+        "contact limits at all times, reads 35.80 degC, above the 35 degC limit (tolerance 0.5)")
+    [(name, notice)] = guard.untimed_notices(guard.layout.loops["arm"])
+    assert name == "arm.front" and "its cover is kept at or below 35 degC, and 0.5 degC beyond that trips" in notice
+    assert "target" not in notice  # its target (30) is within
+    guard.hold_untimed("arm", np.array([False]))  # timed after all: back to the contact's own clock
+    assert guard.untimed_notices(guard.layout.loops["arm"]) == [] and "arm" not in guard.untimed
+
+
+def test_an_untimed_patch_whose_target_a_contact_limit_rules_out_is_told_so_and_the_defaults_say_nothing():
+    text = ONE_PATCH + "safety:\n  contact_limits: [{after_s: 60, min_c: 31}, {after_s: 600, max_c: 38}]\n"
+    guard = SafetyGuard(parse_layout(text))
+    guard.hold_untimed("arm", np.array([True]))
+    [(_, notice)] = guard.untimed_notices(guard.layout.loops["arm"])
+    assert "kept within 31..38 degC" in notice and "its target of 30 degC is outside that and will not be reached" \
+        in notice
+    plain = SafetyGuard(parse_layout(ONE_PATCH))  # the default rows ask no more than the cover limits do
+    plain.hold_untimed("arm", np.array([True]))
+    assert plain.untimed_notices(plain.layout.loops["arm"]) == []
+
+
 def test_contact_limits_and_watch_settings_are_checked_against_the_hard_limits():
     text = ONE_PATCH + ("safety:\n  contact_limits: [{after_s: 60, max_c: 45}, {after_s: 10, min_c: 20, max_c: 18}]\n"
                         "  watch: {fraction: 0.99}\n")

@@ -247,11 +247,12 @@ def bench_long_contacts(registry: Any, quick: bool) -> None:
     print(f"\nten-minute grasps ({len(seeds)} per preset and sensor set; onset at {LONG_ONSET_S:g} s, "
           f"the forearm with bang-bang control and setpoint changes):")
     print(f"  {'preset':<8} {'sensors':<10} {'contacts':>9} {'early ends':>11} {'longest unbroken':>17} "
-          f"{'onset error':>12} {'end error':>10}")
+          f"{'onset error':>12} {'end error':>10}  contact limits")
     for preset in ("default", "paper"):
         layout = forearm(preset)
         loop = next(iter(layout.loops.values()))
         results: dict[str, list[LongContact]] = {"surface": [], "pipe only": []}
+        timed: dict[str, bool] = {}  # whether the observer lets the guard time the touched patches' contacts
         for seed in seeds:
             rng = np.random.default_rng(seed)
             patch = loop.patches[int(rng.integers(len(loop.patches)))].name
@@ -262,6 +263,9 @@ def bench_long_contacts(registry: Any, quick: bool) -> None:
             rec = recorded(layout, Scenario((truth,), (), changes), duration)
             for sensors, patches in (("surface", loop.patches), ("pipe only", without_surface(loop))):
                 obs = build_observer(registry, "heatflow", loop, patches, {"params": preset}, layout.tick_s)
+                says = obs.times_contacts()
+                timed[sensors] = timed.get(sensors, True) and (
+                    says is None or bool(says[[p.name for p in loop.patches].index(patch)]))
                 results[sensors].append(long_contact(rec, replay(rec, obs), truth))
         for sensors, got in results.items():
             contacts = "/".join(str(g.contacts) for g in got)
@@ -269,8 +273,9 @@ def bench_long_contacts(registry: Any, quick: bool) -> None:
             longest = "/".join(f"{g.longest_s:.0f}" for g in got)
             onset = np.nanmedian([g.onset_error_s for g in got])
             end = np.nanmedian([g.end_error_s for g in got])
+            limits = "timed from the contact" if timed[sensors] else "held at all times"
             print(f"  {preset:<8} {sensors:<10} {contacts:>9} {early:>11} {longest + ' s':>17} {onset:>+11.1f}s "
-                  f"{end:>+9.1f}s")
+                  f"{end:>+9.1f}s  {limits}")
 
 
 def bench_noise(registry: Any, quick: bool) -> None:

@@ -124,9 +124,11 @@ def test_patches_seen_through_the_pipe_alone_are_warned_about_once_at_start_each
         assert f"patch '{e.patches[0]}' (pipe sensor only): a firm grasp" in e.reason
         assert "is expected to be found about" in e.reason and "s after it begins" in e.reason
         assert "A surface sensor on the patch" in e.reason
-        # what a user relying on duration-aware limits must know: they may not engage here
-        assert "a safety.contact_limits row may engage late or not at all on this patch" in e.reason
+        # what a user relying on duration-aware limits must know: they hold here at all times
+        assert "so the safety guard does not time this patch's contacts: it holds it to every " \
+            "safety.contact_limits row at all times" in e.reason
     assert skin.guard.trips == {}  # a warning: the loop runs on
+    assert skin.guard.untimed["l"].tolist() == [False, True, True]  # the surface-sensed patch's contacts are timed
     _, events = run_events(TWO_BRANCHES % ", poor_delay_s: 120", 1.0)
     assert not [e for e in events if "firm grasp" in e.reason]  # the user's bound: none is that slow
 
