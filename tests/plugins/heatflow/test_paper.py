@@ -70,3 +70,11 @@ def test_cooling_uses_table1_cooling_parameters():
         a = heat.update(state(k * DT, 25.0 + 0.01 * k, 25.0, 0.0, 30.0)).heat_flow_w[0]
         b = cool.update(state(k * DT, 25.0 + 0.01 * k, 25.0, 0.0, 20.0)).heat_flow_w[0]
     assert heat.heating and not cool.heating and a != b
+
+
+def test_its_contacts_are_never_timed_by_the_guard_which_holds_its_patches_to_the_contact_limits():
+    """A threshold on the pipe's heat flow lets a long grasp fall under it as the cover warms:
+    the guard must not time what it tells."""
+    assert observer().times_contacts().tolist() == [False]
+    layout = parse_layout(ONE_PATCH.replace("    controller:", "    observer: {kind: heatflow-paper}\n    controller:"))
+    assert Skin(layout).guard.untimed["arm"].tolist() == [True]
