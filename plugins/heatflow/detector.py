@@ -208,6 +208,27 @@ class GlrDetector:
             self._dense_filters = every_lag_filters(self.signature, self.m)
         return self._dense_filters
 
+    def fit_out(self, mask: np.ndarray) -> None:
+        """Take the last tick's nuisance, fitted, out of the windows of the patches in ``mask``
+        for good: its cause is over (a new switch begins; from it on the new switch's is
+        projected), and what it left in the window must not be read as a step once it is no
+        longer projected out. Called before this tick's :meth:`update`."""
+        nuisance = self._nuisance
+        if nuisance is None or not len(nuisance.rows):
+            return
+        pick = np.flatnonzero(mask[nuisance.rows])
+        if not len(pick):
+            return
+        rows, m = nuisance.rows[pick], self.m
+        window = self.buffer[rows, self.pos:self.pos + m].astype(np.float64)
+        shape = np.asarray(nuisance.window[pick], dtype=np.float64)
+        energy = (shape * shape).sum(axis=1)
+        size = np.where(energy > 1e-9, (shape * window).sum(axis=1) / np.maximum(energy, 1e-300), 0.0)
+        corrected = (window - size[:, None] * shape).astype(np.float32)
+        for offset in (self.pos, (self.pos + m) % (2 * m)):  # both copies of each innovation
+            cols = (np.arange(m) + offset) % (2 * m)
+            self.buffer[rows[:, None], cols[None, :]] = corrected
+
     def clear(self, mask: np.ndarray) -> None:
         """Forget the evidence of the patches in ``mask`` (after a change has been accounted)."""
         if not any_set(mask):

@@ -146,6 +146,34 @@ def test_a_nuisance_of_unknown_size_is_projected_out_and_a_step_on_it_still_foun
     assert found is not None and onset < found < onset + 40
 
 
+def test_a_switch_soon_after_another_takes_the_first_ones_error_out_of_the_window_and_raises_no_alarm():
+    """Valves switching seconds apart (bang-bang near its targets): the first switch's shape is
+    projected out until the second, whose own shape is projected from then on. What the first
+    left in the window must go with it (fitted, at the second switch), or it reads as a step."""
+    signature, _ = twin_signatures()
+    lags = onset_lags(150)
+    m = int(lags.max())
+    nu = np.exp(-np.arange(3000) / 400.0) * 3.0
+    windows = np.lib.stride_tricks.sliding_window_view(np.concatenate([np.zeros(m), nu, np.zeros(m)]), m)
+    h, channels, second = 12.0, 4, 120
+
+    def alarms(fitted: bool, seed: int) -> int:
+        rng = np.random.default_rng(seed)
+        det = GlrDetector(signature, lags, h, 2, channels)
+        rows, count = np.arange(channels), 0
+        for k in range(second + 300):
+            since = k if k < second else k - second  # the last switch's age
+            e = rng.standard_normal(channels) + (1.5 * nu[k] if k < second else -1.0 * nu[since])
+            if k == second and fitted:
+                det.fit_out(np.ones(channels, dtype=bool))
+            count += int(det.update(e, np.ones(channels, dtype=bool),
+                                    nuisance=Nuisance(rows, windows[np.full(channels, since) + 1])).fired.sum())
+        return count
+
+    assert sum(alarms(False, seed) for seed in range(3)) > 0  # the first switch's error, no longer projected
+    assert sum(alarms(True, seed) for seed in range(3)) == 0
+
+
 def run_segments(level_w: list[tuple[int, float]], ticks: int, seed: int = 4, across_k: float | None = None):
     """Innovations of a frozen twin for a piecewise-constant contact level starting at tick 100
     (the test is told of the onset there), through ContactSegments. With ``across_k`` (skin

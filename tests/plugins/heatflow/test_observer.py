@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from functools import lru_cache
 
 import numpy as np
@@ -178,6 +179,24 @@ def test_a_pipe_only_patch_raises_no_contact_as_its_warm_up_ends(seed):
     devices = {k: dataclasses.replace(v, options={**v.options, "seed": seed}) for k, v in layout.devices.items()}
     rec = record(dataclasses.replace(layout, devices=devices), Scenario(), 150.0)
     _, r = observe(rec, without_surface(rec.loop), false_alarms_per_h=0.1)
+    assert starts(r.events) == []
+
+
+@pytest.mark.slow
+def test_valves_switching_seconds_apart_raise_no_contact_through_the_pipe_alone():
+    """Bang-bang near its targets switches valves a second or a few apart. Each switch's cover
+    error is projected out until the next one; what it left in the window is then taken out
+    for good. Left in, it read as a contact on several patches at once as the switches'
+    readings settled: the shipped forearm (its own board seed) without its surface sensors,
+    which bang-bang then runs on the pipes, gave 5 contacts in its first 400 s at rest, 2 of
+    them at the same tick."""
+    text = re.sub(r", surface: board1/ch\d+", "", (CONFIGS / "forearm.yaml").read_text())
+    layout = parse_layout(text, "<the forearm, pipe sensors only>")
+    rec = record(layout, Scenario(), 400.0)
+    opened = np.array([s.valve_open for s in rec.states], dtype=bool)
+    switches = np.flatnonzero((opened[1:] != opened[:-1]).any(axis=1)) * layout.tick_s
+    assert np.count_nonzero(np.diff(switches) <= 2.0) >= 5  # switches seconds apart, many times
+    _, r = observe(rec, rec.loop.patches, false_alarms_per_h=0.1)
     assert starts(r.events) == []
 
 
