@@ -12,6 +12,7 @@ touch found with 90 % recall; then the least delay possible on the run's grasps 
 :mod:`.bound`), and heatflow's test on the same noise. ``heatflow-paper`` gets its fixed threshold from a third,
 no-contact calibration run: the lowest giving at most one false alarm per patch and hour.
 Then ten-minute grasps on both presets, surface and pipe only (:func:`bench_long_contacts`);
+the false alarms of the forearm seen through its pipes alone (:func:`bench_pipe_only_layout`);
 what sensor noise a 1 s touch needs, and the grasp delay at each noise,
 the observer's update time against patches, and the prototype's Experiment 2.
 """
@@ -278,6 +279,44 @@ def bench_long_contacts(registry: Any, quick: bool) -> None:
                   f"{end:>+9.1f}s  {limits}")
 
 
+def pipe_only_forearm(seed: int, noise_c: float) -> Layout:
+    """``configs/forearm.yaml`` without its surface sensors (bang-bang then runs on the pipes,
+    and switches valves seconds apart near its targets) and without its scenario, the board's
+    seed and sensor noise set; its observers are told the default noise."""
+    path = CONFIGS / "forearm.yaml"
+    raw = yaml.safe_load(path.read_text())
+    raw.pop("scenario", None)
+    raw["devices"]["board1"].update(seed=seed, noise_c=noise_c)
+    for loop in raw["loops"].values():
+        for branch in loop["branches"]:
+            for patch in branch["patches"]:
+                patch["sensors"].pop("surface", None)
+    return parse_layout(yaml.safe_dump(raw, sort_keys=False), f"{path} (pipe sensors only, seed {seed})")
+
+
+def bench_pipe_only_layout(registry: Any, quick: bool, hours: float = 1.0) -> None:
+    """False alarms per patch-hour on a layout seen through the pipes alone, at rest with
+    setpoint changes every 2 to 4 minutes, at the told noise and at twice it."""
+    seeds = (3,) if quick else (3, 4, 5, 6)
+    print(f"\npipe-only forearm (no surface sensors: bang-bang on the pipes), {hours:g} h at rest per seed with "
+          f"setpoint changes, heatflow at its default setting of 1 false alarm per patch-hour:")
+    for noise_c, what in ((0.01, "noise as told (0.01 degC)"), (0.02, "noise twice as told")):
+        rates, switches = [], 0
+        for seed in seeds:
+            layout = pipe_only_forearm(seed, noise_c)
+            loop = next(iter(layout.loops.values()))
+            changes = generate(loop, seed, hours * 3600.0, touches=False).targets
+            rec = recorded(layout, Scenario((), (), changes), hours * 3600.0)
+            opened = np.array([s.valve_open for s in rec.states], dtype=bool)
+            switches += int(np.count_nonzero((opened[1:] != opened[:-1]).any(axis=1)))
+            obs = build_observer(registry, "heatflow", loop, loop.patches, {}, layout.tick_s)
+            told = [e for e in replay(rec, obs).events if e.phase == "start"]
+            rates.append(len(told) / ((rec.hours - 30 / 3600) * len(loop.patches)))  # detection is off for 30 s
+        print(f"  {what:<26} false alarms per patch-hour " + " / ".join(f"{r:.2f}" for r in rates) +
+              f" (seeds {'/'.join(str(s) for s in seeds)}; mean {np.mean(rates):.2f}; "
+              f"{switches / len(seeds):.0f} valve switches an hour)")
+
+
 def bench_noise(registry: Any, quick: bool) -> None:
     """Recall of 1 s touches, and the delay for grasps of 3 s or more, against sensor noise
     (default preset, surface sensors)."""
@@ -394,6 +433,7 @@ def run(quick: bool = False, plot: str | None = None) -> int:
     start = time.perf_counter()
     bench_presets(registry, quick)
     bench_long_contacts(registry, quick)
+    bench_pipe_only_layout(registry, quick)
     bench_noise(registry, quick)
     bench_update_time(registry)
     experiment2(registry, plot)
