@@ -83,6 +83,16 @@ def test_check_prints_a_summary_or_located_errors_without_traceback(tmp_path):
                           text=True)
     assert sunk.returncode == 0 and "detection: patch 'cover'" in sunk.stdout
     assert not (tmp_path / "events.jsonl").exists()  # checking makes no sink, opens no file
+    assert "safety:" not in sunk.stdout.replace("  safety: targets", "")  # the default rows ask nothing more
+    limited = tmp_path / "limited.yaml"
+    limited.write_text((CONFIGS / "paper-pipe.yaml").read_text()
+                       + "safety:\n  contact_limits: [{after_s: 600, max_c: 22.5}]\n")
+    held = subprocess.run([sys.executable, "-m", "skinframe.cli", "check", str(limited)], capture_output=True,
+                          text=True)
+    assert held.returncode == 0 and (
+        "safety: patch 'cover': its observer does not time its contacts, so the guard holds it to every "
+        "safety.contact_limits row at all times: its cover is kept at or below 22.5 degC, and 0.5 degC beyond that "
+        "trips the loop; its target of 23 degC is outside that and will not be reached") in held.stdout
     bad = tmp_path / "bad.yaml"
     bad.write_text(ONE_PATCH.replace("flow_ml_min", "flow_ml_mn").replace("target_c: 30", "target_c: off"))
     out = subprocess.run([sys.executable, "-m", "skinframe.cli", "check", str(bad)], capture_output=True, text=True)
