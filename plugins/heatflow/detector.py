@@ -72,6 +72,13 @@ class Nuisance:
 
     MIN_LEFT = 0.1
 
+    def newest_fit(self, data: np.ndarray) -> np.ndarray:
+        """Per row, the nuisance fitted to ``data`` (rows x window) at the newest tick."""
+        nu = self.window
+        f = self.energy if self.energy is not None else (nu * nu).sum(axis=1)
+        size = np.where(f > 1e-9, (nu * data).sum(axis=1) / np.maximum(f, 1e-300), 0.0)
+        return size * nu[:, -1]
+
     def project(self, data: np.ndarray, a: np.ndarray, w: np.ndarray, energy: np.ndarray,
                 filtered: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """The matched filters' outputs ``a`` (rows x lags) of ``data`` (rows x window) and
@@ -121,6 +128,7 @@ class GlrDetector:
         self.above = np.zeros(count, dtype=int)
         self.llr = np.zeros(count)
         self._nuisance: Nuisance | None = None  # this tick's, for locating an onset
+        self.explained: np.ndarray | None = None  # this tick's innovations' part the nuisance explains (None: none)
         self.z2 = np.zeros((count, len(lags)), dtype=np.float32)
         self.scale = np.ones((count, len(lags)), dtype=np.float32)  # each lag's output variance at rest (>= 1)
         # an alarm's step and lag where none fired (most ticks): shared, never written
@@ -156,10 +164,13 @@ class GlrDetector:
         a = np.matmul(window, self.w)
         self.z2 = a * a * self._inverse_energy  # each lag's filter output, squared, in its own std
         self._nuisance = nuisance
+        self.explained = None
         if nuisance is not None and len(nuisance.rows):
-            a_p, e_p = nuisance.project(self.buffer[nuisance.rows, self.pos:self.pos + m], a[nuisance.rows],
-                                        self.w, self.energy, nuisance.filtered)
+            data = self.buffer[nuisance.rows, self.pos:self.pos + m]
+            a_p, e_p = nuisance.project(data, a[nuisance.rows], self.w, self.energy, nuisance.filtered)
             self.z2[nuisance.rows] = a_p * a_p / e_p
+            self.explained = np.zeros(len(e))
+            self.explained[nuisance.rows] = nuisance.newest_fit(data)
         # the largest over lags; reduced along the first axis of a contiguous copy, which
         # numpy does several times faster than along a short last axis
         self.llr = 0.5 * np.maximum.reduce(np.ascontiguousarray((self.z2 / self.scale).T), axis=0).astype(np.float64)

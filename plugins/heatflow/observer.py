@@ -315,13 +315,17 @@ class HeatFlowObserver(Observer):
         # for more rather than fire more often. Not during a contact, the hold after it (the
         # twin still settles from what it was told of it) or while the test leans to one
         calm = enabled & ~self.active[m] & (t >= self.hold_until[m]) & (bank.test.llr < 0.5 * bank.test.h)
-        self.noise.learn(m, calm, bank.twin.innovation)
         sigma = self.noise.sigma(m)  # the tests read innovations of unit spread at rest
         innovation = bank.twin.innovation / sigma
         across = self.o["skin_c"] - cover[m]
         signed = np.abs(across) > SIGN_MARGIN_C  # a step of the other sign will be set aside
         alarm = bank.test.update(innovation, enabled, stricter=(t < self.hold_until[m]) & ~self.pending[m],
                                  signed=signed, nuisance=nuisance, factor=self.noise.threshold_factor(m))
+        # learnt after the test, from what its nuisance (a switch's cover error) leaves of the
+        # innovation: that error is no noise, and the test takes it out of its window anyway
+        explained = bank.test.explained
+        self.noise.learn(m, calm, bank.twin.innovation if explained is None else
+                         bank.twin.innovation - explained * sigma)
         # the cover model's innovations are white at rest: its scales stay 1. A slow average: a
         # sample a second is as good as every tick's, for a tenth of the work
         if bank.filters.model == "pipe" and k % SCALE_EVERY == 0:

@@ -174,6 +174,26 @@ def test_a_switch_soon_after_another_takes_the_first_ones_error_out_of_the_windo
     assert sum(alarms(True, seed) for seed in range(3)) == 0
 
 
+def test_the_test_says_how_much_of_each_innovation_its_nuisance_explains():
+    """What the spread of the innovations at rest is learnt from: a switch's cover error is no
+    noise. The fitted nuisance's newest value, on the rows that have one; None without any."""
+    signature, _ = twin_signatures()
+    lags = onset_lags(150)
+    m = int(lags.max())
+    nu = np.exp(-np.arange(3000) / 400.0) * 3.0
+    windows = np.lib.stride_tricks.sliding_window_view(np.concatenate([np.zeros(m), nu, np.zeros(m)]), m)
+    det = GlrDetector(signature, lags, 12.0, 2, 3)
+    rng = np.random.default_rng(3)
+    for k in range(200):
+        e = 0.05 * rng.standard_normal(3) + np.array([2.0, 0.0, 0.0]) * nu[k]
+        det.update(e, np.ones(3, dtype=bool), nuisance=Nuisance(np.array([0, 1]), windows[np.full(2, k) + 1]))
+        assert det.explained is not None and det.explained[2] == 0.0  # a row without a nuisance: nothing explained
+    assert det.explained[0] == pytest.approx(2.0 * nu[199], rel=0.02)  # its size fitted on the window
+    assert abs(det.explained[1]) < 0.01 * nu[199]
+    det.update(np.zeros(3), np.ones(3, dtype=bool))
+    assert det.explained is None
+
+
 def run_segments(level_w: list[tuple[int, float]], ticks: int, seed: int = 4, across_k: float | None = None):
     """Innovations of a frozen twin for a piecewise-constant contact level starting at tick 100
     (the test is told of the onset there), through ContactSegments. With ``across_k`` (skin
