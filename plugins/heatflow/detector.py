@@ -72,27 +72,22 @@ class Nuisance:
 
     MIN_LEFT = 0.1
 
-    def newest_fit(self, data: np.ndarray) -> np.ndarray:
-        """Per row, the nuisance fitted to ``data`` (rows x window) at the newest tick."""
-        nu = self.window
-        f = self.energy if self.energy is not None else (nu * nu).sum(axis=1)
-        size = np.where(f > 1e-9, (nu * data).sum(axis=1) / np.maximum(f, 1e-300), 0.0)
-        return size * nu[:, -1]
-
     def project(self, data: np.ndarray, a: np.ndarray, w: np.ndarray, energy: np.ndarray,
-                filtered: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                filtered: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The matched filters' outputs ``a`` (rows x lags) of ``data`` (rows x window) and
         their energies, after the nuisance is fitted and taken out of data and filters
-        (``filtered``: the nuisance through ``w``, where it is known ahead)."""
+        (``filtered``: the nuisance through ``w``, where it is known ahead); and per row the
+        fitted nuisance at the newest tick."""
         nu = self.window
         f = self.energy if self.energy is not None else (nu * nu).sum(axis=1)
         inverse = np.where(f > 1e-9, 1.0 / np.maximum(f, 1e-300), 0.0)
         b = (nu * data).sum(axis=1)
         c = filtered if filtered is not None else nu @ w
-        a_p = a - c * (b * inverse)[:, None]
+        size = b * inverse
+        a_p = a - c * size[:, None]
         e_p = energy[None, :] - c * c * inverse[:, None]
         testable = e_p > self.MIN_LEFT * energy[None, :]
-        return np.where(testable, a_p, 0.0), np.where(testable, e_p, energy[None, :])
+        return np.where(testable, a_p, 0.0), np.where(testable, e_p, energy[None, :]), size * nu[:, -1]
 
 
 @dataclass
@@ -167,10 +162,10 @@ class GlrDetector:
         self.explained = None
         if nuisance is not None and len(nuisance.rows):
             data = self.buffer[nuisance.rows, self.pos:self.pos + m]
-            a_p, e_p = nuisance.project(data, a[nuisance.rows], self.w, self.energy, nuisance.filtered)
+            a_p, e_p, newest = nuisance.project(data, a[nuisance.rows], self.w, self.energy, nuisance.filtered)
             self.z2[nuisance.rows] = a_p * a_p / e_p
             self.explained = np.zeros(len(e))
-            self.explained[nuisance.rows] = nuisance.newest_fit(data)
+            self.explained[nuisance.rows] = newest
         # the largest over lags; reduced along the first axis of a contiguous copy, which
         # numpy does several times faster than along a short last axis
         self.llr = 0.5 * np.maximum.reduce(np.ascontiguousarray((self.z2 / self.scale).T), axis=0).astype(np.float64)
@@ -205,7 +200,7 @@ class GlrDetector:
                 sub = Nuisance(nuisance.rows[pick], nuisance.window[pick],
                                None if nuisance.energy is None else nuisance.energy[pick])
                 a, e_f = a.copy(), e_f.copy()
-                a[hit], e_f[hit] = sub.project(window[hit], a[hit], w, energy)
+                a[hit], e_f[hit], _ = sub.project(window[hit], a[hit], w, energy)
         llr = a * a / e_f
         if longest is not None:
             llr = np.where(np.arange(1, self.m + 1)[None, :] <= longest[f][:, None], llr, -np.inf)
