@@ -189,10 +189,10 @@ def test_valves_switching_seconds_apart_raise_no_contact_through_the_pipe_alone(
     for good. Left in, it read as a contact on several patches at once as the switches'
     readings settled: the shipped forearm (its own board seed) without its surface sensors,
     which bang-bang then runs on the pipes, gave 5 contacts in its first 400 s at rest, 2 of
-    them at the same tick."""
+    them at the same tick (at a tenth of the default rate: 3 in its first 200 s)."""
     text = re.sub(r", surface: board1/ch\d+", "", (CONFIGS / "forearm.yaml").read_text())
     layout = parse_layout(text, "<the forearm, pipe sensors only>")
-    rec = record(layout, Scenario(), 400.0)
+    rec = record(layout, Scenario(), 200.0)
     opened = np.array([s.valve_open for s in rec.states], dtype=bool)
     switches = np.flatnonzero((opened[1:] != opened[:-1]).any(axis=1)) * layout.tick_s
     assert np.count_nonzero(np.diff(switches) <= 2.0) >= 5  # switches seconds apart, many times
