@@ -240,12 +240,6 @@ class SafetyGuard:
         self.untimed[loop] = readonly(mask.copy())
         self._untimed_bounds[loop] = (readonly(low), readonly(high))
 
-    def untimed_bounds(self, loop: str) -> tuple[np.ndarray, np.ndarray] | None:
-        """The (low, high) cover limits every contact limit row together sets, per patch of
-        ``loop``, where its contacts are not timed (the trip limits elsewhere); None if the
-        loop has no such patch."""
-        return self._untimed_bounds.get(loop)
-
     def untimed_notices(self, loop: LoopSpec) -> list[tuple[str, str]]:
         """``(patch name, sentence)`` for each patch of ``loop`` held to the contact limits at
         all times where that narrows what the cover limits alone allow, or leaves its target
