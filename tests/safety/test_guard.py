@@ -324,14 +324,19 @@ def test_a_long_grasp_on_a_patch_seen_through_the_pipe_alone_meets_its_contact_l
     """)
     skin, events, _ = run_skin(text, 150.0)
     assert skin.guard.untimed["l"].tolist() == [True, True] and skin.guard.trips == {}
-    notices = [e for e in wait_for(events) if isinstance(e, FaultEvent) and e.source == "safety"]
+    def safety_events(latched: bool) -> list[FaultEvent]:
+        return [e for e in events if isinstance(e, FaultEvent) and e.source == "safety" and e.latched == latched]
+
+    wait_until(lambda: len(safety_events(False)) >= 2)  # delivered by the bus's own thread
+    notices = safety_events(False)
     assert [(e.patches, e.latched, e.t) for e in notices] == [(("held",), False, 0.0), (("other",), False, 0.0)]
     assert "its cover is kept at or below 27.5 degC" in notices[0].reason
     assert "its target of 28 degC is outside that and will not be reached" in notices[1].reason
     skin.close()
     grasp = "scenario:\n  touches: [{patch: held, onset_s: 60, duration_s: 660, kind: grasp, skin_c: 34.9}]\n"
     skin, events, _ = run_skin(text + grasp, 300.0)
-    trip = [e for e in wait_for(events) if isinstance(e, FaultEvent) and e.latched]
-    assert trip and trip[0].reason.startswith("contact limit: patch 'held', whose contacts its observer does not time")
+    wait_until(lambda: len(safety_events(True)) >= 1)
+    trip = safety_events(True)
+    assert trip[0].reason.startswith("contact limit: patch 'held', whose contacts its observer does not time")
     assert 60.0 < trip[0].t < 300.0  # within the grasp's first four minutes, not after its tenth
     skin.close()
