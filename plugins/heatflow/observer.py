@@ -271,7 +271,9 @@ class HeatFlowObserver(Observer):
                 coupling = self.feed.coupling(state, self.heating)[m]
                 # the last switch's cover error is over where the water switches again: what
                 # it left in the test's window goes, before the new switch's is projected instead
-                bank.test.fit_out(coupling != self.switches.coupling)
+                switching = coupling != self.switches.coupling
+                if any_set(switching):  # most ticks: no switch
+                    bank.test.fit_out(switching)
                 settling = self.switches.update(k, t, coupling, bank.twin)
                 if not self.all_warmed:  # the test starts below: the cover's error is a switch's from now
                     self.switches.restart(~self.warmed[m] & (t >= self.quiet_until[m]), k)
