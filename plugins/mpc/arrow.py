@@ -23,6 +23,7 @@ backend's.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -31,8 +32,28 @@ import scipy.linalg
 
 from .qp import LoopProblem, LoopQP, Solution
 
+#: Below this many branches LAPACK's inverse, one matrix after the other, is quicker than
+#: the batched elimination (whose cost is numpy's per-call overhead there); above it the
+#: elimination is (measured on a 2-core machine, 10 x 10 blocks: 9 against 120 us at one
+#: branch, 240 against 280 at 100, 1140 against 800 at 500).
+LAPACK_BELOW_BRANCHES = 128
+
 
 def spd_inverses(K: np.ndarray) -> np.ndarray:
+    """The inverses of symmetric positive definite matrices stacked on the last axis,
+    ``(n, n, B)``: LAPACK's for few of them (:data:`LAPACK_BELOW_BRANCHES`), else (or
+    where LAPACK finds one singular or gives a non-finite entry) :func:`spd_inverses_batched`."""
+    if K.shape[2] < LAPACK_BELOW_BRANCHES:
+        try:
+            X = np.ascontiguousarray(np.linalg.inv(K.transpose(2, 0, 1)).transpose(1, 2, 0))
+        except np.linalg.LinAlgError:
+            return spd_inverses_batched(K)
+        if math.isfinite(np.add.reduce(X, axis=None)):
+            return X
+    return spd_inverses_batched(K)
+
+
+def spd_inverses_batched(K: np.ndarray) -> np.ndarray:
     """The inverses of symmetric positive definite matrices stacked on the last axis,
     ``(n, n, B)``, by Gauss-Jordan elimination of all of them at once (no pivoting is
     needed: every pivot of a positive definite matrix is positive). A pivot that rounding
@@ -188,7 +209,8 @@ class _Reduced:
         s = self.sign
         ratio_re = fac.ratio * r_e
         k_ru = self.times(fac.k_inv, r_u + ratio_re)
-        dT = scipy.linalg.cho_solve((fac.hub_chol, True), r_t - s * (self.Mt.T @ (ratio_re + fac.f * k_ru).sum(axis=1)))
+        dT = scipy.linalg.cho_solve((fac.hub_chol, True), r_t - s * (self.Mt.T @ (ratio_re + fac.f * k_ru).sum(axis=1)),
+                                   check_finite=False)
         mt_dt = s * (self.Mt @ dT)[:, None]
         du = k_ru - self.times(fac.k_inv, fac.f * mt_dt)
         de = r_e / fac.d_e + fac.ratio * (du - mt_dt)

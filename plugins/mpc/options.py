@@ -19,8 +19,9 @@ SOLVER_SCHEMA = {
 
 MULTI_SCHEMA = {
     **SOLVER_SCHEMA,
-    "solver": Field(str, "arrow", doc="arrow (skinframe's interior-point solver for the loop's structure), clarabel, "
-                                      "or any qpsolvers backend by name (piqp, ...)"),
+    "solver": Field(str, "auto", doc="auto (clarabel in place for loops of fewer than 32 branches, arrow from 32), "
+                                     "arrow (skinframe's interior-point solver for the loop's structure), clarabel, "
+                                     "or any qpsolvers backend by name (piqp, ...)"),
     "move_weight": Field(float, 0.1, min=0, max=1e6, doc="cost of Peltier setpoint changes, per degC^2"),
     "throttle_weight": Field(float, 1e-4, min=0, max=1e6,
                              doc="cost of water hotter (colder) than a branch needs, per degC^2 and period"),

@@ -344,8 +344,21 @@ def make_backend(solver: str, in_place: bool, settings: dict[str, Any]) -> Any:
     return QpsolversBackend(solver, {} if solver != "clarabel" else {k: v for k, v in settings.items()})
 
 
+#: ``solver: auto`` takes the in-place clarabel solver for loops of fewer branches than this,
+#: ``arrow`` from it on. Below it clarabel is the quicker (arrow's iterations cost numpy's
+#: per-call overhead more than arithmetic), and its solve time varies less (each solve starts
+#: cold and takes the same steps); above it arrow is, by a factor growing with the branches
+#: (measured on a 2-core machine, docs/explanation/control.md).
+AUTO_ARROW_FROM_BRANCHES = 32
+
+
 def make_loop_solver(qp: LoopQP, solver: str, in_place: bool, settings: dict[str, Any]) -> Any:
-    """``arrow`` (the structured interior-point solver), or a general backend by name."""
+    """``arrow`` (the structured interior-point solver), ``auto`` (arrow from
+    :data:`AUTO_ARROW_FROM_BRANCHES` branches on, the in-place clarabel solver below), or a
+    general backend by name."""
+    if solver == "auto":
+        solver = "arrow" if qp.branches >= AUTO_ARROW_FROM_BRANCHES else "clarabel"
+        in_place = True
     if solver == "arrow":
         from .arrow import ArrowIPM
         return ArrowIPM(qp, {"max_iter": settings["max_iter"]} if "max_iter" in settings else {})

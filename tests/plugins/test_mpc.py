@@ -286,6 +286,25 @@ def test_the_heat_a_pipe_still_holds_after_its_valve_closed_is_predicted():
     assert duty(26.8) > 0.2
 
 
+def test_the_default_solver_is_clarabel_for_a_small_loop_and_arrow_for_a_large_one():
+    """``solver: auto`` (the default): clarabel in place below 32 branches, where it is the
+    quicker; arrow from 32 on, where its cost grows linearly in branches."""
+    from skinframe.lab.bench.mpc import one_valve_each
+    from skinframe_plugins.mpc.arrow import ArrowIPM
+    from skinframe_plugins.mpc.qp import AUTO_ARROW_FROM_BRANCHES, InPlaceClarabel, SparseLoopSolver
+
+    def backend(n: int) -> object:
+        text = one_valve_each(n).replace(" solver: arrow", "")
+        ctrl = controller(text)
+        assert ctrl.context.options["solver"] == "auto"
+        return ctrl.backend
+
+    small = backend(AUTO_ARROW_FROM_BRANCHES - 1)
+    assert isinstance(small, SparseLoopSolver) and isinstance(small.backend, InPlaceClarabel)
+    assert isinstance(backend(AUTO_ARROW_FROM_BRANCHES), ArrowIPM)
+    assert isinstance(controller(one_valve_each(3, solver="arrow")).backend, ArrowIPM)  # named: as named
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("solver", ["arrow", "clarabel"])
 def test_the_loop_solvers_match_the_qpsolvers_oracle_over_a_run(solver):

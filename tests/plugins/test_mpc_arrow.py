@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from skinframe.lab.bench.mpc import timed_run
 from skinframe.records import LoopCommand
-from skinframe_plugins.mpc.arrow import ArrowIPM, spd_inverses
+from skinframe_plugins.mpc.arrow import LAPACK_BELOW_BRANCHES, ArrowIPM, spd_inverses, spd_inverses_batched
 from skinframe_plugins.mpc.qp import InPlaceClarabel, LoopProblem, SparseLoopSolver
 from tests.plugins.test_mpc import THREE_BRANCHES, controller, state_for
 
@@ -68,14 +68,18 @@ def assert_same_optimum(ctrl, problem: LoopProblem, z: np.ndarray, reference: np
     assert abs(z[0] - reference[0]) < 0.02  # the oracle tolerance of the run test
 
 
-def test_batched_inverses_match_numpy_and_a_singular_block_stays_finite():
+@pytest.mark.parametrize("branches", [1, 70, LAPACK_BELOW_BRANCHES + 30])
+def test_batched_inverses_match_numpy_and_a_singular_block_stays_finite(branches):
     rng = np.random.default_rng(3)
-    a = rng.normal(size=(70, 10, 10))
+    a = rng.normal(size=(branches, 10, 10))
     spd = a @ a.transpose(0, 2, 1) + 0.1 * np.eye(10)
-    inverses = spd_inverses(np.ascontiguousarray(spd.transpose(1, 2, 0))).transpose(2, 0, 1)
-    assert np.allclose(inverses, np.linalg.inv(spd), rtol=1e-9, atol=1e-9)
-    singular = np.ones((10, 10, 1))  # rank one: rounding's worst case, regularised, never NaN
+    stacked = np.ascontiguousarray(spd.transpose(1, 2, 0))
+    for inverse in (spd_inverses, spd_inverses_batched):  # the one the branches pick, and the elimination
+        assert np.allclose(inverse(stacked).transpose(2, 0, 1), np.linalg.inv(spd), rtol=1e-9, atol=1e-9)
+    singular = stacked.copy()
+    singular[:, :, -1] = 1.0  # rank one: rounding's worst case, regularised, never NaN
     assert np.isfinite(spd_inverses(singular)).all()
+    assert np.allclose(spd_inverses(singular)[:, :, :-1], spd_inverses_batched(stacked)[:, :, :-1])
 
 
 @pytest.mark.slow

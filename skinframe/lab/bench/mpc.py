@@ -22,6 +22,7 @@ from skinframe.engine.skin import Skin
 from skinframe.lab.bench.sim import CONFIGS, machine
 from skinframe.plugin.schema import defaults as schema_defaults
 from skinframe.spec import Layout
+from skinframe_plugins.mpc.qp import AUTO_ARROW_FROM_BRANCHES
 
 CONTROLLERS = ("bangbang", "paper-mpc", "mpc")
 
@@ -224,7 +225,8 @@ def bench_solve(quick: bool) -> None:
                 print(f"{solver:>9} {times.horizon_s:>7.0f}s {n:>8} " + times.row(), flush=True)
     print(f"(p95 after: without the first {SETTLE_SOLVES} solves, while the branches open one after the other as the "
           "supply warms; outside: the rest of the controller's period, building the problem and reading the plan; "
-          "it: interior-point iterations)")
+          "it: interior-point iterations; the default, solver: auto, is clarabel below "
+          f"{AUTO_ARROW_FROM_BRANCHES} branches and arrow from {AUTO_ARROW_FROM_BRANCHES})")
 
 
 def run(quick: bool = False, plot: str | None = None) -> int:
