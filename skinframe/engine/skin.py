@@ -539,10 +539,12 @@ class Skin:
         for p in matched:
             self.guard.check_target(p, target_c)
         by_loop: dict[str, list[str]] = {}
+        now = self.clock.now()
         for p in matched:
             lr, j = self.loop_of_patch(p.name)
             lr.target[j] = target_c
             by_loop.setdefault(lr.spec.name, []).append(p.name)
+            self.guard.notice_held_target(lr.spec, p, target_c, now)
         for loop, names in by_loop.items():
             self._control_event(who, "set", f"target {target_c:g} degC for {', '.join(names)}", loop, tuple(names))
 

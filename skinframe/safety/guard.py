@@ -266,6 +266,23 @@ class SafetyGuard:
             out.append((patch.name, text))
         return out
 
+    def notice_held_target(self, loop: LoopSpec, patch: PatchSpec, target_c: float, t: float) -> bool:
+        """Say (a fault event, not latched) when a target set at run time for a patch held to
+        the contact limits at all times (:meth:`hold_untimed`) lies outside them: the guard
+        keeps the cover within them, so the target will not be reached. True if it said so."""
+        bounds = self._untimed_bounds.get(loop.name)
+        if bounds is None or not self.untimed[loop.name][patch.index]:
+            return False
+        low, high = float(bounds[0][patch.index]), float(bounds[1][patch.index])
+        if low <= target_c <= high:
+            return False
+        self.events.append(FaultEvent(
+            t, "safety", f"patch '{patch.name}': target {target_c:g} degC set, outside {low:g}..{high:g} degC, where "
+                         "the guard holds this patch at all times (its observer does not time its contacts, so every "
+                         "safety.contact_limits row applies): it will not be reached",
+            loop.name, (patch.name,), latched=False))
+        return True
+
     def contact_limits(self, loop: LoopSpec, contact: np.ndarray | None, t: float) -> tuple[np.ndarray, np.ndarray]:
         """Per patch, the (low, high) cover limits its contact allows now (the trip limits
         for patches not in contact); tracks when each contact started. A contact that stopped

@@ -298,6 +298,27 @@ def test_an_observer_that_cannot_say_whether_it_times_contacts_gets_its_patches_
     assert _skin_observed_by(lambda: np.array([True, False])).guard.untimed["arm"].tolist() == [True]  # malformed
 
 
+def test_a_target_set_at_run_time_outside_where_a_held_patch_is_kept_is_said_not_to_be_reached():
+    """A patch held to the contact limits at all times keeps its cover within them whatever
+    its target: one set beyond them (by an operator or a scenario) is accepted, as the
+    target limits allow it, and a notice says it will not be reached; within them, nothing."""
+    text = ONE_PATCH.replace("    controller:", "    observer: {kind: heatflow-paper}\n    controller:") \
+        + "safety:\n  contact_limits: [{after_s: 600, max_c: 38}]\n"
+    skin = Skin(parse_layout(text))
+    assert skin.guard.untimed["arm"].tolist() == [True]
+    skin.set_target("arm.front", 36.0, who="test")
+    assert skin.guard.take_events() == []
+    skin.set_target("arm.front", 40.0, who="test")
+    (notice,) = skin.guard.take_events()
+    assert (notice.source, notice.latched, notice.patches, notice.loop) == ("safety", False, ("arm.front",), "arm")
+    assert "target 40 degC set, outside" in notice.reason and "38 degC" in notice.reason
+    assert notice.reason.endswith("it will not be reached")
+    assert skin.loops[0].target.tolist() == [40.0]  # accepted: within the target limits
+    timed = Skin(parse_layout(ONE_PATCH + "safety:\n  contact_limits: [{after_s: 600, max_c: 38}]\n"))
+    timed.set_target("arm.front", 40.0, who="test")  # its contacts are timed: the row holds during one only
+    assert timed.guard.take_events() == []
+
+
 @pytest.mark.slow
 def test_a_long_grasp_on_a_patch_seen_through_the_pipe_alone_meets_its_contact_limit_long_before_ten_minutes():
     """Through the pipe alone a grasp of minutes comes out in pieces or ends early, so the
