@@ -241,21 +241,27 @@ class _Iterate:
 class ArrowIPM:
     """The structured interior-point solver (see module docstring), one per controller.
 
-    ``settings``: ``max_iter``, ``tol_feas`` and ``tol_gap`` (relative; 1e-8 as clarabel's),
+    ``settings``: ``max_iter``, ``tol_feas`` and ``tol_gap`` (relative; :attr:`TOLERANCE`),
     ``warm_iter`` (steps a warm start may take before the solve starts again cold)."""
+
+    #: Relative residual and duality gap a solve stops at. What is applied is the first
+    #: move, sent at 0.01 degC and a valve duty a tick of the period resolves (0.1 at 1 s):
+    #: at 1e-6 it is within 4e-4 degC and 2e-5 in duty of the solve to 1e-8 (clarabel's
+    #: default), closed loop over 100 branches, in 6 steps a period where that takes 10.
+    TOLERANCE = 1e-6
 
     #: How far inside its bound a warm start puts every slack and multiplier: close enough
     #: that the previous period's optimum is still near, far enough to leave room to move.
     WARM_MARGIN = 1e-3
     #: The relative residual a solve that rounding stalls is still accepted at (clarabel's
     #: reduced tolerance for feasibility is 1e-4).
-    REDUCED_TOL = 1e-6
+    REDUCED_TOL = 1e-5
 
     def __init__(self, qp: LoopQP, settings: dict[str, Any]) -> None:
         self.qp = qp
         self.max_iter = int(settings.get("max_iter", 50))
-        self.tol_feas = float(settings.get("tol_feas", 1e-8))
-        self.tol_gap = float(settings.get("tol_gap", 1e-8))
+        self.tol_feas = float(settings.get("tol_feas", self.TOLERANCE))
+        self.tol_gap = float(settings.get("tol_gap", self.TOLERANCE))
         self.warm_iter = int(settings.get("warm_iter", 35))
         self._last: tuple[float, np.ndarray, _Iterate] | None = None  # sign, active branches, optimum
         self.shift = self.shift_matrix(qp.lengths)
@@ -414,11 +420,12 @@ class ArrowIPM:
     @staticmethod
     def _max_step(x: _Iterate, ds: np.ndarray, dz: np.ndarray, cap: float) -> float:
         """The longest step (at most ``cap``) that keeps every slack and multiplier non-negative."""
-        values, changes = np.concatenate([x.s, x.z]), np.concatenate([ds, dz])
-        falling = changes < 0
-        if not falling.any():
-            return cap
-        return min(cap, float(np.min(values[falling] / -changes[falling])))
+        step = cap
+        for values, changes in ((x.s, ds), (x.z, dz)):
+            with np.errstate(divide="ignore", invalid="ignore"):  # a change of 0 is not falling: where() drops it
+                room = np.where(changes < 0, values / -changes, np.inf)
+            step = min(step, float(np.minimum.reduce(room)))
+        return step
 
     def _full(self, red: _Reduced, x: _Iterate) -> np.ndarray:
         """``z = [T, S, v_0.., e_0..]`` of :class:`.qp.LoopQP` (closed branches: 0)."""
