@@ -9,7 +9,7 @@ SOLVER_SCHEMA = {
     "horizon_s": Field(float, 600.0, min=1, max=7200, doc="prediction horizon"),
     "blocks": Field(int, 10, min=1, max=500, doc="move blocks over the horizon (short ones first)"),
     "disturbance_gain": Field(float, 0.3, min=0.001, max=1, doc="filter gain of the offset estimate, per period"),
-    "solver": Field(str, "clarabel", doc="clarabel, or any qpsolvers backend by name (piqp, ...)"),
+    "solver": Field(str, "clarabel", doc="clarabel (auto: the same), or any qpsolvers backend by name (piqp, ...)"),
     "in_place": Field(bool, True, doc="clarabel: one persistent solver updated in place"),
     "max_iter": Field(int, 50, min=1, max=1000, doc="solver iteration limit"),
     "iterative_refinement": Field(bool, False,

@@ -335,7 +335,9 @@ class SparseLoopSolver:
 
 
 def make_backend(solver: str, in_place: bool, settings: dict[str, Any]) -> Any:
-    """The in-place clarabel solver, or a qpsolvers backend by name."""
+    """The in-place clarabel solver, or a qpsolvers backend by name (``auto``: clarabel)."""
+    if solver == "auto":
+        solver = "clarabel"
     if solver == "arrow":
         raise ValueError("solver 'arrow' solves the shared loop's problem only (kind 'mpc'); "
                          "here: clarabel or a qpsolvers backend by name")
