@@ -155,15 +155,17 @@ def test_failed_solves_in_a_run_give_fault_events_and_the_safe_command_not_an_ex
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("solver", ["auto", "arrow"])  # auto: clarabel at three branches
 @settings(max_examples=50, deadline=None)
 @given(measured=st.lists(st.floats(15, 41), min_size=4, max_size=4),
        targets=st.lists(st.floats(15, 41), min_size=4, max_size=4),
        previous=st.floats(10, 40), supply=st.floats(5, 45), duty=st.lists(st.floats(0, 1), min_size=3, max_size=3),
        flowing=st.booleans())
 def test_every_solve_is_feasible_and_within_the_bounds_however_far_the_plant_is_from_the_plan(
-        measured, targets, previous, supply, duty, flowing):
+        solver, measured, targets, previous, supply, duty, flowing):
     # covers and supply anywhere (a touch, a restart, a stuck Peltier): never an infeasible problem
-    ctrl = controller(THREE_BRANCHES)
+    ctrl = controller(THREE_BRANCHES.replace("blocks: 8}", f"blocks: 8, solver: {solver}}}"))
+    assert (type(ctrl.backend).__name__ == "ArrowIPM") == (solver == "arrow")
     loop = ctrl.context.loop
     last = LoopCommand(previous, True, 100.0 if flowing else 0.0, np.array(duty))
     for step in range(3):
@@ -366,9 +368,11 @@ scenario:
 
 
 @pytest.mark.slow
-def test_after_a_grasp_the_touched_patch_recovers_and_the_others_hold():
+@pytest.mark.parametrize("solver", ["auto", "arrow"])  # auto: clarabel at two branches
+def test_after_a_grasp_the_touched_patch_recovers_and_the_others_hold(solver):
     # a grasp warms a cover past its target: a tracking error to correct, not an infeasible problem
-    skin = Skin(with_observer(parse_layout(TWO_BRANCHES_TOUCHED), None))  # mpc does not read the heat flows
+    text = TWO_BRANCHES_TOUCHED.replace("period_s: 1.0}", f"period_s: 1.0, solver: {solver}}}")
+    skin = Skin(with_observer(parse_layout(text), None))  # mpc does not read the heat flows
     events: list = []
     skin.subscribe(events.append)
     device, rows = skin.devices["b"], []
