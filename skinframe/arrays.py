@@ -2,9 +2,10 @@
 
 ``ndarray.any()`` and ``.all()`` go through a Python-level wrapper of numpy's reduction:
 about 1.5 to 2.5 us on the arrays of a few patches a tick is made of, where
-``np.count_nonzero`` takes about 0.5 us (its C function alone, used here, 0.35 us). A tick asks a few dozen such questions, so the
-difference is a few percent of it. :func:`any_set` and :func:`all_set` mean exactly what
-``.any()`` and ``.all()`` mean, for arrays of any dtype (NaN counts as set, as it does there).
+``np.count_nonzero`` takes about 0.5 us (its C function alone, used here, 0.35 us). A tick
+asks a few dozen such questions, so the difference is a few percent of it. :func:`any_set`
+and :func:`all_set` mean exactly what ``.any()`` and ``.all()`` mean, for arrays of any
+dtype (NaN counts as set, as it does there).
 
 Arrays a hot path hands out again and again instead of building them each tick (limits
 that do not change, "nothing happened" answers) are made :func:`readonly`, so that a caller

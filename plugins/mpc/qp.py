@@ -356,11 +356,10 @@ AUTO_ARROW_FROM_BRANCHES = 32
 
 def make_loop_solver(qp: LoopQP, solver: str, in_place: bool, settings: dict[str, Any]) -> Any:
     """``arrow`` (the structured interior-point solver), ``auto`` (arrow from
-    :data:`AUTO_ARROW_FROM_BRANCHES` branches on, the in-place clarabel solver below), or a
-    general backend by name."""
+    :data:`AUTO_ARROW_FROM_BRANCHES` branches on, clarabel below: in place unless
+    ``in_place`` is off), or a general backend by name."""
     if solver == "auto":
         solver = "arrow" if qp.branches >= AUTO_ARROW_FROM_BRANCHES else "clarabel"
-        in_place = True
     if solver == "arrow":
         from .arrow import ArrowIPM
         return ArrowIPM(qp, {"max_iter": settings["max_iter"]} if "max_iter" in settings else {})

@@ -305,7 +305,10 @@ def test_the_default_solver_is_clarabel_for_a_small_loop_and_arrow_for_a_large_o
     assert isinstance(small, SparseLoopSolver) and isinstance(small.backend, InPlaceClarabel)
     assert isinstance(backend(AUTO_ARROW_FROM_BRANCHES), ArrowIPM)
     assert isinstance(controller(one_valve_each(3, solver="arrow")).backend, ArrowIPM)  # named: as named
-    paper = controller(ONE_PATCH.replace("kind: bangbang, period_s: 1.0", "kind: paper-mpc, period_s: 1.0, solver: auto"))
+    fresh = controller(one_valve_each(3, solver="auto").replace("solver: auto", "solver: auto, in_place: false"))
+    assert fresh.backend.backend.solver == "clarabel"  # in_place off: a new clarabel problem each period
+    paper = controller(ONE_PATCH.replace("kind: bangbang, period_s: 1.0",
+                                         "kind: paper-mpc, period_s: 1.0, solver: auto"))
     assert paper.backend.solver == "clarabel"  # paper-mpc's problem has no branches to structure: auto is clarabel
 
 
