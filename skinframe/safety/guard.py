@@ -244,14 +244,14 @@ class SafetyGuard:
         """``(patch name, sentence)`` for each patch of ``loop`` held to the contact limits at
         all times where that narrows what the cover limits alone allow, or leaves its target
         out of reach: what a user must know at start-up."""
-        bounds = self._untimed_bounds.get(loop.name)
-        if bounds is None:
+        untimed = self.untimed.get(loop.name)
+        if untimed is None:
             return []
-        lim, untimed = self.limits, self.untimed[loop.name]
+        lim = self.limits
         out = []
         for j in np.flatnonzero(untimed):
-            low, high = float(bounds[0][j]), float(bounds[1][j])
             patch = loop.patches[j]
+            low, high = self._held_range(loop.name, patch)
             unreachable = not low <= patch.target_c <= high
             narrower_low, narrower_high = low > lim.cover_min_c, high < lim.cover_max_c
             if not (narrower_low or narrower_high or unreachable):
@@ -270,10 +270,10 @@ class SafetyGuard:
         """Say (a fault event, not latched) when a target set at run time for a patch held to
         the contact limits at all times (:meth:`hold_untimed`) lies outside them: the guard
         keeps the cover within them, so the target will not be reached. True if it said so."""
-        bounds = self._untimed_bounds.get(loop.name)
-        if bounds is None or not self.untimed[loop.name][patch.index]:
+        untimed = self.untimed.get(loop.name)
+        if untimed is None or not untimed[patch.index]:
             return False
-        low, high = float(bounds[0][patch.index]), float(bounds[1][patch.index])
+        low, high = self._held_range(loop.name, patch)
         if low <= target_c <= high:
             return False
         self.events.append(FaultEvent(
@@ -282,6 +282,11 @@ class SafetyGuard:
                          "safety.contact_limits row applies): it will not be reached",
             loop.name, (patch.name,), latched=False))
         return True
+
+    def _held_range(self, loop: str, patch: PatchSpec) -> tuple[float, float]:
+        """The (low, high) cover range a patch of ``loop`` held at all times is kept within."""
+        low, high = self._untimed_bounds[loop]
+        return float(low[patch.index]), float(high[patch.index])
 
     def contact_limits(self, loop: LoopSpec, contact: np.ndarray | None, t: float) -> tuple[np.ndarray, np.ndarray]:
         """Per patch, the (low, high) cover limits its contact allows now (the trip limits
