@@ -12,7 +12,8 @@ touch found with 90 % recall; then the least delay possible on the run's grasps 
 :mod:`.bound`), and heatflow's test on the same noise. ``heatflow-paper`` gets its fixed threshold from a third,
 no-contact calibration run: the lowest giving at most one false alarm per patch and hour.
 Then ten-minute grasps on both presets, surface and pipe only (:func:`bench_long_contacts`);
-the false alarms of the forearm seen through its pipes alone (:func:`bench_pipe_only_layout`);
+the false alarms of the forearm seen through its pipes alone and the heat flow it is told at
+rest (:func:`bench_pipe_only_layout`);
 what sensor noise a 1 s touch needs, and the grasp delay at each noise,
 the observer's update time against patches, and the prototype's Experiment 2.
 """
@@ -31,6 +32,7 @@ from skinframe.config.reader import load_layout, parse_layout
 from skinframe.config.scenario import TOUCH_RESISTANCE_K_W, load_scenario
 from skinframe.engine.skin import Skin
 from skinframe.lab.bench.sim import CONFIGS, machine
+from skinframe.plugin.schema import defaults
 from skinframe.spec import Layout, Scenario, Touch
 from skinframe_plugins.heatflow.detector import calibrate_threshold
 from skinframe_plugins.heatflow.network import heating as network_heating
@@ -42,6 +44,8 @@ from .scoring import DURATION_BINS_S, SWITCH_WINDOW_S, Score, generate, reliabil
 
 OBSERVERS = ("heatflow", "heatflow-paper")
 PAPER_FALSE_ALARMS_PER_H = 1.0
+REST_SETTLED_S = 1800.0  # the pipe twin's baseline has settled by then (three of its time constants)
+REST_WINDOW_S = 600.0
 
 
 def recorded(layout: Layout, scenario: Scenario, duration_s: float) -> Recording:
@@ -294,14 +298,39 @@ def pipe_only_forearm(seed: int, noise_c: float) -> Layout:
     return parse_layout(yaml.safe_dump(raw, sort_keys=False), f"{path} (pipe sensors only, seed {seed})")
 
 
+@dataclasses.dataclass(frozen=True)
+class RestFlow:
+    """The heat flow an observer reported on a run with no contact anywhere (W): the mean of
+    its size from the warm-up's end to ``settled_s`` and after, and the largest size of one
+    patch's median over any ``window_s`` (a bias, not noise)."""
+
+    early_w: float
+    late_w: float
+    worst_median_w: float
+
+    @classmethod
+    def of(cls, t: np.ndarray, flow_w: np.ndarray, warmup_s: float, settled_s: float = REST_SETTLED_S,
+           window_s: float = REST_WINDOW_S) -> "RestFlow":
+        """From each tick's time since the start ``t`` and the reported flows (ticks x patches)."""
+        size = np.abs(flow_w)
+        early, late = (t >= warmup_s) & (t < settled_s), t >= settled_s
+        starts = np.arange(warmup_s, max(float(t[-1]) - window_s, warmup_s) + 1e-9, window_s)
+        medians = [np.median(flow_w[(t >= a) & (t < a + window_s)], axis=0) for a in starts]
+        return cls(float(size[early].mean()) if early.any() else float("nan"),
+                   float(size[late].mean()) if late.any() else float("nan"),
+                   float(np.abs(medians).max()) if medians else float("nan"))
+
+
 def bench_pipe_only_layout(registry: Any, quick: bool, hours: float = 1.0) -> None:
     """False alarms per patch-hour on a layout seen through the pipes alone, at rest with
-    setpoint changes every 2 to 4 minutes, at the told noise and at twice it."""
+    setpoint changes every 2 to 4 minutes, at the told noise and at twice it; and the heat
+    flow reported there (:class:`RestFlow`)."""
     seeds = (3,) if quick else (3, 4, 5, 6)
+    warmup_s = float(defaults(registry.get("observer", "heatflow").schema)["pipe_warmup_s"])
     print(f"\npipe-only forearm (no surface sensors: bang-bang on the pipes), {hours:g} h at rest per seed with "
           f"setpoint changes, heatflow at its default setting of 1 false alarm per patch-hour:")
     for noise_c, what in ((0.01, "noise as told (0.01 degC)"), (0.02, "noise twice as told")):
-        rates, switches = [], 0
+        rates, flows, switches = [], [], 0
         for seed in seeds:
             layout = pipe_only_forearm(seed, noise_c)
             loop = next(iter(layout.loops.values()))
@@ -310,11 +339,16 @@ def bench_pipe_only_layout(registry: Any, quick: bool, hours: float = 1.0) -> No
             opened = np.array([s.valve_open for s in rec.states], dtype=bool)
             switches += int(np.count_nonzero((opened[1:] != opened[:-1]).any(axis=1)))
             obs = build_observer(registry, "heatflow", loop, loop.patches, {}, layout.tick_s)
-            told = [e for e in replay(rec, obs).events if e.phase == "start"]
-            rates.append(len(told) / ((rec.hours - 30 / 3600) * len(loop.patches)))  # detection is off for 30 s
+            r = replay(rec, obs)
+            told = [e for e in r.events if e.phase == "start"]
+            rates.append(len(told) / ((rec.hours - warmup_s / 3600) * len(loop.patches)))  # none in the warm-up
+            flows.append(RestFlow.of(rec.t - rec.t[0], r.heat_flow_w, warmup_s))
         print(f"  {what:<26} false alarms per patch-hour " + " / ".join(f"{r:.2f}" for r in rates) +
               f" (seeds {'/'.join(str(s) for s in seeds)}; mean {np.mean(rates):.2f}; "
-              f"{switches / len(seeds):.0f} valve switches an hour)")
+              f"{switches / len(seeds) / hours:.0f} valve switches an hour)")
+        print(f"  {'':<26} heat flow reported at rest: mean size {np.mean([f.early_w for f in flows]):.2f} W "
+              f"in the first {REST_SETTLED_S / 60:g} min, {np.mean([f.late_w for f in flows]):.2f} W after; one "
+              f"patch's {REST_WINDOW_S / 60:g}-minute median up to {max(f.worst_median_w for f in flows):.2f} W")
 
 
 def bench_noise(registry: Any, quick: bool) -> None:
