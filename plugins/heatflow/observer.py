@@ -274,7 +274,7 @@ class HeatFlowObserver(Observer):
                 switching = coupling != self.switches.coupling
                 if any_set(switching):  # most ticks: no switch
                     bank.test.fit_out(switching)
-                settling = self.switches.update(k, t, coupling, bank.twin)
+                settling = self.switches.update(k, t, coupling, bank.twin, settled=self._twin_steady(bank, t))
                 if not self.all_warmed:  # the test starts below: the cover's error is a switch's from now
                     self.switches.restart(~self.warmed[m] & (t >= self.quiet_until[m]), k)
                 nuisance = self.switches.nuisance(k, bank.twin, self.heating, bank.test.w)

@@ -6,7 +6,10 @@ A pipe-only patch's twin and test need three things from the water's switches:
   times it: the readings then say little and are ignored for ``settle_s``;
 - what the model misses differs between flowing and still water (the water's heat, or the
   pipe's own losses): the twin keeps one baseline for each and takes up the other at a
-  switch that starts or stops the water;
+  switch that starts or stops the water. It keeps them only once its baseline has settled:
+  before, it still learns at its first, fast gain, and its q holds the cover errors of the
+  start and the first switches, a baseline of neither state (kept, one came back at every
+  switch as watts of heat flow at rest, for many minutes);
 - while water flows the cover is barely observable and the twin's estimate of it drifts;
   after a switch the pipe shows that error. Its shape in the innovations is known (the
   twin's response to a cover error at the switch), its size is not: the test projects it
@@ -49,9 +52,11 @@ class WaterSwitches:
         self._tables: OrderedDict[tuple[bool, float, int, int], NuisanceTable] = OrderedDict()  # least recent first
         self._plan: _NuisancePlan | None = None  # which rows the last switches reach, until the next switch
 
-    def update(self, k: int, t: float, coupling: np.ndarray, twin: KalmanBank) -> np.ndarray:
+    def update(self, k: int, t: float, coupling: np.ndarray, twin: KalmanBank, *, settled: bool) -> np.ndarray:
         """Take this tick's water couplings; swap the twin's baselines where the water
-        started or stopped. Returns the patches whose readings are to be ignored."""
+        started or stopped (``settled``: the twin's baseline has settled, so the one it
+        leaves is kept for that water; before, it carries its q over). Returns the patches
+        whose readings are to be ignored."""
         switched = coupling != self.coupling
         if not any_set(switched):  # most ticks
             return t < self.settle_until
@@ -63,7 +68,8 @@ class WaterSwitches:
         change = (was_flowing != flowing) & ~np.isnan(self.coupling)
         if any_set(change):
             rows = np.flatnonzero(change)
-            self.baselines[rows, was_flowing[rows].astype(int)] = twin.q[rows]
+            if settled:
+                self.baselines[rows, was_flowing[rows].astype(int)] = twin.q[rows]
             stored = self.baselines[rows, flowing[rows].astype(int)]
             twin.x[rows, -1] = np.where(np.isfinite(stored), stored, twin.q[rows])
         self.coupling = np.array(coupling, dtype=float)

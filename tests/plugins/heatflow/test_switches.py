@@ -22,26 +22,45 @@ def test_each_water_state_keeps_its_own_baseline_and_readings_settle_after_a_swi
     net, twin = pipe_twin("default", 2)
     switches = WaterSwitches(net, 2, DT, settle_s=2.0)
     flowing, still = np.array([5.0, 5.0]), np.array([0.0, 5.0])
-    assert switches.update(0, 0.0, flowing, twin).all()  # the first tick is a switch too
-    assert not switches.update(50, 5.0, flowing, twin).any()
+    assert switches.update(0, 0.0, flowing, twin, settled=True).all()  # the first tick is a switch too
+    assert not switches.update(50, 5.0, flowing, twin, settled=True).any()
     twin.x[:, -1] = [-0.24, 0.1]  # what the twin learnt while water flowed
-    settling = switches.update(51, 5.1, still, twin)  # the first patch's valve closes
+    settling = switches.update(51, 5.1, still, twin, settled=True)  # the first patch's valve closes
     assert settling.tolist() == [True, False]
     assert twin.q.tolist() == [-0.24, 0.1]  # no still-water baseline yet: it starts from the one it had
     twin.x[0, -1] = 0.02  # learnt while the water stood still
-    assert not switches.update(80, 8.0, still, twin).any()  # readings back 2 s after the switch
-    switches.update(81, 8.1, flowing, twin)
+    assert not switches.update(80, 8.0, still, twin, settled=True).any()  # readings back 2 s after the switch
+    switches.update(81, 8.1, flowing, twin, settled=True)
     assert twin.q[0] == -0.24  # the water flows again: the flowing baseline is back
-    switches.update(90, 9.0, still, twin)
+    switches.update(90, 9.0, still, twin, settled=True)
     assert twin.q[0] == 0.02
 
+
+
+def test_until_the_twins_baseline_has_settled_it_carries_its_q_over_switches_and_keeps_none():
+    """The start's cover errors are in the twin's q while it still learns at its first gain:
+    kept as one water's baseline, that error came back at every switch to it."""
+    net, twin = pipe_twin("default", 1)
+    switches = WaterSwitches(net, 1, DT, settle_s=2.0)
+    flowing, still = np.array([5.0]), np.array([0.0])
+    switches.update(0, 0.0, flowing, twin, settled=False)
+    twin.x[0, -1] = -4.0  # the start's cover error, taken up while the water flowed
+    switches.update(100, 10.0, still, twin, settled=False)
+    assert twin.q[0] == -4.0 and np.isnan(switches.baselines).all()  # carried over, kept for neither
+    twin.x[0, -1] = 0.3  # learnt while the water stood still
+    switches.update(200, 20.0, flowing, twin, settled=False)
+    assert twin.q[0] == 0.3  # not the -4 W of the start
+    switches.update(300, 30.0, still, twin, settled=True)  # settled: the water it leaves keeps its baseline
+    twin.x[0, -1] = 0.1
+    switches.update(400, 40.0, flowing, twin, settled=True)
+    assert twin.q[0] == 0.3
 
 def test_the_cover_error_is_projected_only_where_the_water_hides_the_cover():
     for preset, hidden in (("default", True), ("paper", False)):
         net, twin = pipe_twin(preset, 1)
         switches = WaterSwitches(net, 1, DT, settle_s=2.0)
-        switches.update(0, 0.0, np.array([5.0]), twin)
-        switches.update(1, 0.1, np.array([0.0]), twin)  # the valve closes
+        switches.update(0, 0.0, np.array([5.0]), twin, settled=True)
+        switches.update(1, 0.1, np.array([0.0]), twin, settled=True)  # the valve closes
         nuisance = switches.nuisance(300, twin, True, FILTERS)
         assert (nuisance is not None) == hidden
         if hidden:  # the shape of a cover error revealed 299 ticks ago, in the window's newest ticks
@@ -66,9 +85,9 @@ def test_the_rows_a_switch_reaches_are_kept_between_switches_and_dropped_when_it
     worked out afresh (rows, windows by age), until the older switch leaves the window."""
     net, twin = pipe_twin("default", 3)
     switches = WaterSwitches(net, 3, DT, settle_s=2.0)
-    switches.update(0, 0.0, np.array([5.0, 5.0, 5.0]), twin)
-    switches.update(10, 1.0, np.array([0.0, 5.0, 5.0]), twin)  # the first patch's valve closes
-    switches.update(20, 2.0, np.array([0.0, 2.5, 5.0]), twin)  # the second's flow halves
+    switches.update(0, 0.0, np.array([5.0, 5.0, 5.0]), twin, settled=True)
+    switches.update(10, 1.0, np.array([0.0, 5.0, 5.0]), twin, settled=True)  # the first patch's valve closes
+    switches.update(20, 2.0, np.array([0.0, 2.5, 5.0]), twin, settled=True)  # the second's flow halves
     switched_at = {2: 0, 0: 10, 1: 20}  # the first tick is a switch too
     leaves = {row: tick + FROZEN_TICKS + 450 - 1 for row, tick in switched_at.items()}  # the first tick it is out
     for k in (21, 22, 500, *[t + d for t in leaves.values() for d in (-1, 0)]):
@@ -86,7 +105,7 @@ def test_the_rows_a_switch_reaches_are_kept_between_switches_and_dropped_when_it
         for j, row in enumerate(kept.rows):  # each row's window is its signature's at its switch's age
             table = switches.table(twin, True, float(np.round(switches.coupling[row], 6)), FILTERS)
             np.testing.assert_array_equal(kept.window[j], table.windows[k - switched_at[row] + 1])
-    switches.update(4000, 400.0, np.array([0.0, 2.5, 0.0]), twin)  # a switch after all had left: the third's valve
+    switches.update(4000, 400.0, np.array([0.0, 2.5, 0.0]), twin, settled=True)  # a switch after all had left: the third's valve
     after = switches.nuisance(4001, twin, True, FILTERS)
     assert after is not None and after.rows.tolist() == [2]
 
@@ -97,7 +116,7 @@ def test_a_restarted_test_takes_the_cover_error_from_its_restart_and_a_switch_af
     the water is a switch again."""
     net, twin = pipe_twin("default", 2)
     switches = WaterSwitches(net, 2, DT, settle_s=2.0)
-    switches.update(0, 0.0, np.array([5.0, 5.0]), twin)  # the start: a switch of both
+    switches.update(0, 0.0, np.array([5.0, 5.0]), twin, settled=True)  # the start: a switch of both
     switches.restart(np.array([True, False]), 300)  # the first patch's test starts at 30 s
     nuisance = switches.nuisance(310, twin, True, FILTERS)
     assert sorted(nuisance.rows.tolist()) == [0, 1]
@@ -108,7 +127,7 @@ def test_a_restarted_test_takes_the_cover_error_from_its_restart_and_a_switch_af
     np.testing.assert_array_equal(by_row[1], switched.windows[310 + 1])
     assert restarted.windows[1 + 5, -1] != 0.0 and switched.windows[1 + 5, -1] == 0.0  # 0.5 s in: read, or not yet
     assert_tabled(nuisance)
-    switches.update(400, 40.0, np.array([0.0, 5.0]), twin)  # the first patch's valve closes
+    switches.update(400, 40.0, np.array([0.0, 5.0]), twin, settled=True)  # the first patch's valve closes
     again = switches.nuisance(401, twin, True, FILTERS)
     row = list(again.rows).index(0)
     np.testing.assert_array_equal(again.window[row], switches.table(twin, True, 0.0, FILTERS).windows[2])
