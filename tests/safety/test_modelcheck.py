@@ -155,12 +155,14 @@ def test_the_model_check_section_is_read_checked_and_can_be_turned_off():
 @pytest.mark.slow
 def test_an_observer_whose_network_does_not_fit_its_cover_is_warned_about_once_per_patch():
     """The thick cover watched by an observer with the default network: its innovations at rest
-    are several times the noise it was told, which makes it blind to light touches. (The
-    pipe-only patch's spread is learnt over its pipe baseline, ten minutes of rest: later.)"""
+    are several times the noise it was told, which makes it blind to light touches. The
+    pipe-only patch's spread is learnt over its pipe baseline (ten minutes of rest), so its
+    warning comes later: at its end, not within the surface sensor's first minutes."""
     text = two_patch_layout("thick").replace("observer: none", "observer: {kind: heatflow}")
-    _, events = run(text, 900.0, Scenario((), (), target_steps(5, 900.0, 24.0, 34.0)))
+    _, events = run(text, 1200.0, Scenario((), (), target_steps(5, 1200.0, 24.0, 34.0)))
     found = [e for e in model_warnings(events) if "observer's innovations" in e.reason]
-    assert [e.patches for e in found] == [("cover",)]
+    assert [e.patches for e in found] == [("cover",), ("pipe-only",)]
+    assert found[0].t < 600.0 <= found[1].t
     for e in found:
         times = float(re.search(r"are (\d+\.\d) times as wide", e.reason).group(1))
         assert times >= 3.0 and not e.latched and "noise_c" in e.reason
