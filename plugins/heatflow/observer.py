@@ -265,6 +265,7 @@ class HeatFlowObserver(Observer):
                     b.start_at(measured, pipe[m])
             settling = np.zeros(len(m), dtype=bool)
             nuisance = None
+            twin_steady = self._twin_steady(bank, t)
             if bank.filters.model == "cover":
                 args: tuple = (state.pipe_c[li[m]], self.net.ambient_c, measured, self.heating)
             else:
@@ -274,7 +275,7 @@ class HeatFlowObserver(Observer):
                 switching = coupling != self.switches.coupling
                 if any_set(switching):  # most ticks: no switch
                     bank.test.fit_out(switching)
-                settling = self.switches.update(k, t, coupling, bank.twin, settled=self._twin_steady(bank, t))
+                settling = self.switches.update(k, t, coupling, bank.twin, settled=twin_steady)
                 if not self.all_warmed:  # the test starts below: the cover's error is a switch's from now
                     self.switches.restart(~self.warmed[m] & (t >= self.quiet_until[m]), k)
                 nuisance = self.switches.nuisance(k, bank.twin, self.heating, bank.test.w)
@@ -284,7 +285,7 @@ class HeatFlowObserver(Observer):
             bank.filters.step(*args, steady=t >= self.quiet_until[m[0]])
             # once its baseline has settled, the twin too runs at its steady-state gain: the one
             # its signatures were computed for
-            bank.twin.step(*args, frozen=held[m], steady=self._twin_steady(bank, t))
+            bank.twin.step(*args, frozen=held[m], steady=twin_steady)
             self.baseline[m] = bank.twin.q
             self.flow[m] = bank.filters.q - self.baseline[m]
             # the test starts on an empty window once the warm-up is over: what the filters

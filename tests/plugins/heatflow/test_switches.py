@@ -36,7 +36,6 @@ def test_each_water_state_keeps_its_own_baseline_and_readings_settle_after_a_swi
     assert twin.q[0] == 0.02
 
 
-
 def test_until_the_twins_baseline_has_settled_it_carries_its_q_over_switches_and_keeps_none():
     """The start's cover errors are in the twin's q while it still learns at its first gain:
     kept as one water's baseline, that error came back at every switch to it."""
@@ -54,6 +53,7 @@ def test_until_the_twins_baseline_has_settled_it_carries_its_q_over_switches_and
     twin.x[0, -1] = 0.1
     switches.update(400, 40.0, flowing, twin, settled=True)
     assert twin.q[0] == 0.3
+
 
 def test_the_cover_error_is_projected_only_where_the_water_hides_the_cover():
     for preset, hidden in (("default", True), ("paper", False)):
@@ -105,7 +105,8 @@ def test_the_rows_a_switch_reaches_are_kept_between_switches_and_dropped_when_it
         for j, row in enumerate(kept.rows):  # each row's window is its signature's at its switch's age
             table = switches.table(twin, True, float(np.round(switches.coupling[row], 6)), FILTERS)
             np.testing.assert_array_equal(kept.window[j], table.windows[k - switched_at[row] + 1])
-    switches.update(4000, 400.0, np.array([0.0, 2.5, 0.0]), twin, settled=True)  # a switch after all had left: the third's valve
+    # a switch after all had left: the third's valve
+    switches.update(4000, 400.0, np.array([0.0, 2.5, 0.0]), twin, settled=True)
     after = switches.nuisance(4001, twin, True, FILTERS)
     assert after is not None and after.rows.tolist() == [2]
 
