@@ -321,28 +321,47 @@ class RestFlow:
                    float(np.abs(medians).max()) if medians else float("nan"))
 
 
+@dataclasses.dataclass(frozen=True)
+class PipeOnlyRest:
+    """What ``heatflow`` told on :func:`pipe_only_forearm` at rest with setpoint changes: its
+    false alarms per patch-hour after its warm-up, the heat flow it reported (:class:`RestFlow`)
+    and how many times a valve switched."""
+
+    false_alarms_per_patch_hour: float
+    flow: RestFlow
+    switches: int
+
+
+def pipe_only_rest(registry: Any, seed: int, noise_c: float, hours: float = 1.0) -> PipeOnlyRest:
+    """Simulate the forearm seen through its pipes alone for ``hours`` without a contact, its
+    setpoints changed every 2 to 4 minutes (board seed and scenario from ``seed``), and replay
+    it into ``heatflow`` at its defaults."""
+    warmup_s = float(defaults(registry.get("observer", "heatflow").schema)["pipe_warmup_s"])
+    layout = pipe_only_forearm(seed, noise_c)
+    loop = next(iter(layout.loops.values()))
+    changes = generate(loop, seed, hours * 3600.0, touches=False).targets
+    rec = recorded(layout, Scenario((), (), changes), hours * 3600.0)
+    opened = np.array([s.valve_open for s in rec.states], dtype=bool)
+    obs = build_observer(registry, "heatflow", loop, loop.patches, {}, layout.tick_s)
+    r = replay(rec, obs)
+    told = [e for e in r.events if e.phase == "start"]
+    return PipeOnlyRest(len(told) / ((rec.hours - warmup_s / 3600) * len(loop.patches)),  # none in the warm-up
+                        RestFlow.of(rec.t - rec.t[0], r.heat_flow_w, warmup_s),
+                        int(np.count_nonzero((opened[1:] != opened[:-1]).any(axis=1))))
+
+
 def bench_pipe_only_layout(registry: Any, quick: bool, hours: float = 1.0) -> None:
     """False alarms per patch-hour on a layout seen through the pipes alone, at rest with
     setpoint changes every 2 to 4 minutes, at the told noise and at twice it; and the heat
     flow reported there (:class:`RestFlow`)."""
     seeds = (3,) if quick else (3, 4, 5, 6)
-    warmup_s = float(defaults(registry.get("observer", "heatflow").schema)["pipe_warmup_s"])
     print(f"\npipe-only forearm (no surface sensors: bang-bang on the pipes), {hours:g} h at rest per seed with "
           f"setpoint changes, heatflow at its default setting of 1 false alarm per patch-hour:")
     for noise_c, what in ((0.01, "noise as told (0.01 degC)"), (0.02, "noise twice as told")):
-        rates, flows, switches = [], [], 0
-        for seed in seeds:
-            layout = pipe_only_forearm(seed, noise_c)
-            loop = next(iter(layout.loops.values()))
-            changes = generate(loop, seed, hours * 3600.0, touches=False).targets
-            rec = recorded(layout, Scenario((), (), changes), hours * 3600.0)
-            opened = np.array([s.valve_open for s in rec.states], dtype=bool)
-            switches += int(np.count_nonzero((opened[1:] != opened[:-1]).any(axis=1)))
-            obs = build_observer(registry, "heatflow", loop, loop.patches, {}, layout.tick_s)
-            r = replay(rec, obs)
-            told = [e for e in r.events if e.phase == "start"]
-            rates.append(len(told) / ((rec.hours - warmup_s / 3600) * len(loop.patches)))  # none in the warm-up
-            flows.append(RestFlow.of(rec.t - rec.t[0], r.heat_flow_w, warmup_s))
+        runs = [pipe_only_rest(registry, seed, noise_c, hours) for seed in seeds]
+        rates = [run.false_alarms_per_patch_hour for run in runs]
+        flows = [run.flow for run in runs]
+        switches = sum(run.switches for run in runs)
         print(f"  {what:<26} false alarms per patch-hour " + " / ".join(f"{r:.2f}" for r in rates) +
               f" (seeds {'/'.join(str(s) for s in seeds)}; mean {np.mean(rates):.2f}; "
               f"{switches / len(seeds) / hours:.0f} valve switches an hour)")

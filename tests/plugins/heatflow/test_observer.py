@@ -15,6 +15,7 @@ from skinframe.config.reader import load_layout, parse_layout
 from skinframe.config.scenario import TOUCH_RESISTANCE_K_W, load_scenario
 from skinframe.engine.skin import Skin
 from skinframe.events.bus import ContactEvent
+from skinframe.lab.bench.detect import pipe_only_rest
 from skinframe.lab.bench.replay import Recording, Replay, build_observer, record, replay, without_surface
 from skinframe.lab.bench.scoring import generate
 from skinframe.records import LoopCommand, LoopState
@@ -213,6 +214,22 @@ def test_pump_switching_with_the_pipe_sensor_alone_gives_no_event():
     assert starts(replay(rec, obs).events) == []
 
 
+
+@pytest.mark.slow
+def test_the_pipe_only_forearm_an_hour_at_rest_holds_the_false_alarm_rate_it_is_set_for():
+    """The forearm seen through its pipes alone, an hour without a contact, its setpoints
+    changed every 2 to 4 minutes: bang-bang then switches valves hundreds of times an hour,
+    and the water model's misfit at each switch must not be told as contacts. At the default
+    setting (1 per patch-hour) the false alarms stay within twice it (the bench's seeds 3 to 6
+    gave 6.9 per patch-hour before switches were modelled), and nothing is told as a lasting
+    heat flow where nothing touches (before the twin kept its water baselines only once
+    settled, one patch was told 3 W for ten minutes)."""
+    _, _, registry = forearm()
+    got = pipe_only_rest(registry, seed=7, noise_c=0.01)
+    assert got.switches > 200
+    assert got.false_alarms_per_patch_hour <= 2.0
+    assert got.flow.worst_median_w < 0.5
+    assert got.flow.late_w < 0.2
 @pytest.mark.slow
 def test_a_long_contact_is_not_absorbed_into_the_baseline():
     onset, duration = 300.0, 120.0
