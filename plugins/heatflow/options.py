@@ -57,6 +57,9 @@ SCHEMA = {
                            doc="the most heat flow (W) a contact gives (a firm grasp of 45 degC skin on a 15 degC "
                                "cover of the prototype's size: 20); a step beyond is the model losing the plant"),
     "skin_c": Field(float, 34.0, min=20, max=45, doc="skin temperature assumed for the label and the sign check"),
+    "skin_spread_c": Field(float, 1.0, min=0, max=10,
+                           doc="how far (one std) a skin's temperature may be from skin_c: a label's confidence "
+                               "allows for it"),
     "poor_delay_s": Field(float, 5.0, min=0, max=3600,
                           doc="warn at start-up about each patch on which a firm grasp at its target is expected to "
                               "take longer than this to be found"),

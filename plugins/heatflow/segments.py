@@ -31,6 +31,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.special import ndtr
 
 from skinframe.arrays import any_set, readonly
 
@@ -243,11 +244,11 @@ class ContactSegments:
         return out
 
     def grasp_probability(self, row: int, k: int, end_lag: int, sign: float, reach: int, earliest_lag: int,
-                          difference_k: float, grasp_w_k: float) -> float:
+                          difference_k: float, grasp_w_k: float, skin_spread_c: float = 0.0) -> float:
         """A contact of one segment and of ``sign``, found over and ended ``end_lag`` ticks ago:
         how likely it is a grasp (contact conductance at least ``grasp_w_k`` across
-        ``difference_k``), given the window: over every end within ``reach`` ticks of the one
-        found and durations
+        ``difference_k``, the skin's temperature known to ``skin_spread_c``), given the window:
+        over every end within ``reach`` ticks of the one found and durations
         spread evenly in their logarithm (:func:`log_durations`: no scale of contact
         favoured), the onset within ``reach`` of the one found and at most ``earliest_lag``
         ticks ago, each with its best level. About half a millisecond, once per contact.
@@ -276,8 +277,11 @@ class ContactSegments:
         if not np.isfinite(llr).any():
             return float("nan")
         weight = np.exp(llr - llr.max()) * prior[None, :]
-        grasp = np.abs(theta) * self.scale[row] >= grasp_w_k * difference_k
-        return float(weight[grasp].sum() / weight.sum())
+        # per timing, its best level across the difference, the skin's temperature not known
+        # better than its spread: the odds that the conductance is a grasp's
+        size = np.maximum(np.abs(theta), 1e-300) * self.scale[row]
+        grasp = ndtr(np.log(size / (grasp_w_k * difference_k)) * difference_k / max(skin_spread_c, 1e-9))
+        return float((weight * grasp).sum() / weight.sum())
 
     def _end_after_change(self, k: int, rows: np.ndarray, end_lag: np.ndarray, change_lag: np.ndarray,
                           level_before: np.ndarray) -> np.ndarray:

@@ -324,14 +324,19 @@ def test_a_sensor_fault_during_a_contact_ends_it_without_confidence():
 
 
 @pytest.mark.slow
-def test_the_pipe_sensor_alone_finds_a_grasp_on_the_paper_network():
+def test_the_pipe_sensor_alone_finds_a_grasp_on_the_paper_network_and_does_not_vouch_for_its_label():
+    """Found, but through the pipe alone the heat flow is the water model's view of the contact,
+    whose error is no noise (the bench's pipe-only labels were right 44 to 52 % of the time, told
+    at 0.9): the label is told as the guess it is."""
     layout = load_layout(CONFIGS / "paper-pipe.yaml")
     loop = next(iter(layout.loops.values()))
     rec = record(layout, Scenario((touch("cover", 60.0, 10.0),), (), ()), 200.0)
     obs = build_observer(Skin(layout).plugins.registry, "heatflow", loop, loop.patches, {"params": "paper"},
                          layout.tick_s)
-    found = starts(replay(rec, obs).events)
+    events = replay(rec, obs).events
+    found = starts(events)
     assert len(found) == 1 and 60.0 < found[0].t < 100.0
+    assert [e.confidence for e in events] == [0.5, 0.5]
 
 
 @pytest.mark.slow
