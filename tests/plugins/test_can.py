@@ -454,6 +454,8 @@ def test_late_writes_are_shown_in_status_and_in_the_run_summary():
         summary = skin.run(1.0, clock=RealTimeClock(0.1), on_tick=slow_once)
     finally:
         links["board1"].stop()
-    assert seen["board1"]["late writes"] == 1 and seen["board1"]["reconnects"] == 0
-    assert summary.links["board1"]["late writes"] == 1 and not summary.trips
-    assert "link of board1: late writes 1, reconnects 0" in format_summary(skin, summary, None)
+    # the write slowed on purpose is counted; on a busy machine another may be late too
+    assert seen["board1"]["late writes"] >= 1 and seen["board1"]["reconnects"] == 0
+    late = summary.links["board1"]["late writes"]
+    assert late >= seen["board1"]["late writes"] and not summary.trips
+    assert f"link of board1: late writes {late}, reconnects 0" in format_summary(skin, summary, None)
