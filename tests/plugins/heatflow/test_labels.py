@@ -7,6 +7,7 @@ import pytest
 
 from skinframe.config.reader import load_layout, parse_layout
 from skinframe.engine.skin import Skin
+from skinframe.lab.bench.detect import targets_for
 from skinframe.lab.bench.replay import build_observer, record, replay
 from skinframe.lab.bench.scoring import CONFIDENCE_BINS, generate, reliability, score
 from tests.helpers.common import CONFIGS, ONE_PATCH
@@ -26,14 +27,9 @@ def test_labels_are_right_and_their_confidence_is_calibrated_on_a_generated_set(
     network's 200 J/K cover a contact of a few seconds moves the cover by less than the noise
     for its timing to show: a short firm grasp and a longer light touch of its energy fit
     alike, and those labels are guesses (told as such, near 0.5)."""
-    if preset == "paper":
-        layout = load_layout(CONFIGS / "paper.yaml")
-        targets = (23.0, 27.0)
-    else:
-        layout = parse_layout(ONE_PATCH, "<one patch>")
-        targets = (26.0, 32.0)
+    layout = load_layout(CONFIGS / "paper.yaml") if preset == "paper" else parse_layout(ONE_PATCH, "<one patch>")
     loop = next(iter(layout.loops.values()))
-    scenario = generate(loop, seed, 3600.0, targets_c=targets)
+    scenario = generate(loop, seed, 3600.0, targets_c=targets_for(preset))  # the bench's ranges per preset
     rec = record(layout, scenario, 3600.0)
     obs = build_observer(Skin(layout).plugins.registry, "heatflow", loop, loop.patches, {"params": preset},
                          layout.tick_s)
