@@ -130,7 +130,6 @@ class HeatFlowObserver(Observer):
         self.peak_from_start = np.zeros(n, dtype=bool)
         self.onset_cover_c = np.full(n, np.nan)  # the cover's reading as the contact was found
         self.closed_j = np.zeros(n)  # energy of the closed segments of the contact in progress
-        self.closed_var_j2 = np.zeros(n)  # its variance (each segment's level known to its std)
         self.segment_start = np.zeros(n)
         self.onset = np.zeros(n)
         self.active = np.zeros(n, dtype=bool)
@@ -388,7 +387,7 @@ class HeatFlowObserver(Observer):
                     self.onset[i] = self.segment_start[i] = changed_at
                     self.onset_cover_c[i] = cover[i]
                     self.p_grasp[i] = np.nan
-                    self.closed_j[i] = self.closed_var_j2[i] = 0.0
+                    self.closed_j[i] = 0.0
                     self.peak[i] = theta[j]
                     self.peak_std[i] = theta_std[j]
                     self.peak_from_start[i] = True
@@ -411,8 +410,6 @@ class HeatFlowObserver(Observer):
             # no skin gives more than max_contact_w: a level beyond (a segment of a few ticks,
             # fitted roughly) carries no more energy than that
             self.closed_j[i] += self._bounded(points.before_w[j]) * (at - self.segment_start[i])
-            self.closed_var_j2[i] += (min(points.before_std_w[j], self.o["max_contact_w"])
-                                      * (at - self.segment_start[i])) ** 2
             self.segment_start[i] = at
             if self._peak_candidate(points.before_w[j], points.before_std_w[j]) and \
                     (self.peak_from_start[i] or abs(points.before_w[j]) > abs(self.peak[i])):
@@ -476,22 +473,17 @@ class HeatFlowObserver(Observer):
     def _event(self, i: int, phase: str, t: float, end_s: float | None, cover_c: float, *, energy_j: float,
                certain: bool = True) -> ContactEvent:
         odds = float(self.p_grasp[i]) if phase == "end" else None
-        # how well the mean heat flow is known: at the start, the level found; at the end, from
-        # the closed segments' energies. Through the pipe alone not at all: the level is the
-        # water model's view of it, whose error is no noise (the bench's energies there are 1.7
-        # to 9 times the truth), so the label is a guess and says so
-        if not self.has_surface[i]:
-            mean_std = math.inf
-        elif end_s is None:
-            mean_std = float(self.peak_std[i])
-        else:
-            mean_std = math.sqrt(self.closed_var_j2[i]) / max(end_s - float(self.onset[i]), self.dt)
+        # how well the heat flow a label divides is known: with a surface sensor, the level's
+        # std (a start's mean is its level; an end is labelled by its peak). Through the pipe
+        # alone not at all: the level is the water model's view of it, whose error is no noise
+        # (the bench's energies there are 1.7 to 9 times the truth), so the label is a guess
+        heat_std = float(self.peak_std[i]) if self.has_surface[i] else math.inf
         return contact_event(self.names[i], phase, t, float(self.onset[i]), end_s, float(self.peak[i]),
                              float(energy_j), float(cover_c), self.o["skin_c"], self.o["grasp_w_k"], certain,
                              grasp_probability=odds,
                              # through the pipe alone the peak is the water's low-passed view of it
                              onset_cover_c=float(self.onset_cover_c[i]) if phase == "end" and self.has_surface[i]
-                             else None, peak_std_w=float(self.peak_std[i]), mean_std_w=mean_std,
+                             else None, peak_std_w=heat_std, mean_std_w=heat_std,
                              skin_spread_c=self.o["skin_spread_c"])
 
     def _finish(self, mask: np.ndarray, t: float) -> None:
