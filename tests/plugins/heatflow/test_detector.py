@@ -194,10 +194,11 @@ def test_the_test_says_how_much_of_each_innovation_its_nuisance_explains():
     assert det.explained is None
 
 
-def run_segments(level_w: list[tuple[int, float]], ticks: int, seed: int = 4, across_k: float | None = None):
+def run_segments(level_w: list[tuple[int, float]], ticks: int, seed: int = 4, across_k: float | None = None,
+                 skin_spread_c: float = 0.0):
     """Innovations of a frozen twin for a piecewise-constant contact level starting at tick 100
     (the test is told of the onset there), through ContactSegments. With ``across_k`` (skin
-    less cover), the odds of a grasp when the contact ends too."""
+    less cover, the skin known to ``skin_spread_c``), the odds of a grasp when the contact ends too."""
     _, frozen = twin_signatures()
     lags = onset_lags(600, count=24)
     seg = ContactSegments(frozen, lags, 12.0, 2, 1, end_hold=15)  # the observer's: confirm_s of 1.5 s
@@ -220,7 +221,8 @@ def run_segments(level_w: list[tuple[int, float]], ticks: int, seed: int = 4, ac
             out.append(("end" if p.ended[0] else "change", k - p.lag[0], p.before_w[0], p.after_w[0]))
             if p.ended[0] and across_k is not None:
                 sign = float(np.sign(p.before_w[0]))
-                out.append(("odds", seg.grasp_probability(0, k, int(p.lag[0]), sign, 150, 600, across_k, 0.25)))
+                out.append(("odds", seg.grasp_probability(0, k, int(p.lag[0]), sign, 150, 600, across_k, 0.25,
+                                                            skin_spread_c)))
             if p.ended[0]:
                 seg.stop(p.ended)
                 break
@@ -287,6 +289,20 @@ def test_the_odds_of_a_grasp_are_right_mostly_and_unsure_when_wrong():
     right_, confidence_ = np.array(right), np.array(confidence)
     assert right_.mean() >= 0.7
     assert confidence_[~right_].mean() < confidence_[right_].mean() - 0.1
+
+
+def test_the_odds_of_a_grasp_just_over_the_boundary_allow_for_the_skins_spread():
+    """A firm contact of 300 ticks, 1.3 times the boundary's heat (4 K across, 1 W): its level
+    is known well, so the odds are sure of a grasp if the skin's temperature is; with the skin
+    known only to 2 K of those 4, the conductance is known to half itself, and they are not."""
+    def odds(spread_c: float) -> float:
+        got = [o[1] for o in run_segments([(100, 1.3), (400, 0.0)], 900, 2, across_k=4.0, skin_spread_c=spread_c)
+               if o[0] == "odds"]
+        assert len(got) == 1
+        return got[0]
+
+    assert odds(0.0) > 0.95
+    assert 0.55 < odds(2.0) < 0.85
 
 
 def test_onset_lags_start_at_three_ticks_and_reach_the_window():
